@@ -1,0 +1,350 @@
+"""Simulate the driven pendulum: a compiled fast path and a SciPy reference.
+
+``backend="fast"`` integrates with fixed-step classical Runge-Kutta in compiled
+code (:mod:`bayespend._kernels`), the step aligned to the output times, no
+longer than ``max_step`` and split at every discontinuity of the forcing.
+``backend="scipy"`` integrates with :func:`scipy.integrate.solve_ivp`
+(DOP853, ``rtol=1e-12``), piece by piece between the same discontinuities,
+with the right-hand side of :mod:`bayespend.model`, written independently
+in NumPy.  The tests hold the fast path
+to the reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _kernels
+from .extensions import Extensions
+from .forcing import Forcing, NoForcing, SquareWave, TabulatedTorque, _PeriodicDrive
+from .model import (_generalized_forces, _mass_matrix, damping_matrix, n_links_from_params,
+                    unpack_params)
+
+__all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
+           "DEFAULT_MAX_STEP"]
+
+#: Default largest step of the fast path (s); see benchmarks/bench_simulate.py
+#: for the accuracy it buys on the reference experiment.
+DEFAULT_MAX_STEP = 0.01
+
+_MESSAGES = {
+    _kernels.STATUS_OK: "The integration finished.",
+    _kernels.STATUS_NOT_POSITIVE_DEFINITE: "The mass matrix is not positive definite",
+    _kernels.STATUS_DIVERGED: "The solution diverged (non-finite angle or rate beyond "
+                              f"{_kernels.RATE_LIMIT:g} rad/s)",
+}
+
+
+@dataclass
+class SimulationResult:
+    """One simulated trajectory.
+
+    Attributes
+    ----------
+    times : ndarray, shape (n_times,)
+    angles : ndarray, shape (n_times, n_links)
+        Link angles (rad); NaN from the failure on if the integration failed.
+    rates : ndarray, shape (n_times, n_links)
+        Angular rates (rad/s).
+    status : int
+        0 on success; 1 the mass matrix lost positive definiteness; 2 the
+        solution diverged; -1 the SciPy integrator failed otherwise.
+    message : str
+    n_rhs : int
+        Evaluations of the right-hand side.
+    backend : str
+    extensions : Extensions
+    """
+
+    times: np.ndarray
+    angles: np.ndarray
+    rates: np.ndarray
+    status: int
+    message: str
+    n_rhs: int
+    backend: str
+    extensions: Extensions = field(repr=False, default=None)
+
+    @property
+    def success(self) -> bool:
+        return self.status == 0
+
+    @property
+    def measured_angles(self) -> np.ndarray:
+        """Angles as the sensors read them (``sensor_offset`` and ``sensor_gain``)."""
+        return self.extensions.measure(self.angles)
+
+
+@dataclass
+class BatchSimulationResult:
+    """Many trajectories on one time grid.
+
+    Attributes
+    ----------
+    times : ndarray, shape (n_times,)
+    angles, rates : ndarray, shape (n_sims, n_times, n_links)
+    status : ndarray of int, shape (n_sims,)
+    n_rhs : ndarray of int, shape (n_sims,)
+    extensions : list of Extensions, length n_sims
+    """
+
+    times: np.ndarray
+    angles: np.ndarray
+    rates: np.ndarray
+    status: np.ndarray
+    n_rhs: np.ndarray
+    extensions: list = field(repr=False, default=None)
+
+    @property
+    def success(self) -> np.ndarray:
+        """Boolean mask of the trajectories that finished, shape (n_sims,)."""
+        return self.status == 0
+
+    @property
+    def n_failed(self) -> int:
+        return int(np.count_nonzero(self.status))
+
+    @property
+    def measured_angles(self) -> np.ndarray:
+        """Angles as the sensors read them, shape (n_sims, n_times, n_links)."""
+        offset = np.stack([e.sensor_offset for e in self.extensions])[:, None, :]
+        gain = np.stack([e.sensor_gain for e in self.extensions])[:, None, :]
+        return (1.0 + gain) * self.angles + offset
+
+
+def _check_times(times, t0):
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 1 or times.size == 0:
+        raise ValueError(f"times must be a non-empty 1-D array, got shape {times.shape}")
+    if not np.all(np.isfinite(times)):
+        raise ValueError("times must be finite")
+    if np.any(np.diff(times) <= 0):
+        k = int(np.argmax(np.diff(times) <= 0))
+        raise ValueError(f"times must be strictly increasing: times[{k + 1}] = {times[k + 1]!r} "
+                         f"follows times[{k}] = {times[k]!r}")
+    t0 = times[0] if t0 is None else float(t0)
+    if t0 > times[0]:
+        raise ValueError(f"t0 = {t0!r} is after the first output time {times[0]!r}")
+    return times, t0
+
+
+def _check_state(y0, n, leading=()):
+    """Initial state (angles, rates) -> kernel state (angles, rates, lagged torque)."""
+    if y0 is None:
+        y0 = np.zeros(leading + (2 * n,))
+    y0 = np.asarray(y0, dtype=float)
+    if y0.shape[-1:] != (2 * n,) or y0.ndim not in (1, 1 + len(leading)):
+        raise ValueError(f"y0 must hold {n} angles then {n} rates, shape (..., {2 * n}); "
+                         f"got shape {y0.shape}")
+    if not np.all(np.isfinite(y0)):
+        raise ValueError("y0 must be finite")
+    y0 = np.broadcast_to(y0, leading + (2 * n,))
+    return np.concatenate([y0, np.zeros(leading + (1,))], axis=-1)
+
+
+def _check_mu(mu):
+    mu = np.asarray(mu, dtype=float)
+    if mu.ndim != 1:
+        raise ValueError(f"mu must be 1-D, got shape {mu.shape}")
+    n = n_links_from_params(mu)
+    if not np.all(np.isfinite(mu)):
+        raise ValueError("mu must be finite")
+    return mu, n
+
+
+def _check_forcing(forcing, ext):
+    forcing = NoForcing() if forcing is None else forcing
+    if not isinstance(forcing, Forcing):
+        raise TypeError(f"forcing must be a bayespend Forcing, got {type(forcing).__name__}")
+    if (ext.forcing_lag or ext.forcing_phase) and not isinstance(forcing, _PeriodicDrive):
+        raise ValueError("forcing_lag and forcing_phase act on a square or sine drive, "
+                         f"not on {type(forcing).__name__}")
+    return forcing
+
+
+def _check_max_step(max_step):
+    max_step = DEFAULT_MAX_STEP if max_step is None else float(max_step)
+    if not max_step > 0:
+        raise ValueError(f"max_step must be positive, got {max_step!r}")
+    return max_step
+
+
+def _kernel_inputs(forcing, ext, n, t0, t_end):
+    kind, fpar, tab_t, tab_u = forcing._kernel_args(n)
+    fpar = fpar.copy()
+    fpar[2] += ext.forcing_phase
+    breaks = forcing.breakpoints(t0, t_end, phase_shift=ext.forcing_phase)
+    return kind, fpar, np.ascontiguousarray(tab_t), np.ascontiguousarray(tab_u), breaks
+
+
+def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
+             backend="fast", max_step=None, rtol=1e-12, atol=1e-12) -> SimulationResult:
+    """Simulate the pendulum with parameters ``mu``.
+
+    Parameters
+    ----------
+    mu : array_like, shape (n_params,)
+        Parameters in the order of :func:`bayespend.param_names`; the number
+        of links follows from the length (3, 7 or 12 entries for 1, 2, 3).
+    forcing : Forcing, optional
+        Drive torque; none (free swing) by default.
+    times : array_like, shape (n_times,)
+        Strictly increasing output times (s), uniform or not.
+    y0 : array_like, shape (2 n,), optional
+        Initial angles (rad) then rates (rad/s) at ``t0``; rest by default.
+    t0 : float, optional
+        Time of the initial state; ``times[0]`` by default.
+    extensions : dict or Extensions, optional
+        Model extensions (see :mod:`bayespend.extensions`).
+    backend : {"fast", "scipy"}
+        Compiled fixed-step RK4, or the SciPy DOP853 reference.
+    max_step : float, optional
+        Largest step of the fast path (s); :data:`DEFAULT_MAX_STEP` by default.
+    rtol, atol : float
+        Tolerances of the SciPy reference.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    if times is None:
+        raise ValueError("times is required")
+    mu, n = _check_mu(mu)
+    times, t0 = _check_times(times, t0)
+    ext = Extensions.from_dict(extensions, n)
+    forcing = _check_forcing(forcing, ext)
+    state0 = _check_state(y0, n)
+    if backend == "fast":
+        max_step = _check_max_step(max_step)
+        kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, ext, n, t0, times[-1])
+        angles = np.empty((times.size, n))
+        rates = np.empty((times.size, n))
+        status, n_rhs, t_fail = _kernels.integrate(
+            mu, n, ext.kernel_vector(), kind, fpar, tab_t, tab_u, breaks, times, t0, state0,
+            max_step, angles, rates, *_kernels.scratch(n))
+        message = _MESSAGES[status] + ("" if status == 0 else f" at t = {t_fail:.6g} s.")
+        return SimulationResult(times, angles, rates, int(status), message, int(n_rhs),
+                                "fast", ext)
+    if backend == "scipy":
+        return _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol)
+    raise ValueError(f"backend must be 'fast' or 'scipy', got {backend!r}")
+
+
+def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
+                   max_step=None) -> BatchSimulationResult:
+    """Simulate many parameter vectors at once, in parallel over the cores.
+
+    Parameters
+    ----------
+    mus : array_like, shape (n_sims, n_params)
+    forcing : Forcing, optional
+    times : array_like, shape (n_times,)
+    y0 : array_like, shape (2 n,) or (n_sims, 2 n), optional
+    t0 : float, optional
+    extensions : dict, Extensions, or a sequence of n_sims of them, optional
+        Shared extension coefficients, or one set per simulation.  Drive
+        extensions (``forcing_phase``) must be the same for all.
+    max_step : float, optional
+
+    Returns
+    -------
+    BatchSimulationResult
+    """
+    if times is None:
+        raise ValueError("times is required")
+    mus = np.ascontiguousarray(mus, dtype=float)
+    if mus.ndim != 2:
+        raise ValueError(f"mus must have shape (n_sims, n_params), got {mus.shape}")
+    n = n_links_from_params(mus[0])
+    if not np.all(np.isfinite(mus)):
+        raise ValueError("mus must be finite")
+    k = mus.shape[0]
+    times, t0 = _check_times(times, t0)
+    if isinstance(extensions, (list, tuple)):
+        if len(extensions) != k:
+            raise ValueError(f"extensions: {len(extensions)} given for {k} simulations")
+        exts = [Extensions.from_dict(e, n) for e in extensions]
+    else:
+        exts = [Extensions.from_dict(extensions, n)] * k
+    if len({e.forcing_phase for e in exts}) > 1:
+        raise ValueError("forcing_phase must be the same for every simulation of a batch")
+    forcing = _check_forcing(forcing, exts[0])
+    for e in exts:
+        _check_forcing(forcing, e)
+    state0 = np.ascontiguousarray(_check_state(y0, n, (k,)))
+    max_step = _check_max_step(max_step)
+    kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1])
+    angles = np.empty((k, times.size, n))
+    rates = np.empty((k, times.size, n))
+    status = np.empty(k, dtype=np.int64)
+    n_rhs = np.empty(k, dtype=np.int64)
+    ext_matrix = np.ascontiguousarray(np.stack([e.kernel_vector() for e in exts]))
+    _kernels.integrate_batch(mus, n, ext_matrix, kind, fpar, tab_t, tab_u, breaks, times, t0,
+                             state0, max_step, angles, rates, status, n_rhs)
+    return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
+
+
+def _piece_torque(forcing, n, t_start, t_end, phase_shift):
+    """Joint torques on one smooth piece ``[t_start, t_end]`` of the forcing."""
+    if isinstance(forcing, SquareWave):
+        # Constant on the piece; reading it at an end would hit the jump.
+        level = forcing.joint_torques(0.5 * (t_start + t_end), n, phase_shift=phase_shift)
+        return lambda t: level
+    return lambda t: forcing.joint_torques(t, n, phase_shift=phase_shift)
+
+
+def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
+    from scipy.integrate import solve_ivp
+    from scipy.linalg import cho_solve
+
+    lag = ext.forcing_lag
+    drive_joint = forcing.joint - 1 if isinstance(forcing, _PeriodicDrive) else 0
+
+    B, N, M, c = unpack_params(mu)
+    C = damping_matrix(c)
+
+    def rhs(t, y, torque):
+        psi, omega, u = y[:n], y[n:2 * n], y[2 * n]
+        tau = torque(t)
+        du = 0.0
+        if lag > 0:
+            du = (tau[drive_joint] - u) / lag
+            tau = np.zeros(n)
+            tau[drive_joint] = u
+        force = (_generalized_forces(N, M, C, psi, omega, tau + ext.joint_torques(psi, omega))
+                 + ext.link_forces(omega))
+        # Cholesky, as in the fast path: a mass matrix that is not positive
+        # definite is a failure, not something to solve through.
+        accel = cho_solve((np.linalg.cholesky(_mass_matrix(B, N, psi)), True), force)
+        return np.concatenate([omega, accel, [du]])
+
+    edges = np.concatenate([[t0], forcing.breakpoints(t0, times[-1], phase_shift=ext.forcing_phase),
+                            [times[-1]]])
+    angles = np.full((times.size, n), np.nan)
+    rates = np.full((times.size, n), np.nan)
+    y = state0.copy()
+    n_rhs = 0
+    status, message = 0, "The integration finished."
+    for a, b in zip(edges[:-1], edges[1:]):
+        inside = (times >= a) & (times <= b)
+        # Evaluate at the piece's end too: its state starts the next piece.
+        t_eval = np.union1d(times[inside], [b])
+        torque = _piece_torque(forcing, n, a, b, ext.forcing_phase)
+        try:
+            sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=rtol, atol=atol,
+                            t_eval=t_eval, args=(torque,))
+        except np.linalg.LinAlgError:
+            status = 1
+            message = f"{_MESSAGES[status]} on [{a:.6g}, {b:.6g}] s."
+            break
+        n_rhs += sol.nfev
+        if sol.status != 0 or not np.all(np.isfinite(sol.y)):
+            status, message = -1, f"solve_ivp failed on [{a:.6g}, {b:.6g}] s: {sol.message}"
+            break
+        keep = np.isin(t_eval, times[inside])
+        angles[inside] = sol.y[:n, keep].T
+        rates[inside] = sol.y[n:2 * n, keep].T
+        y = sol.y[:, -1]
+    return SimulationResult(times, angles, rates, status, message, n_rhs, "scipy", ext)
