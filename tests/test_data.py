@@ -1,0 +1,233 @@
+"""Tests for bayespend.data: reading, validating and writing records."""
+
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bayespend.data import DegreesWarning, Record, RecordError, read_record, write_record
+
+# The real recordings ship with the package's data folder.
+REAL_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "multiarm"
+
+HEADER = "t,psi1,psi2"
+GOOD_ROWS = ["0,0.1,0.2", "0.01,0.11,0.21", "0.02,0.12,0.22"]
+
+
+def write_text(tmp_path, lines, name="record.csv"):
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def make_record(n_samples=50, n_links=3, seed=0):
+    rng = np.random.default_rng(seed)
+    # Irregular but increasing times, and values that need all 17 digits.
+    times = np.cumsum(rng.uniform(1e-3, 2e-3, n_samples)) + np.pi
+    torques = rng.normal(size=(n_samples, n_links))
+    torques[:, 1] = 0.0
+    return Record(
+        times=times,
+        angles=rng.normal(size=(n_samples, n_links)),
+        rates=rng.normal(size=(n_samples, n_links)) * 1e-7,
+        torques=torques,
+        metadata={"forcing": "tabulated", "rig": "bench 2, encoders: optical"},
+        comments=("measured by hand", ""),
+    )
+
+
+# --- round trips and conversions -------------------------------------------
+
+
+def test_round_trip_is_exact(tmp_path):
+    record = make_record()
+    path = tmp_path / "trip.csv"
+    write_record(path, record)
+    back = read_record(path, n_links=3)
+    for name in ("times", "angles", "rates", "torques"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(record, name))
+    assert back.metadata == record.metadata
+    assert back.comments == record.comments
+    assert back.source == str(path)
+    assert back.columns == ["t", "psi1", "psi2", "psi3", "omega1", "omega2", "omega3",
+                            "tau1", "tau2", "tau3"]
+
+
+def test_write_layout_and_comment_override(tmp_path):
+    record = Record(times=[0.0, 0.5], angles=[[1.0], [2.0]], metadata={"forcing": "none"})
+    path = tmp_path / "small.csv"
+    write_record(path, record, comments=["replaced"])
+    assert path.read_text().splitlines() == [
+        "# forcing: none", "# replaced", "t,psi1", "0.0,1.0", "0.5,2.0",
+    ]
+    assert read_record(path).comments == ("replaced",)
+
+
+def test_degrees_columns_are_converted(tmp_path):
+    degrees = np.array([[10.0, -370.0], [20.0, 45.5], [30.0, 720.0]])
+    lines = ["t,psi1_deg,psi2_deg"] + [f"{i},{a},{b}" for i, (a, b) in enumerate(degrees.tolist())]
+    with warnings.catch_warnings():
+        # Degree columns are beyond 2 pi on purpose; no DegreesWarning allowed.
+        warnings.simplefilter("error")
+        record = read_record(write_text(tmp_path, lines))
+    np.testing.assert_array_equal(record.angles, np.deg2rad(degrees))
+    assert record.columns == ["t", "psi1", "psi2"]
+
+
+def test_columns_in_any_order_and_partial_torques(tmp_path):
+    lines = ["tau2,psi2,omega1,t,psi1_deg,omega2", "5,0.2,1,0,90,2", "6,0.3,3,1,180,4"]
+    record = read_record(write_text(tmp_path, lines))
+    np.testing.assert_array_equal(record.times, [0, 1])
+    np.testing.assert_array_equal(record.angles, [[np.pi / 2, 0.2], [np.pi, 0.3]])
+    np.testing.assert_array_equal(record.rates, [[1, 2], [3, 4]])
+    # Joint 1 has no torque column, so it reads as zero torque.
+    np.testing.assert_array_equal(record.torques, [[0, 5], [0, 6]])
+
+
+def test_metadata_comments_and_properties(tmp_path):
+    lines = [
+        "# forcing: none",
+        "# started 10:30, see http://example.org",
+        "#",
+        "# units : s, rad",
+        HEADER,
+        "0,0.1,0.2",
+        "0.01,0.11,0.21",
+        "0.03,0.12,0.22",
+        "",
+    ]
+    record = read_record(write_text(tmp_path, lines))
+    assert record.metadata == {"forcing": "none", "units": "s, rad"}
+    assert record.comments == ("started 10:30, see http://example.org", "")
+    assert record.rates is None and record.torques is None
+    assert (record.n_links, record.n_samples) == (2, 3)
+    assert record.duration == pytest.approx(0.03)
+    assert record.sample_interval == pytest.approx(0.015)
+    assert not record.is_uniform
+    summary = record.describe()
+    assert "links:       2" in summary
+    assert "samples:     3" in summary
+    assert "non-uniform" in summary
+    assert "t, psi1, psi2" in summary
+    assert "forcing: none" in summary
+
+
+def test_real_files():
+    # Data rows counted with wc: total lines - 4 metadata lines - 1 header.
+    expected = {"single": (1, 36668), "double": (2, 69342), "triple": (3, 33858)}
+    for name, (n_links, n_samples) in expected.items():
+        record = read_record(REAL_DATA / f"{name}_free_swing.csv", n_links=n_links)
+        assert (record.n_links, record.n_samples) == (n_links, n_samples)
+        assert record.rates.shape == (n_samples, n_links)
+        assert record.torques is None
+        assert record.metadata["forcing"] == "none"
+        assert record.is_uniform
+        assert record.sample_interval == pytest.approx(1e-3)
+        assert "1000 Hz (uniform)" in record.describe()
+
+
+# --- read_record rejects bad files -----------------------------------------
+
+
+@pytest.mark.parametrize(
+    "lines, match",
+    [
+        ([], "file is empty"),
+        (["# forcing: none", "# nothing else"], "only comment lines"),
+        (["# a: b", HEADER], r"line 2\), found 0"),
+        ([HEADER, "0,0.1,0.2"], "at least 2 data rows.*found 1"),
+        (["psi1,psi2", "0,1", "1,2"], r"line 1: no time column 't'"),
+        (["t,omega1", "0,1", "1,2"], "line 1: no angle column"),
+        (["t,psi1,psi3", "0,1,1", "1,2,2"], "psi2 is missing"),
+        (["t,psi1,theta1", "0,1,1", "1,2,2"],
+         r"unknown column 'theta1'; accepted columns are t, psi1\.\.psiN"),
+        (["t,psi1,", "0,1,1", "1,2,2"], r"unknown column \(empty, field 3\)"),
+        (["t,psi1,omega1_deg", "0,1,1", "1,2,2"], "unknown column 'omega1_deg'"),
+        (["t,psi1,psi1", "0,1,1", "1,2,2"], "column 'psi1' appears more than once"),
+        (["t,psi1,psi1_deg", "0,1,1", "1,2,2"], "both psi1 and psi1_deg"),
+        (["t,psi1,psi2,omega1", "0,1,1,1", "1,2,2,2"],
+         "rate columns omega1 do not match the 2 angle column"),
+        (["t,psi1,tau2", "0,1,1", "1,2,2"], "'tau2' names joint 2.*only 1 link"),
+        (["# m: 1", "# m: 2", HEADER] + GOOD_ROWS, "line 2: metadata key 'm' given twice"),
+        ([HEADER, "0,0.1,0.2", "0.01,0.11", "0.02,0.12,0.22"],
+         r"line 3: expected 3 fields \(t,psi1,psi2\), found 2"),
+        ([HEADER, "0,0.1,0.2", "0.01,0.11,0.2,7", "0.02,0.12,0.22"], "line 3: expected 3 fields"),
+        # Every row too long: numpy parses it fine, the header check must not.
+        ([HEADER, "0,0.1,0.2,1", "0.01,0.11,0.2,1"], "line 2: expected 3 fields.*found 4"),
+        ([HEADER, "0,0.1,0.2", "0.01,abc,0.21"], "line 3, column 'psi1': 'abc' is not a number"),
+        ([HEADER, "0,0.1,0.2", "0.01,0.11,1_0"], "line 3, column 'psi2': '1_0' is not a number"),
+        ([HEADER, "0,0.1,0.2", "0.01,,0.21"], "line 3, column 'psi1': '' is not a number"),
+        ([HEADER, "0,0.1,0.2", "# late comment", "0.01,0.11,0.21"],
+         "line 3: comment line after the header"),
+        ([HEADER, "0,0.1,0.2", "0.01,0.11,nan"], "line 3, column 'psi2': nan is not finite"),
+        ([HEADER, "0,0.1,0.2", "", "0.01,-inf,0.21"], "line 4, column 'psi1': -inf is not finite"),
+        ([HEADER, "0,0.1,0.2", "0.01,0.11,0.21", "0.01,0.12,0.22"],
+         r"line 4: time 0\.01 repeats the previous time 0\.01 \(line 3\)"),
+        ([HEADER, "0,0.1,0.2", "0.01,0.11,0.21", "0.005,0.12,0.22"],
+         r"line 4: time 0\.005 is less than the previous time 0\.01 \(line 3\)"),
+    ],
+)
+def test_bad_file_raises(tmp_path, lines, match):
+    path = write_text(tmp_path, lines)
+    with pytest.raises(RecordError, match=match) as info:
+        read_record(path)
+    # Every message names the file it is about.
+    assert str(path) in str(info.value)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(RecordError, match="no such file"):
+        read_record(tmp_path / "absent.csv")
+
+
+def test_n_links_mismatch(tmp_path):
+    path = write_text(tmp_path, [HEADER] + GOOD_ROWS)
+    with pytest.raises(RecordError, match=r"expected 3 link.*has 2 angle column"):
+        read_record(path, n_links=3)
+
+
+def test_degrees_warning(tmp_path):
+    path = write_text(tmp_path, [HEADER, "0,10,0.2", "1,-90,0.3"])
+    with pytest.warns(DegreesWarning, match=r"column 'psi1'.*psi1_deg.*legitimately exceed 2 pi"):
+        record = read_record(path)
+    # The warning does not stop the read; values stay as given.
+    np.testing.assert_array_equal(record.angles[:, 0], [10, -90])
+
+
+# --- Record validates what is built in code --------------------------------
+
+
+@pytest.mark.parametrize(
+    "fields, match",
+    [
+        ({"times": [0.0]}, "Record.times: need at least 2 samples"),
+        ({"times": [[0.0, 1.0, 2.0]]}, "Record.times: expected a 1-D array"),
+        ({"times": [0.0, 2.0, 1.0]}, r"Record.times must be strictly increasing: times\[2\]"),
+        ({"times": [0.0, 1.0, 1.0]}, "Record.times must be strictly increasing"),
+        ({"times": [0.0, np.nan, 2.0]}, r"Record.times\[1\] = nan is not finite"),
+        ({"angles": np.zeros((2, 2))}, r"Record.angles: shape \(2, 2\) does not fit 3 samples"),
+        ({"angles": np.zeros(3)}, "Record.angles: expected a 2-D array"),
+        ({"angles": [[0.0], [np.inf], [1.0]]}, r"Record.angles\[1, 0\] = inf"),
+        ({"rates": np.zeros((3, 2))}, r"Record.rates: shape \(3, 2\) does not match"),
+        ({"torques": np.zeros((2, 1))}, "Record.torques: shape"),
+        ({"metadata": {"two words": "x"}}, "Record.metadata: 'two words'"),
+        ({"metadata": {"key": "line\nbreak"}}, "Record.metadata: 'key'"),
+        ({"comments": ("note: looks like metadata",)}, "Record.comments: .* reads as"),
+        ({"comments": ("two\rlines",)}, "Record.comments: .* not a single-line str"),
+    ],
+)
+def test_record_validation(fields, match):
+    arguments = {"times": [0.0, 1.0, 2.0], "angles": [[0.0], [0.5], [1.0]]} | fields
+    with pytest.raises(RecordError, match=match):
+        Record(**arguments)
+
+
+def test_record_arrays_are_read_only():
+    source = np.array([[0.0], [0.5]])
+    record = Record(times=[0.0, 1.0], angles=source)
+    source[0, 0] = 9.0  # the record holds its own copy
+    assert record.angles[0, 0] == 0.0
+    with pytest.raises(ValueError, match=re.escape("read-only")):
+        record.angles[0, 0] = 1.0
