@@ -1,0 +1,143 @@
+"""The command line: files in, files out, one-line errors with exit code 2."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.cli import main
+
+
+def run_cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code, err, *fragments):
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def test_simulate_writes_the_reference_experiment(tmp_path, capsys):
+    out = tmp_path / "ref.csv"
+    plot = tmp_path / "ref.png"
+    code, stdout, _ = run_cli(capsys, "simulate", "--t-end", 20, "--out", out, "--plot", plot)
+    assert code == 0 and "10001" not in stdout and "2001 samples" in stdout
+    record = bp.read_record(out)
+    expected = bp.simulate(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), record.times)
+    np.testing.assert_array_equal(record.angles, expected.angles)
+    np.testing.assert_array_equal(record.rates, expected.rates)  # noise-free: rates written
+    assert json.loads(record.metadata["forcing"]) == {
+        "type": "square", "q": 2.0, "freq": 0.4, "phase": 0.163, "joint": 1}
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_noise_params_and_initial_state(tmp_path, capsys):
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"mu": {"c1": 0.2, "M3": 3.5}}))
+    out = tmp_path / "noisy.csv"
+    code, _, _ = run_cli(capsys, "simulate", "--params", params, "--forcing", "none",
+                         "--t-end", 5, "--dt", 0.02, "--y0", "0.3,0,0,0,0,0",
+                         "--noise-deg", 0.5, "--seed", 4, "--out", out)
+    assert code == 0
+    record = bp.read_record(out)
+    mu = np.array(bp.PAPER_PARAMS)
+    mu[9], mu[8] = 0.2, 3.5
+    clean = bp.simulate(mu, None, record.times, y0=[0.3, 0, 0, 0, 0, 0])
+    residual = np.rad2deg(record.angles - clean.angles)
+    # 753 residuals of sd 0.5 deg: the sample sd is within 10 % of it.
+    assert residual.std() == pytest.approx(0.5, rel=0.1)
+    assert record.rates is None
+    # The same seed gives the same record.
+    again = tmp_path / "again.csv"
+    run_cli(capsys, "simulate", "--params", params, "--forcing", "none", "--t-end", 5,
+            "--dt", 0.02, "--y0", "0.3,0,0,0,0,0", "--noise-deg", 0.5, "--seed", 4,
+            "--out", again)
+    assert again.read_text() == out.read_text()
+
+
+def test_simulate_two_links_needs_params(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "simulate", "--links", 2, "--out", tmp_path / "x.csv")
+    assert_one_line_error(code, err, "--params is required")
+    params = tmp_path / "double.json"
+    params.write_text(json.dumps(dict(zip(bp.param_names(2), [0.1, 0.05, 0.03, 3.0, 1.0, 0.01, 0.01]))))
+    code, _, _ = run_cli(capsys, "simulate", "--links", 2, "--params", params, "--t-end", 1,
+                         "--out", tmp_path / "double.csv")
+    assert code == 0 and bp.read_record(tmp_path / "double.csv").n_links == 2
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ("{not json", "not valid JSON"),
+    ('{"B9": 1.0}', "unknown parameter name(s) B9"),
+    ('[1, 2, 3]', "expected a JSON object"),
+    ('{"c1": "x"}', "c1 must be a number"),
+])
+def test_simulate_bad_params_file(tmp_path, capsys, content, fragment):
+    params = tmp_path / "p.json"
+    params.write_text(content)
+    code, _, err = run_cli(capsys, "simulate", "--params", params, "--out", tmp_path / "x.csv")
+    assert_one_line_error(code, err, fragment, "p.json")
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--y0", "0.1,0.2"], "--y0: expected 6"),
+    (["--freq", "-1"], "freq must be positive"),
+    (["--dt", "0"], "must be positive"),
+    (["--noise-deg", "-1"], "--noise-deg"),
+    (["--params", "missing.json"], "cannot read parameter file"),
+])
+def test_simulate_bad_flags(tmp_path, capsys, flags, fragment):
+    code, _, err = run_cli(capsys, "simulate", *flags, "--out", tmp_path / "x.csv")
+    assert_one_line_error(code, err, fragment)
+
+
+def test_inspect_describes_a_record(tmp_path, capsys):
+    path = tmp_path / "r.csv"
+    bp.write_record(path, bp.Record(times=np.arange(5) * 0.1, angles=np.zeros((5, 2)),
+                                    metadata={"forcing": "none"}))
+    code, out, _ = run_cli(capsys, "inspect", path)
+    assert code == 0
+    assert "links:       2" in out and "10 Hz" in out and "t, psi1, psi2" in out
+
+
+@pytest.mark.parametrize("text, fragments", [
+    ("", ["empty"]),
+    ("t,psi1\n0,0.1\n0,0.2\n", ["line 3", "t"]),
+    ("t,psi1,theta\n0,0.1,1\n0.1,0.2,1\n", ["theta"]),
+    ("t,psi1\n0,0.1\n0.1,nan\n", ["line 3", "psi1"]),
+    ("t,psi1\n0,0.1\n0.1,abc\n", ["line 3", "abc"]),
+    ("t,psi2\n0,0.1\n0.1,0.2\n", ["psi1"]),
+])
+def test_inspect_rejects_bad_records_in_one_line(tmp_path, capsys, text, fragments):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    code, _, err = run_cli(capsys, "inspect", path)
+    assert_one_line_error(code, err, *fragments)
+
+
+def test_console_script_is_installed_and_exits_2_without_traceback(tmp_path):
+    exe = shutil.which("bayespend") or str(
+        __import__("pathlib").Path(sys.executable).with_name("bayespend"))
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,psi1\n0,0.1\n0,0.2\n")
+    proc = subprocess.run([exe, "inspect", str(bad)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    proc = subprocess.run([exe, "--version"], capture_output=True, text=True)
+    assert proc.returncode == 0 and bp.__version__ in proc.stdout
+
+
+def test_unknown_flag_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--out", "x.csv", "--frequency", "2"])
+    assert exc.value.code == 2
+    assert "unrecognized arguments: --frequency" in capsys.readouterr().err
