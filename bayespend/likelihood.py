@@ -1,0 +1,526 @@
+"""The criterion F(mu), the Gaussian likelihood on it, and the log posterior.
+
+For records ``y_ik`` (channel i, sample k) and simulated angles
+``psi_i(t_k; mu)`` the reference identification minimises ::
+
+    F(mu) = sum_i sum_k (psi_i(t_k; mu) - y_ik)^2 .
+
+The likelihood takes ``y_ik = psi_i(t_k) + eps_ik`` with Gaussian noise:
+
+- ``noise="shared"``: one ``sigma`` for every channel, sampled;
+  ``log L = -N log sigma - F / (2 sigma^2) - N/2 log(2 pi)``;
+- ``noise="per_channel"``: ``sigma1..sigmaN``, sampled;
+- ``noise="known"``: ``sigma`` fixed by ``noise_sd``;
+- ``ar1=True`` adds correlation: the noise is a sampled Ornstein-Uhlenbeck
+  process, ``eps_k = rho_k eps_(k-1) + sqrt(1 - rho_k^2) sigma nu_k`` with
+  ``rho_k = ar1 ** (dt_k / dt_median)`` (``ar1`` in [0, 1), the lag-one
+  correlation at the median sampling interval), exact on non-uniform grids.
+
+Several records of one rig (for instance runs at 0.4, 0.6 and 0.8 Hz) share
+``mu`` and the noise parameters; each has its own forcing and initial state.
+
+Initial states (:class:`Experiment`): ``"rest"``, ``"record"`` (angles and
+rates read off the start of the record: its ``omega`` columns where present,
+otherwise a local quadratic fit), ``"estimate"`` (free parameters with a
+normal prior centred on the record's values), or given numbers.
+
+Windowed (multiple-shooting) likelihood for long or chaotic records:
+``Experiment(window=W)`` cuts the record into windows of ``W`` seconds; each
+window is simulated afresh from its own start state, read off the record or
+estimated, so that an error in the state does not grow over the whole record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .data import Record
+from .forcing import Forcing, NoForcing
+from .model import PAPER_PARAMS, n_links_from_params, n_params, param_names
+from .priors import LogUniform, Normal, Prior, Uniform
+from .simulate import simulate_batch
+
+__all__ = ["Experiment", "LogPosterior", "default_priors", "state_from_record"]
+
+_LOG_2PI = np.log(2 * np.pi)
+
+#: The default log-uniform prior on each entry of mu reaches this factor
+#: either side of its scale.
+PRIOR_FACTOR = 10.0
+#: Prior standard deviations of estimated states around the record's values.
+STATE_PRIOR_SD = {"psi": 0.1, "omega": 1.0}
+
+
+def state_from_record(record: Record, index: int = 0, *, half_width: int = 5) -> np.ndarray:
+    """State (angles then rates) at sample ``index`` read off a record.
+
+    Angles and (without ``omega`` columns) rates come from a quadratic fitted
+    to ``2 half_width + 1`` samples around ``index`` (shifted inwards near
+    the ends of the record), which averages the angle noise down instead of
+    taking one noisy sample.
+
+    Returns
+    -------
+    ndarray, shape (2 n,)
+    """
+    width = 2 * half_width + 1
+    if record.n_samples < 3:
+        raise ValueError("need at least 3 samples to read a state")
+    # Near an end the window shifts inwards rather than shrinking.
+    lo = max(0, min(index - half_width, record.n_samples - width))
+    hi = min(record.n_samples, lo + width)
+    t = record.times[lo:hi] - record.times[index]
+    coeff = np.polynomial.polynomial.polyfit(t, record.angles[lo:hi], 2)
+    angles = coeff[0]
+    rates = record.rates[index] if record.rates is not None else coeff[1]
+    return np.concatenate([angles, rates])
+
+
+@dataclass
+class Experiment:
+    """One record with the forcing that drove it and how its start is known.
+
+    Parameters
+    ----------
+    record : Record
+    forcing : Forcing
+        Use :class:`~bayespend.NoForcing` for a free swing.
+    initial_state : {"auto", "rest", "record", "estimate"} or array_like, shape (2 n,)
+        ``"auto"``: rest for a driven record, read off the record for a free
+        swing (which starts moving).
+    name : str, optional
+        Used in parameter names (``"<name>:psi1@0"``) and outputs.
+    window : float, optional
+        Window length (s) of the multiple-shooting likelihood; the whole
+        record in one piece by default.
+    window_states : {"record", "estimate"}
+        Start states of the windows after the first.
+    """
+
+    record: Record
+    forcing: Forcing = None
+    initial_state: object = "auto"
+    name: str = None
+    window: float = None
+    window_states: str = "record"
+
+    def __post_init__(self):
+        if not isinstance(self.record, Record):
+            raise TypeError(f"record must be a bayespend Record, got {type(self.record).__name__}")
+        self.forcing = NoForcing() if self.forcing is None else self.forcing
+        if not isinstance(self.forcing, Forcing):
+            raise TypeError(f"forcing must be a bayespend Forcing, got {type(self.forcing).__name__}")
+        if isinstance(self.initial_state, str):
+            if self.initial_state == "auto":
+                self.initial_state = "record" if isinstance(self.forcing, NoForcing) else "rest"
+            if self.initial_state not in ("rest", "record", "estimate"):
+                raise ValueError(f"initial_state must be 'auto', 'rest', 'record', 'estimate' or "
+                                 f"{2 * self.record.n_links} numbers, got {self.initial_state!r}")
+        else:
+            state = np.asarray(self.initial_state, dtype=float)
+            if state.shape != (2 * self.record.n_links,) or not np.all(np.isfinite(state)):
+                raise ValueError(f"initial_state must hold {2 * self.record.n_links} finite numbers "
+                                 f"(angles then rates), got {self.initial_state!r}")
+            self.initial_state = state
+        if self.window_states not in ("record", "estimate"):
+            raise ValueError(f"window_states must be 'record' or 'estimate', got {self.window_states!r}")
+        if self.window is not None and not (self.window > 0 and np.isfinite(self.window)):
+            raise ValueError(f"window must be a positive number of seconds, got {self.window!r}")
+        self.name = self.name or "record"
+
+    @property
+    def window_starts(self) -> np.ndarray:
+        """Sample index at which each window starts, shape (n_windows,)."""
+        t = self.record.times
+        if self.window is None:
+            return np.array([0])
+        edges = np.arange(t[0], t[-1], self.window)
+        starts = np.unique(np.searchsorted(t, edges))
+        return starts[starts < t.size - 1]
+
+
+def default_priors(n_links: int, scale=None) -> dict[str, Prior]:
+    """Default priors on ``mu``: log-uniform within a factor of 10 of ``scale``.
+
+    Parameters
+    ----------
+    n_links : int
+    scale : array_like, shape (n_params,), optional
+        Typical magnitude of each entry; the reference values for three links.
+
+    Returns
+    -------
+    dict
+        Name -> prior.
+    """
+    if scale is None:
+        if n_links != 3:
+            raise ValueError("give the prior scale (a rough mu) for a chain that is not the "
+                             "reference triple pendulum")
+        scale = PAPER_PARAMS
+    scale = np.asarray(scale, dtype=float)
+    if scale.shape != (n_params(n_links),) or np.any(scale <= 0):
+        raise ValueError(f"the prior scale needs {n_params(n_links)} positive entries")
+    return {name: LogUniform(s / PRIOR_FACTOR, s * PRIOR_FACTOR)
+            for name, s in zip(param_names(n_links), scale)}
+
+
+def _mass_matrix_definite(mus, n):
+    """Whether M(psi) is positive definite for all psi, for each row of ``mus``.
+
+    Sylvester's criterion on a grid of the angle differences (32 per
+    difference), which is where the minimum over the torus is searched;
+    boolean array, shape (k,).
+    """
+    B = mus[:, :n]
+    if n == 1:
+        return B[:, 0] > 0
+    N = mus[:, n:n + n * (n - 1) // 2]
+    if n == 2:
+        return (B[:, 0] > 0) & (B[:, 0] * B[:, 1] > N[:, 0] ** 2)
+    if n != 3:
+        return np.ones(mus.shape[0], dtype=bool)  # checked along the trajectory by the simulator
+    d = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+    c12 = np.cos(d)[:, None]
+    c23 = np.cos(d)[None, :]
+    c13 = np.cos(d[:, None] + d[None, :])
+    b1, b2, b3 = (B[:, i, None, None] for i in range(3))
+    n12, n13, n23 = (N[:, i, None, None] for i in range(3))
+    det = (b1 * b2 * b3 + 2 * n12 * n13 * n23 * c12 * c23 * c13
+           - b1 * (n23 * c23) ** 2 - b2 * (n13 * c13) ** 2 - b3 * (n12 * c12) ** 2)
+    return (b1[:, 0, 0] > 0) & (b1[:, 0, 0] * b2[:, 0, 0] > n12[:, 0, 0] ** 2) & \
+        (det.reshape(mus.shape[0], -1).min(axis=1) > 0)
+
+
+class LogPosterior:
+    """Log posterior of the pendulum parameters given one or more records.
+
+    Callable on a batch of points in the sampling space (log for
+    log-scale priors): ``log_posterior(thetas)`` with ``thetas`` of shape
+    ``(k, n_dim)`` returns ``(k,)`` log densities, simulating all ``k`` at
+    once over the cores; ``single(theta)`` is the same for one point (for a
+    process pool).  Outside the prior support, or where the simulation fails,
+    the value is ``-inf``; failures are counted in ``n_failed``.
+
+    Parameters
+    ----------
+    experiments : Experiment or list of Experiment
+        Records of one rig; they share ``mu`` and the noise parameters.
+    noise : {"shared", "per_channel", "known"}
+    noise_sd : float or array_like, shape (n,)
+        Angle noise sd (rad) when ``noise="known"``.
+    ar1 : bool
+        Correlated (Ornstein-Uhlenbeck) noise with a sampled lag-one correlation.
+    start : array_like, shape (n_params,), optional
+        Rough ``mu``: the scale of the default priors and the default values.
+    priors : dict, optional
+        Name -> :class:`~bayespend.priors.Prior`, overriding the defaults.
+    fixed : dict, optional
+        Name -> value of parameters held fixed (any of ``names_all``).
+    max_step : float, optional
+        Step of the simulator.
+    """
+
+    def __init__(self, experiments, *, noise="shared", noise_sd=None, ar1=False, start=None,
+                 priors=None, fixed=None, max_step=None):
+        self._options = dict(noise=noise, noise_sd=noise_sd, ar1=ar1, start=start,
+                             priors=priors, fixed=fixed, max_step=max_step)
+        self.experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
+        if not self.experiments:
+            raise ValueError("need at least one experiment")
+        names = [e.name for e in self.experiments]
+        if len(set(names)) != len(names):
+            raise ValueError(f"experiment names must differ, got {names}")
+        n = self.experiments[0].record.n_links
+        for e in self.experiments:
+            if e.record.n_links != n:
+                raise ValueError(f"record {e.name} has {e.record.n_links} links, {names[0]} has {n}")
+        self.n_links = n
+        self.max_step = max_step
+        if start is None:
+            start = PAPER_PARAMS if n == 3 else None
+        if start is None:
+            raise ValueError("give start (a rough mu) for a chain that is not the reference "
+                             "triple pendulum")
+        start = np.asarray(start, dtype=float)
+        if n_links_from_params(start) != n:
+            raise ValueError(f"start has {start.size} entries; {n} links need {n_params(n)}")
+        self.mu_names = param_names(n)
+        all_priors = default_priors(n, start)
+        defaults = dict(zip(self.mu_names, start))
+
+        if noise not in ("shared", "per_channel", "known"):
+            raise ValueError(f"noise must be 'shared', 'per_channel' or 'known', got {noise!r}")
+        self.noise = noise
+        if noise == "known":
+            if noise_sd is None:
+                raise ValueError("noise='known' needs noise_sd")
+            self.known_sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), (n,)).copy()
+            if np.any(self.known_sd <= 0):
+                raise ValueError(f"noise_sd must be positive, got {noise_sd!r}")
+            self.noise_names = []
+        else:
+            self.noise_names = ["sigma"] if noise == "shared" else [f"sigma{i + 1}" for i in range(n)]
+        for name in self.noise_names:
+            all_priors[name] = LogUniform(1e-5, 1.0)
+            defaults[name] = 0.01
+        self.ar1 = bool(ar1)
+        if self.ar1:
+            self.noise_names.append("ar1")
+            all_priors["ar1"] = Uniform(0.0, 0.999)
+            defaults["ar1"] = 0.5
+
+        # Start states of each experiment's windows: fixed arrays or parameters.
+        self.state_names = []
+        self._states = []  # per experiment: list over windows of (value array, names or None)
+        for e in self.experiments:
+            windows = []
+            for w, start_index in enumerate(e.window_starts):
+                mode = e.initial_state if w == 0 else e.window_states
+                if isinstance(mode, np.ndarray):
+                    value = mode
+                elif mode == "rest":
+                    value = np.zeros(2 * n)
+                else:
+                    value = state_from_record(e.record, start_index)
+                if isinstance(mode, str) and mode == "estimate":
+                    t = e.record.times[start_index]
+                    kinds = ["psi"] * n + ["omega"] * n
+                    state_names = [f"{e.name}:{kind}{i % n + 1}@{t:g}"
+                                   for i, kind in enumerate(kinds)]
+                    for name, kind, v in zip(state_names, kinds, value):
+                        all_priors[name] = Normal(float(v), STATE_PRIOR_SD[kind])
+                        defaults[name] = float(v)
+                    self.state_names += state_names
+                    windows.append((value, state_names))
+                else:
+                    windows.append((value, None))
+            self._states.append(windows)
+
+        self.names_all = self.mu_names + self.noise_names + self.state_names
+        for name, prior in (priors or {}).items():
+            if name not in all_priors:
+                raise ValueError(f"prior for unknown parameter {name!r}; parameters: "
+                                 f"{', '.join(self.names_all)}")
+            if not isinstance(prior, Prior):
+                raise TypeError(f"prior for {name} must be a bayespend Prior, got {prior!r}")
+            all_priors[name] = prior
+        self.fixed = {}
+        for name, value in (fixed or {}).items():
+            if name not in all_priors:
+                raise ValueError(f"cannot fix unknown parameter {name!r}; parameters: "
+                                 f"{', '.join(self.names_all)}")
+            self.fixed[name] = float(value)
+        self.priors = all_priors
+        self.defaults = defaults
+        self.names = [name for name in self.names_all if name not in self.fixed]
+        self.n_dim = len(self.names)
+        self.log_scale = np.array([self.priors[name].log_scale for name in self.names])
+        self.n_evaluations = 0
+        self.n_failed = 0
+        self.n_observations = sum(e.record.n_samples * n for e in self.experiments)
+
+    def restricted(self, duration: float) -> "LogPosterior":
+        """The same posterior on the first ``duration`` seconds of every record.
+
+        State parameters of windows that start later disappear; the others keep
+        their names, so values carry over by name.
+        """
+        experiments = []
+        for e in self.experiments:
+            r = e.record
+            keep = r.times <= r.times[0] + duration
+            if keep.sum() < 3:
+                raise ValueError(f"{duration} s of record {e.name} holds fewer than 3 samples")
+            cut = Record(times=r.times[keep], angles=r.angles[keep],
+                         rates=None if r.rates is None else r.rates[keep],
+                         torques=None if r.torques is None else r.torques[keep],
+                         metadata=r.metadata, source=r.source)
+            experiments.append(dataclasses.replace(e, record=cut))
+        options = dict(self._options)
+        names = set(LogPosterior(experiments, **{**options, "priors": None, "fixed": None}).names_all)
+        options["priors"] = {k: v for k, v in (options["priors"] or {}).items() if k in names}
+        options["fixed"] = {k: v for k, v in (options["fixed"] or {}).items() if k in names}
+        return LogPosterior(experiments, **options)
+
+    # -- parameter vectors ---------------------------------------------------------------
+
+    def to_theta(self, values: dict | None = None) -> np.ndarray:
+        """Sampling-space point from natural values (name -> value; defaults for the rest).
+
+        Returns
+        -------
+        ndarray, shape (n_dim,)
+        """
+        values = dict(values or {})
+        unknown = sorted(set(values) - set(self.names_all))
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {', '.join(unknown)}")
+        out = np.empty(self.n_dim)
+        for i, name in enumerate(self.names):
+            x = values.get(name, self.defaults[name])
+            prior = self.priors[name]
+            out[i] = prior.to_sampled(x)
+            if not np.isfinite(prior.log_density(out[i])):
+                raise ValueError(f"{name} = {x!r} is outside its prior {prior.to_dict()}")
+        return out
+
+    def to_natural(self, thetas) -> dict[str, np.ndarray]:
+        """Natural values of every parameter (free and fixed) at ``thetas``.
+
+        Parameters
+        ----------
+        thetas : array_like, shape (k, n_dim) or (n_dim,)
+
+        Returns
+        -------
+        dict
+            Name -> array of shape (k,) (or scalars for a single point).
+        """
+        thetas = np.asarray(thetas, dtype=float)
+        single = thetas.ndim == 1
+        thetas = np.atleast_2d(thetas)
+        out = {name: np.full(thetas.shape[0], value) for name, value in self.fixed.items()}
+        for i, name in enumerate(self.names):
+            out[name] = self.priors[name].to_natural(thetas[:, i])
+        return {k: v[0] for k, v in out.items()} if single else out
+
+    def mu(self, thetas) -> np.ndarray:
+        """``mu`` at ``thetas``, shape (k, n_params) (or (n_params,))."""
+        thetas = np.asarray(thetas, dtype=float)
+        values = self.to_natural(np.atleast_2d(thetas))
+        mus = np.stack([values[name] for name in self.mu_names], axis=-1)
+        return mus[0] if thetas.ndim == 1 else mus
+
+    def log_prior(self, thetas) -> np.ndarray:
+        """Log prior density in the sampling space, shape (k,)."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        lp = np.zeros(thetas.shape[0])
+        for i, name in enumerate(self.names):
+            lp += self.priors[name].log_density(thetas[:, i])
+        return lp
+
+    # -- simulation and likelihood -------------------------------------------------------
+
+    def predict(self, thetas):
+        """Simulated measured angles of every experiment.
+
+        Parameters
+        ----------
+        thetas : array_like, shape (k, n_dim)
+
+        Returns
+        -------
+        predictions : list of ndarray, shape (k, n_samples, n) per experiment
+        ok : ndarray of bool, shape (k,)
+            Whether every simulation of the point succeeded.
+        """
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        k = thetas.shape[0]
+        values = self.to_natural(thetas)
+        mus = np.ascontiguousarray(np.stack([values[name] for name in self.mu_names], axis=-1))
+        ok = np.ones(k, dtype=bool)
+        predictions = []
+        for e, windows in zip(self.experiments, self._states):
+            times = e.record.times
+            starts = list(e.window_starts) + [times.size]
+            predicted = np.empty((k, times.size, self.n_links))
+            for w, (value, names) in enumerate(windows):
+                lo, hi = starts[w], starts[w + 1]
+                y0 = (np.stack([values[name] for name in names], axis=-1) if names
+                      else np.broadcast_to(value, (k, value.size)))
+                # A window ends where the next begins; simulate up to and including hi - 1.
+                run = simulate_batch(mus, e.forcing, times[lo:hi], y0=y0, t0=times[lo],
+                                     max_step=self.max_step)
+                predicted[:, lo:hi] = run.angles
+                ok &= run.success
+            predictions.append(predicted)
+        return predictions, ok
+
+    def _noise(self, values, k):
+        if self.noise == "known":
+            sigma = np.broadcast_to(self.known_sd, (k, self.n_links))
+        elif self.noise == "shared":
+            sigma = np.broadcast_to(values["sigma"][:, None], (k, self.n_links))
+        else:
+            sigma = np.stack([values[f"sigma{i + 1}"] for i in range(self.n_links)], axis=-1)
+        ar1 = values["ar1"] if self.ar1 else None
+        return sigma, ar1
+
+    def _pointwise(self, residual, times, sigma, ar1):
+        """Log density of each sample (channels summed), shape (k, n_samples)."""
+        s = sigma[:, None, :]
+        if ar1 is None:
+            z = residual / s
+            return np.sum(-0.5 * z * z - np.log(s) - 0.5 * _LOG_2PI, axis=-1)
+        dt = np.diff(times)
+        rho = ar1[:, None] ** (dt / np.median(dt))[None, :]  # (k, n_samples - 1)
+        innovation = residual[:, 1:] - rho[..., None] * residual[:, :-1]
+        scale = s * np.sqrt(1.0 - rho[..., None] ** 2)
+        first = -0.5 * (residual[:, :1] / s) ** 2 - np.log(s) - 0.5 * _LOG_2PI
+        rest = -0.5 * (innovation / scale) ** 2 - np.log(scale) - 0.5 * _LOG_2PI
+        return np.concatenate([first, rest], axis=1).sum(axis=-1)
+
+    def log_likelihood_pointwise(self, thetas) -> dict[str, np.ndarray]:
+        """Log-likelihood of each time sample of each record (channels summed).
+
+        Parameters
+        ----------
+        thetas : array_like, shape (k, n_dim)
+
+        Returns
+        -------
+        dict
+            Experiment name -> array (k, n_samples); ``-inf`` rows where the
+            simulation failed.
+        """
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        values = self.to_natural(thetas)
+        sigma, ar1 = self._noise(values, thetas.shape[0])
+        predictions, ok = self.predict(thetas)
+        out = {}
+        for e, predicted in zip(self.experiments, predictions):
+            with np.errstate(invalid="ignore"):
+                ll = self._pointwise(e.record.angles - predicted, e.record.times, sigma, ar1)
+            ll[~ok] = -np.inf
+            out[e.name] = ll
+        return out
+
+    def sum_of_squares(self, thetas) -> np.ndarray:
+        """The reference criterion F: squared deviations summed over channels, samples
+        and records, shape (k,); ``inf`` where a simulation failed."""
+        predictions, ok = self.predict(thetas)
+        total = sum(np.sum((e.record.angles - p) ** 2, axis=(1, 2))
+                    for e, p in zip(self.experiments, predictions))
+        return np.where(ok, total, np.inf)
+
+    def residuals(self, theta) -> list[np.ndarray]:
+        """Record minus simulation at one point, one (n_samples, n) array per experiment."""
+        predictions, _ = self.predict(np.atleast_2d(theta))
+        return [e.record.angles - p[0] for e, p in zip(self.experiments, predictions)]
+
+    def __call__(self, thetas) -> np.ndarray:
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        if thetas.shape[1] != self.n_dim:
+            raise ValueError(f"thetas must have {self.n_dim} columns ({', '.join(self.names)}), "
+                             f"got shape {thetas.shape}")
+        lp = self.log_prior(thetas)
+        inside = np.isfinite(lp)
+        if inside.any():
+            inside[inside] = _mass_matrix_definite(self.mu(thetas[inside]), self.n_links)
+        lp[~inside] = -np.inf
+        if inside.any():
+            pointwise = self.log_likelihood_pointwise(thetas[inside])
+            ll = sum(p.sum(axis=1) for p in pointwise.values())
+            self.n_failed += int(np.count_nonzero(~np.isfinite(ll)))
+            lp[inside] += ll
+        self.n_evaluations += thetas.shape[0]
+        lp[np.isnan(lp)] = -np.inf
+        return lp
+
+    def single(self, theta) -> float:
+        """Log posterior at one point (for a process pool's ``map``)."""
+        return float(self(np.asarray(theta, dtype=float)[None, :])[0])

@@ -1,0 +1,141 @@
+"""Priors on single parameters, each with the space it is sampled in.
+
+A prior says both what is believed about a parameter and how the samplers
+move it: :class:`LogUniform` and :class:`LogNormal` parameters are sampled as
+``z = log(x)``, the others as ``x`` itself.  :meth:`Prior.log_density` is the
+density of ``z`` (the Jacobian included), so it can be added to a
+log-likelihood evaluated at ``x = Prior.to_natural(z)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Prior", "Uniform", "LogUniform", "Normal", "LogNormal", "prior_from_dict"]
+
+_LOG_2PI = np.log(2 * np.pi)
+
+
+class Prior:
+    """A prior on one parameter (base class)."""
+
+    log_scale = False
+
+    def to_natural(self, z):
+        """Natural value from the sampled value, elementwise."""
+        return np.exp(z) if self.log_scale else np.asarray(z, dtype=float)
+
+    def to_sampled(self, x):
+        """Sampled value from the natural value, elementwise."""
+        x = np.asarray(x, dtype=float)
+        if self.log_scale:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.log(x)
+        return x
+
+    def log_density(self, z):
+        """Log density of the sampled value ``z`` (-inf outside the support)."""
+        raise NotImplementedError
+
+    def contains(self, x) -> bool:
+        """Whether the natural value ``x`` lies in the support."""
+        return bool(np.isfinite(self.log_density(self.to_sampled(x))))
+
+    def to_dict(self) -> dict:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Uniform(Prior):
+    """Uniform on ``[low, high]``, sampled as is."""
+
+    low: float
+    high: float
+
+    def __post_init__(self):
+        if not (np.isfinite(self.low) and np.isfinite(self.high) and self.low < self.high):
+            raise ValueError(f"Uniform prior needs finite low < high, got [{self.low}, {self.high}]")
+
+    def log_density(self, z):
+        z = np.asarray(z, dtype=float)
+        inside = (z >= self.low) & (z <= self.high)
+        return np.where(inside, -np.log(self.high - self.low), -np.inf)
+
+    def to_dict(self):
+        return {"type": "uniform", "low": self.low, "high": self.high}
+
+
+@dataclass(frozen=True)
+class LogUniform(Prior):
+    """Uniform in ``log x`` on ``[log low, log high]``: scale-free for a positive parameter."""
+
+    low: float
+    high: float
+    log_scale = True
+
+    def __post_init__(self):
+        if not (0 < self.low < self.high < np.inf):
+            raise ValueError(f"LogUniform prior needs 0 < low < high, got [{self.low}, {self.high}]")
+
+    def log_density(self, z):
+        z = np.asarray(z, dtype=float)
+        lo, hi = np.log(self.low), np.log(self.high)
+        return np.where((z >= lo) & (z <= hi), -np.log(hi - lo), -np.inf)
+
+    def to_dict(self):
+        return {"type": "loguniform", "low": self.low, "high": self.high}
+
+
+@dataclass(frozen=True)
+class Normal(Prior):
+    """Normal with mean ``mean`` and standard deviation ``sd``, sampled as is."""
+
+    mean: float
+    sd: float
+
+    def __post_init__(self):
+        if not (np.isfinite(self.mean) and self.sd > 0 and np.isfinite(self.sd)):
+            raise ValueError(f"Normal prior needs a finite mean and sd > 0, got {self.mean}, {self.sd}")
+
+    def log_density(self, z):
+        u = (np.asarray(z, dtype=float) - self.mean) / self.sd
+        return -0.5 * (u * u + _LOG_2PI) - np.log(self.sd)
+
+    def to_dict(self):
+        return {"type": "normal", "mean": self.mean, "sd": self.sd}
+
+
+@dataclass(frozen=True)
+class LogNormal(Prior):
+    """``log x`` normal with median ``median`` and sd ``log_sd``; sampled as ``log x``."""
+
+    median: float
+    log_sd: float
+    log_scale = True
+
+    def __post_init__(self):
+        if not (self.median > 0 and self.log_sd > 0):
+            raise ValueError(f"LogNormal prior needs median > 0 and log_sd > 0, got "
+                             f"{self.median}, {self.log_sd}")
+
+    def log_density(self, z):
+        u = (np.asarray(z, dtype=float) - np.log(self.median)) / self.log_sd
+        return -0.5 * (u * u + _LOG_2PI) - np.log(self.log_sd)
+
+    def to_dict(self):
+        return {"type": "lognormal", "median": self.median, "log_sd": self.log_sd}
+
+
+def prior_from_dict(spec: dict) -> Prior:
+    """Build a prior from the output of ``Prior.to_dict``."""
+    spec = dict(spec)
+    kinds = {"uniform": Uniform, "loguniform": LogUniform, "normal": Normal, "lognormal": LogNormal}
+    kind = spec.pop("type", None)
+    if kind not in kinds:
+        raise ValueError(f"unknown prior type {kind!r}; expected one of {', '.join(kinds)}")
+    try:
+        return kinds[kind](**spec)
+    except TypeError as exc:
+        raise ValueError(f"bad parameters for a {kind} prior: {exc}") from None

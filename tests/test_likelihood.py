@@ -1,0 +1,184 @@
+"""F(mu), the Gaussian and AR(1) likelihoods, priors and the log posterior."""
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+import bayespend as bp
+from bayespend.likelihood import Experiment, LogPosterior, state_from_record
+from bayespend.priors import LogUniform, Normal
+
+TIMES = np.arange(1001) * 0.01
+DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+NOISE = np.deg2rad(0.2)
+
+
+@pytest.fixture(scope="module")
+def record():
+    return bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, TIMES, noise_sd=NOISE, seed=3)
+
+
+def true_theta(lp, **extra):
+    return lp.to_theta({**bp.params_to_dict(bp.PAPER_PARAMS), **extra})
+
+
+def test_sum_of_squares_is_the_reference_criterion(record):
+    lp = LogPosterior(Experiment(record, DRIVE))
+    mu = bp.PAPER_PARAMS * 1.01
+    theta = lp.to_theta({**bp.params_to_dict(mu), "sigma": NOISE})
+    direct = np.sum((bp.simulate(mu, DRIVE, TIMES).angles - record.angles) ** 2)
+    assert lp.sum_of_squares(theta[None])[0] == pytest.approx(direct, rel=1e-12)
+    np.testing.assert_allclose(lp.residuals(theta)[0],
+                               record.angles - bp.simulate(mu, DRIVE, TIMES).angles, atol=1e-15)
+
+
+def test_shared_sigma_log_likelihood_closed_form(record):
+    lp = LogPosterior(Experiment(record, DRIVE))
+    assert lp.names == list(bp.PARAM_NAMES) + ["sigma"]
+    theta = true_theta(lp, sigma=0.004)
+    F = lp.sum_of_squares(theta[None])[0]
+    N = record.angles.size
+    expected = -N * np.log(0.004) - F / (2 * 0.004**2) - 0.5 * N * np.log(2 * np.pi)
+    assert lp.log_likelihood_pointwise(theta[None])["record"].sum() == pytest.approx(expected, rel=1e-12)
+    # The posterior adds the log-uniform prior densities (flat in log x).
+    prior = sum(-np.log(np.log(100.0)) for _ in range(12)) - np.log(np.log(1e5))
+    assert lp(theta[None])[0] == pytest.approx(expected + prior, rel=1e-12)
+
+
+def test_per_channel_and_known_noise(record):
+    per = LogPosterior(Experiment(record, DRIVE), noise="per_channel")
+    assert per.names[-3:] == ["sigma1", "sigma2", "sigma3"]
+    sig = [0.003, 0.004, 0.005]
+    theta = true_theta(per, sigma1=sig[0], sigma2=sig[1], sigma3=sig[2])
+    r = per.residuals(theta)[0]
+    expected = sum(-r.shape[0] * np.log(s) - np.sum(r[:, i] ** 2) / (2 * s * s)
+                   for i, s in enumerate(sig)) - 0.5 * r.size * np.log(2 * np.pi)
+    assert per.log_likelihood_pointwise(theta[None])["record"].sum() == pytest.approx(expected, rel=1e-12)
+    known = LogPosterior(Experiment(record, DRIVE), noise="known", noise_sd=sig)
+    assert known.names == list(bp.PARAM_NAMES)
+    theta_known = true_theta(known)
+    assert known.log_likelihood_pointwise(theta_known[None])["record"].sum() == pytest.approx(
+        expected, rel=1e-12)
+
+
+def test_ar1_likelihood_is_the_gaussian_process_density():
+    # On an irregular grid the AR(1)/Ornstein-Uhlenbeck factorisation must
+    # equal the multivariate normal with covariance sigma^2 a^(|t_i - t_j| / dt).
+    rng = np.random.default_rng(0)
+    times = np.sort(rng.uniform(0, 2, 60))
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=1)
+    lp = LogPosterior(Experiment(record, DRIVE), ar1=True)
+    assert lp.names[-2:] == ["sigma", "ar1"]
+    theta = true_theta(lp, sigma=0.004, ar1=0.7)
+    r = lp.residuals(theta)[0]
+    dt = np.median(np.diff(times))
+    cov = 0.004**2 * 0.7 ** (np.abs(times[:, None] - times[None, :]) / dt)
+    expected = sum(multivariate_normal(np.zeros(times.size), cov).logpdf(r[:, i]) for i in range(3))
+    assert lp.log_likelihood_pointwise(theta[None])["record"].sum() == pytest.approx(expected, rel=1e-10)
+
+
+def test_joint_likelihood_is_the_sum_over_records():
+    runs = []
+    for k, freq in enumerate((0.4, 0.6)):
+        drive = bp.SquareWave(2.0, freq, 0.163)
+        runs.append(Experiment(bp.synthetic_record(bp.PAPER_PARAMS, drive, TIMES[:301],
+                                                   noise_sd=NOISE, seed=k), drive, name=f"f{freq}"))
+    joint = LogPosterior(runs)
+    theta = true_theta(joint, sigma=NOISE)
+    parts = [LogPosterior(e) for e in runs]
+    pointwise = joint.log_likelihood_pointwise(theta[None])
+    assert set(pointwise) == {"f0.4", "f0.6"}
+    total = sum(p.log_likelihood_pointwise(theta[None])[e.name].sum() for p, e in zip(parts, runs))
+    assert sum(v.sum() for v in pointwise.values()) == pytest.approx(total, rel=1e-12)
+    assert joint.sum_of_squares(theta[None])[0] == pytest.approx(
+        sum(p.sum_of_squares(theta[None])[0] for p in parts), rel=1e-12)
+    with pytest.raises(ValueError, match="names must differ"):
+        LogPosterior([Experiment(runs[0].record, DRIVE), Experiment(runs[1].record, DRIVE)])
+
+
+def test_priors_fixed_parameters_and_support(record):
+    lp = LogPosterior(Experiment(record, DRIVE), fixed={"c3": 0.0028, "B1": 0.2705},
+                      priors={"c1": LogUniform(0.01, 1.0)})
+    assert "c3" not in lp.names and "B1" not in lp.names and lp.n_dim == 11
+    theta = true_theta(lp, sigma=NOISE)
+    assert np.isfinite(lp(theta[None])[0])
+    np.testing.assert_allclose(lp.mu(theta), bp.PAPER_PARAMS)
+    outside = theta.copy()
+    outside[lp.names.index("c1")] = np.log(2.0)
+    assert lp(outside[None])[0] == -np.inf
+    with pytest.raises(ValueError, match="c1 = 5.0 is outside its prior"):
+        lp.to_theta({"c1": 5.0})
+    with pytest.raises(ValueError, match="cannot fix unknown parameter 'X1'"):
+        LogPosterior(Experiment(record, DRIVE), fixed={"X1": 1.0})
+
+
+def test_unrealisable_mu_has_zero_density_without_simulating(record):
+    lp = LogPosterior(Experiment(record, DRIVE))
+    bad = dict(bp.params_to_dict(bp.PAPER_PARAMS), N12=0.22, sigma=NOISE)  # N12^2 > B1 B2
+    theta = lp.to_theta(bad)
+    evaluations = lp.n_failed
+    assert lp(np.stack([theta, true_theta(lp, sigma=NOISE)]))[0] == -np.inf
+    assert lp.n_failed == evaluations  # rejected by the prior, not by a failed simulation
+    assert not bp.check_realisable(lp.mu(theta)).realisable
+
+
+def test_vectorised_equals_single(record):
+    lp = LogPosterior(Experiment(record, DRIVE))
+    rng = np.random.default_rng(2)
+    thetas = true_theta(lp, sigma=NOISE) + 0.001 * rng.standard_normal((5, lp.n_dim))
+    batch = lp(thetas)
+    np.testing.assert_allclose(batch, [lp.single(t) for t in thetas], rtol=1e-12)
+    with pytest.raises(ValueError, match="13 columns"):
+        lp(thetas[:, :5])
+
+
+def test_free_swing_initial_state_from_record_or_estimated():
+    y0 = np.array([0.4, -0.2, 0.3, 0.0, 0.5, -0.5])
+    record = bp.synthetic_record(bp.PAPER_PARAMS, None, TIMES[:501], y0=y0, noise_sd=NOISE,
+                                 seed=4, include_rates=False)
+    read = state_from_record(record, 0)
+    # A quadratic through the first 11 samples, read at the first: the
+    # least-squares sd of its value is 0.76 sigma and of its slope
+    # 0.35 sigma / dt = 0.12 rad/s; bounds of 3 sd.
+    assert np.max(np.abs(read[:3] - y0[:3])) < 3 * 0.76 * NOISE
+    assert np.max(np.abs(read[3:] - y0[3:])) < 3 * 0.12
+    with_rates = bp.Record(times=record.times, angles=record.angles,
+                           rates=np.tile(y0[3:], (record.n_samples, 1)))
+    np.testing.assert_array_equal(state_from_record(with_rates, 0)[3:], y0[3:])
+    auto = LogPosterior(Experiment(record, bp.NoForcing(), name="swing"))
+    assert auto.experiments[0].initial_state == "record" and auto.state_names == []
+    estimated = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="estimate",
+                                        name="swing"))
+    assert estimated.state_names == ["swing:psi1@0", "swing:psi2@0", "swing:psi3@0",
+                                     "swing:omega1@0", "swing:omega2@0", "swing:omega3@0"]
+    assert isinstance(estimated.priors["swing:omega2@0"], Normal)
+    exact = estimated.to_theta({**bp.params_to_dict(bp.PAPER_PARAMS), "sigma": NOISE,
+                                **dict(zip(estimated.state_names, y0))})
+    F_exact = estimated.sum_of_squares(exact[None])[0]
+    # At the true state the misfit is the noise alone.
+    assert F_exact / (record.angles.size * NOISE**2) == pytest.approx(1.0, abs=0.1)
+
+
+def test_windowed_likelihood_restarts_each_window():
+    # A free swing at large amplitude is chaotic: a 0.1 % error in M1 leaves
+    # the whole-record simulation far off, while 2 s windows restarted from
+    # the record stay close to the data.  (Scaling all of mu would change
+    # nothing: the free swing is homogeneous in mu.)
+    y0 = np.array([1.2, -1.5, 2.0, 0.0, 0.0, 0.0])
+    times = np.arange(2001) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, None, times, y0=y0, noise_sd=NOISE, seed=6,
+                                 include_rates=True)
+    mu = dict(bp.params_to_dict(bp.PAPER_PARAMS), M1=bp.PAPER_PARAMS[6] * 1.001)
+    whole = LogPosterior(Experiment(record, bp.NoForcing(), initial_state=y0))
+    windows = LogPosterior(Experiment(record, bp.NoForcing(), initial_state=y0, window=2.0))
+    assert list(windows.experiments[0].window_starts) == list(range(0, 2000, 200))
+    F_whole = whole.sum_of_squares(whole.to_theta({**mu, "sigma": NOISE})[None])[0]
+    F_windows = windows.sum_of_squares(windows.to_theta({**mu, "sigma": NOISE})[None])[0]
+    noise_F = record.angles.size * NOISE**2
+    # Measured: 20 and 1.6 times the noise alone.
+    assert F_whole > 10 * noise_F
+    assert F_windows < 2 * noise_F
+    estimated = LogPosterior(Experiment(record, bp.NoForcing(), initial_state=y0, window=5.0,
+                                        window_states="estimate"))
+    assert len(estimated.state_names) == 3 * 6
+    assert estimated.state_names[0] == "record:psi1@5"
