@@ -281,8 +281,15 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     status = np.empty(k, dtype=np.int64)
     n_rhs = np.empty(k, dtype=np.int64)
     ext_matrix = np.ascontiguousarray(np.stack([e.kernel_vector() for e in exts]))
-    _kernels.integrate_batch(mus, n, ext_matrix, kind, fpar, tab_t, tab_u, breaks, times, t0,
-                             state0, max_step, angles, rates, status, n_rhs)
+    if k == 1:
+        # One simulation gains nothing from the thread pool, and waking it
+        # leaves OpenMP threads spinning against the caller's next NumPy call.
+        status[0], n_rhs[0], _ = _kernels.integrate(
+            mus[0], n, ext_matrix[0], kind, fpar, tab_t, tab_u, breaks, times, t0, state0[0],
+            max_step, angles[0], rates[0], *_kernels.scratch(n))
+    else:
+        _kernels.integrate_batch(mus, n, ext_matrix, kind, fpar, tab_t, tab_u, breaks, times, t0,
+                                 state0, max_step, angles, rates, status, n_rhs)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 
 

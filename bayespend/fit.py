@@ -1,0 +1,399 @@
+"""The optimum of F(mu) and the Laplace approximation there.
+
+The reference identification minimised ``F(mu)`` with Nelder-Mead over the
+whole record.  From a rough start that fails more often than not: over
+100 s the simulated and measured swings drift out of phase and ``F`` is a
+rugged landscape (measured on the synthetic reference record, 25 % off in
+every parameter: Nelder-Mead ended at F/(N sigma^2) of 270-650 in 2 of 3
+starts even with the continuation below, at 30 000-50 000 evaluations).
+:func:`fit` therefore works by continuation in time: it fits the first
+second, then 2, 5, 10, 20, 50, ... seconds, each stage started from the
+last, with a local least-squares solver (``scipy.optimize.least_squares``,
+Levenberg-Marquardt, the result held inside the prior bounds) at every stage, and ends
+with the reference procedure, Nelder-Mead on ``F`` over the full records
+(``scipy.optimize.minimize(method="Nelder-Mead")``), from that optimum.
+``method="nelder-mead"`` uses Nelder-Mead at every stage instead.
+
+At the optimum the noise parameters are estimated from the residuals and the
+Laplace approximation of the posterior is formed in the sampling space:
+Gauss-Newton curvature ``J^T Sigma^-1 J`` from finite-difference simulator
+sensitivities (whitened for AR(1) noise), the exact curvature of the noise
+parameters, and the curvature of a Gaussian with each prior's variance (which
+keeps directions the data do not determine at their prior width).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares, minimize
+
+from .likelihood import LogPosterior
+from .model import params_to_dict
+from .priors import LogNormal, LogUniform, Normal, Uniform
+
+__all__ = ["FitResult", "fit", "laplace_covariance", "sensitivities"]
+
+#: Horizons (s) of the continuation; the last stage is always the whole record.
+HORIZONS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
+
+
+@dataclass
+class FitResult:
+    """The optimum of F and the Laplace approximation there.
+
+    Attributes
+    ----------
+    mu : ndarray, shape (n_params,)
+    values : dict
+        Every parameter (``mu``, noise, estimated states, fixed ones) by name.
+    theta : ndarray, shape (n_dim,)
+        The optimum in the sampling space of ``log_posterior``.
+    F : float
+        Sum of squared deviations over all channels, samples and records (rad^2).
+    sigma : ndarray, shape (n_links,)
+        Noise sd per channel at the optimum (all equal for shared noise).
+    covariance : ndarray, shape (n_dim, n_dim)
+        Laplace covariance in the sampling space (log for log-scale parameters).
+    names : list of str
+    log_scale : ndarray of bool, shape (n_dim,)
+    n_evaluations : int
+        Simulations run, all stages and starts together.
+    converged : bool
+        The final Nelder-Mead stage met its tolerances.
+    message : str
+    stages : list of dict
+        Per stage: ``horizon`` (s), ``F``, ``n_evaluations``, ``method``.
+    starts : list of dict
+        Per start (multi-start): ``F`` and ``mu``.
+    """
+
+    mu: np.ndarray
+    values: dict
+    theta: np.ndarray
+    F: float
+    sigma: np.ndarray
+    covariance: np.ndarray
+    names: list
+    log_scale: np.ndarray
+    n_evaluations: int
+    converged: bool
+    message: str
+    stages: list = field(default_factory=list)
+    starts: list = field(default_factory=list)
+
+    @property
+    def sd(self) -> dict:
+        """Laplace posterior sd of each free parameter in natural units (delta method)."""
+        sd = np.sqrt(np.diag(self.covariance))
+        return {name: float(self.values[name] * s if log else s)
+                for name, s, log in zip(self.names, sd, self.log_scale)}
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable form, the content of ``fit.json``."""
+        return {
+            "mu": params_to_dict(self.mu),
+            "F": float(self.F),
+            "sigma": float(self.sigma[0]) if np.all(self.sigma == self.sigma[0])
+            else [float(s) for s in self.sigma],
+            "n_evaluations": int(self.n_evaluations),
+            "converged": bool(self.converged),
+            "message": self.message,
+            "values": {k: float(v) for k, v in self.values.items()},
+            "sd": self.sd,
+            "names": list(self.names),
+            "theta": [float(v) for v in self.theta],
+            "log_scale": [bool(v) for v in self.log_scale],
+            "covariance": np.asarray(self.covariance).tolist(),
+            "stages": self.stages,
+            "starts": self.starts,
+        }
+
+    def save(self, path):
+        with open(path, "w") as handle:
+            json.dump(self.to_dict(), handle, indent=2)
+
+
+def _structural(log_posterior):
+    """Indices of the free parameters that change the simulation (not the noise)."""
+    return np.array([i for i, name in enumerate(log_posterior.names)
+                     if name not in log_posterior.noise_names], dtype=int)
+
+
+def _bounds(log_posterior, index):
+    lo, hi = [], []
+    for i in index:
+        prior = log_posterior.priors[log_posterior.names[i]]
+        if isinstance(prior, (Uniform, LogUniform)):
+            a, b = prior.to_sampled(prior.low), prior.to_sampled(prior.high)
+        else:
+            a, b = -np.inf, np.inf
+        lo.append(float(a))
+        hi.append(float(b))
+    return np.array(lo), np.array(hi)
+
+
+def sensitivities(log_posterior, theta, *, step=1e-5):
+    """Derivatives of the simulated angles with respect to the structural parameters.
+
+    Central differences in the sampling space, all ``2 d`` simulations in one batch.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    theta : array_like, shape (n_dim,)
+    step : float
+        Difference step in the sampling space (relative for log-scale entries).
+
+    Returns
+    -------
+    index : ndarray of int, shape (d,)
+        Which entries of ``theta`` the columns belong to.
+    jacobians : list of ndarray, shape (n_samples, n_links, d)
+        One per experiment.
+    """
+    theta = np.asarray(theta, dtype=float)
+    index = _structural(log_posterior)
+    points = np.repeat(theta[None, :], 2 * index.size, axis=0)
+    for k, i in enumerate(index):
+        points[2 * k, i] += step
+        points[2 * k + 1, i] -= step
+    predictions, ok = log_posterior.predict(points)
+    if not ok.all():
+        raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
+    jacobians = [np.moveaxis((p[0::2] - p[1::2]) / (2 * step), 0, -1) for p in predictions]
+    return index, jacobians
+
+
+def _prior_precision(prior):
+    """Curvature of a Gaussian with the prior's variance, in the sampling space."""
+    if isinstance(prior, (Uniform, LogUniform)):
+        a, b = prior.to_sampled(prior.low), prior.to_sampled(prior.high)
+        return 12.0 / (b - a) ** 2
+    if isinstance(prior, Normal):
+        return 1.0 / prior.sd**2
+    if isinstance(prior, LogNormal):
+        return 1.0 / prior.log_sd**2
+    return 0.0
+
+
+def laplace_covariance(log_posterior, theta, *, step=1e-5):
+    """Laplace (inverse curvature) covariance of the posterior at ``theta``.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    theta : array_like, shape (n_dim,)
+        Near the optimum.
+
+    Returns
+    -------
+    ndarray, shape (n_dim, n_dim)
+    """
+    theta = np.asarray(theta, dtype=float)
+    lp = log_posterior
+    n_dim = lp.n_dim
+    precision = np.zeros((n_dim, n_dim))
+    index, jacobians = sensitivities(lp, theta, step=step)
+    values = lp.to_natural(theta[None, :])
+    sigma, ar1 = lp._noise(values, 1)
+    sigma = sigma[0]
+    for e, J in zip(lp.experiments, jacobians):
+        if ar1 is not None:
+            # Whiten along time: the AR(1) innovations are independent.
+            dt = np.diff(e.record.times)
+            rho = (ar1[0] ** (dt / np.median(dt)))[:, None, None]
+            J = np.concatenate([J[:1], (J[1:] - rho * J[:-1]) / np.sqrt(1 - rho**2)])
+        weighted = J / sigma[None, :, None]
+        flat = weighted.reshape(-1, index.size)
+        precision[np.ix_(index, index)] += flat.T @ flat
+    noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
+    if noise_index:
+        precision[np.ix_(noise_index, noise_index)] += _noise_curvature(lp, theta, noise_index)
+    for i, name in enumerate(lp.names):
+        precision[i, i] += _prior_precision(lp.priors[name])
+    covariance = np.linalg.inv(precision)
+    return 0.5 * (covariance + covariance.T)
+
+
+def _noise_curvature(lp, theta, noise_index, h=1e-3):
+    """Minus the Hessian of the log-likelihood in the noise parameters (central differences).
+
+    The residuals do not depend on the noise parameters, so one simulation
+    serves every point.
+    """
+    residuals = lp.residuals(theta)
+
+    def loglik(point):
+        values = lp.to_natural(point[None, :])
+        sigma, ar1 = lp._noise(values, 1)
+        return sum(lp._pointwise(r[None], e.record.times, sigma, ar1).sum()
+                   for r, e in zip(residuals, lp.experiments))
+
+    m = len(noise_index)
+    hess = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a, m):
+            total = 0.0
+            for sa, sb, sign in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+                point = theta.copy()
+                point[noise_index[a]] += sa * h
+                point[noise_index[b]] += sb * h
+                total += sign * loglik(point)
+            hess[a, b] = hess[b, a] = total / (4 * h * h)
+    return -hess
+
+
+def _noise_estimate(lp, theta):
+    """Noise parameters at their conditional optimum given the residuals at ``theta``."""
+    residuals = lp.residuals(theta)
+    stacked = np.concatenate(residuals)
+    values = {}
+    if lp.noise == "shared":
+        values["sigma"] = float(np.sqrt(np.mean(stacked**2)))
+    elif lp.noise == "per_channel":
+        for i, s in enumerate(np.sqrt(np.mean(stacked**2, axis=0))):
+            values[f"sigma{i + 1}"] = float(s)
+    if lp.ar1:
+        lag1 = [np.sum(r[1:] * r[:-1]) / np.sum(r * r) for r in residuals]
+        values["ar1"] = float(np.clip(np.mean(lag1), 0.0, 0.99))
+    return {k: v for k, v in values.items() if k not in lp.fixed}
+
+
+def _stage(lp, values, method, max_evaluations):
+    """One local optimisation of F on ``lp``; returns (values, F, evaluations, converged)."""
+    theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names_all})
+    index = _structural(lp)
+    lo, hi = _bounds(lp, index)
+    z0 = np.clip(theta[index], lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    count = [0]
+
+    def point(z):
+        p = theta.copy()
+        p[index] = z
+        return p
+
+    def residual_vector(z):
+        count[0] += 1
+        predictions, ok = lp.predict(point(z)[None, :])
+        if not ok[0]:
+            # A failed simulation is a large misfit, so the solver backs off.
+            return np.concatenate([np.full(e.record.angles.size, 10.0) for e in lp.experiments])
+        return np.concatenate([(e.record.angles - p[0]).ravel()
+                               for e, p in zip(lp.experiments, predictions)])
+
+    if method == "least-squares":
+        # Levenberg-Marquardt: on the reference record it needed about 60
+        # simulations for the whole continuation where the bounded
+        # trust-region solver needed 3 000-14 000.  Bounds are applied after.
+        res = least_squares(residual_vector, z0, method="lm", diff_step=1e-5,
+                            max_nfev=max_evaluations)
+        z = np.clip(res.x, lo, hi)
+        r = residual_vector(z)
+        F, converged = float(np.sum(r * r)), res.status > 0
+    else:
+        def objective(z):
+            if np.any(z < lo) or np.any(z > hi):
+                return np.inf
+            r = residual_vector(z)
+            return float(np.sum(r * r))
+
+        # A simplex of 5 % steps in each parameter: SciPy's default 5 % of
+        # log(x) is no step at all where log(x) is near 0.
+        simplex = np.vstack([z0, z0 + 0.05 * np.eye(z0.size)])
+        res = minimize(objective, z0, method="Nelder-Mead",
+                       options={"maxfev": max_evaluations, "xatol": 1e-7, "fatol": 1e-12,
+                                "adaptive": True, "initial_simplex": simplex})
+        z, F, converged = res.x, float(res.fun), bool(res.success)
+    out = dict(values)
+    out.update({k: float(v) for k, v in lp.to_natural(point(z)).items()})
+    return out, float(F), count[0], converged
+
+
+def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
+        spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True) -> FitResult:
+    """Minimise F from a rough start; estimate the noise; Laplace covariance at the optimum.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+        The records, noise model, priors and fixed parameters.
+    start : dict or array_like, optional
+        Rough ``mu`` (array of ``n_params``) or natural values by name;
+        ``log_posterior``'s defaults otherwise.  Must lie inside the prior.
+    method : {"least-squares", "nelder-mead"}
+        Local solver of the continuation stages.
+    n_starts : int
+        Further starts are drawn log-uniformly within ``spread`` of ``start``;
+        the lowest F wins.
+    spread : float
+        Relative spread of the extra starts.
+    seed : int or numpy.random.Generator, optional
+    max_evaluations : int
+        Cap on simulations per stage.
+    final_nelder_mead : bool
+        End with the reference procedure on the full records.
+
+    Returns
+    -------
+    FitResult
+    """
+    lp = log_posterior
+    if method not in ("least-squares", "nelder-mead"):
+        raise ValueError(f"method must be 'least-squares' or 'nelder-mead', got {method!r}")
+    if int(n_starts) != n_starts or n_starts < 1:
+        raise ValueError(f"n_starts must be a positive integer, got {n_starts!r}")
+    if start is None:
+        start = {}
+    elif not isinstance(start, dict):
+        start = params_to_dict(np.asarray(start, dtype=float))
+    lp.to_theta(start)  # rejects a start outside the prior, naming the parameter
+    base = {name: lp.defaults[name] for name in lp.names_all if name not in lp.fixed}
+    base.update(start)
+    rng = np.random.default_rng(seed)
+    starts = [base]
+    for _ in range(int(n_starts) - 1):
+        other = dict(base)
+        for name in lp.mu_names:
+            if name in other:
+                other[name] = base[name] * np.exp(rng.uniform(-1, 1) * np.log1p(spread))
+        starts.append(other)
+
+    duration = min(e.record.duration for e in lp.experiments)
+    horizons = [h for h in HORIZONS if h < 0.8 * duration] + [np.inf]
+    best = None
+    total = 0
+    summaries = []
+    for values in starts:
+        stages = []
+        for horizon in horizons:
+            stage_lp = lp if horizon == np.inf else lp.restricted(horizon)
+            values, F, n_eval, converged = _stage(stage_lp, values, method, max_evaluations)
+            total += n_eval
+            stages.append({"horizon": float(min(horizon, duration)), "F": F,
+                           "n_evaluations": n_eval, "method": method})
+        summaries.append({"F": F, "mu": {k: values[k] for k in lp.mu_names if k in values}})
+        if best is None or F < best[1]:
+            best = (values, F, stages, converged)
+    values, F, stages, converged = best
+    if final_nelder_mead and method != "nelder-mead":
+        values, F, n_eval, converged = _stage(lp, values, "nelder-mead", max_evaluations)
+        total += n_eval
+        stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
+                       "method": "nelder-mead"})
+    theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
+    noise = _noise_estimate(lp, theta)
+    values.update(noise)
+    theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
+    covariance = laplace_covariance(lp, theta)
+    total += 2 * _structural(lp).size + 1
+    natural = lp.to_natural(theta)
+    sigma, _ = lp._noise({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
+    message = "converged" if converged else "the final stage stopped at its evaluation cap"
+    return FitResult(mu=lp.mu(theta), values={k: float(v) for k, v in natural.items()},
+                     theta=theta, F=F, sigma=np.asarray(sigma[0], dtype=float),
+                     covariance=covariance, names=list(lp.names), log_scale=lp.log_scale.copy(),
+                     n_evaluations=total, converged=converged, message=message, stages=stages,
+                     starts=summaries)

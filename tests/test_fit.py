@@ -1,0 +1,96 @@
+"""The optimum of F and the Laplace approximation."""
+
+import json
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.fit import fit, laplace_covariance
+from bayespend.likelihood import Experiment, LogPosterior
+
+DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+NOISE = np.deg2rad(0.2)
+
+
+@pytest.fixture(scope="module")
+def reference_fit():
+    """The issue's case: 100 s at 0.01 s, 0.2 deg noise, a start 25 % off every parameter."""
+    times = np.arange(10001) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=1)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    signs = np.random.default_rng(0).choice([-1.0, 1.0], 12)
+    start = bp.PAPER_PARAMS * (1 + 0.25 * signs)
+    return lp, fit(lp, start), record
+
+
+def test_start_25_percent_off_reaches_every_parameter(reference_fit):
+    lp, result, record = reference_fit
+    assert result.converged, result.message
+    sd = np.sqrt(np.diag(result.covariance))[:12]  # log-parameters
+    z = (np.log(result.mu) - np.log(bp.PAPER_PARAMS)) / sd
+    assert np.all(np.abs(z) < 3), dict(zip(bp.PARAM_NAMES, z.round(2)))
+    # At the optimum the misfit is the noise: F / N within 3 % of sigma^2
+    # (N = 30003 residuals: the sd of F / (N sigma^2) is sqrt(2 / N) = 0.8 %).
+    N = record.angles.size
+    assert result.F / (N * NOISE**2) == pytest.approx(1.0, abs=0.03)
+    np.testing.assert_allclose(result.sigma, np.sqrt(result.F / N), rtol=1e-12)
+    # The continuation ended on the whole record, then Nelder-Mead confirmed it.
+    assert result.stages[-1]["method"] == "nelder-mead" and result.stages[-1]["horizon"] == 100.0
+    assert result.stages[-1]["F"] <= result.stages[-2]["F"] * (1 + 1e-9)
+
+
+def test_laplace_covariance_matches_the_curvature_of_the_log_posterior(reference_fit):
+    # Along each axis the log posterior falls by 1/2 at one Laplace sd
+    # (quadratic to about 1 %, the Gauss-Newton and finite-difference error).
+    lp, result, _ = reference_fit
+    sd = np.sqrt(np.diag(result.covariance))
+    base = lp(result.theta[None])[0]
+    for i in (0, 6, 9, 11, 12):  # B1, M1, c1, c3, sigma
+        precision_i = 1.0 / np.linalg.inv(result.covariance)[i, i]
+        step = np.zeros(lp.n_dim)
+        step[i] = np.sqrt(precision_i)  # conditional sd
+        drop = base - 0.5 * (lp((result.theta + step)[None])[0] + lp((result.theta - step)[None])[0])
+        assert drop == pytest.approx(0.5, rel=0.05), (lp.names[i], drop)
+    assert np.all(sd > 0)
+
+
+def test_fit_result_serialises(reference_fit, tmp_path):
+    _, result, _ = reference_fit
+    path = tmp_path / "fit.json"
+    result.save(path)
+    data = json.loads(path.read_text())
+    assert set(data) >= {"mu", "F", "sigma", "n_evaluations", "converged"}
+    assert list(data["mu"]) == list(bp.PARAM_NAMES)
+    assert data["mu"]["c1"] == pytest.approx(result.mu[9])
+    assert data["sigma"] == pytest.approx(float(result.sigma[0]))
+    assert np.array(data["covariance"]).shape == (13, 13)
+
+
+def test_start_outside_the_prior_is_rejected():
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, np.arange(101) * 0.01, noise_sd=NOISE,
+                                 seed=2)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    start = np.array(bp.PAPER_PARAMS)
+    start[10] = 1.0  # c2 400 times its reference value; the prior reaches 10 times
+    with pytest.raises(ValueError, match="c2 = 1.0 is outside its prior"):
+        fit(lp, start)
+    with pytest.raises(ValueError, match="method must be"):
+        fit(lp, method="powell")
+
+
+def test_multi_start_and_nelder_mead_on_a_small_problem():
+    times = np.arange(501) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=5)
+    names = list(bp.PARAM_NAMES)
+    fixed = {k: v for k, v in zip(names, bp.PAPER_PARAMS) if k not in ("M1", "c1")}
+    lp = LogPosterior(Experiment(record, DRIVE), fixed=fixed)
+    assert lp.names == ["M1", "c1", "sigma"]
+    result = fit(lp, {"M1": 10.0, "c1": 0.15}, method="nelder-mead", n_starts=3, seed=1)
+    assert len(result.starts) == 3
+    assert result.F == pytest.approx(min(s["F"] for s in result.starts), rel=1e-6)
+    sd = np.sqrt(np.diag(result.covariance))
+    assert abs(np.log(result.mu[6] / bp.PAPER_PARAMS[6])) < 3 * sd[0]
+    assert abs(np.log(result.mu[9] / bp.PAPER_PARAMS[9])) < 3 * sd[1]
+    # The Laplace covariance agrees with a direct call.
+    np.testing.assert_allclose(laplace_covariance(lp, result.theta), result.covariance, rtol=1e-8)
