@@ -1,0 +1,720 @@
+"""Posterior output: emcee chains as ArviZ ``InferenceData``, summaries, LOO, R-hat.
+
+This is the only module of the package that imports ArviZ. Everything the
+rest of the package needs from a run goes through the functions here:
+
+- :func:`to_inference_data` turns an emcee chain (plain numpy arrays) into an
+  :class:`arviz.InferenceData` with the groups ``posterior``,
+  ``sample_stats``, and optionally ``log_likelihood`` and ``observed_data``;
+- :func:`save` / :func:`load` write and read it as netCDF (HDF5);
+- :func:`summary` gives per-parameter statistics as plain Python floats;
+- :func:`loo` gives PSIS-LOO as plain Python numbers;
+- :func:`rhat_independent` compares several independent emcee ensembles
+  (nested R-hat).
+
+Walkers are chains
+------------------
+Each emcee walker becomes one ArviZ ``chain``. ArviZ's R-hat and ESS then
+treat the walkers as independent Markov chains, which they are not: walkers
+of one ensemble propose moves from each other's positions (stretch,
+differential-evolution moves) and start from one small ball, so the whole
+ensemble can sit in one region (or one mode) together while the walkers
+agree perfectly. Split R-hat across the walkers
+of one ensemble therefore mainly detects a stuck or drifting *walker*; it is
+not the independent-chain R-hat of Gelman & Rubin and is no proof of
+convergence. Compare independent ensembles with :func:`rhat_independent`
+for that, and use emcee's integrated autocorrelation time ``tau`` (in
+steps) alongside ArviZ's ESS.
+
+Kept draws
+----------
+The kept steps are ``chain[burn::thin]``: steps ``burn, burn + thin, ...``
+(see :func:`kept_steps`), as ``bayespend.sample``'s ``flat_samples``. Note
+that emcee's own ``get_chain(discard=burn, thin=thin)`` starts at
+``burn + thin - 1`` instead. A pointwise log-likelihood passed to
+:func:`to_inference_data` must be evaluated on exactly the kept draws.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import warnings
+from collections.abc import Mapping
+
+import numpy as np
+import xarray as xr
+
+with warnings.catch_warnings():
+    # ArviZ 0.2x announces its coming 1.0 refactor with a FutureWarning on import.
+    warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing", category=FutureWarning)
+    import arviz as az
+
+__all__ = [
+    "HDI_PROB",
+    "HIGH_PARETO_K",
+    "kept_steps",
+    "load",
+    "loo",
+    "rhat_independent",
+    "save",
+    "summary",
+    "to_inference_data",
+]
+
+#: Probability mass of the highest-density interval in :func:`summary`
+#: (ArviZ's default ``stats.ci_prob``): columns ``hdi_3%`` and ``hdi_97%``.
+HDI_PROB = 0.94
+#: Pareto-k above which a PSIS-LOO importance-sampling estimate is unreliable.
+HIGH_PARETO_K = 0.7
+#: Top-level attribute listing the attributes stored JSON-encoded.
+JSON_ATTRS_KEY = "bayespend_json_attrs"
+
+SUMMARY_KEYS = ("mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "ess_tail", "r_hat",
+                "mcse_mean", "tau")
+
+
+# -- helpers -------------------------------------------------------------------------------
+
+def _plain(x):
+    """A Python float (or None for NaN / infinity) from a number."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _check_name(name, what):
+    if not isinstance(name, str) or not name or "/" in name or name in ("chain", "draw"):
+        raise ValueError(f"{what}: {name!r} is not a usable variable name "
+                         "(non-empty str without '/', not 'chain' or 'draw')")
+
+
+def _check_int(value, what, minimum):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def kept_steps(n_steps, *, burn, thin):
+    """Indices of the steps kept after burn-in and thinning: ``chain[burn::thin]``.
+
+    Steps ``burn, burn + thin, ...`` below ``n_steps``. (emcee's
+    ``get_chain(discard=burn, thin=thin)`` would start at ``burn + thin - 1``.)
+
+    Parameters
+    ----------
+    n_steps : int
+        Number of steps in the full chain.
+    burn : int
+        Steps discarded at the start, ``0 <= burn < n_steps``.
+    thin : int
+        Keep every ``thin``-th step, ``thin >= 1``.
+
+    Returns
+    -------
+    ndarray of int, shape (n_draws,)
+
+    Raises
+    ------
+    ValueError
+        If ``burn`` or ``thin`` is out of range.
+    """
+    n_steps = _check_int(n_steps, "n_steps", 1)
+    burn = _check_int(burn, "burn", 0)
+    thin = _check_int(thin, "thin", 1)
+    if burn >= n_steps:
+        raise ValueError(f"burn = {burn} must be smaller than the number of steps {n_steps}")
+    return np.arange(burn, n_steps, thin)
+
+
+def _encode_attrs(attrs):
+    """Attributes netCDF can store: str, int and float as they are, the rest as JSON."""
+    out, encoded = {}, []
+    for key, value in (attrs or {}).items():
+        if not isinstance(key, str) or not key:
+            raise ValueError(f"attrs: key {key!r} must be a non-empty str")
+        if key == JSON_ATTRS_KEY:
+            raise ValueError(f"attrs: key {JSON_ATTRS_KEY!r} is reserved")
+        if isinstance(value, np.generic):
+            value = value.item()
+        if isinstance(value, str) or (isinstance(value, (int, float))
+                                      and not isinstance(value, bool)):
+            out[key] = value
+            continue
+        try:
+            out[key] = json.dumps(value, allow_nan=False, sort_keys=True,
+                                  default=lambda o: o.tolist() if isinstance(
+                                      o, (np.ndarray, np.generic)) else _unencodable(o))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"attrs[{key!r}] cannot be stored: {err}") from None
+        encoded.append(key)
+    if encoded:
+        out[JSON_ATTRS_KEY] = json.dumps(encoded)
+    return out
+
+
+def _unencodable(obj):
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def _decode_attrs(attrs):
+    attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in attrs.items()}
+    encoded = json.loads(attrs.pop(JSON_ATTRS_KEY, "[]"))
+    for key in encoded:
+        if key in attrs:
+            attrs[key] = json.loads(attrs[key])
+    return attrs
+
+
+def _per_record(value, records, what):
+    """A dict record -> value from a dict, or from one value if there is one record."""
+    if isinstance(value, Mapping):
+        return dict(value)
+    if len(records) == 1:
+        return {records[0]: value}
+    raise ValueError(f"{what} must be a dict record name -> array with several records")
+
+
+# -- building ------------------------------------------------------------------------------
+
+def to_inference_data(chain, log_prob, *, names, burn, thin, acceptance_fraction=None,
+                      log_scale=None, log_likelihood=None, log_likelihood_thin=1, observed=None,
+                      observed_times=None, attrs=None):
+    """An emcee run as ArviZ ``InferenceData``.
+
+    Parameters
+    ----------
+    chain : array_like, shape (n_steps, n_walkers, n_dim)
+        The full emcee chain (``sampler.get_chain()``), in sampling space.
+    log_prob : array_like, shape (n_steps, n_walkers)
+        Log posterior of every step (``sampler.get_log_prob()``).
+    names : sequence of str, length n_dim
+        Parameter names, in the order of the last axis of ``chain``.
+    burn : int
+        Steps discarded at the start, ``0 <= burn < n_steps``.
+    thin : int
+        Keep every ``thin``-th step after ``burn`` (see :func:`kept_steps`).
+    acceptance_fraction : array_like, shape (n_walkers,), optional
+        emcee's per-walker acceptance fraction over the whole run.
+    log_scale : array_like of bool, shape (n_dim,), optional
+        True where ``chain`` holds the logarithm of the parameter; those
+        entries are exponentiated so that the posterior holds natural values
+        under the plain names.
+    log_likelihood : dict of str -> array_like, optional
+        Pointwise log-likelihood per record on the kept draws, shape
+        (n_walkers, n_draws, n_obs), or (n_walkers, n_draws, n_obs,
+        n_channels) which is summed over channels: one observation is one
+        time sample (all channels of it together), which is what PSIS-LOO
+        then leaves out.
+    log_likelihood_thin : int, optional
+        The log-likelihood is given on every ``log_likelihood_thin``-th kept
+        draw only (``n_draws`` above is then ``ceil(n_draws / thin)``): a
+        pointwise log-likelihood of every kept draw of a long record would be
+        gigabytes.  Its ``draw`` coordinate names the posterior draws it
+        belongs to.
+    observed : dict of str -> array_like, optional
+        Observed data per record, shape (n_obs, n_channels) (or (n_obs,)).
+        When given with ``log_likelihood`` the records and n_obs must match.
+    observed_times : dict of str -> array_like, optional
+        Sample times per record, shape (n_obs,); a single array is accepted
+        when there is one record. Needs ``observed``.
+    attrs : dict, optional
+        Run metadata (forcing, seed, ...) kept as top-level attributes
+        (``idata.attrs``). Values must be str, int, float or JSON-serialisable
+        (dict, list, bool, None, numpy arrays become lists); :func:`save`
+        writes the non-scalar ones JSON-encoded and :func:`load` decodes
+        them, so ``idata.attrs`` is the same before saving and after loading
+        (tuples come back as lists). ``bayespend_version`` is added unless
+        given.
+
+    Returns
+    -------
+    arviz.InferenceData
+        Groups:
+
+        ``posterior``
+            One variable per name, dims ``(chain, draw)``, shape
+            (n_walkers, n_draws): each walker is a chain (see the module
+            docstring on what R-hat across walkers means). Attributes
+            ``burn``, ``thin``, ``n_steps`` (of the full chain) and
+            ``log_scale_params`` (JSON list of the names exponentiated).
+        ``sample_stats``
+            ``lp``, the log posterior, dims ``(chain, draw)``;
+            ``acceptance_rate`` (with ``acceptance_fraction``), the walker's
+            acceptance fraction over the whole run (burn-in included)
+            repeated along ``draw`` -- ArviZ keeps sample stats on
+            ``(chain, draw)``; emcee has no per-draw acceptance probability.
+        ``log_likelihood``
+            One variable per record, dims ``(chain, draw, <record>_obs)``.
+        ``observed_data``
+            One variable per record, dims ``(<record>_obs, <record>_channel)``,
+            with the coordinate ``<record>_time`` along ``<record>_obs``.
+
+    Raises
+    ------
+    ValueError
+        Naming the offending argument, for shapes that do not fit, bad
+        names, ``burn``/``thin`` out of range and unstorable attributes.
+    """
+    chain = np.asarray(chain, dtype=float)
+    if chain.ndim != 3:
+        raise ValueError(f"chain must have shape (n_steps, n_walkers, n_dim), got {chain.shape}")
+    n_steps, n_walkers, n_dim = chain.shape
+    names = list(names)
+    if len(names) != n_dim:
+        raise ValueError(f"names has {len(names)} entries but chain has n_dim = {n_dim}")
+    for name in names:
+        _check_name(name, "names")
+    if len(set(names)) != len(names):
+        raise ValueError(f"names must be unique, got {names}")
+    log_prob = np.asarray(log_prob, dtype=float)
+    if log_prob.shape != (n_steps, n_walkers):
+        raise ValueError(f"log_prob has shape {log_prob.shape}, expected (n_steps, n_walkers) "
+                         f"= {(n_steps, n_walkers)}")
+    steps = kept_steps(n_steps, burn=burn, thin=thin)
+    n_draws = steps.size
+
+    if log_scale is None:
+        log_scale = np.zeros(n_dim, dtype=bool)
+    else:
+        raw = np.asarray(log_scale)
+        if raw.shape != (n_dim,):
+            raise ValueError(f"log_scale has shape {raw.shape}, expected (n_dim,) = ({n_dim},)")
+        if raw.dtype != bool and not np.isin(raw, (0, 1)).all():
+            raise ValueError("log_scale must hold booleans")
+        log_scale = raw.astype(bool)
+
+    kept = chain[steps].transpose(1, 0, 2)  # (n_walkers, n_draws, n_dim)
+    posterior = {}
+    with np.errstate(over="ignore"):
+        for i, name in enumerate(names):
+            posterior[name] = np.exp(kept[..., i]) if log_scale[i] else kept[..., i].copy()
+    sample_stats = {"lp": log_prob[steps].T.copy()}
+    if acceptance_fraction is not None:
+        acc = np.asarray(acceptance_fraction, dtype=float)
+        if acc.shape != (n_walkers,):
+            raise ValueError(f"acceptance_fraction has shape {acc.shape}, expected "
+                             f"(n_walkers,) = ({n_walkers},)")
+        sample_stats["acceptance_rate"] = np.repeat(acc[:, None], n_draws, axis=1)
+
+    loglik_draws = np.arange(n_draws)[::_check_int(log_likelihood_thin, "log_likelihood_thin", 1)]
+    loglik, dims, coords = {}, {}, {"draw": loglik_draws}
+    for record, values in (log_likelihood or {}).items():
+        _check_name(record, "log_likelihood")
+        values = np.asarray(values, dtype=float)
+        if values.ndim == 4:
+            values = values.sum(axis=-1)
+        if values.ndim != 3 or values.shape[:2] != (n_walkers, loglik_draws.size):
+            raise ValueError(
+                f"log_likelihood[{record!r}] has shape {np.shape(values)}, expected "
+                f"(n_walkers, n_draws, n_obs[, n_channels]) with (n_walkers, n_draws) = "
+                f"{(n_walkers, loglik_draws.size)} (the kept draws, see kept_steps, "
+                f"every {log_likelihood_thin}-th)")
+        if np.isnan(values).any():
+            raise ValueError(f"log_likelihood[{record!r}] contains NaN")
+        loglik[record] = values
+        dims[record] = [f"{record}_obs"]
+        coords[f"{record}_obs"] = np.arange(values.shape[2])
+
+    observed_ds = None
+    if observed is not None:
+        observed = dict(observed)
+        if log_likelihood is not None and set(observed) != set(loglik):
+            raise ValueError(f"observed has records {sorted(observed)} but log_likelihood has "
+                             f"{sorted(loglik)}")
+        times = {} if observed_times is None else _per_record(
+            observed_times, list(observed), "observed_times")
+        unknown = sorted(set(times) - set(observed))
+        if unknown:
+            raise ValueError(f"observed_times has records {unknown} not in observed")
+        data_vars, obs_coords = {}, {}
+        for record, values in observed.items():
+            _check_name(record, "observed")
+            values = np.asarray(values, dtype=float)
+            if values.ndim == 1:
+                values = values[:, None]
+            if values.ndim != 2:
+                raise ValueError(f"observed[{record!r}] has shape {values.shape}, expected "
+                                 "(n_obs, n_channels)")
+            n_obs = values.shape[0]
+            if record in loglik and loglik[record].shape[2] != n_obs:
+                raise ValueError(f"observed[{record!r}] has {n_obs} observations but "
+                                 f"log_likelihood[{record!r}] has {loglik[record].shape[2]}")
+            obs, channel = f"{record}_obs", f"{record}_channel"
+            data_vars[record] = ((obs, channel), values)
+            obs_coords[obs] = np.arange(n_obs)
+            obs_coords[channel] = np.arange(values.shape[1])
+            if record in times:
+                t = np.asarray(times[record], dtype=float)
+                if t.shape != (n_obs,):
+                    raise ValueError(f"observed_times[{record!r}] has shape {t.shape}, "
+                                     f"expected (n_obs,) = ({n_obs},)")
+                obs_coords[f"{record}_time"] = (obs, t)
+        observed_ds = xr.Dataset(data_vars, coords=obs_coords,
+                                 attrs={"created_by": "bayespend"})
+    elif observed_times is not None:
+        raise ValueError("observed_times given without observed")
+
+    attrs = dict(attrs or {})
+    attrs.setdefault("bayespend_version", _version("bayespend"))
+    attrs = _decode_attrs(_encode_attrs(attrs))  # checked, and as load() will return them
+
+    run_attrs = {
+        "inference_library": "emcee",
+        "inference_library_version": _version("emcee"),
+        "burn": int(burn), "thin": int(thin), "n_steps": int(n_steps),
+        "chains_are_walkers": "each ArviZ chain is one walker of one emcee ensemble",
+        "log_scale_params": json.dumps([n for n, ls in zip(names, log_scale) if ls]),
+    }
+    with warnings.catch_warnings():
+        # Fewer kept draws than walkers is legitimate here; the orientation is known.
+        warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
+        groups = {
+            "posterior": az.dict_to_dataset(posterior, attrs=run_attrs),
+            "sample_stats": az.dict_to_dataset(sample_stats, attrs=run_attrs),
+        }
+        if loglik:
+            ds = az.dict_to_dataset(loglik, dims=dims, coords=coords, attrs=run_attrs)
+            if observed_ds is not None:
+                ds = ds.assign_coords({c: observed_ds[c] for c in observed_ds.coords
+                                       if c.endswith("_time")})
+            groups["log_likelihood"] = ds
+    if observed_ds is not None:
+        groups["observed_data"] = observed_ds
+    return az.InferenceData(attrs=attrs, **groups)
+
+
+def _version(dist):
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version(dist)
+    except PackageNotFoundError:  # pragma: no cover - running from a bare source tree
+        return "unknown"
+
+
+# -- storage -------------------------------------------------------------------------------
+
+def save(idata, path):
+    """Write ``idata`` to a netCDF (HDF5) file, replacing any file at ``path``.
+
+    Top-level attributes that netCDF cannot hold (dict, list, bool, None)
+    are written JSON-encoded, with their names listed in the attribute
+    ``bayespend_json_attrs``; :func:`load` decodes them. (ArviZ's own
+    ``idata.to_netcdf`` refuses such attributes.)
+
+    Parameters
+    ----------
+    idata : arviz.InferenceData
+    path : str or os.PathLike
+
+    Returns
+    -------
+    str
+        The path written.
+
+    Raises
+    ------
+    ValueError
+        For an attribute that cannot be stored.
+    """
+    encoded = _encode_attrs(_decode_attrs(dict(idata.attrs)))  # decode: idempotent
+    shallow = az.InferenceData(attrs=encoded, **{g: idata[g] for g in idata.groups()})
+    return shallow.to_netcdf(str(path))
+
+
+def load(path):
+    """Read an ``InferenceData`` written by :func:`save`, fully into memory.
+
+    The file is closed on return (ArviZ's default lazy loading would keep
+    it open). Top-level attributes come back as Python values, JSON-encoded
+    ones decoded.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    arviz.InferenceData
+    """
+    with az.rc_context({"data.load": "eager"}):
+        idata = az.from_netcdf(str(path))
+    idata.attrs = _decode_attrs(dict(idata.attrs))
+    return idata
+
+
+# -- statistics ----------------------------------------------------------------------------
+
+def summary(idata, *, tau=None, names=None):
+    """Per-parameter posterior statistics and MCMC diagnostics as plain Python numbers.
+
+    Parameters
+    ----------
+    idata : arviz.InferenceData
+        With a ``posterior`` group of scalar parameters, dims (chain, draw).
+    tau : sequence of float or dict of str -> float, optional
+        emcee autocorrelation times in steps of the full chain (NaN allowed),
+        in the order of ``names`` (or of the posterior's variables), or by name.
+    names : sequence of str, optional
+        Parameters to summarise, in order; default all posterior variables.
+
+    Returns
+    -------
+    dict
+        name -> {"mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "ess_tail",
+        "r_hat", "mcse_mean", "tau"}: Python floats, or None where the value
+        is NaN or infinite (so that the dict is strict JSON). The HDI is
+        ArviZ's 94 % highest-density interval; ``r_hat`` is ArviZ's
+        rank-normalised split R-hat and ``ess_*`` ArviZ's ESS with every
+        walker taken as a chain -- see the module docstring.
+
+    Raises
+    ------
+    ValueError
+        For unknown names or a ``tau`` that does not fit them.
+    """
+    posterior = idata.posterior
+    available = list(posterior.data_vars)
+    names = available if names is None else list(names)
+    unknown = [n for n in names if n not in available]
+    if unknown:
+        raise ValueError(f"names: {unknown} not in the posterior ({available})")
+    for name in names:
+        if posterior[name].dims != ("chain", "draw"):
+            raise ValueError(f"names: {name!r} has dims {posterior[name].dims}, "
+                             "expected ('chain', 'draw')")
+    if tau is None:
+        taus = {}
+    elif isinstance(tau, Mapping):
+        taus = dict(tau)
+        unknown = sorted(set(taus) - set(available))
+        if unknown:
+            raise ValueError(f"tau: {unknown} not in the posterior ({available})")
+    else:
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (len(names),):
+            raise ValueError(f"tau has shape {tau.shape}, expected ({len(names)},) "
+                             f"for {names}")
+        taus = dict(zip(names, tau))
+    with warnings.catch_warnings():
+        # A parameter constant over all draws makes ArviZ divide 0 by 0 in R-hat
+        # (RuntimeWarning, result NaN); the NaN is reported as None.
+        warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"arviz\.")
+        table = az.summary(idata, var_names=names, fmt="xarray", hdi_prob=HDI_PROB,
+                           round_to="none")
+    out = {}
+    for name in names:
+        row = {key: _plain(table[name].sel(metric=key)) for key in SUMMARY_KEYS[:-1]}
+        t = taus.get(name)
+        row["tau"] = None if t is None else _plain(t)
+        out[name] = row
+    return out
+
+
+def loo(idata, *, var_name=None):
+    """PSIS-LOO cross-validation (``az.loo``) as plain Python numbers.
+
+    One observation is one time sample of one record (channels summed, see
+    :func:`to_inference_data`). With several records and ``var_name=None``
+    all records are pooled: each time sample of each record is one
+    observation, so the elpd is the sum over records and the standard error
+    that of the pooled pointwise values. With AR(1) noise the pointwise
+    terms are conditional densities ``p(y_k | y_(k-1), theta)``; PSIS-LOO
+    then leaves out one such term (``y_k`` still conditions the next one),
+    which only approximates leave-one-sample-out for correlated noise.
+
+    Parameters
+    ----------
+    idata : arviz.InferenceData
+        With ``posterior`` and ``log_likelihood`` groups.
+    var_name : str, optional
+        The record to score; default all records pooled.
+
+    Returns
+    -------
+    dict
+        ``elpd_loo``, ``se``, ``p_loo`` (floats); ``n_samples``,
+        ``n_data_points``, ``n_high_pareto_k`` (count with k > 0.7) (ints);
+        ``max_pareto_k`` and ``good_k`` (ArviZ's threshold
+        ``min(1 - 1/log10(n_samples), 0.7)``) (floats); ``warning`` (bool,
+        ArviZ's flag: some k > ``good_k``; ArviZ also emits a UserWarning);
+        ``var_name`` (str or None).
+
+    Raises
+    ------
+    ValueError
+        Without a log_likelihood group, for an unknown ``var_name`` or a
+        non-finite pointwise log-likelihood.
+    """
+    if "log_likelihood" not in idata.groups():
+        raise ValueError("idata has no log_likelihood group")
+    ll = idata.log_likelihood
+    records = list(ll.data_vars)
+    if var_name is not None:
+        if var_name not in records:
+            raise ValueError(f"var_name {var_name!r} not in log_likelihood ({records})")
+        chosen = [var_name]
+    else:
+        chosen = records
+    arrays = [ll[r].transpose("chain", "draw", ...).values for r in chosen]
+    for record, a in zip(chosen, arrays):
+        if a.ndim != 3:
+            raise ValueError(f"log_likelihood[{record!r}] has dims {ll[record].dims}, "
+                             "expected (chain, draw, obs)")
+        if not np.isfinite(a).all():
+            raise ValueError(f"log_likelihood[{record!r}] has non-finite values; PSIS-LOO "
+                             "needs a finite log-likelihood at every kept draw")
+    if len(chosen) == 1:
+        data, name = idata, chosen[0]
+    else:
+        name = "__pooled__"
+        pooled = np.concatenate(arrays, axis=2)
+        data = az.InferenceData(
+            posterior=idata.posterior,
+            log_likelihood=az.dict_to_dataset({name: pooled}, dims={name: ["obs"]}))
+    # Relative efficiency of the draws the log-likelihood is given on: the
+    # posterior's ESS per log-likelihood draw, at most 1 (draws thinned out
+    # of a longer chain are no worse than independent ones).
+    n_ll = arrays[0].shape[0] * arrays[0].shape[1]
+    ess_mean = np.mean([float(v) for v in az.ess(idata.posterior, method="mean").data_vars.values()
+                        if np.isfinite(float(v))])
+    reff = float(min(1.0, ess_mean / n_ll))
+    result = az.loo(data, var_name=name, pointwise=True, reff=reff)
+    k = np.asarray(result.pareto_k)
+    return {
+        "elpd_loo": _plain(result.elpd_loo),
+        "se": _plain(result.se),
+        "p_loo": _plain(result.p_loo),
+        "n_samples": int(result.n_samples),
+        "n_data_points": int(result.n_data_points),
+        "n_high_pareto_k": int(np.sum(k > HIGH_PARETO_K)),
+        "max_pareto_k": _plain(np.max(k)),
+        "good_k": _plain(result.good_k),
+        "warning": bool(result.warning),
+        "var_name": var_name,
+    }
+
+
+# -- R-hat across independent ensembles ----------------------------------------------------
+
+def _z_scale(x):
+    """Rank-normalise all of ``x`` jointly (Vehtari et al. 2021, Blom offset 3/8)."""
+    from scipy.special import ndtri
+    from scipy.stats import rankdata
+    r = rankdata(x, method="average").reshape(x.shape)
+    return ndtri((r - 0.375) / (x.size + 0.25))
+
+
+def _nested_rhat(x):
+    """Nested R-hat of x, shape (n_superchains, n_subchains, n_draws)."""
+    sub_mean = x.mean(axis=2)                         # (K, M)
+    super_mean = sub_mean.mean(axis=1)                # (K,)
+    between_super = np.var(super_mean, ddof=1)
+    within_sub = np.var(x, axis=2, ddof=1).mean(axis=1)   # (K,)
+    if x.shape[1] > 1:
+        between_sub = np.var(sub_mean, axis=1, ddof=1)    # (K,)
+    else:
+        between_sub = np.zeros(x.shape[0])
+    within_super = np.mean(between_sub + within_sub)
+    if within_super == 0:
+        return math.nan
+    return math.sqrt(1.0 + between_super / within_super)
+
+
+def rhat_independent(chains_list, *, names=None, method="rank"):
+    """R-hat across independent emcee ensembles (split nested R-hat).
+
+    Each ensemble is one Markov chain on the joint space of its walkers, so
+    independent runs (independent initial balls and seeds) are the
+    independent chains R-hat needs, and the walkers of one run are *not*.
+    Pooling all walkers of all runs as separate chains would count the
+    walkers as independent; concatenating a run's walkers into one long
+    chain would splice unrelated trajectories. This uses the nested R-hat
+    of Margossian et al. (2023), "Nested R-hat: assessing the convergence of
+    Markov chain Monte Carlo when running many short chains"
+    (arXiv:2110.13017), with each ensemble a superchain (chains started from
+    one point) and its walkers the subchains::
+
+        nR = sqrt(1 + B / W),
+        B  = variance (ddof 1) across superchains of the superchain means,
+        W  = mean over superchains of [variance across its walkers of the
+             walker means + mean within-walker variance],
+
+    i.e. between-ensemble variance of the mean against the total variance
+    seen inside one ensemble. As in split R-hat each ensemble is first cut
+    into its first and second half (two superchains; the middle draw is
+    dropped for odd n_draws), which also flags a drift within a run. With
+    ``method="rank"`` (default) the values are rank-normalised over all
+    ensembles and the result is the larger of the nested R-hat of the
+    normal scores and of the folded scores ``|x - median|`` (bulk and tail,
+    as ArviZ's rank R-hat); the bulk part is invariant to monotone
+    transforms such as the log. ``method="split"`` uses the raw values.
+    With one walker per ensemble this is ArviZ's R-hat except that
+    ``nR**2 = R**2 + 1/n_half`` (no ``(n - 1)/n`` factor on W). Unlike
+    R-hat over walkers it does not need each walker to be long compared
+    with its autocorrelation time, only the ensemble means to be steady:
+    for agreeing ensembles ``nR - 1`` is about ``var(half-run mean) /
+    (2 var)``, roughly ``1 / (2 ESS of a half-run)``, so 1.01 is a sensible
+    threshold once each half-run has well over 50 effective draws.
+
+    Parameters
+    ----------
+    chains_list : sequence of array_like, each shape (n_draws, n_walkers, n_dim)
+        At least two independent ensembles after burn-in and thinning, all
+        of one shape.
+    names : sequence of str, optional
+        Parameter names; if given a dict is returned.
+    method : {"rank", "split"}
+
+    Returns
+    -------
+    ndarray, shape (n_dim,), or dict of str -> float
+        NaN (None in the dict) for a parameter that is constant in every
+        ensemble.
+
+    Raises
+    ------
+    ValueError
+        For fewer than two ensembles, mismatched shapes, fewer than 4 draws,
+        non-finite values, a wrong number of names or an unknown method.
+    """
+    if method not in ("rank", "split"):
+        raise ValueError(f"method must be 'rank' or 'split', got {method!r}")
+    arrays = [np.asarray(c, dtype=float) for c in chains_list]
+    if len(arrays) < 2:
+        raise ValueError(f"chains_list needs at least two independent ensembles, "
+                         f"got {len(arrays)}")
+    shape = arrays[0].shape
+    if len(shape) != 3:
+        raise ValueError(f"chains_list[0] has shape {shape}, expected "
+                         "(n_draws, n_walkers, n_dim)")
+    for i, a in enumerate(arrays):
+        if a.shape != shape:
+            raise ValueError(f"chains_list[{i}] has shape {a.shape}, chains_list[0] {shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"chains_list[{i}] has non-finite values")
+    n_draws, n_walkers, n_dim = shape
+    if n_draws < 4:
+        raise ValueError(f"chains_list: need at least 4 draws per ensemble, got {n_draws}")
+    if names is not None:
+        names = list(names)
+        if len(names) != n_dim:
+            raise ValueError(f"names has {len(names)} entries but n_dim = {n_dim}")
+    half = n_draws // 2
+    # (n_ensembles, n_walkers, n_draws, n_dim) -> split -> (2 n_ensembles, n_walkers, half, n_dim)
+    x = np.stack(arrays).transpose(0, 2, 1, 3)
+    x = np.concatenate([x[:, :, :half], x[:, :, n_draws - half:]], axis=0)
+    out = np.empty(n_dim)
+    for j in range(n_dim):
+        xj = x[..., j]
+        if np.ptp(xj) == 0:
+            out[j] = math.nan
+        elif method == "split":
+            out[j] = _nested_rhat(xj)
+        else:
+            bulk = _nested_rhat(_z_scale(xj))
+            tail = _nested_rhat(_z_scale(np.abs(xj - np.median(xj))))
+            out[j] = max(bulk, tail)
+    if names is None:
+        return out
+    return {name: _plain(v) for name, v in zip(names, out)}
