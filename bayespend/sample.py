@@ -1,0 +1,842 @@
+"""Ensemble MCMC of a log posterior with emcee: seeded, resumable, self-stopping.
+
+:func:`sample` runs :class:`emcee.EnsembleSampler` on a caller's log posterior,
+keeps every finished step in an HDF5 file (when asked), resumes from it, and
+stops by emcee's documented "saving & monitoring progress" rule: the chain is
+at least ``min_tau_multiple`` integrated autocorrelation times long and the
+estimate of that time has stopped moving.  :func:`initial_walkers` draws the
+starting ensemble from the Laplace approximation ``N(center, cov)`` inside the
+support.  :func:`default_moves` are the emcee moves chosen by measurement
+(``benchmarks/bench_moves.py``): differential evolution.
+
+The log posterior is any object ``log_posterior`` with
+
+- ``log_posterior(thetas)``: ``thetas`` of shape ``(k, n_dim)`` to an array
+  ``(k,)`` of log probabilities (``-inf`` outside the support; a NaN is taken
+  as ``-inf``);
+- ``log_posterior.single(theta)``: ``theta`` of shape ``(n_dim,)`` to a float,
+  used with a ``pool``; the object must then be picklable;
+- ``log_posterior.n_dim`` (int) and ``log_posterior.names`` (``n_dim`` str).
+
+Facts about emcee 3.1.6 this module relies on (read from its source):
+
+- An :class:`emcee.EnsembleSampler` built on a fresh backend copies NumPy's
+  *global* random state without advancing it, so two unseeded samplers built
+  one after the other give the same chain.  :func:`sample` therefore always
+  sets the sampler's generator itself, from ``seed`` (fresh OS entropy when
+  ``seed`` is None).
+- Every saved step stores the generator state after that step (in the HDF5
+  file as attributes ``random_state_0..4``).  A resumed run restores it, so
+  ``K`` steps, a stop (even a ``KeyboardInterrupt`` or a kill mid-step) and a
+  resume for ``M`` more steps give bit for bit the chain of one ``K + M`` step
+  run with the same seed; ``seed`` is not used when resuming.
+- emcee wraps the log-probability function in ``_FunctionWrapper``, which
+  prints the parameters and a traceback to stdout on any exception
+  (``KeyboardInterrupt`` included); :func:`sample` replaces
+  ``sampler.log_prob_fn`` by its own wrapper, so Ctrl-C is quiet and other
+  exceptions propagate with a note giving the parameters.
+- :class:`emcee.backends.HDFBackend` opens and closes the file for every
+  step (a few ms per step) and bumps the stored iteration count last, so a
+  ``KeyboardInterrupt`` or a kill between or inside steps leaves every
+  finished step readable, as a rule: of about 210 SIGKILLs at random moments
+  of a run that spent most of its time writing, one left a file whose chain
+  could no longer be read ("len not positive after adjustment for EOA";
+  HDF5 keeps no journal), which :func:`sample` then reports instead of
+  overwriting.  Each step also leaves about 4 kB of dead space in the file
+  (the rewritten generator-state attributes), whatever the chain size.
+- HDF5 locks the file while it is open: a reader in another process makes
+  the writer's open fail with ``BlockingIOError``, and emcee's
+  ``initialized`` then takes the file for a new one.  The backend used here
+  waits for the lock (up to :data:`LOCK_TIMEOUT` s) instead.  Look at a
+  running chain with ``emcee.backends.HDFBackend(path, read_only=True)``
+  (it opens and closes the file per call) or
+  ``h5py.File(path, "r", locking=False)``, and close it promptly.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "SampleResult",
+    "ShortChainWarning",
+    "default_moves",
+    "describe_moves",
+    "initial_walkers",
+    "sample",
+]
+
+SHORT_CHAIN_TAUS = 50
+"""A chain shorter than this many autocorrelation times triggers :class:`ShortChainWarning`.
+
+It is emcee's own threshold (``integrated_time(tol=50)``) for trusting an
+estimate of the autocorrelation time.
+"""
+
+
+class ShortChainWarning(UserWarning):
+    """The finished chain is shorter than 50 autocorrelation times (or tau is unknown)."""
+
+
+# --------------------------------------------------------------------------
+# Result
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class SampleResult:
+    """What :func:`sample` did.
+
+    Attributes
+    ----------
+    chain : ndarray, shape (n_steps, n_walkers, n_dim)
+        Every step kept in the backend (previous runs included when resumed).
+    log_prob : ndarray, shape (n_steps, n_walkers)
+        Log posterior of each stored walker position.
+    acceptance_fraction : ndarray, shape (n_walkers,)
+        Fraction of proposals accepted per walker over all stored steps
+        (NaN when no step was stored).
+    tau : ndarray, shape (n_dim,)
+        Integrated autocorrelation time of each parameter in steps: emcee's
+        estimate ``integrated_time(chain, tol=0)``; NaN where it cannot be
+        estimated (fewer than 2 steps, or a walker that never moved).
+    names : list of str
+        Parameter names, length ``n_dim``.
+    n_steps : int
+        Number of stored steps, ``chain.shape[0]``.
+    converged : bool
+        The stopping rule held at the end (False if the run stopped at the
+        step cap, was interrupted, or ran a given ``n_steps`` that was not
+        enough).
+    stop_reason : str
+        Human-readable reason for stopping.
+    backend_path : str or None
+        The HDF5 file holding the chain, None for the in-memory backend.
+    moves : str
+        Description of the emcee moves used (see :func:`describe_moves`).
+    interrupted : bool
+        The run was stopped by ``KeyboardInterrupt``; every finished step is
+        kept (on disk when ``backend_path`` is set: resume with
+        ``resume=True``).
+    """
+
+    chain: np.ndarray
+    log_prob: np.ndarray
+    acceptance_fraction: np.ndarray
+    tau: np.ndarray
+    names: list
+    n_steps: int
+    converged: bool
+    stop_reason: str
+    backend_path: str | None
+    moves: str
+    interrupted: bool = False
+
+    @property
+    def n_walkers(self) -> int:
+        """int : Number of walkers."""
+        return int(self.chain.shape[1])
+
+    @property
+    def n_dim(self) -> int:
+        """int : Number of parameters."""
+        return int(self.chain.shape[2])
+
+    @property
+    def burn_in(self) -> int:
+        """int : Steps to discard: ``ceil(2 * max(tau))``, at most ``n_steps // 2``.
+
+        Half the chain when tau is unknown (NaN).
+        """
+        cap = self.n_steps // 2
+        if self.tau.size == 0 or not np.all(np.isfinite(self.tau)):
+            return cap
+        return int(min(math.ceil(2.0 * float(np.max(self.tau))), cap))
+
+    @property
+    def thin(self) -> int:
+        """int : Thinning step ``max(1, int(0.5 * min(tau)))``; 1 when tau is unknown."""
+        if self.tau.size == 0 or not np.all(np.isfinite(self.tau)):
+            return 1
+        return max(1, int(0.5 * float(np.min(self.tau))))
+
+    def flat_samples(self, *, burn=None, thin=None) -> np.ndarray:
+        """Pooled draws after burn-in and thinning.
+
+        Parameters
+        ----------
+        burn : int, optional
+            Steps to drop from the start (default :attr:`burn_in`),
+            ``0 <= burn <= n_steps``.
+        thin : int, optional
+            Keep every ``thin``-th step (default :attr:`thin`), ``thin >= 1``.
+
+        Returns
+        -------
+        ndarray, shape (n, n_dim)
+            ``chain[burn::thin]`` flattened step by step (all walkers of one
+            step, then the next), as ``emcee``'s ``get_chain(flat=True)``;
+            ``n = n_walkers * len(range(burn, n_steps, thin))``.
+        """
+        burn = self.burn_in if burn is None else burn
+        thin = self.thin if thin is None else thin
+        if int(burn) != burn or not 0 <= burn <= self.n_steps:
+            raise ValueError(f"flat_samples: burn must be an integer in [0, {self.n_steps}], got {burn!r}")
+        if int(thin) != thin or thin < 1:
+            raise ValueError(f"flat_samples: thin must be an integer >= 1, got {thin!r}")
+        kept = self.chain[int(burn)::int(thin)]
+        return kept.reshape(-1, self.chain.shape[2])
+
+
+# --------------------------------------------------------------------------
+# Moves
+# --------------------------------------------------------------------------
+
+
+def default_moves():
+    """The emcee moves :func:`sample` uses by default, chosen by measurement.
+
+    Returns
+    -------
+    list of (emcee.moves.Move, float)
+        ``[(DEMove(), 1.0)]``: differential evolution (ter Braak 2006,
+        Nelson et al. 2013) with emcee's defaults (``gamma0 = 2.38 /
+        sqrt(2 n_dim)``, ``sigma = 1e-5``); a fresh instance on every call.
+
+    Notes
+    -----
+    Measured by ``benchmarks/bench_moves.py`` on a 2-core machine (emcee
+    3.1.6, mean of 2 seeds, chains started from exact draws of the target,
+    first 10 % dropped; tau = integrated autocorrelation time in steps, max
+    and mean over parameters, range of max tau over the seeds in brackets;
+    ESS = walkers * kept steps / max tau, per 1000 log-posterior evaluations
+    and per second of wall time).
+
+    12-D correlated Gaussian, covariance condition number 1e4, coordinate
+    scales 1e-3..1e3, 48 walkers, 10 000 steps:
+
+    ==============================  ======  ===============  ========  ==========  =====
+    moves                           accept  max tau          mean tau  ESS/1e3 ev  ESS/s
+    ==============================  ======  ===============  ========  ==========  =====
+    StretchMove (emcee default)     0.383   143.4 [138-148]  133.4      7.0        1364
+    DEMove                          0.256    40.6 [40-41]     38.9     24.6        4268
+    DEMove 0.8 + DESnookerMove 0.2  0.206    51.5 [51-52]     48.3     19.4        1936
+    StretchMove 0.5 + DEMove 0.5    0.320    61.0 [61-61]     58.1     16.4        2789
+    WalkMove                        0.122    51.5 [51-52]     49.0     19.4         147
+    KDEMove                         0.033    94.5 [93-96]     82.8     10.6         490
+    ==============================  ======  ===============  ========  ==========  =====
+
+    The same with 24 walkers (``--walkers 24``; KDEMove cannot run): max tau
+    160.6 (stretch), 44.5 (DE), 59.1 (DE + snooker), 64.6 (stretch + DE).
+
+    2-D banana ``x1 ~ N(0, 10**2)``, ``x2 + 0.03 (x1**2 - 100) ~ N(0, 1)``,
+    32 walkers, 40 000 steps:
+
+    ==============================  ======  ===============  ========  ==========  =====
+    moves                           accept  max tau          mean tau  ESS/1e3 ev  ESS/s
+    ==============================  ======  ===============  ========  ==========  =====
+    StretchMove (emcee default)     0.530   212.6 [193-232]  201.5      4.7         674
+    DEMove                          0.171   135.5 [115-156]  105.0      7.6         924
+    DEMove 0.8 + DESnookerMove 0.2  0.143   139.5 [127-152]  109.9      7.2         610
+    StretchMove 0.5 + DEMove 0.5    0.350   134.7 [124-146]  113.2      7.5        1000
+    WalkMove                        0.213   157.3 [148-167]  132.0      6.4          58
+    KDEMove                         0.296    35.7 [31-40]     26.4     28.4         851
+    ==============================  ======  ===============  ========  ==========  =====
+
+    The pendulum posterior (12 log-parameters, strongly correlated, close to
+    Gaussian near the mode) is like the first target, and one evaluation is
+    a 100 s simulation (milliseconds), so what counts is ESS per evaluation,
+    not the moves' own overhead (which ESS/s on these microsecond targets
+    shows).  DEMove needs 3.5 times fewer evaluations than the stretch move
+    for the same ESS there, and 1.3 times fewer than DE + 20 % snooker (the
+    mix emcee's documentation suggests); on the banana DE, DE + snooker and
+    stretch + DE tie within the seed-to-seed spread, all 1.6 times better
+    than stretch.  KDEMove wins the 2-D banana but is second worst in 12-D
+    with 48 walkers and fails with 24.  Not measured: multimodal targets,
+    where snooker updates are reported to help.
+    """
+    from emcee.moves import DEMove
+
+    return [(DEMove(), 1.0)]
+
+
+_MOVE_PARAMS = {
+    "StretchMove": ("a",),
+    "WalkMove": ("s",),
+    "DEMove": ("sigma", "gamma0"),
+    "DESnookerMove": ("gammas",),
+    "KDEMove": ("bw_method",),
+}
+
+
+def _normalise_moves(moves):
+    """``moves`` as emcee accepts them, to a list of (move, weight) pairs."""
+    from emcee.moves import Move
+
+    if moves is None:
+        return default_moves()
+    if isinstance(moves, Move):
+        return [(moves, 1.0)]
+    pairs = []
+    for item in moves:
+        if isinstance(item, Move):
+            pairs.append((item, 1.0))
+        else:
+            try:
+                move, weight = item
+            except (TypeError, ValueError):
+                raise ValueError(f"moves: each entry must be an emcee Move or (Move, weight), got {item!r}") from None
+            if not isinstance(move, Move):
+                raise ValueError(f"moves: {move!r} is not an emcee Move")
+            weight = float(weight)
+            if not (np.isfinite(weight) and weight > 0):
+                raise ValueError(f"moves: weight of {type(move).__name__} must be positive, got {weight}")
+            pairs.append((move, weight))
+    if not pairs:
+        raise ValueError("moves: empty list of moves")
+    return pairs
+
+
+def describe_moves(moves) -> str:
+    """One line describing a move schedule.
+
+    Parameters
+    ----------
+    moves : emcee Move, list of Move, list of (Move, weight), or None
+        As :class:`emcee.EnsembleSampler` accepts them; None means
+        :func:`default_moves`.
+
+    Returns
+    -------
+    str
+        For example ``"DEMove(sigma=1e-05, gamma0=None) x0.8 + DESnookerMove(gammas=1.7) x0.2"``
+        (weights normalised to sum 1).
+    """
+    pairs = _normalise_moves(moves)
+    total = sum(w for _, w in pairs)
+    parts = []
+    for move, weight in pairs:
+        name = type(move).__name__
+        params = ", ".join(f"{p}={getattr(move, p, None)!r}" for p in _MOVE_PARAMS.get(name, ()))
+        parts.append(f"{name}({params}) x{weight / total:.3g}")
+    return " + ".join(parts)
+
+
+# --------------------------------------------------------------------------
+# Log-posterior wrappers (module level: picklable for a pool)
+# --------------------------------------------------------------------------
+
+
+class _Vectorised:
+    """``log_posterior(thetas)`` checked for shape, NaN taken as -inf."""
+
+    def __init__(self, log_posterior):
+        self.log_posterior = log_posterior
+
+    def __call__(self, thetas):
+        thetas = np.asarray(thetas, dtype=float)
+        try:
+            out = np.asarray(self.log_posterior(thetas), dtype=float)
+        except Exception as exc:  # KeyboardInterrupt passes untouched
+            _add_note(exc, f"in log_posterior(thetas) with thetas of shape {thetas.shape}, "
+                           f"first row {np.array2string(thetas[0], precision=6)}")
+            raise
+        if out.shape != (thetas.shape[0],):
+            out = out.reshape(-1)
+            if out.shape != (thetas.shape[0],):
+                raise ValueError(f"log_posterior returned shape {out.shape} for {thetas.shape[0]} points; "
+                                 f"expected ({thetas.shape[0]},)")
+        return np.where(np.isnan(out), -np.inf, out)
+
+
+class _Single:
+    """``log_posterior.single(theta)`` as a float, NaN taken as -inf."""
+
+    def __init__(self, log_posterior):
+        self.log_posterior = log_posterior
+
+    def __call__(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        try:
+            value = float(self.log_posterior.single(theta))
+        except Exception as exc:
+            _add_note(exc, f"in log_posterior.single(theta) at theta = {np.array2string(theta, precision=6)}")
+            raise
+        return -np.inf if math.isnan(value) else value
+
+
+def _add_note(exc, note):
+    if hasattr(exc, "add_note"):  # Python >= 3.11
+        exc.add_note(note)
+
+
+def _n_dim_and_names(log_posterior):
+    try:
+        n_dim = log_posterior.n_dim
+    except AttributeError:
+        raise ValueError("log_posterior has no attribute n_dim") from None
+    if int(n_dim) != n_dim or n_dim < 1:
+        raise ValueError(f"log_posterior.n_dim must be a positive integer, got {n_dim!r}")
+    n_dim = int(n_dim)
+    names = list(getattr(log_posterior, "names", [f"theta_{i}" for i in range(n_dim)]))
+    if len(names) != n_dim:
+        raise ValueError(f"log_posterior.names has {len(names)} names for n_dim = {n_dim}")
+    return n_dim, names
+
+
+def _check_walker_count(n_walkers, n_dim, where):
+    if n_walkers < 2 * n_dim:
+        raise ValueError(f"{where}: n_walkers = {n_walkers} is fewer than 2 * n_dim = {2 * n_dim}; "
+                         "emcee's ensemble moves need at least twice as many walkers as parameters")
+
+
+def _positive_int(value, name, *, allow_none=False):
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+# --------------------------------------------------------------------------
+# Initial ensemble
+# --------------------------------------------------------------------------
+
+
+def initial_walkers(center, cov, n_walkers, log_posterior, *, seed=None, max_tries=100):
+    """Starting walkers drawn from ``N(center, cov)`` inside the support.
+
+    Parameters
+    ----------
+    center : array_like, shape (n_dim,)
+        Mean of the draws, e.g. the posterior mode.
+    cov : array_like, shape (n_dim, n_dim)
+        Covariance of the draws, e.g. the Laplace approximation (inverse
+        Hessian of ``-log_posterior`` at the mode); symmetric positive
+        semi-definite.  (A singular ``cov`` gives walkers in a subspace,
+        which :func:`sample` then refuses.)
+    n_walkers : int
+        Number of walkers, at least ``2 * n_dim``.
+    log_posterior : callable
+        Vectorised, ``(k, n_dim) -> (k,)``, with attribute ``n_dim``.
+    seed : int or None, keyword-only
+        Seed of the draws (``numpy.random.default_rng(seed)``).
+    max_tries : int, keyword-only
+        Rounds of drawing (the first included) before giving up on walkers
+        whose log posterior is ``-inf``.
+
+    Returns
+    -------
+    ndarray, shape (n_walkers, n_dim)
+        Positions, every one with a finite log posterior.
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not fit ``log_posterior.n_dim``, non-finite entries, a
+        ``cov`` that is not symmetric positive semi-definite, ``n_walkers <
+        2 * n_dim``, or walkers still at ``-inf`` after ``max_tries`` rounds.
+    """
+    n_dim, _ = _n_dim_and_names(log_posterior)
+    center = np.asarray(center, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    if center.shape != (n_dim,):
+        raise ValueError(f"initial_walkers: center has shape {center.shape}; expected (n_dim,) = ({n_dim},)")
+    if cov.shape != (n_dim, n_dim):
+        raise ValueError(f"initial_walkers: cov has shape {cov.shape}; expected (n_dim, n_dim) = ({n_dim}, {n_dim})")
+    if not np.all(np.isfinite(center)):
+        raise ValueError("initial_walkers: center has non-finite entries")
+    if not np.all(np.isfinite(cov)):
+        raise ValueError("initial_walkers: cov has non-finite entries")
+    n_walkers = _positive_int(n_walkers, "initial_walkers: n_walkers")
+    _check_walker_count(n_walkers, n_dim, "initial_walkers")
+    max_tries = _positive_int(max_tries, "initial_walkers: max_tries")
+    scale = float(np.max(np.abs(cov))) if cov.size else 0.0
+    if not np.allclose(cov, cov.T, rtol=1e-8, atol=1e-12 * scale):
+        raise ValueError("initial_walkers: cov is not symmetric")
+    eigval, eigvec = np.linalg.eigh(0.5 * (cov + cov.T))
+    if eigval.max() <= 0 and eigval.min() >= 0:
+        raise ValueError("initial_walkers: cov is zero: all walkers would start at center")
+    if eigval.min() < -1e-10 * max(eigval.max(), 0.0) or eigval.max() <= 0:
+        raise ValueError(f"initial_walkers: cov is not positive semi-definite (eigenvalues from "
+                         f"{eigval.min():.3g} to {eigval.max():.3g})")
+    root = eigvec * np.sqrt(np.clip(eigval, 0.0, None))  # cov = root @ root.T
+
+    rng = np.random.default_rng(seed)
+    lp = _Vectorised(log_posterior)
+
+    def draw(k):
+        return center + rng.standard_normal((k, n_dim)) @ root.T
+
+    walkers = draw(n_walkers)
+    bad = ~np.isfinite(lp(walkers))
+    for _ in range(max_tries - 1):
+        if not bad.any():
+            break
+        walkers[bad] = draw(int(bad.sum()))
+        bad[bad] = ~np.isfinite(lp(walkers[bad]))
+    if bad.any():
+        at_center = float(lp(center[None, :])[0])
+        hint = (" (the log posterior is -inf at center itself)" if not np.isfinite(at_center)
+                else "; the support is too small for N(center, cov): shrink cov or move center")
+        raise ValueError(f"initial_walkers: {int(bad.sum())} of {n_walkers} walkers still have log_posterior "
+                         f"= -inf after {max_tries} rounds of drawing from N(center, cov){hint}")
+    return walkers
+
+
+# --------------------------------------------------------------------------
+# Autocorrelation and the stopping rule
+# --------------------------------------------------------------------------
+
+
+def _tau(chain):
+    """emcee's integrated autocorrelation time (tol=0), NaN where not estimable.
+
+    ``chain`` has shape (n_steps, n_walkers, n_dim).
+    """
+    from emcee.autocorr import integrated_time
+
+    n_dim = chain.shape[2]
+    if chain.shape[0] < 2:
+        return np.full(n_dim, np.nan)
+    with np.errstate(all="ignore"):
+        tau = np.asarray(integrated_time(chain, tol=0, quiet=True), dtype=float)
+    tau[~np.isfinite(tau)] = np.nan
+    return tau
+
+
+def _rule(n_total, tau, tau_prev, min_tau_multiple, tau_rtol):
+    """(holds, long_enough, stable, rel_change) of the stopping rule."""
+    if tau_prev is None or not (np.all(np.isfinite(tau)) and np.all(np.isfinite(tau_prev))):
+        return False, False, False, np.nan
+    rel = float(np.max(np.abs(tau - tau_prev) / tau))
+    long_enough = n_total >= min_tau_multiple * float(np.max(tau))
+    stable = rel < tau_rtol
+    return long_enough and stable, long_enough, stable, rel
+
+
+def _fmt_tau(tau):
+    if not np.all(np.isfinite(tau)):
+        return "max tau unknown (NaN)"
+    return f"max tau = {np.max(tau):.4g} steps"
+
+
+# --------------------------------------------------------------------------
+# Backend
+# --------------------------------------------------------------------------
+
+
+LOCK_TIMEOUT = 60.0
+"""Seconds to keep retrying when another process holds a lock on the HDF5 file."""
+
+
+def _hdf_backend_class():
+    from emcee.backends import HDFBackend
+
+    class _WaitingHDFBackend(HDFBackend):
+        """emcee's HDFBackend, waiting (up to LOCK_TIMEOUT s) for a file lock held elsewhere.
+
+        HDF5 locks the file while it is open: a reader in another process
+        makes the writer's ``h5py.File(path, "a")`` fail with
+        ``BlockingIOError``, which would end the run, and emcee's
+        ``initialized`` would take the file for uninitialised.
+        """
+
+        def open(self, mode="r"):
+            deadline = time.monotonic() + LOCK_TIMEOUT
+            delay = 0.01
+            while True:
+                try:
+                    return super().open(mode)
+                except BlockingIOError as exc:
+                    if time.monotonic() > deadline:
+                        _add_note(exc, f"{self.filename} stayed locked by another process for {LOCK_TIMEOUT:g} s")
+                        raise
+                    time.sleep(delay)
+                    delay = min(0.5, 2 * delay)
+
+    return _WaitingHDFBackend
+
+
+def _stored_iterations(backend):
+    if not backend.initialized:
+        return 0
+    return int(backend.iteration)
+
+
+def _open_backend(backend_path, resume, n_walkers, n_dim):
+    """The HDF5 backend and whether to continue from its last step."""
+    import h5py
+
+    path = os.fspath(backend_path)
+    if os.path.exists(path) and not h5py.is_hdf5(path):
+        raise ValueError(f"backend_path {path!r} exists and is not an HDF5 file; refusing to overwrite it")
+    backend = _hdf_backend_class()(path)
+    if os.path.exists(path):
+        try:  # emcee's ``initialized`` would take an unreadable file for a new one
+            with backend.open():
+                pass
+            if resume and backend.initialized and _stored_iterations(backend) > 0:
+                backend.get_chain(), backend.get_log_prob(), backend.accepted, backend.random_state
+        except BlockingIOError:
+            raise
+        except OSError as exc:
+            raise ValueError(f"backend_path {path!r} is damaged and cannot be read ({exc}); "
+                             "a kill during a write can do this (HDF5 keeps no journal). "
+                             "Move it away to start over") from exc
+    if resume and backend.initialized:
+        shape = tuple(int(s) for s in backend.shape)
+        wanted = (shape[0] if n_walkers is None else n_walkers, n_dim)
+        if shape != wanted:
+            raise ValueError(f"resume: the backend {path!r} holds (n_walkers, n_dim) = {shape}, "
+                             f"but this run has {wanted}")
+        if _stored_iterations(backend) > 0:
+            return backend, True
+    if n_walkers is None:
+        raise ValueError(f"initial is None but there is nothing to resume in {path!r}"
+                         if resume else "initial is None: give starting walkers (or resume=True)")
+    backend.reset(n_walkers, n_dim)  # start over (before the sampler checks the shape)
+    return backend, False
+
+
+# --------------------------------------------------------------------------
+# Sampling
+# --------------------------------------------------------------------------
+
+
+def _sampler_random_state(seed):
+    """Legacy RandomState tuple seeded from ``seed`` (OS entropy when None)."""
+    bitgen = np.random.MT19937(np.random.SeedSequence(seed))
+    return np.random.RandomState(bitgen).get_state()
+
+
+def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_multiple=50, tau_rtol=0.01,
+           check_interval=100, moves=None, backend_path=None, resume=False, seed=None, pool=None,
+           progress=True):
+    """Sample a log posterior with emcee's ensemble sampler.
+
+    Parameters
+    ----------
+    log_posterior : object
+        ``log_posterior(thetas)`` with ``thetas`` of shape (k, n_dim) returns
+        shape (k,) (NaN taken as -inf); attributes ``n_dim``, ``names`` and,
+        for a ``pool``, ``single(theta)`` with ``theta`` of shape (n_dim,).
+    initial : array_like, shape (n_walkers, n_dim), or None
+        Starting positions (see :func:`initial_walkers`), all with finite log
+        posterior and linearly independent.  Ignored (may be None) when
+        resuming from a backend with stored steps.
+    n_steps : int or None, keyword-only
+        Run exactly this many steps (more steps, when resuming).  None: run
+        until the stopping rule holds or the chain has ``max_steps`` steps.
+    max_steps : int, keyword-only
+        Cap on the total chain length (stored steps included) when
+        ``n_steps`` is None.
+    min_tau_multiple : float, keyword-only
+        The stopping rule needs ``n_total_steps >= min_tau_multiple * max(tau)``.
+    tau_rtol : float, keyword-only
+        ... and ``max(|tau - tau_prev| / tau) < tau_rtol``, ``tau_prev`` being
+        the estimate ``check_interval`` steps earlier.
+    check_interval : int, keyword-only
+        Steps between evaluations of the rule when ``n_steps`` is None.
+    moves : emcee moves, optional, keyword-only
+        As :class:`emcee.EnsembleSampler` takes them; default
+        :func:`default_moves`.
+    backend_path : str or path-like, optional, keyword-only
+        HDF5 file (:class:`emcee.backends.HDFBackend`) holding every finished
+        step.  Without it the chain is kept in memory only.
+    resume : bool, keyword-only
+        Continue the chain stored in ``backend_path`` from its last step
+        (stored steps kept unchanged; generator state restored from the file,
+        so ``seed`` is not used).  If the file holds no steps, start from
+        ``initial``.  With ``resume=False`` an existing chain in the file is
+        deleted and the run starts over.
+    seed : int or None, keyword-only
+        Seed of the sampler's generator; the same seed gives the same chain
+        bit for bit.  None: fresh OS entropy.
+    pool : object with ``map``, optional, keyword-only
+        E.g. :class:`multiprocessing.pool.Pool`; then ``log_posterior.single``
+        is mapped over the walkers (``vectorize=False``) and
+        ``log_posterior`` must be picklable.  None: one vectorised call per
+        half-ensemble.
+    progress : bool, keyword-only
+        Show emcee's tqdm progress bar.
+
+    Returns
+    -------
+    SampleResult
+        Chain, log probabilities, acceptance, tau and why it stopped.  On
+        ``KeyboardInterrupt`` the steps finished so far, with
+        ``interrupted=True`` and ``stop_reason`` starting "interrupted".
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or options, ``n_walkers < 2 * n_dim``, initial walkers
+        with log posterior -inf or not linearly independent, ``resume`` into
+        a file whose (n_walkers, n_dim) differ, or ``initial`` None with
+        nothing to resume.
+
+    Warns
+    -----
+    ShortChainWarning
+        The finished chain is shorter than 50 max(tau), or tau is unknown.
+    """
+    import emcee
+    from emcee.state import State
+
+    n_dim, names = _n_dim_and_names(log_posterior)
+    n_steps = _positive_int(n_steps, "n_steps", allow_none=True)
+    max_steps = _positive_int(max_steps, "max_steps")
+    check_interval = _positive_int(check_interval, "check_interval")
+    if not (np.isfinite(min_tau_multiple) and min_tau_multiple > 0):
+        raise ValueError(f"min_tau_multiple must be positive, got {min_tau_multiple!r}")
+    if not (np.isfinite(tau_rtol) and tau_rtol > 0):
+        raise ValueError(f"tau_rtol must be positive, got {tau_rtol!r}")
+    if resume and backend_path is None:
+        raise ValueError("resume=True needs backend_path (the in-memory backend cannot be resumed)")
+    if pool is not None and not hasattr(pool, "map"):
+        raise ValueError(f"pool must have a map method, got {pool!r}")
+    if pool is not None and not callable(getattr(log_posterior, "single", None)):
+        raise ValueError("a pool needs log_posterior.single(theta)")
+
+    n_walkers = None
+    if initial is not None:
+        initial = np.array(initial, dtype=float)
+        if initial.ndim != 2 or initial.shape[1] != n_dim:
+            raise ValueError(f"initial has shape {initial.shape}; expected (n_walkers, n_dim) with n_dim = {n_dim}")
+        n_walkers = initial.shape[0]
+        _check_walker_count(n_walkers, n_dim, "sample")
+        if not np.all(np.isfinite(initial)):
+            raise ValueError("initial has non-finite entries")
+
+    pairs = _normalise_moves(moves)
+    moves_text = describe_moves(pairs)
+
+    if backend_path is not None:
+        backend, resuming = _open_backend(backend_path, resume, n_walkers, n_dim)
+        backend_path = os.fspath(backend_path)
+        n_walkers = int(backend.shape[0])
+    else:
+        if n_walkers is None:
+            raise ValueError("initial is None: give starting walkers (or resume=True with backend_path)")
+        backend, resuming = emcee.backends.Backend(), False
+    if resuming:
+        _check_walker_count(n_walkers, n_dim, "sample")
+
+    if pool is None:
+        fn = _Vectorised(log_posterior)
+        sampler = emcee.EnsembleSampler(n_walkers, n_dim, fn, moves=pairs, backend=backend, vectorize=True)
+    else:
+        fn = _Single(log_posterior)
+        sampler = emcee.EnsembleSampler(n_walkers, n_dim, fn, moves=pairs, backend=backend, vectorize=False,
+                                        pool=pool)
+
+    # emcee wraps the function in _FunctionWrapper, whose bare ``except:``
+    # prints the parameters and a traceback to stdout on any exception,
+    # KeyboardInterrupt included.  It only exists to pass ``args``/``kwargs``,
+    # which are not used here; emcee 3.1.6 calls ``sampler.log_prob_fn`` only
+    # in ``compute_log_prob``, so our (picklable) wrapper replaces it.
+    sampler.log_prob_fn = fn
+
+    start_iteration = _stored_iterations(backend)
+    if n_steps is not None:
+        to_run = n_steps
+    else:
+        to_run = max(0, max_steps - start_iteration)
+
+    tau_prev = None
+    if resuming and n_steps is None and start_iteration >= 2:
+        tau_prev = _tau(sampler.get_chain())
+
+    interrupted = False
+    converged_in_loop = False
+    generator = None
+    try:
+        if resuming:
+            # == run_mcmc(None, ...): the last stored step, with the generator
+            # state stored with it (emcee's sample() restores it from the State).
+            start = sampler.get_last_sample()
+        else:
+            state = _sampler_random_state(seed)
+            sampler.random_state = state  # emcee's setter fails silently: check it took
+            if not _same_state(sampler.random_state, state):
+                raise RuntimeError("could not set the sampler's random state")
+            if pool is None:
+                lp0 = fn(initial)
+            else:
+                lp0 = np.array(list(pool.map(fn, initial)), dtype=float)
+            bad = np.flatnonzero(~np.isfinite(lp0))
+            if bad.size:
+                raise ValueError(f"initial: walkers {bad[:10].tolist()}{'...' if bad.size > 10 else ''} have "
+                                 f"log_posterior {lp0[bad[0]]}; start inside the support (initial_walkers)")
+            start = State(initial, log_prob=lp0, random_state=state)
+        if to_run > 0:
+            generator = sampler.sample(start, iterations=to_run, progress=progress,
+                                       skip_initial_state_check=resuming)
+            done = 0
+            for _ in generator:
+                done += 1
+                if n_steps is None and done % check_interval == 0:
+                    n_total = start_iteration + done
+                    tau = _tau(sampler.get_chain())
+                    if _rule(n_total, tau, tau_prev, min_tau_multiple, tau_rtol)[0]:
+                        converged_in_loop = True
+                        break
+                    tau_prev = tau
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if generator is not None:
+            generator.close()  # closes emcee's progress bar
+
+    # ---- collect what is stored
+    n_total = _stored_iterations(backend)
+    if n_total > 0:
+        chain = np.array(sampler.get_chain())
+        log_prob = np.array(sampler.get_log_prob())
+        acceptance = np.asarray(backend.accepted, dtype=float) / n_total
+    else:
+        chain = np.empty((0, n_walkers, n_dim))
+        log_prob = np.empty((0, n_walkers))
+        acceptance = np.full(n_walkers, np.nan)
+    tau = _tau(chain)
+    if n_total - check_interval >= 2:
+        tau_before = _tau(chain[: n_total - check_interval])
+    else:
+        tau_before = None
+    holds, long_enough, stable, rel = _rule(n_total, tau, tau_before, min_tau_multiple, tau_rtol)
+    # With n_steps None only the in-loop checks count: at the cap it is False.
+    converged = bool(holds) and not interrupted and (n_steps is not None or converged_in_loop)
+
+    rule_text = (f"{n_total} steps vs {min_tau_multiple:g} * {_fmt_tau(tau)}"
+                 + ("" if np.isnan(rel) else f", tau changed by {rel:.3g} (rtol {tau_rtol:g}) "
+                    f"over the last {check_interval} steps"))
+    if interrupted:
+        where = (f"all on disk in {backend_path}: resume with resume=True" if backend_path is not None
+                 else "in memory only")
+        stop_reason = f"interrupted by KeyboardInterrupt after {n_total} finished steps ({where})"
+    elif n_steps is not None:
+        stop_reason = (f"ran the requested n_steps = {n_steps} ({n_total} in the chain); stopping rule "
+                       f"{'held' if converged else 'did not hold'}: {rule_text}")
+    elif converged_in_loop:
+        stop_reason = f"converged: {rule_text}"
+    else:
+        stop_reason = (f"hit the step cap max_steps = {max_steps} without converging: {rule_text}")
+
+    if n_total > 0 and not (np.all(np.isfinite(tau)) and n_total >= SHORT_CHAIN_TAUS * np.max(tau)):
+        warnings.warn(f"the chain has {n_total} steps, fewer than {SHORT_CHAIN_TAUS} * {_fmt_tau(tau)}: "
+                      "estimates from it are unreliable; run longer", ShortChainWarning, stacklevel=2)
+
+    return SampleResult(chain=chain, log_prob=log_prob, acceptance_fraction=acceptance, tau=tau,
+                        names=names, n_steps=int(n_total), converged=converged, stop_reason=stop_reason,
+                        backend_path=backend_path, moves=moves_text, interrupted=interrupted)
+
+
+def _same_state(a, b):
+    return a[0] == b[0] and np.array_equal(a[1], b[1]) and all(x == y for x, y in zip(a[2:], b[2:]))
