@@ -56,38 +56,51 @@ def _default_params(args):
     return np.array(PAPER_PARAMS)
 
 
-def _add_forcing_args(parser, *, allow_column=False):
-    choices = ["square", "sine", "none"] + (["column"] if allow_column else [])
+def _add_forcing_args(parser, *, records=False):
+    choices = ["square", "sine", "none"] + (["column"] if records else [])
     parser.add_argument("--forcing", choices=choices, default="square",
                         help="drive torque in joint 1: q*sign(sin(2 pi freq t + phase)), "
                              "q*sin(...), none (free swing)"
-                             + (", or the record's tau columns" if allow_column else "")
+                             + (", or the record's tau columns" if records else "")
                              + " (default: square)")
     parser.add_argument("--q", type=float, default=2.0, help="amplitude, N m (default: 2)")
-    parser.add_argument("--freq", type=float, default=0.4, help="frequency, Hz (default: 0.4)")
+    parser.add_argument("--freq", default="0.4",
+                        help="frequency, Hz (default: 0.4)"
+                             + ("; one per record, comma-separated, for records driven at "
+                                "different frequencies" if records else ""))
     parser.add_argument("--phase", type=float, default=0.163,
                         help="initial phase, rad (default: 0.163)")
 
 
-def _forcing_from_args(args):
-    try:
-        if args.forcing == "square":
-            return SquareWave(args.q, args.freq, args.phase)
-        if args.forcing == "sine":
-            return SineWave(args.q, args.freq, args.phase)
-    except ValueError as exc:
-        raise CLIError(f"--{str(exc).split()[0]}: {exc}") from None
-    return NoForcing()
+def _forcings_from_args(args, n_records=1):
+    """One forcing per record from the forcing flags."""
+    if args.forcing in ("none", "column"):
+        return [NoForcing()] * n_records
+    freqs = _parse_floats(args.freq, "--freq", None)
+    if freqs.size == 1:
+        freqs = np.repeat(freqs, n_records)
+    if freqs.size != n_records:
+        raise CLIError(f"--freq: {freqs.size} frequencies for {n_records} records; give one, "
+                       "or one per record")
+    kind = SquareWave if args.forcing == "square" else SineWave
+    for name, value in (("--q", args.q), ("--phase", args.phase)):
+        if not np.isfinite(value):
+            raise CLIError(f"{name} must be finite, got {value}")
+    if np.any(freqs <= 0):
+        raise CLIError(f"--freq must be positive, got {args.freq}")
+    return [kind(args.q, f, args.phase) for f in freqs]
 
 
 def _parse_floats(text, name, count):
+    """Comma-separated numbers; ``count`` of them unless None."""
     try:
-        values = [float(v) for v in text.split(",")]
+        values = np.array([float(v) for v in text.split(",")])
     except ValueError:
-        raise CLIError(f"{name}: expected {count} comma-separated numbers, got {text!r}") from None
-    if len(values) != count or not np.all(np.isfinite(values)):
-        raise CLIError(f"{name}: expected {count} finite comma-separated numbers, got {text!r}")
-    return np.array(values)
+        raise CLIError(f"{name}: expected comma-separated numbers, got {text!r}") from None
+    if (count is not None and values.size != count) or not np.all(np.isfinite(values)):
+        what = f"{count} finite" if count is not None else "finite"
+        raise CLIError(f"{name}: expected {what} comma-separated numbers, got {text!r}")
+    return values
 
 
 def _make_parent(path):
@@ -100,7 +113,7 @@ def _cmd_simulate(args):
     if args.links < 1 or args.links > 3:
         raise CLIError(f"--links must be 1, 2 or 3, got {args.links}")
     mu = _default_params(args)
-    forcing = _forcing_from_args(args)
+    forcing = _forcings_from_args(args)[0]
     if not (args.t_end > 0 and args.dt > 0 and np.isfinite(args.t_end) and np.isfinite(args.dt)):
         raise CLIError(f"--t-end and --dt must be positive, got {args.t_end} and {args.dt}")
     if args.t_end / args.dt > 5e7:
@@ -124,6 +137,175 @@ def _cmd_simulate(args):
         fig.savefig(args.plot, dpi=120)
         print(f"wrote {args.plot}")
     return 0
+
+
+def _check_forcing_matches(record, forcing, path):
+    """Refuse a forcing that contradicts what the record's metadata say it was."""
+    said = record.metadata.get("forcing")
+    if said is None:
+        return
+    try:
+        spec = {"type": "none"} if said.strip() == "none" else json.loads(said)
+    except json.JSONDecodeError:
+        return  # free text: nothing to check against
+    if not isinstance(spec, dict) or "type" not in spec:
+        return
+    given = forcing.to_dict()
+    if spec["type"] != given["type"]:
+        raise CLIError(f"{path}: the record says its forcing was {said}, but the flags give "
+                       f"--forcing {given['type']}")
+    for key in ("q", "freq", "phase"):
+        if key in spec and key in given and not np.isclose(spec[key], given[key], rtol=1e-9):
+            raise CLIError(f"{path}: the record says its forcing had {key} = {spec[key]}, "
+                           f"but the flags give --{key} {given[key]}")
+
+
+def _posterior_from_args(args):
+    """Records, forcings and options of ``fit``/``sample``/... as a LogPosterior."""
+    from .forcing import TabulatedTorque
+    from .likelihood import Experiment, LogPosterior
+
+    records = [read_record(path) for path in args.data]
+    n_links = records[0].n_links
+    for path, record in zip(args.data, records):
+        if record.n_links != n_links:
+            raise CLIError(f"{path} has {record.n_links} links but {args.data[0]} has {n_links}")
+    forcings = _forcings_from_args(args, len(records))
+    experiments = []
+    for k, (path, record, forcing) in enumerate(zip(args.data, records, forcings)):
+        if args.forcing == "column":
+            if record.torques is None:
+                raise CLIError(f"{path}: --forcing column needs tau columns, the record has none")
+            forcing = TabulatedTorque.from_record(record)
+        else:
+            _check_forcing_matches(record, forcing, path)
+        name = Path(path).stem if len(records) > 1 else "record"
+        if name in (e.name for e in experiments):
+            name = f"{name}_{k + 1}"
+        experiments.append(Experiment(record, forcing, initial_state=args.initial_state,
+                                      name=name, window=args.window))
+    start = _read_params(args.start, n_links) if args.start else None
+    fixed = {}
+    for item in (args.fix or "").split(","):
+        if item.strip():
+            name, sep, value = item.partition("=")
+            try:
+                fixed[name.strip()] = float(value)
+            except ValueError:
+                sep = ""
+            if not sep:
+                raise CLIError(f"--fix: expected NAME=VALUE, got {item!r}")
+    noise_sd = None
+    if args.noise == "known":
+        if args.noise_deg is None:
+            raise CLIError("--noise known needs --noise-deg")
+        noise_sd = np.deg2rad(args.noise_deg)
+    try:
+        # The default priors are centred on the reference values for the
+        # triple pendulum, not on whatever start the user gives.
+        return LogPosterior(experiments, noise=args.noise, noise_sd=noise_sd, ar1=args.ar1,
+                            start=None if n_links == 3 else start, fixed=fixed)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+
+
+def _add_record_args(p):
+    p.add_argument("data", nargs="+", metavar="DATA.csv", help="records of one rig")
+    _add_forcing_args(p, records=True)
+    p.add_argument("--start", metavar="FILE.json",
+                   help="rough start, the JSON of simulate --params (default: the reference "
+                        "values); for 1 or 2 links also the scale of the default priors")
+    p.add_argument("--noise", choices=["shared", "per_channel", "known"], default="shared",
+                   help="angle noise sd: one sampled sd, one per channel, or --noise-deg")
+    p.add_argument("--noise-deg", type=float, help="known noise sd, degrees (with --noise known)")
+    p.add_argument("--ar1", action="store_true", help="correlated (AR(1)) noise")
+    p.add_argument("--fix", metavar="NAME=VALUE,...", help="parameters held fixed")
+    p.add_argument("--initial-state", choices=["auto", "rest", "record", "estimate"],
+                   default="auto", help="rest for driven records, read off the record for free "
+                                        "swings (auto); or estimated")
+    p.add_argument("--window", type=float, metavar="SECONDS",
+                   help="multiple-shooting windows for long or chaotic records")
+    p.add_argument("--out", required=True, metavar="DIR")
+
+
+def _run_fit(lp, args):
+    from .fit import fit
+
+    start = None
+    if args.start:
+        start = {name: v for name, v in zip(lp.mu_names, _read_params(args.start, lp.n_links))
+                 if name in lp.names}
+    try:
+        result = fit(lp, start)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result.save(out / "fit.json")
+    sd = result.sd
+    print(f"F = {result.F:.6g} rad^2 over {lp.n_observations} residuals, sigma = "
+          f"{np.rad2deg(result.sigma.mean()):.4g} deg, {result.n_evaluations} simulations, "
+          f"{'converged' if result.converged else 'NOT converged: ' + result.message}")
+    for name in lp.names:
+        print(f"  {name:>22s} = {result.values[name]:.6g} +- {sd[name]:.2g}")
+    print(f"wrote {out / 'fit.json'}")
+    return result
+
+
+def _cmd_fit(args):
+    _run_fit(_posterior_from_args(args), args)
+    return 0
+
+
+def _cmd_sample(args):
+    from .posterior import save, summary
+    from .workflow import inference_data, sample_from_fit
+
+    lp = _posterior_from_args(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    chain_path = out / "chain.h5"
+    resuming = args.resume and chain_path.exists() and _stored_iterations_of(chain_path) > 0
+    if args.resume and not resuming:
+        print(f"nothing to resume in {chain_path}; starting a new run")
+    run_file = out / "run.json"
+    if resuming:
+        stored = json.loads(run_file.read_text()) if run_file.exists() else {}
+        if stored.get("names") != lp.names:
+            raise CLIError(f"{chain_path} holds a chain of {stored.get('names')}, these flags "
+                           f"give {lp.names}: resume with the flags of the first run")
+        fit_result = None
+    else:
+        fit_result = _run_fit(lp, args)
+        run_file.write_text(json.dumps({"names": lp.names, "data": list(args.data)}, indent=2))
+    samples = sample_from_fit(lp, fit_result, n_walkers=args.walkers, seed=args.seed,
+                              n_steps=args.steps, max_steps=args.max_steps,
+                              backend_path=str(chain_path), resume=resuming,
+                              progress=not args.quiet)
+    if samples.interrupted:
+        print(f"interrupted after {samples.n_steps} steps, all kept in {chain_path}; "
+              "run the same command with --resume to continue", file=sys.stderr)
+        return 130
+    print(f"{samples.n_steps} steps of {samples.chain.shape[1]} walkers: {samples.stop_reason}")
+    idata = inference_data(lp, samples, attrs={"data": list(map(str, args.data)),
+                                               "seed": -1 if args.seed is None else args.seed})
+    save(idata, out / "posterior.nc")
+    table = summary(idata, tau=samples.tau)
+    (out / "summary.json").write_text(json.dumps(table, indent=2))
+    for name, row in table.items():
+        print(f"  {name:>22s}  mean {row['mean']:.6g}  sd {row['sd']:.2g}  "
+              f"ess_bulk {row['ess_bulk'] or float('nan'):.0f}  r_hat {row['r_hat'] or float('nan'):.3f}")
+    print(f"wrote {chain_path}, {out / 'posterior.nc'}, {out / 'summary.json'}")
+    return 0
+
+
+def _stored_iterations_of(path):
+    import emcee
+
+    try:
+        return emcee.backends.HDFBackend(str(path), read_only=True).iteration
+    except (OSError, KeyError, AttributeError):
+        return 0
 
 
 def _cmd_inspect(args):
@@ -157,6 +339,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.csv")
     p.add_argument("--plot", metavar="FILE.png", help="also plot the angles")
     p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser("fit", help="least-squares optimum of F and its Laplace approximation",
+                       description="Minimise F(mu), the sum of squared angle deviations, from a "
+                                   "rough start; writes DIR/fit.json.")
+    _add_record_args(p)
+    p.set_defaults(run=_cmd_fit)
+
+    p = sub.add_parser("sample", help="posterior by emcee, started at the optimum",
+                       description="Fit, then sample the posterior with emcee; writes "
+                                   "DIR/chain.h5 (every finished step: interrupt at any time "
+                                   "and continue with --resume), DIR/posterior.nc and "
+                                   "DIR/summary.json.")
+    _add_record_args(p)
+    p.add_argument("--walkers", type=int, help="walkers (default: 4 per parameter)")
+    p.add_argument("--steps", type=int,
+                   help="steps to run (default: until 50 autocorrelation times, stable)")
+    p.add_argument("--max-steps", type=int, default=20000, help="cap without --steps")
+    p.add_argument("--seed", type=int, help="seed of the walkers and the sampler")
+    p.add_argument("--resume", action="store_true", help="continue DIR/chain.h5")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_sample)
 
     p = sub.add_parser("inspect", help="validate a record and describe it")
     p.add_argument("data", metavar="DATA.csv")

@@ -365,7 +365,7 @@ class LogPosterior:
             prior = self.priors[name]
             out[i] = prior.to_sampled(x)
             if not np.isfinite(prior.log_density(out[i])):
-                raise ValueError(f"{name} = {x!r} is outside its prior {prior.to_dict()}")
+                raise ValueError(f"{name} = {float(x)!r} is outside its prior {prior.to_dict()}")
         return out
 
     def to_natural(self, thetas) -> dict[str, np.ndarray]:

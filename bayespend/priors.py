@@ -64,7 +64,7 @@ class Uniform(Prior):
         return np.where(inside, -np.log(self.high - self.low), -np.inf)
 
     def to_dict(self):
-        return {"type": "uniform", "low": self.low, "high": self.high}
+        return {"type": "uniform", "low": float(self.low), "high": float(self.high)}
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,7 @@ class LogUniform(Prior):
         return np.where((z >= lo) & (z <= hi), -np.log(hi - lo), -np.inf)
 
     def to_dict(self):
-        return {"type": "loguniform", "low": self.low, "high": self.high}
+        return {"type": "loguniform", "low": float(self.low), "high": float(self.high)}
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class Normal(Prior):
         return -0.5 * (u * u + _LOG_2PI) - np.log(self.sd)
 
     def to_dict(self):
-        return {"type": "normal", "mean": self.mean, "sd": self.sd}
+        return {"type": "normal", "mean": float(self.mean), "sd": float(self.sd)}
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class LogNormal(Prior):
         return -0.5 * (u * u + _LOG_2PI) - np.log(self.log_sd)
 
     def to_dict(self):
-        return {"type": "lognormal", "median": self.median, "log_sd": self.log_sd}
+        return {"type": "lognormal", "median": float(self.median), "log_sd": float(self.log_sd)}
 
 
 def prior_from_dict(spec: dict) -> Prior:

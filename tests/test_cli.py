@@ -141,3 +141,77 @@ def test_unknown_flag_is_a_usage_error(capsys):
         main(["simulate", "--out", "x.csv", "--frequency", "2"])
     assert exc.value.code == 2
     assert "unrecognized arguments: --frequency" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def short_record(tmp_path_factory):
+    """10 s of the reference experiment with 0.2 deg noise, written by the CLI."""
+    path = tmp_path_factory.mktemp("records") / "ref10.csv"
+    assert main(["simulate", "--t-end", "10", "--noise-deg", "0.2", "--seed", "8",
+                 "--out", str(path)]) == 0
+    return path
+
+
+def test_fit_writes_fit_json(short_record, tmp_path, capsys):
+    start = tmp_path / "start.json"
+    start.write_text(json.dumps({"mu": bp.params_to_dict(bp.PAPER_PARAMS * 1.1)}))
+    code, out, _ = run_cli(capsys, "fit", short_record, "--forcing", "square", "--q", 2,
+                           "--freq", 0.4, "--phase", 0.163, "--start", start,
+                           "--out", tmp_path / "fit")
+    assert code == 0, out
+    data = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    assert set(data) >= {"mu", "F", "sigma", "n_evaluations", "converged"}
+    assert data["converged"] is True
+    assert data["sigma"] == pytest.approx(np.deg2rad(0.2), rel=0.05)
+    mu = np.array([data["mu"][k] for k in bp.PARAM_NAMES])
+    sd = np.array([data["sd"][k] for k in bp.PARAM_NAMES])
+    assert np.all(np.abs(mu - bp.PAPER_PARAMS) < 4 * sd)
+
+
+def test_sample_writes_chain_posterior_summary_and_resumes(short_record, tmp_path, capsys):
+    from bayespend.posterior import load
+
+    out = tmp_path / "run"
+    code, _, _ = run_cli(capsys, "sample", short_record, "--out", out, "--walkers", 28,
+                         "--steps", 30, "--seed", 3, "--quiet")
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == set(bp.PARAM_NAMES) | {"sigma"}
+    assert set(summary["c1"]) >= {"mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "r_hat", "tau"}
+    assert summary["c1"]["hdi_3%"] < summary["c1"]["mean"] < summary["c1"]["hdi_97%"]
+    idata = load(out / "posterior.nc")
+    assert {"posterior", "sample_stats", "log_likelihood", "observed_data"} <= set(idata.groups())
+    assert idata.posterior["M1"].shape[0] == 28
+    import emcee
+
+    first = emcee.backends.HDFBackend(str(out / "chain.h5"), read_only=True).get_chain()
+    code, _, _ = run_cli(capsys, "sample", short_record, "--out", out, "--walkers", 28,
+                         "--steps", 20, "--seed", 3, "--resume", "--quiet")
+    assert code == 0
+    both = emcee.backends.HDFBackend(str(out / "chain.h5"), read_only=True).get_chain()
+    assert both.shape == (50, 28, 13)
+    np.testing.assert_array_equal(both[:30], first)
+    # Resuming with other parameters is refused.
+    code, _, err = run_cli(capsys, "sample", short_record, "--out", out, "--fix", "c3=0.0028",
+                           "--steps", 5, "--resume", "--quiet")
+    assert_one_line_error(code, err, "resume with the flags of the first run")
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--forcing", "none"], "the record says its forcing was"),
+    (["--freq", "0.6"], "freq = 0.4"),
+    (["--forcing", "column"], "needs tau columns"),
+    (["--freq", "0.4,0.6"], "2 frequencies for 1 records"),
+    (["--fix", "c3"], "--fix: expected NAME=VALUE"),
+    (["--noise", "known"], "--noise known needs --noise-deg"),
+])
+def test_fit_rejects_inconsistent_flags(short_record, tmp_path, capsys, flags, fragment):
+    code, _, err = run_cli(capsys, "fit", short_record, *flags, "--out", tmp_path / "x")
+    assert_one_line_error(code, err, fragment)
+
+
+def test_fit_rejects_a_start_outside_the_prior(short_record, tmp_path, capsys):
+    start = tmp_path / "start.json"
+    start.write_text(json.dumps({"c2": 1.0}))
+    code, _, err = run_cli(capsys, "fit", short_record, "--start", start, "--out", tmp_path / "x")
+    assert_one_line_error(code, err, "c2 = 1.0 is outside its prior")

@@ -1,0 +1,105 @@
+"""The estimation pipeline end to end: optimum -> Laplace -> emcee -> InferenceData.
+
+Thin glue over :mod:`bayespend.fit`, :mod:`bayespend.sample` and
+:mod:`bayespend.posterior`, shared by the CLI, the benchmarks and the examples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import __version__
+from .fit import FitResult
+from .likelihood import LogPosterior
+from .sample import SampleResult, initial_walkers, sample
+
+__all__ = ["default_walkers", "sample_from_fit", "inference_data"]
+
+
+def default_walkers(n_dim: int) -> int:
+    """Walkers for an ``n_dim`` problem: 4 per dimension, even, at least 16.
+
+    More than emcee's minimum of ``2 n_dim`` because the differential-evolution
+    moves draw their proposals from the other walkers.
+    """
+    return max(16, 4 * n_dim + (4 * n_dim) % 2)
+
+
+def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult | None, *,
+                    n_walkers=None, seed=None, **options) -> SampleResult:
+    """Start emcee at the optimum, walkers drawn from the Laplace covariance.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    fit_result : FitResult or None
+        None only to resume a stored chain (``resume=True`` in ``options``).
+    n_walkers : int, optional
+        :func:`default_walkers` by default.
+    seed : int, optional
+        Seeds both the walker draw and the sampler.
+    **options
+        Passed to :func:`bayespend.sample.sample` (``n_steps``, ``max_steps``,
+        ``backend_path``, ``resume``, ``pool``, ``progress``, ``moves`` ...).
+
+    Returns
+    -------
+    SampleResult
+    """
+    n_walkers = default_walkers(log_posterior.n_dim) if n_walkers is None else int(n_walkers)
+    initial = None
+    if fit_result is not None:
+        if list(fit_result.names) != list(log_posterior.names):
+            raise ValueError("the fit result belongs to another parameter set: "
+                             f"{fit_result.names} != {log_posterior.names}")
+        rng = np.random.default_rng(seed)
+        initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
+                                  log_posterior, seed=rng.integers(2**32))
+    return sample(log_posterior, initial, seed=seed, **options)
+
+
+def inference_data(log_posterior: LogPosterior, samples: SampleResult, *, burn=None, thin=None,
+                   loglik_draws=200, attrs=None):
+    """The run as ArviZ InferenceData, with the pointwise log-likelihood.
+
+    The posterior holds every kept draw; the pointwise log-likelihood (one
+    value per time sample and record) is evaluated on at most about
+    ``loglik_draws`` of them, evenly spread: 200 draws of a 10 000-sample
+    record are already 16 MB.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    samples : SampleResult
+    burn, thin : int, optional
+        Defaults from the autocorrelation time (``samples.burn_in``, ``samples.thin``).
+    loglik_draws : int
+    attrs : dict, optional
+        Extra attributes to store.
+
+    Returns
+    -------
+    arviz.InferenceData
+    """
+    from .posterior import to_inference_data
+
+    burn = samples.burn_in if burn is None else int(burn)
+    thin = samples.thin if thin is None else int(thin)
+    n_walkers = samples.chain.shape[1]
+    n_draws = samples.chain[burn::thin].shape[0]
+    loglik_thin = max(1, int(np.ceil(n_draws * n_walkers / loglik_draws)))
+    subset = samples.chain[burn::thin][::loglik_thin]
+    pointwise = log_posterior.log_likelihood_pointwise(subset.reshape(-1, subset.shape[-1]))
+    log_likelihood = {name: values.reshape(subset.shape[0], n_walkers, -1).transpose(1, 0, 2)
+                      for name, values in pointwise.items()}
+    observed = {e.name: e.record.angles for e in log_posterior.experiments}
+    times = {e.name: e.record.times for e in log_posterior.experiments}
+    info = {"bayespend_version": __version__, "n_steps": int(samples.n_steps),
+            "converged": bool(samples.converged), "stop_reason": samples.stop_reason,
+            "moves": samples.moves, "noise": log_posterior.noise, "ar1": log_posterior.ar1,
+            "fixed": dict(log_posterior.fixed)}
+    info.update(attrs or {})
+    return to_inference_data(samples.chain, samples.log_prob, names=list(log_posterior.names),
+                             burn=burn, thin=thin, acceptance_fraction=samples.acceptance_fraction,
+                             log_scale=log_posterior.log_scale, log_likelihood=log_likelihood,
+                             log_likelihood_thin=loglik_thin, observed=observed, observed_times=times, attrs=info)

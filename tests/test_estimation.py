@@ -1,0 +1,90 @@
+"""The pipeline end to end: optimum -> Laplace -> emcee -> InferenceData."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.fit import fit
+from bayespend.likelihood import Experiment, LogPosterior
+from bayespend.posterior import loo, summary
+from bayespend.sample import ShortChainWarning
+from bayespend.workflow import inference_data, sample_from_fit
+
+DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+NOISE = np.deg2rad(0.2)
+
+
+def run(seed, duration=20.0, n_steps=300):
+    times = np.arange(int(duration / 0.01) + 1) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=seed)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    result = fit(lp, bp.PAPER_PARAMS * 1.1, final_nelder_mead=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        samples = sample_from_fit(lp, result, seed=seed, n_steps=n_steps, progress=False)
+    return lp, result, samples
+
+
+def interval_covers(samples, truth_log, level=0.9):
+    """Whether the central interval of each of the first len(truth_log) parameters covers it."""
+    flat = samples.flat_samples()[:, :len(truth_log)]
+    lo, hi = np.quantile(flat, [(1 - level) / 2, (1 + level) / 2], axis=0)
+    return (lo <= truth_log) & (truth_log <= hi)
+
+
+@pytest.fixture(scope="module")
+def seeded_run():
+    return run(seed=12)
+
+
+def test_walkers_start_from_the_laplace_approximation(seeded_run):
+    lp, result, samples = seeded_run
+    start_sd = samples.chain[0].std(axis=0)
+    laplace_sd = np.sqrt(np.diag(result.covariance))
+    # 52 walkers: the sample sd of each coordinate is within ~25 % (3 standard
+    # errors of an sd from 52 draws is 29 %) of the Laplace sd -- not a tiny ball.
+    np.testing.assert_allclose(start_sd, laplace_sd, rtol=0.3)
+
+
+def test_ninety_percent_intervals_cover_the_truth(seeded_run):
+    lp, result, samples = seeded_run
+    truth = np.log(bp.PAPER_PARAMS)
+    covered = interval_covers(samples, truth)
+    assert covered.all(), dict(zip(bp.PARAM_NAMES, covered))
+    # The posterior sd agrees with the Laplace sd (the posterior is close to
+    # Gaussian at this noise): within 25 %, the Monte-Carlo error of an sd
+    # from about 1000 effective draws being 2 %.
+    posterior_sd = samples.flat_samples().std(axis=0)
+    np.testing.assert_allclose(posterior_sd, np.sqrt(np.diag(result.covariance)), rtol=0.25)
+
+
+def test_inference_data_and_loo(seeded_run):
+    lp, _, samples = seeded_run
+    idata = inference_data(lp, samples, loglik_draws=100)
+    table = summary(idata, tau=samples.tau)
+    assert list(table) == lp.names
+    assert table["M1"]["mean"] == pytest.approx(bp.PAPER_PARAMS[6], rel=1e-3)
+    ll = idata.log_likelihood["record"]
+    assert ll.shape[0] == samples.n_walkers and ll.shape[2] == 2001
+    assert ll.shape[1] * ll.shape[0] <= 2 * 100
+    result = loo(idata)
+    # elpd is close to the log-likelihood at the optimum minus the number of
+    # parameters (p_loo ~ 13 for a well-determined 13-parameter model).
+    best = lp.log_likelihood_pointwise(samples.chain[-1][:1])["record"].sum()
+    assert result["p_loo"] == pytest.approx(13, abs=6)
+    assert result["elpd_loo"] == pytest.approx(best - 13, abs=15)
+
+
+@pytest.mark.slow
+def test_coverage_over_repeated_datasets():
+    # 20 datasets x 12 parameters: a calibrated 90 % interval covers 216 of
+    # 240 on average; for independent hits the sd would be 4.6, and the
+    # parameters of one run are correlated, so allow 190..236 (too narrow
+    # intervals fail below, too wide ones above).
+    hits = 0
+    for seed in range(20):
+        _, _, samples = run(seed=100 + seed, duration=10.0, n_steps=250)
+        hits += int(interval_covers(samples, np.log(bp.PAPER_PARAMS)).sum())
+    assert 190 <= hits <= 236, hits
