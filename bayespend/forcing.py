@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._spec import build
+
 __all__ = [
     "Forcing",
     "NoForcing",
@@ -233,12 +235,5 @@ class TabulatedTorque(Forcing):
 
 def forcing_from_dict(spec: dict) -> Forcing:
     """Build a forcing from the output of :meth:`Forcing.to_dict`."""
-    spec = dict(spec)
-    kind = spec.pop("type", None)
     builders = {"none": NoForcing, "square": SquareWave, "sine": SineWave, "table": TabulatedTorque}
-    if kind not in builders:
-        raise ValueError(f"unknown forcing type {kind!r}; expected one of {', '.join(builders)}")
-    try:
-        return builders[kind](**spec)
-    except TypeError as exc:
-        raise ValueError(f"bad parameters for forcing {kind!r}: {exc}") from None
+    return build(spec, builders, "forcing")

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._spec import build
+
 __all__ = ["Prior", "Uniform", "LogUniform", "Normal", "LogNormal", "prior_from_dict"]
 
 _LOG_2PI = np.log(2 * np.pi)
@@ -130,12 +132,5 @@ class LogNormal(Prior):
 
 def prior_from_dict(spec: dict) -> Prior:
     """Build a prior from the output of ``Prior.to_dict``."""
-    spec = dict(spec)
     kinds = {"uniform": Uniform, "loguniform": LogUniform, "normal": Normal, "lognormal": LogNormal}
-    kind = spec.pop("type", None)
-    if kind not in kinds:
-        raise ValueError(f"unknown prior type {kind!r}; expected one of {', '.join(kinds)}")
-    try:
-        return kinds[kind](**spec)
-    except TypeError as exc:
-        raise ValueError(f"bad parameters for a {kind} prior: {exc}") from None
+    return build(spec, kinds, "prior")
