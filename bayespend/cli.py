@@ -277,7 +277,11 @@ def _cmd_sample(args):
         fit_result = None
     else:
         fit_result = _run_fit(lp, args)
-        run_file.write_text(json.dumps({"names": lp.names, "data": list(args.data)}, indent=2))
+        settings = {key: getattr(args, key) for key in _RECORD_SETTINGS}
+        settings["data"] = [str(Path(path).resolve()) for path in args.data]
+        if args.start:
+            settings["start"] = str(Path(args.start).resolve())
+        run_file.write_text(json.dumps({"names": lp.names, "settings": settings}, indent=2))
     samples = sample_from_fit(lp, fit_result, n_walkers=args.walkers, seed=args.seed,
                               n_steps=args.steps, max_steps=args.max_steps,
                               backend_path=str(chain_path), resume=resuming,
@@ -296,6 +300,43 @@ def _cmd_sample(args):
         print(f"  {name:>22s}  mean {row['mean']:.6g}  sd {row['sd']:.2g}  "
               f"ess_bulk {row['ess_bulk'] or float('nan'):.0f}  r_hat {row['r_hat'] or float('nan'):.3f}")
     print(f"wrote {chain_path}, {out / 'posterior.nc'}, {out / 'summary.json'}")
+    return 0
+
+
+# The flags of fit/sample that define the posterior, kept in DIR/run.json so
+# that report (and resume) rebuild the same one.
+_RECORD_SETTINGS = ("data", "forcing", "q", "freq", "phase", "start", "noise", "noise_deg",
+                    "ar1", "fix", "initial_state", "window")
+
+
+def _cmd_report(args):
+    import emcee
+
+    from .fit import FitResult
+    from .report import write_report
+
+    run = Path(args.dir)
+    needed = [run / name for name in ("run.json", "fit.json", "chain.h5", "posterior.nc")]
+    missing = [str(p) for p in needed if not p.exists()]
+    if missing:
+        raise CLIError(f"{args.dir} is not a finished sample run: missing {', '.join(missing)}")
+    stored = json.loads((run / "run.json").read_text())
+    lp = _posterior_from_args(argparse.Namespace(**stored["settings"]))
+    if lp.names != stored["names"]:
+        raise CLIError(f"the records in {run / 'run.json'} no longer give the sampled parameters")
+    from .posterior import load
+
+    idata = load(run / "posterior.nc")
+    burn, thin = int(idata.posterior.attrs["burn"]), int(idata.posterior.attrs["thin"])
+    backend = emcee.backends.HDFBackend(str(run / "chain.h5"), read_only=True)
+    chain = backend.get_chain()
+    summary_path = run / "summary.json"
+    table = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    tau = [row["tau"] if row["tau"] is not None else np.nan for row in table.values()] if table else None
+    written = write_report(run, lp, chain, burn=burn, thin=thin,
+                           fit_result=FitResult.load(run / "fit.json"), summary_table=table, tau=tau)
+    for path in written.values():
+        print(f"wrote {path}")
     return 0
 
 
@@ -360,6 +401,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue DIR/chain.h5")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_sample)
+
+    p = sub.add_parser("report", help="identifiability, diagnostic plots and a summary page",
+                       description="Read a finished sample run from DIR and write "
+                                   "DIR/identifiability.json, the plots and DIR/report.md.")
+    p.add_argument("dir", metavar="DIR", help="the --out folder of bayespend sample")
+    p.set_defaults(run=_cmd_report)
 
     p = sub.add_parser("inspect", help="validate a record and describe it")
     p.add_argument("data", metavar="DATA.csv")

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import least_squares, minimize
 
 from .likelihood import LogPosterior
-from .model import params_to_dict
+from .model import n_links_from_params, params_to_dict
 from .priors import LogNormal, LogUniform, Normal, Uniform
 
 __all__ = ["FitResult", "fit", "laplace_covariance", "sensitivities"]
@@ -112,8 +112,24 @@ class FitResult:
         }
 
     def save(self, path):
+        """Write :meth:`to_dict` as JSON."""
         with open(path, "w") as handle:
             json.dump(self.to_dict(), handle, indent=2)
+
+    @classmethod
+    def load(cls, path) -> "FitResult":
+        """Read a result written by :meth:`save`."""
+        with open(path) as handle:
+            data = json.load(handle)
+        sigma = np.atleast_1d(np.asarray(data["sigma"], dtype=float))
+        n_links = n_links_from_params(np.zeros(len(data["mu"])))
+        return cls(mu=np.array(list(data["mu"].values())), values=data["values"],
+                   theta=np.array(data["theta"]), F=data["F"],
+                   sigma=np.broadcast_to(sigma, (n_links,)).copy(),
+                   covariance=np.array(data["covariance"]), names=data["names"],
+                   log_scale=np.array(data["log_scale"], dtype=bool),
+                   n_evaluations=data["n_evaluations"], converged=data["converged"],
+                   message=data["message"], stages=data["stages"], starts=data["starts"])
 
 
 def _structural(log_posterior):
@@ -269,6 +285,7 @@ def _stage(lp, values, method, max_evaluations):
     lo, hi = _bounds(lp, index)
     z0 = np.clip(theta[index], lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
     count = [0]
+    failure = np.concatenate([np.full(e.record.angles.size, 10.0) for e in lp.experiments])
 
     def point(z):
         p = theta.copy()
@@ -276,18 +293,22 @@ def _stage(lp, values, method, max_evaluations):
         return p
 
     def residual_vector(z):
+        # Outside the prior (Levenberg-Marquardt has no bounds), or where the
+        # simulation failed, the misfit is large, so the solver backs off.
+        if np.any(z < lo) or np.any(z > hi):
+            return failure
         count[0] += 1
         predictions, ok = lp.predict(point(z)[None, :])
         if not ok[0]:
-            # A failed simulation is a large misfit, so the solver backs off.
-            return np.concatenate([np.full(e.record.angles.size, 10.0) for e in lp.experiments])
+            return failure
         return np.concatenate([(e.record.angles - p[0]).ravel()
                                for e, p in zip(lp.experiments, predictions)])
 
     if method == "least-squares":
         # Levenberg-Marquardt: on the reference record it needed about 60
         # simulations for the whole continuation where the bounded
-        # trust-region solver needed 3 000-14 000.  Bounds are applied after.
+        # trust-region solver needed 3 000-14 000.  The prior bounds act
+        # through the large misfit outside them.
         res = least_squares(residual_vector, z0, method="lm", diff_step=1e-5,
                             max_nfev=max_evaluations)
         z = np.clip(res.x, lo, hi)
@@ -295,8 +316,6 @@ def _stage(lp, values, method, max_evaluations):
         F, converged = float(np.sum(r * r)), res.status > 0
     else:
         def objective(z):
-            if np.any(z < lo) or np.any(z > hi):
-                return np.inf
             r = residual_vector(z)
             return float(np.sum(r * r))
 

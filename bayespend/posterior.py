@@ -718,3 +718,37 @@ def rhat_independent(chains_list, *, names=None, method="rank"):
     if names is None:
         return out
     return {name: _plain(v) for name, v in zip(names, out)}
+
+
+def hdi(values, *, prob=HDI_PROB):
+    """Highest-density interval of one-dimensional draws (``az.hdi``).
+
+    Parameters
+    ----------
+    values : array_like, shape (n_draws,)
+        Finite draws of one scalar quantity, at least 2.
+    prob : float
+        Probability mass inside the interval, ``0 < prob < 1``; the default
+        0.94 gives the ``hdi_3%`` / ``hdi_97%`` bounds of :func:`summary`.
+
+    Returns
+    -------
+    low, high : float
+        The narrowest interval holding ``prob`` of the draws.
+
+    Raises
+    ------
+    ValueError
+        For values that are not 1-D, fewer than 2 or not finite, or ``prob``
+        outside (0, 1).
+    """
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1 or values.size < 2:
+        raise ValueError(f"values must be a 1-D array of at least 2 draws, got shape {values.shape}")
+    if not np.isfinite(values).all():
+        raise ValueError("values must be finite")
+    prob = float(prob)
+    if not 0.0 < prob < 1.0:
+        raise ValueError(f"prob must lie in (0, 1), got {prob!r}")
+    low, high = az.hdi(values, hdi_prob=prob)
+    return float(low), float(high)

@@ -215,3 +215,33 @@ def test_fit_rejects_a_start_outside_the_prior(short_record, tmp_path, capsys):
     start.write_text(json.dumps({"c2": 1.0}))
     code, _, err = run_cli(capsys, "fit", short_record, "--start", start, "--out", tmp_path / "x")
     assert_one_line_error(code, err, "c2 = 1.0 is outside its prior")
+
+
+def test_report_writes_identifiability_plots_and_summary(short_record, tmp_path, capsys):
+    out = tmp_path / "run"
+    code, _, _ = run_cli(capsys, "sample", short_record, "--out", out, "--walkers", 28,
+                         "--steps", 40, "--seed", 2, "--quiet")
+    assert code == 0
+    code, stdout, _ = run_cli(capsys, "report", out)
+    assert code == 0, stdout
+    data = json.loads((out / "identifiability.json").read_text())
+    assert set(data) >= {"parameters", "directions", "scale_degenerate", "constraint", "physical"}
+    assert set(data["parameters"]) == set(bp.PARAM_NAMES) | {"sigma"}
+    classes = {row["class"] for row in data["parameters"].values()}
+    assert classes <= {"well_determined", "combination_only", "not_determined"}
+    assert data["scale_degenerate"] is False  # a driven record fixes the scale
+    assert data["constraint"]["expression"] == "N12/M2 - N13/M3"
+    assert data["constraint"]["hdi_3%"] < data["constraint"]["hdi_97%"]
+    rel = [d["rel_sd"] for d in data["directions"]]
+    assert rel == sorted(rel)  # stiffest first
+    for name in ("corner", "traces", "autocorrelation", "correlation", "eigenspectrum",
+                 "predictive"):
+        assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    page = (out / "report.md").read_text()
+    assert "well_determined" in page or "well determined" in page
+    assert "![predictive](predictive.png)" in page
+
+
+def test_report_on_an_unfinished_folder(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "report", tmp_path)
+    assert_one_line_error(code, err, "is not a finished sample run")

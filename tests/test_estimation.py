@@ -88,3 +88,25 @@ def test_coverage_over_repeated_datasets():
         _, _, samples = run(seed=100 + seed, duration=10.0, n_steps=250)
         hits += int(interval_covers(samples, np.log(bp.PAPER_PARAMS)).sum())
     assert 190 <= hits <= 236, hits
+
+
+def test_real_process_pool_gives_the_vectorised_chain():
+    import multiprocessing
+
+    from bayespend.sample import sample
+
+    times = np.arange(201) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=9)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    rng = np.random.default_rng(0)
+    center = lp.to_theta({**bp.params_to_dict(bp.PAPER_PARAMS), "sigma": NOISE})
+    initial = center + 1e-3 * rng.standard_normal((28, lp.n_dim))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        serial = sample(lp, initial, n_steps=4, seed=5, progress=False)
+        with multiprocessing.get_context("spawn").Pool(2) as pool:
+            pooled = sample(lp, initial, n_steps=4, seed=5, pool=pool, progress=False)
+    # The same proposals and the same log densities: the same chain, to the
+    # last bit of the simulation.
+    np.testing.assert_allclose(pooled.chain, serial.chain, rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(pooled.log_prob))

@@ -1,0 +1,109 @@
+"""The report of a sampling run: identifiability, plots and a one-page summary.
+
+:func:`write_report` reads nothing itself; the CLI's ``bayespend report DIR``
+loads the run from ``DIR`` and calls it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .fit import FitResult
+from .identifiability import analyse, fisher_information, run_length_warning
+from .likelihood import LogPosterior
+
+__all__ = ["write_report"]
+
+#: Posterior draws simulated for the predictive bands.
+N_PREDICTIVE = 40
+
+
+def _predictive(lp, draws, fit_result, rng):
+    """Best-fit and posterior-predictive angles of the first experiment."""
+    pick = draws[rng.choice(draws.shape[0], size=min(N_PREDICTIVE, draws.shape[0]), replace=False)]
+    predictions, ok = lp.predict(pick)
+    best, _ = lp.predict(fit_result.theta[None, :])
+    return best[0][0], predictions[0][ok]
+
+
+def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: FitResult,
+                 summary_table=None, tau=None, seed=0) -> dict:
+    """Write identifiability.json, the diagnostic plots and report.md into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    lp : LogPosterior
+        The posterior the chain was sampled from.
+    chain : ndarray, shape (n_steps, n_walkers, n_dim)
+        In the sampling space.
+    burn, thin : int
+        Kept draws are ``chain[burn::thin]``.
+    fit_result : FitResult
+        The optimum the run started from (for the Fisher information and the
+        best-fit curve).
+    summary_table : dict, optional
+        The content of summary.json, shown in the report.
+    tau : array_like, shape (n_dim,), optional
+        emcee autocorrelation times.
+    seed : int
+        Seed of the choice of draws for the predictive bands.
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    from . import plots
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    draws = chain[burn::thin].reshape(-1, chain.shape[-1])
+    fisher = fisher_information(lp, fit_result.theta)
+    ident = analyse(draws, lp, fisher=fisher)
+    written = {"identifiability": out / "identifiability.json"}
+    written["identifiability"].write_text(json.dumps(ident.to_dict(), indent=2))
+
+    names = list(lp.names)
+    natural = np.where(lp.log_scale, np.exp(draws), draws)
+    figures = {
+        "corner": plots.plot_corner(natural, names),
+        "traces": plots.plot_traces(chain, names, burn=burn),
+        "autocorrelation": plots.plot_autocorrelation(chain, names),
+        "correlation": plots.plot_correlation(np.corrcoef(draws, rowvar=False), names),
+        "eigenspectrum": plots.plot_eigenspectrum([d["rel_sd"] for d in ident.to_dict()["directions"]],
+                                                  [d["label"] for d in ident.to_dict()["directions"]]),
+    }
+    best, bands = _predictive(lp, draws, fit_result, np.random.default_rng(seed))
+    record = lp.experiments[0].record
+    t_end = record.times[-1]
+    window = (max(record.times[0], t_end - 20.0), t_end)
+    figures["predictive"] = plots.plot_predictive(record, best=best, bands=bands, t_window=window)
+    for name, fig in figures.items():
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        written[name] = path
+
+    lines = ["# bayespend report", ""]
+    warning = run_length_warning(np.asarray(tau, dtype=float), chain.shape[0]) if tau is not None else None
+    kept = "every step" if thin == 1 else f"every {thin}th step"
+    lines += [f"Chain: {chain.shape[0]} steps of {chain.shape[1]} walkers; kept {kept} after "
+              f"the first {burn}.", ""]
+    if warning:
+        lines += [f"**Warning:** {warning}", ""]
+    if summary_table:
+        lines += ["| parameter | mean | sd | hdi 3% | hdi 97% | ess bulk | r_hat | tau |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name, row in summary_table.items():
+            cells = [row.get(k) for k in ("mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "r_hat", "tau")]
+            lines.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:.4g}" for v in cells) + " |")
+        lines.append("")
+    lines += ident.summary_lines()
+    lines += ["", "## Plots", ""]
+    lines += [f"![{name}]({name}.png)" for name in figures]
+    written["report"] = out / "report.md"
+    written["report"].write_text("\n".join(lines) + "\n")
+    return written
