@@ -1,5 +1,7 @@
 """bayespend: Bayesian parameter estimation of driven multi-link physical pendulums."""
 
+__version__ = "0.1.0"
+
 from .data import DegreesWarning, Record, RecordError, read_record, write_record
 from .extensions import EXTENSION_NAMES, Extensions
 from .forcing import Forcing, NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_dict
@@ -20,30 +22,41 @@ from .model import (
 )
 from .simulate import BatchSimulationResult, SimulationResult, simulate, simulate_batch
 from .synthetic import synthetic_record
-
-__version__ = "0.1.0"
+from .likelihood import Experiment, LogPosterior
+from .fit import FitResult, fit
+from .sample import SampleResult, sample
+from .workflow import inference_data, sample_from_fit
+from .identifiability import Identifiability, analyse
 
 __all__ = [
     "BatchSimulationResult",
     "DegreesWarning",
     "EXTENSION_NAMES",
+    "Experiment",
     "Extensions",
+    "FitResult",
     "Forcing",
     "GRAVITY",
+    "Identifiability",
+    "LogPosterior",
     "NoForcing",
     "PAPER_PARAMS",
     "PARAM_NAMES",
     "Realisability",
     "Record",
     "RecordError",
+    "SampleResult",
     "SimulationResult",
     "SineWave",
     "SquareWave",
     "TabulatedTorque",
+    "analyse",
     "check_realisable",
     "constraint_residuals",
     "energy",
+    "fit",
     "forcing_from_dict",
+    "inference_data",
     "n_links_from_params",
     "param_names",
     "params_from_dict",
@@ -51,6 +64,8 @@ __all__ = [
     "physical_to_params",
     "read_record",
     "recoverable_combinations",
+    "sample",
+    "sample_from_fit",
     "simulate",
     "simulate_batch",
     "synthetic_record",

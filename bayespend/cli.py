@@ -274,7 +274,9 @@ def _cmd_sample(args):
         if stored.get("names") != lp.names:
             raise CLIError(f"{chain_path} holds a chain of {stored.get('names')}, these flags "
                            f"give {lp.names}: resume with the flags of the first run")
-        fit_result = None
+        from .fit import FitResult
+
+        fit_result = FitResult.load(out / "fit.json")
     else:
         fit_result = _run_fit(lp, args)
         settings = {key: getattr(args, key) for key in _RECORD_SETTINGS}

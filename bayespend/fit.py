@@ -293,9 +293,13 @@ def _stage(lp, values, method, max_evaluations):
         return p
 
     def residual_vector(z):
-        # Outside the prior (Levenberg-Marquardt has no bounds), or where the
-        # simulation failed, the misfit is large, so the solver backs off.
-        if np.any(z < lo) or np.any(z > hi):
+        # Levenberg-Marquardt has no bounds and may pass through the prior's
+        # edge on its way (a barrier there traps it); only where exp
+        # overflows or the simulation fails is the misfit made large, so the
+        # solver backs off.
+        with np.errstate(over="ignore"):
+            finite = np.all(np.isfinite(lp.mu(point(z))))
+        if not finite:
             return failure
         count[0] += 1
         predictions, ok = lp.predict(point(z)[None, :])
@@ -307,8 +311,8 @@ def _stage(lp, values, method, max_evaluations):
     if method == "least-squares":
         # Levenberg-Marquardt: on the reference record it needed about 60
         # simulations for the whole continuation where the bounded
-        # trust-region solver needed 3 000-14 000.  The prior bounds act
-        # through the large misfit outside them.
+        # trust-region solver needed 3 000-14 000.  The result is put back
+        # inside the prior bounds.
         res = least_squares(residual_vector, z0, method="lm", diff_step=1e-5,
                             max_nfev=max_evaluations)
         z = np.clip(res.x, lo, hi)
@@ -316,6 +320,8 @@ def _stage(lp, values, method, max_evaluations):
         F, converged = float(np.sum(r * r)), res.status > 0
     else:
         def objective(z):
+            if np.any(z < lo) or np.any(z > hi):
+                return np.inf
             r = residual_vector(z)
             return float(np.sum(r * r))
 

@@ -272,6 +272,7 @@ _MOVE_PARAMS = {
     "DEMove": ("sigma", "gamma0"),
     "DESnookerMove": ("gammas",),
     "KDEMove": ("bw_method",),
+    "LaplaceMove": ("df",),
 }
 
 

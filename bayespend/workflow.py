@@ -11,9 +11,10 @@ import numpy as np
 from . import __version__
 from .fit import FitResult
 from .likelihood import LogPosterior
+from .moves import LaplaceMove
 from .sample import SampleResult, initial_walkers, sample
 
-__all__ = ["default_walkers", "sample_from_fit", "inference_data"]
+__all__ = ["default_walkers", "laplace_moves", "sample_from_fit", "inference_data"]
 
 
 def default_walkers(n_dim: int) -> int:
@@ -25,37 +26,50 @@ def default_walkers(n_dim: int) -> int:
     return max(16, 4 * n_dim + (4 * n_dim) % 2)
 
 
-def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult | None, *,
-                    n_walkers=None, seed=None, **options) -> SampleResult:
+def laplace_moves(fit_result: FitResult):
+    """Differential evolution mixed half and half with proposals from the Laplace approximation.
+
+    Measured on the synthetic reference record (benchmarks/bench_sample.py):
+    see the closing numbers there; DEMove alone is the default without an
+    optimum (:func:`bayespend.sample.default_moves`).
+    """
+    from emcee.moves import DEMove
+
+    return [(DEMove(), 0.5), (LaplaceMove(fit_result.theta, fit_result.covariance), 0.5)]
+
+
+def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
+                    n_walkers=None, seed=None, moves=None, **options) -> SampleResult:
     """Start emcee at the optimum, walkers drawn from the Laplace covariance.
 
     Parameters
     ----------
     log_posterior : LogPosterior
-    fit_result : FitResult or None
-        None only to resume a stored chain (``resume=True`` in ``options``).
+    fit_result : FitResult
+        The optimum (also when resuming: it defines the default moves).
     n_walkers : int, optional
         :func:`default_walkers` by default.
     seed : int, optional
         Seeds both the walker draw and the sampler.
+    moves : emcee moves, optional
+        :func:`laplace_moves` by default.
     **options
         Passed to :func:`bayespend.sample.sample` (``n_steps``, ``max_steps``,
-        ``backend_path``, ``resume``, ``pool``, ``progress``, ``moves`` ...).
+        ``backend_path``, ``resume``, ``pool``, ``progress`` ...).
 
     Returns
     -------
     SampleResult
     """
     n_walkers = default_walkers(log_posterior.n_dim) if n_walkers is None else int(n_walkers)
-    initial = None
-    if fit_result is not None:
-        if list(fit_result.names) != list(log_posterior.names):
-            raise ValueError("the fit result belongs to another parameter set: "
-                             f"{fit_result.names} != {log_posterior.names}")
-        rng = np.random.default_rng(seed)
-        initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
-                                  log_posterior, seed=rng.integers(2**32))
-    return sample(log_posterior, initial, seed=seed, **options)
+    if list(fit_result.names) != list(log_posterior.names):
+        raise ValueError("the fit result belongs to another parameter set: "
+                         f"{fit_result.names} != {log_posterior.names}")
+    rng = np.random.default_rng(seed)
+    initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
+                              log_posterior, seed=rng.integers(2**32))
+    moves = laplace_moves(fit_result) if moves is None else moves
+    return sample(log_posterior, initial, seed=seed, moves=moves, **options)
 
 
 def inference_data(log_posterior: LogPosterior, samples: SampleResult, *, burn=None, thin=None,

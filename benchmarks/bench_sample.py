@@ -15,7 +15,7 @@ Both use the same vectorised log posterior (batched simulation over the
 cores), so the difference is the start and the moves.  The ratio of the two
 times is what to compare across machines.
 
-    python benchmarks/bench_sample.py [--target 1000] [--naive-cap 900] [--json FILE]
+    python benchmarks/bench_sample.py [--target 1000] [--naive-cap 600] [--json FILE]
 """
 
 import argparse
@@ -96,7 +96,7 @@ def run_naive(lp, result, fit_seconds, target, cap_seconds):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--target", type=float, default=1000.0, help="ess_bulk to reach")
-    parser.add_argument("--naive-cap", type=float, default=900.0,
+    parser.add_argument("--naive-cap", type=float, default=600.0,
                         help="give up on the naive set-up after this many seconds")
     parser.add_argument("--json", help="also write the numbers here")
     args = parser.parse_args()
@@ -113,6 +113,9 @@ def main():
         path = os.path.join(tmp, "reference.csv")
         bp.write_record(path, record)
         ours = run_bayespend(path, start, args.target)
+    print(f"bayespend: {ours['seconds']:.1f} s to min ess_bulk {ours['min_ess_bulk']:.0f} "
+          f"({ours['steps']} steps); now the naive set-up (capped at {args.naive_cap:g} s) ...",
+          flush=True)
     naive = run_naive(ours["lp"], ours["fit"], ours["fit_seconds"], args.target, args.naive_cap)
     print(f"Synthetic reference record (100 s, 0.2 deg noise), target ess_bulk >= {args.target:g} "
           f"for all {ours['lp'].n_dim} parameters; {os.cpu_count()} cores")
