@@ -18,7 +18,7 @@ import numpy as np
 
 from . import _kernels
 from .extensions import Extensions
-from .forcing import Forcing, NoForcing, SquareWave, TabulatedTorque, _PeriodicDrive
+from .forcing import Forcing, NoForcing, SquareWave, _PeriodicDrive
 from .model import (_generalized_forces, _mass_matrix, damping_matrix, n_links_from_params,
                     unpack_params)
 

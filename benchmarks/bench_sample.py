@@ -32,7 +32,7 @@ from bayespend.fit import fit
 from bayespend.likelihood import Experiment, LogPosterior
 from bayespend.posterior import summary, to_inference_data
 from bayespend.sample import ShortChainWarning, sample
-from bayespend.workflow import default_walkers, sample_from_fit
+from bayespend.workflow import sample_from_fit
 
 CHUNK = 200
 
