@@ -34,7 +34,7 @@ from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
 from .priors import LogNormal, LogUniform, Normal, Uniform
 
-__all__ = ["FitResult", "fit", "laplace_covariance", "sensitivities"]
+__all__ = ["FitResult", "fisher_information", "fit", "laplace_covariance", "sensitivities"]
 
 #: Horizons (s) of the continuation; the last stage is always the whole record.
 HORIZONS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
@@ -195,8 +195,57 @@ def _prior_precision(prior):
     return 0.0
 
 
+def fisher_information(log_posterior, theta, *, step=1e-5) -> np.ndarray:
+    """Gauss-Newton information of the data alone (no prior) at ``theta``.
+
+    ``J^T Sigma^-1 J`` over all records from the finite-difference simulator
+    sensitivities (:func:`sensitivities`; time-whitened for
+    AR(1) noise), plus the exact curvature of the log-likelihood in the
+    noise parameters; the structural-noise cross terms are zero (their
+    expectation vanishes), as in the Laplace approximation.
+
+    :func:`laplace_covariance` adds the prior's curvature to it and inverts.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    theta : array_like, shape (n_dim,)
+        Sampling-space point, normally the optimum.
+    step : float
+        Finite-difference step in the sampling space.
+
+    Returns
+    -------
+    ndarray, shape (n_dim, n_dim)
+        Symmetric positive semi-definite, in the sampling space.
+    """
+    lp = log_posterior
+    theta = np.asarray(theta, dtype=float)
+    if theta.shape != (lp.n_dim,):
+        raise ValueError(f"theta must have shape ({lp.n_dim},), got {theta.shape}")
+    info = np.zeros((lp.n_dim, lp.n_dim))
+    index, jacobians = sensitivities(lp, theta, step=step)
+    sigma, ar1 = lp._noise(lp.to_natural(theta[None, :]), 1)
+    sigma = sigma[0]
+    for e, J in zip(lp.experiments, jacobians):
+        if ar1 is not None:
+            # Whiten along time: the AR(1) innovations are independent.
+            dt = np.diff(e.record.times)
+            rho = (ar1[0] ** (dt / np.median(dt)))[:, None, None]
+            J = np.concatenate([J[:1], (J[1:] - rho * J[:-1]) / np.sqrt(1 - rho**2)])
+        flat = (J / sigma[None, :, None]).reshape(-1, index.size)
+        info[np.ix_(index, index)] += flat.T @ flat
+    noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
+    if noise_index:
+        info[np.ix_(noise_index, noise_index)] += _noise_curvature(lp, theta, noise_index)
+    return 0.5 * (info + info.T)
+
+
 def laplace_covariance(log_posterior, theta, *, step=1e-5):
     """Laplace (inverse curvature) covariance of the posterior at ``theta``.
+
+    The data's information (:func:`fisher_information`) plus, on the
+    diagonal, the curvature of a Gaussian with each prior's variance.
 
     Parameters
     ----------
@@ -208,28 +257,9 @@ def laplace_covariance(log_posterior, theta, *, step=1e-5):
     -------
     ndarray, shape (n_dim, n_dim)
     """
-    theta = np.asarray(theta, dtype=float)
     lp = log_posterior
-    n_dim = lp.n_dim
-    precision = np.zeros((n_dim, n_dim))
-    index, jacobians = sensitivities(lp, theta, step=step)
-    values = lp.to_natural(theta[None, :])
-    sigma, ar1 = lp._noise(values, 1)
-    sigma = sigma[0]
-    for e, J in zip(lp.experiments, jacobians):
-        if ar1 is not None:
-            # Whiten along time: the AR(1) innovations are independent.
-            dt = np.diff(e.record.times)
-            rho = (ar1[0] ** (dt / np.median(dt)))[:, None, None]
-            J = np.concatenate([J[:1], (J[1:] - rho * J[:-1]) / np.sqrt(1 - rho**2)])
-        weighted = J / sigma[None, :, None]
-        flat = weighted.reshape(-1, index.size)
-        precision[np.ix_(index, index)] += flat.T @ flat
-    noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
-    if noise_index:
-        precision[np.ix_(noise_index, noise_index)] += _noise_curvature(lp, theta, noise_index)
-    for i, name in enumerate(lp.names):
-        precision[i, i] += _prior_precision(lp.priors[name])
+    precision = fisher_information(lp, theta, step=step)
+    precision[np.diag_indices(lp.n_dim)] += [_prior_precision(lp.priors[n]) for n in lp.names]
     covariance = np.linalg.inv(precision)
     return 0.5 * (covariance + covariance.T)
 

@@ -64,7 +64,7 @@ from itertools import combinations
 
 import numpy as np
 
-from .fit import _noise_curvature, sensitivities
+from .fit import fisher_information
 from .forcing import NoForcing
 from .model import GRAVITY, constraint_residuals, recoverable_combinations
 from .priors import LogNormal, LogUniform, Normal, Uniform
@@ -155,56 +155,6 @@ def prior_variance(log_posterior) -> np.ndarray:
         else:
             out[i] = np.inf
     return out
-
-
-def fisher_information(log_posterior, theta, *, step=1e-5) -> np.ndarray:
-    """Gauss-Newton information of the data alone (no prior) at ``theta``.
-
-    ``J^T Sigma^-1 J`` over all records from the finite-difference simulator
-    sensitivities (:func:`bayespend.fit.sensitivities`; time-whitened for
-    AR(1) noise), plus the exact curvature of the log-likelihood in the
-    noise parameters; the structural-noise cross terms are zero (their
-    expectation vanishes), as in the Laplace approximation.
-
-    This is the precision :func:`bayespend.fit.laplace_covariance` builds
-    before it adds the prior and inverts; that function returns only the
-    inverse, and ``fit.py`` belongs to another module, so the data part is
-    rebuilt here from the same pieces (``sensitivities`` and
-    ``fit._noise_curvature``).  ``inv(fisher + diag(1 / prior_variance))``
-    equals ``laplace_covariance`` (tested).
-
-    Parameters
-    ----------
-    log_posterior : LogPosterior
-    theta : array_like, shape (n_dim,)
-        Sampling-space point, normally the optimum.
-    step : float
-        Finite-difference step in the sampling space.
-
-    Returns
-    -------
-    ndarray, shape (n_dim, n_dim)
-        Symmetric positive semi-definite, in the sampling space.
-    """
-    lp = log_posterior
-    theta = np.asarray(theta, dtype=float)
-    if theta.shape != (lp.n_dim,):
-        raise ValueError(f"theta must have shape ({lp.n_dim},), got {theta.shape}")
-    info = np.zeros((lp.n_dim, lp.n_dim))
-    index, jacobians = sensitivities(lp, theta, step=step)
-    sigma, ar1 = lp._noise(lp.to_natural(theta[None, :]), 1)
-    sigma = sigma[0]
-    for e, J in zip(lp.experiments, jacobians):
-        if ar1 is not None:
-            dt = np.diff(e.record.times)
-            rho = (ar1[0] ** (dt / np.median(dt)))[:, None, None]
-            J = np.concatenate([J[:1], (J[1:] - rho * J[:-1]) / np.sqrt(1 - rho**2)])
-        flat = (J / sigma[None, :, None]).reshape(-1, index.size)
-        info[np.ix_(index, index)] += flat.T @ flat
-    noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
-    if noise_index:
-        info[np.ix_(noise_index, noise_index)] += _noise_curvature(lp, theta, noise_index)
-    return 0.5 * (info + info.T)
 
 
 def laplace_draws(fit_result, n_draws=20000, *, seed=None) -> np.ndarray:
