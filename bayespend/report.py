@@ -100,7 +100,11 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
         for name, row in summary_table.items():
             cells = [row.get(k) for k in ("mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "r_hat", "tau")]
             lines.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:.4g}" for v in cells) + " |")
-        lines.append("")
+        lines += ["", "`r_hat` is ArviZ's rank-normalised split R-hat with every walker taken as a "
+                  "chain.  Walkers of one ensemble are not independent chains, so it mainly "
+                  "catches a stuck walker; compare independent runs with "
+                  "`bayespend.posterior.rhat_independent` (nested R-hat).  `tau` is emcee's "
+                  "integrated autocorrelation time in steps.", ""]
     lines += ident.summary_lines()
     lines += ["", "## Plots", ""]
     lines += [f"![{name}]({name}.png)" for name in figures]
