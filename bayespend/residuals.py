@@ -32,6 +32,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import re
+
 import numpy as np
 from scipy import signal, stats
 from scipy.special import comb
@@ -648,30 +650,28 @@ def build_regressors(*, angles_sim=None, rates=None, drive=None, times=None):
     return out
 
 
+# Regressor name -> the extension its signature points to, first match wins.
+_HINTS = [(re.compile(pattern), hint) for pattern, hint in (
+    (r"sign\(omega(\d+)(?: - omega\d+)?\)", "coulomb_friction in joint {}"),
+    (r"omega(\d+)\|omega\d+\|", "quadratic_drag on link {}"),
+    (r"omega(\d+)(?: - omega\d+)?", "a wrong viscous damping c{}"),
+    (r"psi(\d+) - psi\d+", "joint_stiffness in joint {}"),
+    (r"psi(\d+)", "sensor_gain of channel {}"),
+)]
+
+
 def regressor_hint(name):
     """The model extension (DESIGN.md section 4) whose signature regressor ``name`` is, or None.
 
     A correlation is a hint, not a proof: the fit absorbs part of any missing
     term, and the regressors are correlated among themselves.
     """
-    import re
-
-    m = re.fullmatch(r"sign\(omega(\d+)(?: - omega\d+)?\)", name)
-    if m:
-        return f"coulomb_friction in joint {m[1]}"
-    m = re.fullmatch(r"omega(\d+)\|omega\d+\|", name)
-    if m:
-        return f"quadratic_drag on link {m[1]}"
-    m = re.fullmatch(r"omega(\d+)(?: - omega\d+)?", name)
-    if m:
-        return f"a wrong viscous damping c{m[1]}"
-    m = re.fullmatch(r"psi(\d+) - psi\d+", name)
-    if m:
-        return f"joint_stiffness in joint {m[1]}"
-    m = re.fullmatch(r"psi(\d+)", name)
-    if m:
-        return f"sensor_gain of channel {m[1]} (or joint_stiffness in joint 1 for psi1)" \
-            if m[1] == "1" else f"sensor_gain of channel {m[1]}"
+    if name == "psi1":
+        return "sensor_gain of channel 1 (or joint_stiffness in joint 1)"
+    for pattern, hint in _HINTS:
+        m = pattern.fullmatch(name)
+        if m:
+            return hint.format(m[1])
     if name == "drive":
         return "forcing_lag or forcing_phase (or a wrong drive amplitude)"
     return None
