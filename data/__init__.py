@@ -1,0 +1,1 @@
+"""The shipped records (see README.md here); installed as ``bayespend._data``."""
