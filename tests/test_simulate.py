@@ -137,6 +137,22 @@ def test_extensions_match_reference_and_change_the_motion(name):
     assert max_deg(fast.angles, plain.angles) > 500 * tolerance
 
 
+@pytest.mark.parametrize("lag", [0.001, 0.005])
+def test_a_lag_shorter_than_the_step_is_stable_and_accurate(lag):
+    # Explicit RK4 on T u' = f - u diverges for h > 2.8 T; the kernel writes the
+    # exact u into the stages instead.  Measured error at the default step:
+    # 8 % of the effect for T = 1 ms, under 1 % for 5 ms (stage values taken
+    # plainly from the exact u, without the Simpson-matched mid value: 57 %).
+    times = np.arange(2001) * 0.01
+    ext = {"forcing_lag": lag}
+    fast = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times, extensions=ext)
+    reference = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times, extensions=ext,
+                            backend="scipy", rtol=1e-10, atol=1e-10)
+    plain = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times)
+    assert fast.status == 0
+    assert max_deg(fast.angles, reference.angles) < 0.1 * max_deg(plain.angles, reference.angles)
+
+
 def test_joint_stiffness_sets_the_frequency_of_a_single_link():
     # One link with gravity switched off (M1 ~ 0) oscillates at sqrt(k / B).
     B, k = 0.05, 0.8
