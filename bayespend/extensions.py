@@ -26,7 +26,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["EXTENSION_NAMES", "Extensions"]
+__all__ = ["EXTENSION_NAMES", "Extensions", "extension_parameters", "parse_extension_parameter",
+           "placement"]
 
 #: Names of the model extensions, as used in outputs.
 EXTENSION_NAMES = (
@@ -41,6 +42,12 @@ EXTENSION_NAMES = (
 
 _PER_LINK = ("coulomb_friction", "quadratic_drag", "joint_stiffness", "sensor_offset", "sensor_gain")
 _SCALAR = ("forcing_lag", "forcing_phase")
+
+#: What each per-placement extension is placed on, for outputs ("joint 2").
+_PLACED_ON = {"coulomb_friction": "joint", "quadratic_drag": "link", "joint_stiffness": "joint",
+              "sensor_offset": "channel", "sensor_gain": "channel"}
+#: Extensions whose coefficient cannot be negative.
+NON_NEGATIVE = ("coulomb_friction", "quadratic_drag", "joint_stiffness", "forcing_lag")
 
 #: Default smoothing rate of the Coulomb friction (rad/s).
 COULOMB_EPS = 1e-3
@@ -171,3 +178,54 @@ class Extensions:
     def measure(self, angles) -> np.ndarray:
         """Angles as the sensors read them: ``(1 + s_i) psi_i + b_i``, shape (..., n)."""
         return (1.0 + self.sensor_gain) * np.asarray(angles) + self.sensor_offset
+
+
+def extension_parameters(n_links: int, effects=None) -> list[str]:
+    """Names of the extension coefficients as parameters: ``"coulomb_friction[2]"``.
+
+    Per-placement coefficients carry the 1-based joint, link or channel in
+    brackets; the drive extensions are plain ``"forcing_lag"`` and
+    ``"forcing_phase"``.
+
+    Parameters
+    ----------
+    n_links : int
+    effects : sequence of str, optional
+        Extension names; all of :data:`EXTENSION_NAMES` by default.
+
+    Returns
+    -------
+    list of str
+    """
+    effects = EXTENSION_NAMES if effects is None else tuple(effects)
+    unknown = sorted(set(effects) - set(EXTENSION_NAMES))
+    if unknown:
+        raise ValueError(f"unknown extension(s) {', '.join(unknown)}; expected names from "
+                         f"{', '.join(EXTENSION_NAMES)}")
+    names = []
+    for effect in effects:
+        if effect in _SCALAR:
+            names.append(effect)
+        else:
+            names += [f"{effect}[{i + 1}]" for i in range(n_links)]
+    return names
+
+
+def parse_extension_parameter(name: str, n_links: int) -> tuple[str, int | None]:
+    """``(effect, 0-based index or None)`` of a name from :func:`extension_parameters`."""
+    effect, _, rest = name.partition("[")
+    if effect in _SCALAR and not rest:
+        return effect, None
+    if effect in _PER_LINK and rest.endswith("]") and rest[:-1].isdigit():
+        index = int(rest[:-1]) - 1
+        if 0 <= index < n_links:
+            return effect, index
+    raise ValueError(f"{name!r} is not an extension parameter of a {n_links}-link chain; "
+                     f"expected one of {', '.join(extension_parameters(n_links))}")
+
+
+def placement(effect: str, index: int | None) -> str:
+    """Where an extension acts, as outputs say it: ``"joint 2"``, ``"channel 1"``, ``"drive"``."""
+    if effect in _SCALAR:
+        return "drive"
+    return f"{_PLACED_ON[effect]} {index + 1}"

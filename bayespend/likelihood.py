@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .data import Record
+from .extensions import NON_NEGATIVE, Extensions, parse_extension_parameter
 from .forcing import Forcing, NoForcing
 from .model import PAPER_PARAMS, n_links_from_params, n_params, param_names
 from .priors import LogUniform, Normal, Prior, Uniform
@@ -52,6 +53,18 @@ _LOG_2PI = np.log(2 * np.pi)
 PRIOR_FACTOR = 10.0
 #: Prior standard deviations of estimated states around the record's values.
 STATE_PRIOR_SD = {"psi": 0.1, "omega": 1.0}
+#: Default priors of free extension coefficients: uniform, zero (the plain
+#: model) included, and wide at the scale of the reference rig (drive
+#: amplitude 2 N m, link inertias 0.05-0.3 kg m^2).
+EXTENSION_PRIORS = {
+    "coulomb_friction": Uniform(0.0, 0.5),     # N m
+    "quadratic_drag": Uniform(0.0, 0.05),      # kg m^2
+    "joint_stiffness": Uniform(0.0, 5.0),      # N m / rad
+    "forcing_lag": Uniform(0.0, 0.5),          # s
+    "forcing_phase": Uniform(-np.pi, np.pi),   # rad
+    "sensor_offset": Uniform(-0.2, 0.2),       # rad
+    "sensor_gain": Uniform(-0.2, 0.2),         # dimensionless
+}
 
 
 def state_from_record(record: Record, index: int = 0, *, half_width: int = 5) -> np.ndarray:
@@ -222,12 +235,22 @@ class LogPosterior:
         Name -> value of parameters held fixed (any of ``names_all``).
     max_step : float, optional
         Step of the simulator.
+    extensions : dict or Extensions, optional
+        Extension coefficients held at given values in every simulation
+        (see :mod:`bayespend.extensions`).
+    free_extensions : sequence of str, optional
+        Extension coefficients to estimate, named as
+        :func:`~bayespend.extensions.extension_parameters` names them
+        (``"coulomb_friction[2]"``, ``"forcing_lag"``); they start at zero
+        with the priors of :data:`EXTENSION_PRIORS` unless ``priors`` says
+        otherwise, and replace the value of ``extensions`` at their placement.
     """
 
     def __init__(self, experiments, *, noise="shared", noise_sd=None, ar1=False, start=None,
-                 priors=None, fixed=None, max_step=None):
+                 priors=None, fixed=None, max_step=None, extensions=None, free_extensions=()):
         self._options = dict(noise=noise, noise_sd=noise_sd, ar1=ar1, start=start,
-                             priors=priors, fixed=fixed, max_step=max_step)
+                             priors=priors, fixed=fixed, max_step=max_step,
+                             extensions=extensions, free_extensions=free_extensions)
         self.experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
         if not self.experiments:
             raise ValueError("need at least one experiment")
@@ -251,6 +274,16 @@ class LogPosterior:
         self.mu_names = param_names(n)
         all_priors = default_priors(n, start)
         defaults = dict(zip(self.mu_names, start))
+
+        self.extensions = Extensions.from_dict(extensions, n)
+        if isinstance(free_extensions, str):
+            free_extensions = [free_extensions]
+        self.extension_names = list(dict.fromkeys(free_extensions))
+        # (effect, index) of each free coefficient, in the order of extension_names.
+        self._extension_slots = [parse_extension_parameter(name, n) for name in self.extension_names]
+        for name, (effect, _) in zip(self.extension_names, self._extension_slots):
+            all_priors[name] = EXTENSION_PRIORS[effect]
+            defaults[name] = 0.0
 
         if noise not in ("shared", "per_channel", "known"):
             raise ValueError(f"noise must be 'shared', 'per_channel' or 'known', got {noise!r}")
@@ -300,7 +333,7 @@ class LogPosterior:
                     windows.append((value, None))
             self._states.append(windows)
 
-        self.names_all = self.mu_names + self.noise_names + self.state_names
+        self.names_all = self.mu_names + self.extension_names + self.noise_names + self.state_names
         for name, prior in (priors or {}).items():
             if name not in all_priors:
                 raise ValueError(f"prior for unknown parameter {name!r}; parameters: "
@@ -416,29 +449,78 @@ class LogPosterior:
         -------
         predictions : list of ndarray, shape (k, n_samples, n) per experiment
         ok : ndarray of bool, shape (k,)
-            Whether every simulation of the point succeeded.
+            Whether every simulation of the point succeeded (and its extension
+            coefficients are physical: friction, drag, stiffness and lag not
+            negative).
         """
+        predictions, _, ok = self._simulate(thetas)
+        return predictions, ok
+
+    def trajectories(self, theta):
+        """Simulated angles and rates (the states, before any sensor extension) at one point.
+
+        Returns
+        -------
+        list of (angles, rates)
+            One pair of arrays (n_samples, n) per experiment.
+        """
+        _, states, _ = self._simulate(np.atleast_2d(theta), with_states=True)
+        return [(angles[0], rates[0]) for angles, rates in states]
+
+    def _simulate(self, thetas, with_states=False):
         thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
         k = thetas.shape[0]
         values = self.to_natural(thetas)
         mus = np.ascontiguousarray(np.stack([values[name] for name in self.mu_names], axis=-1))
-        ok = np.ones(k, dtype=bool)
-        predictions = []
+        extensions, ok = self._extensions_at(values, k)
+        # A batch shares its drive breakpoints: a free phase simulates point by point.
+        groups = ([[i] for i in range(k)] if "forcing_phase" in self.extension_names
+                  else [list(range(k))])
+        predictions, states = [], []
         for e, windows in zip(self.experiments, self._states):
             times = e.record.times
             starts = list(e.window_starts) + [times.size]
             predicted = np.empty((k, times.size, self.n_links))
+            angles, rates = (np.empty_like(predicted), np.empty_like(predicted)) if with_states else (None, None)
             for w, (value, names) in enumerate(windows):
                 lo, hi = starts[w], starts[w + 1]
                 y0 = (np.stack([values[name] for name in names], axis=-1) if names
                       else np.broadcast_to(value, (k, value.size)))
-                # A window ends where the next begins; simulate up to and including hi - 1.
-                run = simulate_batch(mus, e.forcing, times[lo:hi], y0=y0, t0=times[lo],
-                                     max_step=self.max_step)
-                predicted[:, lo:hi] = run.angles
-                ok &= run.success
+                for rows in groups:
+                    # A window ends where the next begins; simulate up to and including hi - 1.
+                    run = simulate_batch(mus[rows], e.forcing, times[lo:hi], y0=y0[rows],
+                                         t0=times[lo], max_step=self.max_step,
+                                         extensions=[extensions[i] for i in rows])
+                    predicted[rows, lo:hi] = run.measured_angles
+                    ok[rows] &= run.success
+                    if with_states:
+                        angles[rows, lo:hi] = run.angles
+                        rates[rows, lo:hi] = run.rates
             predictions.append(predicted)
-        return predictions, ok
+            states.append((angles, rates))
+        return predictions, states, ok
+
+    def _extensions_at(self, values, k):
+        """Extension coefficients of each point, and which points have physical ones."""
+        ok = np.ones(k, dtype=bool)
+        if not self.extension_names:
+            return [self.extensions] * k, ok
+        base = {name: np.array(getattr(self.extensions, name), dtype=float)
+                for name in {effect for effect, _ in self._extension_slots}}
+        out = []
+        for i in range(k):
+            coefficients = {name: value.copy() for name, value in base.items()}
+            for name, (effect, index) in zip(self.extension_names, self._extension_slots):
+                x = float(values[name][i])
+                if effect in NON_NEGATIVE and x < 0:
+                    ok[i] = False
+                    x = 0.0  # simulated, but marked failed
+                if index is None:
+                    coefficients[effect] = x
+                else:
+                    coefficients[effect][index] = x
+            out.append(dataclasses.replace(self.extensions, **coefficients))
+        return out, ok
 
     def _noise(self, values, k):
         if self.noise == "known":

@@ -182,3 +182,51 @@ def test_windowed_likelihood_restarts_each_window():
                                         window_states="estimate"))
     assert len(estimated.state_names) == 3 * 6
     assert estimated.state_names[0] == "record:psi1@5"
+
+
+# -- free extension coefficients ------------------------------------------------------------
+
+def test_free_extensions_predict_what_the_simulator_gives(record):
+    free = ["coulomb_friction[2]", "forcing_phase", "sensor_offset[1]", "sensor_gain[3]"]
+    lp = LogPosterior(Experiment(record, DRIVE), free_extensions=free,
+                      extensions={"quadratic_drag": [0.0, 0.0, 1e-3]})
+    assert lp.names == list(bp.PARAM_NAMES) + free + ["sigma"]
+    values = {"coulomb_friction[2]": 0.01, "forcing_phase": 0.05, "sensor_offset[1]": 0.01,
+              "sensor_gain[3]": -0.02}
+    other = {**values, "forcing_phase": -0.1}
+    thetas = np.stack([true_theta(lp, **values), true_theta(lp, **other)])
+    predictions, ok = lp.predict(thetas)
+    assert ok.all()
+    for row, chosen in enumerate((values, other)):
+        run = bp.simulate(bp.PAPER_PARAMS, DRIVE, TIMES, extensions={
+            "coulomb_friction": [0, chosen["coulomb_friction[2]"], 0],
+            "forcing_phase": chosen["forcing_phase"],
+            "sensor_offset": [chosen["sensor_offset[1]"], 0, 0],
+            "sensor_gain": [0, 0, chosen["sensor_gain[3]"]],
+            "quadratic_drag": [0.0, 0.0, 1e-3]})
+        np.testing.assert_allclose(predictions[0][row], run.measured_angles, rtol=0, atol=1e-14)
+    # The states behind the measured angles are the simulator's, before the sensors.
+    angles, rates = lp.trajectories(thetas[0])[0]
+    np.testing.assert_allclose(angles * [1, 1, 0.98] + [0.01, 0, 0], predictions[0][0], atol=1e-14)
+
+
+def test_a_negative_friction_is_outside_the_model(record):
+    lp = LogPosterior(Experiment(record, DRIVE), free_extensions=["coulomb_friction[1]"])
+    theta = true_theta(lp, sigma=NOISE)
+    theta[lp.names.index("coulomb_friction[1]")] = -1e-3
+    _, ok = lp.predict(theta[None])
+    assert not ok[0]
+    assert lp(theta[None])[0] == -np.inf
+
+
+def test_free_extension_names_are_checked(record):
+    for bad in ("coulomb_friction[4]", "friction[1]", "forcing_lag[1]", "sensor_gain"):
+        with pytest.raises(ValueError, match="not an extension parameter"):
+            LogPosterior(Experiment(record, DRIVE), free_extensions=[bad])
+
+
+def test_restricted_keeps_the_free_extensions(record):
+    lp = LogPosterior(Experiment(record, DRIVE), free_extensions=["forcing_lag"])
+    short = lp.restricted(2.0)
+    assert short.names == lp.names
+    assert short.experiments[0].record.times[-1] <= 2.0
