@@ -172,14 +172,19 @@ def sensitivities(log_posterior, theta, *, step=1e-5):
     """
     theta = np.asarray(theta, dtype=float)
     index = _structural(log_posterior)
+    # At a bound of the support (a friction fitted to zero) the difference is one-sided.
+    lo, hi = _bounds(log_posterior, index)
+    plus = np.minimum(theta[index] + step, hi) - theta[index]
+    minus = theta[index] - np.maximum(theta[index] - step, lo)
     points = np.repeat(theta[None, :], 2 * index.size, axis=0)
     for k, i in enumerate(index):
-        points[2 * k, i] += step
-        points[2 * k + 1, i] -= step
+        points[2 * k, i] += plus[k]
+        points[2 * k + 1, i] -= minus[k]
     predictions, ok = log_posterior.predict(points)
     if not ok.all():
         raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
-    jacobians = [np.moveaxis((p[0::2] - p[1::2]) / (2 * step), 0, -1) for p in predictions]
+    width = (plus + minus)[:, None, None]
+    jacobians = [np.moveaxis((p[0::2] - p[1::2]) / width, 0, -1) for p in predictions]
     return index, jacobians
 
 
@@ -368,7 +373,8 @@ def _stage(lp, values, method, max_evaluations):
 
 
 def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
-        spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True) -> FitResult:
+        spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True,
+        continuation=True) -> FitResult:
     """Minimise F from a rough start; estimate the noise; Laplace covariance at the optimum.
 
     Parameters
@@ -390,6 +396,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         Cap on simulations per stage.
     final_nelder_mead : bool
         End with the reference procedure on the full records.
+    continuation : bool
+        Fit growing stretches of the records first; off, only the full
+        records (for a start already near the optimum, such as a refit).
 
     Returns
     -------
@@ -417,7 +426,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         starts.append(other)
 
     duration = min(e.record.duration for e in lp.experiments)
-    horizons = [h for h in HORIZONS if h < 0.8 * duration] + [np.inf]
+    horizons = [h for h in HORIZONS if continuation and h < 0.8 * duration] + [np.inf]
     best = None
     total = 0
     summaries = []

@@ -57,6 +57,7 @@ __all__ = [
     "kept_steps",
     "load",
     "loo",
+    "loo_draws",
     "rhat_independent",
     "save",
     "summary",
@@ -579,6 +580,40 @@ def loo(idata, *, var_name=None):
     ess_mean = np.mean([float(v) for v in az.ess(idata.posterior, method="mean").data_vars.values()
                         if np.isfinite(float(v))])
     reff = float(min(1.0, ess_mean / n_ll))
+    return _loo_numbers(data, name, reff, var_name)
+
+
+def loo_draws(log_likelihood) -> dict:
+    """PSIS-LOO from the pointwise log-likelihood of independent draws.
+
+    For draws that are not a Markov chain, such as draws from the Laplace
+    approximation (relative efficiency 1).  All records are pooled, as in
+    :func:`loo` with ``var_name=None``.
+
+    Parameters
+    ----------
+    log_likelihood : dict of str -> array_like, shape (n_draws, n_obs)
+        Per record, e.g. :meth:`bayespend.LogPosterior.log_likelihood_pointwise`.
+
+    Returns
+    -------
+    dict
+        As :func:`loo`.
+    """
+    arrays = [np.asarray(a, dtype=float) for a in log_likelihood.values()]
+    if not arrays or any(a.ndim != 2 or a.shape[0] != arrays[0].shape[0] for a in arrays):
+        raise ValueError("log_likelihood needs arrays of shape (n_draws, n_obs) with one n_draws")
+    pooled = np.concatenate(arrays, axis=1)
+    if not np.isfinite(pooled).all():
+        raise ValueError("the pointwise log-likelihood has non-finite values")
+    name = "__pooled__"
+    data = az.InferenceData(
+        posterior=az.dict_to_dataset({"draw_index": np.arange(pooled.shape[0])[None, :]}),
+        log_likelihood=az.dict_to_dataset({name: pooled[None]}, dims={name: ["obs"]}))
+    return _loo_numbers(data, name, 1.0, None)
+
+
+def _loo_numbers(data, name, reff, var_name):
     result = az.loo(data, var_name=name, pointwise=True, reff=reff)
     k = np.asarray(result.pareto_k)
     return {

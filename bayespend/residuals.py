@@ -63,14 +63,15 @@ NOISE_FLOOR_METHODS = ("difference", "mad", "rms")
 #: Thresholds of :func:`analyse_residuals` (its docstring says why):
 #:
 #: - ``excess``: a channel is misfit when ``residual_rms / noise_floor`` exceeds this;
-#: - ``white_p``: residuals are white when the Ljung-Box p-value exceeds this;
+#: - ``white_p``: residuals are white when the Ljung-Box p-value (of
+#:   correlations about zero, so that an offset is not white) exceeds this;
 #: - ``harmonic_ratio``: a drive harmonic stands out when its power is this
 #:   multiple of the local median power.
 THRESHOLDS = {"excess": 1.1, "white_p": 0.01, "harmonic_ratio": 10.0}
 
 #: The detection rule of :func:`analyse_residuals`, as stated in its output.
 DETECTION_RULE = ("discrepancy when some channel has residual_rms / noise_floor > {excess} "
-                  "and is not white (Ljung-Box p <= {white_p})")
+                  "and is not zero-mean white (Ljung-Box about zero, p <= {white_p})")
 
 _MAD_TO_SD = 1.0 / stats.norm.ppf(0.75)  # 1.4826: sd of a Gaussian from its MAD
 
@@ -274,7 +275,7 @@ def noise_floor(record_angles, times, *, method="difference", order=4, clip=5.0)
 
 # -- whiteness ----------------------------------------------------------------------------------
 
-def autocorrelation(x, *, max_lag):
+def autocorrelation(x, *, max_lag, demean=True):
     """Sample autocorrelation of a 1-D series.
 
     ``rho_k = sum_t (x_t - m)(x_(t+k) - m) / sum_t (x_t - m)^2`` (the usual
@@ -285,6 +286,9 @@ def autocorrelation(x, *, max_lag):
     x : array_like, shape (n,)
     max_lag : int
         Largest lag, ``0 <= max_lag < n``.
+    demean : bool
+        ``m`` is the sample mean; with False, ``m = 0``: for residuals that
+        should have mean zero, so that an offset counts as correlation.
 
     Returns
     -------
@@ -297,7 +301,7 @@ def autocorrelation(x, *, max_lag):
     if isinstance(max_lag, bool) or int(max_lag) != max_lag or not 0 <= max_lag < x.size:
         raise ValueError(f"max_lag must be an integer in [0, {x.size - 1}], got {max_lag!r}")
     max_lag = int(max_lag)
-    y = x - x.mean()
+    y = x - x.mean() if demean else x
     denom = float(np.dot(y, y))
     if denom == 0.0:
         return np.full(max_lag + 1, np.nan)
@@ -311,7 +315,7 @@ def autocorrelation(x, *, max_lag):
     return acov / denom
 
 
-def ljung_box(x, *, lags=20):
+def ljung_box(x, *, lags=20, demean=True):
     """Ljung-Box portmanteau test of whiteness of a 1-D series.
 
     ``Q = n (n + 2) sum_(k=1..h) rho_k^2 / (n - k)``, chi-square with ``h``
@@ -322,6 +326,8 @@ def ljung_box(x, *, lags=20):
     x : array_like, shape (n,)
     lags : int
         Number of lags ``h`` (1 <= h < n).
+    demean : bool
+        As in :func:`autocorrelation`; False tests for zero-mean white noise.
 
     Returns
     -------
@@ -333,7 +339,7 @@ def ljung_box(x, *, lags=20):
     if isinstance(lags, bool) or int(lags) != lags or not 1 <= lags < x.size:
         raise ValueError(f"lags must be an integer in [1, {x.size - 1}], got {lags!r}")
     lags = int(lags)
-    rho = autocorrelation(x, max_lag=lags)[1:]
+    rho = autocorrelation(x, max_lag=lags, demean=demean)[1:]
     n = x.size
     q = float(n * (n + 2) * np.sum(rho * rho / (n - np.arange(1, lags + 1))))
     return q, float(stats.chi2.sf(q, lags))
@@ -848,7 +854,9 @@ def analyse_residuals(times, residuals, *, record_angles, rates=None, angles_sim
         excess = np.where(floor > 0, rms / floor, np.inf)
     beyond = np.sqrt(np.maximum(rms ** 2 - floor ** 2, 0.0))
     h = ljung_box_lags(n)
-    lb = [ljung_box(r[:, i], lags=h) for i in range(n_links)]
+    # About zero, not the mean: residuals of a right model have mean zero,
+    # and an offset (sensor_offset) is structure the whiteness test must see.
+    lb = [ljung_box(r[:, i], lags=h, demean=False) for i in range(n_links)]
     white = np.array([p > th["white_p"] for _, p in lb])
 
     harmonics = None
