@@ -10,6 +10,7 @@ from matplotlib.figure import Figure
 
 import bayespend as bp
 from bayespend import plots
+from bayespend import residuals as rd
 
 PNG_HEADER = b"\x89PNG\r\n\x1a\n"
 N_LINKS = 3
@@ -359,3 +360,299 @@ def test_plot_eigenspectrum_log_points_stiffest_first():
     assert [t.get_text() for t in unlabelled.get_xticklabels()] == ["1", "2", "3", "4"]
     with pytest.raises(ValueError, match="positive"):
         plots.plot_eigenspectrum([1.0, 0.0])
+
+
+# --------------------------------------------------------------------------- residual diagnostics
+
+DIAG_DT = 0.01
+DIAG_N = 1500
+DRIVE_FREQ = 1.25
+FLOOR_SD = 0.002  # rad
+
+
+@pytest.fixture
+def diagnostics():
+    """A misfit fit: times, residuals, record angles, simulated angles, drive (3 links).
+
+    The residuals are white noise of sd FLOOR_SD plus, in channel 1 only, a
+    sinusoid at the drive frequency: the analysis detects it and flags
+    harmonic 1 there.
+    """
+    rng = np.random.default_rng(7)
+    times = np.arange(DIAG_N) * DIAG_DT
+    phase = 2 * np.pi * DRIVE_FREQ * times
+    sim = np.column_stack([0.3 * np.sin(phase + k) for k in range(N_LINKS)])
+    noise = rng.normal(0.0, FLOOR_SD, sim.shape)
+    misfit = np.zeros_like(sim)
+    misfit[:, 0] = 0.004 * np.sin(phase)
+    angles = sim + misfit + noise
+    return times, angles - sim, angles, sim, np.sin(phase)
+
+
+@pytest.fixture
+def analysis(diagnostics):
+    times, residuals, angles, sim, drive = diagnostics
+    return rd.analyse_residuals(times, residuals, record_angles=angles, angles_sim=sim,
+                                drive=drive, drive_freq=DRIVE_FREQ)
+
+
+CAUSES = [
+    {"effect": "coulomb_friction", "where": "joint 2", "score": 40.0, "delta_bic": -120.5,
+     "explained_fraction": 0.8},
+    {"effect": "forcing_lag", "where": "drive", "score": 3.0, "delta_bic": None,
+     "explained_fraction": 0.3},
+    {"effect": "quadratic_drag", "where": "link 3", "score": 0.2, "delta_bic": 4.2,
+     "explained_fraction": 0.05},
+]
+
+
+@pytest.fixture
+def diagnostic_builders(diagnostics, analysis):
+    times, residuals = diagnostics[:2]
+    return {
+        "residual_autocorrelation": (
+            lambda fig: plots.plot_residual_autocorrelation(residuals, fig=fig), N_LINKS),
+        "residual_spectrum": (
+            lambda fig: plots.plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ,
+                                                     noise_floor=FLOOR_SD, fig=fig), N_LINKS),
+        "cross_correlations": (
+            lambda fig: plots.plot_cross_correlations(analysis.cross, fig=fig), N_LINKS),
+        "residual_analysis": (
+            lambda fig: plots.plot_residual_analysis(times, residuals, analysis, fig=fig),
+            3 * N_LINKS),
+        "causes": (lambda fig: plots.plot_causes(CAUSES, fig=fig), 2),
+    }
+
+
+DIAGNOSTIC_PLOTS = ["residual_autocorrelation", "residual_spectrum", "cross_correlations",
+                    "residual_analysis", "causes"]
+
+
+@pytest.mark.parametrize("name", DIAGNOSTIC_PLOTS)
+def test_diagnostic_plots_new_and_given_figures(diagnostic_builders, name, tmp_path):
+    from matplotlib import pyplot
+
+    before = pyplot.get_fignums()
+    draw, n_axes = diagnostic_builders[name]
+    fig = draw(None)
+    assert isinstance(fig, Figure)
+    assert len(fig.axes) == n_axes
+    given = Figure(layout="constrained")
+    assert draw(given) is given
+    assert draw(given) is given  # drawn into again: the axes are reused, not stacked
+    assert len(given.axes) == n_axes
+    path = tmp_path / f"{name}.png"
+    fig.savefig(path, dpi=30)
+    assert path.read_bytes()[:8] == PNG_HEADER
+    crowded = Figure()
+    crowded.subplots(5, 5)
+    with pytest.raises(ValueError, match="axes"):
+        draw(crowded)
+    assert pyplot.get_fignums() == before
+
+
+def test_plot_residual_autocorrelation_curve_and_white_band(diagnostics):
+    residuals = diagnostics[1]
+    n = residuals.shape[0]
+    fig = plots.plot_residual_autocorrelation(residuals, max_lag=30)
+    assert len(fig.axes) == N_LINKS
+    for i, ax in enumerate(fig.axes):
+        (curve,) = lines_labelled(ax, "autocorrelation")
+        np.testing.assert_array_equal(curve.get_xdata(), np.arange(31))
+        np.testing.assert_allclose(curve.get_ydata(),
+                                   rd.autocorrelation(residuals[:, i], max_lag=30))
+        (upper,) = lines_labelled(ax, "+1.96/sqrt(n)")
+        (lower,) = lines_labelled(ax, "-1.96/sqrt(n)")
+        np.testing.assert_allclose(upper.get_ydata(), 1.96 / np.sqrt(n))
+        np.testing.assert_allclose(lower.get_ydata(), -1.96 / np.sqrt(n))
+    # the misfit channel is outside the band at lag 1, a white one inside
+    acf = [lines_labelled(ax, "autocorrelation")[0].get_ydata() for ax in fig.axes]
+    assert acf[0][1] > 1.96 / np.sqrt(n) and abs(acf[1][1]) < 1.96 / np.sqrt(n)
+    # default lags, a single channel, bad input
+    assert len(plots.plot_residual_autocorrelation(residuals).axes[0].lines[-1].get_xdata()) == 51
+    assert len(plots.plot_residual_autocorrelation(residuals[:20, 0]).axes) == 1
+    short = plots.plot_residual_autocorrelation(residuals[:20])
+    assert len(lines_labelled(short.axes[0], "autocorrelation")[0].get_xdata()) == 20
+    for bad in (0, n, 2.5, True):
+        with pytest.raises(ValueError, match="max_lag"):
+            plots.plot_residual_autocorrelation(residuals, max_lag=bad)
+    with pytest.raises(ValueError, match="residuals"):
+        plots.plot_residual_autocorrelation(residuals[None])
+    with pytest.raises(ValueError, match="finite"):
+        plots.plot_residual_autocorrelation(np.full((10, 2), np.nan))
+
+
+def test_white_noise_psd_level_matches_the_spectrum_of_white_noise():
+    # 4096 samples -> Welch with 7 half-overlapping segments of 1024.  The mean
+    # of the PSD over the 511 interior bins estimates 2 s^2 dt with a relative
+    # sd of 2.5 % (measured on 600 simulated channels; about sqrt(2 / n), the
+    # precision of a variance from n samples): 10 % is 4 sd.  A level off by
+    # the factor 2 of a two-sided density would be off by 50 %.
+    n, dt, sd = 4096, 0.01, np.array([0.01, 0.003])
+    times = np.arange(n) * dt
+    noise = np.random.default_rng(1).normal(0.0, sd, (n, 2))
+    np.testing.assert_allclose(plots.white_noise_psd(sd, dt), 2 * sd ** 2 * dt)
+    _, power = rd.residual_spectrum(noise, times)
+    np.testing.assert_allclose(power[1:-1].mean(axis=0), plots.white_noise_psd(sd, dt), rtol=0.1)
+    fig = plots.plot_residual_spectrum(times, noise, noise_floor=sd)
+    for i, ax in enumerate(fig.axes):
+        (level,) = lines_labelled(ax, "white noise at floor")
+        (spectrum,) = lines_labelled(ax, "spectrum")
+        np.testing.assert_allclose(level.get_ydata(), 2 * np.rad2deg(sd[i]) ** 2 * dt)
+        np.testing.assert_allclose(np.mean(spectrum.get_ydata()[:-1]), level.get_ydata()[0],
+                                   rtol=0.1)
+    with pytest.raises(ValueError, match="dt"):
+        plots.white_noise_psd(0.01, 0.0)
+
+
+def test_plot_residual_spectrum_draws_welch_power_harmonics_and_floor(diagnostics):
+    times, residuals = diagnostics[:2]
+    floor = np.array([0.001, 0.002, 0.003])
+    fig = plots.plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ, noise_floor=floor)
+    # the segments of analyse_residuals: 8 drive periods at the median spacing
+    dt = float(np.median(np.diff(times)))
+    nperseg = min(DIAG_N, max(256, DIAG_N // 4, int(np.ceil(8 / (DRIVE_FREQ * dt)))))
+    freqs, power = rd.residual_spectrum(residuals, times, nperseg=nperseg)
+    nyquist = 0.5 / DIAG_DT
+    expected_harmonics = [h * DRIVE_FREQ for h in range(1, 11) if h * DRIVE_FREQ <= nyquist]
+    for i, ax in enumerate(fig.axes):
+        assert ax.get_yscale() == "log"
+        (spectrum,) = lines_labelled(ax, "spectrum")
+        np.testing.assert_allclose(spectrum.get_xdata(), freqs[1:])
+        np.testing.assert_allclose(spectrum.get_ydata(), np.rad2deg(np.rad2deg(power[1:, i])))
+        marks = lines_labelled(ax, "drive harmonic")
+        np.testing.assert_allclose([m.get_xdata()[0] for m in marks], expected_harmonics)
+        (level,) = lines_labelled(ax, "white noise at floor")
+        np.testing.assert_allclose(level.get_ydata(), 2 * np.rad2deg(floor[i]) ** 2 * dt)
+    # harmonics beyond Nyquist are not drawn, nor anything without drive_freq / floor
+    fig = plots.plot_residual_spectrum(times, residuals, drive_freq=20.0)
+    assert [m.get_xdata()[0] for m in lines_labelled(fig.axes[0], "drive harmonic")] == [20.0,
+                                                                                         40.0]
+    bare = plots.plot_residual_spectrum(times, residuals)
+    assert [line.get_label() for line in bare.axes[0].lines] == ["spectrum"]
+    flagged = np.zeros((10, N_LINKS), bool)
+    flagged[1, 2] = True
+    fig = plots.plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ, flagged=flagged)
+    (mark,) = lines_labelled(fig.axes[2], "flagged harmonic")
+    assert mark.get_xdata()[0] == 2 * DRIVE_FREQ and not lines_labelled(fig.axes[0],
+                                                                        "flagged harmonic")
+    with pytest.raises(ValueError, match="residuals"):
+        plots.plot_residual_spectrum(times[:-1], residuals)
+    with pytest.raises(ValueError, match="noise_floor"):
+        plots.plot_residual_spectrum(times, residuals, noise_floor=[0.1, 0.2])
+    with pytest.raises(ValueError, match="noise_floor"):
+        plots.plot_residual_spectrum(times, residuals, noise_floor=-0.1)
+    with pytest.raises(ValueError, match="drive_freq"):
+        plots.plot_residual_spectrum(times, residuals, drive_freq=0.0)
+    with pytest.raises(ValueError, match="flagged"):
+        plots.plot_residual_spectrum(times, residuals, flagged=flagged)
+    with pytest.raises(ValueError, match="times"):
+        plots.plot_residual_spectrum(times[::-1], residuals)
+
+
+def _cross(max_abs, value, lag, names, n_samples=400):
+    return rd.CrossCorrelations(names=names, max_abs=np.array(max_abs, float),
+                                value=np.array(value, float), lag=np.array(lag),
+                                max_lag=5, n_samples=n_samples)
+
+
+def test_plot_cross_correlations_top_regressors_by_max_abs():
+    names = ["drive", "omega1", "psi1", "const", "sign(omega1)"]
+    cross = _cross(max_abs=[[0.1, 0.5, 0.3, np.nan, 0.05], [0.02, 0.01, 0.03, np.nan, 0.9]],
+                   value=[[0.1, -0.5, 0.3, np.nan, -0.05], [0.02, -0.01, 0.03, np.nan, 0.9]],
+                   lag=[[0, 2, 0, 0, 0], [0, 0, -1, 0, 0]], names=names)
+    fig = plots.plot_cross_correlations(cross, top=3)
+    assert len(fig.axes) == 2
+    expected = [(["omega1 (lag +2)", "psi1", "drive"], [-0.5, 0.3, 0.1]),
+                (["sign(omega1)", "psi1 (lag -1)", "drive"], [0.9, 0.03, 0.02])]
+    for ax, (labels, values) in zip(fig.axes, expected):
+        (bars,) = ax.containers
+        assert bars.get_label() == "correlation"
+        # largest on top: y from top - 1 down to 0, in the order of max_abs
+        ys = [p.get_y() + p.get_height() / 2 for p in bars.patches]
+        np.testing.assert_allclose(ys, [2, 1, 0])
+        np.testing.assert_allclose([p.get_width() for p in bars.patches], values)
+        ticks = dict(zip(ax.get_yticks(), (t.get_text() for t in ax.get_yticklabels())))
+        assert [ticks[y] for y in (2, 1, 0)] == labels
+        (upper,) = lines_labelled(ax, "+white level")
+        (lower,) = lines_labelled(ax, "-white level")
+        np.testing.assert_allclose(upper.get_xdata(), cross.white_level)
+        np.testing.assert_allclose(lower.get_xdata(), -cross.white_level)
+        assert cross.white_level == pytest.approx(4 / np.sqrt(400))
+    # beyond the white level dark, within it grey
+    colors = [p.get_facecolor() for p in fig.axes[1].containers[0].patches]
+    assert colors[0] != colors[1] == colors[2]
+    # fewer non-constant regressors than top; lags in seconds
+    fig = plots.plot_cross_correlations(cross, top=10, dt=0.01)
+    assert len(fig.axes[0].containers[0].patches) == 4
+    assert "psi1 (lag -0.01 s)" in [t.get_text() for t in fig.axes[1].get_yticklabels()]
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="top"):
+            plots.plot_cross_correlations(cross, top=bad)
+    with pytest.raises(ValueError, match="CrossCorrelations"):
+        plots.plot_cross_correlations({"names": names})
+
+
+def test_plot_residual_analysis_combines_the_three_diagnostics(diagnostics, analysis):
+    times, residuals, angles = diagnostics[:3]
+    assert analysis.discrepancy_detected and analysis.harmonics.flagged[0, 0]
+    fig = plots.plot_residual_analysis(times, residuals, analysis)
+    assert len(fig.subfigs) == 3 and [len(s.axes) for s in fig.subfigs] == [N_LINKS] * 3
+    acf_axes, spectrum_axes, cross_axes = (s.axes for s in fig.subfigs)
+    assert all(lines_labelled(ax, "autocorrelation") for ax in acf_axes)
+    for i, ax in enumerate(spectrum_axes):
+        (level,) = lines_labelled(ax, "white noise at floor")
+        np.testing.assert_allclose(level.get_ydata(),
+                                   2 * np.rad2deg(analysis.noise_floor[i]) ** 2 * analysis.dt)
+        flagged = [m.get_xdata()[0] for m in lines_labelled(ax, "flagged harmonic")]
+        harmonics = analysis.harmonics
+        np.testing.assert_allclose(flagged, harmonics.freqs[harmonics.flagged[:, i]])
+    assert lines_labelled(spectrum_axes[0], "flagged harmonic")
+    for i, ax in enumerate(cross_axes):
+        strongest = analysis.cross.strongest(i)
+        (bars,) = ax.containers
+        assert bars.patches[0].get_width() == pytest.approx(strongest[1])
+    assert "discrepancy detected in channel(s) 1" in fig.get_suptitle()
+    # without regressors or drive frequency: two columns, no harmonic marks
+    plain = rd.analyse_residuals(times, residuals, record_angles=angles)
+    fig = plots.plot_residual_analysis(times, residuals, plain)
+    assert len(fig.subfigs) == 2 and len(fig.axes) == 2 * N_LINKS
+    assert not lines_labelled(fig.subfigs[1].axes[0], "drive harmonic")
+    with pytest.raises(ValueError, match="subfigures"):  # a figure of the other layout
+        plots.plot_residual_analysis(times, residuals, analysis, fig=fig)
+    with pytest.raises(ValueError, match="shape"):
+        plots.plot_residual_analysis(times, residuals[:, :2], analysis)
+    with pytest.raises(ValueError, match="ResidualAnalysis"):
+        plots.plot_residual_analysis(times, residuals, analysis.cross)
+
+
+def test_plot_causes_bars_in_the_order_given():
+    fig = plots.plot_causes(CAUSES)
+    ax_fraction, ax_score = fig.axes
+    labels = [f"{c['effect']} @ {c['where']}" for c in CAUSES]
+    ticks = dict(zip(ax_fraction.get_yticks(), (t.get_text() for t in
+                                                 ax_fraction.get_yticklabels())))
+    assert [ticks[y] for y in (2, 1, 0)] == labels  # the first given on top
+    for ax, key, label in ((ax_fraction, "explained_fraction", "explained fraction"),
+                           (ax_score, "score", "score")):
+        (bars,) = ax.containers
+        assert bars.get_label() == label
+        np.testing.assert_allclose([p.get_y() + p.get_height() / 2 for p in bars.patches],
+                                   [2, 1, 0])
+        np.testing.assert_allclose([p.get_width() for p in bars.patches],
+                                   [c[key] for c in CAUSES])
+    assert ax_score.get_xscale() == "log"
+    # the delta BIC of the refitted candidates, at their bars
+    annotations = {t.get_position()[1]: t.get_text() for t in ax_fraction.texts}
+    assert annotations == {2: "ΔBIC = -120", 0: "ΔBIC = 4.2"}
+    # refitted and not refitted bars differ
+    colors = [p.get_facecolor() for p in ax_fraction.containers[0].patches]
+    assert colors[0] == colors[2] != colors[1]
+    with pytest.raises(ValueError, match="empty"):
+        plots.plot_causes([])
+    with pytest.raises(ValueError, match="delta_bic"):
+        plots.plot_causes([{k: v for k, v in CAUSES[0].items() if k != "delta_bic"}])
+    with pytest.raises(ValueError, match="score"):
+        plots.plot_causes([dict(CAUSES[0], score="high")])
+    with pytest.raises(ValueError, match="dict"):
+        plots.plot_causes([("coulomb_friction", "joint 2")])
