@@ -16,7 +16,7 @@ __all__ = ["synthetic_record"]
 
 
 def synthetic_record(mu, forcing=None, times=None, *, y0=None, noise_sd=0.0, seed=None,
-                     extensions=None, include_rates=False) -> Record:
+                     extensions=None, include_rates=False, max_step=None) -> Record:
     """Simulate a record as a rig with parameters ``mu`` would measure it.
 
     Parameters
@@ -39,6 +39,9 @@ def synthetic_record(mu, forcing=None, times=None, *, y0=None, noise_sd=0.0, see
         before the noise is added).
     include_rates : bool
         Also write the true (noise-free) rates as ``omega`` columns.
+    max_step : float, optional
+        Step of the simulator; a finer one than a fit uses keeps the fit
+        from seeing its own discretisation in the data.
 
     Returns
     -------
@@ -52,7 +55,7 @@ def synthetic_record(mu, forcing=None, times=None, *, y0=None, noise_sd=0.0, see
     noise_sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), (n,))
     if np.any(noise_sd < 0) or not np.all(np.isfinite(noise_sd)):
         raise ValueError(f"noise_sd must be finite and non-negative, got {noise_sd!r}")
-    result = simulate(mu, forcing, times, y0=y0, extensions=ext)
+    result = simulate(mu, forcing, times, y0=y0, extensions=ext, max_step=max_step)
     if not result.success:
         raise RuntimeError(f"the simulation failed: {result.message}")
     rng = np.random.default_rng(seed)
