@@ -305,6 +305,29 @@ def _cmd_sample(args):
     return 0
 
 
+def _cmd_diagnose(args):
+    from .discrepancy import diagnose
+    from .report import write_diagnosis
+
+    lp = _posterior_from_args(args)
+    start = None
+    if args.start:
+        start = {name: v for name, v in zip(lp.mu_names, _read_params(args.start, lp.n_links))
+                 if name in lp.names}
+    try:
+        diagnosis = diagnose(lp, start=start, candidates=args.candidates, n_confirm=args.confirm,
+                             seed=args.seed, progress=not args.quiet)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    written = write_diagnosis(args.out, lp, diagnosis)
+    verdict = diagnosis.summary_lines()
+    start_of_verdict = verdict.index("## Verdict")
+    print("\n".join(line for line in verdict[start_of_verdict + 1:] if line and
+                    not line.startswith("Criterion")))
+    print(f"wrote {written['diagnosis']}, {written['summary']} and {len(written) - 2} more files")
+    return 0
+
+
 # The flags of fit/sample that define the posterior, kept in DIR/run.json so
 # that report (and resume) rebuild the same one.
 _RECORD_SETTINGS = ("data", "forcing", "q", "freq", "phase", "start", "noise", "noise_deg",
@@ -354,6 +377,43 @@ def _stored_iterations_of(path):
 def _cmd_inspect(args):
     record = read_record(args.data)
     print(record.describe())
+    return 0
+
+
+def _cmd_sweep(args):
+    from .chaos import bifurcation_sweep, plot_bifurcation
+
+    for name, value in (("--freq-min", args.freq_min), ("--freq-max", args.freq_max)):
+        if not (np.isfinite(value) and value > 0):
+            raise CLIError(f"{name} must be a positive frequency (Hz), got {value}")
+    if args.freq_max < args.freq_min:
+        raise CLIError(f"--freq-max {args.freq_max} is below --freq-min {args.freq_min}")
+    if args.n < 1:
+        raise CLIError(f"--n must be at least 1, got {args.n}")
+    if args.periods < 1:
+        raise CLIError(f"--periods must be at least 1, got {args.periods}")
+    if not (np.isfinite(args.t_transient) and args.t_transient >= 0):
+        raise CLIError(f"--t-transient must be >= 0 (s), got {args.t_transient}")
+    for name, value in (("--q", args.q), ("--phase", args.phase)):
+        if not np.isfinite(value):
+            raise CLIError(f"{name} must be finite, got {value}")
+    mu = _read_params(args.params, 3) if args.params else np.array(PAPER_PARAMS)
+    freqs = np.linspace(args.freq_min, args.freq_max, args.n)
+    try:
+        sweep = bifurcation_sweep(mu, q=args.q, freqs=freqs, phase=args.phase,
+                                  t_transient=args.t_transient, n_periods=args.periods,
+                                  progress=not args.quiet)
+    except RuntimeError as exc:
+        raise CLIError(str(exc)) from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps([p.to_dict() for p in sweep], indent=2))
+    plot_bifurcation(sweep).savefig(out / "bifurcation.png", dpi=120)
+    for p in sweep:
+        kind = f"period {p.period}" if p.periodic else "not periodic"
+        print(f"  {p.freq:8.4f} Hz  lambda = {p.lyapunov:+.3f} 1/s  "
+              f"{p.poincare_points:4d} Poincare point(s)  {kind}")
+    print(f"wrote {out / 'sweep.json'}, {out / 'bifurcation.png'}")
     return 0
 
 
@@ -410,9 +470,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", metavar="DIR", help="the --out folder of bayespend sample")
     p.set_defaults(run=_cmd_report)
 
+    p = sub.add_parser("diagnose", help="what the model gets wrong, its cause, and the gain",
+                       description="Fit, test the residuals against the records' noise floor, "
+                                   "rank the model extensions by a score test, refit the best, "
+                                   "and name a cause only when decisive; writes "
+                                   "DIR/diagnosis.json, DIR/diagnosis.md and plots.")
+    _add_record_args(p)
+    p.add_argument("--candidates", metavar="NAME,...",
+                   help="extensions (all placements, e.g. coulomb_friction) or coefficients "
+                        "(coulomb_friction[2]) to try (default: every one)")
+    p.add_argument("--confirm", type=int, default=3, metavar="N",
+                   help="best-scoring candidates to refit (default: 3)")
+    p.add_argument("--seed", type=int, help="seed of the Laplace draws for the ELPD")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(run=_cmd_diagnose)
+
     p = sub.add_parser("inspect", help="validate a record and describe it")
     p.add_argument("data", metavar="DATA.csv")
     p.set_defaults(run=_cmd_inspect)
+
+    p = sub.add_parser("sweep", help="bifurcation sweep: periodic or chaotic vs drive frequency",
+                       description="Poincare section and largest Lyapunov exponent at K drive "
+                                   "frequencies from A to B (square drive in joint 1, from "
+                                   "rest); writes DIR/sweep.json and DIR/bifurcation.png.")
+    p.add_argument("--freq-min", type=float, required=True, metavar="A",
+                   help="lowest frequency, Hz")
+    p.add_argument("--freq-max", type=float, required=True, metavar="B",
+                   help="highest frequency, Hz")
+    p.add_argument("--n", type=int, required=True, metavar="K", help="number of frequencies")
+    p.add_argument("--t-transient", type=float, default=200.0,
+                   help="time the section and the exponent start, s (default: 200)")
+    p.add_argument("--periods", type=int, default=100,
+                   help="drive periods after the transient (default: 100)")
+    p.add_argument("--q", type=float, default=2.0, help="drive amplitude, N m (default: 2)")
+    p.add_argument("--phase", type=float, default=0.163,
+                   help="initial phase, rad (default: 0.163)")
+    p.add_argument("--params", metavar="FILE.json",
+                   help="parameters as for simulate --params (default: the reference values)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(run=_cmd_sweep)
     return parser
 
 

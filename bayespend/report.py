@@ -1,7 +1,8 @@
-"""The report of a sampling run: identifiability, plots and a one-page summary.
+"""Reports: of a sampling run (identifiability, plots, summary) and of a diagnosis.
 
 :func:`write_report` reads nothing itself; the CLI's ``bayespend report DIR``
-loads the run from ``DIR`` and calls it.
+loads the run from ``DIR`` and calls it.  :func:`write_diagnosis` writes what
+``bayespend diagnose`` shows.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from .fit import FitResult
 from .identifiability import analyse, fisher_information, run_length_warning
 from .likelihood import LogPosterior
 
-__all__ = ["write_report"]
+__all__ = ["write_diagnosis", "write_report"]
 
 #: Posterior draws simulated for the predictive bands.
 N_PREDICTIVE = 40
@@ -110,4 +111,52 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     lines += [f"![{name}]({name}.png)" for name in figures]
     written["report"] = out / "report.md"
     written["report"].write_text("\n".join(lines) + "\n")
+    return written
+
+
+def write_diagnosis(out_dir, lp: LogPosterior, diagnosis) -> dict:
+    """Write diagnosis.json, diagnosis.md, the fits and the residual plots into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    lp : LogPosterior
+        The baseline posterior that was diagnosed.
+    diagnosis : Diagnosis
+        From :func:`bayespend.discrepancy.diagnose`.
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    from . import plots
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {"diagnosis": out / "diagnosis.json", "fit_baseline": out / "fit_baseline.json"}
+    diagnosis.save(written["diagnosis"])
+    diagnosis.baseline.save(written["fit_baseline"])
+    figures = {"causes": plots.plot_causes([c.to_dict() for c in diagnosis.ranked])}
+    models = [("baseline", lp, diagnosis.baseline.theta, diagnosis.analyses)]
+    cause = next((c for c in diagnosis.ranked if c.parameter == diagnosis.gain["extension"]), None)
+    if cause is not None:
+        written["fit_extended"] = out / "fit_extended.json"
+        cause.refit.save(written["fit_extended"])
+        models.append(("extended", diagnosis.extended, cause.refit.theta, cause.analyses))
+    for label, model, theta, analyses in models:
+        for e, r, analysis in zip(model.experiments, model.residuals(theta), analyses):
+            suffix = label if len(model.experiments) == 1 else f"{label}_{e.name}"
+            figures[f"residuals_{suffix}"] = plots.plot_residuals(
+                e.record, r, noise_floor=analysis.noise_floor)
+            figures[f"residual_analysis_{suffix}"] = plots.plot_residual_analysis(
+                e.record.times, r, analysis)
+    for name, fig in figures.items():
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        written[name] = path
+    lines = diagnosis.summary_lines() + ["", "## Plots", ""]
+    lines += [f"![{name}]({name}.png)" for name in figures]
+    written["summary"] = out / "diagnosis.md"
+    written["summary"].write_text("\n".join(lines) + "\n")
     return written

@@ -1,0 +1,7 @@
+"""``python -m bayespend``: the command line, as the ``bayespend`` script."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,211 @@
+"""From misfit to cause: hidden effects must be found, clean records must name nothing.
+
+Every hidden-effect record is 20 s of the reference experiment (0.6 Hz) at
+0.1 deg noise, generated at a finer step (0.0025 s) than the fits use, with
+one extension hidden in it: the effect (a random order of all seven, one per
+case), its placement and its magnitude drawn from the case's seed.  The
+magnitude ranges are what this record can show: measured with the
+diagnosis, the lower ends give a baseline misfit of about 1.2-2x the noise
+floor.  A stiffness in joint 1 is not among the hidden placements: M1
+absorbs it, its gravity torque ``M1 sin(psi1)`` being the same to first
+order in the angle; 1 to 3.4 N m/rad (9 to 30 % of M1) all leave the
+baseline at 1.07-1.11x the floor (delta BIC 500-700 if refitted, but hardly
+a misfit).  What the diagnosis says of it is tested on its own.
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.discrepancy import candidate_parameters, diagnose
+from bayespend.extensions import EXTENSION_NAMES, extension_parameters
+from bayespend.likelihood import Experiment, LogPosterior
+
+DRIVE = bp.SquareWave(2.0, 0.6, 0.163)
+TIMES = np.arange(2001) * 0.01
+NOISE = np.deg2rad(0.1)
+GENERATOR_STEP = 0.0025
+
+#: Magnitudes (low, high) of each hidden effect, drawn log-uniformly.
+MAGNITUDES = {
+    "coulomb_friction": (0.01, 0.02),     # N m
+    "quadratic_drag": (0.005, 0.01),      # kg m^2
+    "joint_stiffness": (0.2, 0.4),        # N m / rad
+    "forcing_lag": (0.01, 0.03),          # s
+    "forcing_phase": (-0.03, 0.03),       # rad; |value| >= 0.01 below
+    "sensor_offset": (0.003, 0.006),      # rad, either sign
+    "sensor_gain": (0.02, 0.04),          # either sign
+}
+#: One random order of the effects: case k hides effect ORDER[k].
+ORDER = [EXTENSION_NAMES[i] for i in np.random.default_rng(2026).permutation(len(EXTENSION_NAMES))]
+
+
+def hidden_case(case):
+    """(parameter name, value, extensions dict, noise seed) of hidden-effect case ``case``."""
+    rng = np.random.default_rng([2026, case])
+    effect = ORDER[case % len(ORDER)]
+    names = [n for n in extension_parameters(3, [effect]) if n != "joint_stiffness[1]"]
+    name = names[rng.integers(len(names))]
+    low, high = MAGNITUDES[effect]
+    if effect == "forcing_phase":
+        value = float(rng.choice([-1, 1]) * rng.uniform(0.01, high))
+    else:
+        value = float(np.exp(rng.uniform(np.log(low), np.log(high))))
+        if effect.startswith("sensor_"):
+            value *= float(rng.choice([-1, 1]))
+    if "[" in name:
+        index = int(name[name.index("[") + 1:-1]) - 1
+        extensions = {effect: [value if i == index else 0.0 for i in range(3)]}
+    else:
+        extensions = {effect: value}
+    return name, value, extensions, 100 + case
+
+
+def record_with(extensions, seed, **kwargs):
+    return bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, TIMES, noise_sd=NOISE, seed=seed,
+                               extensions=extensions, max_step=GENERATOR_STEP, **kwargs)
+
+
+def run(record, **options):
+    lp = LogPosterior(Experiment(record, DRIVE))
+    return lp, diagnose(lp, start=bp.PAPER_PARAMS, seed=0, **options)
+
+
+@pytest.mark.parametrize("case", range(len(EXTENSION_NAMES)))
+def test_a_hidden_effect_is_named_with_its_placement_and_value(case):
+    name, value, extensions, seed = hidden_case(case)
+    _, d = run(record_with(extensions, seed), interval_prob=0.999)
+    assert d.discrepancy_detected, (name, value)
+    named = d.named_cause
+    assert named is not None, (name, value, [c.to_dict() for c in d.ranked[:3]])
+    assert list(named["parameters"]) == [name]
+    assert named["effect"] == name.split("[")[0]
+    # 99.9 % (3.3 sd) intervals: at 95 % seven cases would miss one in three
+    # draws of the noise by chance alone, at 99 % one in fifteen (case 4 is
+    # such a draw: its gain estimate is 2.6 sd off with the fitted model
+    # itself as the generator).  A bias of a few sd still fails.
+    low, high = named["interval"][name]
+    assert low <= value <= high, (name, value, named)
+    gain = d.gain
+    assert gain["extension"] == name
+    assert gain["delta_bic"] > 10 and gain["delta_log_likelihood"] > 5
+    assert gain["delta_elpd"] > 0
+    # Held out, the extended model predicts better than the baseline.
+    assert np.mean(gain["heldout_rms_after"]) < np.mean(gain["heldout_rms_before"])
+
+
+def test_a_stiffness_that_m1_absorbs_is_not_blamed_on_something_else():
+    _, d = run(record_with({"joint_stiffness": [1.0, 0.0, 0.0]}, 13))
+    assert d.named_cause is None or d.named_cause["parameters"].keys() == {"joint_stiffness[1]"}
+    # Refitted, the right placement explains the most.
+    assert d.ranked[0].parameter == "joint_stiffness[1]"
+
+
+def test_the_hidden_cases_cover_every_effect():
+    effects = {hidden_case(k)[0].split("[")[0] for k in range(len(EXTENSION_NAMES))}
+    assert effects == set(EXTENSION_NAMES)
+
+
+def test_a_clean_record_names_nothing():
+    lp, d = run(record_with({}, 7))
+    assert not d.discrepancy_detected
+    assert d.named_cause is None and not d.unexplained
+    np.testing.assert_array_less(d.residual_rms, 1.1 * d.noise_floor)
+    # The best candidates are still refitted, and gain nothing decisive.
+    assert d.ranked[0].delta_bic is not None and d.ranked[0].delta_bic < 10
+
+
+def test_an_effect_outside_the_library_is_unexplained():
+    # A slow drift of the second sensor (0.4 deg over the record): an offset
+    # explains part of it but leaves structured residuals.
+    record = record_with({}, 8)
+    drift = np.zeros_like(record.angles)
+    drift[:, 1] = np.deg2rad(0.4) * (TIMES / TIMES[-1] - 0.5)
+    drifted = bp.Record(times=record.times, angles=record.angles + drift)
+    _, d = run(drifted)
+    assert d.discrepancy_detected
+    assert d.named_cause is None
+    assert d.unexplained
+    assert any("channel 2" in f for f in d.to_dict()["findings_after"])
+
+
+def test_candidates_follow_the_forcing_and_the_free_parameters():
+    record = record_with({}, 9)
+    lp = LogPosterior(Experiment(record, DRIVE), free_extensions=["sensor_gain[1]"])
+    names = candidate_parameters(lp)
+    assert "sensor_gain[1]" not in names and "forcing_lag" in names
+    assert len(names) == len(extension_parameters(3)) - 1
+    free_swing = bp.Record(times=TIMES[:200], angles=record.angles[:200])
+    lp = LogPosterior(Experiment(free_swing, bp.NoForcing(), initial_state="record"))
+    assert "forcing_lag" not in candidate_parameters(lp)
+
+
+@pytest.mark.parametrize("candidates, message", [
+    (["friction"], "unknown extension"),
+    (["coulomb_friction[4]"], "not an extension parameter"),
+    ([], "no candidates"),
+])
+def test_bad_candidates_are_refused(candidates, message):
+    lp = LogPosterior(Experiment(record_with({}, 9), DRIVE))
+    with pytest.raises(ValueError, match=message):
+        diagnose(lp, candidates=candidates)
+
+
+def test_bad_options_are_refused():
+    lp = LogPosterior(Experiment(record_with({}, 9), DRIVE))
+    for options, message in [({"interval_prob": 1.0}, "interval_prob"),
+                             ({"heldout_fraction": 0.6}, "heldout_fraction"),
+                             ({"n_confirm": 0}, "n_confirm")]:
+        with pytest.raises(ValueError, match=message):
+            diagnose(lp, **options)
+
+
+def test_cli_diagnose_writes_the_diagnosis(tmp_path):
+    name, value, extensions, seed = "coulomb_friction[3]", 0.015, {"coulomb_friction": [0, 0, 0.015]}, 11
+    record = record_with(extensions, seed)
+    data = tmp_path / "record.csv"
+    bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
+                                    metadata={"forcing": json.dumps(DRIVE.to_dict())}))
+    params = tmp_path / "start.json"
+    params.write_text(json.dumps(bp.params_to_dict(bp.PAPER_PARAMS)))
+    out = tmp_path / "diag"
+    done = subprocess.run([sys.executable, "-m", "bayespend", "diagnose", str(data), "--freq", "0.6",
+                           "--start", str(params), "--out", str(out),
+                           "--candidates", "coulomb_friction,sensor_offset", "--quiet"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    result = json.loads((out / "diagnosis.json").read_text())
+    for key in ("discrepancy_detected", "noise_floor", "residual_rms", "ranked_causes",
+                "named_cause", "unexplained", "gain"):
+        assert key in result
+    assert result["discrepancy_detected"] is True and result["unexplained"] is False
+    assert len(result["noise_floor"]) == 3 and len(result["residual_rms"]) == 3
+    assert len(result["ranked_causes"]) == 6
+    assert set(result["ranked_causes"][0]) >= {"effect", "where", "score", "delta_bic",
+                                               "explained_fraction"}
+    named = result["named_cause"]
+    assert (named["effect"], named["where"]) == ("coulomb_friction", "joint 3")
+    # The 95 % interval misses the truth one time in twenty; 4 of its sd do not.
+    low, high = named["interval"][name]
+    sd = (high - low) / (2 * 1.96)
+    assert abs(named["parameters"][name] - value) < 4 * sd
+    assert set(result["gain"]) >= {"delta_log_likelihood", "delta_bic", "delta_elpd",
+                                   "heldout_rms_before", "heldout_rms_after"}
+    for png in ("causes", "residuals_baseline", "residuals_extended", "residual_analysis_baseline"):
+        assert (out / f"{png}.png").stat().st_size > 0
+    assert "Named cause: coulomb_friction at joint 3" in (out / "diagnosis.md").read_text()
+    assert "coulomb_friction at joint 3" in done.stdout
+
+
+def test_cli_diagnose_refuses_unknown_candidates(tmp_path):
+    data = tmp_path / "record.csv"
+    bp.write_record(data, record_with({}, 12))
+    done = subprocess.run([sys.executable, "-m", "bayespend", "diagnose", str(data), "--freq", "0.6",
+                           "--out", str(tmp_path / "d"), "--candidates", "magic"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2
+    assert "unknown extension" in done.stderr and "Traceback" not in done.stderr
