@@ -67,7 +67,7 @@ NOISE_FLOOR_METHODS = ("difference", "mad", "rms")
 #:   correlations about zero, so that an offset is not white) exceeds this;
 #: - ``harmonic_ratio``: a drive harmonic stands out when its power is this
 #:   multiple of the local median power.
-THRESHOLDS = {"excess": 1.1, "white_p": 0.01, "harmonic_ratio": 10.0}
+THRESHOLDS = {"excess": 1.02, "white_p": 0.01, "harmonic_ratio": 10.0}
 
 #: The detection rule of :func:`analyse_residuals`, as stated in its output.
 DETECTION_RULE = ("discrepancy when some channel has residual_rms / noise_floor > {excess} "
@@ -776,8 +776,8 @@ def analyse_residuals(times, residuals, *, record_angles, rates=None, angles_sim
     """Test the residuals of a fit against noise: floor, whiteness, spectrum, correlations.
 
     Detection rule: a discrepancy is reported when some channel has
-    ``excess = residual_rms / noise_floor > 1.1`` **and** is not white
-    (Ljung-Box ``p <= 0.01``).  Why both:
+    ``excess = residual_rms / noise_floor > 1.02`` **and** is not zero-mean
+    white (Ljung-Box about zero, ``p <= 0.01``).  Why both:
 
     - whiteness alone is too sensitive on long records: any systematic error,
       however small, is smooth and therefore autocorrelated, and with 10^4
@@ -788,10 +788,14 @@ def analyse_residuals(times, residuals, *, record_angles, rates=None, angles_sim
       than the floor (heavy-tailed noise, a noisier stretch of record) are not
       something a deterministic extension could explain.  A model error
       shows as both more power than the noise *and* structure;
-    - 1.1 means the unexplained part has an rms of at least
-      ``sqrt(1.1^2 - 1) = 0.46`` of the noise sd -- about five times the
-      precision of the ratio on 10^4 samples, and a misfit worth looking at.
-      p = 0.01 keeps the false alarm rate per channel at 1 %.
+    - 1.02 means the unexplained part has an rms of at least
+      ``sqrt(1.02^2 - 1) = 0.2`` of the noise sd.  The floor is 1-2 %
+      precise on 10^4 samples, so the excess alone would not carry this; the
+      whiteness test does, and p = 0.01 keeps the false alarm rate on a
+      right model at 1 % per channel.  A larger threshold (1.1, an
+      unexplained rms of 0.46 sd) missed a Coulomb friction worth
+      delta BIC 1500 on 100 s of the reference record (excess 1.04): over
+      many samples a misfit well below the noise is still plainly there.
 
     The drive harmonics and the cross-correlations do not enter the rule;
     they say *what kind* of misfit it is (the findings name the strongest

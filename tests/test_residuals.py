@@ -274,12 +274,12 @@ def test_a_small_line_at_twice_the_drive_is_structured_but_not_a_discrepancy(ref
     sd = np.deg2rad(0.2)
     noise = sd * rng.standard_normal(reference["clean"].shape)
     r = noise.copy()
-    r[:, 0] += 0.5 * sd * np.sin(2 * np.pi * 2 * DRIVE_FREQ * reference["times"] + 0.3)
+    r[:, 0] += 0.15 * sd * np.sin(2 * np.pi * 2 * DRIVE_FREQ * reference["times"] + 0.3)
     a = _analyse(reference, r, reference["clean"] + noise)
     assert a.harmonics.flagged_harmonics(0) == [2]
     assert not a.harmonics.flagged[:, 1:].any()
-    # excess sqrt(1 + 0.125) = 1.06 < 1.1: correlated yet below the rule
-    assert not a.white[0] and a.excess[0] < 1.1
+    # excess sqrt(1 + 0.15^2 / 2) = 1.006 < 1.02: correlated yet below the rule
+    assert not a.white[0] and a.excess[0] < 1.02
     assert not a.discrepancy_detected
     assert "harmonic(s) 2" in a.findings[0] and "too small to count" in a.findings[0]
 
