@@ -57,6 +57,7 @@ from .fit import FitResult, fit, sensitivities
 from .forcing import SineWave, SquareWave
 from .likelihood import LogPosterior
 from .residuals import analyse_residuals
+from .simulate import DEFAULT_MAX_STEP
 
 __all__ = ["DECISIVE_BIC", "Cause", "Diagnosis", "candidate_parameters", "diagnose"]
 
@@ -75,6 +76,11 @@ SECANT_STEP = {
     "sensor_offset": 1e-3,       # rad
     "sensor_gain": 1e-3,
 }
+#: Largest simulator step of a refit with the extension free: RK4 loses its
+#: order at the near-kink of ``tanh(w / eps)`` at each joint reversal, and at
+#: the default 0.01 s the fitted friction came out 8 % low on 100 s of the
+#: reference record (0.0092 for 0.01 N m, 4 sd); at 0.0025 s it is 0.0099.
+REFIT_MAX_STEP = {"coulomb_friction": 0.0025}
 #: Below this share of the residual sum of squares, the misfit beyond the
 #: noise floor is taken as no misfit when computing explained fractions.
 _MIN_MISFIT_SHARE = 0.05
@@ -335,10 +341,14 @@ def _bic(lp, log_likelihood):
     return lp.n_dim * np.log(lp.n_observations) - 2.0 * log_likelihood
 
 
-def _with_free(lp, names, **changes) -> LogPosterior:
+def _with_free(lp, names, *, refit=False) -> LogPosterior:
     options = dict(lp._options)
     options["free_extensions"] = list(lp.extension_names) + list(names)
-    options.update(changes)
+    if refit:
+        for name in names:
+            step = REFIT_MAX_STEP.get(parse_extension_parameter(name, lp.n_links)[0])
+            if step is not None:
+                options["max_step"] = min(step, options["max_step"] or DEFAULT_MAX_STEP)
     return LogPosterior(lp.experiments, **options)
 
 
@@ -398,12 +408,25 @@ def _score_test(lp, baseline, candidates, weights):
 
 def _refit(lp, baseline, cause, progress):
     """Refit with the cause's coefficient free, from the baseline and its estimate."""
-    extended = _with_free(lp, [cause.parameter])
+    extended = _with_free(lp, [cause.parameter], refit=True)
     prior = extended.priors[cause.parameter]
     span = prior.high - prior.low
     start = float(np.clip(cause.estimate, prior.low + 1e-6 * span, prior.high - 1e-6 * span))
     values = {**_values_for(extended, baseline.values), cause.parameter: start}
     result = fit(extended, values, continuation=False, final_nelder_mead=False)
+    if result.F > baseline.F:
+        # The extended model holds the baseline, so it cannot fit worse: LM
+        # stepped past a prior bound (c2 at the edge of its prior on the real
+        # record) and was put back there.  Nelder-Mead keeps within the bounds.
+        result = fit(extended, {**values, **result.values}, continuation=False,
+                     final_nelder_mead=True)
+    if result.F > baseline.F:
+        # Still worse (a rugged misfit): the best extended fit known is the
+        # baseline itself, with the coefficient at zero (or its prior's edge).
+        nested = {**values, cause.parameter: float(np.clip(0.0, prior.low, prior.high))}
+        result = fit(extended, nested, continuation=False, final_nelder_mead=False,
+                     max_evaluations=1)
+        _say(progress, f"  refit {cause.parameter}: no better than the baseline")
     _say(progress, f"  refit {cause.parameter}: {cause.parameter} = "
                    f"{result.values[cause.parameter]:.4g}")
     return extended, result
