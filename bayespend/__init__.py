@@ -27,10 +27,16 @@ from .fit import FitResult, fit
 from .sample import SampleResult, sample
 from .workflow import inference_data, sample_from_fit
 from .identifiability import Identifiability, analyse
+from .residuals import ResidualAnalysis, analyse_residuals
+from .discrepancy import Cause, Diagnosis, diagnose
+from .chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
+from .datasets import real_record, reference_record
 
 __all__ = [
     "BatchSimulationResult",
+    "Cause",
     "DegreesWarning",
+    "Diagnosis",
     "EXTENSION_NAMES",
     "Experiment",
     "Extensions",
@@ -45,25 +51,33 @@ __all__ = [
     "Realisability",
     "Record",
     "RecordError",
+    "ResidualAnalysis",
     "SampleResult",
     "SimulationResult",
     "SineWave",
     "SquareWave",
     "TabulatedTorque",
     "analyse",
+    "analyse_residuals",
+    "bifurcation_sweep",
     "check_realisable",
     "constraint_residuals",
+    "diagnose",
     "energy",
     "fit",
     "forcing_from_dict",
     "inference_data",
+    "lyapunov_exponent",
     "n_links_from_params",
     "param_names",
     "params_from_dict",
     "params_to_dict",
     "physical_to_params",
+    "poincare_section",
     "read_record",
+    "real_record",
     "recoverable_combinations",
+    "reference_record",
     "sample",
     "sample_from_fit",
     "simulate",

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -328,6 +329,16 @@ def _cmd_diagnose(args):
     return 0
 
 
+def _cmd_demo(args):
+    from .demo import run_demo
+
+    options = dict(duration=20.0, n_steps=40, extended_steps=0) if args.quick else {}
+    start = time.perf_counter()
+    written = run_demo(args.out, seed=args.seed, progress=not args.quiet, **options)
+    print(f"demo finished in {time.perf_counter() - start:.0f} s; open {written['summary']}")
+    return 0
+
+
 # The flags of fit/sample that define the posterior, kept in DIR/run.json so
 # that report (and resume) rebuild the same one.
 _RECORD_SETTINGS = ("data", "forcing", "q", "freq", "phase", "start", "noise", "noise_deg",
@@ -484,6 +495,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed of the Laplace draws for the ELPD")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(run=_cmd_diagnose)
+
+    p = sub.add_parser("demo", help="the whole workflow on the shipped records",
+                       description="Fit, sample, identifiability report, diagnosis and the "
+                                   "extended model on the shipped stand-in for the reference "
+                                   "experiment; writes DIR/summary.md and everything it links.")
+    p.add_argument("--out", default="bayespend-demo", metavar="DIR",
+                   help="output folder (default: bayespend-demo)")
+    p.add_argument("--quick", action="store_true",
+                   help="20 s of each record and a short chain (about a minute)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start and the sampler")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("inspect", help="validate a record and describe it")
     p.add_argument("data", metavar="DATA.csv")

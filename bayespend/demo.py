@@ -1,0 +1,225 @@
+"""The main job: the whole workflow on the shipped records, into one folder.
+
+``bayespend demo --out DIR`` (or :func:`run_demo`) takes the synthetic
+stand-in for the reference experiment (0.4, 0.6 and 0.8 Hz, see
+``data/README.md``) and
+
+1. fits the 12 parameters jointly to the three records from a rough start
+   (every entry of the reference mu off by up to 25 %);
+2. samples the posterior with emcee from the optimum;
+3. writes the identifiability report (``DIR/posterior/``);
+4. diagnoses the misfit (``DIR/diagnosis/``): the stand-in has a Coulomb
+   friction in joint 2 that the baseline model lacks;
+5. samples the extended model, when a cause is named, for the posterior of
+   its coefficient;
+6. redraws the reference study's response figure at 0.6 Hz over [200, 300] s;
+
+and writes ``DIR/summary.md``, a page that links everything.  Because the
+stand-in is synthetic, the page can compare every estimate with the truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .chaos import plot_reference_response
+from .datasets import REFERENCE_FREQUENCIES, reference_record
+from .discrepancy import diagnose
+from .fit import fit
+from .forcing import SquareWave
+from .likelihood import Experiment, LogPosterior
+from .model import PAPER_PARAMS, PARAM_NAMES, params_to_dict
+from .posterior import save, summary
+from .report import write_diagnosis, write_report
+from .simulate import simulate
+from .workflow import inference_data, sample_from_fit
+
+__all__ = ["PLANTED", "run_demo"]
+
+#: The stand-in's drive: square, q = 2 N m in joint 1, phase 0.163 rad.
+Q, PHASE = 2.0, 0.163
+#: What data/reference was made with (scripts/make_reference_data.py), for
+#: comparing the estimates with the truth.
+PLANTED = {"coulomb_friction[2]": 0.01}
+#: Spread of the rough start: each entry of mu off by a factor up to 1.25.
+START_SPREAD = 0.25
+
+
+def _say(progress, text):
+    if progress:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _records(duration):
+    out = []
+    for freq in REFERENCE_FREQUENCIES:
+        record = reference_record(freq)
+        keep = record.times <= record.times[0] + duration
+        out.append((freq, dataclasses.replace(record, times=record.times[keep],
+                                              angles=record.angles[keep])))
+    return out
+
+
+def _sample(lp, fit_result, out, n_steps, seed, progress):
+    samples = sample_from_fit(lp, fit_result, seed=seed, n_steps=n_steps,
+                              backend_path=str(out / "chain.h5"), progress=progress)
+    idata = inference_data(lp, samples)
+    save(idata, out / "posterior.nc")
+    table = summary(idata, tau=samples.tau)
+    (out / "summary.json").write_text(json.dumps(table, indent=2))
+    return samples, table
+
+
+def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_steps=150,
+             seed=0, progress=True) -> dict:
+    """Fit, sample, report and diagnose the shipped stand-in records.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Created if missing; an earlier demo's files in it are replaced.
+    duration : float
+        Seconds of each record used (the records hold 300 s).
+    n_steps : int
+        emcee steps of the baseline posterior.
+    extended_steps : int
+        emcee steps of the extended model; 0 skips it.
+    seed : int
+        Of the rough start, the walkers and the Laplace draws.
+    progress : bool
+        Stage messages and progress bars on stderr.
+
+    Returns
+    -------
+    dict
+        What was written, name -> path; ``"summary"`` is the page.
+    """
+    if not duration > 2.0:
+        raise ValueError(f"duration must exceed 2 s, got {duration!r}")
+    if int(n_steps) != n_steps or n_steps < 10:
+        raise ValueError(f"n_steps must be an integer of at least 10, got {n_steps!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "chain.h5").unlink(missing_ok=True)
+    (out / "extended" / "chain.h5").unlink(missing_ok=True)
+    timings = {}
+    clock = time.perf_counter()
+    records = _records(duration)
+    lp = LogPosterior([Experiment(r, SquareWave(Q, f, PHASE), name=f"{f:.1f}Hz")
+                       for f, r in records])
+    rng = np.random.default_rng(seed)
+    start = PAPER_PARAMS * np.exp(rng.uniform(-1, 1, PAPER_PARAMS.size) * np.log1p(START_SPREAD))
+    _say(progress, f"[1/5] fitting 12 parameters to {len(records)} records of {duration:g} s "
+                   "from a rough start ...")
+    fit_result = fit(lp, params_to_dict(start))
+    fit_result.save(out / "fit.json")
+    timings["fit"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    _say(progress, f"[2/5] sampling the posterior ({n_steps} steps) ...")
+    samples, table = _sample(lp, fit_result, out, n_steps, seed, progress)
+    timings["sample"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    _say(progress, "[3/5] identifiability report ...")
+    written = write_report(out / "posterior", lp, samples.chain, burn=samples.burn_in,
+                           thin=samples.thin, fit_result=fit_result, summary_table=table,
+                           tau=samples.tau)
+    timings["report"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    _say(progress, "[4/5] diagnosing the misfit ...")
+    diagnosis = diagnose(lp, fit_result, seed=seed, progress=progress)
+    written.update({f"diagnosis_{k}": v
+                    for k, v in write_diagnosis(out / "diagnosis", lp, diagnosis).items()})
+    timings["diagnosis"] = time.perf_counter() - clock
+
+    extended_table = None
+    cause = diagnosis.named
+    if cause is not None and extended_steps:
+        clock = time.perf_counter()
+        _say(progress, f"[5/5] sampling the model with {cause.parameter} free "
+                       f"({extended_steps} steps) ...")
+        (out / "extended").mkdir(exist_ok=True)
+        _, extended_table = _sample(diagnosis.extended, cause.refit, out / "extended",
+                                    int(extended_steps), seed, progress)
+        timings["extended_sample"] = time.perf_counter() - clock
+
+    # The reference study's figure: the fitted model over the full 0.6 Hz record.
+    full = reference_record(0.6)
+    sim = simulate(fit_result.mu, SquareWave(Q, 0.6, PHASE), full.times)
+    figure = plot_reference_response(full, sim.angles, title="0.6 Hz: baseline fit (black) "
+                                                             "over the stand-in record (grey)")
+    figure.savefig(out / "response_0.6Hz.png", dpi=110)
+    written["response"] = out / "response_0.6Hz.png"
+
+    written["summary"] = out / "summary.md"
+    written["summary"].write_text("\n".join(_summary_page(
+        lp, fit_result, samples, table, diagnosis, extended_table, duration, timings)) + "\n")
+    return written
+
+
+def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, duration, timings):
+    truth = dict(zip(PARAM_NAMES, PAPER_PARAMS))
+    lines = ["# bayespend demo", "",
+             f"Records: the synthetic stand-in for the reference experiment (data/README.md), "
+             f"square drive q = {Q} N m, phase {PHASE}, at "
+             + ", ".join(f"{f} Hz" for f in REFERENCE_FREQUENCIES)
+             + f", first {duration:g} s of each, fitted jointly.  The stand-in was made with "
+             "the reference mu plus a Coulomb friction of 0.01 N m in joint 2 and 0.1 deg "
+             "noise, so every estimate below can be checked against the truth.", "",
+             "## Baseline model: fit and posterior", "",
+             f"Fit from a rough start (each entry off by up to {100 * START_SPREAD:.0f} %): "
+             f"{fit_result.n_evaluations} simulations, sigma = "
+             f"{np.rad2deg(fit_result.sigma.mean()):.4f} deg.  emcee: {samples.n_steps} steps of "
+             f"{samples.chain.shape[1]} walkers, {samples.stop_reason}.", "",
+             "| parameter | truth | posterior mean | sd | (mean - truth) / sd |",
+             "|---|---|---|---|---|"]
+    for name in lp.names:
+        row = table[name]
+        true = truth.get(name)
+        z = "" if true is None else f"{(row['mean'] - true) / row['sd']:+.1f}"
+        lines.append(f"| {name} | {'' if true is None else f'{true:.5g}'} | {row['mean']:.5g} | "
+                     f"{row['sd']:.2g} | {z} |")
+    lines += ["", "The baseline lacks the friction, so some entries (c2 above all) are pulled "
+              "away from the truth to make up for it: a posterior this narrow is only as "
+              "right as the model.", "",
+              "Identifiability, convergence and plots: [posterior/report.md](posterior/report.md).",
+              "", "## Diagnosis", ""]
+    named = diagnosis.named_cause
+    if named is not None:
+        (name, value), = named["parameters"].items()
+        low, high = named["interval"][name]
+        lines.append(f"Named cause: **{named['effect']} at {named['where']}**, {name} = "
+                     f"{value:.4g} N m ({100 * diagnosis.interval_prob:.0f} % Laplace interval "
+                     f"[{low:.4g}, {high:.4g}]; planted: {PLANTED.get(name, 'none')}).")
+    elif diagnosis.unexplained:
+        lines.append("The misfit remains unexplained by the candidate extensions.")
+    else:
+        lines.append("No discrepancy beyond the noise was found.")
+    g = diagnosis.gain
+    if g["extension"] is not None:
+        lines += ["", f"Gain of the model with {g['extension']} free: delta log-likelihood "
+                  f"{g['delta_log_likelihood']:.1f}, delta BIC {g['delta_bic']:.1f}, delta ELPD "
+                  + ("n/a" if g["delta_elpd"] is None else f"{g['delta_elpd']:.1f}")
+                  + "; held-out rms (deg) before "
+                  + ", ".join(f"{np.rad2deg(x):.4f}" for x in g["heldout_rms_before"])
+                  + ", after " + ", ".join(f"{np.rad2deg(x):.4f}" for x in g["heldout_rms_after"])
+                  + "."]
+    if extended_table is not None and named is not None:
+        row = extended_table[name]
+        lines += ["", f"Posterior of {name} in the extended model (emcee): mean {row['mean']:.4g}, "
+                  f"sd {row['sd']:.2g}, 94 % HDI [{row['hdi_3%']:.4g}, {row['hdi_97%']:.4g}]; "
+                  f"c2 there: {extended_table['c2']['mean']:.3g} (truth {truth['c2']})."]
+    lines += ["", "Ranking, residual tests and plots: [diagnosis/diagnosis.md]"
+              "(diagnosis/diagnosis.md).", "",
+              "## The reference study's response", "",
+              "![response at 0.6 Hz](response_0.6Hz.png)", "",
+              "Timings (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())]
+    return lines

@@ -1,0 +1,59 @@
+"""The main job on the shipped records: every stage runs and finds the planted friction."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bayespend.demo import run_demo
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    # The CLI's --quick settings: 20 s of each record, a 40-step chain.
+    written = run_demo(out, duration=20.0, n_steps=40, extended_steps=20, progress=False)
+    return out, written
+
+
+def test_the_demo_writes_every_stage(demo):
+    out, written = demo
+    for name in ("fit.json", "chain.h5", "posterior.nc", "summary.json", "summary.md",
+                 "response_0.6Hz.png", "posterior/report.md", "posterior/identifiability.json",
+                 "diagnosis/diagnosis.json", "diagnosis/diagnosis.md", "diagnosis/causes.png",
+                 "extended/summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    page = (out / "summary.md").read_text()
+    for link in ("posterior/report.md", "diagnosis/diagnosis.md", "response_0.6Hz.png"):
+        assert f"({link})" in page
+
+
+def test_the_demo_names_the_planted_friction(demo):
+    out, _ = demo
+    diagnosis = json.loads((out / "diagnosis" / "diagnosis.json").read_text())
+    named = diagnosis["named_cause"]
+    assert (named["effect"], named["where"]) == ("coulomb_friction", "joint 2")
+    value = named["parameters"]["coulomb_friction[2]"]
+    low, high = named["interval"]["coulomb_friction[2]"]
+    # Planted 0.01 N m (scripts/make_reference_data.py); 4 sd of the 95 % interval.
+    assert abs(value - 0.01) < 4 * (high - low) / (2 * 1.96)
+    assert diagnosis["gain"]["delta_bic"] > 10
+    assert np.mean(diagnosis["gain"]["heldout_rms_after"]) < np.mean(
+        diagnosis["gain"]["heldout_rms_before"])
+    extended = json.loads((out / "extended" / "summary.json").read_text())
+    assert "coulomb_friction[2]" in extended
+
+
+def test_cli_demo_refuses_a_bad_seed(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "bayespend", "demo", "--out", str(tmp_path),
+                           "--seed", "x"], capture_output=True, text=True)
+    assert done.returncode == 2 and "--seed" in done.stderr
+
+
+def test_run_demo_checks_its_options(tmp_path):
+    with pytest.raises(ValueError, match="duration"):
+        run_demo(tmp_path, duration=1.0)
+    with pytest.raises(ValueError, match="n_steps"):
+        run_demo(tmp_path, n_steps=5)
