@@ -24,6 +24,7 @@ import dataclasses
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,7 @@ from .likelihood import Experiment, LogPosterior
 from .model import PAPER_PARAMS, PARAM_NAMES, params_to_dict
 from .posterior import save, summary
 from .report import write_diagnosis, write_report
+from .sample import ShortChainWarning
 from .simulate import simulate
 from .workflow import inference_data, sample_from_fit
 
@@ -66,17 +68,21 @@ def _records(duration):
     return out
 
 
-def _sample(lp, fit_result, out, n_steps, seed, progress):
-    samples = sample_from_fit(lp, fit_result, seed=seed, n_steps=n_steps,
-                              backend_path=str(out / "chain.h5"), progress=progress)
-    idata = inference_data(lp, samples)
+def _sample(lp, fit_result, out, n_steps, seed, progress, notes):
+    with warnings.catch_warnings(record=True) as caught:
+        # A demo's chain is short on purpose; the warning goes on the page.
+        warnings.simplefilter("always", ShortChainWarning)
+        samples = sample_from_fit(lp, fit_result, seed=seed, n_steps=n_steps,
+                                  backend_path=str(out / "chain.h5"), progress=progress)
+        idata = inference_data(lp, samples)
+    notes += [f"{out.name}: {w.message}" for w in caught if issubclass(w.category, ShortChainWarning)]
     save(idata, out / "posterior.nc")
     table = summary(idata, tau=samples.tau)
     (out / "summary.json").write_text(json.dumps(table, indent=2))
     return samples, table
 
 
-def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_steps=150,
+def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_steps=80,
              seed=0, progress=True) -> dict:
     """Fit, sample, report and diagnose the shipped stand-in records.
 
@@ -123,7 +129,8 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
 
     clock = time.perf_counter()
     _say(progress, f"[2/5] sampling the posterior ({n_steps} steps) ...")
-    samples, table = _sample(lp, fit_result, out, n_steps, seed, progress)
+    notes = []
+    samples, table = _sample(lp, fit_result, out, n_steps, seed, progress, notes)
     timings["sample"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -148,7 +155,7 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
                        f"({extended_steps} steps) ...")
         (out / "extended").mkdir(exist_ok=True)
         _, extended_table = _sample(diagnosis.extended, cause.refit, out / "extended",
-                                    int(extended_steps), seed, progress)
+                                    int(extended_steps), seed, progress, notes)
         timings["extended_sample"] = time.perf_counter() - clock
 
     # The reference study's figure: the fitted model over the full 0.6 Hz record.
@@ -161,11 +168,13 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
 
     written["summary"] = out / "summary.md"
     written["summary"].write_text("\n".join(_summary_page(
-        lp, fit_result, samples, table, diagnosis, extended_table, duration, timings)) + "\n")
+        lp, fit_result, samples, table, diagnosis, extended_table, duration, timings,
+        notes)) + "\n")
     return written
 
 
-def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, duration, timings):
+def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, duration, timings,
+                  notes):
     truth = dict(zip(PARAM_NAMES, PAPER_PARAMS))
     lines = ["# bayespend demo", "",
              f"Records: the synthetic stand-in for the reference experiment (data/README.md), "
@@ -222,4 +231,8 @@ def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, dur
               "## The reference study's response", "",
               "![response at 0.6 Hz](response_0.6Hz.png)", "",
               "Timings (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items())]
+    if notes:
+        lines += ["", "Chain length: the demo's chains are short to keep it to minutes; "
+                  "for results, sample until the stopping rule holds (`bayespend sample`)."]
+        lines += [f"- {note}" for note in notes]
     return lines

@@ -209,3 +209,43 @@ def test_cli_diagnose_refuses_unknown_candidates(tmp_path):
                           capture_output=True, text=True)
     assert done.returncode == 2
     assert "unknown extension" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_real_triple_pendulum_misfit_is_unexplained():
+    # The real rig (first 5 s, 100 Hz, M1 fixed for the free swing's scale):
+    # the plain model misses it by 100-500x the noise floor, and no single
+    # extension of the library brings it there -- which is what must be said.
+    record = bp.real_record(3)
+    keep = np.flatnonzero(record.times <= record.times[0] + 5.0)[::10]
+    record = bp.Record(times=record.times[keep], angles=record.angles[keep],
+                       rates=record.rates[keep])
+    lp = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="record"),
+                      fixed={"M1": 11.02})
+    d = diagnose(lp, seed=0)
+    assert d.discrepancy_detected
+    assert np.all(d.residual_rms > 50 * d.noise_floor)
+    assert d.named_cause is None and d.unexplained
+    assert "forcing_lag" not in {c.parameter for c in d.ranked}
+    # A refit holds the baseline, so it is never reported as fitting worse.
+    # (A refit pinned at zero sits 1e-9 of its prior width inside: -3e-5 here.)
+    assert all(c.delta_log_likelihood > -1e-3 for c in d.ranked if c.refit is not None)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", range(len(EXTENSION_NAMES), 4 * len(EXTENSION_NAMES)))
+def test_more_hidden_effects_are_named(case):
+    test_a_hidden_effect_is_named_with_its_placement_and_value(case)
+
+
+@pytest.mark.slow
+def test_a_disturbance_torque_outside_the_library_is_unexplained():
+    # A sinusoidal torque at 1.37 Hz (not a drive harmonic) on joint 2, as
+    # a tabulated forcing the fitted model does not know.
+    fine = np.arange(round(TIMES[-1] / 0.001) + 1) * 0.001
+    torques = np.zeros((fine.size, 3))
+    torques[:, 0] = DRIVE.joint_torques(fine, 3)[:, 0]
+    torques[:, 1] = 0.03 * np.sin(2 * np.pi * 1.37 * fine)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.TabulatedTorque(fine, torques), TIMES,
+                                 noise_sd=NOISE, seed=14)
+    _, d = run(bp.Record(times=record.times, angles=record.angles))
+    assert d.discrepancy_detected and d.unexplained and d.named_cause is None
