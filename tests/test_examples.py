@@ -206,3 +206,16 @@ def test_diagnose_record(tmp_path):
     # The stand-in's planted friction (data/README.md).
     assert (named["effect"], named["where"]) == ("coulomb_friction", "joint 2")
     assert "Named cause: coulomb_friction at joint 2" in stdout
+
+
+def test_reference_study(tmp_path):
+    out, stdout = run_example("reference_study.py", tmp_path, "--quick")
+    assert_files(out, ["response_0.4Hz.png", "response_0.6Hz.png", "response_0.8Hz.png",
+                       "bifurcation.png", "lyapunov_convergence.png"])
+    sweep = json.loads((out / "sweep.json").read_text())
+    chaotic = [p["freq"] for p in sweep if p["lyapunov"] > 0 and not p["periodic"]]
+    # The model's chaotic band is 0.650-0.680 Hz (tests/test_chaos.py); the
+    # quick sweep steps 0.02 Hz and must land in it.
+    assert chaotic and all(0.64 <= f <= 0.72 for f in chaotic), chaotic
+    for freq in ("0.40", "0.60", "0.80"):
+        assert f"{freq} Hz:   1 distinct" in stdout
