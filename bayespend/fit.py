@@ -28,7 +28,7 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares, minimize
+from scipy.optimize import least_squares, minimize, minimize_scalar
 
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
@@ -284,32 +284,75 @@ def _noise_curvature(lp, theta, noise_index, h=1e-3):
                    for r, e in zip(residuals, lp.experiments))
 
     m = len(noise_index)
+    # The diagonal terms step 2 h: an ar1 near 1 gets a step that keeps it below 1.
+    steps = [min(h, 0.25 * (1.0 - theta[i])) if lp.names[i] == "ar1" else h for i in noise_index]
     hess = np.zeros((m, m))
     for a in range(m):
         for b in range(a, m):
             total = 0.0
             for sa, sb, sign in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
                 point = theta.copy()
-                point[noise_index[a]] += sa * h
-                point[noise_index[b]] += sb * h
+                point[noise_index[a]] += sa * steps[a]
+                point[noise_index[b]] += sb * steps[b]
                 total += sign * loglik(point)
-            hess[a, b] = hess[b, a] = total / (4 * h * h)
+            hess[a, b] = hess[b, a] = total / (4 * steps[a] * steps[b])
     return -hess
 
 
 def _noise_estimate(lp, theta):
-    """Noise parameters at their conditional optimum given the residuals at ``theta``."""
+    """Noise parameters at their conditional optimum given the residuals at ``theta``.
+
+    The sd is the rms of the residuals (whitened by the AR(1) correlation, if
+    any), per channel or shared; ``ar1`` maximises the likelihood with the sd
+    profiled out, within its prior's bounds.
+    """
     residuals = lp.residuals(theta)
-    stacked = np.concatenate(residuals)
+    times = [e.record.times for e in lp.experiments]
+
+    def whitened(rho):
+        """Innovations scaled to the marginal sd, and the log of their scales summed."""
+        if rho is None:
+            return np.concatenate(residuals), 0.0
+        parts, log_scale = [], 0.0
+        for r, t in zip(residuals, times):
+            dt = np.diff(t)
+            rho_k = (rho ** (dt / np.median(dt)))[:, None]
+            scale = np.sqrt(1.0 - rho_k**2)
+            parts.append(np.concatenate([r[:1], (r[1:] - rho_k * r[:-1]) / scale]))
+            log_scale += r.shape[1] * float(np.sum(np.log(scale)))
+        return np.concatenate(parts), log_scale
+
+    def sds(z):
+        if lp.noise == "known":
+            return lp.known_sd
+        s = (np.full(z.shape[1], np.sqrt(np.mean(z**2))) if lp.noise == "shared"
+             else np.sqrt(np.mean(z**2, axis=0)))
+        for i, name in enumerate(lp.noise_names[:len(s)] if lp.noise == "per_channel" else []):
+            s[i] = lp.fixed.get(name, s[i])
+        return np.full(z.shape[1], lp.fixed["sigma"]) if "sigma" in lp.fixed else s
+
+    def minus_loglik(rho):
+        z, log_scale = whitened(rho)
+        s = sds(z)
+        return 0.5 * np.sum((z / s) ** 2) + z.shape[0] * np.sum(np.log(s)) + log_scale
+
     values = {}
-    if lp.noise == "shared":
-        values["sigma"] = float(np.sqrt(np.mean(stacked**2)))
-    elif lp.noise == "per_channel":
-        for i, s in enumerate(np.sqrt(np.mean(stacked**2, axis=0))):
-            values[f"sigma{i + 1}"] = float(s)
+    rho = None
     if lp.ar1:
-        lag1 = [np.sum(r[1:] * r[:-1]) / np.sum(r * r) for r in residuals]
-        values["ar1"] = float(np.clip(np.mean(lag1), 0.0, 0.99))
+        if "ar1" in lp.fixed:
+            rho = lp.fixed["ar1"]
+        else:
+            prior = lp.priors["ar1"]
+            low = max(0.0, float(getattr(prior, "low", 0.0)))
+            high = min(float(getattr(prior, "high", 0.999)), 1.0 - 1e-9)
+            rho = float(minimize_scalar(minus_loglik, bounds=(low, high), method="bounded",
+                                        options={"xatol": 1e-7}).x)
+            values["ar1"] = rho
+    s = sds(whitened(rho)[0])
+    if lp.noise == "shared":
+        values["sigma"] = float(s[0])
+    elif lp.noise == "per_channel":
+        values.update({f"sigma{i + 1}": float(v) for i, v in enumerate(s)})
     return {k: v for k, v in values.items() if k not in lp.fixed}
 
 

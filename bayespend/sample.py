@@ -522,10 +522,12 @@ def _rule(n_total, tau, tau_prev, min_tau_multiple, tau_rtol):
     return long_enough and stable, long_enough, stable, rel
 
 
-def _fmt_tau(tau):
+def _fmt_tau(tau, multiple):
+    """``"50 * max tau = 50 * 2.6 = 131 steps"``."""
     if not np.all(np.isfinite(tau)):
-        return "max tau unknown (NaN)"
-    return f"max tau = {np.max(tau):.4g} steps"
+        return f"{multiple:g} * max tau (max tau unknown: NaN)"
+    top = float(np.max(tau))
+    return f"{multiple:g} * max tau = {multiple:g} * {top:.3g} = {multiple * top:.4g} steps"
 
 
 # --------------------------------------------------------------------------
@@ -815,7 +817,7 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
     # With n_steps None only the in-loop checks count: at the cap it is False.
     converged = bool(holds) and not interrupted and (n_steps is not None or converged_in_loop)
 
-    rule_text = (f"{n_total} steps vs {min_tau_multiple:g} * {_fmt_tau(tau)}"
+    rule_text = (f"{n_total} steps vs {_fmt_tau(tau, min_tau_multiple)}"
                  + ("" if np.isnan(rel) else f", tau changed by {rel:.3g} (rtol {tau_rtol:g}) "
                     f"over the last {check_interval} steps"))
     if interrupted:
@@ -831,7 +833,7 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
         stop_reason = (f"hit the step cap max_steps = {max_steps} without converging: {rule_text}")
 
     if n_total > 0 and not (np.all(np.isfinite(tau)) and n_total >= SHORT_CHAIN_TAUS * np.max(tau)):
-        warnings.warn(f"the chain has {n_total} steps, fewer than {SHORT_CHAIN_TAUS} * {_fmt_tau(tau)}: "
+        warnings.warn(f"the chain has {n_total} steps, fewer than {_fmt_tau(tau, SHORT_CHAIN_TAUS)}: "
                       "estimates from it are unreliable; run longer", ShortChainWarning, stacklevel=2)
 
     return SampleResult(chain=chain, log_prob=log_prob, acceptance_fraction=acceptance, tau=tau,

@@ -94,3 +94,25 @@ def test_multi_start_and_nelder_mead_on_a_small_problem():
     assert abs(np.log(result.mu[9] / bp.PAPER_PARAMS[9])) < 3 * sd[1]
     # The Laplace covariance agrees with a direct call.
     np.testing.assert_allclose(laplace_covariance(lp, result.theta), result.covariance, rtol=1e-8)
+
+
+def test_strongly_correlated_noise_gets_its_ar1_within_the_prior():
+    # Ornstein-Uhlenbeck noise with lag-one correlation 0.998 (a 5 s
+    # correlation time at 0.01 s): the estimate must be the likelihood's, not
+    # a clipped moment estimate, and the Laplace sds finite.
+    times = np.arange(2001) * 0.01
+    drive = bp.SquareWave(2.0, 0.4, 0.163)
+    clean = bp.simulate(bp.PAPER_PARAMS, drive, times).angles
+    rng = np.random.default_rng(5)
+    rho, sd = 0.998, np.deg2rad(0.2)
+    noise = np.empty_like(clean)
+    noise[0] = sd * rng.standard_normal(3)
+    for k in range(1, times.size):
+        noise[k] = rho * noise[k - 1] + sd * np.sqrt(1 - rho**2) * rng.standard_normal(3)
+    record = bp.Record(times=times, angles=clean + noise)
+    lp = LogPosterior(Experiment(record, drive), ar1=True)
+    result = fit(lp, bp.PAPER_PARAMS, continuation=False, final_nelder_mead=False)
+    ar1 = result.values["ar1"]
+    # sd of the estimate about (1 - rho^2) / sqrt(n) ~ 1e-4 per channel.
+    assert abs(ar1 - rho) < 1e-3, ar1
+    assert all(np.isfinite(v) and v > 0 for v in result.sd.values())
