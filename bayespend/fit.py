@@ -172,17 +172,30 @@ def sensitivities(log_posterior, theta, *, step=1e-5):
     """
     theta = np.asarray(theta, dtype=float)
     index = _structural(log_posterior)
-    # At a bound of the support (a friction fitted to zero) the difference is one-sided.
-    lo, hi = _bounds(log_posterior, index)
-    plus = np.minimum(theta[index] + step, hi) - theta[index]
-    minus = theta[index] - np.maximum(theta[index] - step, lo)
+    plus = np.full(index.size, float(step))
+    minus = np.full(index.size, float(step))
     points = np.repeat(theta[None, :], 2 * index.size, axis=0)
     for k, i in enumerate(index):
-        points[2 * k, i] += plus[k]
-        points[2 * k + 1, i] -= minus[k]
+        points[2 * k, i] += step
+        points[2 * k + 1, i] -= step
     predictions, ok = log_posterior.predict(points)
-    if not ok.all():
-        raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
+    failed = ~ok.reshape(-1, 2)
+    if failed.any():
+        # A coefficient at the edge of what the model allows (a friction
+        # fitted to zero): a one-sided difference there.  Only there -- a
+        # central difference keeps the exact symmetries of the equations
+        # (a free swing's invariance to the scale of mu) to second order.
+        for k in np.flatnonzero(failed.any(axis=1)):
+            side = 0 if failed[k, 0] else 1
+            points[2 * k + side] = theta
+            (plus if side == 0 else minus)[k] = 0.0
+        redo = np.flatnonzero(failed.any(axis=1))
+        rows = np.concatenate([2 * redo, 2 * redo + 1])
+        again, ok_again = log_posterior.predict(points[rows])
+        if not ok_again.all():
+            raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
+        for p, q in zip(predictions, again):
+            p[rows] = q
     width = (plus + minus)[:, None, None]
     jacobians = [np.moveaxis((p[0::2] - p[1::2]) / width, 0, -1) for p in predictions]
     return index, jacobians

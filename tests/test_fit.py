@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.fit import fit, laplace_covariance
+from bayespend.fit import fit, laplace_covariance, sensitivities
 from bayespend.likelihood import Experiment, LogPosterior
 
 DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
@@ -116,3 +116,20 @@ def test_strongly_correlated_noise_gets_its_ar1_within_the_prior():
     # sd of the estimate about (1 - rho^2) / sqrt(n) ~ 1e-4 per channel.
     assert abs(ar1 - rho) < 1e-3, ar1
     assert all(np.isfinite(v) and v > 0 for v in result.sd.values())
+
+
+def test_sensitivities_are_one_sided_at_the_edge_of_the_model():
+    # A friction fitted to zero: the minus step would be a negative friction,
+    # which the model refuses; the column is then the forward difference.
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=2)
+    lp = LogPosterior(Experiment(record, DRIVE), free_extensions=["coulomb_friction[2]"])
+    theta = lp.to_theta({**bp.params_to_dict(bp.PAPER_PARAMS), "sigma": NOISE})
+    index, (J,) = sensitivities(lp, theta, step=1e-5)
+    i = lp.names.index("coulomb_friction[2]")
+    column = list(index).index(i)
+    up = theta.copy()
+    up[i] += 1e-5
+    forward = (lp.predict(up[None])[0][0][0] - lp.predict(theta[None])[0][0][0]) / 1e-5
+    np.testing.assert_allclose(J[..., column], forward, rtol=1e-10, atol=1e-12)
+    assert np.abs(forward).max() > 0.1  # rad per N m: the friction does move the links
