@@ -5,8 +5,9 @@ Every hidden-effect record is 20 s of the reference experiment (0.6 Hz) at
 one extension hidden in it: the effect (a random order of all seven, one per
 case), its placement and its magnitude drawn from the case's seed.  The
 magnitude ranges are what this record can show: measured with the
-diagnosis, the lower ends give a baseline misfit of about 1.2-2x the noise
-floor.  A stiffness in joint 1 is not among the hidden placements: M1
+diagnosis, the lower ends leave the baseline at 1.03x (a sensor gain of
+0.02 in channel 2) to 2x (an offset of 0.003 rad) the noise floor, all
+structured, with delta BIC of 150 to 4000 for the right extension.  A stiffness in joint 1 is not among the hidden placements: M1
 absorbs it, its gravity torque ``M1 sin(psi1)`` being the same to first
 order in the angle; 1 to 3.4 N m/rad (9 to 30 % of M1) all leave the
 baseline at 1.07-1.11x the floor (delta BIC 500-700 if refitted, but hardly
