@@ -215,7 +215,21 @@ class Diagnosis:
         return {"effect": c.effect, "where": c.where,
                 "parameters": {c.parameter: float(c.refit.values[c.parameter])},
                 "interval": {c.parameter: _interval(c, self.extended, self.interval_prob)},
-                "interval_prob": self.interval_prob}
+                "interval_prob": self.interval_prob,
+                "alternatives": {a.parameter: float(c.delta_bic - a.delta_bic)
+                                 for a in self.alternatives}}
+
+    @property
+    def alternatives(self) -> list:
+        """Other refitted candidates that also meet the naming criterion, best first.
+
+        ``named_cause["alternatives"]`` gives how many BIC units each trails
+        the named one by: under 10, the data do not decisively tell them apart.
+        """
+        if self.named is None:
+            return []
+        return [c for c in self.ranked if c is not self.named and c.delta_bic is not None
+                and c.delta_bic > DECISIVE_BIC and c.reaches_noise_floor]
 
     def to_dict(self) -> dict:
         """The contents of ``diagnosis.json``."""
@@ -268,6 +282,11 @@ class Diagnosis:
             lines.append(f"**Named cause: {named['effect']} at {named['where']}**, "
                          f"{name} = {value:.4g} ({100 * self.interval_prob:.0f} % interval "
                          f"[{low:.4g}, {high:.4g}]).")
+            for other, behind in named["alternatives"].items():
+                verdict = ("not decisively worse" if behind < DECISIVE_BIC
+                           else "decisively worse")
+                lines.append(f"{other} also brings the residuals to the noise floor, delta BIC "
+                             f"{behind:.1f} behind: {verdict}.")
         elif self.unexplained:
             lines.append("**The misfit remains unexplained**: no candidate extension brings the "
                          "residuals to the noise floor with a decisive gain.")

@@ -7,11 +7,12 @@ case), its placement and its magnitude drawn from the case's seed.  The
 magnitude ranges are what this record can show: measured with the
 diagnosis, the lower ends leave the baseline at 1.03x (a sensor gain of
 0.02 in channel 2) to 2x (an offset of 0.003 rad) the noise floor, all
-structured, with delta BIC of 150 to 4000 for the right extension.  A stiffness in joint 1 is not among the hidden placements: M1
-absorbs it, its gravity torque ``M1 sin(psi1)`` being the same to first
-order in the angle; 1 to 3.4 N m/rad (9 to 30 % of M1) all leave the
-baseline at 1.07-1.11x the floor (delta BIC 500-700 if refitted, but hardly
-a misfit).  What the diagnosis says of it is tested on its own.
+structured, with delta BIC of 150 to 4000 for the right extension.
+
+A stiffness in joint 1 has its own range, ten times larger: M1 absorbs most
+of it, its gravity torque ``M1 sin(psi1)`` being the same to first order in
+the angle (1 N m/rad, 9 % of M1, leaves the baseline at 1.07x the floor, and
+a gain of sensor 1 explains it almost as well).
 """
 
 import json
@@ -41,6 +42,8 @@ MAGNITUDES = {
     "sensor_offset": (0.003, 0.006),      # rad, either sign
     "sensor_gain": (0.02, 0.04),          # either sign
 }
+#: Joint 1 stiffness, see the module docstring.
+JOINT1_STIFFNESS = (1.0, 2.0)
 #: One random order of the effects: case k hides effect ORDER[k].
 ORDER = [EXTENSION_NAMES[i] for i in np.random.default_rng(2026).permutation(len(EXTENSION_NAMES))]
 
@@ -49,9 +52,9 @@ def hidden_case(case):
     """(parameter name, value, extensions dict, noise seed) of hidden-effect case ``case``."""
     rng = np.random.default_rng([2026, case])
     effect = ORDER[case % len(ORDER)]
-    names = [n for n in extension_parameters(3, [effect]) if n != "joint_stiffness[1]"]
+    names = extension_parameters(3, [effect])
     name = names[rng.integers(len(names))]
-    low, high = MAGNITUDES[effect]
+    low, high = JOINT1_STIFFNESS if name == "joint_stiffness[1]" else MAGNITUDES[effect]
     if effect == "forcing_phase":
         value = float(rng.choice([-1, 1]) * rng.uniform(0.01, high))
     else:
@@ -99,11 +102,15 @@ def test_a_hidden_effect_is_named_with_its_placement_and_value(case):
     assert np.mean(gain["heldout_rms_after"]) < np.mean(gain["heldout_rms_before"])
 
 
-def test_a_stiffness_that_m1_absorbs_is_not_blamed_on_something_else():
+def test_a_stiffness_that_m1_absorbs_is_named_with_its_rival():
     _, d = run(record_with({"joint_stiffness": [1.0, 0.0, 0.0]}, 13))
-    assert d.named_cause is None or d.named_cause["parameters"].keys() == {"joint_stiffness[1]"}
-    # Refitted, the right placement explains the most.
-    assert d.ranked[0].parameter == "joint_stiffness[1]"
+    named = d.named_cause
+    assert list(named["parameters"]) == ["joint_stiffness[1]"]
+    # A gain of sensor 1 also reaches the noise floor, 80 BIC units behind:
+    # the diagnosis says so rather than hiding the rival.
+    assert "sensor_gain[1]" in named["alternatives"]
+    assert named["alternatives"]["sensor_gain[1]"] > 10
+    assert any("sensor_gain[1] also brings" in line for line in d.summary_lines())
 
 
 def test_the_hidden_cases_cover_every_effect():
