@@ -4,7 +4,15 @@ __version__ = "0.1.0"
 
 from .data import DegreesWarning, Record, RecordError, read_record, write_record
 from .extensions import EXTENSION_NAMES, Extensions
-from .forcing import Forcing, NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_dict
+from .forcing import (
+    Forcing,
+    NoForcing,
+    SineWave,
+    SquareWave,
+    TabulatedTorque,
+    forcing_from_dict,
+    forcing_from_record,
+)
 from .model import (
     GRAVITY,
     PAPER_PARAMS,
@@ -66,6 +74,7 @@ __all__ = [
     "energy",
     "fit",
     "forcing_from_dict",
+    "forcing_from_record",
     "inference_data",
     "lyapunov_exponent",
     "n_links_from_params",

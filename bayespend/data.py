@@ -223,6 +223,36 @@ class Record:
         median = self.sample_interval
         return bool(np.all(np.abs(np.diff(self.times) - median) <= _UNIFORM_RTOL * median))
 
+    def select(self, start=None, end=None, *, every=1) -> "Record":
+        """The samples from ``start`` to ``end`` seconds after the first, every ``every``-th.
+
+        Parameters
+        ----------
+        start, end : float, optional
+            Seconds after ``times[0]`` (both ends included); the record's ends
+            by default.
+        every : int
+            Keep every ``every``-th of those samples (1: all).
+
+        Returns
+        -------
+        Record
+            The same columns, metadata and source on the chosen rows.
+        """
+        if isinstance(every, bool) or int(every) != every or every < 1:
+            raise ValueError(f"every must be a positive integer, got {every!r}")
+        t = self.times - self.times[0]
+        lo = -np.inf if start is None else float(start)
+        hi = np.inf if end is None else float(end)
+        keep = np.flatnonzero((t >= lo) & (t <= hi))[::int(every)]
+        if keep.size < 2:
+            raise ValueError(f"select({start!r}, {end!r}, every={every!r}) keeps {keep.size} "
+                             f"sample(s) of a {self.duration:g} s record; need at least 2")
+        return dataclasses.replace(
+            self, times=self.times[keep], angles=self.angles[keep],
+            rates=None if self.rates is None else self.rates[keep],
+            torques=None if self.torques is None else self.torques[keep])
+
     @property
     def columns(self):
         """list of str : Column names in canonical order, as written to file."""

@@ -20,7 +20,6 @@ stand-in is synthetic, the page can compare every estimate with the truth.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 import time
@@ -61,10 +60,7 @@ def _say(progress, text):
 def _records(duration):
     out = []
     for freq in REFERENCE_FREQUENCIES:
-        record = reference_record(freq)
-        keep = record.times <= record.times[0] + duration
-        out.append((freq, dataclasses.replace(record, times=record.times[keep],
-                                              angles=record.angles[keep])))
+        out.append((freq, reference_record(freq).select(end=duration)))
     return out
 
 

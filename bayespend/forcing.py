@@ -23,6 +23,7 @@ __all__ = [
     "SineWave",
     "TabulatedTorque",
     "forcing_from_dict",
+    "forcing_from_record",
 ]
 
 # Codes shared with the compiled kernels.
@@ -237,3 +238,34 @@ def forcing_from_dict(spec: dict) -> Forcing:
     """Build a forcing from the output of :meth:`Forcing.to_dict`."""
     builders = {"none": NoForcing, "square": SquareWave, "sine": SineWave, "table": TabulatedTorque}
     return build(spec, builders, "forcing")
+
+
+def forcing_from_record(record) -> Forcing | None:
+    """The forcing a record says drove it: its ``tau`` columns, else its metadata.
+
+    Parameters
+    ----------
+    record : Record
+
+    Returns
+    -------
+    Forcing or None
+        A :class:`TabulatedTorque` from the ``tau`` columns; else the forcing
+        of the metadata key ``forcing`` when it holds :meth:`Forcing.to_dict`
+        JSON (as :func:`bayespend.synthetic_record` writes) or ``none``; else
+        None (the record does not say).
+    """
+    import json
+
+    if record.torques is not None:
+        return TabulatedTorque.from_record(record)
+    said = record.metadata.get("forcing")
+    if said is None:
+        return None
+    if said.strip() == "none":
+        return NoForcing()
+    try:
+        spec = json.loads(said)
+    except json.JSONDecodeError:
+        return None  # free text
+    return forcing_from_dict(spec) if isinstance(spec, dict) and "type" in spec else None

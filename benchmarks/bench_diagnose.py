@@ -8,7 +8,6 @@ in-process baseline, the ratio of the whole diagnosis to the baseline fit it
 starts with -- what checking the model costs on top of fitting it.
 """
 
-import dataclasses
 import time
 import warnings
 
@@ -18,9 +17,7 @@ import bayespend as bp
 
 
 def main():
-    record = bp.reference_record(0.6)
-    keep = record.times <= 100.0
-    record = dataclasses.replace(record, times=record.times[keep], angles=record.angles[keep])
+    record = bp.reference_record(0.6).select(end=100.0)
     lp = bp.LogPosterior(bp.Experiment(record, bp.SquareWave(2.0, 0.6, 0.163)))
     start = bp.PAPER_PARAMS * np.exp(np.random.default_rng(1).uniform(-0.1, 0.1, 12))
     bp.simulate(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.6, 0.163), record.times[:10])  # compile

@@ -10,27 +10,19 @@ arbitrary value (11.02) -- the other entries are then in units of M1/11.02.
 """
 
 import argparse
-import dataclasses
 import time
-
-import numpy as np
 
 import bayespend as bp
 from bayespend.report import write_diagnosis
 
 
 def stand_in(duration):
-    record = bp.reference_record(0.6)
-    keep = record.times <= duration
-    record = dataclasses.replace(record, times=record.times[keep], angles=record.angles[keep])
+    record = bp.reference_record(0.6).select(end=duration)
     return bp.LogPosterior(bp.Experiment(record, bp.SquareWave(2.0, 0.6, 0.163)))
 
 
 def real_free_swing(duration, every):
-    record = bp.real_record(3)
-    keep = np.flatnonzero(record.times <= record.times[0] + duration)[::every]
-    record = dataclasses.replace(record, times=record.times[keep], angles=record.angles[keep],
-                                 rates=record.rates[keep])
+    record = bp.real_record(3).select(end=duration, every=every)
     # Initial state read off the record (its rates are the data's own
     # denoised ones); the scale fixed through M1.
     return bp.LogPosterior(bp.Experiment(record, bp.NoForcing(), initial_state="record"),

@@ -36,28 +36,9 @@ from bayespend.residuals import analyse_residuals
 from bayespend.sample import ShortChainWarning
 
 
-def first_seconds(record, duration):
-    """The first ``duration`` seconds of a record (the whole record for None)."""
-    if duration is None or duration >= record.duration:
-        return record
-    keep = record.times <= record.times[0] + duration
-    return bp.Record(times=record.times[keep], angles=record.angles[keep],
-                     rates=None if record.rates is None else record.rates[keep],
-                     torques=None if record.torques is None else record.torques[keep],
-                     metadata=record.metadata, source=record.source)
-
-
 def drive_of(record, q, freq, phase):
-    """The record's tau columns, else the drive its metadata describe, else a square wave."""
-    if record.torques is not None:
-        return bp.TabulatedTorque.from_record(record)
-    said = record.metadata.get("forcing")
-    if said:
-        try:
-            return bp.forcing_from_dict(json.loads(said))
-        except (ValueError, TypeError, KeyError):
-            pass
-    return bp.SquareWave(q=q, freq=freq, phase=phase)
+    """The forcing the record says drove it (tau columns or metadata), else a square wave."""
+    return bp.forcing_from_record(record) or bp.SquareWave(q=q, freq=freq, phase=phase)
 
 
 def reference_values(record):
@@ -90,7 +71,7 @@ def main(argv=None):
 
     # -- the data ------------------------------------------------------------------------
     record = bp.read_record(args.data) if args.data else datasets.reference_record(args.freq)
-    record = first_seconds(record, args.duration)
+    record = record.select(end=args.duration)
     drive = drive_of(record, args.q, args.freq, args.phase)
     truth = reference_values(record)
     print(f"record: {record.source or 'shipped stand-in'}")

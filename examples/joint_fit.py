@@ -35,28 +35,9 @@ from bayespend import datasets
 from bayespend.residuals import noise_floor
 
 
-def first_seconds(record, duration):
-    """The first ``duration`` seconds of a record (the whole record for None)."""
-    if duration is None or duration >= record.duration:
-        return record
-    keep = record.times <= record.times[0] + duration
-    return bp.Record(times=record.times[keep], angles=record.angles[keep],
-                     rates=None if record.rates is None else record.rates[keep],
-                     torques=None if record.torques is None else record.torques[keep],
-                     metadata=record.metadata, source=record.source)
-
-
 def drive_of(record, q, freq, phase):
-    """The record's tau columns, else the drive its metadata describe, else a square wave."""
-    if record.torques is not None:
-        return bp.TabulatedTorque.from_record(record)
-    said = record.metadata.get("forcing")
-    if said:
-        try:
-            return bp.forcing_from_dict(json.loads(said))
-        except (ValueError, TypeError, KeyError):
-            pass
-    return bp.SquareWave(q=q, freq=freq, phase=phase)
+    """The forcing the record says drove it (tau columns or metadata), else a square wave."""
+    return bp.forcing_from_record(record) or bp.SquareWave(q=q, freq=freq, phase=phase)
 
 
 def report_fit(label, lp, result):
@@ -98,7 +79,7 @@ def main(argv=None):
         records = [bp.read_record(path) for path in args.data]
     else:
         records = [datasets.reference_record(f) for f in freqs]
-    records = [first_seconds(r, args.duration) for r in records]
+    records = [r.select(end=args.duration) for r in records]
     drives = [drive_of(r, args.q, f, args.phase) for r, f in zip(records, freqs)]
     names = [f"{d.freq:g}Hz" if hasattr(d, "freq") else f"record{k + 1}"
              for k, d in enumerate(drives)]

@@ -45,15 +45,6 @@ from bayespend.identifiability import analyse, laplace_draws
 from bayespend.residuals import analyse_residuals
 
 
-def subsample(record, every, duration, start=0.0):
-    """Every ``every``-th sample from ``start`` to ``start + duration`` seconds."""
-    t = record.times - record.times[0]
-    keep = np.flatnonzero((t >= start) & (t <= start + duration))[::every]
-    return bp.Record(times=record.times[keep], angles=record.angles[keep],
-                     rates=None if record.rates is None else record.rates[keep],
-                     metadata=record.metadata, source=record.source)
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=5.0,
@@ -80,7 +71,7 @@ def main(argv=None):
 
     # -- the recording ---------------------------------------------------------------------------
     full = datasets.real_record(3)
-    record = subsample(full, args.every, args.duration)
+    record = full.select(0.0, args.duration, every=args.every)
     print(f"recording: {full.n_samples} samples at {1 / full.sample_interval:.0f} Hz, "
           f"{full.duration:.1f} s; fitting {record.n_samples} samples "
           f"({1 / record.sample_interval:.0f} Hz), the first {record.duration:g} s")
@@ -163,7 +154,7 @@ def main(argv=None):
     # -- a second stretch of the same swing ---------------------------------------------------------
     second = None
     if args.second_start >= 0:
-        later = subsample(full, args.every, args.duration, start=args.second_start)
+        later = full.select(args.second_start, args.second_start + args.duration, every=args.every)
         lp_later = bp.LogPosterior(bp.Experiment(later, bp.NoForcing(), initial_state="record"),
                                    start=start, fixed={fix_name: fix_value})
         result_later = bp.fit(lp_later)

@@ -1,5 +1,6 @@
 """Tests for bayespend.data: reading, validating and writing records."""
 
+import json
 import re
 import warnings
 from pathlib import Path
@@ -7,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import bayespend as bp
 from bayespend.data import DegreesWarning, Record, RecordError, read_record, write_record
 
 # The real recordings ship with the package's data folder.
@@ -231,3 +233,36 @@ def test_record_arrays_are_read_only():
     assert record.angles[0, 0] == 0.0
     with pytest.raises(ValueError, match=re.escape("read-only")):
         record.angles[0, 0] = 1.0
+
+
+def test_select_keeps_a_stretch_of_every_column():
+    times = np.arange(101) * 0.01
+    angles = np.column_stack([times, 2 * times])
+    record = bp.Record(times=times, angles=angles, rates=angles + 1, torques=angles - 1,
+                       metadata={"note": "x"})
+    part = record.select(0.2, 0.5, every=3)
+    np.testing.assert_allclose(part.times, [0.2, 0.23, 0.26, 0.29, 0.32, 0.35, 0.38, 0.41,
+                                            0.44, 0.47, 0.5])
+    np.testing.assert_array_equal(part.angles[:, 1], 2 * part.times)
+    np.testing.assert_array_equal(part.rates, part.angles + 1)
+    np.testing.assert_array_equal(part.torques, part.angles - 1)
+    assert part.metadata == {"note": "x"}
+    assert record.select(end=0.05).n_samples == 6 and record.select().n_samples == 101
+    for bad in ({"every": 0}, {"every": 1.5}, {"start": 2.0}):
+        with pytest.raises(ValueError):
+            record.select(**bad)
+
+
+def test_forcing_from_record_reads_columns_then_metadata():
+    times = np.arange(11) * 0.1
+    angles = np.zeros((11, 3))
+    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    said = bp.Record(times=times, angles=angles, metadata={"forcing": json.dumps(drive.to_dict())})
+    assert bp.forcing_from_record(said).to_dict() == drive.to_dict()
+    assert isinstance(bp.forcing_from_record(
+        bp.Record(times=times, angles=angles, metadata={"forcing": "none"})), bp.NoForcing)
+    table = bp.Record(times=times, angles=angles, torques=np.ones((11, 3)),
+                      metadata={"forcing": json.dumps(drive.to_dict())})
+    assert isinstance(bp.forcing_from_record(table), bp.TabulatedTorque)
+    for metadata in ({}, {"forcing": "a motor, roughly square"}):
+        assert bp.forcing_from_record(bp.Record(times=times, angles=angles, metadata=metadata)) is None

@@ -223,10 +223,7 @@ def test_the_real_triple_pendulum_misfit_is_unexplained():
     # The real rig (first 5 s, 100 Hz, M1 fixed for the free swing's scale):
     # the plain model misses it by 100-500x the noise floor, and no single
     # extension of the library brings it there -- which is what must be said.
-    record = bp.real_record(3)
-    keep = np.flatnonzero(record.times <= record.times[0] + 5.0)[::10]
-    record = bp.Record(times=record.times[keep], angles=record.angles[keep],
-                       rates=record.rates[keep])
+    record = bp.real_record(3).select(end=5.0, every=10)
     lp = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="record"),
                       fixed={"M1": 11.02})
     d = diagnose(lp, seed=0)
