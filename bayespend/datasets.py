@@ -22,7 +22,13 @@ REAL_RECORDS = {1: "single_free_swing.csv", 2: "double_free_swing.csv", 3: "trip
 
 def data_path(relative: str) -> Path:
     """Path of a shipped file, e.g. ``"reference/reference_0.6Hz.csv"``."""
-    path = Path(str(resources.files("bayespend._data"))) / relative
+    try:
+        folder = Path(str(resources.files("bayespend._data")))
+    except ModuleNotFoundError:
+        # Imported from a checkout (python -m pytest in the repository puts
+        # the source tree first), where data/ sits next to the package.
+        folder = Path(__file__).resolve().parents[1] / "data"
+    path = folder / relative
     if not path.is_file():
         raise FileNotFoundError(f"no shipped data file {relative!r} (looked in {path.parent})")
     return path
