@@ -41,6 +41,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -475,8 +476,6 @@ def _elpd(lp, result, n_draws, rng):
     finite = np.all([np.all(np.isfinite(p), axis=1) for p in pointwise.values()], axis=0)
     if finite.sum() < 20:
         return None
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # high Pareto k is reported, not warned
         return loo_draws({k: v[finite] for k, v in pointwise.items()})
