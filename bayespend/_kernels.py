@@ -62,6 +62,16 @@ def _drive(t, u, kind, fpar, level, lag):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _lag_particular(t, kind, fpar, level, lag):
+    """A solution of ``lag u' = command(t) - u`` on a smooth piece of a square or sine drive."""
+    if kind == KIND_SQUARE:
+        return level
+    w = 2.0 * math.pi * fpar[1]
+    theta = w * t + fpar[2]
+    return fpar[0] * (math.sin(theta) - w * lag * math.cos(theta)) / (1.0 + (w * lag) ** 2)
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def _table_torque(tab_t, tab_u, tab_i, t, j):
     """Linearly interpolated torque of joint j; tab_i is the interval holding t."""
     m = tab_t.shape[0]
@@ -271,41 +281,48 @@ def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
             elif kind == KIND_TABLE:
                 tab_i = _table_index(tab_t, mid)
             t_seg = t
-            # Under a square drive the lagged torque solves T u' = level - u
-            # exactly, u = level + (u0 - level) exp(-s / T), and is written into
-            # the stages instead of integrated: a lag far shorter than the step
-            # stays stable (explicit RK4 would need h < 2.8 T).  The mid-step
-            # stages get the value that makes RK4's Simpson weights integrate
-            # u exactly over the step (it tends to u(h / 2) as T grows), so
-            # the impulse of a short lag at each switch is right too.
-            exact_lag = kind == KIND_SQUARE and ext[3 * n] > 0.0
+            # The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
+            # exp(-s / T) with p a particular solution (the level of a square
+            # drive; a phase-shifted, damped copy of a sine), and is written
+            # into the stages instead of integrated: a lag far shorter than the
+            # step stays stable (explicit RK4 would need h < 2.8 T).  The
+            # mid-step stages get the decay that makes RK4's Simpson weights
+            # integrate it exactly over the step (it tends to exp(-h / 2T) as T
+            # grows), so the impulse of a short lag at each switch is right too.
+            lag = ext[3 * n]
+            exact_lag = (kind == KIND_SQUARE or kind == KIND_SINE) and lag > 0.0
             decay = 0.0
             mid_weight = 0.0
             if exact_lag:
-                x = h / ext[3 * n]
+                x = h / lag
                 decay = math.exp(-x)
                 mid_weight = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
             for step in range(n_sub):
                 ts = t_seg + step * h
-                u0 = y[2 * n] - level
+                p0 = p_mid = p1 = u0 = 0.0
+                if exact_lag:
+                    p0 = _lag_particular(ts, kind, fpar, level, lag)
+                    p_mid = _lag_particular(ts + 0.5 * h, kind, fpar, level, lag)
+                    p1 = _lag_particular(ts + h, kind, fpar, level, lag)
+                    u0 = y[2 * n] - p0
                 ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, ext, kind, fpar, level,
                                  tab_t, tab_u, tab_i, A, Q)
                 for i in range(size):
                     tmp[i] = y[i] + 0.5 * h * k1[i]
                 if exact_lag:
-                    tmp[2 * n] = level + u0 * mid_weight
+                    tmp[2 * n] = p_mid + u0 * mid_weight
                 ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, ext, kind, fpar,
                                   level, tab_t, tab_u, tab_i, A, Q)
                 for i in range(size):
                     tmp[i] = y[i] + 0.5 * h * k2[i]
                 if exact_lag:
-                    tmp[2 * n] = level + u0 * mid_weight
+                    tmp[2 * n] = p_mid + u0 * mid_weight
                 ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, ext, kind, fpar,
                                   level, tab_t, tab_u, tab_i, A, Q)
                 for i in range(size):
                     tmp[i] = y[i] + h * k3[i]
                 if exact_lag:
-                    tmp[2 * n] = level + u0 * decay
+                    tmp[2 * n] = p1 + u0 * decay
                 ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, ext, kind, fpar,
                                   level, tab_t, tab_u, tab_i, A, Q)
                 n_rhs += 4
@@ -315,7 +332,7 @@ def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
                 for i in range(size):
                     y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
                 if exact_lag:
-                    y[2 * n] = level + u0 * decay
+                    y[2 * n] = p1 + u0 * decay
             t = seg_end
             for i in range(n):
                 if not (abs(y[n + i]) < RATE_LIMIT and math.isfinite(y[i])):

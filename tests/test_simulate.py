@@ -137,18 +137,21 @@ def test_extensions_match_reference_and_change_the_motion(name):
     assert max_deg(fast.angles, plain.angles) > 500 * tolerance
 
 
+@pytest.mark.parametrize("drive", [REFERENCE_FORCING, bp.SineWave(2.0, 0.6, 0.163)],
+                         ids=["square", "sine"])
 @pytest.mark.parametrize("lag", [0.001, 0.005])
-def test_a_lag_shorter_than_the_step_is_stable_and_accurate(lag):
+def test_a_lag_shorter_than_the_step_is_stable_and_accurate(lag, drive):
     # Explicit RK4 on T u' = f - u diverges for h > 2.8 T; the kernel writes the
-    # exact u into the stages instead.  Measured error at the default step:
-    # 8 % of the effect for T = 1 ms, under 1 % for 5 ms (stage values taken
-    # plainly from the exact u, without the Simpson-matched mid value: 57 %).
+    # exact u into the stages instead.  Measured error at the default step,
+    # square drive: 8 % of the effect for T = 1 ms, under 1 % for 5 ms (stage
+    # values taken plainly from the exact u, without the Simpson-matched mid
+    # value: 57 %); sine drive: under 1 % for both.
     times = np.arange(2001) * 0.01
     ext = {"forcing_lag": lag}
-    fast = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times, extensions=ext)
-    reference = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times, extensions=ext,
+    fast = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext)
+    reference = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext,
                             backend="scipy", rtol=1e-10, atol=1e-10)
-    plain = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times)
+    plain = bp.simulate(bp.PAPER_PARAMS, drive, times)
     assert fast.status == 0
     assert max_deg(fast.angles, reference.angles) < 0.1 * max_deg(plain.angles, reference.angles)
 
