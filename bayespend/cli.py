@@ -321,10 +321,7 @@ def _cmd_diagnose(args):
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     written = write_diagnosis(args.out, lp, diagnosis)
-    verdict = diagnosis.summary_lines()
-    start_of_verdict = verdict.index("## Verdict")
-    print("\n".join(line for line in verdict[start_of_verdict + 1:] if line and
-                    not line.startswith("Criterion")))
+    print("\n".join(diagnosis.verdict_lines()))
     print(f"wrote {written['diagnosis']}, {written['summary']} and {len(written) - 2} more files")
     return 0
 

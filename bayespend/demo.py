@@ -197,17 +197,12 @@ def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, dur
               "right as the model.", "",
               "Identifiability, convergence and plots: [posterior/report.md](posterior/report.md).",
               "", "## Diagnosis", ""]
+    lines += diagnosis.verdict_lines()
     named = diagnosis.named_cause
     if named is not None:
-        (name, value), = named["parameters"].items()
-        low, high = named["interval"][name]
-        lines.append(f"Named cause: **{named['effect']} at {named['where']}**, {name} = "
-                     f"{value:.4g} N m ({100 * diagnosis.interval_prob:.0f} % Laplace interval "
-                     f"[{low:.4g}, {high:.4g}]; planted: {PLANTED.get(name, 'none')}).")
-    elif diagnosis.unexplained:
-        lines.append("The misfit remains unexplained by the candidate extensions.")
-    else:
-        lines.append("No discrepancy beyond the noise was found.")
+        (name, _), = named["parameters"].items()
+        lines.append(f"Planted in the stand-in: {name} = {PLANTED.get(name, 'nothing')} "
+                     f"(the interval is Laplace, at {100 * diagnosis.interval_prob:.0f} %).")
     g = diagnosis.gain
     if g["extension"] is not None:
         lines += ["", f"Gain of the model with {g['extension']} free: delta log-likelihood "

@@ -259,23 +259,9 @@ class Diagnosis:
         """Write :meth:`to_dict` as JSON."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
-    def summary_lines(self) -> list[str]:
-        """A readable account, one line per item (Markdown)."""
-        deg = np.rad2deg
-        lines = ["# Diagnosis", ""]
-        lines.append("Residual rms / noise floor per channel (deg): " + ", ".join(
-            f"{deg(r):.3g} / {deg(f):.3g}" for r, f in zip(self.residual_rms, self.noise_floor)))
-        lines.append("")
-        lines += [f"- {f}" for a in self.analyses for f in a.findings]
-        lines += ["", "## Candidates", "",
-                  "| rank | effect | where | score | explained | delta BIC | to noise floor |",
-                  "|---|---|---|---|---|---|---|"]
-        for k, c in enumerate(self.ranked, 1):
-            bic = "" if c.delta_bic is None else f"{c.delta_bic:.1f}"
-            floor = {None: "", True: "yes", False: "no"}[c.reaches_noise_floor]
-            lines.append(f"| {k} | {c.effect} | {c.where} | {c.score:.3g} | "
-                         f"{c.explained_fraction:.2f} | {bic} | {floor} |")
-        lines += ["", "## Verdict", "", f"Criterion: {self.criterion}", ""]
+    def verdict_lines(self) -> list[str]:
+        """The verdict alone: the named cause (and its rivals), or why nothing is named."""
+        lines = []
         named = self.named_cause
         if named is not None:
             (name, value), = named["parameters"].items()
@@ -299,6 +285,26 @@ class Diagnosis:
                 lines += [f"- {f}" for a in cause.analyses for f in a.findings]
         else:
             lines.append("No discrepancy beyond the noise: nothing to name.")
+        return lines
+
+    def summary_lines(self) -> list[str]:
+        """A readable account, one line per item (Markdown)."""
+        deg = np.rad2deg
+        lines = ["# Diagnosis", ""]
+        lines.append("Residual rms / noise floor per channel (deg): " + ", ".join(
+            f"{deg(r):.3g} / {deg(f):.3g}" for r, f in zip(self.residual_rms, self.noise_floor)))
+        lines.append("")
+        lines += [f"- {f}" for a in self.analyses for f in a.findings]
+        lines += ["", "## Candidates", "",
+                  "| rank | effect | where | score | explained | delta BIC | to noise floor |",
+                  "|---|---|---|---|---|---|---|"]
+        for k, c in enumerate(self.ranked, 1):
+            bic = "" if c.delta_bic is None else f"{c.delta_bic:.1f}"
+            floor = {None: "", True: "yes", False: "no"}[c.reaches_noise_floor]
+            lines.append(f"| {k} | {c.effect} | {c.where} | {c.score:.3g} | "
+                         f"{c.explained_fraction:.2f} | {bic} | {floor} |")
+        lines += ["", "## Verdict", "", f"Criterion: {self.criterion}", ""]
+        lines += self.verdict_lines()
         g = self.gain
         if g.get("extension") is not None:
             lines += ["", f"## Gain of the extended model ({g['extension']} free)", "",
