@@ -9,19 +9,32 @@ on; an adaptive step would add step-selection noise to ``F(mu)``.
 State vector ``y`` of length ``2 n + 1``: angles, rates, and the lagged drive
 torque ``u`` of the ``forcing_lag`` extension (constant when there is no lag).
 
-Extension coefficients ``ext``, shape ``(3 n + 2,)``::
-
-    [F_1..F_n (coulomb_friction), d_1..d_n (quadratic_drag),
-     k_1..k_n (joint_stiffness), T (forcing_lag), eps (coulomb smoothing)]
+Model extensions that add torques or forces (docs/design.md §4) enter as
+*terms*: compiled functions of signature :data:`TERM_SIGNATURE`,
+``term(t, y, n, j, coef, par, drive) -> float``, the torque in joint ``j``
+(or the generalised force on link ``j``) for coefficient ``coef``, settings
+``par`` and applied drive torque ``drive``.  The kernels take a tuple of the
+active terms as first-class functions: one compiled, cached kernel serves
+every combination, and a term defined outside the package (a test's toy
+extension) runs on the fast path without touching this module.
 """
 
 import math
+import warnings
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core.errors import NumbaExperimentalFeatureWarning
 
-# Forcing kinds, as in bayespend.forcing.
-KIND_NONE, KIND_SQUARE, KIND_SINE, KIND_TABLE = 0, 1, 2, 3
+# The terms are passed as first-class functions, which numba still calls experimental.
+warnings.filterwarnings("ignore", message="First-class function type feature is experimental",
+                        category=NumbaExperimentalFeatureWarning)
+
+# Forcing kinds; bayespend.forcing uses these codes.
+KIND_NONE, KIND_SQUARE, KIND_SINE, KIND_TABLE, KIND_SAMPLED = 0, 1, 2, 3, 4
+# How a term acts: a torque in a joint (on links j and j - 1), or a force on one
+# link; NO_TERMS marks the stand-in of an empty term tuple.
+ACTS_ON_JOINT, ACTS_ON_LINK, NO_TERMS = 0, 1, -1
 
 STATUS_OK = 0
 STATUS_NOT_POSITIVE_DEFINITE = 1
@@ -30,6 +43,65 @@ STATUS_DIVERGED = 2
 # Rates beyond this (rad/s) are taken as a blown-up integration.
 RATE_LIMIT = 1.0e4
 
+#: Signature of an extension term: (t, y, n, j, coef, par, drive) -> torque.
+TERM_SIGNATURE = types.float64(types.float64, types.float64[::1], types.int64, types.int64,
+                               types.float64, types.float64[::1], types.float64)
+
+
+def term(func):
+    """Compile ``func`` as an extension term (:data:`TERM_SIGNATURE`), cached on disk."""
+    return njit(TERM_SIGNATURE, cache=True)(func)
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _joint_rel(y, n, j):
+    """(relative angle, relative rate) of joint j; joint 1 is relative to the frame."""
+    if j == 0:
+        return y[0], y[n]
+    return y[j] - y[j - 1], y[n + j] - y[n + j - 1]
+
+
+# -- the terms of the built-in extensions --------------------------------------------------
+
+@term
+def no_term(t, y, n, j, coef, par, drive):
+    """Stands in for an empty term tuple (numba has no empty homogeneous tuple)."""
+    return 0.0
+
+
+@term
+def coulomb_friction_term(t, y, n, j, coef, par, drive):
+    """``-F tanh(w / eps)``, w the joint's relative rate; ``par = [eps]``."""
+    return -coef * math.tanh(_joint_rel(y, n, j)[1] / par[0])
+
+
+@term
+def quadratic_drag_term(t, y, n, j, coef, par, drive):
+    """``-d w |w|`` on link j, w its absolute rate."""
+    w = y[n + j]
+    return -coef * w * abs(w)
+
+
+@term
+def joint_stiffness_term(t, y, n, j, coef, par, drive):
+    """``-k x``, x the joint's relative angle."""
+    return -coef * _joint_rel(y, n, j)[0]
+
+
+@term
+def stribeck_friction_term(t, y, n, j, coef, par, drive):
+    """``-F_s exp(-(w / w_s)^2) tanh(w / eps)``; ``par = [w_s, eps]``."""
+    w = _joint_rel(y, n, j)[1]
+    return -coef * math.exp(-(w / par[0]) ** 2) * math.tanh(w / par[1])
+
+
+@term
+def torque_bias_term(t, y, n, j, coef, par, drive):
+    """A constant torque ``b`` in the joint."""
+    return coef
+
+
+# -- the integrator -------------------------------------------------------------------------
 
 @njit(cache=True, _nrt=False)
 def _unpack(mu, n, B, Nm, Mg, c):
@@ -72,9 +144,19 @@ def _lag_particular(t, kind, fpar, level, lag):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _table_torque(tab_t, tab_u, tab_i, t, j):
-    """Linearly interpolated torque of joint j; tab_i is the interval holding t."""
-    m = tab_t.shape[0]
+def _table_torque(kind, tab_t, tab_u, tab_i, t, j):
+    """Linearly interpolated torque of joint j from a table.
+
+    ``KIND_TABLE``: measured nodes, which are breakpoints, so ``tab_i`` (the
+    interval holding the segment) is known.  ``KIND_SAMPLED``: a smooth drive
+    sampled on the uniform grid ``tab_t[0] + k tab_t[1]``, located here.
+    """
+    m = tab_u.shape[0]
+    if kind == KIND_SAMPLED:
+        x = (t - tab_t[0]) / tab_t[1]
+        i = min(max(int(math.floor(x)), 0), m - 2)
+        w = x - i
+        return tab_u[i, j] + w * (tab_u[i + 1, j] - tab_u[i, j])
     if tab_i < 0:
         return tab_u[0, j]
     if tab_i >= m - 1:
@@ -84,47 +166,51 @@ def _table_torque(tab_t, tab_u, tab_i, t, j):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _passive_torque(j, w, rel, n, c, ext):
-    """Torque in joint j from damping, Coulomb friction and stiffness.
-
-    ``w`` and ``rel`` are the joint's relative rate and angle.
-    """
-    tau = -c[j] * w
-    if ext[j] != 0.0:
-        tau -= ext[j] * math.tanh(w / ext[3 * n + 1])
-    if ext[2 * n + j] != 0.0:
-        tau -= ext[2 * n + j] * rel
-    return tau
+def _forces(t, y, n, c, terms, coefs, pars, acts, kind, fpar, level, lag, tab_t, tab_u, tab_i,
+            tau, link):
+    """Joint torques ``tau`` and extra link forces ``link`` at (t, y); returns du/dt of the lag."""
+    applied, du = _drive(t, y[2 * n], kind, fpar, level, lag)
+    drive_joint = int(fpar[3])
+    tabulated = kind == KIND_TABLE or kind == KIND_SAMPLED
+    for j in range(n):
+        w = y[n] if j == 0 else y[n + j] - y[n + j - 1]
+        tau[j] = -c[j] * w
+        if tabulated:
+            tau[j] += _table_torque(kind, tab_t, tab_u, tab_i, t, j)
+        elif j == drive_joint:
+            tau[j] += applied
+        link[j] = 0.0
+    if tabulated:
+        applied = tau[0] + c[0] * y[n]
+    if acts[0] == NO_TERMS:
+        return du
+    for r in range(len(terms)):
+        f = terms[r]
+        joint = acts[r] == ACTS_ON_JOINT
+        for j in range(n):
+            if coefs[r, j] != 0.0:
+                value = f(t, y, n, j, coefs[r, j], pars[r], applied)
+                if joint:
+                    tau[j] += value
+                else:
+                    link[j] += value
+    return du
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _derivative(t, y, dy, n, B, Nm, Mg, c, ext, kind, fpar, level,
-                tab_t, tab_u, tab_i, A, Q):
+def _derivative(t, y, dy, n, B, Nm, Mg, c, terms, coefs, pars, acts, kind, fpar, level, lag,
+                tab_t, tab_u, tab_i, A, Q, tau, link):
     """dy = f(t, y) for any n.  Returns False if M(psi) is not positive definite."""
+    dy[2 * n] = _forces(t, y, n, c, terms, coefs, pars, acts, kind, fpar, level, lag,
+                        tab_t, tab_u, tab_i, tau, link)
     if n == 3:
-        return _derivative3(t, y, dy, B, Nm, Mg, c, ext, kind, fpar, level, tab_t, tab_u, tab_i)
-    applied, dy[2 * n] = _drive(t, y[2 * n], kind, fpar, level, ext[3 * n])
-    drive_joint = int(fpar[3])
-    # Q first holds the torque in each joint ...
-    for j in range(n):
-        if j > 0:
-            tau = _passive_torque(j, y[n + j] - y[n + j - 1], y[j] - y[j - 1], n, c, ext)
-        else:
-            tau = _passive_torque(0, y[n], y[0], n, c, ext)
-        if kind == KIND_TABLE:
-            tau += _table_torque(tab_t, tab_u, tab_i, t, j)
-        elif j == drive_joint:
-            tau += applied
-        Q[j] = tau
-    # ... then the generalised force: a joint torque acts on both links it joins.
+        return _accelerations3(y, dy, B, Nm, Mg, tau, link)
+    # The generalised force: a joint torque acts on both links it joins.
     for i in range(n):
+        Q[i] = tau[i] + link[i] - Mg[i] * math.sin(y[i])
         if i + 1 < n:
-            Q[i] -= Q[i + 1]
-        om = y[n + i]
-        Q[i] -= Mg[i] * math.sin(y[i])
-        if ext[n + i] != 0.0:
-            Q[i] -= ext[n + i] * om * abs(om)
-        dy[i] = om
+            Q[i] -= tau[i + 1]
+        dy[i] = y[n + i]
         A[i, i] = B[i]
     for i in range(n):
         for j in range(i + 1, n):
@@ -162,8 +248,8 @@ def _derivative(t, y, dy, n, B, Nm, Mg, c, ext, kind, fpar, level,
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _derivative3(t, y, dy, B, Nm, Mg, c, ext, kind, fpar, level, tab_t, tab_u, tab_i):
-    """:func:`_derivative` written out in scalars for three links, the main case.
+def _accelerations3(y, dy, B, Nm, Mg, tau, link):
+    """The accelerations of :func:`_derivative` written out in scalars for three links.
 
     Same equations; about three times faster, because the compiler keeps
     everything in registers and the 3x3 solve (adjugate over determinant)
@@ -171,30 +257,12 @@ def _derivative3(t, y, dy, B, Nm, Mg, c, ext, kind, fpar, level, tab_t, tab_u, t
     """
     p1, p2, p3 = y[0], y[1], y[2]
     o1, o2, o3 = y[3], y[4], y[5]
-    applied, dy[6] = _drive(t, y[6], kind, fpar, level, ext[9])
-    tau1 = _passive_torque(0, o1, p1, 3, c, ext)
-    tau2 = _passive_torque(1, o2 - o1, p2 - p1, 3, c, ext)
-    tau3 = _passive_torque(2, o3 - o2, p3 - p2, 3, c, ext)
-    if kind == KIND_TABLE:
-        tau1 += _table_torque(tab_t, tab_u, tab_i, t, 0)
-        tau2 += _table_torque(tab_t, tab_u, tab_i, t, 1)
-        tau3 += _table_torque(tab_t, tab_u, tab_i, t, 2)
-    elif fpar[3] == 0.0:
-        tau1 += applied
-    elif fpar[3] == 1.0:
-        tau2 += applied
-    else:
-        tau3 += applied
     s1, c1 = math.sin(p1), math.cos(p1)
     s2, c2 = math.sin(p2), math.cos(p2)
     s3, c3 = math.sin(p3), math.cos(p3)
-    q1 = tau1 - tau2 - Mg[0] * s1
-    q2 = tau2 - tau3 - Mg[1] * s2
-    q3 = tau3 - Mg[2] * s3
-    if ext[3] != 0.0 or ext[4] != 0.0 or ext[5] != 0.0:
-        q1 -= ext[3] * o1 * abs(o1)
-        q2 -= ext[4] * o2 * abs(o2)
-        q3 -= ext[5] * o3 * abs(o3)
+    q1 = tau[0] - tau[1] + link[0] - Mg[0] * s1
+    q2 = tau[1] - tau[2] + link[1] - Mg[1] * s2
+    q3 = tau[2] + link[2] - Mg[2] * s3
     # cos and sin of the angle differences from those of the angles.
     a12 = Nm[0, 1] * (c1 * c2 + s1 * s2)
     a13 = Nm[0, 2] * (c1 * c3 + s1 * s3)
@@ -233,11 +301,15 @@ def _table_index(tab_t, t):
 
 
 @njit(cache=True, _nrt=False)
-def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
-              max_step, angles, rates, mats, vecs):
+def integrate(mu, n, terms, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, breaks, times, t0,
+              y0, max_step, angles, rates, mats, vecs):
     """Integrate one trajectory, writing ``angles`` and ``rates`` (n_times, n).
 
-    ``mats`` (2, n, n) and ``vecs`` (10, 2 n + 1) are scratch space from
+    ``terms`` is a tuple of the active extension terms, ``coefs`` (n_terms, n)
+    their coefficients per placement, ``pars`` (n_terms, n_settings) their
+    settings, ``acts`` (n_terms,) how each acts (:data:`ACTS_ON_JOINT`,
+    :data:`ACTS_ON_LINK`); ``lag`` is the ``forcing_lag`` time constant.
+    ``mats`` (2, n, n) and ``vecs`` (12, 2 n + 1) are scratch space from
     :func:`scratch`: the kernel allocates nothing, so numba compiles it
     without reference counting, which would otherwise cost half its time.
 
@@ -253,6 +325,7 @@ def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
     Nm, A = mats[0], mats[1]
     B, Mg, c, Q = vecs[0, :n], vecs[1, :n], vecs[2, :n], vecs[3, :n]
     y, k1, k2, k3, k4, tmp = vecs[4], vecs[5], vecs[6], vecs[7], vecs[8], vecs[9]
+    tau, link = vecs[10, :n], vecs[11, :n]
     _unpack(mu, n, B, Nm, Mg, c)
     for i in range(size):
         y[i] = y0[i]
@@ -260,6 +333,15 @@ def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
     n_breaks = breaks.shape[0]
     b = 0
     t = t0
+    # The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
+    # exp(-s / T) with p a particular solution (the level of a square drive; a
+    # phase-shifted, damped copy of a sine), and is written into the stages
+    # instead of integrated: a lag far shorter than the step stays stable
+    # (explicit RK4 would need h < 2.8 T).  The mid-step stages get the decay
+    # that makes RK4's Simpson weights integrate it exactly over the step (it
+    # tends to exp(-h / 2T) as T grows), so the impulse of a short lag at each
+    # switch is right too.
+    exact_lag = (kind == KIND_SQUARE or kind == KIND_SINE) and lag > 0.0
     for out in range(times.shape[0]):
         target = times[out]
         while t < target:
@@ -281,16 +363,6 @@ def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
             elif kind == KIND_TABLE:
                 tab_i = _table_index(tab_t, mid)
             t_seg = t
-            # The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
-            # exp(-s / T) with p a particular solution (the level of a square
-            # drive; a phase-shifted, damped copy of a sine), and is written
-            # into the stages instead of integrated: a lag far shorter than the
-            # step stays stable (explicit RK4 would need h < 2.8 T).  The
-            # mid-step stages get the decay that makes RK4's Simpson weights
-            # integrate it exactly over the step (it tends to exp(-h / 2T) as T
-            # grows), so the impulse of a short lag at each switch is right too.
-            lag = ext[3 * n]
-            exact_lag = (kind == KIND_SQUARE or kind == KIND_SINE) and lag > 0.0
             decay = 0.0
             mid_weight = 0.0
             if exact_lag:
@@ -305,26 +377,28 @@ def integrate(mu, n, ext, kind, fpar, tab_t, tab_u, breaks, times, t0, y0,
                     p_mid = _lag_particular(ts + 0.5 * h, kind, fpar, level, lag)
                     p1 = _lag_particular(ts + h, kind, fpar, level, lag)
                     u0 = y[2 * n] - p0
-                ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, ext, kind, fpar, level,
-                                 tab_t, tab_u, tab_i, A, Q)
+                ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, coefs, pars, acts, kind,
+                                 fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
                 for i in range(size):
                     tmp[i] = y[i] + 0.5 * h * k1[i]
                 if exact_lag:
                     tmp[2 * n] = p_mid + u0 * mid_weight
-                ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, ext, kind, fpar,
-                                  level, tab_t, tab_u, tab_i, A, Q)
+                ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, terms, coefs, pars,
+                                  acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau,
+                                  link)
                 for i in range(size):
                     tmp[i] = y[i] + 0.5 * h * k2[i]
                 if exact_lag:
                     tmp[2 * n] = p_mid + u0 * mid_weight
-                ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, ext, kind, fpar,
-                                  level, tab_t, tab_u, tab_i, A, Q)
+                ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, terms, coefs, pars,
+                                  acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau,
+                                  link)
                 for i in range(size):
                     tmp[i] = y[i] + h * k3[i]
                 if exact_lag:
                     tmp[2 * n] = p1 + u0 * decay
-                ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, ext, kind, fpar,
-                                  level, tab_t, tab_u, tab_i, A, Q)
+                ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, terms, coefs, pars, acts,
+                                  kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
                 n_rhs += 4
                 if not ok:
                     _fill_nan(angles, rates, out)
@@ -354,22 +428,23 @@ def _fill_nan(angles, rates, start):
 
 def scratch(n):
     """Scratch arrays ``(mats, vecs)`` for :func:`integrate`."""
-    return np.empty((2, n, n)), np.empty((10, 2 * n + 1))
+    return np.empty((2, n, n)), np.empty((12, 2 * n + 1))
 
 
 @njit(cache=True, parallel=True)
-def integrate_batch(mus, n, exts, kind, fpar, tab_t, tab_u, breaks, times, t0, y0s,
-                    max_step, angles, rates, status, n_rhs):
+def integrate_batch(mus, n, terms, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks,
+                    times, t0, y0s, max_step, angles, rates, status, n_rhs):
     """Integrate ``mus.shape[0]`` trajectories in parallel over cores.
 
-    ``mus`` (k, n_params), ``exts`` (k, 3 n + 2), ``y0s`` (k, 2 n + 1);
-    ``angles`` and ``rates`` (k, n_times, n), ``status`` and ``n_rhs`` (k,)
-    are written in place.
+    ``mus`` (k, n_params), ``coefs`` (k, n_terms, n), ``lags`` (k,),
+    ``y0s`` (k, 2 n + 1); ``angles`` and ``rates`` (k, n_times, n),
+    ``status`` and ``n_rhs`` (k,) are written in place.
     """
     for i in prange(mus.shape[0]):
         mats = np.empty((2, n, n))
-        vecs = np.empty((10, 2 * n + 1))
-        st, nr, _ = integrate(mus[i], n, exts[i], kind, fpar, tab_t, tab_u, breaks, times,
-                              t0, y0s[i], max_step, angles[i], rates[i], mats, vecs)
+        vecs = np.empty((12, 2 * n + 1))
+        st, nr, _ = integrate(mus[i], n, terms, coefs[i], pars, acts, lags[i], kind, fpar, tab_t,
+                              tab_u, breaks, times, t0, y0s[i], max_step, angles[i], rates[i],
+                              mats, vecs)
         status[i] = st
         n_rhs[i] = nr

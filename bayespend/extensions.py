@@ -1,101 +1,307 @@
 """Model extensions: physical effects beyond the rigid, viscously damped chain.
 
-Each extension has a fixed name (used in every output) and enters at a
-documented place:
+Every extension is one declarative :class:`Effect` record in a registry
+(docs/design.md §4).  Names, default priors, diagnosis candidates, the
+kernels' term layout and the residual hints all derive from it, so adding an
+effect is one :func:`register` call with its record and its compiled term
+(:func:`bayespend._kernels.term`).  The built-in library:
 
-==================  =========  =====================================================
-name                where      term
-==================  =========  =====================================================
-coulomb_friction    joint j    joint torque ``-F_j tanh(w_j / eps)``, ``w_j`` the
-                               relative rate of joint j
-quadratic_drag      link i     generalised force ``-d_i psi_i' |psi_i'|``
-joint_stiffness     joint j    joint torque ``-k_j (psi_j - psi_(j-1))``, psi_0 = 0
-forcing_lag         drive      applied torque ``u`` follows the command ``f``
-                               through ``T u' = f - u`` (``u = 0`` at the start)
-forcing_phase       drive      the drive's phase is ``phase + dphi``
-sensor_offset       channel i  measured angle ``psi_i + b_i``
-sensor_gain         channel i  measured angle ``(1 + s_i) psi_i``
-==================  =========  =====================================================
+===================  =========  ====================================================
+name                 where      term
+===================  =========  ====================================================
+coulomb_friction     joint j    joint torque ``-F_j tanh(w_j / eps)``, ``w_j`` the
+                                relative rate of joint j
+quadratic_drag       link i     generalised force ``-d_i psi_i' |psi_i'|``
+joint_stiffness      joint j    joint torque ``-k_j (psi_j - psi_(j-1))``, psi_0 = 0
+stribeck_friction    joint j    joint torque ``-S_j exp(-(w_j / w_s)^2) tanh(w_j / eps)``
+torque_bias          joint j    constant joint torque ``b_j``
+forcing_lag          drive      applied torque ``u`` follows the command ``f``
+                                through ``T u' = f - u`` (``u = 0`` at the start)
+forcing_phase        drive      the drive's phase is ``phase + dphi``
+sensor_offset        channel i  measured angle ``psi_i + b_i``
+sensor_gain          channel i  measured angle ``(1 + s_i) psi_i``
+===================  =========  ====================================================
 
 A joint torque acts on link j and, with the opposite sign, on link j - 1.
+How an effect acts follows from where it is placed: a joint effect is a joint
+torque, a link effect a generalised force on its link, a channel effect acts
+on the measurement, and a drive effect on the drive (the last are handled by
+name in :mod:`bayespend.simulate`, since each changes the drive differently).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["EXTENSION_NAMES", "Extensions", "extension_parameters", "parse_extension_parameter",
-           "placement"]
+from . import _kernels
+from .priors import Prior, Uniform
 
-#: Names of the model extensions, as used in outputs.
-EXTENSION_NAMES = (
-    "coulomb_friction",
-    "quadratic_drag",
-    "joint_stiffness",
-    "forcing_lag",
-    "forcing_phase",
-    "sensor_offset",
-    "sensor_gain",
-)
+__all__ = ["EXTENSION_NAMES", "Effect", "Extensions", "extension_parameters", "get_effect",
+           "parse_extension_parameter", "placement", "register", "unregister"]
 
-_PER_LINK = ("coulomb_friction", "quadratic_drag", "joint_stiffness", "sensor_offset", "sensor_gain")
-_SCALAR = ("forcing_lag", "forcing_phase")
+PLACEMENTS = ("joint", "link", "channel", "drive")
 
-#: What each per-placement extension is placed on, for outputs ("joint 2").
-_PLACED_ON = {"coulomb_friction": "joint", "quadratic_drag": "link", "joint_stiffness": "joint",
-              "sensor_offset": "channel", "sensor_gain": "channel"}
-#: Extensions whose coefficient cannot be negative.
-NON_NEGATIVE = ("coulomb_friction", "quadratic_drag", "joint_stiffness", "forcing_lag")
 
-#: Default smoothing rate of the Coulomb friction (rad/s).
-COULOMB_EPS = 1e-3
+@dataclass(frozen=True)
+class Effect:
+    """One model extension, declared once.
 
+    Parameters
+    ----------
+    name : str
+        Used in every output and in parameter names (``"coulomb_friction[2]"``).
+    placed_on : {"joint", "link", "channel", "drive"}
+        Where it acts: a joint torque, a generalised force on a link, the
+        measured angle of a channel, or the drive (one coefficient).
+    unit : str
+        Of the coefficient.
+    description : str
+        The term, as a formula.
+    prior : Prior
+        Default prior of a free coefficient; it must contain 0, the plain model.
+    secant_step : float
+        Coefficient step of the diagnosis's score test: small next to an
+        effect worth naming, large enough that kinks (friction at zero rate,
+        square-wave switches) do not dominate the secant.
+    non_negative : bool
+        A negative coefficient is outside the model.
+    kernel_term : numba function, optional
+        Compiled term of :data:`bayespend._kernels.TERM_SIGNATURE` (joint and
+        link effects): the fast path.
+    numpy_term : callable, optional
+        ``numpy_term(t, psi, omega, coef, settings, drive)`` -> torque in each
+        joint (or force on each link), shape (n,), with ``coef`` shape (n,):
+        the SciPy reference path, written independently of ``kernel_term``.
+    measure : callable, optional
+        ``measure(angles, coef)`` -> measured angles (channel effects).
+    measure_order : int
+        Channel effects apply in increasing order (a gain before an offset).
+    settings : tuple of float
+        Fixed settings of the term (``par`` of the kernel term), e.g. the
+        smoothing rate of a friction.
+    signature : callable, optional
+        ``signature(index)`` -> name of the residual regressor (see
+        :func:`bayespend.residuals.state_regressors`) that the effect at 1-based
+        ``index`` leaves in the residuals of a model without it.
+    refit_max_step : float, optional
+        Largest simulator step when the coefficient is refitted (a kink that
+        RK4 at the default step would resolve poorly).
+    needs_periodic_drive : bool
+        Only meaningful with a square or sine drive.
+    on_turning_joint : bool
+        Meaningful on a joint or channel whose angle turns over (a stiffness
+        or gain on an unwrapped angle is not).
+    """
+
+    name: str
+    placed_on: str
+    unit: str
+    description: str
+    prior: Prior
+    secant_step: float
+    non_negative: bool = False
+    kernel_term: object = None
+    numpy_term: object = None
+    measure: object = None
+    measure_order: int = 0
+    settings: tuple = ()
+    signature: object = None
+    refit_max_step: float | None = None
+    needs_periodic_drive: bool = False
+    on_turning_joint: bool = True
+
+    def __post_init__(self):
+        if self.placed_on not in PLACEMENTS:
+            raise ValueError(f"{self.name}: placed_on must be one of {', '.join(PLACEMENTS)}, "
+                             f"got {self.placed_on!r}")
+        if not isinstance(self.prior, Prior) or not self.prior.contains(0.0):
+            raise ValueError(f"{self.name}: the default prior must be a Prior that holds 0 "
+                             "(the plain model)")
+        if not self.secant_step > 0:
+            raise ValueError(f"{self.name}: secant_step must be positive")
+        if self.placed_on in ("joint", "link") and (self.kernel_term is None
+                                                     or self.numpy_term is None):
+            raise ValueError(f"{self.name}: a {self.placed_on} effect needs kernel_term and "
+                             "numpy_term (the fast and the reference simulator)")
+        if self.placed_on == "channel" and self.measure is None:
+            raise ValueError(f"{self.name}: a channel effect needs measure")
+
+    @property
+    def per_placement(self) -> bool:
+        """One coefficient per joint, link or channel (else one for the drive)."""
+        return self.placed_on != "drive"
+
+
+_REGISTRY: dict[str, Effect] = {}
+
+
+def register(effect: Effect) -> Effect:
+    """Add ``effect`` to the library; every name, prior and candidate list follows."""
+    if not isinstance(effect, Effect):
+        raise TypeError(f"register takes an Effect, got {type(effect).__name__}")
+    if effect.name in _REGISTRY:
+        raise ValueError(f"an extension named {effect.name!r} is already registered")
+    if not effect.name.isidentifier():
+        raise ValueError(f"extension names are identifiers, got {effect.name!r}")
+    _REGISTRY[effect.name] = effect
+    return effect
+
+
+def unregister(name: str) -> None:
+    """Remove an extension from the library (for out-of-tree effects and tests)."""
+    get_effect(name)
+    del _REGISTRY[name]
+
+
+def get_effect(name: str) -> Effect:
+    """The registered :class:`Effect` called ``name``."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown extension {name!r}; expected one of "
+                         f"{', '.join(_REGISTRY)}") from None
+
+
+class _RegisteredNames(Sequence):
+    """The names of the registered extensions, in registration order (a live view)."""
+
+    def __getitem__(self, index):
+        return tuple(_REGISTRY)[index]
+
+    def __len__(self):
+        return len(_REGISTRY)
+
+    def __repr__(self):
+        return repr(tuple(_REGISTRY))
+
+
+#: Names of the model extensions, as used in outputs (follows :func:`register`).
+EXTENSION_NAMES = _RegisteredNames()
+
+
+# -- the built-in library -------------------------------------------------------------------
+
+def _relative(x):
+    """Joint quantities from link quantities: x_j - x_(j-1), x_0 = 0."""
+    return np.diff(np.asarray(x, dtype=float), axis=-1, prepend=0.0)
+
+
+def _joint_rate_regressor(j):
+    return f"sign(omega{j})" if j == 1 else f"sign(omega{j} - omega{j - 1})"
+
+
+#: Default smoothing rate of friction at zero joint rate (rad/s).
+FRICTION_EPS = 1e-3
+
+register(Effect(
+    "coulomb_friction", "joint", "N m", "-F_j tanh(w_j / eps)",
+    prior=Uniform(0.0, 0.5), secant_step=2e-3, non_negative=True,
+    kernel_term=_kernels.coulomb_friction_term,
+    numpy_term=lambda t, psi, omega, coef, s, drive: -coef * np.tanh(_relative(omega) / s[0]),
+    settings=(FRICTION_EPS,), signature=_joint_rate_regressor,
+    # RK4 loses its order at the near-kink of tanh(w / eps) at each joint
+    # reversal: at the default 0.01 s the fitted friction came out 8 % low on
+    # 100 s of the reference record (0.0092 for 0.01 N m, 4 sd); at 0.0025 s
+    # it is 0.0099.
+    refit_max_step=0.0025))
+
+register(Effect(
+    "quadratic_drag", "link", "kg m^2", "-d_i psi_i' |psi_i'|",
+    prior=Uniform(0.0, 0.05), secant_step=1e-4, non_negative=True,
+    kernel_term=_kernels.quadratic_drag_term,
+    numpy_term=lambda t, psi, omega, coef, s, drive: -coef * omega * np.abs(omega),
+    signature=lambda i: f"omega{i}|omega{i}|"))
+
+register(Effect(
+    "joint_stiffness", "joint", "N m / rad", "-k_j (psi_j - psi_(j-1))",
+    prior=Uniform(0.0, 5.0), secant_step=1e-2, non_negative=True,
+    kernel_term=_kernels.joint_stiffness_term,
+    numpy_term=lambda t, psi, omega, coef, s, drive: -coef * _relative(psi),
+    signature=lambda j: "psi1" if j == 1 else f"psi{j} - psi{j - 1}",
+    on_turning_joint=False))
+
+register(Effect(
+    "forcing_lag", "drive", "s", "T u' = f - u",
+    prior=Uniform(0.0, 0.5), secant_step=5e-3, non_negative=True,
+    signature=lambda _: "drive", needs_periodic_drive=True))
+
+register(Effect(
+    "forcing_phase", "drive", "rad", "phase + dphi",
+    prior=Uniform(-np.pi, np.pi), secant_step=5e-3,
+    signature=lambda _: "drive", needs_periodic_drive=True))
+
+register(Effect(
+    "sensor_offset", "channel", "rad", "psi_i + b_i",
+    prior=Uniform(-0.2, 0.2), secant_step=1e-3,
+    measure=lambda angles, coef: angles + coef, measure_order=1))
+
+register(Effect(
+    "sensor_gain", "channel", "", "(1 + s_i) psi_i",
+    prior=Uniform(-0.2, 0.2), secant_step=1e-3,
+    measure=lambda angles, coef: (1.0 + coef) * angles, measure_order=0,
+    signature=lambda i: f"psi{i}", on_turning_joint=False))
+
+#: Default velocity scale of the Stribeck friction (rad/s): friction at rest
+#: that fades within a few tenths of a rad/s, as in lubricated bearings.
+STRIBECK_RATE = 0.1
+
+register(Effect(
+    "stribeck_friction", "joint", "N m", "-S_j exp(-(w_j / w_s)^2) tanh(w_j / eps)",
+    prior=Uniform(0.0, 0.5), secant_step=2e-3, non_negative=True,
+    kernel_term=_kernels.stribeck_friction_term,
+    numpy_term=lambda t, psi, omega, coef, s, drive: (
+        -coef * np.exp(-(_relative(omega) / s[0]) ** 2) * np.tanh(_relative(omega) / s[1])),
+    settings=(STRIBECK_RATE, FRICTION_EPS), signature=_joint_rate_regressor,
+    refit_max_step=0.0025))
+
+register(Effect(
+    "torque_bias", "joint", "N m", "b_j",
+    prior=Uniform(-0.5, 0.5), secant_step=2e-3,
+    kernel_term=_kernels.torque_bias_term,
+    numpy_term=lambda t, psi, omega, coef, s, drive: coef * np.ones_like(np.asarray(psi))))
+
+
+# -- coefficients of one simulation -------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Extensions:
     """Coefficients of the model extensions of an ``n_links`` chain.
 
     Build with :meth:`from_dict`; all coefficients zero means the plain model.
+    Each coefficient is read as an attribute named after its effect
+    (``ext.coulomb_friction``): an array of shape (n_links,) for effects
+    placed on joints, links or channels, a float for drive effects.
 
     Attributes
     ----------
     n_links : int
-    coulomb_friction, quadratic_drag, joint_stiffness : ndarray, shape (n_links,)
-        ``F_j`` (N m), ``d_i`` (kg m^2), ``k_j`` (N m / rad).
-    forcing_lag : float
-        ``T`` (s).
-    forcing_phase : float
-        ``dphi`` (rad).
-    sensor_offset, sensor_gain : ndarray, shape (n_links,)
-        ``b_i`` (rad) and ``s_i`` (dimensionless).
-    coulomb_eps : float
-        Smoothing rate ``eps`` of the friction (rad/s).
+    coefficients : dict
+        Effect name -> coefficient(s), every registered effect.
+    settings : dict
+        Effect name -> settings of its term (tuple of float).
     """
 
     n_links: int
-    coulomb_friction: np.ndarray
-    quadratic_drag: np.ndarray
-    joint_stiffness: np.ndarray
-    forcing_lag: float
-    forcing_phase: float
-    sensor_offset: np.ndarray
-    sensor_gain: np.ndarray
-    coulomb_eps: float = COULOMB_EPS
+    coefficients: dict = field(repr=False)
+    settings: dict = field(repr=False, default_factory=dict)
 
     @classmethod
-    def from_dict(cls, values: dict | None, n_links: int, *, coulomb_eps: float = COULOMB_EPS):
+    def from_dict(cls, values: dict | None, n_links: int, *, settings: dict | None = None):
         """Coefficients from a mapping of extension name to value.
 
         Parameters
         ----------
         values : dict or None
-            Extension name -> coefficient: a scalar for ``forcing_lag`` and
-            ``forcing_phase``; for the others an array of ``n_links`` entries
-            (one per joint, link or channel) or a scalar used for all.
+            Extension name -> coefficient: a scalar for drive effects; for the
+            others an array of ``n_links`` entries (one per joint, link or
+            channel) or a scalar used for all.
         n_links : int
-        coulomb_eps : float
+        settings : dict, optional
+            Extension name -> settings of its term, replacing the defaults
+            of its :class:`Effect` (e.g. ``{"coulomb_friction": (1e-4,)}``).
 
         Returns
         -------
@@ -106,46 +312,51 @@ class Extensions:
                 raise ValueError(f"extensions are for {values.n_links} links, the model has {n_links}")
             return values
         values = dict(values or {})
-        unknown = sorted(set(values) - set(EXTENSION_NAMES))
-        if unknown:
-            raise ValueError(
-                f"unknown extension(s) {', '.join(unknown)}; expected names from "
-                f"{', '.join(EXTENSION_NAMES)}")
-        kwargs = {}
-        for name in _PER_LINK:
+        for name in values:
+            get_effect(name)
+        coefficients = {}
+        for name, effect in _REGISTRY.items():
             raw = values.get(name, 0.0)
-            value = np.full(n_links, float(raw)) if np.ndim(raw) == 0 else np.asarray(raw, dtype=float)
-            if value.shape != (n_links,):
-                raise ValueError(f"{name} needs {n_links} entries (one per joint/link/channel), "
-                                 f"got shape {value.shape}")
-            kwargs[name] = value
-        for name in _SCALAR:
-            value = values.get(name, 0.0)
-            if np.ndim(value) != 0:
-                raise ValueError(f"{name} is a single number, got {value!r}")
-            kwargs[name] = float(value)
-        ext = cls(n_links=n_links, coulomb_eps=float(coulomb_eps), **kwargs)
-        ext._validate()
-        return ext
-
-    def _validate(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
+            if effect.per_placement:
+                value = (np.full(n_links, float(raw)) if np.ndim(raw) == 0
+                         else np.asarray(raw, dtype=float))
+                if value.shape != (n_links,):
+                    raise ValueError(f"{name} needs {n_links} entries (one per "
+                                     f"{effect.placed_on}), got shape {value.shape}")
+            else:
+                if np.ndim(raw) != 0:
+                    raise ValueError(f"{name} is a single number, got {raw!r}")
+                value = float(raw)
             if not np.all(np.isfinite(value)):
-                raise ValueError(f"{f.name} must be finite, got {value!r}")
-        for name in ("coulomb_friction", "quadratic_drag", "joint_stiffness"):
-            if np.any(getattr(self, name) < 0):
-                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        if self.forcing_lag < 0:
-            raise ValueError(f"forcing_lag must be non-negative, got {self.forcing_lag!r}")
-        if not self.coulomb_eps > 0:
-            raise ValueError(f"coulomb_eps must be positive, got {self.coulomb_eps!r}")
+                raise ValueError(f"{name} must be finite, got {raw!r}")
+            if effect.non_negative and np.any(np.asarray(value) < 0):
+                raise ValueError(f"{name} must be non-negative, got {raw!r}")
+            coefficients[name] = value
+        all_settings = {name: tuple(map(float, e.settings)) for name, e in _REGISTRY.items()}
+        for name, value in (settings or {}).items():
+            default = get_effect(name).settings
+            value = tuple(map(float, np.atleast_1d(value)))
+            if len(value) != len(default) or not all(v > 0 and np.isfinite(v) for v in value):
+                raise ValueError(f"settings of {name} must be {len(default)} positive numbers, "
+                                 f"got {value!r}")
+            all_settings[name] = value
+        return cls(n_links=n_links, coefficients=coefficients, settings=all_settings)
+
+    def __getattr__(self, name):
+        coefficients = self.__dict__.get("coefficients", {})
+        if name in coefficients:
+            return coefficients[name]
+        raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
+
+    def replace(self, values: dict) -> "Extensions":
+        """The same extensions with some coefficients replaced (name -> value)."""
+        return Extensions.from_dict({**self.coefficients, **values}, self.n_links,
+                                    settings=self.settings)
 
     def to_dict(self) -> dict:
         """Non-zero coefficients, name -> value (lists for per-placement ones)."""
         out = {}
-        for name in EXTENSION_NAMES:
-            value = getattr(self, name)
+        for name, value in self.coefficients.items():
             if np.any(value != 0):
                 out[name] = value.tolist() if np.ndim(value) else value
         return out
@@ -153,31 +364,78 @@ class Extensions:
     @property
     def any_dynamic(self) -> bool:
         """Whether any extension changes the equations of motion."""
-        return bool(np.any(self.coulomb_friction) or np.any(self.quadratic_drag)
-                    or np.any(self.joint_stiffness) or self.forcing_lag or self.forcing_phase)
+        return any(np.any(value) for name, value in self.coefficients.items()
+                   if _REGISTRY[name].placed_on in ("joint", "link", "drive"))
 
-    def kernel_vector(self) -> np.ndarray:
-        """Coefficients in the layout of the compiled kernels, shape (3 n + 2,)."""
-        return np.concatenate([self.coulomb_friction, self.quadratic_drag, self.joint_stiffness,
-                               [self.forcing_lag, self.coulomb_eps]])
+    def active_terms(self) -> list[Effect]:
+        """Joint and link effects with a non-zero coefficient, in registry order."""
+        return [e for name, e in _REGISTRY.items()
+                if e.placed_on in ("joint", "link") and np.any(self.coefficients[name])]
 
-    def joint_torques(self, psi, omega) -> np.ndarray:
-        """Joint torques of Coulomb friction and stiffness, shape (..., n)."""
-        psi = np.asarray(psi, dtype=float)
-        omega = np.asarray(omega, dtype=float)
-        rel = np.diff(psi, axis=-1, prepend=0.0)
-        w = np.diff(omega, axis=-1, prepend=0.0)
-        return (-self.coulomb_friction * np.tanh(w / self.coulomb_eps)
-                - self.joint_stiffness * rel)
+    def forces(self, t, psi, omega, drive=0.0):
+        """Joint torques and link forces of the active terms at one state.
 
-    def link_forces(self, omega) -> np.ndarray:
-        """Generalised forces of the quadratic drag, shape (..., n)."""
-        omega = np.asarray(omega, dtype=float)
-        return -self.quadratic_drag * omega * np.abs(omega)
+        Returns
+        -------
+        joint_torques, link_forces : ndarray, shape (n,)
+        """
+        tau = np.zeros(self.n_links)
+        link = np.zeros(self.n_links)
+        for e in self.active_terms():
+            value = e.numpy_term(t, psi, omega, self.coefficients[e.name],
+                                 self.settings[e.name], drive)
+            if e.placed_on == "joint":
+                tau += value
+            else:
+                link += value
+        return tau, link
 
     def measure(self, angles) -> np.ndarray:
-        """Angles as the sensors read them: ``(1 + s_i) psi_i + b_i``, shape (..., n)."""
-        return (1.0 + self.sensor_gain) * np.asarray(angles) + self.sensor_offset
+        """Angles as the sensors read them, shape (..., n)."""
+        out = np.asarray(angles, dtype=float)
+        channel = sorted((e for e in _REGISTRY.values() if e.placed_on == "channel"),
+                         key=lambda e: e.measure_order)
+        for e in channel:
+            if np.any(self.coefficients[e.name]):
+                out = e.measure(out, self.coefficients[e.name])
+        return out
+
+
+def kernel_layout(extensions: Sequence[Extensions]):
+    """Terms, coefficients and settings of a batch in the layout of the kernels.
+
+    Parameters
+    ----------
+    extensions : sequence of Extensions, length k
+        One per simulation; the batch shares its terms, the union of the
+        active ones.
+
+    Returns
+    -------
+    terms : tuple of compiled terms, length n_terms >= 1
+    coefs : ndarray, shape (k, n_terms, n)
+    pars : ndarray, shape (n_terms, n_settings)
+    acts : ndarray of int64, shape (n_terms,)
+    """
+    n = extensions[0].n_links
+    active = {e.name: e for ext in extensions for e in ext.active_terms()}
+    effects = [e for name, e in _REGISTRY.items() if name in active]
+    if not effects:
+        # numba has no empty tuple of functions: one term with zero coefficients.
+        return ((_kernels.no_term,), np.zeros((len(extensions), 1, n)), np.zeros((1, 1)),
+                np.full(1, _kernels.NO_TERMS, dtype=np.int64))
+    terms = tuple(e.kernel_term for e in effects)
+    coefs = np.array([[ext.coefficients[e.name] for e in effects] for ext in extensions])
+    width = max(1, max(len(e.settings) for e in effects))
+    pars = np.zeros((len(effects), width))
+    for r, e in enumerate(effects):
+        s = extensions[0].settings[e.name]
+        if any(ext.settings[e.name] != s for ext in extensions):
+            raise ValueError(f"settings of {e.name} must be the same for every simulation of a batch")
+        pars[r, :len(s)] = s
+    acts = np.array([_kernels.ACTS_ON_JOINT if e.placed_on == "joint" else _kernels.ACTS_ON_LINK
+                     for e in effects], dtype=np.int64)
+    return terms, np.ascontiguousarray(coefs), pars, acts
 
 
 def extension_parameters(n_links: int, effects=None) -> list[str]:
@@ -191,32 +449,29 @@ def extension_parameters(n_links: int, effects=None) -> list[str]:
     ----------
     n_links : int
     effects : sequence of str, optional
-        Extension names; all of :data:`EXTENSION_NAMES` by default.
+        Extension names; every registered one by default.
 
     Returns
     -------
     list of str
     """
-    effects = EXTENSION_NAMES if effects is None else tuple(effects)
-    unknown = sorted(set(effects) - set(EXTENSION_NAMES))
-    if unknown:
-        raise ValueError(f"unknown extension(s) {', '.join(unknown)}; expected names from "
-                         f"{', '.join(EXTENSION_NAMES)}")
+    effects = tuple(_REGISTRY) if effects is None else tuple(effects)
     names = []
-    for effect in effects:
-        if effect in _SCALAR:
-            names.append(effect)
+    for name in effects:
+        if get_effect(name).per_placement:
+            names += [f"{name}[{i + 1}]" for i in range(n_links)]
         else:
-            names += [f"{effect}[{i + 1}]" for i in range(n_links)]
+            names.append(name)
     return names
 
 
 def parse_extension_parameter(name: str, n_links: int) -> tuple[str, int | None]:
     """``(effect, 0-based index or None)`` of a name from :func:`extension_parameters`."""
     effect, _, rest = name.partition("[")
-    if effect in _SCALAR and not rest:
+    known = _REGISTRY.get(effect)
+    if known is not None and not known.per_placement and not rest:
         return effect, None
-    if effect in _PER_LINK and rest.endswith("]") and rest[:-1].isdigit():
+    if known is not None and known.per_placement and rest.endswith("]") and rest[:-1].isdigit():
         index = int(rest[:-1]) - 1
         if 0 <= index < n_links:
             return effect, index
@@ -226,6 +481,5 @@ def parse_extension_parameter(name: str, n_links: int) -> tuple[str, int | None]
 
 def placement(effect: str, index: int | None) -> str:
     """Where an extension acts, as outputs say it: ``"joint 2"``, ``"channel 1"``, ``"drive"``."""
-    if effect in _SCALAR:
-        return "drive"
-    return f"{_PLACED_ON[effect]} {index + 1}"
+    e = get_effect(effect)
+    return f"{e.placed_on} {index + 1}" if e.per_placement else "drive"

@@ -8,17 +8,28 @@ cost them their order of accuracy.
 Sign convention of the square wave (the reference experiment)::
 
     f(t) = q * sign(sin(2 pi freq t + phase))
+
+The contract with the fast simulator (:meth:`Forcing.kernel_form`): the
+built-in forcings have compiled forms; any other subclass only defines
+:meth:`Forcing.joint_torques` (and :meth:`Forcing.breakpoints` where it jumps)
+and runs on the fast path as its torque sampled on a fine uniform grid,
+never as zero torque.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
+from ._kernels import KIND_NONE, KIND_SAMPLED, KIND_SINE, KIND_SQUARE, KIND_TABLE
 from ._spec import build
 
 __all__ = [
     "Forcing",
+    "KernelForcing",
     "NoForcing",
+    "PeriodicDrive",
     "SquareWave",
     "SineWave",
     "TabulatedTorque",
@@ -26,18 +37,48 @@ __all__ = [
     "forcing_from_record",
 ]
 
-# Codes shared with the compiled kernels.
-KIND_NONE, KIND_SQUARE, KIND_SINE, KIND_TABLE = 0, 1, 2, 3
+#: Sampling step of a forcing without a compiled form, as a fraction of the
+#: simulator's step: linear interpolation between samples then misses a
+#: smooth torque by about (step / 4)^2 / 8 times its second derivative.
+SAMPLING_FRACTION = 0.25
+
+
+class KernelForcing(NamedTuple):
+    """A forcing in the form the compiled kernels take.
+
+    Attributes
+    ----------
+    kind : int
+        One of the kind codes of :mod:`bayespend._kernels`.
+    params : ndarray, shape (4,)
+        ``q, freq, phase, joint - 1`` of a periodic drive.
+    table_times : ndarray
+        Node times of a measured table, or ``[t_first, step]`` of a sampled drive.
+    table_torques : ndarray, shape (m, n_links)
+    """
+
+    kind: int
+    params: np.ndarray
+    table_times: np.ndarray
+    table_torques: np.ndarray
 
 
 class Forcing:
     """Base class: a torque in the joints as a function of time.
 
-    Subclasses define :meth:`joint_torques` and, if discontinuous,
-    :meth:`breakpoints`.
+    A subclass defines :meth:`joint_torques` and, where the torque jumps or
+    kinks, :meth:`breakpoints`.  That is all the fast simulator needs: it
+    samples the torque (:meth:`kernel_form`).  A subclass that defines
+    neither ``joint_torques`` nor ``kernel_form`` is refused when the class
+    is created.
     """
 
-    kind = KIND_NONE
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if (cls.joint_torques is Forcing.joint_torques
+                and cls.kernel_form is Forcing.kernel_form):
+            raise TypeError(f"{cls.__name__} must define joint_torques (the torque in each "
+                            "joint as a function of time)")
 
     def joint_torques(self, t, n_links: int, *, phase_shift: float = 0.0) -> np.ndarray:
         """Torques acting in the joints.
@@ -54,7 +95,7 @@ class Forcing:
         -------
         ndarray, shape (m, n_links) or (n_links,)
         """
-        return np.zeros(np.shape(t) + (n_links,))
+        raise NotImplementedError
 
     def breakpoints(self, t_start: float, t_end: float, *, phase_shift: float = 0.0) -> np.ndarray:
         """Times in the open interval ``(t_start, t_end)`` where the torque jumps or kinks.
@@ -69,9 +110,36 @@ class Forcing:
         """JSON-serialisable description; inverse of :func:`forcing_from_dict`."""
         return {"type": "none"}
 
-    def _kernel_args(self, n_links):
-        """(kind, params, table_times, table_torques) for the compiled kernels."""
-        return self.kind, np.zeros(4), np.zeros(1), np.zeros((1, n_links))
+    def kernel_form(self, n_links: int, t_start: float, t_end: float, *,
+                    max_step: float) -> KernelForcing:
+        """This forcing as the compiled kernels take it, on ``[t_start, t_end]``.
+
+        Without a compiled form of its own, the torque of :meth:`joint_torques`
+        sampled every ``SAMPLING_FRACTION * max_step`` and interpolated
+        linearly; jumps must be listed by :meth:`breakpoints`, where the
+        simulator stops.
+
+        Parameters
+        ----------
+        n_links : int
+        t_start, t_end : float
+            The simulated interval (s).
+        max_step : float
+            Largest step of the simulator (s).
+
+        Returns
+        -------
+        KernelForcing
+        """
+        step = SAMPLING_FRACTION * max_step
+        count = max(2, int(np.ceil((t_end - t_start) / step)) + 2)
+        grid = t_start + step * np.arange(count)
+        torques = np.asarray(self.joint_torques(grid, n_links), dtype=float)
+        if torques.shape != (count, n_links) or not np.all(np.isfinite(torques)):
+            raise ValueError(f"{type(self).__name__}.joint_torques must return finite torques "
+                             f"of shape (len(t), n_links), got shape {torques.shape}")
+        return KernelForcing(KIND_SAMPLED, np.array([0.0, 0.0, 0.0, 0.0]),
+                             np.array([t_start, step]), np.ascontiguousarray(torques))
 
     def __repr__(self):
         args = ", ".join(f"{k}={v!r}" for k, v in self.to_dict().items() if k != "type")
@@ -81,9 +149,24 @@ class Forcing:
 class NoForcing(Forcing):
     """No drive: free swing."""
 
+    def joint_torques(self, t, n_links, *, phase_shift=0.0):
+        return np.zeros(np.shape(t) + (n_links,))
 
-class _PeriodicDrive(Forcing):
-    """A drive of amplitude ``q`` and frequency ``freq`` acting in one joint."""
+    def kernel_form(self, n_links, t_start, t_end, *, max_step):
+        return KernelForcing(KIND_NONE, np.zeros(4), np.zeros(1), np.zeros((1, n_links)))
+
+
+class PeriodicDrive(Forcing):
+    """A periodic drive of amplitude ``q`` and frequency ``freq`` acting in one joint.
+
+    The base of :class:`SquareWave` and :class:`SineWave`; the drive
+    extensions (``forcing_lag``, ``forcing_phase``) act on these.  A subclass
+    defines ``_drive(t, phase_shift)`` (the torque), ``kind`` (its compiled
+    code) and ``type_name``.
+    """
+
+    kind = None
+    type_name = None
 
     def __init__(self, q: float, freq: float, phase: float = 0.0, *, joint: int = 1):
         for name, value in (("q", q), ("freq", freq), ("phase", phase)):
@@ -116,13 +199,13 @@ class _PeriodicDrive(Forcing):
         return {"type": self.type_name, "q": self.q, "freq": self.freq,
                 "phase": self.phase, "joint": self.joint}
 
-    def _kernel_args(self, n_links):
+    def kernel_form(self, n_links, t_start, t_end, *, max_step):
         self._check_joint(n_links)
         params = np.array([self.q, self.freq, self.phase, self.joint - 1], dtype=float)
-        return self.kind, params, np.zeros(1), np.zeros((1, n_links))
+        return KernelForcing(self.kind, params, np.zeros(1), np.zeros((1, n_links)))
 
 
-class SquareWave(_PeriodicDrive):
+class SquareWave(PeriodicDrive):
     """Square torque ``q * sign(sin(2 pi freq t + phase))`` in one joint.
 
     Parameters
@@ -153,7 +236,7 @@ class SquareWave(_PeriodicDrive):
         return times[(times > t_start) & (times < t_end)]
 
 
-class SineWave(_PeriodicDrive):
+class SineWave(PeriodicDrive):
     """Sinusoidal torque ``q * sin(2 pi freq t + phase)`` in one joint.
 
     Parameters are those of :class:`SquareWave`.
@@ -178,8 +261,6 @@ class TabulatedTorque(Forcing):
     torques : array_like, shape (m, n_links) or (m,)
         Torque in each joint (N m); a 1-D array is the torque in joint 1.
     """
-
-    kind = KIND_TABLE
 
     def __init__(self, times, torques):
         times = np.asarray(times, dtype=float)
@@ -230,8 +311,8 @@ class TabulatedTorque(Forcing):
         return (f"TabulatedTorque({self.times.size} samples, t = {self.times[0]:g}.."
                 f"{self.times[-1]:g} s, {self.torques.shape[1]} joint(s))")
 
-    def _kernel_args(self, n_links):
-        return self.kind, np.zeros(4), self.times, self._padded(n_links)
+    def kernel_form(self, n_links, t_start, t_end, *, max_step):
+        return KernelForcing(KIND_TABLE, np.zeros(4), self.times, self._padded(n_links))
 
 
 def forcing_from_dict(spec: dict) -> Forcing:

@@ -17,10 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _kernels
-from .extensions import Extensions
-from .forcing import Forcing, NoForcing, SquareWave, _PeriodicDrive
-from .model import (_generalized_forces, _mass_matrix, damping_matrix, n_links_from_params,
-                    unpack_params)
+from .extensions import Extensions, kernel_layout
+from .forcing import Forcing, NoForcing, PeriodicDrive, SquareWave
+from .model import generalized_forces, mass_matrix, n_links_from_params
 
 __all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
            "DEFAULT_MAX_STEP"]
@@ -109,9 +108,9 @@ class BatchSimulationResult:
     @property
     def measured_angles(self) -> np.ndarray:
         """Angles as the sensors read them, shape (n_sims, n_times, n_links)."""
-        offset = np.stack([e.sensor_offset for e in self.extensions])[:, None, :]
-        gain = np.stack([e.sensor_gain for e in self.extensions])[:, None, :]
-        return (1.0 + gain) * self.angles + offset
+        if all(e is self.extensions[0] for e in self.extensions):
+            return self.extensions[0].measure(self.angles)
+        return np.stack([e.measure(a) for e, a in zip(self.extensions, self.angles)])
 
 
 def _check_times(times, t0):
@@ -158,7 +157,7 @@ def _check_forcing(forcing, ext):
     forcing = NoForcing() if forcing is None else forcing
     if not isinstance(forcing, Forcing):
         raise TypeError(f"forcing must be a bayespend Forcing, got {type(forcing).__name__}")
-    if (ext.forcing_lag or ext.forcing_phase) and not isinstance(forcing, _PeriodicDrive):
+    if (ext.forcing_lag or ext.forcing_phase) and not isinstance(forcing, PeriodicDrive):
         raise ValueError("forcing_lag and forcing_phase act on a square or sine drive, "
                          f"not on {type(forcing).__name__}")
     return forcing
@@ -171,12 +170,13 @@ def _check_max_step(max_step):
     return max_step
 
 
-def _kernel_inputs(forcing, ext, n, t0, t_end):
-    kind, fpar, tab_t, tab_u = forcing._kernel_args(n)
-    fpar = fpar.copy()
+def _kernel_inputs(forcing, ext, n, t0, t_end, max_step):
+    form = forcing.kernel_form(n, t0, t_end, max_step=max_step)
+    fpar = np.array(form.params, dtype=float)
     fpar[2] += ext.forcing_phase
-    breaks = forcing.breakpoints(t0, t_end, phase_shift=ext.forcing_phase)
-    return kind, fpar, np.ascontiguousarray(tab_t), np.ascontiguousarray(tab_u), breaks
+    breaks = np.asarray(forcing.breakpoints(t0, t_end, phase_shift=ext.forcing_phase), dtype=float)
+    return (form.kind, fpar, np.ascontiguousarray(form.table_times, dtype=float),
+            np.ascontiguousarray(form.table_torques, dtype=float), breaks)
 
 
 def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
@@ -218,12 +218,13 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
     state0 = _check_state(y0, n)
     if backend == "fast":
         max_step = _check_max_step(max_step)
-        kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, ext, n, t0, times[-1])
+        kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, ext, n, t0, times[-1], max_step)
+        terms, coefs, pars, acts = kernel_layout([ext])
         angles = np.empty((times.size, n))
         rates = np.empty((times.size, n))
         status, n_rhs, t_fail = _kernels.integrate(
-            mu, n, ext.kernel_vector(), kind, fpar, tab_t, tab_u, breaks, times, t0, state0,
-            max_step, angles, rates, *_kernels.scratch(n))
+            mu, n, terms, coefs[0], pars, acts, ext.forcing_lag, kind, fpar, tab_t, tab_u, breaks,
+            times, t0, state0, max_step, angles, rates, *_kernels.scratch(n))
         message = _MESSAGES[status] + ("" if status == 0 else f" at t = {t_fail:.6g} s.")
         return SimulationResult(times, angles, rates, int(status), message, int(n_rhs),
                                 "fast", ext)
@@ -275,21 +276,22 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
         _check_forcing(forcing, e)
     state0 = np.ascontiguousarray(_check_state(y0, n, (k,)))
     max_step = _check_max_step(max_step)
-    kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1])
+    kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1], max_step)
+    terms, coefs, pars, acts = kernel_layout(exts)
+    lags = np.array([e.forcing_lag for e in exts])
     angles = np.empty((k, times.size, n))
     rates = np.empty((k, times.size, n))
     status = np.empty(k, dtype=np.int64)
     n_rhs = np.empty(k, dtype=np.int64)
-    ext_matrix = np.ascontiguousarray(np.stack([e.kernel_vector() for e in exts]))
     if k == 1:
         # One simulation gains nothing from the thread pool, and waking it
         # leaves OpenMP threads spinning against the caller's next NumPy call.
         status[0], n_rhs[0], _ = _kernels.integrate(
-            mus[0], n, ext_matrix[0], kind, fpar, tab_t, tab_u, breaks, times, t0, state0[0],
-            max_step, angles[0], rates[0], *_kernels.scratch(n))
+            mus[0], n, terms, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
+            times, t0, state0[0], max_step, angles[0], rates[0], *_kernels.scratch(n))
     else:
-        _kernels.integrate_batch(mus, n, ext_matrix, kind, fpar, tab_t, tab_u, breaks, times, t0,
-                                 state0, max_step, angles, rates, status, n_rhs)
+        _kernels.integrate_batch(mus, n, terms, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u,
+                                 breaks, times, t0, state0, max_step, angles, rates, status, n_rhs)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 
 
@@ -307,10 +309,9 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
     from scipy.linalg import cho_solve
 
     lag = ext.forcing_lag
-    drive_joint = forcing.joint - 1 if isinstance(forcing, _PeriodicDrive) else 0
-
-    B, N, M, c = unpack_params(mu)
-    C = damping_matrix(c)
+    # The drive torque the extension terms see: the periodic drive's applied
+    # torque, else the torque in joint 1 (as in the kernels).
+    drive_joint = forcing.joint - 1 if isinstance(forcing, PeriodicDrive) else 0
 
     def rhs(t, y, torque):
         psi, omega, u = y[:n], y[n:2 * n], y[2 * n]
@@ -320,11 +321,11 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
             du = (tau[drive_joint] - u) / lag
             tau = np.zeros(n)
             tau[drive_joint] = u
-        force = (_generalized_forces(N, M, C, psi, omega, tau + ext.joint_torques(psi, omega))
-                 + ext.link_forces(omega))
+        extra_torques, link_forces = ext.forces(t, psi, omega, tau[drive_joint])
+        force = generalized_forces(mu, psi, omega, tau + extra_torques) + link_forces
         # Cholesky, as in the fast path: a mass matrix that is not positive
         # definite is a failure, not something to solve through.
-        accel = cho_solve((np.linalg.cholesky(_mass_matrix(B, N, psi)), True), force)
+        accel = cho_solve((np.linalg.cholesky(mass_matrix(mu, psi)), True), force)
         return np.concatenate([omega, accel, [du]])
 
     edges = np.concatenate([[t0], forcing.breakpoints(t0, times[-1], phase_shift=ext.forcing_phase),
