@@ -10,10 +10,11 @@ apart on the fast simulator (:func:`bayespend.simulate`):
 - :func:`lyapunov_exponent` estimates the largest Lyapunov exponent by
   Benettin's two-trajectory method: negative on a stable periodic response,
   positive on a chaotic one.
-- :func:`bifurcation_sweep` runs both over a range of drive frequencies and
-  :func:`plot_bifurcation` draws the diagram.
-- :func:`plot_reference_response` draws a simulation over a measurement in
-  the style of the reference study's figures.
+- :func:`bifurcation_sweep` runs both over a range of drive frequencies.
+
+The figures are in :mod:`bayespend.plots`: :func:`~bayespend.plots.plot_bifurcation`
+draws the diagram of a sweep, :func:`~bayespend.plots.plot_reference_response`
+a simulation over a measurement in the style of the reference study's figures.
 
 States are compared on the full state, angles (rad) and rates (rad/s) alike,
 with angle differences wrapped to (-pi, pi]: a link that went once around is
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .extensions import Extensions
-from .forcing import SineWave, SquareWave, _PeriodicDrive
+from .forcing import PeriodicDrive, SineWave, SquareWave
 from .model import n_links_from_params
 from .simulate import simulate
 
@@ -39,8 +40,6 @@ __all__ = [
     "SweepPoint",
     "bifurcation_sweep",
     "lyapunov_exponent",
-    "plot_bifurcation",
-    "plot_reference_response",
     "poincare_section",
 ]
 
@@ -88,7 +87,7 @@ def _check_tol(tol):
 
 
 def _drive_frequency(forcing, what):
-    if not isinstance(forcing, _PeriodicDrive):
+    if not isinstance(forcing, PeriodicDrive):
         raise ValueError(f"{what} needs a periodic drive (SquareWave or SineWave) to sample "
                          f"once per period, got {type(forcing).__name__}")
     return forcing.freq
@@ -326,7 +325,7 @@ def lyapunov_exponent(mu, forcing, *, t_transient, n_periods, d0=1e-8, y0=None,
     if ext.forcing_lag:
         raise ValueError("lyapunov_exponent cannot use forcing_lag: restarting the simulator "
                          "at each renormalisation would reset its lagged torque")
-    if isinstance(forcing, _PeriodicDrive):
+    if isinstance(forcing, PeriodicDrive):
         if period is not None:
             raise ValueError(f"period is set by the drive ({1 / forcing.freq:g} s); "
                              f"do not give period={period!r} as well")
@@ -468,106 +467,3 @@ def bifurcation_sweep(mu, *, q, freqs, phase, t_transient, n_periods, y0=None,
         sweep.append(SweepPoint(float(freq), lyap.exponent, section.n_distinct(tol=tol),
                                 period is not None, period, section.angles))
     return sweep
-
-
-# --------------------------------------------------------------------------- plots
-
-def plot_bifurcation(sweep, *, fig=None):
-    """Bifurcation diagram: section angles of each link and the Lyapunov exponent vs frequency.
-
-    Parameters
-    ----------
-    sweep : sequence of SweepPoint
-        As returned by :func:`bifurcation_sweep`.
-    fig : matplotlib.figure.Figure, optional
-        Empty, or holding the n_links + 1 axes of an earlier call.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        One panel per link (section angles in degrees, one dot per point)
-        over a panel of the Lyapunov exponent (1/s), periodic frequencies
-        marked with open circles, the others filled.
-    """
-    from .plots import SIMULATION_COLOR, _figure, _link_label
-
-    if len(sweep) == 0:
-        raise ValueError("sweep is empty")
-    n = sweep[0].section_angles.shape[1]
-    fig, axes = _figure(fig, n + 1, height=1.6)
-    for i, ax in enumerate(axes[:-1]):
-        for point in sweep:
-            angles = np.rad2deg(point.section_angles[:, i])
-            ax.plot(np.full(angles.size, point.freq), angles, ".", ms=1.5, mew=0,
-                    color=SIMULATION_COLOR)
-        ax.set_ylim(-180, 180)
-        ax.set_yticks([-180, -90, 0, 90, 180])
-        ax.set_ylabel(_link_label(i))
-    freqs = np.array([p.freq for p in sweep])
-    lyap = np.array([p.lyapunov for p in sweep])
-    periodic = np.array([p.periodic for p in sweep])
-    ax = axes[-1]
-    ax.axhline(0.0, color="0.7", lw=0.8, zorder=0)
-    ax.plot(freqs, lyap, color=SIMULATION_COLOR, lw=0.8)
-    ax.plot(freqs[periodic], lyap[periodic], "o", mfc="white", mec=SIMULATION_COLOR, ms=3.5,
-            label="periodic")
-    ax.plot(freqs[~periodic], lyap[~periodic], "o", color=SIMULATION_COLOR, ms=3.5,
-            label="not periodic")
-    ax.set_ylabel(r"$\lambda_1$ (1/s)")
-    ax.set_xlabel("drive frequency (Hz)")
-    if not ax.get_legend():
-        ax.legend(loc="best", frameon=False, fontsize=8)
-    fig.align_ylabels(axes)
-    return fig
-
-
-def plot_reference_response(record, simulated_angles, *, t_window=(200.0, 300.0), title=None,
-                            fig=None):
-    """Simulated link angles over a measurement, as in the reference study's figures.
-
-    Parameters
-    ----------
-    record : Record
-        The measurement: ``times`` shape (n_samples,), ``angles`` shape
-        (n_samples, n_links), rad; drawn in grey.
-    simulated_angles : ndarray, shape (n_samples, n_links)
-        Simulated angles (rad) on the record's grid; drawn in black over it.
-    t_window : (float, float)
-        Time range shown (s).
-    title : str, optional
-        Title of the top panel, e.g. the drive frequency.
-    fig : matplotlib.figure.Figure, optional
-        Empty, or holding the n_links axes of an earlier call.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        One panel per link, angles in degrees; lines labelled
-        ``"measurement"`` and ``"simulation"``.
-    """
-    from .plots import (
-        MEASUREMENT_COLOR,
-        SIMULATION_COLOR,
-        _figure,
-        _figure_legend,
-        _link_label,
-        _on_record_grid,
-        _time_mask,
-    )
-
-    simulated = _on_record_grid("simulated_angles", simulated_angles, record)
-    shown = _time_mask(record.times, t_window)
-    fig, axes = _figure(fig, record.n_links)
-    times = record.times[shown]
-    for i, ax in enumerate(axes):
-        ax.plot(times, np.rad2deg(record.angles[shown, i]), color=MEASUREMENT_COLOR, lw=1.6,
-                label="measurement")
-        ax.plot(times, np.rad2deg(simulated[shown, i]), color=SIMULATION_COLOR, lw=0.8,
-                label="simulation")
-        ax.set_ylabel(_link_label(i))
-        ax.margins(x=0)
-    axes[-1].set_xlabel("t (s)")
-    _figure_legend(fig, axes, ncols=2)
-    if title is not None:
-        axes[0].set_title(title, loc="left")  # left: the legend sits at the centre
-    return fig

@@ -1,4 +1,10 @@
-"""Plots.  Each function takes an optional figure, returns the figure, never shows it.
+"""Plots: every figure bayespend makes.  Each takes an optional figure, returns it, never shows it.
+
+The figures of every concept are here -- records and fits, posterior
+samples, covariance, residual diagnostics, ranked causes, chaos (the
+bifurcation diagram, the reference study's response) -- and only figures:
+what a plot shows is computed by the module of its concept
+(:mod:`bayespend.residuals`, :mod:`bayespend.chaos`, ...) and drawn here.
 
 Figures are built with :class:`matplotlib.figure.Figure` directly, not with
 pyplot, so they need no display and leave no global state behind:
@@ -19,8 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .residuals import autocorrelation, residual_spectrum, spectrum_nperseg, white_noise_psd
+
 __all__ = [
     "plot_autocorrelation",
+    "plot_bifurcation",
     "plot_causes",
     "plot_corner",
     "plot_correlation",
@@ -28,12 +37,12 @@ __all__ = [
     "plot_eigenspectrum",
     "plot_predictive",
     "plot_record",
+    "plot_reference_response",
     "plot_residual_analysis",
     "plot_residual_autocorrelation",
     "plot_residual_spectrum",
     "plot_residuals",
     "plot_traces",
-    "white_noise_psd",
 ]
 
 MEASUREMENT_COLOR = "0.6"
@@ -291,6 +300,97 @@ def plot_residuals(record, residuals, *, noise_floor=None, t_window=None, fig=No
                    for line in axes[0].lines if line.get_label() == label]
         fig.legend(handles, ["residual", r"$\pm$2 noise sd"], loc="outside upper center",
                    frameon=False, ncols=2)
+    return fig
+
+
+# --------------------------------------------------------------------------- chaos
+
+def plot_bifurcation(sweep, *, fig=None):
+    """Bifurcation diagram: section angles of each link and the Lyapunov exponent vs frequency.
+
+    Parameters
+    ----------
+    sweep : sequence of SweepPoint
+        As returned by :func:`bayespend.chaos.bifurcation_sweep`.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the n_links + 1 axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per link (section angles in degrees, one dot per point)
+        over a panel of the Lyapunov exponent (1/s), periodic frequencies
+        marked with open circles, the others filled.
+    """
+    if len(sweep) == 0:
+        raise ValueError("sweep is empty")
+    n = sweep[0].section_angles.shape[1]
+    fig, axes = _figure(fig, n + 1, height=1.6)
+    for i, ax in enumerate(axes[:-1]):
+        for point in sweep:
+            angles = np.rad2deg(point.section_angles[:, i])
+            ax.plot(np.full(angles.size, point.freq), angles, ".", ms=1.5, mew=0,
+                    color=SIMULATION_COLOR)
+        ax.set_ylim(-180, 180)
+        ax.set_yticks([-180, -90, 0, 90, 180])
+        ax.set_ylabel(_link_label(i))
+    freqs = np.array([p.freq for p in sweep])
+    lyap = np.array([p.lyapunov for p in sweep])
+    periodic = np.array([p.periodic for p in sweep])
+    ax = axes[-1]
+    ax.axhline(0.0, color="0.7", lw=0.8, zorder=0)
+    ax.plot(freqs, lyap, color=SIMULATION_COLOR, lw=0.8)
+    ax.plot(freqs[periodic], lyap[periodic], "o", mfc="white", mec=SIMULATION_COLOR, ms=3.5,
+            label="periodic")
+    ax.plot(freqs[~periodic], lyap[~periodic], "o", color=SIMULATION_COLOR, ms=3.5,
+            label="not periodic")
+    ax.set_ylabel(r"$\lambda_1$ (1/s)")
+    ax.set_xlabel("drive frequency (Hz)")
+    if not ax.get_legend():
+        ax.legend(loc="best", frameon=False, fontsize=8)
+    fig.align_ylabels(axes)
+    return fig
+
+
+def plot_reference_response(record, simulated_angles, *, t_window=(200.0, 300.0), title=None,
+                            fig=None):
+    """Simulated link angles over a measurement, as in the reference study's figures.
+
+    Parameters
+    ----------
+    record : Record
+        The measurement: ``times`` shape (n_samples,), ``angles`` shape
+        (n_samples, n_links), rad; drawn in grey.
+    simulated_angles : ndarray, shape (n_samples, n_links)
+        Simulated angles (rad) on the record's grid; drawn in black over it.
+    t_window : (float, float)
+        Time range shown (s).
+    title : str, optional
+        Title of the top panel, e.g. the drive frequency.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the n_links axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per link, angles in degrees; lines labelled
+        ``"measurement"`` and ``"simulation"``.
+    """
+    simulated = _on_record_grid("simulated_angles", simulated_angles, record)
+    shown = _time_mask(record.times, t_window)
+    fig, axes = _figure(fig, record.n_links)
+    times = record.times[shown]
+    for i, ax in enumerate(axes):
+        ax.plot(times, np.rad2deg(record.angles[shown, i]), color=MEASUREMENT_COLOR, lw=1.6,
+                label="measurement")
+        ax.plot(times, np.rad2deg(simulated[shown, i]), color=SIMULATION_COLOR, lw=0.8,
+                label="simulation")
+        ax.set_ylabel(_link_label(i))
+        ax.margins(x=0)
+    axes[-1].set_xlabel("t (s)")
+    _figure_legend(fig, axes, ncols=2)
+    if title is not None:
+        axes[0].set_title(title, loc="left")  # left: the legend sits at the centre
     return fig
 
 
@@ -610,42 +710,6 @@ def _channel_label(i):
     return rf"$\Delta\psi_{i + 1}$"
 
 
-def white_noise_psd(sd, dt):
-    """One-sided power spectral density of white noise of sd `sd` sampled every `dt`.
-
-    White noise of variance ``sd^2`` sampled at ``fs = 1 / dt`` spreads its
-    variance evenly over ``0 .. fs / 2``; the one-sided density (the scaling of
-    ``scipy.signal.welch`` and :func:`bayespend.residuals.residual_spectrum`)
-    is therefore ``sd^2 / (fs / 2) = 2 sd^2 dt``.
-
-    Parameters
-    ----------
-    sd : float or ndarray
-        Noise sd (rad, or any unit u).
-    dt : float
-        Sample spacing (s), > 0.
-
-    Returns
-    -------
-    float or ndarray
-        ``2 sd^2 dt`` (rad^2 / Hz, or u^2 / Hz), the shape of `sd`.
-    """
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number, got {dt!r}")
-    return 2.0 * np.square(sd) * dt
-
-
-def _default_nperseg(n, dt, drive_freq):
-    """Welch segment length: that of :func:`bayespend.residuals.analyse_residuals`.
-
-    ``min(n, max(256, n // 4))``, lengthened to hold 8 drive periods when a
-    drive frequency is given, so that the harmonics are resolved.
-    """
-    if drive_freq is None:
-        return min(n, max(256, n // 4))
-    return min(n, max(256, n // 4, int(np.ceil(8.0 / (drive_freq * dt)))))
-
-
 def plot_residual_autocorrelation(residuals, *, max_lag=None, fig=None):
     """Autocorrelation of each residual channel with the white-noise band.
 
@@ -673,8 +737,6 @@ def plot_residual_autocorrelation(residuals, *, max_lag=None, fig=None):
         constant channel); the lines ``"+1.96/sqrt(n)"`` and ``"-1.96/sqrt(n)"``
         bound the white-noise band.
     """
-    from .residuals import autocorrelation
-
     residuals = _residual_array(residuals)
     n, n_links = residuals.shape
     if max_lag is None:
@@ -725,7 +787,7 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
     noise_floor : float or ndarray, shape (n_links,), optional
         Measurement-noise sd (rad), shared or per channel (e.g.
         ``ResidualAnalysis.noise_floor``).  A horizontal line marks the
-        level :func:`white_noise_psd` ``= 2 sd^2 dt`` (dt the median
+        level :func:`bayespend.residuals.white_noise_psd` ``= 2 sd^2 dt`` (dt the median
         spacing) that white noise of that sd would give: a model that explains
         everything but the noise has a spectrum scattered about it; power
         above it is misfit beyond noise.
@@ -738,8 +800,8 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
         ``"flagged harmonic"``.  Needs `drive_freq`.
     nperseg : int, optional
         Welch segment length; by default that of
-        :func:`bayespend.residuals.analyse_residuals`: ``min(n, max(256, n // 4))``,
-        with a drive frequency at least 8 drive periods.
+        :func:`bayespend.residuals.analyse_residuals`,
+        :func:`bayespend.residuals.spectrum_nperseg`.
     fig : matplotlib.figure.Figure, optional
         Empty, or holding the n_links axes of an earlier call.
 
@@ -755,8 +817,6 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
         ``h * drive_freq``; the line
         ``"white noise at floor"`` at ``2 (floor in deg)^2 dt``.
     """
-    from .residuals import residual_spectrum
-
     times = np.asarray(times, dtype=float)
     if times.ndim != 1:
         raise ValueError(f"times must have shape (n_samples,), got {times.shape}")
@@ -779,7 +839,7 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
             raise ValueError(f"flagged must have shape (n_flagged, {n_links}), "
                              f"got {flagged.shape}")
     if nperseg is None:
-        nperseg = _default_nperseg(n, dt, drive_freq)
+        nperseg = spectrum_nperseg(n, dt, drive_freq)
     freqs, power = residual_spectrum(residuals, times, nperseg=nperseg)
     freqs, power = freqs[1:], np.rad2deg(np.rad2deg(power[1:]))  # rad^2 -> deg^2
     harmonics = []
@@ -806,17 +866,6 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
     fig.align_ylabels(axes)
     _unique_legend(fig, axes)
     return fig
-
-
-def _strongest_regressors(cross, channel, top):
-    """Indices of the `top` regressors of largest ``max_abs`` in `channel`, largest first.
-
-    Constant regressors (NaN) are left out; ties keep the column order.
-    """
-    row = np.asarray(cross.max_abs[channel], dtype=float)
-    finite = np.flatnonzero(np.isfinite(row))
-    order = finite[np.argsort(-row[finite], kind="stable")]
-    return order[:top]
 
 
 def plot_cross_correlations(cross, *, top=6, dt=None, fig=None):
@@ -848,7 +897,7 @@ def plot_cross_correlations(cross, *, top=6, dt=None, fig=None):
         ``"-white level"`` are at ``+-cross.white_level``.  A channel without
         any non-constant regressor says so in its panel.
     """
-    for attr in ("names", "max_abs", "value", "lag", "white_level"):
+    for attr in ("names", "max_abs", "value", "lag", "white_level", "ranked"):
         if not hasattr(cross, attr):
             raise ValueError(f"cross must be a CrossCorrelations, it has no {attr!r}")
     if isinstance(top, bool) or int(top) != top or top < 1:
@@ -864,7 +913,7 @@ def plot_cross_correlations(cross, *, top=6, dt=None, fig=None):
     if n_links < 1:
         raise ValueError("cross holds no channel")
     white = float(cross.white_level)
-    shown = [_strongest_regressors(cross, i, top) for i in range(n_links)]
+    shown = [cross.ranked(i, top=top) for i in range(n_links)]
     n_rows = max(1, max(len(s) for s in shown))
     longest = max((len(str(name)) for name in cross.names), default=4)
     fig, axes = _figure(fig, n_links, height=0.5 + 0.28 * n_rows,

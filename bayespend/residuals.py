@@ -1,6 +1,6 @@
 """Residual diagnostics: is the misfit of a fitted model more than noise?
 
-The first step of the discrepancy workflow (DESIGN.md section 4).  After a
+The first step of the discrepancy workflow (docs/design.md §4.3).  After a
 fit, the residuals ``r = measured angles - simulated angles`` (shape
 ``(n_samples, n_links)``, rad) are compared with what measurement noise alone
 would give:
@@ -55,6 +55,8 @@ __all__ = [
     "noise_floor",
     "regressor_hint",
     "residual_spectrum",
+    "spectrum_nperseg",
+    "white_noise_psd",
 ]
 
 #: Methods of :func:`noise_floor`.
@@ -359,6 +361,57 @@ def ljung_box_lags(n_samples):
 
 # -- spectrum -----------------------------------------------------------------------------------
 
+def spectrum_nperseg(n_samples, dt, drive_freq=None):
+    """Welch segment length of :func:`analyse_residuals` (and of the spectrum plots).
+
+    ``min(n, max(256, n // 4))``: about seven half-overlapping Hann segments.
+    With a drive frequency, lengthened to hold 8 drive periods, so that the
+    harmonics are resolved.
+
+    Parameters
+    ----------
+    n_samples : int
+    dt : float
+        Sample spacing (s).
+    drive_freq : float, optional
+        Drive frequency (Hz).
+
+    Returns
+    -------
+    int
+    """
+    n = int(n_samples)
+    if drive_freq is None:
+        return min(n, max(256, n // 4))
+    return min(n, max(256, n // 4, int(np.ceil(8.0 / (drive_freq * dt)))))
+
+
+def white_noise_psd(sd, dt):
+    """One-sided power spectral density of white noise of sd `sd` sampled every `dt`.
+
+    White noise of variance ``sd^2`` sampled at ``fs = 1 / dt`` spreads its
+    variance evenly over ``0 .. fs / 2``; the one-sided density (the scaling of
+    ``scipy.signal.welch`` and :func:`residual_spectrum`) is therefore
+    ``sd^2 / (fs / 2) = 2 sd^2 dt``: the level about which the spectrum of
+    residuals that are noise alone scatters.
+
+    Parameters
+    ----------
+    sd : float or ndarray
+        Noise sd (rad, or any unit u).
+    dt : float
+        Sample spacing (s), > 0.
+
+    Returns
+    -------
+    float or ndarray
+        ``2 sd^2 dt`` (rad^2 / Hz, or u^2 / Hz), the shape of `sd`.
+    """
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number, got {dt!r}")
+    return 2.0 * np.square(sd) * dt
+
+
 def residual_spectrum(r, times, *, nperseg=None):
     """One-sided power spectral density of the residuals, per channel (Welch).
 
@@ -371,7 +424,8 @@ def residual_spectrum(r, times, *, nperseg=None):
         one is first interpolated linearly onto a uniform grid of the median
         spacing (which smooths the noise a little at high frequencies).
     nperseg : int, optional
-        Segment length; by default ``min(n, max(256, n // 4))`` -- about seven
+        Segment length; by default :func:`spectrum_nperseg` without a drive
+        frequency, ``min(n, max(256, n // 4))`` -- about seven
         half-overlapping Hann segments, a frequency resolution of
         ``4 / duration``.
 
@@ -393,7 +447,7 @@ def residual_spectrum(r, times, *, nperseg=None):
         r = np.column_stack([np.interp(grid, times, r[:, i]) for i in range(r.shape[1])])
         n = r.shape[0]
     if nperseg is None:
-        nperseg = min(n, max(256, n // 4))
+        nperseg = spectrum_nperseg(n, dt)
     nperseg = int(min(nperseg, n))
     freqs, power = signal.welch(r, fs=1.0 / dt, nperseg=nperseg, axis=0)
     return freqs, power
@@ -537,12 +591,33 @@ class CrossCorrelations:
         """``4 / sqrt(n)``: what white residuals rarely exceed, even maximised over lags and regressors."""
         return 4.0 / math.sqrt(self.n_samples)
 
+    def ranked(self, channel, *, top=None):
+        """Regressors of ``channel`` (0-based) by decreasing ``max_abs``.
+
+        Constant regressors (NaN) are left out; ties keep the column order.
+
+        Parameters
+        ----------
+        channel : int
+        top : int, optional
+            Keep only the first ``top``.
+
+        Returns
+        -------
+        ndarray of int, shape (n_ranked,)
+            Column indices into :attr:`names`, at most ``top`` of them.
+        """
+        row = np.asarray(self.max_abs[channel], dtype=float)
+        finite = np.flatnonzero(np.isfinite(row))
+        order = finite[np.argsort(-row[finite], kind="stable")]
+        return order if top is None else order[:top]
+
     def strongest(self, channel):
         """``(name, value, lag)`` of the largest ``|c|`` of ``channel`` (0-based); None if no regressor."""
-        row = self.max_abs[channel]
-        if row.size == 0 or np.all(np.isnan(row)):
+        best = self.ranked(channel, top=1)
+        if best.size == 0:
             return None
-        j = int(np.nanargmax(row))
+        j = int(best[0])
         return self.names[j], float(self.value[channel, j]), int(self.lag[channel, j])
 
     def to_dict(self) -> dict:
@@ -667,7 +742,7 @@ _HINTS = [(re.compile(pattern), hint) for pattern, hint in (
 
 
 def regressor_hint(name):
-    """The model extension (DESIGN.md section 4) whose signature regressor ``name`` is, or None.
+    """The model extension (docs/design.md §4.2) whose signature regressor ``name`` is, or None.
 
     A correlation is a hint, not a proof: the fit absorbs part of any missing
     term, and the regressors are correlated among themselves.
@@ -865,7 +940,7 @@ def analyse_residuals(times, residuals, *, record_angles, rates=None, angles_sim
 
     harmonics = None
     if drive_freq is not None:
-        nperseg = min(n, max(256, n // 4, int(np.ceil(8.0 / (drive_freq * dt)))))
+        nperseg = spectrum_nperseg(n, dt, drive_freq)
         freqs, power = residual_spectrum(r, times, nperseg=nperseg)
         harmonics = harmonic_peaks(freqs, power, drive_freq, threshold=th["harmonic_ratio"])
 

@@ -23,7 +23,7 @@ import numpy as np
 
 import bayespend as bp
 
-#: Rig parameters: the reference values (DESIGN.md section 1).
+#: Rig parameters: the reference values (docs/design.md §1.2).
 MU = bp.PAPER_PARAMS
 #: Square drive in joint 1, q * sign(sin(2 pi f t + phase)): amplitude (N m) and phase (rad).
 Q, PHASE = 2.0, 0.163

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib.figure import Figure
 
 import bayespend as bp
 from bayespend import chaos
@@ -15,12 +14,6 @@ from bayespend.datasets import REFERENCE_FREQUENCIES, data_path, reference_recor
 from bayespend.model import _mass_matrix, damping_matrix, unpack_params
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def reference_drive(freq):
-    """The reference study's square drive: q = 2 N m in joint 1, phase 0.163 rad."""
-    return bp.SquareWave(2.0, freq, 0.163)
-
 
 # Baker & Gollub's driven pendulum, theta'' + theta' / 2 + sin(theta) = g cos(2 t / 3)
 # (Chaotic Dynamics: An Introduction, 1990): period 1 at g = 0.9, period 2 at
@@ -39,12 +32,12 @@ def state(result):
 
 # --------------------------------------------------------------------------- Poincaré section
 
-def test_section_is_the_wrapped_state_once_per_drive_period():
+def test_section_is_the_wrapped_state_once_per_drive_period(reference_mu, reference_drive):
     drive = reference_drive(0.67)  # chaotic: the links go over the top
-    section = chaos.poincare_section(bp.PAPER_PARAMS, drive, t_transient=200.0, n_periods=40)
+    section = chaos.poincare_section(reference_mu, drive, t_transient=200.0, n_periods=40)
     assert section.points.shape == (40, 6) and section.freq == 0.67
     np.testing.assert_allclose(section.times, 200.0 + np.arange(40) / 0.67, rtol=0, atol=1e-12)
-    direct = bp.simulate(bp.PAPER_PARAMS, drive, section.times, t0=0.0)
+    direct = bp.simulate(reference_mu, drive, section.times, t0=0.0)
     turns = np.round(direct.angles / (2 * np.pi))
     assert np.abs(turns).max() >= 1  # so the wrapping is tested
     np.testing.assert_allclose(section.angles, direct.angles - 2 * np.pi * turns, atol=1e-9)
@@ -101,8 +94,8 @@ def test_lyapunov_of_a_damped_free_single_pendulum_is_minus_c_over_2b():
     assert lyap.exponent == pytest.approx(-0.1, abs=0.002)  # measured -0.0996
 
 
-def test_lyapunov_of_the_damped_free_triple_pendulum_is_its_slowest_mode():
-    mu = np.asarray(bp.PAPER_PARAMS)
+def test_lyapunov_of_the_damped_free_triple_pendulum_is_its_slowest_mode(reference_mu):
+    mu = reference_mu
     B, N, M, c = unpack_params(mu)
     mass = _mass_matrix(B, N, np.zeros(3))
     linear = np.block([[np.zeros((3, 3)), np.eye(3)],
@@ -116,8 +109,8 @@ def test_lyapunov_of_the_damped_free_triple_pendulum_is_its_slowest_mode():
     assert lyap.exponent == pytest.approx(slowest, abs=0.003)  # measured -0.0471
 
 
-def test_lyapunov_of_a_periodic_response_is_its_floquet_exponent():
-    mu, drive = bp.PAPER_PARAMS, reference_drive(0.4)
+def test_lyapunov_of_a_periodic_response_is_its_floquet_exponent(reference_mu, drive_04hz):
+    mu, drive = reference_mu, drive_04hz
     period = 1 / 0.4
 
     def period_map(y, t0=400.0):
@@ -154,19 +147,19 @@ def test_lyapunov_of_a_periodic_single_pendulum_obeys_liouville():
 # --------------------------------------------------------------------------- reference study
 
 @pytest.mark.parametrize("freq", REFERENCE_FREQUENCIES)
-def test_reference_response_is_periodic_over_200_to_300_s(freq):
+def test_reference_response_is_periodic_over_200_to_300_s(freq, reference_mu, reference_drive):
     n_periods = round(100 * freq)
     drive = reference_drive(freq)
-    section = chaos.poincare_section(bp.PAPER_PARAMS, drive, t_transient=200.0,
+    section = chaos.poincare_section(reference_mu, drive, t_transient=200.0,
                                      n_periods=n_periods)
     assert section.period() == 1 and section.n_distinct() == 1
-    lyap = chaos.lyapunov_exponent(bp.PAPER_PARAMS, drive, t_transient=200.0,
+    lyap = chaos.lyapunov_exponent(reference_mu, drive, t_transient=200.0,
                                    n_periods=n_periods)
     assert -0.1 < lyap.exponent < 0  # measured -0.036 to -0.037 /s
 
 
-def test_reference_rig_is_chaotic_near_0_7_hz():
-    sweep = chaos.bifurcation_sweep(bp.PAPER_PARAMS, q=2.0, freqs=np.arange(65, 76) / 100,
+def test_reference_rig_is_chaotic_near_0_7_hz(reference_mu):
+    sweep = chaos.bifurcation_sweep(reference_mu, q=2.0, freqs=np.arange(65, 76) / 100,
                                     phase=0.163, t_transient=200.0, n_periods=70,
                                     progress=False)
     chaotic = [p.freq for p in sweep if p.lyapunov > 0.5 and p.poincare_points == 70]
@@ -176,115 +169,83 @@ def test_reference_rig_is_chaotic_near_0_7_hz():
     assert any(p.periodic for p in sweep)  # the chaotic window ends inside the range
 
 
-def test_reference_chaos_is_not_a_long_transient():
-    sweep = chaos.bifurcation_sweep(bp.PAPER_PARAMS, q=2.0, freqs=[0.66, 0.67], phase=0.163,
+def test_reference_chaos_is_not_a_long_transient(reference_mu):
+    sweep = chaos.bifurcation_sweep(reference_mu, q=2.0, freqs=[0.66, 0.67], phase=0.163,
                                     t_transient=600.0, n_periods=300, progress=False)
     for p in sweep:
         assert p.lyapunov > 0.5 and p.poincare_points == 300
 
 
-# --------------------------------------------------------------------------- sweep and plots
+# --------------------------------------------------------------------------- sweep
 
-def test_sweep_points_and_diagram():
-    sweep = chaos.bifurcation_sweep(bp.PAPER_PARAMS, q=2.0, freqs=[0.4, 0.67], phase=0.163,
+def test_sweep_points(reference_mu, reference_drive):
+    sweep = chaos.bifurcation_sweep(reference_mu, q=2.0, freqs=[0.4, 0.67], phase=0.163,
                                     t_transient=200.0, n_periods=30, progress=False)
     assert [p.freq for p in sweep] == [0.4, 0.67]
     assert sweep[0].periodic and sweep[0].period == 1 and sweep[0].poincare_points == 1
     assert not sweep[1].periodic and sweep[1].period is None
     assert sweep[1].poincare_points == 30 and sweep[1].lyapunov > 0.5
     assert sweep[1].section_angles.shape == (30, 3)
-    expected = chaos.lyapunov_exponent(bp.PAPER_PARAMS, reference_drive(0.67),
+    expected = chaos.lyapunov_exponent(reference_mu, reference_drive(0.67),
                                        t_transient=200.0, n_periods=30)
     assert sweep[1].lyapunov == expected.exponent
     as_json = json.loads(json.dumps([p.to_dict() for p in sweep]))
     assert as_json[0] == {"freq": 0.4, "lyapunov": sweep[0].lyapunov, "poincare_points": 1,
                           "periodic": True}
-    fig = chaos.plot_bifurcation(sweep)
-    assert isinstance(fig, Figure) and len(fig.axes) == 4
-    lyap_lines = [line for line in fig.axes[3].lines if line.get_label() == "not periodic"]
-    np.testing.assert_array_equal(lyap_lines[0].get_ydata(), [sweep[1].lyapunov])
-    section_y = np.concatenate([line.get_ydata() for line in fig.axes[0].lines])
-    np.testing.assert_allclose(np.sort(section_y),
-                               np.sort(np.rad2deg(np.concatenate(
-                                   [p.section_angles[:, 0] for p in sweep]))))
-    assert chaos.plot_bifurcation(sweep, fig=fig) is fig
-    other = Figure()
-    other.add_subplot()
-    with pytest.raises(ValueError, match="axes"):
-        chaos.plot_bifurcation(sweep, fig=other)
-
-
-def test_plot_reference_response_draws_simulation_over_measurement():
-    times = np.arange(0, 30001) * 0.01
-    record = bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.6), times,
-                                 noise_sd=np.deg2rad(0.1), seed=3)
-    simulated = bp.simulate(bp.PAPER_PARAMS, reference_drive(0.6), times).angles
-    fig = chaos.plot_reference_response(record, simulated, title="0.6 Hz")
-    assert len(fig.axes) == 3
-    for i, ax in enumerate(fig.axes):
-        measured, model = ax.lines
-        assert measured.get_label() == "measurement" and model.get_label() == "simulation"
-        assert model.get_zorder() >= measured.get_zorder()
-        x = model.get_xdata()
-        assert x[0] == pytest.approx(200.0) and x[-1] == pytest.approx(300.0)
-        np.testing.assert_allclose(model.get_ydata(), np.rad2deg(simulated[20000:, i]))
-    with pytest.raises(ValueError, match="simulated_angles"):
-        chaos.plot_reference_response(record, simulated[:, :2])
 
 
 # --------------------------------------------------------------------------- bad input
 
-MU = bp.PAPER_PARAMS
-DRIVE = reference_drive(0.6)
+MU = bp.PAPER_PARAMS  # the parametrisation is built at import, before any fixture
 
 
+# Each call gets the reference drive at 0.6 Hz.
 @pytest.mark.parametrize("call, match", [
-    (lambda: chaos.poincare_section(MU, bp.NoForcing(), t_transient=1, n_periods=2),
+    (lambda drive: chaos.poincare_section(MU, bp.NoForcing(), t_transient=1, n_periods=2),
      "periodic drive"),
-    (lambda: chaos.poincare_section(MU, DRIVE, t_transient=-1, n_periods=2), "t_transient"),
-    (lambda: chaos.poincare_section(MU, DRIVE, t_transient=1, n_periods=0), "n_periods"),
-    (lambda: chaos.poincare_section(MU, DRIVE, t_transient=1, n_periods=2.5), "n_periods"),
-    (lambda: chaos.lyapunov_exponent(MU, DRIVE, t_transient=1, n_periods=2, d0=0), "d0"),
-    (lambda: chaos.lyapunov_exponent(MU, DRIVE, t_transient=1, n_periods=2, d0=0.1), "d0"),
-    (lambda: chaos.lyapunov_exponent(MU, DRIVE, t_transient=1, n_periods=2, period=1.0),
+    (lambda drive: chaos.poincare_section(MU, drive, t_transient=-1, n_periods=2), "t_transient"),
+    (lambda drive: chaos.poincare_section(MU, drive, t_transient=1, n_periods=0), "n_periods"),
+    (lambda drive: chaos.poincare_section(MU, drive, t_transient=1, n_periods=2.5), "n_periods"),
+    (lambda drive: chaos.lyapunov_exponent(MU, drive, t_transient=1, n_periods=2, d0=0), "d0"),
+    (lambda drive: chaos.lyapunov_exponent(MU, drive, t_transient=1, n_periods=2, d0=0.1), "d0"),
+    (lambda drive: chaos.lyapunov_exponent(MU, drive, t_transient=1, n_periods=2, period=1.0),
      "period"),
-    (lambda: chaos.lyapunov_exponent(MU, None, t_transient=1, n_periods=2), "period="),
-    (lambda: chaos.lyapunov_exponent(MU, None, t_transient=1, n_periods=2, period=-1.0),
+    (lambda drive: chaos.lyapunov_exponent(MU, None, t_transient=1, n_periods=2), "period="),
+    (lambda drive: chaos.lyapunov_exponent(MU, None, t_transient=1, n_periods=2, period=-1.0),
      "period must be positive"),
-    (lambda: chaos.lyapunov_exponent(MU, DRIVE, t_transient=1, n_periods=2,
+    (lambda drive: chaos.lyapunov_exponent(MU, drive, t_transient=1, n_periods=2,
                                      renormalisations=0), "renormalisations"),
-    (lambda: chaos.lyapunov_exponent(MU, DRIVE, t_transient=1, n_periods=2,
+    (lambda drive: chaos.lyapunov_exponent(MU, drive, t_transient=1, n_periods=2,
                                      extensions={"forcing_lag": 0.01}), "forcing_lag"),
-    (lambda: chaos.bifurcation_sweep(MU, q=2, freqs=[], phase=0, t_transient=1, n_periods=2),
+    (lambda drive: chaos.bifurcation_sweep(MU, q=2, freqs=[], phase=0, t_transient=1, n_periods=2),
      "freqs"),
-    (lambda: chaos.bifurcation_sweep(MU, q=2, freqs=[0.5, -0.1], phase=0, t_transient=1,
+    (lambda drive: chaos.bifurcation_sweep(MU, q=2, freqs=[0.5, -0.1], phase=0, t_transient=1,
                                      n_periods=2), "freqs"),
-    (lambda: chaos.bifurcation_sweep(MU, q=2, freqs=[0.5], phase=0, t_transient=1,
+    (lambda drive: chaos.bifurcation_sweep(MU, q=2, freqs=[0.5], phase=0, t_transient=1,
                                      n_periods=2, drive="triangle"), "drive"),
-    (lambda: chaos.bifurcation_sweep(MU, q=2, freqs=[0.5], phase=0, t_transient=1,
+    (lambda drive: chaos.bifurcation_sweep(MU, q=2, freqs=[0.5], phase=0, t_transient=1,
                                      n_periods=2, max_period=0), "max_period"),
-    (lambda: chaos.PoincareSection(np.zeros(2), np.zeros((2, 6)), 1.0).n_distinct(tol=0),
+    (lambda drive: chaos.PoincareSection(np.zeros(2), np.zeros((2, 6)), 1.0).n_distinct(tol=0),
      "tol"),
-    (lambda: chaos.plot_bifurcation([]), "empty"),
 ])
-def test_bad_input_raises_a_clear_value_error(call, match):
+def test_bad_input_raises_a_clear_value_error(call, match, drive_06hz):
     with pytest.raises(ValueError, match=match):
-        call()
+        call(drive_06hz)
 
 
-def test_failed_simulation_is_an_error_not_a_result():
+def test_failed_simulation_is_an_error_not_a_result(reference_mu, drive_06hz):
     # A negative inertia loses the mass matrix's positive definiteness.
-    bad = np.array(bp.PAPER_PARAMS)
+    bad = np.array(reference_mu)
     bad[0] = -1.0
     with pytest.raises(RuntimeError, match="positive definite"):
-        chaos.poincare_section(bad, DRIVE, t_transient=1.0, n_periods=2)
+        chaos.poincare_section(bad, drive_06hz, t_transient=1.0, n_periods=2)
     with pytest.raises(RuntimeError, match="positive definite"):
-        chaos.lyapunov_exponent(bad, DRIVE, t_transient=1.0, n_periods=2)
+        chaos.lyapunov_exponent(bad, drive_06hz, t_transient=1.0, n_periods=2)
 
 
 # --------------------------------------------------------------------------- CLI sweep
 
-def test_cli_sweep_writes_json_and_diagram(tmp_path, capsys):
+def test_cli_sweep_writes_json_and_diagram(tmp_path, capsys, reference_mu):
     out = tmp_path / "sweep"
     code = main(["sweep", "--freq-min", "0.6", "--freq-max", "0.7", "--n", "3",
                  "--t-transient", "20", "--periods", "10", "--quiet", "--out", str(out)])
@@ -295,7 +256,7 @@ def test_cli_sweep_writes_json_and_diagram(tmp_path, capsys):
         assert set(row) == {"freq", "lyapunov", "poincare_points", "periodic"}
         assert isinstance(row["lyapunov"], float) and isinstance(row["periodic"], bool)
         assert isinstance(row["poincare_points"], int) and 1 <= row["poincare_points"] <= 10
-    expected = chaos.bifurcation_sweep(bp.PAPER_PARAMS, q=2.0, freqs=np.linspace(0.6, 0.7, 3),
+    expected = chaos.bifurcation_sweep(reference_mu, q=2.0, freqs=np.linspace(0.6, 0.7, 3),
                                        phase=0.163, t_transient=20.0, n_periods=10,
                                        progress=False)
     assert table == [p.to_dict() for p in expected]
@@ -303,9 +264,9 @@ def test_cli_sweep_writes_json_and_diagram(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
 
 
-def test_cli_sweep_reads_params_and_drive_flags(tmp_path):
+def test_cli_sweep_reads_params_and_drive_flags(tmp_path, reference_mu):
     params = tmp_path / "mu.json"
-    mu = np.array(bp.PAPER_PARAMS)
+    mu = np.array(reference_mu)
     mu[9] *= 3  # more damping on joint 1
     params.write_text(json.dumps(bp.params_to_dict(mu)))
     out = tmp_path / "sweep"
@@ -350,7 +311,7 @@ def load_generator():
 
 
 @pytest.mark.parametrize("freq", REFERENCE_FREQUENCIES)
-def test_shipped_stand_in_follows_its_recipe(freq):
+def test_shipped_stand_in_follows_its_recipe(freq, reference_mu, reference_drive, noise_sd):
     record = reference_record(freq)
     assert data_path(f"reference/reference_{freq:.1f}Hz.csv").stat().st_size < 2e6
     assert record.n_samples == 30001 and record.n_links == 3 and record.rates is None
@@ -360,14 +321,14 @@ def test_shipped_stand_in_follows_its_recipe(freq):
     assert "scripts/make_reference_data.py" in record.metadata["generator"]
     assert "coulomb_friction" in record.metadata["planted_effect"]
     assert "0.1 deg" in record.metadata["noise"]
-    truth = bp.simulate(bp.PAPER_PARAMS, reference_drive(freq), record.times,
+    truth = bp.simulate(reference_mu, reference_drive(freq), record.times,
                         extensions={"coulomb_friction": [0, 0.01, 0]}, max_step=0.0025)
     noise = record.angles - truth.angles
     # 90,003 draws: the sample sd is within 0.5 % of the true one (2 sigma).
-    assert np.rad2deg(noise.std()) == pytest.approx(0.1, rel=0.01)
+    assert noise.std() == pytest.approx(noise_sd, rel=0.01)
     assert abs(np.corrcoef(noise[1:, 0], noise[:-1, 0])[0, 1]) < 0.02  # white
     # The planted effect is there: the baseline model misses by more than the noise.
-    baseline = bp.simulate(bp.PAPER_PARAMS, reference_drive(freq), record.times)
+    baseline = bp.simulate(reference_mu, reference_drive(freq), record.times)
     late = record.times >= 200
     excess = np.mean((record.angles[late] - baseline.angles[late]) ** 2) - noise.var()
     assert np.rad2deg(np.sqrt(excess)) > 0.05  # measured 0.08 to 0.23 deg

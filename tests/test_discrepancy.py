@@ -2,8 +2,10 @@
 
 Every hidden-effect record is 20 s of the reference experiment (0.6 Hz) at
 0.1 deg noise, generated at a finer step (0.0025 s) than the fits use, with
-one extension hidden in it: the effect (a random order of all seven, one per
-case), its placement and its magnitude drawn from the case's seed.  The
+one extension hidden in it.  A case is keyed by (effect, seed): its placement,
+magnitude and noise come from a generator seeded by a stable hash of the
+effect's name and the seed, so adding an effect adds its own cases and
+leaves every other one as it was.  The
 magnitude ranges are what this record can show: measured with the
 diagnosis, the lower ends leave the baseline at 1.03x (a sensor gain of
 0.02 in channel 2) to 2x (an offset of 0.003 rad) the noise floor, all
@@ -18,6 +20,7 @@ a gain of sensor 1 explains it almost as well).
 import json
 import subprocess
 import sys
+import zlib
 
 import numpy as np
 import pytest
@@ -27,9 +30,7 @@ from bayespend.discrepancy import candidate_parameters, diagnose
 from bayespend.extensions import EXTENSION_NAMES, extension_parameters
 from bayespend.likelihood import Experiment, LogPosterior
 
-DRIVE = bp.SquareWave(2.0, 0.6, 0.163)
 TIMES = np.arange(2001) * 0.01
-NOISE = np.deg2rad(0.1)
 GENERATOR_STEP = 0.0025
 
 #: Magnitudes (low, high) of each hidden effect, drawn log-uniformly.
@@ -44,14 +45,30 @@ MAGNITUDES = {
 }
 #: Joint 1 stiffness, see the module docstring.
 JOINT1_STIFFNESS = (1.0, 2.0)
-#: One random order of the effects: case k hides effect ORDER[k].
-ORDER = [EXTENSION_NAMES[i] for i in np.random.default_rng(2026).permutation(len(EXTENSION_NAMES))]
+#: The effects hidden, by name: a new extension gets its cases by joining
+#: this list (and MAGNITUDES), without changing the cases of the others.
+HIDDEN_EFFECTS = ["coulomb_friction", "quadratic_drag", "joint_stiffness", "forcing_lag",
+                  "forcing_phase", "sensor_offset", "sensor_gain"]
+#: Registered extensions not hidden here yet, with the reason.
+NOT_HIDDEN = {
+    # 0.02 N m in joint 2 or 3 leaves no discrepancy on this record (one seed).
+    "stribeck_friction": "new in the registry; its range near detectability is not measured",
+    # Named at 0.01 N m in joint 1 and 0.005 N m in joint 3 (one seed, delta BIC 700-1700,
+    # sensor_offset the runner-up): far above detectability, the lower end is not measured.
+    "torque_bias": "new in the registry; its range near detectability is not measured",
+}
+#: Seed of each effect's fast case, and of its slow ones.
+FAST_SEEDS = [0]
+SLOW_SEEDS = [1, 2, 3]
 
 
-def hidden_case(case):
-    """(parameter name, value, extensions dict, noise seed) of hidden-effect case ``case``."""
-    rng = np.random.default_rng([2026, case])
-    effect = ORDER[case % len(ORDER)]
+def hidden_case(effect, seed):
+    """(parameter name, value, extensions dict, noise seed) of the case (effect, seed).
+
+    The generator is seeded by the CRC-32 of the name, stable across runs and
+    Python versions (unlike ``hash``), and the seed.
+    """
+    rng = np.random.default_rng([zlib.crc32(effect.encode()), seed])
     names = extension_parameters(3, [effect])
     name = names[rng.integers(len(names))]
     low, high = JOINT1_STIFFNESS if name == "joint_stiffness[1]" else MAGNITUDES[effect]
@@ -66,32 +83,38 @@ def hidden_case(case):
         extensions = {effect: [value if i == index else 0.0 for i in range(3)]}
     else:
         extensions = {effect: value}
-    return name, value, extensions, 100 + case
+    return name, value, extensions, int(rng.integers(2 ** 31))
 
 
-def record_with(extensions, seed, **kwargs):
-    return bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, TIMES, noise_sd=NOISE, seed=seed,
-                               extensions=extensions, max_step=GENERATOR_STEP, **kwargs)
+@pytest.fixture(scope="module")
+def record_with(reference_mu, drive_06hz, noise_sd):
+    """``record_with(extensions, seed)``: a 20 s record at 0.6 Hz with ``extensions`` hidden."""
+    def make(extensions, seed):
+        return bp.synthetic_record(reference_mu, drive_06hz, TIMES, noise_sd=noise_sd, seed=seed,
+                                   extensions=extensions, max_step=GENERATOR_STEP)
+    return make
 
 
-def run(record, **options):
-    lp = LogPosterior(Experiment(record, DRIVE))
-    return lp, diagnose(lp, start=bp.PAPER_PARAMS, seed=0, **options)
+@pytest.fixture(scope="module")
+def run(reference_mu, drive_06hz):
+    """``run(record, **options)``: the posterior and diagnosis of ``record`` under the drive."""
+    def diagnosis(record, **options):
+        lp = LogPosterior(Experiment(record, drive_06hz))
+        return lp, diagnose(lp, start=reference_mu, seed=0, **options)
+    return diagnosis
 
 
-@pytest.mark.parametrize("case", range(len(EXTENSION_NAMES)))
-def test_a_hidden_effect_is_named_with_its_placement_and_value(case):
-    name, value, extensions, seed = hidden_case(case)
-    _, d = run(record_with(extensions, seed), interval_prob=0.999)
+def check_hidden_effect(effect, seed, record_with, run):
+    name, value, extensions, noise_seed = hidden_case(effect, seed)
+    _, d = run(record_with(extensions, noise_seed), interval_prob=0.999)
     assert d.discrepancy_detected, (name, value)
     named = d.named_cause
     assert named is not None, (name, value, [c.to_dict() for c in d.ranked[:3]])
     assert list(named["parameters"]) == [name]
     assert named["effect"] == name.split("[")[0]
     # 99.9 % (3.3 sd) intervals: at 95 % seven cases would miss one in three
-    # draws of the noise by chance alone, at 99 % one in fifteen (case 4 is
-    # such a draw: its gain estimate is 2.6 sd off with the fitted model
-    # itself as the generator).  A bias of a few sd still fails.
+    # draws of the noise by chance alone, at 99 % one in fifteen.  A bias of a
+    # few sd still fails.
     low, high = named["interval"][name]
     assert low <= value <= high, (name, value, named)
     gain = d.gain
@@ -102,7 +125,28 @@ def test_a_hidden_effect_is_named_with_its_placement_and_value(case):
     assert np.mean(gain["heldout_rms_after"]) < np.mean(gain["heldout_rms_before"])
 
 
-def test_a_stiffness_that_m1_absorbs_is_named_with_its_rival():
+@pytest.mark.parametrize("seed", FAST_SEEDS)
+@pytest.mark.parametrize("effect", HIDDEN_EFFECTS)
+def test_a_hidden_effect_is_named_with_its_placement_and_value(effect, seed, record_with, run):
+    check_hidden_effect(effect, seed, record_with, run)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SLOW_SEEDS)
+@pytest.mark.parametrize("effect", HIDDEN_EFFECTS)
+def test_more_hidden_effects_are_named(effect, seed, record_with, run):
+    check_hidden_effect(effect, seed, record_with, run)
+
+
+def test_the_hidden_cases_cover_every_effect():
+    assert not set(HIDDEN_EFFECTS) & set(NOT_HIDDEN)
+    assert set(HIDDEN_EFFECTS) | set(NOT_HIDDEN) == set(EXTENSION_NAMES)
+    assert set(MAGNITUDES) == set(HIDDEN_EFFECTS)
+    for effect in HIDDEN_EFFECTS:
+        assert hidden_case(effect, 0)[0].split("[")[0] == effect
+
+
+def test_a_stiffness_that_m1_absorbs_is_named_with_its_rival(record_with, run):
     _, d = run(record_with({"joint_stiffness": [1.0, 0.0, 0.0]}, 13))
     named = d.named_cause
     assert list(named["parameters"]) == ["joint_stiffness[1]"]
@@ -113,12 +157,7 @@ def test_a_stiffness_that_m1_absorbs_is_named_with_its_rival():
     assert any("sensor_gain[1] also brings" in line for line in d.summary_lines())
 
 
-def test_the_hidden_cases_cover_every_effect():
-    effects = {hidden_case(k)[0].split("[")[0] for k in range(len(EXTENSION_NAMES))}
-    assert effects == set(EXTENSION_NAMES)
-
-
-def test_a_clean_record_names_nothing():
+def test_a_clean_record_names_nothing(record_with, run):
     lp, d = run(record_with({}, 7))
     assert not d.discrepancy_detected
     assert d.named_cause is None and not d.unexplained
@@ -127,7 +166,7 @@ def test_a_clean_record_names_nothing():
     assert d.ranked[0].delta_bic is not None and d.ranked[0].delta_bic < 10
 
 
-def test_an_effect_outside_the_library_is_unexplained():
+def test_an_effect_outside_the_library_is_unexplained(record_with, run):
     # A slow drift of the second sensor (0.4 deg over the record): an offset
     # explains part of it but leaves structured residuals.
     record = record_with({}, 8)
@@ -141,9 +180,9 @@ def test_an_effect_outside_the_library_is_unexplained():
     assert any("channel 2" in f for f in d.to_dict()["findings_after"])
 
 
-def test_candidates_follow_the_forcing_and_the_free_parameters():
+def test_candidates_follow_the_forcing_and_the_free_parameters(record_with, drive_06hz):
     record = record_with({}, 9)
-    lp = LogPosterior(Experiment(record, DRIVE), free_extensions=["sensor_gain[1]"])
+    lp = LogPosterior(Experiment(record, drive_06hz), free_extensions=["sensor_gain[1]"])
     names = candidate_parameters(lp)
     assert "sensor_gain[1]" not in names and "forcing_lag" in names
     assert len(names) == len(extension_parameters(3)) - 1
@@ -157,14 +196,14 @@ def test_candidates_follow_the_forcing_and_the_free_parameters():
     (["coulomb_friction[4]"], "not an extension parameter"),
     ([], "no candidates"),
 ])
-def test_bad_candidates_are_refused(candidates, message):
-    lp = LogPosterior(Experiment(record_with({}, 9), DRIVE))
+def test_bad_candidates_are_refused(candidates, message, record_with, drive_06hz):
+    lp = LogPosterior(Experiment(record_with({}, 9), drive_06hz))
     with pytest.raises(ValueError, match=message):
         diagnose(lp, candidates=candidates)
 
 
-def test_bad_options_are_refused():
-    lp = LogPosterior(Experiment(record_with({}, 9), DRIVE))
+def test_bad_options_are_refused(record_with, drive_06hz):
+    lp = LogPosterior(Experiment(record_with({}, 9), drive_06hz))
     for options, message in [({"interval_prob": 1.0}, "interval_prob"),
                              ({"heldout_fraction": 0.6}, "heldout_fraction"),
                              ({"n_confirm": 0}, "n_confirm")]:
@@ -172,14 +211,14 @@ def test_bad_options_are_refused():
             diagnose(lp, **options)
 
 
-def test_cli_diagnose_writes_the_diagnosis(tmp_path):
+def test_cli_diagnose_writes_the_diagnosis(tmp_path, record_with, drive_06hz, reference_mu):
     name, value, extensions, seed = "coulomb_friction[3]", 0.015, {"coulomb_friction": [0, 0, 0.015]}, 11
     record = record_with(extensions, seed)
     data = tmp_path / "record.csv"
     bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
-                                    metadata={"forcing": json.dumps(DRIVE.to_dict())}))
+                                    metadata={"forcing": json.dumps(drive_06hz.to_dict())}))
     params = tmp_path / "start.json"
-    params.write_text(json.dumps(bp.params_to_dict(bp.PAPER_PARAMS)))
+    params.write_text(json.dumps(bp.params_to_dict(reference_mu)))
     out = tmp_path / "diag"
     done = subprocess.run([sys.executable, "-m", "bayespend", "diagnose", str(data), "--freq", "0.6",
                            "--start", str(params), "--out", str(out),
@@ -209,7 +248,7 @@ def test_cli_diagnose_writes_the_diagnosis(tmp_path):
     assert "coulomb_friction at joint 3" in done.stdout
 
 
-def test_cli_diagnose_refuses_unknown_candidates(tmp_path):
+def test_cli_diagnose_refuses_unknown_candidates(tmp_path, record_with):
     data = tmp_path / "record.csv"
     bp.write_record(data, record_with({}, 12))
     done = subprocess.run([sys.executable, "-m", "bayespend", "diagnose", str(data), "--freq", "0.6",
@@ -237,20 +276,15 @@ def test_the_real_triple_pendulum_misfit_is_unexplained():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", range(len(EXTENSION_NAMES), 4 * len(EXTENSION_NAMES)))
-def test_more_hidden_effects_are_named(case):
-    test_a_hidden_effect_is_named_with_its_placement_and_value(case)
-
-
-@pytest.mark.slow
-def test_a_disturbance_torque_outside_the_library_is_unexplained():
+def test_a_disturbance_torque_outside_the_library_is_unexplained(reference_mu, drive_06hz,
+                                                                    noise_sd, run):
     # A sinusoidal torque at 1.37 Hz (not a drive harmonic) on joint 2, as
     # a tabulated forcing the fitted model does not know.
     fine = np.arange(round(TIMES[-1] / 0.001) + 1) * 0.001
     torques = np.zeros((fine.size, 3))
-    torques[:, 0] = DRIVE.joint_torques(fine, 3)[:, 0]
+    torques[:, 0] = drive_06hz.joint_torques(fine, 3)[:, 0]
     torques[:, 1] = 0.03 * np.sin(2 * np.pi * 1.37 * fine)
-    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.TabulatedTorque(fine, torques), TIMES,
-                                 noise_sd=NOISE, seed=14)
+    record = bp.synthetic_record(reference_mu, bp.TabulatedTorque(fine, torques), TIMES,
+                                 noise_sd=noise_sd, seed=14)
     _, d = run(bp.Record(times=record.times, angles=record.angles))
     assert d.discrepancy_detected and d.unexplained and d.named_cause is None

@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 import bayespend as bp
 from bayespend import plots
 from bayespend import residuals as rd
+from bayespend.chaos import SweepPoint
 
 PNG_HEADER = b"\x89PNG\r\n\x1a\n"
 N_LINKS = 3
@@ -64,7 +65,15 @@ EIGEN_LABELS = ["a", "b", "c", "d"]
 
 
 @pytest.fixture
-def builders(record, best, bands, chain, corr, rng):
+def sweep(rng):
+    """Two sweep points drawn by hand: period 1 at 0.4 Hz, a 30-point cloud at 0.67 Hz."""
+    periodic = SweepPoint(0.4, -0.04, 1, True, 1, np.tile([0.1, -0.2, 0.3], (30, 1)))
+    cloud = SweepPoint(0.67, 1.8, 30, False, None, rng.uniform(-np.pi, np.pi, (30, N_LINKS)))
+    return [periodic, cloud]
+
+
+@pytest.fixture
+def builders(record, best, bands, chain, corr, sweep, rng):
     """Each plot function with small inputs, as (draw(fig) -> figure, expected n_axes)."""
     draws = chain.reshape(-1, chain.shape[2])
     residuals = record.angles - best
@@ -83,11 +92,14 @@ def builders(record, best, bands, chain, corr, rng):
                         2),  # the matrix and its colorbar
         "eigenspectrum": (lambda fig: plots.plot_eigenspectrum(REL_SDS, EIGEN_LABELS, fig=fig),
                           1),
+        "bifurcation": (lambda fig: plots.plot_bifurcation(sweep, fig=fig), N_LINKS + 1),
+        "reference_response": (lambda fig: plots.plot_reference_response(
+            record, best, t_window=(0.0, 3.0), fig=fig), N_LINKS),
     }
 
 
 PLOTS = ["record", "predictive", "residuals", "corner", "traces", "autocorrelation",
-         "correlation", "eigenspectrum"]
+         "correlation", "eigenspectrum", "bifurcation", "reference_response"]
 
 
 def lines_labelled(ax, label):
@@ -130,7 +142,8 @@ def test_saves_a_png(builders, name, tmp_path):
     assert path.read_bytes()[:8] == PNG_HEADER
 
 
-@pytest.mark.parametrize("name", ["record", "traces", "correlation", "eigenspectrum"])
+@pytest.mark.parametrize("name", ["record", "traces", "correlation", "eigenspectrum",
+                                  "bifurcation"])
 def test_a_figure_with_other_axes_is_refused(builders, name):
     crowded = Figure()
     crowded.subplots(5, 5)
@@ -156,10 +169,16 @@ def test_importing_bayespend_plots_does_not_import_matplotlib():
 
 # --------------------------------------------------------------------------- records
 
-def test_plot_record_draws_measurement_and_simulation_in_degrees(record):
+@pytest.fixture(scope="module")
+def fine_simulation(reference_mu, drive_04hz):
+    """The reference rig at 0.4 Hz over 0-4 s, on a finer grid (401 points) than `record`."""
+    return bp.simulate(reference_mu, drive_04hz, np.linspace(0.0, 4.0, 401))
+
+
+def test_plot_record_draws_measurement_and_simulation_in_degrees(record, fine_simulation):
     # the simulation on a finer grid than the record: only its points in the window are drawn
-    fine = np.linspace(0.0, 4.0, 401)
-    simulation = bp.simulate(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), fine)
+    simulation = fine_simulation
+    fine = simulation.times
     fig = plots.plot_record(record, simulation=simulation)
     assert len(fig.axes) == N_LINKS
     in_record = fine <= record.times[-1]
@@ -210,7 +229,7 @@ def test_plot_predictive_draws_measurement_best_and_quantile_bands(record, best,
         assert fitted.get_zorder() > shaded["50% band"].get_zorder()
 
 
-def test_plot_predictive_t_window_and_shapes(record, best, bands):
+def test_plot_predictive_t_window_and_shapes(record, best, bands, fine_simulation):
     fig = plots.plot_predictive(record, best=best, bands=bands, t_window=(0.5, 1.5))
     shown = (record.times >= 0.5) & (record.times <= 1.5)
     for i, ax in enumerate(fig.axes):
@@ -228,8 +247,8 @@ def test_plot_predictive_t_window_and_shapes(record, best, bands):
     np.testing.assert_allclose(low, expected[0])
     np.testing.assert_allclose(high, expected[1])
     # a SimulationResult as the best fit, on its own grid
-    fine = np.linspace(0.0, 4.0, 401)
-    simulation = bp.simulate(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), fine)
+    simulation = fine_simulation
+    fine = simulation.times
     fig = plots.plot_predictive(record, best=simulation, t_window=(0.5, 1.5))
     (fitted,) = lines_labelled(fig.axes[2], "best fit")
     in_window = (fine >= 0.5) & (fine <= 1.5)
@@ -260,6 +279,40 @@ def test_plot_residuals_in_degrees_with_noise_floor_per_channel(record, best):
     assert all(not lines_labelled(ax, "+2 sd") for ax in fig.axes)
     with pytest.raises(ValueError, match="residuals"):
         plots.plot_residuals(record, residuals[:-1])
+
+
+# --------------------------------------------------------------------------- chaos
+
+def test_plot_bifurcation_section_points_and_exponents(sweep):
+    fig = plots.plot_bifurcation(sweep)
+    assert len(fig.axes) == N_LINKS + 1
+    for i, ax in enumerate(fig.axes[:-1]):
+        section_y = np.concatenate([line.get_ydata() for line in ax.lines])
+        np.testing.assert_allclose(np.sort(section_y), np.sort(np.rad2deg(np.concatenate(
+            [p.section_angles[:, i] for p in sweep]))))
+    (periodic,) = lines_labelled(fig.axes[-1], "periodic")
+    (cloud,) = lines_labelled(fig.axes[-1], "not periodic")
+    np.testing.assert_array_equal(periodic.get_xdata(), [0.4])
+    np.testing.assert_array_equal(periodic.get_ydata(), [sweep[0].lyapunov])
+    np.testing.assert_array_equal(cloud.get_ydata(), [sweep[1].lyapunov])
+    with pytest.raises(ValueError, match="empty"):
+        plots.plot_bifurcation([])
+
+
+def test_plot_reference_response_draws_simulation_over_measurement(reference_run_06hz):
+    record, simulated = reference_run_06hz
+    fig = plots.plot_reference_response(record, simulated, title="0.6 Hz")
+    assert len(fig.axes) == 3
+    for i, ax in enumerate(fig.axes):
+        measured, model = ax.lines
+        assert measured.get_label() == "measurement" and model.get_label() == "simulation"
+        assert model.get_zorder() >= measured.get_zorder()
+        x = model.get_xdata()
+        assert x[0] == pytest.approx(200.0) and x[-1] == pytest.approx(300.0)
+        np.testing.assert_allclose(model.get_ydata(), np.rad2deg(simulated[20000:, i]))
+    assert fig.axes[0].get_title(loc="left") == "0.6 Hz"
+    with pytest.raises(ValueError, match="simulated_angles"):
+        plots.plot_reference_response(record, simulated[:, :2])
 
 
 # --------------------------------------------------------------------------- samples
@@ -491,9 +544,9 @@ def test_white_noise_psd_level_matches_the_spectrum_of_white_noise():
     n, dt, sd = 4096, 0.01, np.array([0.01, 0.003])
     times = np.arange(n) * dt
     noise = np.random.default_rng(1).normal(0.0, sd, (n, 2))
-    np.testing.assert_allclose(plots.white_noise_psd(sd, dt), 2 * sd ** 2 * dt)
+    np.testing.assert_allclose(rd.white_noise_psd(sd, dt), 2 * sd ** 2 * dt)
     _, power = rd.residual_spectrum(noise, times)
-    np.testing.assert_allclose(power[1:-1].mean(axis=0), plots.white_noise_psd(sd, dt), rtol=0.1)
+    np.testing.assert_allclose(power[1:-1].mean(axis=0), rd.white_noise_psd(sd, dt), rtol=0.1)
     fig = plots.plot_residual_spectrum(times, noise, noise_floor=sd)
     for i, ax in enumerate(fig.axes):
         (level,) = lines_labelled(ax, "white noise at floor")
@@ -502,7 +555,7 @@ def test_white_noise_psd_level_matches_the_spectrum_of_white_noise():
         np.testing.assert_allclose(np.mean(spectrum.get_ydata()[:-1]), level.get_ydata()[0],
                                    rtol=0.1)
     with pytest.raises(ValueError, match="dt"):
-        plots.white_noise_psd(0.01, 0.0)
+        rd.white_noise_psd(0.01, 0.0)
 
 
 def test_plot_residual_spectrum_draws_welch_power_harmonics_and_floor(diagnostics):

@@ -21,11 +21,12 @@ DT = 0.01
 
 
 @pytest.fixture(scope="module")
-def reference():
-    """Noise-free simulated angles, rates and drive of the reference record."""
+def reference(reference_mu, drive_04hz):
+    """Noise-free simulated angles, rates and drive of the reference record (100 s at 0.4 Hz)."""
     times = np.arange(0.0, 100.0 + 1e-9, DT)
-    forcing = bayespend.SquareWave(2.0, DRIVE_FREQ, 0.163)
-    rec = bayespend.synthetic_record(bayespend.PAPER_PARAMS, forcing, times, include_rates=True)
+    forcing = drive_04hz
+    assert forcing.freq == DRIVE_FREQ
+    rec = bayespend.synthetic_record(reference_mu, forcing, times, include_rates=True)
     return {"times": times, "clean": np.array(rec.angles), "rates": np.array(rec.rates),
             "drive": forcing.joint_torques(times, 3)[:, 0], "forcing": forcing}
 
@@ -50,10 +51,11 @@ def test_divided_difference_weights_reduce_to_binomial_on_a_uniform_grid():
 
 
 @pytest.mark.parametrize("noise_deg,seed", [(0.2, 11), (0.05, 12)])
-def test_noise_floor_recovers_the_noise_sd_of_a_simulated_record(reference, noise_deg, seed):
+def test_noise_floor_recovers_the_noise_sd_of_a_simulated_record(reference, reference_mu,
+                                                                 noise_deg, seed):
     # synthetic_record exactly as the brief says (same as clean + seeded noise).
     sd = np.deg2rad(noise_deg)
-    rec = bayespend.synthetic_record(bayespend.PAPER_PARAMS, reference["forcing"], reference["times"],
+    rec = bayespend.synthetic_record(reference_mu, reference["forcing"], reference["times"],
                                      noise_sd=sd, seed=seed)
     angles = np.array(rec.angles)
     # Relative sd of the estimate over 40 seeds: 0.8-1.3 % ("difference"),
@@ -66,12 +68,12 @@ def test_noise_floor_recovers_the_noise_sd_of_a_simulated_record(reference, nois
     assert np.all(R.noise_floor(angles, reference["times"], order=1) / sd > 1.5)
 
 
-def test_noise_floor_on_a_non_uniform_grid(reference):
+def test_noise_floor_on_a_non_uniform_grid(reference, reference_mu):
     rng = np.random.default_rng(5)
     times = reference["times"] + rng.uniform(-0.3, 0.3, reference["times"].size) * DT
     times[0] = 0.0
     sd = np.deg2rad(0.05)
-    rec = bayespend.synthetic_record(bayespend.PAPER_PARAMS, reference["forcing"], times, noise_sd=sd, seed=6)
+    rec = bayespend.synthetic_record(reference_mu, reference["forcing"], times, noise_sd=sd, seed=6)
     angles = np.array(rec.angles)
     ratio = R.noise_floor(angles, times) / sd
     assert np.all(np.abs(ratio - 1) < 0.04), ratio
@@ -168,7 +170,8 @@ def test_white_noise_spectrum_level_and_no_harmonics(reference):
     assert power.shape == (freqs.size, 2)
     assert freqs[-1] == pytest.approx(0.5 / DT)
     # one-sided PSD of white noise: 2 sd^2 dt; the mean over ~1250 bins is within ~1 %
-    assert np.allclose(power[1:-1].mean(axis=0), 2 * sd ** 2 * DT, rtol=0.05)
+    assert np.allclose(power[1:-1].mean(axis=0), R.white_noise_psd(sd, DT), rtol=0.05)
+    assert R.white_noise_psd(sd, DT) == pytest.approx(2 * sd ** 2 * DT)
     peaks = R.harmonic_peaks(freqs, power, DRIVE_FREQ)
     assert not peaks.flagged.any()
     assert np.nanmax(peaks.ratio) < 4     # measured maximum over 10 harmonics x 3 channels: 2.2
@@ -198,6 +201,24 @@ def test_spectrum_on_a_non_uniform_grid_still_finds_the_line():
 
 
 # -- cross-correlations -------------------------------------------------------------------------
+
+def test_spectrum_segments_hold_eight_drive_periods():
+    assert R.spectrum_nperseg(10001, 0.01) == 2500                 # n // 4
+    assert R.spectrum_nperseg(500, 0.01) == 256                    # at least 256
+    assert R.spectrum_nperseg(100, 0.01) == 100                    # at most n
+    assert R.spectrum_nperseg(10001, 0.01, 0.1) == 8000            # 8 periods of 10 s
+    assert R.spectrum_nperseg(10001, 0.01, 0.4) == 2500            # 8 periods fit in n // 4
+
+
+def test_ranked_regressors_by_correlation_constant_ones_left_out():
+    cc = R.CrossCorrelations(names=["a", "b", "c", "d"],
+                             max_abs=np.array([[0.2, np.nan, 0.5, 0.2]]),
+                             value=np.array([[-0.2, np.nan, 0.5, 0.2]]),
+                             lag=np.zeros((1, 4), dtype=int), max_lag=0, n_samples=100)
+    np.testing.assert_array_equal(cc.ranked(0), [2, 0, 3])         # ties keep column order
+    np.testing.assert_array_equal(cc.ranked(0, top=2), [2, 0])
+    assert cc.strongest(0) == ("c", 0.5, 0)
+
 
 def test_cross_correlation_lag_convention_and_sign():
     rng = np.random.default_rng(9)
