@@ -54,6 +54,7 @@ with warnings.catch_warnings():
 __all__ = [
     "HDI_PROB",
     "HIGH_PARETO_K",
+    "ess_bulk",
     "kept_steps",
     "load",
     "loo",
@@ -77,6 +78,28 @@ SUMMARY_KEYS = ("mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "ess_tail", "r_ha
 
 
 # -- helpers -------------------------------------------------------------------------------
+
+
+def ess_bulk(chain) -> np.ndarray:
+    """ArviZ's rank-normalised bulk ESS of each parameter of an ensemble chain.
+
+    Parameters
+    ----------
+    chain : array_like, shape (n_steps, n_walkers, n_dim)
+        Each walker is taken as one chain, as :func:`arviz.from_emcee` does.
+
+    Returns
+    -------
+    ndarray, shape (n_dim,)
+    """
+    chain = np.asarray(chain, dtype=float)
+    if chain.ndim != 3 or chain.shape[0] < 4:
+        raise ValueError(f"chain must have shape (n_steps >= 4, n_walkers, n_dim), got {chain.shape}")
+    # (walkers as chains, draws, parameter)
+    data = {"x": np.swapaxes(chain, 0, 1)}
+    dataset = az.convert_to_dataset(data, dims={"x": ["parameter"]})
+    return np.asarray(az.ess(dataset, method="bulk")["x"].values, dtype=float)
+
 
 def _plain(x):
     """A Python float (or None for NaN / infinity) from a number."""

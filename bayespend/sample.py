@@ -2,9 +2,13 @@
 
 :func:`sample` runs :class:`emcee.EnsembleSampler` on a caller's log posterior,
 keeps every finished step in an HDF5 file (when asked), resumes from it, and
-stops by emcee's documented "saving & monitoring progress" rule: the chain is
-at least ``min_tau_multiple`` integrated autocorrelation times long and the
-estimate of that time has stopped moving.  :func:`initial_walkers` draws the
+stops when the effective sample size asked for is reached (docs/design.md
+§3.3): the ESS is estimated as ``n_walkers * kept steps / max(tau)`` once the
+estimate of the integrated autocorrelation time ``tau`` is reliable (the chain
+at least ``min_tau_multiple`` times ``tau`` long and ``tau`` no longer moving by
+more than ``tau_rtol``), and confirmed by ArviZ's rank-normalised bulk ESS of
+the kept draws before the run stops.  Without a target the rule is emcee's
+documented "saving & monitoring progress" rule alone.  :func:`initial_walkers` draws the
 starting ensemble from the Laplace approximation ``N(center, cov)`` inside the
 support.  :func:`default_moves` are the emcee moves chosen by measurement
 (``benchmarks/bench_moves.py``): differential evolution.
@@ -72,16 +76,20 @@ __all__ = [
     "sample",
 ]
 
-SHORT_CHAIN_TAUS = 50
-"""A chain shorter than this many autocorrelation times triggers :class:`ShortChainWarning`.
-
-It is emcee's own threshold (``integrated_time(tol=50)``) for trusting an
-estimate of the autocorrelation time.
-"""
+#: Default ESS the sampler stops at: enough for 5 %-quantiles and sds to
+#: about 2 % (the Monte Carlo error of a mean is sd / sqrt(ESS)).
+DEFAULT_TARGET_ESS = 1000
+#: Default reliability of a tau estimate: a chain of 20 tau.  emcee advises 50
+#: tau for one chain; its estimator averages the autocorrelation over all
+#: walkers, so with tens of walkers 20 tau already pins tau to about 10 %
+#: (tests/test_sample.py measures it), and 50 tau of 52 walkers would be an
+#: ESS near 2,600, far past what is asked.
+DEFAULT_TAU_MULTIPLE = 20
+DEFAULT_TAU_RTOL = 0.1
 
 
 class ShortChainWarning(UserWarning):
-    """The finished chain is shorter than 50 autocorrelation times (or tau is unknown)."""
+    """The finished chain is shorter than the rule's multiple of tau (or tau is unknown)."""
 
 
 # --------------------------------------------------------------------------
@@ -512,8 +520,17 @@ def _tau(chain):
     return tau
 
 
+def _ess_estimate(n_walkers, n_total, tau):
+    """``n_walkers * (n_total - burn) / max(tau)``, burn = 2 max(tau) as :attr:`SampleResult.burn_in`."""
+    if not np.all(np.isfinite(tau)):
+        return 0.0
+    top = float(np.max(tau))
+    burn = min(math.ceil(2.0 * top), n_total // 2)
+    return n_walkers * (n_total - burn) / top
+
+
 def _rule(n_total, tau, tau_prev, min_tau_multiple, tau_rtol):
-    """(holds, long_enough, stable, rel_change) of the stopping rule."""
+    """(holds, long_enough, stable, rel_change) of the reliability rule."""
     if tau_prev is None or not (np.all(np.isfinite(tau)) and np.all(np.isfinite(tau_prev))):
         return False, False, False, np.nan
     rel = float(np.max(np.abs(tau - tau_prev) / tau))
@@ -619,9 +636,9 @@ def _sampler_random_state(seed):
     return np.random.RandomState(bitgen).get_state()
 
 
-def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_multiple=50, tau_rtol=0.01,
-           check_interval=100, moves=None, backend_path=None, resume=False, seed=None, pool=None,
-           progress=True):
+def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=DEFAULT_TARGET_ESS,
+           min_tau_multiple=DEFAULT_TAU_MULTIPLE, tau_rtol=DEFAULT_TAU_RTOL, check_interval=25,
+           moves=None, backend_path=None, resume=False, seed=None, pool=None, progress=True):
     """Sample a log posterior with emcee's ensemble sampler.
 
     Parameters
@@ -640,8 +657,15 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
     max_steps : int, keyword-only
         Cap on the total chain length (stored steps included) when
         ``n_steps`` is None.
+    target_ess : float or None, keyword-only
+        Stop once every parameter's ESS reaches this: estimated as
+        ``n_walkers * (n_total - burn) / max(tau)`` (``burn = 2 max(tau)``)
+        while tau is reliable, then confirmed by ArviZ's ``ess_bulk`` of the
+        kept draws (the run goes on when the check falls short).  None: stop
+        as soon as tau is reliable.
     min_tau_multiple : float, keyword-only
-        The stopping rule needs ``n_total_steps >= min_tau_multiple * max(tau)``.
+        tau is reliable when ``n_total_steps >= min_tau_multiple * max(tau)``
+        ...
     tau_rtol : float, keyword-only
         ... and ``max(|tau - tau_prev| / tau) < tau_rtol``, ``tau_prev`` being
         the estimate ``check_interval`` steps earlier.
@@ -668,7 +692,8 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
         ``log_posterior`` must be picklable.  None: one vectorised call per
         half-ensemble.
     progress : bool, keyword-only
-        Show emcee's tqdm progress bar.
+        Show a progress bar on stderr: the ESS reached against the target
+        (steps against ``n_steps`` or ``max_steps`` without a target).
 
     Returns
     -------
@@ -688,7 +713,8 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
     Warns
     -----
     ShortChainWarning
-        The finished chain is shorter than 50 max(tau), or tau is unknown.
+        The finished chain is shorter than ``min_tau_multiple`` max(tau), or
+        tau is unknown.
     """
     import emcee
     from emcee.state import State
@@ -701,6 +727,8 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
         raise ValueError(f"min_tau_multiple must be positive, got {min_tau_multiple!r}")
     if not (np.isfinite(tau_rtol) and tau_rtol > 0):
         raise ValueError(f"tau_rtol must be positive, got {tau_rtol!r}")
+    if target_ess is not None and not (np.isfinite(target_ess) and target_ess > 0):
+        raise ValueError(f"target_ess must be positive or None, got {target_ess!r}")
     if resume and backend_path is None:
         raise ValueError("resume=True needs backend_path (the in-memory backend cannot be resumed)")
     if pool is not None and not hasattr(pool, "map"):
@@ -759,7 +787,10 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
 
     interrupted = False
     converged_in_loop = False
+    confirmed_ess = None
     generator = None
+    bar = _ProgressBar(progress, target_ess if n_steps is None else None,
+                       to_run, start_iteration)
     try:
         if resuming:
             # == run_mcmc(None, ...): the last stored step, with the generator
@@ -780,23 +811,37 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
                                  f"log_posterior {lp0[bad[0]]}; start inside the support (initial_walkers)")
             start = State(initial, log_prob=lp0, random_state=state)
         if to_run > 0:
-            generator = sampler.sample(start, iterations=to_run, progress=progress,
+            generator = sampler.sample(start, iterations=to_run, progress=False,
                                        skip_initial_state_check=resuming)
             done = 0
             for _ in generator:
                 done += 1
+                bar.step()
                 if n_steps is None and done % check_interval == 0:
                     n_total = start_iteration + done
-                    tau = _tau(sampler.get_chain())
-                    if _rule(n_total, tau, tau_prev, min_tau_multiple, tau_rtol)[0]:
-                        converged_in_loop = True
-                        break
+                    chain_now = sampler.get_chain()
+                    tau = _tau(chain_now)
+                    reliable = _rule(n_total, tau, tau_prev, min_tau_multiple, tau_rtol)[0]
                     tau_prev = tau
+                    if target_ess is None:
+                        if reliable:
+                            converged_in_loop = True
+                            break
+                        continue
+                    estimate = _ess_estimate(n_walkers, n_total, tau)
+                    bar.ess(estimate)
+                    if reliable and estimate >= target_ess:
+                        confirmed_ess = _bulk_ess(chain_now, tau)
+                        bar.ess(float(np.min(confirmed_ess)))
+                        if np.min(confirmed_ess) >= target_ess:
+                            converged_in_loop = True
+                            break
     except KeyboardInterrupt:
         interrupted = True
     finally:
         if generator is not None:
-            generator.close()  # closes emcee's progress bar
+            generator.close()
+        bar.close()
 
     # ---- collect what is stored
     n_total = _stored_iterations(backend)
@@ -820,6 +865,12 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
     rule_text = (f"{n_total} steps vs {_fmt_tau(tau, min_tau_multiple)}"
                  + ("" if np.isnan(rel) else f", tau changed by {rel:.3g} (rtol {tau_rtol:g}) "
                     f"over the last {check_interval} steps"))
+    if target_ess is not None and n_steps is None:
+        rule_text = (f"ESS estimate {_ess_estimate(n_walkers, n_total, tau):.0f} "
+                     f"(n_walkers * kept steps / max tau) vs target {target_ess:g}"
+                     + ("" if confirmed_ess is None else
+                        f", ArviZ ess_bulk {np.min(confirmed_ess):.0f}-{np.max(confirmed_ess):.0f}")
+                     + "; tau reliable: " + rule_text)
     if interrupted:
         where = (f"all on disk in {backend_path}: resume with resume=True" if backend_path is not None
                  else "in memory only")
@@ -828,17 +879,62 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, min_tau_mul
         stop_reason = (f"ran the requested n_steps = {n_steps} ({n_total} in the chain); stopping rule "
                        f"{'held' if converged else 'did not hold'}: {rule_text}")
     elif converged_in_loop:
-        stop_reason = f"converged: {rule_text}"
+        stop_reason = (f"reached the target ESS: {rule_text}" if target_ess is not None
+                       else f"converged: {rule_text}")
     else:
         stop_reason = (f"hit the step cap max_steps = {max_steps} without converging: {rule_text}")
 
-    if n_total > 0 and not (np.all(np.isfinite(tau)) and n_total >= SHORT_CHAIN_TAUS * np.max(tau)):
-        warnings.warn(f"the chain has {n_total} steps, fewer than {_fmt_tau(tau, SHORT_CHAIN_TAUS)}: "
+    if n_total > 0 and not (np.all(np.isfinite(tau)) and n_total >= min_tau_multiple * np.max(tau)):
+        warnings.warn(f"the chain has {n_total} steps, fewer than {_fmt_tau(tau, min_tau_multiple)}: "
                       "estimates from it are unreliable; run longer", ShortChainWarning, stacklevel=2)
 
     return SampleResult(chain=chain, log_prob=log_prob, acceptance_fraction=acceptance, tau=tau,
                         names=names, n_steps=int(n_total), converged=converged, stop_reason=stop_reason,
                         backend_path=backend_path, moves=moves_text, interrupted=interrupted)
+
+
+def _bulk_ess(chain, tau):
+    """ArviZ's bulk ESS of each parameter over the kept steps (burn-in of 2 max tau dropped)."""
+    from .posterior import ess_bulk
+
+    burn = min(math.ceil(2.0 * float(np.max(tau))), chain.shape[0] // 2)
+    return ess_bulk(chain[burn:])
+
+
+class _ProgressBar:
+    """tqdm on stderr: the ESS reached against the target, or steps against the cap."""
+
+    def __init__(self, enabled, target_ess, to_run, start_iteration):
+        self._bar = None
+        self._by_ess = target_ess is not None
+        if not enabled:
+            return
+        from tqdm.auto import tqdm
+
+        if self._by_ess:
+            self._bar = tqdm(total=int(target_ess), desc="ESS", unit="", dynamic_ncols=True,
+                             bar_format="{desc} {n:.0f}/{total} |{bar}| {elapsed}<{remaining}, {postfix}")
+        else:
+            self._bar = tqdm(total=int(to_run), desc="steps", dynamic_ncols=True)
+        self._steps = start_iteration
+
+    def step(self):
+        if self._bar is None:
+            return
+        self._steps += 1
+        if self._by_ess:
+            self._bar.set_postfix_str(f"step {self._steps}", refresh=False)
+        else:
+            self._bar.update(1)
+
+    def ess(self, value):
+        if self._bar is not None and self._by_ess:
+            self._bar.n = min(float(value), self._bar.total)
+            self._bar.refresh()
+
+    def close(self):
+        if self._bar is not None:
+            self._bar.close()
 
 
 def _same_state(a, b):

@@ -14,6 +14,7 @@ import pytest
 from emcee.autocorr import integrated_time
 from emcee.moves import DEMove, StretchMove
 
+from bayespend.posterior import ess_bulk
 from bayespend.sample import (
     SampleResult,
     ShortChainWarning,
@@ -294,6 +295,10 @@ def test_waits_for_a_reader_that_holds_the_file_open(tmp_path):
 # --------------------------------------------------------------------- stopping rule
 
 
+# emcee's documented rule alone (50 tau, tau stable to 1 %), without an ESS target.
+EMCEE_RULE = dict(target_ess=None, min_tau_multiple=50, tau_rtol=0.01, check_interval=100)
+
+
 def rule_holds(chain, n, interval=100, multiple=50, rtol=0.01):
     tau = integrated_time(chain[:n], tol=0)
     prev = integrated_time(chain[:n - interval], tol=0)
@@ -304,7 +309,7 @@ def test_stops_when_the_rule_first_holds_on_an_easy_gaussian():
     p0 = initial_walkers(EASY.mean, EASY.cov, 8, EASY, seed=21)
     with warnings.catch_warnings():
         warnings.simplefilter("error", ShortChainWarning)
-        res = sample(EASY, p0, seed=22, progress=False)
+        res = sample(EASY, p0, seed=22, progress=False, **EMCEE_RULE)
     assert res.converged and res.stop_reason.startswith("converged")
     assert res.n_steps >= 50 * res.tau.max() and res.n_steps < 20000
     assert res.n_steps % 100 == 0
@@ -312,20 +317,40 @@ def test_stops_when_the_rule_first_holds_on_an_easy_gaussian():
     assert rule_holds(res.chain, res.n_steps)
     assert all(not rule_holds(res.chain, n) for n in range(200, res.n_steps, 100))
     # A rule where the length, not the stability, binds: 150 tau, 50 %.
-    long = quiet_sample(EASY, p0, seed=22, min_tau_multiple=150, tau_rtol=0.5)
+    long = quiet_sample(EASY, p0, seed=22, target_ess=None, check_interval=100,
+                        min_tau_multiple=150, tau_rtol=0.5)
     assert long.converged and long.n_steps >= 150 * long.tau.max()
     assert rule_holds(long.chain, long.n_steps, multiple=150, rtol=0.5)
     assert all(not rule_holds(long.chain, n, multiple=150, rtol=0.5) for n in range(200, long.n_steps, 100))
 
 
+def test_the_default_rule_stops_at_the_target_ess_and_not_far_past_it():
+    # 52 walkers as on the 13-parameter posterior; the ESS of the kept draws
+    # (ArviZ's bulk ESS, computed here afresh) must reach the target, and the
+    # run must not oversample: it stops at the first check past the target,
+    # so at most one check interval (25 steps = 52 * 25 / tau draws) late.
+    post = Gaussian(MEAN3, COV3)
+    p0 = initial_walkers(post.mean, post.cov, 52, post, seed=5)
+    res = quiet_sample(post, p0, seed=6)
+    assert res.converged and res.stop_reason.startswith("reached the target ESS"), res.stop_reason
+    kept = res.chain[res.burn_in:]
+    ess = ess_bulk(kept)
+    assert ess.min() >= 1000
+    assert ess.max() <= 3000
+    assert "ess_bulk" in res.stop_reason
+    # The same seed and a lower target stop earlier on the same chain.
+    low = quiet_sample(post, p0, seed=6, target_ess=400)
+    assert low.n_steps < res.n_steps and np.array_equal(low.chain, res.chain[:low.n_steps])
+
+
 def test_step_cap_and_given_n_steps_report_not_converged():
     p0 = initial_walkers(EASY.mean, EASY.cov, 8, EASY, seed=21)
     with pytest.warns(ShortChainWarning, match="fewer than 50"):
-        capped = sample(EASY, p0, seed=22, max_steps=250, progress=False)
+        capped = sample(EASY, p0, seed=22, max_steps=250, progress=False, **EMCEE_RULE)
     assert capped.n_steps == 250 and not capped.converged and not capped.interrupted
     assert "max_steps = 250" in capped.stop_reason and "max tau" in capped.stop_reason
     with pytest.warns(ShortChainWarning):
-        given = sample(EASY, p0, seed=22, n_steps=150, progress=False)
+        given = sample(EASY, p0, seed=22, n_steps=150, progress=False, **EMCEE_RULE)
     assert given.n_steps == 150 and not given.converged
     assert "n_steps = 150" in given.stop_reason and "did not hold" in given.stop_reason
     # the given-n_steps chain is the start of the capped one (same seed)
@@ -337,7 +362,7 @@ def test_stopping_rule_continues_after_resume(tmp_path):
     p0 = initial_walkers(EASY.mean, EASY.cov, 8, EASY, seed=21)
     # A loose rule (10 tau, 5 %) so that the file-backed run (several ms per
     # step for the HDF5 writes) stays short.
-    rule = dict(min_tau_multiple=10, tau_rtol=0.05, check_interval=50)
+    rule = dict(target_ess=None, min_tau_multiple=10, tau_rtol=0.05, check_interval=50)
     whole = quiet_sample(EASY, p0, seed=22, **rule)
     assert whole.converged and 150 < whole.n_steps < 2000
     # Stop one check before the end: the first check after resuming must compare
@@ -349,7 +374,8 @@ def test_stopping_rule_continues_after_resume(tmp_path):
     assert np.array_equal(rest.chain, whole.chain)
     # max_steps caps the total length, stored steps included
     quiet_sample(EASY, p0, seed=22, n_steps=100, backend_path=path)
-    capped = quiet_sample(EASY, None, backend_path=path, resume=True, max_steps=130, check_interval=10)
+    capped = quiet_sample(EASY, None, backend_path=path, resume=True, max_steps=130,
+                          **{**EMCEE_RULE, "check_interval": 10})
     assert capped.n_steps == 130 and not capped.converged and "max_steps = 130" in capped.stop_reason
 
 
