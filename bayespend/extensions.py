@@ -84,7 +84,7 @@ class Effect:
         smoothing rate of a friction.
     signature : callable, optional
         ``signature(index)`` -> name of the residual regressor (see
-        :func:`bayespend.residuals.state_regressors`) that the effect at 1-based
+        :func:`bayespend.residuals.build_regressors`) that the effect at 1-based
         ``index`` leaves in the residuals of a model without it.
     refit_max_step : float, optional
         Largest simulator step when the coefficient is refitted (a kink that

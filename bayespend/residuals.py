@@ -38,6 +38,8 @@ import numpy as np
 from scipy import signal, stats
 from scipy.special import comb
 
+from .extensions import EXTENSION_NAMES, get_effect
+
 __all__ = [
     "CrossCorrelations",
     "DETECTION_RULE",
@@ -731,30 +733,39 @@ def build_regressors(*, angles_sim=None, rates=None, drive=None, times=None):
     return out
 
 
-# Regressor name -> the extension its signature points to, first match wins.
-_HINTS = [(re.compile(pattern), hint) for pattern, hint in (
-    (r"sign\(omega(\d+)(?: - omega\d+)?\)", "coulomb_friction in joint {}"),
-    (r"omega(\d+)\|omega\d+\|", "quadratic_drag on link {}"),
-    (r"omega(\d+)(?: - omega\d+)?", "a wrong viscous damping c{}"),
-    (r"psi(\d+) - psi\d+", "joint_stiffness in joint {}"),
-    (r"psi(\d+)", "sensor_gain of channel {}"),
-)]
+# Regressors of a wrong base model rather than a missing extension.
+_BASE_HINTS = [(re.compile(r"omega(\d+)(?: - omega\d+)?"), "a wrong viscous damping c{}")]
+#: Highest joint, link or channel index searched for a signature.
+_MAX_INDEX = 16
 
 
 def regressor_hint(name):
-    """The model extension (docs/design.md §4.2) whose signature regressor ``name`` is, or None.
+    """The model extensions (docs/design.md §4.2) whose signature regressor ``name`` is, or None.
 
-    A correlation is a hint, not a proof: the fit absorbs part of any missing
-    term, and the regressors are correlated among themselves.
+    Read off each registered :class:`~bayespend.extensions.Effect`'s
+    ``signature``; several effects can share one (Coulomb and Stribeck
+    friction both leave ``sign(w)``).  A correlation is a hint, not a proof:
+    the fit absorbs part of any missing term, and the regressors are
+    correlated among themselves.
     """
-    if name == "psi1":
-        return "sensor_gain of channel 1 (or joint_stiffness in joint 1)"
-    for pattern, hint in _HINTS:
+    found = []
+    for effect_name in EXTENSION_NAMES:
+        effect = get_effect(effect_name)
+        if effect.signature is None:
+            continue
+        indices = range(1, _MAX_INDEX + 1) if effect.per_placement else [None]
+        for index in indices:
+            if effect.signature(index) == name:
+                where = f"{effect.placed_on} {index}" if index else "the drive"
+                found.append(f"{effect.name} in {where}")
+                break
+    if found:
+        hint = " or ".join(found)
+        return hint + " (or a wrong drive amplitude)" if name == "drive" else hint
+    for pattern, hint in _BASE_HINTS:
         m = pattern.fullmatch(name)
         if m:
             return hint.format(m[1])
-    if name == "drive":
-        return "forcing_lag or forcing_phase (or a wrong drive amplitude)"
     return None
 
 

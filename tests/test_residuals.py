@@ -243,11 +243,15 @@ def test_rates_are_differentiated_from_the_simulated_angles_when_missing(referen
 
 
 def test_regressor_hints():
-    assert R.regressor_hint("sign(omega2 - omega1)") == "coulomb_friction in joint 2"
-    assert R.regressor_hint("sign(omega1)") == "coulomb_friction in joint 1"
-    assert R.regressor_hint("omega3|omega3|") == "quadratic_drag on link 3"
+    # Derived from the registry: every effect whose signature the regressor is.
+    assert R.regressor_hint("sign(omega2 - omega1)") == (
+        "coulomb_friction in joint 2 or stribeck_friction in joint 2")
+    assert R.regressor_hint("sign(omega1)").startswith("coulomb_friction in joint 1")
+    assert R.regressor_hint("omega3|omega3|") == "quadratic_drag in link 3"
     assert R.regressor_hint("psi3 - psi2") == "joint_stiffness in joint 3"
-    assert R.regressor_hint("psi2") == "sensor_gain of channel 2"
+    assert R.regressor_hint("psi2") == "sensor_gain in channel 2"
+    assert R.regressor_hint("psi1") == "joint_stiffness in joint 1 or sensor_gain in channel 1"
+    assert R.regressor_hint("omega2 - omega1") == "a wrong viscous damping c2"
     assert "forcing_lag" in R.regressor_hint("drive")
     assert R.regressor_hint("something else") is None
 
