@@ -568,7 +568,8 @@ def write_record(path, record, *, comments=None):
     Parameters
     ----------
     path : str or os.PathLike
-        Destination file, overwritten if it exists.
+        Destination file, overwritten if it exists; written under a
+        temporary name in its folder and renamed when complete.
     record : Record
         The record to write. Angles are written in radians; all N ``tauK``
         columns are written when ``record.torques`` is not ``None``.
@@ -589,7 +590,10 @@ def write_record(path, record, *, comments=None):
     preamble.append(",".join(record.columns))
     columns = [record.times[:, None], record.angles]
     columns += [array for array in (record.rates, record.torques) if array is not None]
-    with open(path, "w", encoding="utf-8", newline="\n") as handle:
+    from .rundir import atomic_write  # rundir reads records: imported here, not at the top
+
+    with atomic_write(path) as temporary, \
+            open(temporary, "w", encoding="utf-8", newline="\n") as handle:
         handle.write("\n".join(preamble) + "\n")
         for row in np.hstack(columns).tolist():
             handle.write(",".join(map(repr, row)) + "\n")

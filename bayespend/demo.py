@@ -20,7 +20,6 @@ stand-in is synthetic, the page can compare every estimate with the truth.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 import warnings
@@ -28,18 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .chaos import plot_reference_response
 from .datasets import REFERENCE_FREQUENCIES, reference_record
 from .discrepancy import diagnose
 from .fit import fit
 from .forcing import SquareWave
 from .likelihood import Experiment, LogPosterior
 from .model import PAPER_PARAMS, PARAM_NAMES, params_to_dict
-from .posterior import save, summary
+from .plots import plot_reference_response
 from .report import write_diagnosis, write_report
+from .rundir import RunFolder, atomic_write, run_identity
 from .sample import ShortChainWarning
 from .simulate import simulate
-from .workflow import inference_data, sample_from_fit
 
 __all__ = ["PLANTED", "run_demo"]
 
@@ -64,28 +62,28 @@ def _records(duration):
     return out
 
 
-def _sample(lp, fit_result, out, n_steps, seed, progress, notes):
+def _sample(folder, lp, fit_result, n_steps, seed, progress, notes):
     with warnings.catch_warnings(record=True) as caught:
         # A demo's chain is short on purpose; the warning goes on the page.
         warnings.simplefilter("always", ShortChainWarning)
-        samples = sample_from_fit(lp, fit_result, seed=seed, n_steps=n_steps,
-                                  backend_path=str(out / "chain.h5"), progress=progress)
-        idata = inference_data(lp, samples)
-    notes += [f"{out.name}: {w.message}" for w in caught if issubclass(w.category, ShortChainWarning)]
-    save(idata, out / "posterior.nc")
-    table = summary(idata, tau=samples.tau)
-    (out / "summary.json").write_text(json.dumps(table, indent=2))
+        samples, table = folder.sample(lp, fit_result, seed=seed, n_steps=n_steps,
+                                       progress=progress)
+    if table is None:  # interrupted: the chain is kept, nothing after it makes sense
+        raise KeyboardInterrupt
+    notes += [f"{folder.path.name}: {w.message}" for w in caught
+              if issubclass(w.category, ShortChainWarning)]
     return samples, table
 
 
 def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_steps=80,
-             seed=0, progress=True) -> dict:
+             seed=0, progress=True, force=False) -> dict:
     """Fit, sample, report and diagnose the shipped stand-in records.
 
     Parameters
     ----------
     out_dir : path-like
-        Created if missing; an earlier demo's files in it are replaced.
+        Created if missing; an earlier demo's files in it are replaced.  A
+        folder that holds another kind of run is refused.
     duration : float
         Seconds of each record used (the records hold 300 s).
     n_steps : int
@@ -96,6 +94,8 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
         Of the rough start, the walkers and the Laplace draws.
     progress : bool
         Stage messages and progress bars on stderr.
+    force : bool
+        Write into a folder that holds another kind of run all the same.
 
     Returns
     -------
@@ -107,26 +107,29 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
     if int(n_steps) != n_steps or n_steps < 10:
         raise ValueError(f"n_steps must be an integer of at least 10, got {n_steps!r}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "chain.h5").unlink(missing_ok=True)
-    (out / "extended" / "chain.h5").unlink(missing_ok=True)
     timings = {}
     clock = time.perf_counter()
     records = _records(duration)
     lp = LogPosterior([Experiment(r, SquareWave(Q, f, PHASE), name=f"{f:.1f}Hz")
                        for f, r in records])
+    folder = RunFolder(out)
+    identity = run_identity("demo", lp, settings={
+        "duration": float(duration), "n_steps": int(n_steps),
+        "extended_steps": int(extended_steps), "seed": seed})
+    folder.prepare(identity, force=force)
+    folder.write_identity(identity)
     rng = np.random.default_rng(seed)
     start = PAPER_PARAMS * np.exp(rng.uniform(-1, 1, PAPER_PARAMS.size) * np.log1p(START_SPREAD))
     _say(progress, f"[1/5] fitting 12 parameters to {len(records)} records of {duration:g} s "
                    "from a rough start ...")
     fit_result = fit(lp, params_to_dict(start))
-    fit_result.save(out / "fit.json")
+    folder.save_fit(fit_result)
     timings["fit"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     _say(progress, f"[2/5] sampling the posterior ({n_steps} steps) ...")
     notes = []
-    samples, table = _sample(lp, fit_result, out, n_steps, seed, progress, notes)
+    samples, table = _sample(folder, lp, fit_result, n_steps, seed, progress, notes)
     timings["sample"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -149,8 +152,14 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
         clock = time.perf_counter()
         _say(progress, f"[5/5] sampling the model with {cause.parameter} free "
                        f"({extended_steps} steps) ...")
-        (out / "extended").mkdir(exist_ok=True)
-        _, extended_table = _sample(diagnosis.extended, cause.refit, out / "extended",
+        extended = RunFolder(out / "extended")
+        extended_identity = run_identity("sample", diagnosis.extended,
+                                         settings={"demo": str(out.resolve())})
+        # The demo's own subfolder: an earlier demo's chain there is replaced.
+        extended.prepare(extended_identity, force=True)
+        extended.save_fit(cause.refit)
+        extended.write_identity(extended_identity)
+        _, extended_table = _sample(extended, diagnosis.extended, cause.refit,
                                     int(extended_steps), seed, progress, notes)
         timings["extended_sample"] = time.perf_counter() - clock
 
@@ -159,13 +168,15 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
     sim = simulate(fit_result.mu, SquareWave(Q, 0.6, PHASE), full.times)
     figure = plot_reference_response(full, sim.angles, title="0.6 Hz: baseline fit (black) "
                                                              "over the stand-in record (grey)")
-    figure.savefig(out / "response_0.6Hz.png", dpi=110)
     written["response"] = out / "response_0.6Hz.png"
+    with atomic_write(written["response"]) as temporary:
+        figure.savefig(temporary, dpi=110)
 
     written["summary"] = out / "summary.md"
-    written["summary"].write_text("\n".join(_summary_page(
-        lp, fit_result, samples, table, diagnosis, extended_table, duration, timings,
-        notes)) + "\n")
+    page = _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, duration,
+                         timings, notes)
+    with atomic_write(written["summary"]) as temporary:
+        temporary.write_text("\n".join(page) + "\n")
     return written
 
 

@@ -1,13 +1,14 @@
 """Reports: of a sampling run (identifiability, plots, summary) and of a diagnosis.
 
-:func:`write_report` reads nothing itself; the CLI's ``bayespend report DIR``
+:func:`write_report` reads nothing itself;
+:meth:`bayespend.rundir.RunFolder.write_report` (``bayespend report DIR``)
 loads the run from ``DIR`` and calls it.  :func:`write_diagnosis` writes what
-``bayespend diagnose`` shows.
+``bayespend diagnose`` shows.  Every file is written through
+:func:`bayespend.rundir.atomic_write`.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ import numpy as np
 from .fit import FitResult
 from .identifiability import analyse, fisher_information, run_length_warning
 from .likelihood import LogPosterior
+from .rundir import atomic_write, write_json
 
 __all__ = ["write_diagnosis", "write_report"]
 
@@ -28,6 +30,21 @@ def _predictive(lp, draws, fit_result, rng):
     predictions, ok = lp.predict(pick)
     best, _ = lp.predict(fit_result.theta[None, :])
     return best[0][0], predictions[0][ok]
+
+
+def _save_figures(out, figures) -> dict:
+    """Save each figure as ``out/<name>.png``; name -> path."""
+    written = {}
+    for name, fig in figures.items():
+        written[name] = out / f"{name}.png"
+        with atomic_write(written[name]) as temporary:
+            fig.savefig(temporary, dpi=110)
+    return written
+
+
+def _write_text(path, text):
+    with atomic_write(path) as temporary:
+        temporary.write_text(text)
 
 
 def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: FitResult,
@@ -66,7 +83,7 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     fisher = fisher_information(lp, fit_result.theta)
     ident = analyse(draws, lp, fisher=fisher)
     written = {"identifiability": out / "identifiability.json"}
-    written["identifiability"].write_text(json.dumps(ident.to_dict(), indent=2))
+    write_json(written["identifiability"], ident.to_dict())
 
     names = list(lp.names)
     natural = np.where(lp.log_scale, np.exp(draws), draws)
@@ -83,10 +100,7 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     t_end = record.times[-1]
     window = (max(record.times[0], t_end - 20.0), t_end)
     figures["predictive"] = plots.plot_predictive(record, best=best, bands=bands, t_window=window)
-    for name, fig in figures.items():
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=110)
-        written[name] = path
+    written.update(_save_figures(out, figures))
 
     lines = ["# bayespend report", ""]
     warning = run_length_warning(np.asarray(tau, dtype=float), chain.shape[0]) if tau is not None else None
@@ -110,7 +124,7 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     lines += ["", "## Plots", ""]
     lines += [f"![{name}]({name}.png)" for name in figures]
     written["report"] = out / "report.md"
-    written["report"].write_text("\n".join(lines) + "\n")
+    _write_text(written["report"], "\n".join(lines) + "\n")
     return written
 
 
@@ -135,14 +149,17 @@ def write_diagnosis(out_dir, lp: LogPosterior, diagnosis) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = {"diagnosis": out / "diagnosis.json", "fit_baseline": out / "fit_baseline.json"}
-    diagnosis.save(written["diagnosis"])
-    diagnosis.baseline.save(written["fit_baseline"])
+    with atomic_write(written["diagnosis"]) as temporary:
+        diagnosis.save(temporary)
+    with atomic_write(written["fit_baseline"]) as temporary:
+        diagnosis.baseline.save(temporary)
     figures = {"causes": plots.plot_causes([c.to_dict() for c in diagnosis.ranked])}
     models = [("baseline", lp, diagnosis.baseline.theta, diagnosis.analyses)]
     cause = next((c for c in diagnosis.ranked if c.parameter == diagnosis.gain["extension"]), None)
     if cause is not None:
         written["fit_extended"] = out / "fit_extended.json"
-        cause.refit.save(written["fit_extended"])
+        with atomic_write(written["fit_extended"]) as temporary:
+            cause.refit.save(temporary)
         models.append(("extended", diagnosis.extended, cause.refit.theta, cause.analyses))
     for label, model, theta, analyses in models:
         for e, r, analysis in zip(model.experiments, model.residuals(theta), analyses):
@@ -151,12 +168,9 @@ def write_diagnosis(out_dir, lp: LogPosterior, diagnosis) -> dict:
                 e.record, r, noise_floor=analysis.noise_floor)
             figures[f"residual_analysis_{suffix}"] = plots.plot_residual_analysis(
                 e.record.times, r, analysis)
-    for name, fig in figures.items():
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=110)
-        written[name] = path
+    written.update(_save_figures(out, figures))
     lines = diagnosis.summary_lines() + ["", "## Plots", ""]
     lines += [f"![{name}]({name}.png)" for name in figures]
     written["summary"] = out / "diagnosis.md"
-    written["summary"].write_text("\n".join(lines) + "\n")
+    _write_text(written["summary"], "\n".join(lines) + "\n")
     return written

@@ -14,7 +14,8 @@ from .likelihood import LogPosterior
 from .moves import LaplaceMove
 from .sample import SampleResult, initial_walkers, sample
 
-__all__ = ["default_walkers", "laplace_moves", "sample_from_fit", "inference_data"]
+__all__ = ["check_sample_options", "default_walkers", "laplace_moves", "sample_from_fit",
+           "inference_data"]
 
 
 def default_walkers(n_dim: int) -> int:
@@ -24,6 +25,32 @@ def default_walkers(n_dim: int) -> int:
     moves draw their proposals from the other walkers.
     """
     return max(16, 4 * n_dim + (4 * n_dim) % 2)
+
+
+def check_sample_options(log_posterior: LogPosterior, *, n_walkers=None, n_steps=None,
+                         max_steps=20000):
+    """Refuse sampler options before any work is done (a fit can take minutes).
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    n_walkers, n_steps : int, optional
+    max_steps : int
+
+    Raises
+    ------
+    ValueError
+        A count that is not a positive integer, or fewer walkers than
+        ``2 * n_dim`` (emcee's ensemble moves need at least that many).
+    """
+    for name, value in (("n_walkers", n_walkers), ("n_steps", n_steps), ("max_steps", max_steps)):
+        if value is None and name != "max_steps":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if n_walkers is not None and n_walkers < 2 * log_posterior.n_dim:
+        raise ValueError(f"{n_walkers} walkers are fewer than 2 * {log_posterior.n_dim} parameters: "
+                         "emcee's ensemble moves need at least twice as many walkers as parameters")
 
 
 def laplace_moves(fit_result: FitResult):
@@ -61,6 +88,8 @@ def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
     -------
     SampleResult
     """
+    check_sample_options(log_posterior, n_walkers=n_walkers, n_steps=options.get("n_steps"),
+                         max_steps=options.get("max_steps", 20000))
     n_walkers = default_walkers(log_posterior.n_dim) if n_walkers is None else int(n_walkers)
     if list(fit_result.names) != list(log_posterior.names):
         raise ValueError("the fit result belongs to another parameter set: "

@@ -194,7 +194,7 @@ def test_sample_writes_chain_posterior_summary_and_resumes(short_record, tmp_pat
     # Resuming with other parameters is refused.
     code, _, err = run_cli(capsys, "sample", short_record, "--out", out, "--fix", "c3=0.0028",
                            "--steps", 5, "--resume", "--quiet")
-    assert_one_line_error(code, err, "resume with the flags of the first run")
+    assert_one_line_error(code, err, "--resume: fix differs")
 
 
 @pytest.mark.parametrize("flags, fragment", [

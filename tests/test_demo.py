@@ -57,3 +57,14 @@ def test_run_demo_checks_its_options(tmp_path):
         run_demo(tmp_path, duration=1.0)
     with pytest.raises(ValueError, match="n_steps"):
         run_demo(tmp_path, n_steps=5)
+
+
+def test_run_demo_refuses_a_folder_of_another_run(tmp_path):
+    from bayespend.rundir import RunFolderError
+
+    (tmp_path / "run.json").write_text('{"kind": "sample"}')
+    before = (tmp_path / "run.json").stat().st_mtime_ns
+    with pytest.raises(RunFolderError, match="holds a run of kind sample"):
+        run_demo(tmp_path, duration=20.0, n_steps=10, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]
+    assert (tmp_path / "run.json").stat().st_mtime_ns == before

@@ -1,0 +1,767 @@
+"""Run folders: what ``fit``, ``sample`` and ``diagnose`` write, and which run it was.
+
+A run folder holds one kind of run:
+
+``fit``
+    ``run.json``, ``fit.json``.
+``sample``
+    ``run.json``, ``fit.json``, ``chain.h5`` (every finished step, so an
+    interrupted run can be resumed), and once the chain is finished
+    ``sample.json``, ``posterior.nc`` and ``summary.json``; ``bayespend
+    report`` adds the identifiability report.
+``diagnose``
+    ``run.json``, ``diagnosis.json``, ``fit_baseline.json`` and the files of
+    :func:`bayespend.report.write_diagnosis`.
+``demo``
+    :func:`bayespend.demo.run_demo`'s folder.
+
+``run.json`` holds the run's identity (:func:`run_identity`): the command
+line, the :class:`PosteriorSettings`, a plain description of the
+:class:`~bayespend.likelihood.LogPosterior` (forcings, priors, noise model,
+initial states, windows, extensions, free and fixed parameters), the
+package version and the sha256 of every record file.  Resuming a chain and
+reporting on it are refused when any of them differs
+(:func:`check_identity`), and a folder that holds one kind of run is not
+written over by another (:meth:`RunFolder.prepare`).
+
+Every file is written under a temporary name in its folder and renamed when
+complete (:func:`atomic_write`), so a kill never leaves half a file under
+the final name.  ``chain.h5`` is the exception: emcee appends to it step by
+step, which is what makes ``--resume`` possible.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .data import read_record
+from .fit import FitResult
+from .forcing import NoForcing, SineWave, SquareWave, TabulatedTorque
+from .likelihood import Experiment, LogPosterior
+from .model import PAPER_PARAMS, params_from_dict
+from .sample import SampleResult
+from .workflow import inference_data, sample_from_fit
+
+__all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError", "atomic_write",
+           "check_identity", "file_sha256", "posterior_description", "posterior_from_settings",
+           "run_identity", "write_json"]
+
+#: The kinds of run a folder can hold.
+KINDS = ("fit", "sample", "diagnose", "demo")
+FORCINGS = ("square", "sine", "none", "column")
+NOISE_MODELS = ("shared", "per_channel", "known")
+INITIAL_STATES = ("auto", "rest", "record", "estimate")
+
+
+class RunFolderError(ValueError):
+    """A folder that cannot take the run asked for, or does not hold the run expected."""
+
+
+# --------------------------------------------------------------------------
+# Writing files
+# --------------------------------------------------------------------------
+
+
+@contextmanager
+def atomic_write(path):
+    """A temporary path beside ``path``, renamed to ``path`` when the block ends without error.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write; its folder must exist.
+
+    Yields
+    ------
+    pathlib.Path
+        Write the whole file there.  It keeps ``path``'s suffix (matplotlib
+        and ArviZ choose the format by it) and is removed if the block fails.
+    """
+    path = Path(path)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
+                                         suffix=f".partial{path.suffix}")
+    os.close(handle)
+    temporary = Path(temporary)
+    try:
+        yield temporary
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def write_json(path, data):
+    """Write ``data`` as indented JSON through :func:`atomic_write`."""
+    with atomic_write(path) as temporary:
+        temporary.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def file_sha256(path) -> str:
+    """Hex sha256 of the bytes of the file at ``path``."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _array_sha256(*arrays) -> str:
+    digest = hashlib.sha256()
+    for array in arrays:
+        digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
+    return digest.hexdigest()
+
+
+# --------------------------------------------------------------------------
+# The settings of fit / sample / diagnose and the posterior they define
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class PosteriorSettings:
+    """The options of ``fit``, ``sample`` and ``diagnose`` that define the posterior, as plain values.
+
+    Checked on construction, before any record is read.  Error messages name
+    the command-line flag of each setting.
+
+    Attributes
+    ----------
+    data : tuple of str
+        Record files, made absolute; each file (and each content) at most once.
+    forcing : {"square", "sine", "none", "column"}
+        ``"column"``: the records' ``tau`` columns.
+    q, phase : float
+        Amplitude (N m) and initial phase (rad) of a square or sine drive.
+    freq : tuple of float
+        Drive frequency (Hz): one for all records, or one per record.
+    start : dict or None
+        Rough ``mu``, parameter name -> value (the rest from the reference
+        values); for 1 or 2 links also the scale of the default priors.
+    noise : {"shared", "per_channel", "known"}
+    noise_deg : float or None
+        Known noise sd in degrees, with ``noise="known"``.
+    ar1 : bool
+    fix : dict
+        Parameters held fixed, name -> value.
+    initial_state : {"auto", "rest", "record", "estimate"}
+    window : float or None
+        Multiple-shooting window, s.
+    """
+
+    data: tuple
+    forcing: str = "square"
+    q: float = 2.0
+    freq: tuple = (0.4,)
+    phase: float = 0.163
+    start: dict | None = None
+    noise: str = "shared"
+    noise_deg: float | None = None
+    ar1: bool = False
+    fix: dict = field(default_factory=dict)
+    initial_state: str = "auto"
+    window: float | None = None
+
+    def __post_init__(self):
+        self.data = tuple(str(Path(path).resolve()) for path in self.data)
+        if not self.data:
+            raise ValueError("give at least one record (DATA.csv)")
+        seen = set()
+        for path in self.data:
+            if path in seen:
+                raise ValueError(f"{Path(path).name} is given twice: its data would count twice")
+            seen.add(path)
+        for name, choices in (("forcing", FORCINGS), ("noise", NOISE_MODELS),
+                              ("initial_state", INITIAL_STATES)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"--{name.replace('_', '-')} must be one of {', '.join(choices)}, "
+                                 f"got {getattr(self, name)!r}")
+        self.freq = tuple(float(f) for f in np.atleast_1d(self.freq))
+        for name, value in (("--q", self.q), ("--phase", self.phase)):
+            if not np.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value}")
+        if not all(np.isfinite(f) and f > 0 for f in self.freq):
+            raise ValueError(f"--freq must be positive, got {','.join(map(str, self.freq))}")
+        if len(self.freq) not in (1, len(self.data)):
+            raise ValueError(f"--freq: {len(self.freq)} frequencies for {len(self.data)} records; "
+                             "give one, or one per record")
+        if self.noise == "known" and self.noise_deg is None:
+            raise ValueError("--noise known needs --noise-deg")
+        if self.noise_deg is not None and not (np.isfinite(self.noise_deg) and self.noise_deg > 0):
+            raise ValueError(f"--noise-deg must be positive, got {self.noise_deg}")
+        if self.window is not None and not (np.isfinite(self.window) and self.window > 0):
+            raise ValueError(f"--window must be a positive number of seconds, got {self.window}")
+        self.fix = {str(k): float(v) for k, v in self.fix.items()}
+        self.ar1 = bool(self.ar1)
+
+    def to_dict(self) -> dict:
+        """JSON form, the ``settings`` of ``run.json``."""
+        out = asdict(self)
+        out["data"], out["freq"] = list(self.data), list(self.freq)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "PosteriorSettings":
+        """Inverse of :meth:`to_dict`."""
+        return cls(**values)
+
+    def fit_start(self, log_posterior: LogPosterior) -> dict | None:
+        """The start of the fit: :attr:`start` restricted to the free parameters."""
+        if self.start is None:
+            return None
+        mu = _start_mu(self.start, log_posterior.n_links)
+        return {name: float(v) for name, v in zip(log_posterior.mu_names, mu)
+                if name in log_posterior.names}
+
+
+def _start_mu(start, n_links):
+    default = PAPER_PARAMS if n_links == 3 else None
+    try:
+        return params_from_dict(start, n_links, default=default)
+    except ValueError as exc:
+        raise ValueError(f"--start: {exc}") from None
+
+
+def _check_forcing_matches(record, forcing, path):
+    """Refuse a forcing that contradicts what the record's metadata say it was."""
+    said = record.metadata.get("forcing")
+    if said is None:
+        return
+    try:
+        spec = {"type": "none"} if said.strip() == "none" else json.loads(said)
+    except json.JSONDecodeError:
+        return  # free text: nothing to check against
+    if not isinstance(spec, dict) or "type" not in spec:
+        return
+    given = forcing.to_dict()
+    if spec["type"] != given["type"]:
+        raise ValueError(f"{path}: the record says its forcing was {said}, but the flags give "
+                         f"--forcing {given['type']}")
+    for key in ("q", "freq", "phase"):
+        if key in spec and key in given and not np.isclose(spec[key], given[key], rtol=1e-9):
+            raise ValueError(f"{path}: the record says its forcing had {key} = {spec[key]}, "
+                             f"but the flags give --{key} {given[key]}")
+
+
+def posterior_from_settings(settings: PosteriorSettings) -> LogPosterior:
+    """Read the records of ``settings`` and build their posterior.
+
+    Raises
+    ------
+    RecordError
+        A record that cannot be read.
+    ValueError
+        Records of different chains, the same content twice, a forcing that
+        contradicts a record's metadata, or options the posterior rejects.
+    """
+    by_hash = {}
+    for path in settings.data:
+        digest = file_sha256(path) if Path(path).is_file() else None
+        if digest is not None and digest in by_hash:
+            raise ValueError(f"{Path(by_hash[digest]).name} and {Path(path).name} are the same "
+                             "record: its data would count twice")
+        by_hash[digest] = path
+    records = [read_record(path) for path in settings.data]
+    n_links = records[0].n_links
+    for path, record in zip(settings.data, records):
+        if record.n_links != n_links:
+            raise ValueError(f"{path} has {record.n_links} links but {settings.data[0]} has {n_links}")
+    freqs = settings.freq * len(records) if len(settings.freq) == 1 else settings.freq
+    experiments = []
+    for k, (path, record, freq) in enumerate(zip(settings.data, records, freqs)):
+        if settings.forcing == "column":
+            if record.torques is None:
+                raise ValueError(f"{path}: --forcing column needs tau columns, the record has none")
+            forcing = TabulatedTorque.from_record(record)
+        else:
+            drive = {"square": SquareWave, "sine": SineWave}.get(settings.forcing)
+            forcing = NoForcing() if drive is None else drive(settings.q, freq, settings.phase)
+            _check_forcing_matches(record, forcing, path)
+        name = Path(path).stem if len(records) > 1 else "record"
+        if name in (e.name for e in experiments):
+            name = f"{name}_{k + 1}"
+        experiments.append(Experiment(record, forcing, initial_state=settings.initial_state,
+                                      name=name, window=settings.window))
+    start = None if settings.start is None else _start_mu(settings.start, n_links)
+    noise_sd = None if settings.noise_deg is None else np.deg2rad(settings.noise_deg)
+    # The default priors are centred on the reference values for the triple
+    # pendulum, not on whatever start the user gives.
+    return LogPosterior(experiments, noise=settings.noise,
+                        noise_sd=noise_sd if settings.noise == "known" else None,
+                        ar1=settings.ar1, start=None if n_links == 3 else start,
+                        fixed=settings.fix)
+
+
+# --------------------------------------------------------------------------
+# Identity of a run
+# --------------------------------------------------------------------------
+
+
+def _forcing_description(forcing):
+    if isinstance(forcing, TabulatedTorque):
+        # The table can be as long as the record: its hash stands for it.
+        return {"type": "table", "sha256": _array_sha256(forcing.times, forcing.torques)}
+    return forcing.to_dict()
+
+
+def posterior_description(log_posterior: LogPosterior) -> dict:
+    """Everything that defines ``log_posterior``, as plain JSON values.
+
+    Returns
+    -------
+    dict
+        ``names`` (free), ``fixed``, ``noise``, ``known_sd``, ``ar1``,
+        ``extensions`` (held values), ``free_extensions``, ``max_step``,
+        ``priors`` (of every parameter) and ``experiments`` (name, record
+        length, forcing, initial state, window of each).
+    """
+    lp = log_posterior
+    experiments = []
+    for e in lp.experiments:
+        state = e.initial_state
+        experiments.append({
+            "name": e.name, "n_samples": int(e.record.n_samples),
+            "t_start": float(e.record.times[0]), "t_end": float(e.record.times[-1]),
+            "forcing": _forcing_description(e.forcing),
+            "initial_state": state if isinstance(state, str) else [float(v) for v in state],
+            "window": None if e.window is None else float(e.window),
+            "window_states": e.window_states})
+    return {"names": list(lp.names), "fixed": dict(lp.fixed), "noise": lp.noise,
+            "known_sd": (None if lp.noise_model.known_sd is None
+                         else lp.noise_model.known_sd.tolist()),
+            "ar1": bool(lp.ar1), "extensions": lp.extensions.to_dict(),
+            "free_extensions": list(lp.extension_names),
+            "max_step": None if lp.max_step is None else float(lp.max_step),
+            "priors": {name: lp.priors[name].to_dict() for name in lp.names_all},
+            "experiments": experiments}
+
+
+def _record_files(log_posterior):
+    """Record files of the experiments (each once), with their sha256."""
+    files = []
+    for e in log_posterior.experiments:
+        source = e.record.source
+        if source is None:
+            files.append({"path": None, "sha256": _array_sha256(e.record.times, e.record.angles)})
+        elif str(Path(source).resolve()) not in (f["path"] for f in files):
+            files.append({"path": str(Path(source).resolve()), "sha256": file_sha256(source)})
+    return files
+
+
+def run_identity(kind, log_posterior: LogPosterior, *, settings=None, command=None) -> dict:
+    """The identity of a run, the content of ``run.json``.
+
+    Parameters
+    ----------
+    kind : {"fit", "sample", "diagnose", "demo"}
+    log_posterior : LogPosterior
+    settings : PosteriorSettings or dict, optional
+        What built ``log_posterior`` (a dict for other runs, e.g. the demo's options).
+    command : sequence of str, optional
+        The command line.
+
+    Returns
+    -------
+    dict
+        ``kind``, ``command``, ``bayespend_version``, ``settings``,
+        ``records`` (path and sha256 of each record file) and ``posterior``
+        (:func:`posterior_description`).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    if isinstance(settings, PosteriorSettings):
+        settings = settings.to_dict()
+    return {"kind": kind, "command": None if command is None else list(command),
+            "bayespend_version": __version__, "settings": settings,
+            "records": _record_files(log_posterior),
+            "posterior": posterior_description(log_posterior)}
+
+
+def _show(value):
+    if isinstance(value, list) and len(value) == 1:
+        value = value[0]
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, str):
+        return value
+    return json.dumps(value)
+
+
+def _first_difference(old, new, where=""):
+    """Dotted path, old and new value of the first difference, or None."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in list(old) + [k for k in new if k not in old]:
+            found = _first_difference(old.get(key), new.get(key), f"{where}.{key}" if where else key)
+            if found:
+                return found
+        return None
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new) \
+            and any(isinstance(v, (dict, list)) for v in old):
+        for k, (a, b) in enumerate(zip(old, new)):
+            found = _first_difference(a, b, f"{where}[{k}]")
+            if found:
+                return found
+        return None
+    return None if old == new else (where, old, new)
+
+
+def check_identity(stored: dict, current: dict, *, context: str):
+    """Refuse a run whose identity differs from the stored one, naming the first difference.
+
+    Settings come first, then the record files, the package version and the
+    posterior's description; the command line is not compared.
+
+    Parameters
+    ----------
+    stored, current : dict
+        From :func:`run_identity`.
+    context : str
+        Starts the message, e.g. ``"--resume"``.
+
+    Raises
+    ------
+    RunFolderError
+    """
+    if stored.get("kind") != current.get("kind"):
+        raise RunFolderError(f"{context}: the folder holds a {stored.get('kind')} run, "
+                             f"not a {current.get('kind')} run")
+    old_settings, new_settings = stored.get("settings") or {}, current.get("settings") or {}
+    for key in list(old_settings) + [k for k in new_settings if k not in old_settings]:
+        old, new = old_settings.get(key), new_settings.get(key)
+        if old != new:
+            raise RunFolderError(f"{context}: {key} differs: run has {_show(old)}, "
+                                 f"now {_show(new)}")
+    old_records = {f["path"]: f["sha256"] for f in stored.get("records", [])}
+    for record in current["records"]:
+        if record["path"] in old_records and old_records[record["path"]] != record["sha256"]:
+            raise RunFolderError(f"{context}: the record {Path(record['path']).name} has changed "
+                                 "since the run (sha256 differs)")
+    if old_records != {f["path"]: f["sha256"] for f in current["records"]}:
+        raise RunFolderError(f"{context}: the records differ: run has "
+                             f"{', '.join(map(str, old_records))}, now "
+                             f"{', '.join(str(f['path']) for f in current['records'])}")
+    if stored.get("bayespend_version") != current["bayespend_version"]:
+        raise RunFolderError(f"{context}: the run was made by bayespend "
+                             f"{stored.get('bayespend_version')}, this is {current['bayespend_version']}")
+    found = _first_difference(stored.get("posterior"), current["posterior"])
+    if found:
+        key, old, new = found
+        raise RunFolderError(f"{context}: the posterior's {key} differs: run has {_show(old)}, "
+                             f"now {_show(new)}")
+
+
+# --------------------------------------------------------------------------
+# The folder
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class DiagnosisRecord:
+    """A diagnosis read back from a diagnose folder.
+
+    :class:`~bayespend.discrepancy.Diagnosis` holds the residual analyses and
+    the extended :class:`~bayespend.likelihood.LogPosterior`, which its JSON
+    does not keep, so it cannot be rebuilt; this holds what was written.
+
+    Attributes
+    ----------
+    contents : dict
+        ``diagnosis.json``: :meth:`Diagnosis.to_dict`.
+    baseline : FitResult
+        ``fit_baseline.json``.
+    extended_fit : FitResult or None
+        ``fit_extended.json``, the refit of the gain's extension, if any.
+    """
+
+    contents: dict
+    baseline: FitResult
+    extended_fit: FitResult | None = None
+
+    @property
+    def named_cause(self) -> dict | None:
+        """The named cause as in ``diagnosis.json``, or None."""
+        return self.contents.get("named_cause")
+
+
+class RunFolder:
+    """Saves and loads the files of one run folder.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder (the ``--out`` of a command); not created until
+        :meth:`prepare`.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.run_file = self.path / "run.json"
+        self.fit_file = self.path / "fit.json"
+        self.chain_file = self.path / "chain.h5"
+        self.sample_file = self.path / "sample.json"
+        self.posterior_file = self.path / "posterior.nc"
+        self.summary_file = self.path / "summary.json"
+        self.diagnosis_file = self.path / "diagnosis.json"
+
+    def __repr__(self):
+        return f"RunFolder({str(self.path)!r})"
+
+    # -- identity and checks -----------------------------------------------------------
+
+    def identity(self) -> dict | None:
+        """The content of ``run.json``, or None if there is none."""
+        if not self.run_file.exists():
+            return None
+        try:
+            stored = json.loads(self.run_file.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise RunFolderError(f"{self.run_file} is damaged (not JSON)") from None
+        if not isinstance(stored, dict):
+            raise RunFolderError(f"{self.run_file} is damaged (not a JSON object)")
+        return stored
+
+    @property
+    def kind(self) -> str | None:
+        """The kind of run stored, None for a folder without one."""
+        stored = self.identity()
+        return None if stored is None else stored.get("kind", "unknown")
+
+    def stored_steps(self) -> int:
+        """Steps stored in ``chain.h5`` (0 without a readable chain)."""
+        import emcee
+
+        if not self.chain_file.exists():
+            return 0
+        try:
+            backend = emcee.backends.HDFBackend(str(self.chain_file), read_only=True)
+            return int(backend.iteration) if backend.initialized else 0
+        except (OSError, KeyError, AttributeError):
+            return 0
+
+    def prepare(self, identity: dict, *, resume=False, force=False) -> bool:
+        """Check that the run may write here, then create the folder.
+
+        Parameters
+        ----------
+        identity : dict
+            Of the run about to start (:func:`run_identity`).
+        resume : bool
+            Continue the stored chain (sample runs).
+        force : bool
+            Write over a folder of another kind of run, or start a new chain
+            over a stored one.
+
+        Returns
+        -------
+        bool
+            Whether the stored chain is continued.
+
+        Raises
+        ------
+        RunFolderError
+            A folder of another kind, a fresh chain over a stored one, a
+            resume whose identity differs (:func:`check_identity`), or a
+            folder that cannot be created or written.
+        """
+        kind = identity["kind"]
+        if self.path.exists() and not self.path.is_dir():
+            raise RunFolderError(f"{self.path} exists and is not a folder")
+        stored_kind = self.kind
+        if stored_kind is not None and stored_kind != kind and not force:
+            raise RunFolderError(f"{self.path} holds a run of kind {stored_kind}; a {kind} run "
+                                 "would write over it: choose another folder or use --force")
+        steps = self.stored_steps() if kind == "sample" else 0
+        resuming = resume and steps > 0
+        if resuming:
+            stored = self.identity()
+            if stored is None or "settings" not in stored:
+                raise RunFolderError(f"--resume: {self.path} holds no run identity (run.json) "
+                                     "to check the chain against")
+            check_identity(stored, identity, context="--resume")
+            if not self.fit_file.exists():
+                raise RunFolderError(f"--resume: {self.fit_file} is missing")
+        elif steps > 0 and not force:
+            raise RunFolderError(f"{self.chain_file} holds a chain of {steps} steps: use --resume "
+                                 "to continue it or --force to start over")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            # Whether files can be written here, before any work is done.
+            with tempfile.TemporaryFile(dir=self.path):
+                pass
+        except OSError as exc:
+            raise RunFolderError(f"cannot write to {self.path}: {exc.strerror}") from None
+        return resuming
+
+    def write_identity(self, identity: dict):
+        """Write ``run.json``."""
+        write_json(self.run_file, identity)
+
+    # -- fit ---------------------------------------------------------------------------
+
+    def save_fit(self, result: FitResult):
+        """Write ``fit.json``."""
+        with atomic_write(self.fit_file) as temporary:
+            result.save(temporary)
+
+    def load_fit(self) -> FitResult:
+        """Read ``fit.json``."""
+        if not self.fit_file.exists():
+            raise RunFolderError(f"{self.path} holds no fit: {self.fit_file} is missing")
+        return FitResult.load(self.fit_file)
+
+    # -- sample ------------------------------------------------------------------------
+
+    def sample(self, log_posterior: LogPosterior, fit_result: FitResult, *, resume=False,
+               n_walkers=None, seed=None, n_steps=None, max_steps=20000, progress=True,
+               attrs=None):
+        """Sample from the fit into ``chain.h5``; save the posterior and its summary when finished.
+
+        Parameters
+        ----------
+        log_posterior : LogPosterior
+        fit_result : FitResult
+            The optimum the walkers start from.
+        resume : bool
+            Continue ``chain.h5``; otherwise start a new chain, after
+            removing the previous run's results.
+        n_walkers, seed, n_steps, max_steps, progress
+            As :func:`bayespend.workflow.sample_from_fit` takes them.
+        attrs : dict, optional
+            Extra attributes of ``posterior.nc``.
+
+        Returns
+        -------
+        samples : SampleResult
+        table : dict or None
+            The content of ``summary.json``; None when interrupted (nothing
+            but the chain is written then).
+        """
+        from .posterior import save, summary
+
+        if not resume:
+            for stale in (self.sample_file, self.posterior_file, self.summary_file):
+                stale.unlink(missing_ok=True)
+        samples = sample_from_fit(log_posterior, fit_result, n_walkers=n_walkers, seed=seed,
+                                  n_steps=n_steps, max_steps=max_steps,
+                                  backend_path=str(self.chain_file), resume=resume,
+                                  progress=progress)
+        if samples.interrupted:
+            return samples, None
+        idata = inference_data(log_posterior, samples, attrs=attrs)
+        with atomic_write(self.posterior_file) as temporary:
+            save(idata, temporary)
+        table = summary(idata, tau=samples.tau)
+        write_json(self.summary_file, table)
+        # Written last: its presence marks a finished run.
+        write_json(self.sample_file, {
+            "names": list(samples.names), "n_steps": samples.n_steps,
+            "n_walkers": samples.n_walkers,
+            "tau": [float(t) if np.isfinite(t) else None for t in samples.tau],
+            "converged": samples.converged, "stop_reason": samples.stop_reason,
+            "moves": samples.moves})
+        return samples, table
+
+    def load_sample(self) -> SampleResult:
+        """The finished chain: ``chain.h5`` with ``sample.json``."""
+        import emcee
+
+        missing = [p.name for p in (self.run_file, self.fit_file, self.chain_file,
+                                    self.sample_file, self.posterior_file) if not p.exists()]
+        if missing:
+            raise RunFolderError(f"{self.path} is not a finished sample run: missing "
+                                 f"{', '.join(missing)}")
+        info = json.loads(self.sample_file.read_text())
+        backend = emcee.backends.HDFBackend(str(self.chain_file), read_only=True)
+        chain, log_prob = backend.get_chain(), backend.get_log_prob()
+        if chain.shape[0] != info["n_steps"]:
+            raise RunFolderError(f"{self.chain_file} holds {chain.shape[0]} steps but "
+                                 f"{self.sample_file.name} says {info['n_steps']}: the chain "
+                                 "was changed after the run finished")
+        return SampleResult(chain=chain, log_prob=log_prob,
+                            acceptance_fraction=np.asarray(backend.accepted, float) / chain.shape[0],
+                            tau=np.array([np.nan if t is None else t for t in info["tau"]]),
+                            names=info["names"], n_steps=info["n_steps"],
+                            converged=info["converged"], stop_reason=info["stop_reason"],
+                            backend_path=str(self.chain_file), moves=info["moves"])
+
+    def load_summary(self) -> dict:
+        """Read ``summary.json``."""
+        return json.loads(self.summary_file.read_text())
+
+    def current_posterior(self, *, context="report") -> LogPosterior:
+        """Rebuild the posterior of the stored sample run, refusing any change since the run.
+
+        Raises
+        ------
+        RunFolderError
+            No sample run, a run not made from :class:`PosteriorSettings`, a
+            record file changed or missing, or another identity.
+        """
+        stored = self.identity()
+        if stored is None or stored.get("kind") != "sample":
+            raise RunFolderError(f"{self.path} is not a finished sample run: "
+                                 + ("missing run.json" if stored is None
+                                    else f"it holds a {stored.get('kind')} run"))
+        if not isinstance(stored.get("settings"), dict) or "data" not in stored["settings"]:
+            raise RunFolderError(f"{context}: {self.run_file} does not say how to rebuild the "
+                                 "posterior (not made by fit, sample or diagnose)")
+        for record in stored.get("records", []):
+            path = record["path"]
+            if path is None:
+                continue
+            if not Path(path).is_file():
+                raise RunFolderError(f"{context}: the record {path} is missing")
+            if file_sha256(path) != record["sha256"]:
+                raise RunFolderError(f"{context}: the record {Path(path).name} has changed since "
+                                     "the run (sha256 differs)")
+        settings = PosteriorSettings.from_dict(stored["settings"])
+        lp = posterior_from_settings(settings)
+        current = run_identity("sample", lp, settings=settings)
+        check_identity(stored, current, context=context)
+        return lp
+
+    def write_report(self, *, seed=0) -> dict:
+        """Write the identifiability report of the stored sample run into the folder.
+
+        Returns
+        -------
+        dict
+            What was written: name -> path.
+        """
+        from .report import write_report
+
+        lp = self.current_posterior(context="report")
+        samples = self.load_sample()
+        if list(samples.names) != list(lp.names):
+            raise RunFolderError(f"report: {self.chain_file} holds {samples.names}, the run's "
+                                 f"posterior has {lp.names}")
+        return write_report(self.path, lp, samples.chain, burn=samples.burn_in,
+                            thin=samples.thin, fit_result=self.load_fit(),
+                            summary_table=self.load_summary(), tau=samples.tau, seed=seed)
+
+    # -- diagnose ----------------------------------------------------------------------
+
+    def save_diagnosis(self, log_posterior: LogPosterior, diagnosis) -> dict:
+        """Write the diagnosis files (:func:`bayespend.report.write_diagnosis`)."""
+        from .report import write_diagnosis
+
+        return write_diagnosis(self.path, log_posterior, diagnosis)
+
+    def load_diagnosis(self) -> DiagnosisRecord:
+        """Read the diagnosis written by :meth:`save_diagnosis`."""
+        baseline_file = self.path / "fit_baseline.json"
+        missing = [p.name for p in (self.diagnosis_file, baseline_file) if not p.exists()]
+        if missing:
+            raise RunFolderError(f"{self.path} holds no diagnosis: missing {', '.join(missing)}")
+        extended_file = self.path / "fit_extended.json"
+        return DiagnosisRecord(
+            contents=json.loads(self.diagnosis_file.read_text()),
+            baseline=FitResult.load(baseline_file),
+            extended_fit=FitResult.load(extended_file) if extended_file.exists() else None)

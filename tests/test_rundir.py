@@ -1,0 +1,226 @@
+"""Run folders: the run identity, refusals that leave the folder as it was, atomic writes.
+
+The CLI tests run the real command in a subprocess and check its exit code,
+its one-line message and that the folder's files are byte for byte (and
+mtime for mtime) what they were.
+"""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, atomic_write,
+                              check_identity, file_sha256, posterior_from_settings, run_identity)
+
+SAMPLE = ["--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
+
+
+def cli(*argv, cwd):
+    return subprocess.run([sys.executable, "-m", "bayespend", *map(str, argv)], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+def assert_refused(done, *fragments):
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def snapshot(folder):
+    """Bytes and mtime of every file under ``folder``."""
+    return {p.relative_to(folder): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def plain_record(path, *, seed=0):
+    """3 s at 100 Hz of the reference drive, without forcing metadata (as a measured record)."""
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+                                 noise_sd=np.deg2rad(0.2), seed=seed)
+    bp.write_record(path, dataclasses.replace(record, metadata={}))
+    return path
+
+
+def finished_run(folder):
+    """A record and a finished 4-step sample run beside it in ``folder``."""
+    plain_record(folder / "rec.csv")
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, cwd=folder)
+    assert done.returncode == 0, done.stderr
+    return folder / "run"
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return finished_run(tmp_path_factory.mktemp("finished"))
+
+
+@pytest.fixture(scope="module")
+def changed_run(tmp_path_factory):
+    """A finished run whose record was changed afterwards (one angle, by 1e-6 rad)."""
+    out = finished_run(tmp_path_factory.mktemp("changed"))
+    path = out.parent / "rec.csv"
+    record = bp.read_record(path)
+    angles = record.angles.copy()
+    angles[10, 0] += 1e-6
+    bp.write_record(path, dataclasses.replace(record, angles=angles))
+    return out
+
+
+def test_run_json_holds_the_identity(run):
+    identity = json.loads((run / "run.json").read_text())
+    assert identity["kind"] == "sample"
+    assert identity["command"][:3] == ["bayespend", "sample", "rec.csv"]
+    assert identity["bayespend_version"] == bp.__version__
+    assert identity["settings"]["freq"] == [0.4] and identity["settings"]["noise"] == "shared"
+    (record,) = identity["records"]
+    assert record["path"] == str(run.parent / "rec.csv")
+    assert record["sha256"] == file_sha256(run.parent / "rec.csv")
+    posterior = identity["posterior"]
+    assert posterior["names"] == [*bp.PARAM_NAMES, "sigma"]
+    assert posterior["experiments"][0]["forcing"] == {
+        "type": "square", "q": 2.0, "freq": 0.4, "phase": 0.163, "joint": 1}
+    assert posterior["experiments"][0]["initial_state"] == "rest"
+    assert posterior["priors"]["c1"]["type"] == "loguniform"
+
+
+def test_the_folder_loads_back(run):
+    folder = RunFolder(run)
+    fit_result = folder.load_fit()
+    samples = folder.load_sample()
+    assert isinstance(fit_result, bp.FitResult) and isinstance(samples, bp.SampleResult)
+    assert samples.chain.shape == (4, 28, 13) and samples.names == fit_result.names
+    assert samples.tau.shape == (13,)
+    assert set(folder.load_summary()) == set(samples.names)
+
+
+def test_resume_with_another_freq_is_refused(run):
+    before = snapshot(run)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, "--resume", "--freq", "0.6",
+               cwd=run.parent)
+    assert_refused(done, "--resume: freq differs: run has 0.4, now 0.6")
+    assert snapshot(run) == before
+
+
+def test_resume_after_the_record_changed_is_refused(changed_run):
+    before = snapshot(changed_run)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, "--resume", cwd=changed_run.parent)
+    assert_refused(done, "--resume: the record rec.csv has changed since the run (sha256 differs)")
+    assert snapshot(changed_run) == before
+
+
+def test_report_after_the_record_changed_is_refused(changed_run):
+    before = snapshot(changed_run)
+    done = cli("report", "run", cwd=changed_run.parent)
+    assert_refused(done, "the record rec.csv has changed since the run (sha256 differs)")
+    assert snapshot(changed_run) == before
+
+
+def test_a_fresh_sample_over_a_finished_chain_is_refused(run):
+    before = snapshot(run)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, cwd=run.parent)
+    assert_refused(done, "holds a chain of 4 steps", "--resume", "--force")
+    assert snapshot(run) == before
+
+
+def test_fit_into_a_sample_folder_is_refused(run):
+    before = snapshot(run)
+    done = cli("fit", "rec.csv", "--out", "run", cwd=run.parent)
+    assert_refused(done, "holds a run of kind sample", "--force")
+    assert snapshot(run) == before
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--steps", "0"], "--steps: must be a positive integer"),
+    (["--max-steps", "0"], "--max-steps: must be a positive integer"),
+    (["--walkers", "1"], "1 walkers are fewer than 2 * 13"),
+])
+def test_bad_sampler_options_are_refused_before_anything_is_written(run, flags, fragment):
+    before = snapshot(run)
+    options = [f for f in SAMPLE if f not in ("--steps", "4")]
+    done = cli("sample", "rec.csv", "--out", "run", "--force", *options, *flags, cwd=run.parent)
+    assert_refused(done, fragment)
+    assert snapshot(run) == before  # fit.json and run.json included
+
+
+def test_an_output_folder_that_cannot_be_made_fails_at_once(run):
+    done = cli("sample", "rec.csv", "--out", "/proc/bayespend-test", *SAMPLE, cwd=run.parent)
+    assert_refused(done, "cannot write to /proc/bayespend-test")
+    assert "F = " not in done.stdout  # refused before the fit
+
+
+def test_the_same_record_twice_is_refused(run, tmp_path):
+    done = cli("fit", run.parent / "rec.csv", "rec.csv", "--out", tmp_path / "x", cwd=run.parent)
+    assert_refused(done, "rec.csv is given twice")
+    copy = tmp_path / "copy.csv"
+    copy.write_bytes((run.parent / "rec.csv").read_bytes())
+    done = cli("fit", "rec.csv", copy, "--out", tmp_path / "x", cwd=run.parent)
+    assert_refused(done, "rec.csv and copy.csv are the same record")
+    assert not (tmp_path / "x").exists()
+
+
+def test_negative_numbers_are_taken_as_values(tmp_path):
+    done = cli("simulate", "--forcing", "none", "--t-end", "0.5", "--y0", "-0.5,0,0,0,0,0",
+               "--out", "swing.csv", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert bp.read_record(tmp_path / "swing.csv").angles[0, 0] == -0.5
+
+
+def test_version(tmp_path):
+    done = cli("--version", cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.strip() == f"bayespend {bp.__version__}"
+
+
+def test_warnings_are_one_line(tmp_path):
+    bp.write_record(tmp_path / "deg.csv", bp.Record(times=np.arange(5) * 0.1,
+                                                    angles=np.full((5, 1), 20.0)))
+    done = cli("inspect", "deg.csv", cwd=tmp_path)
+    assert done.returncode == 0
+    assert done.stderr.startswith("warning: ") and done.stderr.count("\n") == 1, done.stderr
+
+
+def test_atomic_write_leaves_nothing_behind_on_failure(tmp_path):
+    target = tmp_path / "out.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_write(target) as temporary:
+            temporary.write_text("half")
+            raise RuntimeError("killed")
+    assert target.read_text() == "old" and sorted(tmp_path.iterdir()) == [target]
+    with atomic_write(target) as temporary:
+        assert temporary.parent == tmp_path and temporary.suffix == ".json"
+        temporary.write_text("new")
+    assert target.read_text() == "new" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_check_identity_names_the_first_difference(tmp_path):
+    path = plain_record(tmp_path / "rec.csv")
+    settings = PosteriorSettings(data=[path])
+    identity = run_identity("fit", posterior_from_settings(settings), settings=settings)
+    check_identity(identity, identity, context="test")
+    other = dataclasses.replace(settings, fix={"c3": 0.0028})
+    changed = run_identity("fit", posterior_from_settings(other), settings=other)
+    with pytest.raises(RunFolderError, match=r'test: fix differs: run has \{\}, now \{"c3": 0.0028\}'):
+        check_identity(identity, changed, context="test")
+    newer = dict(identity, bayespend_version="99")
+    with pytest.raises(RunFolderError, match="made by bayespend 99"):
+        check_identity(newer, identity, context="test")
+
+
+@pytest.mark.parametrize("options, fragment", [
+    (dict(data=[]), "at least one record"),
+    (dict(freq=(0.4, 0.6)), "2 frequencies for 1 records"),
+    (dict(noise="known"), "--noise known needs --noise-deg"),
+    (dict(window=0.0), "--window must be a positive"),
+    (dict(forcing="triangle"), "--forcing must be one of"),
+])
+def test_settings_are_checked_before_any_record_is_read(options, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        PosteriorSettings(**{"data": ["missing.csv"], **options})
