@@ -3,10 +3,11 @@
 __version__ = "0.1.0"
 
 from .data import DegreesWarning, Record, RecordError, read_record, write_record
-from .extensions import EXTENSION_NAMES, Extensions
+from .extensions import EXTENSION_NAMES, Effect, Extensions
 from .forcing import (
     Forcing,
     NoForcing,
+    PeriodicDrive,
     SineWave,
     SquareWave,
     TabulatedTorque,
@@ -21,6 +22,7 @@ from .model import (
     check_realisable,
     constraint_residuals,
     energy,
+    mass_matrix_definite,
     n_links_from_params,
     param_names,
     params_from_dict,
@@ -30,10 +32,12 @@ from .model import (
 )
 from .simulate import BatchSimulationResult, SimulationResult, simulate, simulate_batch
 from .synthetic import synthetic_record
+from .noise import NoiseModel
 from .likelihood import Experiment, LogPosterior
 from .fit import FitResult, fit
 from .sample import SampleResult, sample
 from .workflow import inference_data, sample_from_fit
+from .rundir import PosteriorSettings, RunFolder, RunFolderError, posterior_from_settings
 from .identifiability import Identifiability, analyse
 from .residuals import ResidualAnalysis, analyse_residuals
 from .discrepancy import Cause, Diagnosis, diagnose
@@ -46,6 +50,7 @@ __all__ = [
     "DegreesWarning",
     "Diagnosis",
     "EXTENSION_NAMES",
+    "Effect",
     "Experiment",
     "Extensions",
     "FitResult",
@@ -54,12 +59,17 @@ __all__ = [
     "Identifiability",
     "LogPosterior",
     "NoForcing",
+    "NoiseModel",
+    "PeriodicDrive",
     "PAPER_PARAMS",
+    "PosteriorSettings",
     "PARAM_NAMES",
     "Realisability",
     "Record",
     "RecordError",
     "ResidualAnalysis",
+    "RunFolder",
+    "RunFolderError",
     "SampleResult",
     "SimulationResult",
     "SineWave",
@@ -77,12 +87,14 @@ __all__ = [
     "forcing_from_record",
     "inference_data",
     "lyapunov_exponent",
+    "mass_matrix_definite",
     "n_links_from_params",
     "param_names",
     "params_from_dict",
     "params_to_dict",
     "physical_to_params",
     "poincare_section",
+    "posterior_from_settings",
     "read_record",
     "real_record",
     "recoverable_combinations",

@@ -13,10 +13,14 @@ Model extensions that add torques or forces (docs/design.md §4) enter as
 *terms*: compiled functions of signature :data:`TERM_SIGNATURE`,
 ``term(t, y, n, j, coef, par, drive) -> float``, the torque in joint ``j``
 (or the generalised force on link ``j``) for coefficient ``coef``, settings
-``par`` and applied drive torque ``drive``.  The kernels take a tuple of the
-active terms as first-class functions: one compiled, cached kernel serves
-every combination, and a term defined outside the package (a test's toy
-extension) runs on the fast path without touching this module.
+``par`` and applied drive torque ``drive``.  The terms of the built-in
+library are listed in :data:`BUILTIN_TERMS` and called directly (inlined);
+a term defined outside the package (a test's toy extension) is passed in a
+tuple of first-class functions, so it runs on the fast path without touching
+this module.  That tuple is None when there are none: typing a tuple of
+functions at each call costs about 45 us per entry, and each tuple length
+is a compilation of its own.  ``slots`` lists the (term, placement) pairs to
+evaluate.
 """
 
 import math
@@ -24,6 +28,7 @@ import warnings
 
 import numpy as np
 from numba import njit, prange, types
+from numba.extending import overload
 from numba.core.errors import NumbaExperimentalFeatureWarning
 
 # The terms are passed as first-class functions, which numba still calls experimental.
@@ -32,9 +37,8 @@ warnings.filterwarnings("ignore", message="First-class function type feature is 
 
 # Forcing kinds; bayespend.forcing uses these codes.
 KIND_NONE, KIND_SQUARE, KIND_SINE, KIND_TABLE, KIND_SAMPLED = 0, 1, 2, 3, 4
-# How a term acts: a torque in a joint (on links j and j - 1), or a force on one
-# link; NO_TERMS marks the stand-in of an empty term tuple.
-ACTS_ON_JOINT, ACTS_ON_LINK, NO_TERMS = 0, 1, -1
+# How a term acts: a torque in a joint (on links j and j - 1), or a force on one link.
+ACTS_ON_JOINT, ACTS_ON_LINK = 0, 1
 
 STATUS_OK = 0
 STATUS_NOT_POSITIVE_DEFINITE = 1
@@ -62,12 +66,6 @@ def _joint_rel(y, n, j):
 
 
 # -- the terms of the built-in extensions --------------------------------------------------
-
-@term
-def no_term(t, y, n, j, coef, par, drive):
-    """Stands in for an empty term tuple (numba has no empty homogeneous tuple)."""
-    return 0.0
-
 
 @term
 def coulomb_friction_term(t, y, n, j, coef, par, drive):
@@ -99,6 +97,38 @@ def stribeck_friction_term(t, y, n, j, coef, par, drive):
 def torque_bias_term(t, y, n, j, coef, par, drive):
     """A constant torque ``b`` in the joint."""
     return coef
+
+
+#: The built-in terms; code k of the kernels is BUILTIN_TERMS[k].
+BUILTIN_TERMS = (coulomb_friction_term, quadratic_drag_term, joint_stiffness_term,
+                 stribeck_friction_term, torque_bias_term)
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _builtin_term(code, t, y, n, j, coef, par, drive):
+    """Call ``BUILTIN_TERMS[code]`` (a static call the compiler can inline)."""
+    if code == 0:
+        return coulomb_friction_term(t, y, n, j, coef, par, drive)
+    if code == 1:
+        return quadratic_drag_term(t, y, n, j, coef, par, drive)
+    if code == 2:
+        return joint_stiffness_term(t, y, n, j, coef, par, drive)
+    if code == 3:
+        return stribeck_friction_term(t, y, n, j, coef, par, drive)
+    return torque_bias_term(t, y, n, j, coef, par, drive)
+
+
+def _user_term(terms, index, t, y, n, j, coef, par, drive):
+    """``terms[index](...)``; typed by :func:`_overload_user_term`."""
+
+
+@overload(_user_term, inline="always")
+def _overload_user_term(terms, index, t, y, n, j, coef, par, drive):
+    # Without out-of-tree terms the branch compiles to nothing.
+    if isinstance(terms, types.NoneType):
+        return lambda terms, index, t, y, n, j, coef, par, drive: 0.0
+    return lambda terms, index, t, y, n, j, coef, par, drive: terms[index](t, y, n, j, coef,
+                                                                          par, drive)
 
 
 # -- the integrator -------------------------------------------------------------------------
@@ -166,8 +196,8 @@ def _table_torque(kind, tab_t, tab_u, tab_i, t, j):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _forces(t, y, n, c, terms, coefs, pars, acts, kind, fpar, level, lag, tab_t, tab_u, tab_i,
-            tau, link):
+def _forces(t, y, n, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag, tab_t, tab_u,
+            tab_i, tau, link):
     """Joint torques ``tau`` and extra link forces ``link`` at (t, y); returns du/dt of the lag."""
     applied, du = _drive(t, y[2 * n], kind, fpar, level, lag)
     drive_joint = int(fpar[3])
@@ -182,26 +212,28 @@ def _forces(t, y, n, c, terms, coefs, pars, acts, kind, fpar, level, lag, tab_t,
         link[j] = 0.0
     if tabulated:
         applied = tau[0] + c[0] * y[n]
-    if acts[0] == NO_TERMS:
-        return du
-    for r in range(len(terms)):
-        f = terms[r]
-        joint = acts[r] == ACTS_ON_JOINT
-        for j in range(n):
-            if coefs[r, j] != 0.0:
-                value = f(t, y, n, j, coefs[r, j], pars[r], applied)
-                if joint:
-                    tau[j] += value
-                else:
-                    link[j] += value
+    for s in range(slots.shape[0]):
+        r, j = slots[s, 0], slots[s, 1]
+        coef = coefs[r, j]
+        if coef == 0.0:
+            continue
+        code = codes[r]
+        if code >= 0:
+            value = _builtin_term(code, t, y, n, j, coef, pars[r], applied)
+        else:
+            value = _user_term(terms, -code - 1, t, y, n, j, coef, pars[r], applied)
+        if acts[r] == ACTS_ON_JOINT:
+            tau[j] += value
+        else:
+            link[j] += value
     return du
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _derivative(t, y, dy, n, B, Nm, Mg, c, terms, coefs, pars, acts, kind, fpar, level, lag,
+def _derivative(t, y, dy, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag,
                 tab_t, tab_u, tab_i, A, Q, tau, link):
     """dy = f(t, y) for any n.  Returns False if M(psi) is not positive definite."""
-    dy[2 * n] = _forces(t, y, n, c, terms, coefs, pars, acts, kind, fpar, level, lag,
+    dy[2 * n] = _forces(t, y, n, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag,
                         tab_t, tab_u, tab_i, tau, link)
     if n == 3:
         return _accelerations3(y, dy, B, Nm, Mg, tau, link)
@@ -301,14 +333,17 @@ def _table_index(tab_t, t):
 
 
 @njit(cache=True, _nrt=False)
-def integrate(mu, n, terms, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, breaks, times, t0,
+def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, breaks, times, t0,
               y0, max_step, angles, rates, mats, vecs):
     """Integrate one trajectory, writing ``angles`` and ``rates`` (n_times, n).
 
-    ``terms`` is a tuple of the active extension terms, ``coefs`` (n_terms, n)
-    their coefficients per placement, ``pars`` (n_terms, n_settings) their
-    settings, ``acts`` (n_terms,) how each acts (:data:`ACTS_ON_JOINT`,
-    :data:`ACTS_ON_LINK`); ``lag`` is the ``forcing_lag`` time constant.
+    Term r of the active extensions is ``BUILTIN_TERMS[codes[r]]`` for
+    ``codes[r] >= 0``, else ``terms[-codes[r] - 1]`` (``terms`` a tuple of
+    out-of-tree terms, or None); ``slots`` (m, 2) are the (term, placement)
+    pairs to evaluate, ``coefs`` (n_terms, n) the coefficients per
+    placement, ``pars`` (n_terms, n_settings) the settings, ``acts``
+    (n_terms,) how each acts (:data:`ACTS_ON_JOINT`, :data:`ACTS_ON_LINK`);
+    ``lag`` is the ``forcing_lag`` time constant.
     ``mats`` (2, n, n) and ``vecs`` (12, 2 n + 1) are scratch space from
     :func:`scratch`: the kernel allocates nothing, so numba compiles it
     without reference counting, which would otherwise cost half its time.
@@ -377,27 +412,27 @@ def integrate(mu, n, terms, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, br
                     p_mid = _lag_particular(ts + 0.5 * h, kind, fpar, level, lag)
                     p1 = _lag_particular(ts + h, kind, fpar, level, lag)
                     u0 = y[2 * n] - p0
-                ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, coefs, pars, acts, kind,
+                ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind,
                                  fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
                 for i in range(size):
                     tmp[i] = y[i] + 0.5 * h * k1[i]
                 if exact_lag:
                     tmp[2 * n] = p_mid + u0 * mid_weight
-                ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, terms, coefs, pars,
+                ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
                                   acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau,
                                   link)
                 for i in range(size):
                     tmp[i] = y[i] + 0.5 * h * k2[i]
                 if exact_lag:
                     tmp[2 * n] = p_mid + u0 * mid_weight
-                ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, terms, coefs, pars,
+                ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
                                   acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau,
                                   link)
                 for i in range(size):
                     tmp[i] = y[i] + h * k3[i]
                 if exact_lag:
                     tmp[2 * n] = p1 + u0 * decay
-                ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, terms, coefs, pars, acts,
+                ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
                                   kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
                 n_rhs += 4
                 if not ok:
@@ -432,7 +467,7 @@ def scratch(n):
 
 
 @njit(cache=True, parallel=True)
-def integrate_batch(mus, n, terms, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks,
+def integrate_batch(mus, n, terms, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks,
                     times, t0, y0s, max_step, angles, rates, status, n_rhs):
     """Integrate ``mus.shape[0]`` trajectories in parallel over cores.
 
@@ -443,7 +478,7 @@ def integrate_batch(mus, n, terms, coefs, pars, acts, lags, kind, fpar, tab_t, t
     for i in prange(mus.shape[0]):
         mats = np.empty((2, n, n))
         vecs = np.empty((12, 2 * n + 1))
-        st, nr, _ = integrate(mus[i], n, terms, coefs[i], pars, acts, lags[i], kind, fpar, tab_t,
+        st, nr, _ = integrate(mus[i], n, terms, codes, slots, coefs[i], pars, acts, lags[i], kind, fpar, tab_t,
                               tab_u, breaks, times, t0, y0s[i], max_step, angles[i], rates[i],
                               mats, vecs)
         status[i] = st

@@ -78,6 +78,17 @@ def _positive_int(text):
     return value
 
 
+def _positive_float(text):
+    """argparse type of a positive finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def _read_json_object(path, what):
     """A JSON object from ``path``, or the one under its key ``mu``."""
     try:
@@ -294,7 +305,7 @@ def _cmd_sample(args):
     fit_result = folder.load_fit() if resuming else _fit_into(folder, lp, start, identity)
     samples, table = folder.sample(
         lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
-        n_steps=args.steps, max_steps=args.max_steps, progress=not args.quiet,
+        n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess, progress=not args.quiet,
         attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
     if table is None:
         print(f"interrupted after {samples.n_steps} steps, all kept in {folder.chain_file}; "
@@ -434,7 +445,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--walkers", type=_positive_int,
                    help="walkers, at least twice the parameters (default: 4 per parameter)")
     p.add_argument("--steps", type=_positive_int,
-                   help="steps to run (default: until 50 autocorrelation times, stable)")
+                   help="steps to run (default: until every parameter reaches --ess)")
+    p.add_argument("--ess", type=_positive_float, default=1000.0,
+                   help="effective sample size to stop at, checked with ArviZ's ess_bulk "
+                        "(default 1000)")
     p.add_argument("--max-steps", type=_positive_int, default=20000,
                    help="cap without --steps")
     p.add_argument("--seed", type=int, help="seed of the walkers and the sampler")

@@ -49,13 +49,13 @@ import numpy as np
 from scipy.stats import norm
 
 from .extensions import (
-    NON_NEGATIVE,
     extension_parameters,
+    get_effect,
     parse_extension_parameter,
     placement,
 )
-from .fit import FitResult, fit, sensitivities
-from .forcing import SineWave, SquareWave
+from .fit import FitResult, fit, inside_bounds, sensitivities
+from .forcing import PeriodicDrive
 from .likelihood import LogPosterior
 from .residuals import analyse_residuals
 from .simulate import DEFAULT_MAX_STEP
@@ -65,23 +65,6 @@ __all__ = ["DECISIVE_BIC", "Cause", "Diagnosis", "candidate_parameters", "diagno
 #: Delta BIC above which a refit counts as decisive.
 DECISIVE_BIC = 10.0
 
-#: Coefficient step of the score test's secant sensitivity, per extension:
-#: small next to an effect worth naming, large enough that the kink of the
-#: Coulomb friction at zero and the square-wave switches do not dominate.
-SECANT_STEP = {
-    "coulomb_friction": 2e-3,    # N m
-    "quadratic_drag": 1e-4,      # kg m^2
-    "joint_stiffness": 1e-2,     # N m / rad
-    "forcing_lag": 5e-3,         # s
-    "forcing_phase": 5e-3,       # rad
-    "sensor_offset": 1e-3,       # rad
-    "sensor_gain": 1e-3,
-}
-#: Largest simulator step of a refit with the extension free: RK4 loses its
-#: order at the near-kink of ``tanh(w / eps)`` at each joint reversal, and at
-#: the default 0.01 s the fitted friction came out 8 % low on 100 s of the
-#: reference record (0.0092 for 0.01 N m, 4 sd); at 0.0025 s it is 0.0099.
-REFIT_MAX_STEP = {"coulomb_friction": 0.0025}
 #: Below this share of the residual sum of squares, the misfit beyond the
 #: noise floor is taken as no misfit when computing explained fractions.
 _MIN_MISFIT_SHARE = 0.05
@@ -95,11 +78,11 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     square or sine drive.
     """
     lp = log_posterior
-    driven = any(isinstance(e.forcing, (SquareWave, SineWave)) for e in lp.experiments)
+    driven = any(isinstance(e.forcing, PeriodicDrive) for e in lp.experiments)
     names = []
     for name in extension_parameters(lp.n_links, effects):
         effect, _ = parse_extension_parameter(name, lp.n_links)
-        if effect in ("forcing_lag", "forcing_phase") and not driven:
+        if get_effect(effect).needs_periodic_drive and not driven:
             continue
         if name not in lp.extension_names:
             names.append(name)
@@ -327,15 +310,15 @@ def _interval(cause, extended, prob):
     value = float(refit.values[cause.parameter])
     z = float(norm.ppf(0.5 + prob / 2))
     low, high = value - z * sd, value + z * sd
-    prior = extended.priors[cause.parameter] if extended is not None else None
-    if prior is not None and hasattr(prior, "low"):
-        low, high = max(low, prior.low), min(high, prior.high)
+    if extended is not None:
+        support_low, support_high = extended.priors[cause.parameter].bounds()
+        low, high = max(low, support_low), min(high, support_high)
     return [low, high]
 
 
 def _drive_signal(experiment, n_links):
     forcing = experiment.forcing
-    if not isinstance(forcing, (SquareWave, SineWave)):
+    if not isinstance(forcing, PeriodicDrive):
         return None, None
     torques = forcing.joint_torques(experiment.record.times, n_links)
     return torques[:, forcing.joint - 1], forcing.freq
@@ -368,14 +351,13 @@ def _bic(lp, log_likelihood):
 
 
 def _with_free(lp, names, *, refit=False) -> LogPosterior:
-    options = dict(lp._options)
-    options["free_extensions"] = list(lp.extension_names) + list(names)
+    max_step = lp.max_step
     if refit:
         for name in names:
-            step = REFIT_MAX_STEP.get(parse_extension_parameter(name, lp.n_links)[0])
+            step = get_effect(parse_extension_parameter(name, lp.n_links)[0]).refit_max_step
             if step is not None:
-                options["max_step"] = min(step, options["max_step"] or DEFAULT_MAX_STEP)
-    return LogPosterior(lp.experiments, **options)
+                max_step = min(step, max_step or DEFAULT_MAX_STEP)
+    return lp.derive(free_extensions=list(lp.extension_names) + list(names), max_step=max_step)
 
 
 def _values_for(lp, values):
@@ -398,12 +380,12 @@ def _score_test(lp, baseline, candidates, weights):
     points, steps = [origin], []
     for name in candidates:
         effect, _ = parse_extension_parameter(name, lp.n_links)
-        step = SECANT_STEP[effect]
+        step = get_effect(effect).secant_step
         i = wide.names.index(name)
         plus = origin.copy()
         plus[i] += step
         points.append(plus)
-        if effect not in NON_NEGATIVE:
+        if not get_effect(effect).non_negative:
             minus = origin.copy()
             minus[i] -= step
             points.append(minus)
@@ -415,7 +397,7 @@ def _score_test(lp, baseline, candidates, weights):
     results = []
     k = 1
     for name, (effect, step) in zip(candidates, steps):
-        if effect in NON_NEGATIVE:
+        if get_effect(effect).non_negative:
             g, k = (flat[k] - flat[0]) / step, k + 1
         else:
             g, k = (flat[k] - flat[k + 1]) / (2 * step), k + 2
@@ -424,7 +406,7 @@ def _score_test(lp, baseline, candidates, weights):
         gg = float(g_perp @ g_perp)
         gr = float(g_perp @ r_perp)
         estimate = gr / gg if gg > 0 else 0.0
-        if effect in NON_NEGATIVE and estimate < 0:
+        if get_effect(effect).non_negative and estimate < 0:
             estimate, drop = 0.0, 0.0  # one-sided: the effect cannot be negative
         else:
             drop = gr * gr / gg if gg > 0 else 0.0
@@ -436,8 +418,8 @@ def _refit(lp, baseline, cause, progress):
     """Refit with the cause's coefficient free, from the baseline and its estimate."""
     extended = _with_free(lp, [cause.parameter], refit=True)
     prior = extended.priors[cause.parameter]
-    span = prior.high - prior.low
-    start = float(np.clip(cause.estimate, prior.low + 1e-6 * span, prior.high - 1e-6 * span))
+    low, high = prior.bounds()
+    start = float(inside_bounds(cause.estimate, low, high, margin=1e-6))
     values = {**_values_for(extended, baseline.values), cause.parameter: start}
     result = fit(extended, values, continuation=False, final_nelder_mead=False)
     if result.F > baseline.F:
@@ -449,7 +431,7 @@ def _refit(lp, baseline, cause, progress):
     if result.F > baseline.F:
         # Still worse (a rugged misfit): the best extended fit known is the
         # baseline itself, with the coefficient at zero (or its prior's edge).
-        nested = {**values, cause.parameter: float(np.clip(0.0, prior.low, prior.high))}
+        nested = {**values, cause.parameter: float(np.clip(0.0, low, high))}
         result = fit(extended, nested, continuation=False, final_nelder_mead=False,
                      max_evaluations=1)
         _say(progress, f"  refit {cause.parameter}: no better than the baseline")

@@ -412,30 +412,40 @@ def kernel_layout(extensions: Sequence[Extensions]):
 
     Returns
     -------
-    terms : tuple of compiled terms, length n_terms >= 1
+    user_terms : tuple of compiled terms, or None
+        The active terms that are not built into the kernels.
+    codes : ndarray of int64, shape (n_terms,)
+        Per active term: its index in ``_kernels.BUILTIN_TERMS``, or
+        ``-1 - i`` for ``user_terms[i]``.
+    slots : ndarray of int64, shape (m, 2)
+        (term, placement) pairs with a non-zero coefficient in some simulation.
     coefs : ndarray, shape (k, n_terms, n)
     pars : ndarray, shape (n_terms, n_settings)
     acts : ndarray of int64, shape (n_terms,)
     """
     n = extensions[0].n_links
-    active = {e.name: e for ext in extensions for e in ext.active_terms()}
+    active = {e.name for ext in extensions for e in ext.active_terms()}
     effects = [e for name, e in _REGISTRY.items() if name in active]
-    if not effects:
-        # numba has no empty tuple of functions: one term with zero coefficients.
-        return ((_kernels.no_term,), np.zeros((len(extensions), 1, n)), np.zeros((1, 1)),
-                np.full(1, _kernels.NO_TERMS, dtype=np.int64))
-    terms = tuple(e.kernel_term for e in effects)
-    coefs = np.array([[ext.coefficients[e.name] for e in effects] for ext in extensions])
-    width = max(1, max(len(e.settings) for e in effects))
-    pars = np.zeros((len(effects), width))
+    n_terms = max(1, len(effects))  # numba wants no zero-sized layouts
+    user_terms = []
+    codes = np.zeros(n_terms, dtype=np.int64)
+    coefs = np.zeros((len(extensions), n_terms, n))
+    pars = np.zeros((n_terms, max([1] + [len(e.settings) for e in effects])))
+    acts = np.zeros(n_terms, dtype=np.int64)
     for r, e in enumerate(effects):
+        if e.kernel_term in _kernels.BUILTIN_TERMS:
+            codes[r] = _kernels.BUILTIN_TERMS.index(e.kernel_term)
+        else:
+            user_terms.append(e.kernel_term)
+            codes[r] = -len(user_terms)
+        coefs[:, r] = [ext.coefficients[e.name] for ext in extensions]
         s = extensions[0].settings[e.name]
         if any(ext.settings[e.name] != s for ext in extensions):
             raise ValueError(f"settings of {e.name} must be the same for every simulation of a batch")
         pars[r, :len(s)] = s
-    acts = np.array([_kernels.ACTS_ON_JOINT if e.placed_on == "joint" else _kernels.ACTS_ON_LINK
-                     for e in effects], dtype=np.int64)
-    return terms, np.ascontiguousarray(coefs), pars, acts
+        acts[r] = _kernels.ACTS_ON_JOINT if e.placed_on == "joint" else _kernels.ACTS_ON_LINK
+    slots = np.ascontiguousarray(np.argwhere(np.any(coefs != 0.0, axis=0)), dtype=np.int64)
+    return tuple(user_terms) or None, codes, slots, coefs, pars, acts
 
 
 def extension_parameters(n_links: int, effects=None) -> list[str]:

@@ -32,7 +32,6 @@ from scipy.optimize import least_squares, minimize, minimize_scalar
 
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
-from .priors import LogNormal, LogUniform, Normal, Uniform
 
 __all__ = ["FitResult", "fisher_information", "fit", "laplace_covariance", "sensitivities"]
 
@@ -139,16 +138,24 @@ def _structural(log_posterior):
 
 
 def _bounds(log_posterior, index):
-    lo, hi = [], []
-    for i in index:
-        prior = log_posterior.priors[log_posterior.names[i]]
-        if isinstance(prior, (Uniform, LogUniform)):
-            a, b = prior.to_sampled(prior.low), prior.to_sampled(prior.high)
-        else:
-            a, b = -np.inf, np.inf
-        lo.append(float(a))
-        hi.append(float(b))
-    return np.array(lo), np.array(hi)
+    """Prior support of the entries ``index`` of theta in the sampling space: (lo, hi),
+    each of shape (len(index),), infinite on an unbounded side."""
+    bounds = [log_posterior.priors[log_posterior.names[i]].sampled_bounds() for i in index]
+    lo, hi = np.array(bounds, dtype=float).reshape(-1, 2).T
+    return lo, hi
+
+
+def inside_bounds(z, lo, hi, margin=1e-9):
+    """``z`` moved inside ``[lo, hi]`` by ``margin`` of the width, elementwise.
+
+    A solver started exactly on a bound of the prior would leave the support
+    with its first step.  An unbounded side stays unbounded (its margin is
+    not a fraction of an infinite width, which would be NaN); a finite side
+    opposite an infinite one gets the margin in absolute terms.
+    """
+    width = hi - lo
+    pad = margin * np.where(np.isfinite(width), width, 1.0)
+    return np.clip(z, lo + pad, hi - pad)
 
 
 def sensitivities(log_posterior, theta, *, step=1e-5):
@@ -201,18 +208,6 @@ def sensitivities(log_posterior, theta, *, step=1e-5):
     return index, jacobians
 
 
-def _prior_precision(prior):
-    """Curvature of a Gaussian with the prior's variance, in the sampling space."""
-    if isinstance(prior, (Uniform, LogUniform)):
-        a, b = prior.to_sampled(prior.low), prior.to_sampled(prior.high)
-        return 12.0 / (b - a) ** 2
-    if isinstance(prior, Normal):
-        return 1.0 / prior.sd**2
-    if isinstance(prior, LogNormal):
-        return 1.0 / prior.log_sd**2
-    return 0.0
-
-
 def fisher_information(log_posterior, theta, *, step=1e-5) -> np.ndarray:
     """Gauss-Newton information of the data alone (no prior) at ``theta``.
 
@@ -243,15 +238,13 @@ def fisher_information(log_posterior, theta, *, step=1e-5) -> np.ndarray:
         raise ValueError(f"theta must have shape ({lp.n_dim},), got {theta.shape}")
     info = np.zeros((lp.n_dim, lp.n_dim))
     index, jacobians = sensitivities(lp, theta, step=step)
-    sigma, ar1 = lp._noise(lp.to_natural(theta[None, :]), 1)
+    noise = lp.noise_model
+    sigma, ar1 = noise.sigma_and_ar1(lp.to_natural(theta[None, :]), 1)
     sigma = sigma[0]
     for e, J in zip(lp.experiments, jacobians):
-        if ar1 is not None:
-            # Whiten along time: the AR(1) innovations are independent.
-            dt = np.diff(e.record.times)
-            rho = (ar1[0] ** (dt / np.median(dt)))[:, None, None]
-            J = np.concatenate([J[:1], (J[1:] - rho * J[:-1]) / np.sqrt(1 - rho**2)])
-        flat = (J / sigma[None, :, None]).reshape(-1, index.size)
+        # Whitened along time: the AR(1) innovations are independent (white noise: as is).
+        white, _ = noise.whiten(J[None], e.record.times, ar1)
+        flat = (white[0] / sigma[None, :, None]).reshape(-1, index.size)
         info[np.ix_(index, index)] += flat.T @ flat
     noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
     if noise_index:
@@ -263,7 +256,8 @@ def laplace_covariance(log_posterior, theta, *, step=1e-5):
     """Laplace (inverse curvature) covariance of the posterior at ``theta``.
 
     The data's information (:func:`fisher_information`) plus, on the
-    diagonal, the curvature of a Gaussian with each prior's variance.
+    diagonal, the curvature of a Gaussian with each prior's variance in the
+    sampling space (:meth:`bayespend.priors.Prior.sampled_variance`).
 
     Parameters
     ----------
@@ -277,7 +271,8 @@ def laplace_covariance(log_posterior, theta, *, step=1e-5):
     """
     lp = log_posterior
     precision = fisher_information(lp, theta, step=step)
-    precision[np.diag_indices(lp.n_dim)] += [_prior_precision(lp.priors[n]) for n in lp.names]
+    precision[np.diag_indices(lp.n_dim)] += [1.0 / lp.priors[n].sampled_variance()
+                                             for n in lp.names]
     covariance = np.linalg.inv(precision)
     return 0.5 * (covariance + covariance.T)
 
@@ -289,11 +284,11 @@ def _noise_curvature(lp, theta, noise_index, h=1e-3):
     serves every point.
     """
     residuals = lp.residuals(theta)
+    noise = lp.noise_model
 
     def loglik(point):
-        values = lp.to_natural(point[None, :])
-        sigma, ar1 = lp._noise(values, 1)
-        return sum(lp._pointwise(r[None], e.record.times, sigma, ar1).sum()
+        sigma, ar1 = noise.sigma_and_ar1(lp.to_natural(point[None, :]), 1)
+        return sum(noise.log_likelihood_pointwise(r[None], e.record.times, sigma, ar1).sum()
                    for r, e in zip(residuals, lp.experiments))
 
     m = len(noise_index)
@@ -321,26 +316,24 @@ def _noise_estimate(lp, theta):
     """
     residuals = lp.residuals(theta)
     times = [e.record.times for e in lp.experiments]
+    noise = lp.noise_model
 
     def whitened(rho):
         """Innovations scaled to the marginal sd, and the log of their scales summed."""
-        if rho is None:
-            return np.concatenate(residuals), 0.0
+        ar1 = None if rho is None else np.array([rho])
         parts, log_scale = [], 0.0
         for r, t in zip(residuals, times):
-            dt = np.diff(t)
-            rho_k = (rho ** (dt / np.median(dt)))[:, None]
-            scale = np.sqrt(1.0 - rho_k**2)
-            parts.append(np.concatenate([r[:1], (r[1:] - rho_k * r[:-1]) / scale]))
-            log_scale += r.shape[1] * float(np.sum(np.log(scale)))
+            z, log_s = noise.whiten(r[None], t, ar1)
+            parts.append(z[0])
+            log_scale += r.shape[1] * float(np.sum(log_s))
         return np.concatenate(parts), log_scale
 
     def sds(z):
-        if lp.noise == "known":
-            return lp.known_sd
-        s = (np.full(z.shape[1], np.sqrt(np.mean(z**2))) if lp.noise == "shared"
+        if noise.kind == "known":
+            return noise.known_sd
+        s = (np.full(z.shape[1], np.sqrt(np.mean(z**2))) if noise.kind == "shared"
              else np.sqrt(np.mean(z**2, axis=0)))
-        for i, name in enumerate(lp.noise_names[:len(s)] if lp.noise == "per_channel" else []):
+        for i, name in enumerate(noise.names[:len(s)] if noise.kind == "per_channel" else []):
             s[i] = lp.fixed.get(name, s[i])
         return np.full(z.shape[1], lp.fixed["sigma"]) if "sigma" in lp.fixed else s
 
@@ -351,20 +344,20 @@ def _noise_estimate(lp, theta):
 
     values = {}
     rho = None
-    if lp.ar1:
+    if noise.ar1:
         if "ar1" in lp.fixed:
             rho = lp.fixed["ar1"]
         else:
-            prior = lp.priors["ar1"]
-            low = max(0.0, float(getattr(prior, "low", 0.0)))
-            high = min(float(getattr(prior, "high", 0.999)), 1.0 - 1e-9)
+            # The search stays within the prior and below 1 (no stationary process there).
+            low, high = lp.priors["ar1"].bounds()
+            low, high = max(0.0, low), min(high, 1.0 - 1e-9)
             rho = float(minimize_scalar(minus_loglik, bounds=(low, high), method="bounded",
                                         options={"xatol": 1e-7}).x)
             values["ar1"] = rho
     s = sds(whitened(rho)[0])
-    if lp.noise == "shared":
+    if noise.kind == "shared":
         values["sigma"] = float(s[0])
-    elif lp.noise == "per_channel":
+    elif noise.kind == "per_channel":
         values.update({f"sigma{i + 1}": float(v) for i, v in enumerate(s)})
     return {k: v for k, v in values.items() if k not in lp.fixed}
 
@@ -374,7 +367,7 @@ def _stage(lp, values, method, max_evaluations):
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names_all})
     index = _structural(lp)
     lo, hi = _bounds(lp, index)
-    z0 = np.clip(theta[index], lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    z0 = inside_bounds(theta[index], lo, hi)
     count = [0]
     failure = np.concatenate([np.full(e.record.angles.size, 10.0) for e in lp.experiments])
 
@@ -510,7 +503,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     covariance = laplace_covariance(lp, theta)
     total += 2 * _structural(lp).size + 1
     natural = lp.to_natural(theta)
-    sigma, _ = lp._noise({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
+    sigma, _ = lp.noise_model.sigma_and_ar1({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
     message = "converged" if converged else "the final stage stopped at its evaluation cap"
     return FitResult(mu=lp.mu(theta), values={k: float(v) for k, v in natural.items()},
                      theta=theta, F=F, sigma=np.asarray(sigma[0], dtype=float),

@@ -17,7 +17,7 @@ log-scale priors) and reports
 - the *scale degeneracy* of free-swing data: with no forcing the equations of
   motion are homogeneous in ``mu``, so ``s mu`` moves exactly like ``mu`` for
   every ``s > 0`` and the direction ``log mu + log s (1, ..., 1)`` is fixed
-  only by the prior (DESIGN.md section 1);
+  only by the prior (docs/design.md §1.4);
 - optionally the Fisher (Gauss-Newton) prediction of the posterior sd next
   to the sd of the draws;
 - the physical reading: the combinations of masses, lengths and inertias
@@ -60,14 +60,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from itertools import combinations
 
 import numpy as np
 
 from .fit import fisher_information
 from .forcing import NoForcing
-from .model import GRAVITY, constraint_residuals, recoverable_combinations
-from .priors import LogNormal, LogUniform, Normal, Uniform
+from .model import constraint_residuals, recoverable_combinations
 
 __all__ = [
     "CLASSES",
@@ -127,10 +125,10 @@ def _plain(x):
 def prior_variance(log_posterior) -> np.ndarray:
     """Prior variance of each free parameter in the sampling space.
 
-    Uniform and log-uniform: ``(b - a)^2 / 12`` of the sampled bounds (log
-    bounds for log-uniform); normal: ``sd^2``; log-normal: ``log_sd^2``.
-    These are the variances whose inverses :func:`bayespend.fit.laplace_covariance`
-    adds as prior curvature.
+    :meth:`bayespend.priors.Prior.sampled_variance`: uniform and log-uniform
+    ``(b - a)^2 / 12`` of the sampled bounds (log bounds for log-uniform);
+    normal ``sd^2``; log-normal ``log_sd^2``.  These are the variances whose
+    inverses :func:`bayespend.fit.laplace_covariance` adds as prior curvature.
 
     Parameters
     ----------
@@ -139,22 +137,10 @@ def prior_variance(log_posterior) -> np.ndarray:
     Returns
     -------
     ndarray, shape (n_dim,)
-        In the order of ``log_posterior.names``; ``inf`` for a prior of
-        another kind (no finite variance known).
+        In the order of ``log_posterior.names``.
     """
-    out = np.empty(len(log_posterior.names))
-    for i, name in enumerate(log_posterior.names):
-        prior = log_posterior.priors[name]
-        if isinstance(prior, (Uniform, LogUniform)):
-            a, b = prior.to_sampled(prior.low), prior.to_sampled(prior.high)
-            out[i] = (b - a) ** 2 / 12.0
-        elif isinstance(prior, Normal):
-            out[i] = prior.sd**2
-        elif isinstance(prior, LogNormal):
-            out[i] = prior.log_sd**2
-        else:
-            out[i] = np.inf
-    return out
+    return np.array([log_posterior.priors[name].sampled_variance()
+                     for name in log_posterior.names], dtype=float)
 
 
 def laplace_draws(fit_result, n_draws=20000, *, seed=None) -> np.ndarray:
@@ -470,54 +456,6 @@ def _log_mu_columns(draws, lp, names):
     return np.stack(cols, axis=-1)
 
 
-def _physical_draws(mus, n):
-    """Recoverable combinations and constraint residuals of every draw.
-
-    :func:`bayespend.model.recoverable_combinations` and
-    :func:`~bayespend.model.constraint_residuals` take one vector; calling them
-    per draw costs seconds for 10^5 draws, so the same formulas are applied
-    to the columns here, and checked against those functions on the first draw.
-
-    Parameters
-    ----------
-    mus : ndarray, shape (n_draws, n_params)
-    n : int
-        Links.
-
-    Returns
-    -------
-    combos : dict
-        Name (as ``recoverable_combinations``) -> ndarray, shape (n_draws,).
-    residuals : dict
-        ``"Nij/Mj - Nik/Mk"`` -> ndarray, shape (n_draws,); empty below 3 links.
-    """
-    pairs = list(combinations(range(n), 2))  # the order of the N entries in mu
-    B = mus[:, :n]
-    N = {pair: mus[:, n + k] for k, pair in enumerate(pairs)}
-    M = mus[:, n + len(pairs):2 * n + len(pairs)]
-    c = mus[:, 2 * n + len(pairs):]
-    combos = {}
-    for i, j in pairs:
-        combos[f"l{i + 1}[{i + 1}{j + 1}]"] = GRAVITY * N[i, j] / M[:, j]
-    for i in range(n):
-        combos[f"S{i + 1}"] = M[:, i] / GRAVITY
-    for i in range(n):
-        combos[f"B{i + 1}"] = B[:, i]
-    for j in range(n):
-        combos[f"c{j + 1}"] = c[:, j]
-    residuals = {f"N{i + 1}{j + 1}/M{j + 1} - N{i + 1}{k + 1}/M{k + 1}":
-                 N[i, j] / M[:, j] - N[i, k] / M[:, k] for i, j, k in combinations(range(n), 3)}
-    reference = recoverable_combinations(mus[0])
-    reference_residuals = {k: v for k, v in constraint_residuals(mus[0]).items() if k != "relative"}
-    if (list(reference) != list(combos) or list(reference_residuals) != list(residuals)
-            or not all(np.isclose(combos[k][0], v, rtol=1e-12, atol=0) for k, v in reference.items())
-            or not all(np.isclose(residuals[k][0], v, rtol=1e-12, atol=1e-300)
-                       for k, v in reference_residuals.items())):
-        raise RuntimeError("identifiability._physical_draws disagrees with "
-                           "bayespend.model.recoverable_combinations / constraint_residuals")
-    return combos, residuals
-
-
 def _interval(values):
     from .posterior import hdi  # ArviZ is imported only by bayespend.posterior
     low, high = hdi(values, prob=HDI_PROB)
@@ -636,8 +574,9 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
                               "ratio": float(ratios[i])} for i, name in enumerate(names)}
 
     # -- physical reading ----------------------------------------------------------------------
-    combos, residuals = _physical_draws(lp.mu(draws), lp.n_links)
-    physical = {name: _interval(values) for name, values in combos.items()}
+    mus = lp.mu(draws)
+    physical = {name: _interval(values) for name, values in recoverable_combinations(mus).items()}
+    residuals = {k: v for k, v in constraint_residuals(mus).items() if k != "relative"}
     constraint, covers = None, None
     if residuals:
         expression = next(iter(residuals))

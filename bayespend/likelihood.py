@@ -16,6 +16,9 @@ The likelihood takes ``y_ik = psi_i(t_k) + eps_ik`` with Gaussian noise:
   ``rho_k = ar1 ** (dt_k / dt_median)`` (``ar1`` in [0, 1), the lag-one
   correlation at the median sampling interval), exact on non-uniform grids.
 
+The noise model, its parameters and its density are
+:class:`bayespend.noise.NoiseModel` (``LogPosterior.noise_model``).
+
 Several records of one rig (for instance runs at 0.4, 0.6 and 0.8 Hz) share
 ``mu`` and the noise parameters; each has its own forcing and initial state.
 
@@ -38,35 +41,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from .data import Record
-from .extensions import NON_NEGATIVE, Extensions, parse_extension_parameter
+from .extensions import Extensions, get_effect, parse_extension_parameter
 from .forcing import Forcing, NoForcing
-from .model import PAPER_PARAMS, n_links_from_params, n_params, param_names
-from .priors import LogUniform, Normal, Prior, Uniform
+from .model import PAPER_PARAMS, mass_matrix_definite, n_links_from_params, n_params, param_names
+from .noise import NoiseModel
+from .priors import LogUniform, Normal, Prior
 from .simulate import simulate_batch
 
 __all__ = ["Experiment", "LogPosterior", "default_priors", "state_from_record"]
-
-_LOG_2PI = np.log(2 * np.pi)
 
 #: The default log-uniform prior on each entry of mu reaches this factor
 #: either side of its scale.
 PRIOR_FACTOR = 10.0
 #: Prior standard deviations of estimated states around the record's values.
 STATE_PRIOR_SD = {"psi": 0.1, "omega": 1.0}
-#: Default priors of free extension coefficients: uniform, zero (the plain
-#: model) included, and wide at the scale of the reference rig (drive
-#: amplitude 2 N m, link inertias 0.05-0.3 kg m^2).
-EXTENSION_PRIORS = {
-    "coulomb_friction": Uniform(0.0, 0.5),     # N m
-    "quadratic_drag": Uniform(0.0, 0.05),      # kg m^2
-    "joint_stiffness": Uniform(0.0, 5.0),      # N m / rad
-    "forcing_lag": Uniform(0.0, 0.5),          # s
-    "forcing_phase": Uniform(-np.pi, np.pi),   # rad
-    "sensor_offset": Uniform(-0.2, 0.2),       # rad
-    "sensor_gain": Uniform(-0.2, 0.2),         # dimensionless
-}
-
-
 def state_from_record(record: Record, index: int = 0, *, half_width: int = 5) -> np.ndarray:
     """State (angles then rates) at sample ``index`` read off a record.
 
@@ -181,31 +169,19 @@ def default_priors(n_links: int, scale=None) -> dict[str, Prior]:
             for name, s in zip(param_names(n_links), scale)}
 
 
-def _mass_matrix_definite(mus, n):
-    """Whether M(psi) is positive definite for all psi, for each row of ``mus``.
-
-    Sylvester's criterion on a grid of the angle differences (32 per
-    difference), which is where the minimum over the torus is searched;
-    boolean array, shape (k,).
-    """
-    B = mus[:, :n]
-    if n == 1:
-        return B[:, 0] > 0
-    N = mus[:, n:n + n * (n - 1) // 2]
-    if n == 2:
-        return (B[:, 0] > 0) & (B[:, 0] * B[:, 1] > N[:, 0] ** 2)
-    if n != 3:
-        return np.ones(mus.shape[0], dtype=bool)  # checked along the trajectory by the simulator
-    d = np.linspace(0, 2 * np.pi, 32, endpoint=False)
-    c12 = np.cos(d)[:, None]
-    c23 = np.cos(d)[None, :]
-    c13 = np.cos(d[:, None] + d[None, :])
-    b1, b2, b3 = (B[:, i, None, None] for i in range(3))
-    n12, n13, n23 = (N[:, i, None, None] for i in range(3))
-    det = (b1 * b2 * b3 + 2 * n12 * n13 * n23 * c12 * c23 * c13
-           - b1 * (n23 * c23) ** 2 - b2 * (n13 * c13) ** 2 - b3 * (n12 * c12) ** 2)
-    return (b1[:, 0, 0] > 0) & (b1[:, 0, 0] * b2[:, 0, 0] > n12[:, 0, 0] ** 2) & \
-        (det.reshape(mus.shape[0], -1).min(axis=1) > 0)
+def _experiment_list(experiments) -> list[Experiment]:
+    """One experiment or several, checked to be of one chain under distinct names."""
+    experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
+    if not experiments:
+        raise ValueError("need at least one experiment")
+    names = [e.name for e in experiments]
+    if len(set(names)) != len(names):
+        raise ValueError(f"experiment names must differ, got {names}")
+    n = experiments[0].record.n_links
+    for e in experiments:
+        if e.record.n_links != n:
+            raise ValueError(f"record {e.name} has {e.record.n_links} links, {names[0]} has {n}")
+    return experiments
 
 
 class LogPosterior:
@@ -242,8 +218,23 @@ class LogPosterior:
         Extension coefficients to estimate, named as
         :func:`~bayespend.extensions.extension_parameters` names them
         (``"coulomb_friction[2]"``, ``"forcing_lag"``); they start at zero
-        with the priors of :data:`EXTENSION_PRIORS` unless ``priors`` says
+        with the default priors of their :class:`~bayespend.extensions.Effect` unless ``priors`` says
         otherwise, and replace the value of ``extensions`` at their placement.
+
+    Attributes
+    ----------
+    noise_model : NoiseModel
+        The noise model of ``noise``, ``noise_sd`` and ``ar1``.
+    names_all : list of str
+        Every parameter: ``mu_names``, ``extension_names``, ``noise_names``,
+        ``state_names``.
+    names : list of str
+        The free ones (not ``fixed``), the columns of ``thetas``.
+    priors, defaults : dict
+        Name -> prior and default value of every parameter.
+
+    :meth:`derive` builds the same posterior with some of these options
+    changed; :attr:`options` holds them.
     """
 
     def __init__(self, experiments, *, noise="shared", noise_sd=None, ar1=False, start=None,
@@ -251,18 +242,33 @@ class LogPosterior:
         self._options = dict(noise=noise, noise_sd=noise_sd, ar1=ar1, start=start,
                              priors=priors, fixed=fixed, max_step=max_step,
                              extensions=extensions, free_extensions=free_extensions)
-        self.experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
-        if not self.experiments:
-            raise ValueError("need at least one experiment")
-        names = [e.name for e in self.experiments]
-        if len(set(names)) != len(names):
-            raise ValueError(f"experiment names must differ, got {names}")
-        n = self.experiments[0].record.n_links
-        for e in self.experiments:
-            if e.record.n_links != n:
-                raise ValueError(f"record {e.name} has {e.record.n_links} links, {names[0]} has {n}")
-        self.n_links = n
+        self.experiments = _experiment_list(experiments)
+        n = self.n_links = self.experiments[0].record.n_links
         self.max_step = max_step
+        self.mu_names = param_names(n)
+        all_priors, defaults = self._mu_priors(start)
+        self.extensions = Extensions.from_dict(extensions, n)
+        self.noise_model = NoiseModel(noise, n_links=n, sd=noise_sd, ar1=ar1)
+        extension_part = self._free_extension_priors(free_extensions)
+        noise_part = (self.noise_model.priors, self.noise_model.defaults)
+        state_part = self._start_states()
+        for part_priors, part_defaults in (extension_part, noise_part, state_part):
+            all_priors.update(part_priors)
+            defaults.update(part_defaults)
+        self.names_all = self.mu_names + self.extension_names + self.noise_names + self.state_names
+        self.priors = self._overridden(all_priors, priors)
+        self.fixed = self._fixed_values(fixed)
+        self.defaults = defaults
+        self.names = [name for name in self.names_all if name not in self.fixed]
+        self.n_dim = len(self.names)
+        self.log_scale = np.array([self.priors[name].log_scale for name in self.names])
+        self.n_evaluations = 0
+        self.n_failed = 0
+        self.n_observations = sum(e.record.n_samples * n for e in self.experiments)
+
+    def _mu_priors(self, start):
+        """Default priors and values of ``mu``, on the scale of ``start``."""
+        n = self.n_links
         if start is None:
             start = PAPER_PARAMS if n == 3 else None
         if start is None:
@@ -271,44 +277,33 @@ class LogPosterior:
         start = np.asarray(start, dtype=float)
         if n_links_from_params(start) != n:
             raise ValueError(f"start has {start.size} entries; {n} links need {n_params(n)}")
-        self.mu_names = param_names(n)
-        all_priors = default_priors(n, start)
-        defaults = dict(zip(self.mu_names, start))
+        return default_priors(n, start), dict(zip(self.mu_names, start))
 
-        self.extensions = Extensions.from_dict(extensions, n)
+    def _free_extension_priors(self, free_extensions):
+        """Set ``extension_names``; their default priors and values (zero: the plain model)."""
+        n = self.n_links
         if isinstance(free_extensions, str):
             free_extensions = [free_extensions]
         self.extension_names = list(dict.fromkeys(free_extensions))
         # (effect, index) of each free coefficient, in the order of extension_names.
         self._extension_slots = [parse_extension_parameter(name, n) for name in self.extension_names]
+        priors, defaults = {}, {}
         for name, (effect, _) in zip(self.extension_names, self._extension_slots):
-            all_priors[name] = EXTENSION_PRIORS[effect]
+            priors[name] = get_effect(effect).prior
             defaults[name] = 0.0
+        return priors, defaults
 
-        if noise not in ("shared", "per_channel", "known"):
-            raise ValueError(f"noise must be 'shared', 'per_channel' or 'known', got {noise!r}")
-        self.noise = noise
-        if noise == "known":
-            if noise_sd is None:
-                raise ValueError("noise='known' needs noise_sd")
-            self.known_sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), (n,)).copy()
-            if np.any(self.known_sd <= 0):
-                raise ValueError(f"noise_sd must be positive, got {noise_sd!r}")
-            self.noise_names = []
-        else:
-            self.noise_names = ["sigma"] if noise == "shared" else [f"sigma{i + 1}" for i in range(n)]
-        for name in self.noise_names:
-            all_priors[name] = LogUniform(1e-5, 1.0)
-            defaults[name] = 0.01
-        self.ar1 = bool(ar1)
-        if self.ar1:
-            self.noise_names.append("ar1")
-            all_priors["ar1"] = Uniform(0.0, 0.999)
-            defaults["ar1"] = 0.5
+    def _start_states(self):
+        """Set the start state of every window: a fixed array, or parameters to estimate.
 
-        # Start states of each experiment's windows: fixed arrays or parameters.
-        self.state_names = []
-        self._states = []  # per experiment: list over windows of (value array, names or None)
+        Sets ``state_names`` and ``_states`` (per experiment, per window:
+        ``(value, names)``, ``names`` None for a fixed state); returns the
+        priors and defaults of the estimated states, normal about the
+        record's values.
+        """
+        n = self.n_links
+        self.state_names, self._states = [], []
+        priors, defaults = {}, {}
         for e in self.experiments:
             windows = []
             for w, start_index in enumerate(e.window_starts):
@@ -325,36 +320,78 @@ class LogPosterior:
                     state_names = [f"{e.name}:{kind}{i % n + 1}@{t:g}"
                                    for i, kind in enumerate(kinds)]
                     for name, kind, v in zip(state_names, kinds, value):
-                        all_priors[name] = Normal(float(v), STATE_PRIOR_SD[kind])
+                        priors[name] = Normal(float(v), STATE_PRIOR_SD[kind])
                         defaults[name] = float(v)
                     self.state_names += state_names
                     windows.append((value, state_names))
                 else:
                     windows.append((value, None))
             self._states.append(windows)
+        return priors, defaults
 
-        self.names_all = self.mu_names + self.extension_names + self.noise_names + self.state_names
+    def _overridden(self, all_priors, priors):
+        """The default priors with the user's ``priors`` in their place."""
+        out = dict(all_priors)
         for name, prior in (priors or {}).items():
-            if name not in all_priors:
+            if name not in out:
                 raise ValueError(f"prior for unknown parameter {name!r}; parameters: "
                                  f"{', '.join(self.names_all)}")
             if not isinstance(prior, Prior):
                 raise TypeError(f"prior for {name} must be a bayespend Prior, got {prior!r}")
-            all_priors[name] = prior
-        self.fixed = {}
+            out[name] = prior
+        return out
+
+    def _fixed_values(self, fixed):
+        """``fixed`` checked against the parameters, values as floats."""
+        out = {}
         for name, value in (fixed or {}).items():
-            if name not in all_priors:
+            if name not in self.names_all:
                 raise ValueError(f"cannot fix unknown parameter {name!r}; parameters: "
                                  f"{', '.join(self.names_all)}")
-            self.fixed[name] = float(value)
-        self.priors = all_priors
-        self.defaults = defaults
-        self.names = [name for name in self.names_all if name not in self.fixed]
-        self.n_dim = len(self.names)
-        self.log_scale = np.array([self.priors[name].log_scale for name in self.names])
-        self.n_evaluations = 0
-        self.n_failed = 0
-        self.n_observations = sum(e.record.n_samples * n for e in self.experiments)
+            out[name] = float(value)
+        return out
+
+    @property
+    def noise(self) -> str:
+        """The noise model's kind: ``"shared"``, ``"per_channel"`` or ``"known"``."""
+        return self.noise_model.kind
+
+    @property
+    def ar1(self) -> bool:
+        """Whether the noise is AR(1) correlated in time."""
+        return self.noise_model.ar1
+
+    @property
+    def noise_names(self) -> list[str]:
+        """The noise parameters, as :attr:`NoiseModel.names`."""
+        return list(self.noise_model.names)
+
+    @property
+    def options(self) -> dict:
+        """The constructor's keyword options (a copy): what :meth:`derive` changes."""
+        return dict(self._options)
+
+    def derive(self, **changes) -> "LogPosterior":
+        """The same posterior built with some constructor options changed.
+
+        Parameters
+        ----------
+        **changes
+            ``experiments`` and any keyword of the constructor (the keys of
+            :attr:`options`), e.g. ``free_extensions=[...], max_step=0.0025``;
+            the others keep their values.
+
+        Returns
+        -------
+        LogPosterior
+            A new posterior (its evaluation counters at zero).
+        """
+        unknown = sorted(set(changes) - set(self._options) - {"experiments"})
+        if unknown:
+            raise TypeError(f"derive() got unknown option(s) {', '.join(unknown)}; options: "
+                            f"experiments, {', '.join(self._options)}")
+        experiments = changes.pop("experiments", self.experiments)
+        return LogPosterior(experiments, **{**self._options, **changes})
 
     def restricted(self, duration: float) -> "LogPosterior":
         """The same posterior on the first ``duration`` seconds of every record.
@@ -364,20 +401,16 @@ class LogPosterior:
         """
         experiments = []
         for e in self.experiments:
-            r = e.record
-            keep = r.times <= r.times[0] + duration
-            if keep.sum() < 3:
+            cut = e.record.select(end=duration)
+            if cut.n_samples < 3:
                 raise ValueError(f"{duration} s of record {e.name} holds fewer than 3 samples")
-            cut = Record(times=r.times[keep], angles=r.angles[keep],
-                         rates=None if r.rates is None else r.rates[keep],
-                         torques=None if r.torques is None else r.torques[keep],
-                         metadata=r.metadata, source=r.source)
             experiments.append(dataclasses.replace(e, record=cut))
-        options = dict(self._options)
-        names = set(LogPosterior(experiments, **{**options, "priors": None, "fixed": None}).names_all)
-        options["priors"] = {k: v for k, v in (options["priors"] or {}).items() if k in names}
-        options["fixed"] = {k: v for k, v in (options["fixed"] or {}).items() if k in names}
-        return LogPosterior(experiments, **options)
+        # Priors and fixed values of parameters the shorter records lack are dropped.
+        names = set(self.derive(experiments=experiments, priors=None, fixed=None).names_all)
+        priors, fixed = (self._options[key] or {} for key in ("priors", "fixed"))
+        return self.derive(experiments=experiments,
+                           priors={k: v for k, v in priors.items() if k in names},
+                           fixed={k: v for k, v in fixed.items() if k in names})
 
     # -- parameter vectors ---------------------------------------------------------------
 
@@ -512,39 +545,15 @@ class LogPosterior:
             coefficients = {name: value.copy() for name, value in base.items()}
             for name, (effect, index) in zip(self.extension_names, self._extension_slots):
                 x = float(values[name][i])
-                if effect in NON_NEGATIVE and x < 0:
+                if get_effect(effect).non_negative and x < 0:
                     ok[i] = False
                     x = 0.0  # simulated, but marked failed
                 if index is None:
                     coefficients[effect] = x
                 else:
                     coefficients[effect][index] = x
-            out.append(dataclasses.replace(self.extensions, **coefficients))
+            out.append(self.extensions.replace(coefficients))
         return out, ok
-
-    def _noise(self, values, k):
-        if self.noise == "known":
-            sigma = np.broadcast_to(self.known_sd, (k, self.n_links))
-        elif self.noise == "shared":
-            sigma = np.broadcast_to(values["sigma"][:, None], (k, self.n_links))
-        else:
-            sigma = np.stack([values[f"sigma{i + 1}"] for i in range(self.n_links)], axis=-1)
-        ar1 = values["ar1"] if self.ar1 else None
-        return sigma, ar1
-
-    def _pointwise(self, residual, times, sigma, ar1):
-        """Log density of each sample (channels summed), shape (k, n_samples)."""
-        s = sigma[:, None, :]
-        if ar1 is None:
-            z = residual / s
-            return np.sum(-0.5 * z * z - np.log(s) - 0.5 * _LOG_2PI, axis=-1)
-        dt = np.diff(times)
-        rho = ar1[:, None] ** (dt / np.median(dt))[None, :]  # (k, n_samples - 1)
-        innovation = residual[:, 1:] - rho[..., None] * residual[:, :-1]
-        scale = s * np.sqrt(1.0 - rho[..., None] ** 2)
-        first = -0.5 * (residual[:, :1] / s) ** 2 - np.log(s) - 0.5 * _LOG_2PI
-        rest = -0.5 * (innovation / scale) ** 2 - np.log(scale) - 0.5 * _LOG_2PI
-        return np.concatenate([first, rest], axis=1).sum(axis=-1)
 
     def log_likelihood_pointwise(self, thetas) -> dict[str, np.ndarray]:
         """Log-likelihood of each time sample of each record (channels summed).
@@ -561,12 +570,13 @@ class LogPosterior:
         """
         thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
         values = self.to_natural(thetas)
-        sigma, ar1 = self._noise(values, thetas.shape[0])
+        sigma, ar1 = self.noise_model.sigma_and_ar1(values, thetas.shape[0])
         predictions, ok = self.predict(thetas)
         out = {}
         for e, predicted in zip(self.experiments, predictions):
             with np.errstate(invalid="ignore"):
-                ll = self._pointwise(e.record.angles - predicted, e.record.times, sigma, ar1)
+                ll = self.noise_model.log_likelihood_pointwise(e.record.angles - predicted,
+                                                               e.record.times, sigma, ar1)
             ll[~ok] = -np.inf
             out[e.name] = ll
         return out
@@ -592,7 +602,7 @@ class LogPosterior:
         lp = self.log_prior(thetas)
         inside = np.isfinite(lp)
         if inside.any():
-            inside[inside] = _mass_matrix_definite(self.mu(thetas[inside]), self.n_links)
+            inside[inside] = mass_matrix_definite(self.mu(thetas[inside]))
         lp[~inside] = -np.inf
         if inside.any():
             pointwise = self.log_likelihood_pointwise(thetas[inside])

@@ -39,6 +39,7 @@ __all__ = [
     "params_to_dict",
     "unpack_params",
     "mass_matrix",
+    "mass_matrix_definite",
     "generalized_forces",
     "energy",
     "physical_to_params",
@@ -165,26 +166,27 @@ def unpack_params(mu):
 
     Parameters
     ----------
-    mu : array_like, shape (n_params,)
+    mu : array_like, shape (..., n_params)
+        One parameter vector, or several along the leading axes.
 
     Returns
     -------
-    B : ndarray, shape (n,)
-    N : ndarray, shape (n, n)
+    B : ndarray, shape (..., n)
+    N : ndarray, shape (..., n, n)
         Symmetric coupling matrix with zero diagonal, ``N[i, j] = N_ij``.
-    M : ndarray, shape (n,)
-    c : ndarray, shape (n,)
+    M : ndarray, shape (..., n)
+    c : ndarray, shape (..., n)
     """
     mu = np.asarray(mu, dtype=float)
     n = n_links_from_params(mu)
     n_pairs = n * (n - 1) // 2
-    B = mu[:n]
-    N = np.zeros((n, n))
+    B = mu[..., :n]
+    N = np.zeros(mu.shape[:-1] + (n, n))
     iu = np.triu_indices(n, 1)
-    N[iu] = mu[n:n + n_pairs]
-    N = N + N.T
-    M = mu[n + n_pairs:2 * n + n_pairs]
-    c = mu[2 * n + n_pairs:]
+    N[..., iu[0], iu[1]] = mu[..., n:n + n_pairs]
+    N = N + np.swapaxes(N, -1, -2)
+    M = mu[..., n + n_pairs:2 * n + n_pairs]
+    c = mu[..., 2 * n + n_pairs:]
     return B, N, M, c
 
 
@@ -206,7 +208,86 @@ def mass_matrix(mu, psi) -> np.ndarray:
 
 
 def _mass_matrix(B, N, psi):
-    return N * np.cos(psi[..., :, None] - psi[..., None, :]) + np.diag(B)
+    # Leading axes of B (..., n) and N (..., n, n) broadcast against those of psi.
+    return N * np.cos(psi[..., :, None] - psi[..., None, :]) + B[..., :, None] * np.eye(B.shape[-1])
+
+
+def _configurations(rel):
+    """Angles with ``psi_1 = 0`` and differences ``psi_(i+1) - psi_i = rel_i``.
+
+    ``rel`` of shape (..., n - 1) gives ``psi`` of shape (..., n).
+    """
+    rel = np.asarray(rel, dtype=float)
+    return np.concatenate([np.zeros(rel.shape[:-1] + (1,)), np.cumsum(rel, axis=-1)], axis=-1)
+
+
+def _torus_grid(n, points):
+    """Configurations covering the torus of the ``n - 1`` angle differences, shape (m, n).
+
+    ``M(psi)`` depends on the differences only, through their cosines, so
+    ``M(-d) = M(d)``: the first difference needs only ``[0, pi]``.  With an
+    even ``points`` per difference the grid holds 0 and pi, where the two-link
+    minimum lies.
+    """
+    if n == 1:
+        return np.zeros((1, 1))
+    d = np.linspace(0.0, 2 * np.pi, points, endpoint=False)
+    axes = [d[:points // 2 + 1]] + [d] * (n - 2)
+    return _configurations(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n - 1))
+
+
+def _ldl_pivots(a):
+    """Pivots of the LDL^T factorisation of symmetric matrices (..., n, n), shape (..., n).
+
+    All are positive exactly when the matrix is positive definite (Sylvester:
+    the j-th pivot is the ratio of the j-th and (j-1)-th leading minors).
+    Array operations on the whole batch: far cheaper than its eigenvalues.
+    """
+    a = np.array(a, dtype=float)
+    n = a.shape[-1]
+    pivots = np.empty(a.shape[:-1])
+    with np.errstate(divide="ignore", invalid="ignore"):  # past a zero pivot: NaN, not definite
+        for j in range(n):
+            pivots[..., j] = a[..., j, j]
+            factor = a[..., j + 1:, j] / a[..., j, j, None]
+            a[..., j + 1:, j + 1:] -= factor[..., :, None] * a[..., j, None, j + 1:]
+    return pivots
+
+
+def _grid_points(n, points):
+    if points is None:
+        return 32 if n <= 3 else 8
+    if isinstance(points, bool) or int(points) != points or points < 2 or points % 2:
+        raise ValueError(f"points must be an even integer >= 2, got {points!r}")
+    return int(points)
+
+
+def mass_matrix_definite(mus, *, points=None) -> np.ndarray:
+    """Whether ``M(psi)`` is positive definite in every configuration, per row of ``mus``.
+
+    Sylvester's criterion on a grid over the torus of the angle differences
+    (exact for one and two links, to the grid's resolution beyond); the
+    compiled simulator checks along the trajectory as well.
+
+    Parameters
+    ----------
+    mus : array_like, shape (k, n_params) or (n_params,)
+    points : int, optional
+        Grid points per angle difference, even; 32 for up to three links and
+        8 beyond (``8^(n - 1)`` configurations), which keeps a check of a
+        batch of walkers cheap next to simulating it.
+
+    Returns
+    -------
+    ndarray of bool, shape (k,)
+    """
+    mus = np.atleast_2d(np.asarray(mus, dtype=float))
+    n = n_links_from_params(mus)
+    points = _grid_points(n, points)
+    B, N, _, _ = unpack_params(mus)
+    mass = _mass_matrix(B[:, None], N[:, None], _torus_grid(n, points))  # (k, m, n, n)
+    smallest = _ldl_pivots(mass).reshape(mus.shape[0], -1).min(axis=1)
+    return smallest > 0  # NaN (a zero pivot) is not definite
 
 
 def damping_matrix(c) -> np.ndarray:
@@ -349,24 +430,25 @@ def recoverable_combinations(mu, *, g=GRAVITY) -> dict[str, float]:
 
     Parameters
     ----------
-    mu : array_like, shape (n_params,)
+    mu : array_like, shape (..., n_params)
+        One parameter vector, or several (posterior draws) along the leading axes.
 
     Returns
     -------
     dict
-        Name -> value.
+        Name -> value, of shape (...) (a scalar for one vector).
     """
     B, N, M, c = unpack_params(mu)
-    n = B.size
+    n = B.shape[-1]
     out = {}
     for i, j in combinations(range(n), 2):
-        out[f"l{i + 1}[{i + 1}{j + 1}]"] = g * N[i, j] / M[j]
+        out[f"l{i + 1}[{i + 1}{j + 1}]"] = g * N[..., i, j] / M[..., j]
     for i in range(n):
-        out[f"S{i + 1}"] = M[i] / g
+        out[f"S{i + 1}"] = M[..., i] / g
     for i in range(n):
-        out[f"B{i + 1}"] = B[i]
+        out[f"B{i + 1}"] = B[..., i]
     for j in range(n):
-        out[f"c{j + 1}"] = c[j]
+        out[f"c{j + 1}"] = c[..., j]
     return out
 
 
@@ -379,23 +461,25 @@ def constraint_residuals(mu, *, g=GRAVITY) -> dict[str, float]:
 
     Parameters
     ----------
-    mu : array_like, shape (n_params,)
+    mu : array_like, shape (..., n_params)
+        One parameter vector, or several along the leading axes.
 
     Returns
     -------
     dict
         ``"Nij/Mj - Nik/Mk"`` -> difference (s^2), for each triple, and
         ``"relative"`` -> the largest difference relative to the mean of the
-        two ratios (0 when there is no constraint, for one or two links).
+        two ratios (0 when there is no constraint, for one or two links);
+        values of shape (...) (scalars for one vector).
     """
     _, N, M, _ = unpack_params(mu)
-    n = M.size
+    n = M.shape[-1]
     out = {}
-    relative = 0.0
+    relative = np.zeros(M.shape[:-1])[()]  # [()]: a scalar for one vector
     for i, j, k in combinations(range(n), 3):
-        a, b = N[i, j] / M[j], N[i, k] / M[k]
+        a, b = N[..., i, j] / M[..., j], N[..., i, k] / M[..., k]
         out[f"N{i + 1}{j + 1}/M{j + 1} - N{i + 1}{k + 1}/M{k + 1}"] = a - b
-        relative = max(relative, abs(a - b) / abs(0.5 * (a + b)))
+        relative = np.maximum(relative, np.abs(a - b) / np.abs(0.5 * (a + b)))
     out["relative"] = relative
     return out
 
@@ -433,8 +517,8 @@ class Realisability:
 def _min_mass_eigenvalue(mu):
     """Minimum over all configurations of the smallest eigenvalue of M(psi).
 
-    ``M`` depends on the ``n - 1`` angle differences only.  A grid over that
-    torus locates the minimum and a Nelder-Mead polish refines it.
+    The torus grid of :func:`mass_matrix_definite` (finer here) locates the
+    minimum and a Nelder-Mead polish refines it.
     """
     from scipy.optimize import minimize
 
@@ -443,19 +527,14 @@ def _min_mass_eigenvalue(mu):
         return float(mu[0]), np.zeros(1)
 
     def smallest(rel):
-        rel = np.asarray(rel)
-        psi = np.concatenate([np.zeros(rel.shape[:-1] + (1,)), np.cumsum(rel, axis=-1)], axis=-1)
-        return np.linalg.eigvalsh(mass_matrix(mu, psi))[..., 0], psi
+        return float(np.linalg.eigvalsh(mass_matrix(mu, _configurations(rel)))[0])
 
-    grid_1d = np.linspace(0.0, 2 * np.pi, 48 if n == 3 else 24, endpoint=False)
-    grid = np.stack(np.meshgrid(*[grid_1d] * (n - 1), indexing="ij"), axis=-1).reshape(-1, n - 1)
-    values, _ = smallest(grid)
-    start = grid[np.argmin(values)]
-    res = minimize(lambda r: smallest(r)[0], start, method="Nelder-Mead",
-                   options={"xatol": 1e-10, "fatol": 1e-14})
+    grid = _torus_grid(n, 48 if n == 3 else 24)
+    values = np.linalg.eigvalsh(mass_matrix(mu, grid))[:, 0]
+    start = np.diff(grid[np.argmin(values)])
+    res = minimize(smallest, start, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
     best = res.x if res.fun < values.min() else start
-    value, psi = smallest(best)
-    return float(value), psi
+    return smallest(best), _configurations(best)
 
 
 def check_realisable(mu, *, g=GRAVITY) -> Realisability:

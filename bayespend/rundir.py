@@ -48,7 +48,7 @@ from .fit import FitResult
 from .forcing import NoForcing, SineWave, SquareWave, TabulatedTorque
 from .likelihood import Experiment, LogPosterior
 from .model import PAPER_PARAMS, params_from_dict
-from .sample import SampleResult
+from .sample import DEFAULT_TARGET_ESS, SampleResult
 from .workflow import inference_data, sample_from_fit
 
 __all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError", "atomic_write",
@@ -619,8 +619,8 @@ class RunFolder:
     # -- sample ------------------------------------------------------------------------
 
     def sample(self, log_posterior: LogPosterior, fit_result: FitResult, *, resume=False,
-               n_walkers=None, seed=None, n_steps=None, max_steps=20000, progress=True,
-               attrs=None):
+               n_walkers=None, seed=None, n_steps=None, max_steps=20000,
+               target_ess=DEFAULT_TARGET_ESS, progress=True, attrs=None):
         """Sample from the fit into ``chain.h5``; save the posterior and its summary when finished.
 
         Parameters
@@ -631,7 +631,7 @@ class RunFolder:
         resume : bool
             Continue ``chain.h5``; otherwise start a new chain, after
             removing the previous run's results.
-        n_walkers, seed, n_steps, max_steps, progress
+        n_walkers, seed, n_steps, max_steps, target_ess, progress
             As :func:`bayespend.workflow.sample_from_fit` takes them.
         attrs : dict, optional
             Extra attributes of ``posterior.nc``.
@@ -649,7 +649,7 @@ class RunFolder:
             for stale in (self.sample_file, self.posterior_file, self.summary_file):
                 stale.unlink(missing_ok=True)
         samples = sample_from_fit(log_posterior, fit_result, n_walkers=n_walkers, seed=seed,
-                                  n_steps=n_steps, max_steps=max_steps,
+                                  n_steps=n_steps, max_steps=max_steps, target_ess=target_ess,
                                   backend_path=str(self.chain_file), resume=resume,
                                   progress=progress)
         if samples.interrupted:

@@ -219,11 +219,11 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
     if backend == "fast":
         max_step = _check_max_step(max_step)
         kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, ext, n, t0, times[-1], max_step)
-        terms, coefs, pars, acts = kernel_layout([ext])
+        terms, codes, slots, coefs, pars, acts = kernel_layout([ext])
         angles = np.empty((times.size, n))
         rates = np.empty((times.size, n))
         status, n_rhs, t_fail = _kernels.integrate(
-            mu, n, terms, coefs[0], pars, acts, ext.forcing_lag, kind, fpar, tab_t, tab_u, breaks,
+            mu, n, terms, codes, slots, coefs[0], pars, acts, ext.forcing_lag, kind, fpar, tab_t, tab_u, breaks,
             times, t0, state0, max_step, angles, rates, *_kernels.scratch(n))
         message = _MESSAGES[status] + ("" if status == 0 else f" at t = {t_fail:.6g} s.")
         return SimulationResult(times, angles, rates, int(status), message, int(n_rhs),
@@ -277,7 +277,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     state0 = np.ascontiguousarray(_check_state(y0, n, (k,)))
     max_step = _check_max_step(max_step)
     kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1], max_step)
-    terms, coefs, pars, acts = kernel_layout(exts)
+    terms, codes, slots, coefs, pars, acts = kernel_layout(exts)
     lags = np.array([e.forcing_lag for e in exts])
     angles = np.empty((k, times.size, n))
     rates = np.empty((k, times.size, n))
@@ -287,10 +287,10 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
         # One simulation gains nothing from the thread pool, and waking it
         # leaves OpenMP threads spinning against the caller's next NumPy call.
         status[0], n_rhs[0], _ = _kernels.integrate(
-            mus[0], n, terms, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
+            mus[0], n, terms, codes, slots, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
             times, t0, state0[0], max_step, angles[0], rates[0], *_kernels.scratch(n))
     else:
-        _kernels.integrate_batch(mus, n, terms, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u,
+        _kernels.integrate_batch(mus, n, terms, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u,
                                  breaks, times, t0, state0, max_step, angles, rates, status, n_rhs)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 

@@ -99,9 +99,9 @@ def main(argv=None):
     print(f"\nfit: F = {result.F:.4g} rad^2, residual sd {np.rad2deg(result.sigma[0]):.3f} deg, "
           f"{result.n_evaluations} simulations, {time.perf_counter() - clock:.0f} s")
     for name in lp.names:
-        prior = lp.priors[name]
+        low, high = lp.priors[name].bounds()
         edge = ""
-        if hasattr(prior, "low") and not (prior.low * 1.01 < result.values[name] < prior.high / 1.01):
+        if not (low * 1.01 < result.values[name] < high / 1.01):
             edge = "  (at an edge of its prior: the data want it further out, or cannot see it)"
         print(f"  {name:>5} = {result.values[name]:.4g} +- {sd[name]:.2g}{edge}")
     print(f"  {bp.check_realisable(result.mu).message}")

@@ -133,3 +133,23 @@ def test_sensitivities_are_one_sided_at_the_edge_of_the_model():
     forward = (lp.predict(up[None])[0][0][0] - lp.predict(theta[None])[0][0][0]) / 1e-5
     np.testing.assert_allclose(J[..., column], forward, rtol=1e-10, atol=1e-12)
     assert np.abs(forward).max() > 0.1  # rad per N m: the friction does move the links
+
+
+def test_estimated_initial_states_with_normal_priors_are_fitted():
+    # The states' normal priors are unbounded: the solver's start and its
+    # bounds must stay finite on the bounded side and open on the other
+    # (a fraction of an infinite width is NaN, and the solver refused it).
+    times = np.arange(301) * 0.01
+    y0 = np.array([0.4, -0.2, 0.3, 0.0, 0.5, -0.5])
+    record = bp.synthetic_record(bp.PAPER_PARAMS, None, times, y0=y0, noise_sd=NOISE, seed=4,
+                                 include_rates=False)
+    fixed = {k: v for k, v in zip(bp.PARAM_NAMES, bp.PAPER_PARAMS) if k not in ("B1", "c1")}
+    lp = LogPosterior(Experiment(record, initial_state="estimate"), fixed=fixed)
+    states = [name for name in lp.names if name.startswith("record:")]
+    assert len(states) == 6 and all(lp.priors[s].bounds() == (-np.inf, np.inf) for s in states)
+    result = fit(lp, {"B1": 0.26, "c1": 0.13})
+    assert result.converged, result.message
+    for name, truth in zip(states, y0):
+        assert abs(result.values[name] - truth) < 4 * result.sd[name], (name, result.values[name])
+    assert abs(np.log(result.mu[0] / bp.PAPER_PARAMS[0])) < 4 * result.sd["B1"] / result.mu[0]
+    assert result.values["sigma"] == pytest.approx(NOISE, rel=0.1)

@@ -230,3 +230,71 @@ def test_restricted_keeps_the_free_extensions(record):
     short = lp.restricted(2.0)
     assert short.names == lp.names
     assert short.experiments[0].record.times[-1] <= 2.0
+
+
+# -- deriving posteriors --------------------------------------------------------------------
+
+def test_derive_changes_only_the_options_given(record):
+    lp = LogPosterior(Experiment(record, DRIVE), noise="per_channel", fixed={"c3": 0.0028},
+                      priors={"c1": LogUniform(0.01, 1.0)}, max_step=0.005)
+    wide = lp.derive(free_extensions=["forcing_lag"], max_step=0.0025)
+    assert wide.names == [n for n in lp.names if not n.startswith("sigma")] + [
+        "forcing_lag", "sigma1", "sigma2", "sigma3"]
+    assert wide.max_step == 0.0025 and wide.fixed == lp.fixed
+    assert wide.priors["c1"] == lp.priors["c1"]
+    assert wide.options == {**lp.options, "free_extensions": ["forcing_lag"], "max_step": 0.0025}
+    direct = LogPosterior(Experiment(record, DRIVE), noise="per_channel", fixed={"c3": 0.0028},
+                          priors={"c1": LogUniform(0.01, 1.0)}, max_step=0.0025,
+                          free_extensions=["forcing_lag"])
+    theta = wide.to_theta({**bp.params_to_dict(bp.PAPER_PARAMS), "forcing_lag": 0.01,
+                           "sigma1": NOISE, "sigma2": NOISE, "sigma3": NOISE})
+    assert wide(theta[None])[0] == direct(theta[None])[0]
+    short = lp.derive(experiments=[Experiment(record.select(end=3.0), DRIVE, name="short")])
+    assert [e.name for e in short.experiments] == ["short"] and short.names == lp.names
+    with pytest.raises(TypeError, match="unknown option.*noise_level"):
+        lp.derive(noise_level=0.1)
+
+
+def test_options_are_a_copy(record):
+    lp = LogPosterior(Experiment(record, DRIVE), fixed={"c3": 0.0028})
+    options = lp.options
+    options["max_step"] = 1.0
+    assert lp.options["max_step"] is None and lp.derive().max_step is None
+
+
+def test_restricted_selects_the_records_and_drops_what_they_no_longer_have(record):
+    experiment = Experiment(record, DRIVE, initial_state="estimate", window=2.0,
+                            window_states="estimate")
+    late = ["record:psi1@4", "record:omega2@6"]
+    lp = LogPosterior(experiment, fixed={late[1]: 0.1, "c3": 0.0028},
+                      priors={late[0]: Normal(0.0, 0.5), "record:psi1@0": Normal(0.0, 0.2)})
+    short = lp.restricted(3.0)
+    cut = short.experiments[0].record
+    selected = record.select(end=3.0)
+    np.testing.assert_array_equal(cut.times, selected.times)
+    np.testing.assert_array_equal(cut.angles, selected.angles)
+    assert cut.source == record.source and cut.metadata == record.metadata
+    assert not any(name.endswith(("@4", "@6", "@8")) for name in short.names_all)
+    assert short.fixed == {"c3": 0.0028}
+    assert short.priors["record:psi1@0"] == Normal(0.0, 0.2)
+    assert short.names == [n for n in lp.names if n in short.names_all]
+    with pytest.raises(ValueError, match="fewer than 3 samples"):
+        lp.restricted(0.015)
+
+
+def test_the_likelihood_refuses_a_mass_matrix_that_is_not_definite_somewhere():
+    # The check of model.mass_matrix_definite against the eigenvalues on a fine grid.
+    rng = np.random.default_rng(11)
+    mus = bp.PAPER_PARAMS * np.exp(rng.uniform(-1.0, 1.0, (400, 12)))
+    d = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    psi = np.stack(np.meshgrid([0.0], d, d, indexing="ij"), -1).reshape(-1, 3)
+    psi[:, 2] += psi[:, 1]
+    smallest = np.array([np.linalg.eigvalsh(bp.model.mass_matrix(mu, psi))[:, 0].min()
+                         for mu in mus])
+    definite = bp.mass_matrix_definite(mus)
+    assert 0.2 < definite.mean() < 0.8  # both kinds are tried
+    clear = np.abs(smallest) > 1e-3  # away from the grid's resolution
+    np.testing.assert_array_equal(definite[clear], smallest[clear] > 0)
+    # Two links: exact (the minimum is at a difference of 0 or pi).
+    two = np.array([[1.0, 1.0, 0.999, 1.0, 1.0, 0.1, 0.1], [1.0, 1.0, 1.001, 1.0, 1.0, 0.1, 0.1]])
+    np.testing.assert_array_equal(bp.mass_matrix_definite(two), [True, False])
