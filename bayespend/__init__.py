@@ -33,6 +33,7 @@ from .model import (
 from .simulate import BatchSimulationResult, SimulationResult, simulate, simulate_batch
 from .synthetic import synthetic_record
 from .noise import NoiseModel
+from .start import StartEstimate, start_from_data
 from .likelihood import Experiment, LogPosterior
 from .fit import FitResult, fit
 from .sample import SampleResult, sample
@@ -74,6 +75,7 @@ __all__ = [
     "SimulationResult",
     "SineWave",
     "SquareWave",
+    "StartEstimate",
     "TabulatedTorque",
     "analyse",
     "analyse_residuals",
@@ -96,6 +98,7 @@ __all__ = [
     "poincare_section",
     "posterior_from_settings",
     "read_record",
+    "start_from_data",
     "real_record",
     "recoverable_combinations",
     "reference_record",

@@ -205,6 +205,12 @@ class LogPosterior:
         Correlated (Ornstein-Uhlenbeck) noise with a sampled lag-one correlation.
     start : array_like, shape (n_params,), optional
         Rough ``mu``: the scale of the default priors and the default values.
+        By default the reference values for three links, and for any other
+        chain the equation-error estimate from the records
+        (:func:`bayespend.start.start_from_data`, kept as
+        :attr:`start_estimate`); for a free swing that also fixes the scale
+        of mu by its convention (``B1 = 1``) unless ``fixed`` holds some
+        entry of mu.
     priors : dict, optional
         Name -> :class:`~bayespend.priors.Prior`, overriding the defaults.
     fixed : dict, optional
@@ -246,6 +252,7 @@ class LogPosterior:
         n = self.n_links = self.experiments[0].record.n_links
         self.max_step = max_step
         self.mu_names = param_names(n)
+        self.start_estimate = None
         all_priors, defaults = self._mu_priors(start)
         self.extensions = Extensions.from_dict(extensions, n)
         self.noise_model = NoiseModel(noise, n_links=n, sd=noise_sd, ar1=ar1)
@@ -257,6 +264,11 @@ class LogPosterior:
             defaults.update(part_defaults)
         self.names_all = self.mu_names + self.extension_names + self.noise_names + self.state_names
         self.priors = self._overridden(all_priors, priors)
+        if self.start_estimate is not None:
+            if not set(fixed or {}) & set(self.mu_names):
+                fixed = {**self.start_estimate.fixed, **(fixed or {})}
+            # A derived posterior keeps this start and scale, not a new estimate.
+            self._options.update(start=self.start_estimate.mu, fixed=fixed)
         self.fixed = self._fixed_values(fixed)
         self.defaults = defaults
         self.names = [name for name in self.names_all if name not in self.fixed]
@@ -269,11 +281,13 @@ class LogPosterior:
     def _mu_priors(self, start):
         """Default priors and values of ``mu``, on the scale of ``start``."""
         n = self.n_links
-        if start is None:
-            start = PAPER_PARAMS if n == 3 else None
-        if start is None:
-            raise ValueError("give start (a rough mu) for a chain that is not the reference "
-                             "triple pendulum")
+        if start is None and n == 3:
+            start = PAPER_PARAMS
+        elif start is None:
+            from .start import start_from_data
+
+            self.start_estimate = start_from_data(self.experiments)
+            start = self.start_estimate.mu
         start = np.asarray(start, dtype=float)
         if n_links_from_params(start) != n:
             raise ValueError(f"start has {start.size} entries; {n} links need {n_params(n)}")
