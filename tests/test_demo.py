@@ -1,8 +1,10 @@
 """The main job on the shipped records: every stage runs and finds the planted friction."""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +14,13 @@ from bayespend.demo import run_demo
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
+    # CI runs the full demo as its main job just before the tests (.ci/run)
+    # and names its folder here: check that run instead of a second one.
+    finished = os.environ.get("BAYESPEND_DEMO_DIR")
+    if finished:
+        out = Path(finished)
+        assert (out / "summary.md").is_file(), f"BAYESPEND_DEMO_DIR={finished} holds no finished demo"
+        return out, None
     out = tmp_path_factory.mktemp("demo")
     # The CLI's --quick settings: 20 s of each record, a 40-step chain.
     written = run_demo(out, duration=20.0, n_steps=40, extended_steps=20, progress=False)
