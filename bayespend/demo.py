@@ -14,8 +14,10 @@ stand-in for the reference experiment (0.4, 0.6 and 0.8 Hz, see
    its coefficient;
 6. redraws the reference study's response figure at 0.6 Hz over [200, 300] s;
 
-and writes ``DIR/summary.md``, a page that links everything.  Because the
-stand-in is synthetic, the page can compare every estimate with the truth.
+and writes ``DIR/report.html``, one self-contained page with every figure
+and table of the run (:mod:`bayespend.report_page`), and ``DIR/summary.md``,
+a Markdown summary that links the files of the subfolders.  Because the
+stand-in is synthetic, the pages compare every estimate with the truth.
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ from .forcing import SquareWave
 from .likelihood import Experiment, LogPosterior
 from .model import PAPER_PARAMS, PARAM_NAMES, params_to_dict
 from .plots import plot_reference_response
-from .report import write_diagnosis, write_report
+from .report import (diagnosis_sections, display_unit, fit_section, posterior_sections,
+                     write_diagnosis, write_report)
+from .report_page import Bullets, Image, Section, write_page
 from .rundir import RunFolder, atomic_write, run_identity
 from .sample import ShortChainWarning
 from .simulate import simulate
@@ -76,7 +80,7 @@ def _sample(folder, lp, fit_result, n_steps, seed, progress, notes):
 
 
 def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_steps=80,
-             seed=0, progress=True, force=False) -> dict:
+             seed=0, progress=True, force=False, command=None) -> dict:
     """Fit, sample, report and diagnose the shipped stand-in records.
 
     Parameters
@@ -96,11 +100,14 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
         Stage messages and progress bars on stderr.
     force : bool
         Write into a folder that holds another kind of run all the same.
+    command : sequence of str, optional
+        The command line, for the page's record of what was run.
 
     Returns
     -------
     dict
-        What was written, name -> path; ``"summary"`` is the page.
+        What was written, name -> path; ``"page"`` is the page to open,
+        ``"summary"`` the Markdown summary.
     """
     if not duration > 2.0:
         raise ValueError(f"duration must exceed 2 s, got {duration!r}")
@@ -115,14 +122,14 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
     folder = RunFolder(out)
     identity = run_identity("demo", lp, settings={
         "duration": float(duration), "n_steps": int(n_steps),
-        "extended_steps": int(extended_steps), "seed": seed})
+        "extended_steps": int(extended_steps), "seed": seed}, command=command)
     folder.prepare(identity, force=force)
     folder.write_identity(identity)
     rng = np.random.default_rng(seed)
     start = PAPER_PARAMS * np.exp(rng.uniform(-1, 1, PAPER_PARAMS.size) * np.log1p(START_SPREAD))
     _say(progress, f"[1/5] fitting 12 parameters to {len(records)} records of {duration:g} s "
                    "from a rough start ...")
-    fit_result = fit(lp, params_to_dict(start))
+    fit_result = fit(lp, params_to_dict(start), progress=progress)
     folder.save_fit(fit_result)
     timings["fit"] = time.perf_counter() - clock
 
@@ -136,14 +143,15 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
     _say(progress, "[3/5] identifiability report ...")
     written = write_report(out / "posterior", lp, samples.chain, burn=samples.burn_in,
                            thin=samples.thin, fit_result=fit_result, summary_table=table,
-                           tau=samples.tau)
+                           tau=samples.tau, page=False)
     timings["report"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     _say(progress, "[4/5] diagnosing the misfit ...")
     diagnosis = diagnose(lp, fit_result, seed=seed, progress=progress)
     written.update({f"diagnosis_{k}": v
-                    for k, v in write_diagnosis(out / "diagnosis", lp, diagnosis).items()})
+                    for k, v in write_diagnosis(out / "diagnosis", lp, diagnosis,
+                                                page=False).items()})
     timings["diagnosis"] = time.perf_counter() - clock
 
     extended_table = None
@@ -177,7 +185,72 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
                          timings, notes)
     with atomic_write(written["summary"]) as temporary:
         temporary.write_text("\n".join(page) + "\n")
+    written["page"] = write_page(
+        out, _page_sections(lp, fit_result, samples, table, diagnosis, extended_table, written,
+                            duration, notes),
+        title="bayespend demo", identity=identity, timings=timings)
     return written
+
+
+def _pngs(written, prefix=""):
+    """name -> PNG bytes of the figures ``written`` holds (``prefix`` stripped from the name)."""
+    return {name[len(prefix):]: Path(path).read_bytes() for name, path in written.items()
+            if name.startswith(prefix) and str(path).endswith(".png")}
+
+
+def _page_sections(lp, fit_result, samples, table, diagnosis, extended_table, written, duration,
+                   notes):
+    """The sections of ``report.html``: the figures are those the subfolders hold."""
+    import json
+
+    truth = {**dict(zip(PARAM_NAMES, PAPER_PARAMS)), **PLANTED, "sigma": float(np.deg2rad(0.1))}
+    intro = Section("The records", [
+        f"The synthetic stand-in for the reference experiment (data/README.md): square drive "
+        f"q = {Q} N m in joint 1, phase {PHASE} rad, at "
+        + ", ".join(f"{f} Hz" for f in REFERENCE_FREQUENCIES)
+        + f"; the first {duration:g} s of each record, fitted jointly.  The stand-in was made "
+          "with the reference mu plus a Coulomb friction of 0.01 N m in joint 2 and 0.1 deg "
+          "noise, so every estimate below can be checked against the truth.  The baseline "
+          "model lacks the friction: the diagnosis should find it."], anchor="records")
+    fit = fit_section(lp, fit_result, title="Does the baseline fit match the data?")
+    fit.blocks.insert(0, f"Fit from a rough start (each entry of mu off by up to "
+                         f"{100 * START_SPREAD:.0f} %).")
+    ident = json.loads(Path(written["identifiability"]).read_text())
+    images = {name: data for name, data in _pngs(written).items()
+              if not name.startswith("diagnosis_") and name != "response"}
+    note = (f"emcee: {samples.n_steps} steps of {samples.chain.shape[1]} walkers, "
+            f"{samples.stop_reason}.  The baseline lacks the friction, so some entries (c2 above "
+            "all) are pulled away from the truth to make up for it: a posterior this narrow is "
+            "only as right as the model.")
+    posterior = posterior_sections(lp, table, ident, images, chain_note=note, truth=truth)
+    sections = [intro, fit] + posterior[:3]
+    sections += diagnosis_sections(lp, diagnosis, _pngs(written, "diagnosis_"))
+    named = diagnosis.named_cause
+    if named is not None:
+        (name, _), = named["parameters"].items()
+        sections[-2].blocks.insert(1, f"Planted in the stand-in: {name} = "
+                                      f"{PLANTED.get(name, 'nothing')} (the interval is "
+                                      f"Laplace, at {100 * diagnosis.interval_prob:.0f} %).")
+    if extended_table is not None and named is not None:
+        (name, _), = named["parameters"].items()
+        extended = posterior_sections(diagnosis.extended, extended_table, None, {}, truth=truth,
+                                      chain_note=f"The model with {name} free, sampled with "
+                                                 "emcee from its refit.")[0]
+        extended.blocks = extended.blocks[:2]  # the table: identifiability is the baseline's
+        sections.append(Section("The extended model's posterior", extended.blocks,
+                                anchor="extended"))
+    sections.append(Section("The reference study's response", [Image(
+        Path(written["response"]).read_bytes(),
+        "The baseline fit (black) over the full 0.6 Hz stand-in record (grey), angles in "
+        "degrees over [200, 300] s, far beyond the fitted stretch.  Look for: the simulated "
+        "swing staying in phase with the record.")], anchor="response"))
+    if len(posterior) > 3:
+        sections.append(posterior[3])  # the chain in detail, last
+    if notes:
+        sections.append(Section("Chain length", [
+            "The demo's chains are short to keep it to minutes; for results, sample until "
+            "the stopping rule holds (`bayespend sample`).", Bullets(notes)], anchor="notes"))
+    return sections
 
 
 def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, duration, timings,
@@ -195,17 +268,20 @@ def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, dur
              f"{fit_result.n_evaluations} simulations, sigma = "
              f"{np.rad2deg(fit_result.sigma.mean()):.4f} deg.  emcee: {samples.n_steps} steps of "
              f"{samples.chain.shape[1]} walkers, {samples.stop_reason}.", "",
-             "| parameter | truth | posterior mean | sd | (mean - truth) / sd |",
-             "|---|---|---|---|---|"]
+             "| parameter | unit | truth | posterior mean | sd | (mean - truth) / sd |",
+             "|---|---|---|---|---|---|"]
     for name in lp.names:
         row = table[name]
         true = truth.get(name)
         z = "" if true is None else f"{(row['mean'] - true) / row['sd']:+.1f}"
-        lines.append(f"| {name} | {'' if true is None else f'{true:.5g}'} | {row['mean']:.5g} | "
-                     f"{row['sd']:.2g} | {z} |")
+        # Shown in the unit of the row: the noise sd in degrees, as in the fit line above.
+        scale, unit = display_unit(name, lp.n_links)
+        lines.append(f"| {name} | {unit or '-'} | {'' if true is None else f'{true:.5g}'} | "
+                     f"{scale * row['mean']:.5g} | {scale * row['sd']:.2g} | {z} |")
     lines += ["", "The baseline lacks the friction, so some entries (c2 above all) are pulled "
               "away from the truth to make up for it: a posterior this narrow is only as "
               "right as the model.", "",
+              "Everything on one page, figures included: [report.html](report.html).  "
               "Identifiability, convergence and plots: [posterior/report.md](posterior/report.md).",
               "", "## Diagnosis", ""]
     lines += diagnosis.verdict_lines()

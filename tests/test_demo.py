@@ -77,3 +77,28 @@ def test_run_demo_refuses_a_folder_of_another_run(tmp_path):
         run_demo(tmp_path, duration=20.0, n_steps=10, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]
     assert (tmp_path / "run.json").stat().st_mtime_ns == before
+
+
+def test_the_demo_page_holds_everything_in_one_file(demo):
+    from test_report_page import assert_self_contained, parse_page
+
+    out, _ = demo
+    page = parse_page(out / "report.html")
+    assert_self_contained(page)
+    for title in ("What was run", "Does the baseline fit match the data?", "The posterior",
+                  "Which parameters are pinned down?", "The physical reading",
+                  "What was missing?", "Did it help?", "Timings"):
+        assert title in page["sections"], title
+    captions = " ".join(page["captions"])
+    for question in ("Which parameters are pinned down?", "What was missing?", "Did it help?"):
+        assert question in captions, question
+    assert captions.count("the measured angles (grey) and the fitted model") == 3  # one per record
+    identity = json.loads((out / "run.json").read_text())
+    for record in identity["records"]:
+        assert record["sha256"] in page["text"]
+    # sigma in degrees in the posterior table too (0.1 deg planted), never radians.
+    summary = json.loads((out / "summary.json").read_text())
+    assert f"{np.rad2deg(summary['sigma']['mean']):.4g}" in page["text"]
+    assert f"{summary['sigma']['mean']:.4g}" not in page["text"]
+    md = (out / "summary.md").read_text()
+    assert "| sigma | deg |" in md and "(report.html)" in md

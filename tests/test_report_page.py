@@ -1,0 +1,279 @@
+"""report.html: one self-contained page per run folder, with what each command must show."""
+
+import json
+import subprocess
+import sys
+
+import html5lib
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+import bayespend as bp
+from bayespend import plots
+from bayespend.cli import main
+from bayespend.report import display_unit
+from bayespend.report_page import Bullets, Code, Image, Section, Table, render_page, write_page
+
+
+#: B, N and M held at the reference values: the tests of the pages and of the
+#: flags need a posterior, not the 12-parameter fit (which tests/test_cli.py covers).
+FIX_BNM = ("B1=0.2705,B2=0.1547,B3=0.048,N12=0.1176,N13=0.0776,N23=0.0452,"
+           "M1=11.02,M2=5.6508,M3=3.7383")
+
+
+def parse_page(path_or_text):
+    """The page parsed by html5lib, with what a test looks for.
+
+    Returns
+    -------
+    dict
+        ``images`` (src of every img), ``references`` (every src and href),
+        ``sections`` (h2 texts), ``captions`` (figcaption texts), ``headers``
+        (every th text), ``text`` (all text).
+    """
+    text = path_or_text if isinstance(path_or_text, str) else path_or_text.read_text()
+    tree = html5lib.parse(text, treebuilder="etree", namespaceHTMLElements=False)
+    elements = list(tree.iter())
+    return {
+        "images": [e.get("src") for e in elements if e.tag == "img"],
+        "references": [(e.tag, e.get(a)) for e in elements for a in ("src", "href")
+                       if e.get(a) is not None],
+        "sections": ["".join(e.itertext()) for e in elements if e.tag == "h2"],
+        "captions": ["".join(e.itertext()) for e in elements if e.tag == "figcaption"],
+        "headers": ["".join(e.itertext()) for e in elements if e.tag == "th"],
+        "text": "".join(tree.itertext()),
+        "tags": {e.tag for e in elements},
+    }
+
+
+def assert_self_contained(page):
+    """Every figure embedded as a PNG data URI; no reference to another file or the network."""
+    assert page["images"], "the page holds no figure"
+    for src in page["images"]:
+        assert src.startswith("data:image/png;base64,") and len(src) > 1000, src[:60]
+    for tag, ref in page["references"]:
+        # Only embedded data and links within the page itself.
+        assert ref.startswith("data:") or ref.startswith("#"), (tag, ref)
+    assert "link" not in page["tags"] and "script" not in page["tags"] and "iframe" not in page["tags"]
+    assert len(page["captions"]) == len(page["images"]), "every figure needs a caption"
+    assert all("Look for" in c for c in page["captions"]), page["captions"]
+
+
+# --------------------------------------------------------------------------- the page itself
+
+def test_render_page_embeds_figures_and_escapes_text(tmp_path):
+    fig = Figure(figsize=(2, 1))
+    fig.add_subplot().plot([0, 1], [1, 0])
+    sections = [Section("A <section>", ["**bold** and `code` & <b>not html</b>",
+                                        Bullets(["one", "two"]), Code("bayespend fit x.csv"),
+                                        Table(["name", "value (deg)"], [["a", 1.23456], ["b", None]]),
+                                        Image(fig, "A line.  Look for: it falls.")])]
+    text = render_page(sections, title="t")
+    page = parse_page(text)
+    assert_self_contained(page)
+    assert "<b>not html</b>" in page["text"] and "<strong>bold</strong>" in text
+    assert "1.235" in page["text"] and "@media print" in text
+    path = write_page(tmp_path, sections, title="t", timings={"fit": 1.5})
+    page = parse_page(path)
+    assert page["sections"] == ["What was run", "A <section>", "Timings"]
+    assert "no run.json" in page["text"]
+
+
+def test_display_units():
+    assert display_unit("sigma") == pytest.approx((np.rad2deg(1.0), "deg"))
+    assert display_unit("sigma2")[1] == "deg"
+    assert display_unit("B1")[1] == "kg m²" and display_unit("N12")[1] == "kg m²"
+    assert display_unit("M3")[1] == "kg m²/s²" and display_unit("c2")[1] == "kg m²/s"
+    assert display_unit("coulomb_friction[2]") == (1.0, "N m")
+    assert display_unit("sensor_offset[1]")[1] == "deg"
+    assert display_unit("record:omega1@0")[1] == "deg/s"
+
+
+def test_new_plots_return_figures_and_label_their_axes():
+    times = np.arange(200) * 0.01
+    record = bp.Record(times=times, angles=np.zeros((200, 3)) + 0.01)
+    fig = plots.plot_fit(record, np.zeros((200, 3)), np.full((200, 3), 0.01), noise_sd=0.002,
+                         title="r")
+    assert len(fig.axes) == 6 and plots.plot_fit(record, np.zeros((200, 3)), np.zeros((200, 3)),
+                                                 fig=fig) is fig
+    fig = plots.plot_identifiability(["a", "b"], {"a": "well_determined", "b": "not_determined"},
+                                     {"a": 0.01, "b": 2.0}, {"a": 0.005, "b": 0.05})
+    fig2 = plots.plot_heldout([0.003, 0.002], [0.0018, 0.0017], noise_floor=[0.0017, 0.0017])
+    fig3 = plots.plot_path([{"parameter": None, "misfit": 1.3, "heldout_rms": [0.002, 0.002]},
+                            {"parameter": "x[1]", "misfit": 1.0, "heldout_rms": [0.0017, 0.0017]}],
+                           noise_floor=0.0017)
+    fit_fig = plots.plot_fit(record, np.zeros((200, 3)), np.zeros((200, 3)))
+    assert all("(deg)" in ax.get_ylabel() for ax in fit_fig.axes)
+    assert [ax.get_xlabel() for ax in fit_fig.axes[-2:]] == ["t (s)", "t (s)"]
+    assert "relative posterior sd" in fig.axes[0].get_xlabel()
+    assert fig2.axes[0].get_ylabel() == "held-out residual rms (deg)"
+    assert [ax.get_ylabel() for ax in fig3.axes] == ["residual rms / noise floor",
+                                                     "held-out residual rms (deg)"]
+
+
+# --------------------------------------------------------------------------- the commands' pages
+
+@pytest.fixture(scope="module")
+def record_10s(tmp_path_factory):
+    """10 s of the reference experiment at 0.4 Hz with 0.2 deg noise, written by the CLI."""
+    path = tmp_path_factory.mktemp("records") / "ref10.csv"
+    assert main(["simulate", "--t-end", "10", "--noise-deg", "0.2", "--seed", "8",
+                 "--out", str(path)]) == 0
+    return path
+
+
+def test_fit_writes_its_page(record_10s, tmp_path, capsys):
+    out = tmp_path / "fit"
+    assert main(["fit", str(record_10s), "--fix", FIX_BNM, "--out", str(out), "--quiet"]) == 0
+    assert "report.html" in capsys.readouterr().out
+    page = parse_page(out / "report.html")
+    assert_self_contained(page)
+    assert page["sections"][:2] == ["What was run", "Does the fit match the data?"]
+    assert page["sections"][-1] == "Timings"
+    identity = json.loads((out / "run.json").read_text())
+    assert identity["records"][0]["sha256"] in page["text"]
+    assert "bayespend fit" in page["text"]
+    assert {"estimate", "Laplace sd", "unit"} <= set(page["headers"])
+    assert "deg" in page["text"] and "kg m²" in page["text"]
+
+
+def test_sample_then_report_fill_the_page(record_10s, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["sample", str(record_10s), "--fix", FIX_BNM, "--out", str(out), "--walkers", "10",
+                 "--steps", "30", "--seed", "1", "--quiet"]) == 0
+    page = parse_page(out / "report.html")
+    assert_self_contained(page)
+    assert "The posterior" in page["sections"]
+    assert "Which parameters are pinned down?" not in page["sections"]
+    assert main(["report", str(out)]) == 0
+    capsys.readouterr()
+    page = parse_page(out / "report.html")
+    assert_self_contained(page)
+    for title in ("What was run", "Does the fit match the data?", "The posterior",
+                  "Which parameters are pinned down?", "The physical reading", "Timings"):
+        assert title in page["sections"], title
+    assert {"mean", "sd", "hdi 3%", "hdi 97%", "unit", "class"} <= set(page["headers"])
+    # Every figure of the report is on the page (and its PNG beside it).
+    assert len(page["images"]) >= 8
+    # sigma in degrees in the posterior table, as in the fit line: 0.2 deg planted.
+    summary = json.loads((out / "summary.json").read_text())
+    shown = f"{np.rad2deg(summary['sigma']['mean']):.4g}"
+    assert shown in page["text"]
+    assert "| sigma | deg |" in (out / "report.md").read_text()
+
+
+def test_diagnose_page_shows_cause_path_and_gain(tmp_path, capsys):
+    record = tmp_path / "ref06.csv"
+    bp.write_record(record, bp.reference_record(0.6).select(end=10.0))
+    out = tmp_path / "diag"
+    assert main(["diagnose", str(record), "--freq", "0.6", "--candidates",
+                 "coulomb_friction[2],torque_bias[1]", "--confirm", "1", "--quiet",
+                 "--out", str(out)]) == 0
+    capsys.readouterr()
+    page = parse_page(out / "report.html")
+    assert_self_contained(page)
+    for title in ("Does the baseline fit match the data?", "What was missing?", "Did it help?",
+                  "Timings"):
+        assert title in page["sections"], title
+    captions = " ".join(page["captions"])
+    assert "What was missing?" in captions and "Did it help?" in captions
+    assert "Residuals of the baseline" in captions
+    diagnosis = json.loads((out / "diagnosis.json").read_text())
+    if diagnosis.get("path"):
+        assert "The path" in page["text"]
+    assert "delta BIC" in page["text"]
+
+
+# --------------------------------------------------------------------------- extensions
+
+@pytest.fixture(scope="module")
+def friction_record(tmp_path_factory):
+    """The first 25 s of the shipped 0.6 Hz stand-in (planted 0.01 N m friction in joint 2)."""
+    path = tmp_path_factory.mktemp("records") / "ref06_25s.csv"
+    bp.write_record(path, bp.reference_record(0.6).select(end=25.0))
+    return path
+
+
+@pytest.mark.slow
+def test_sample_with_every_parameter_free_covers_the_planted_friction(friction_record, tmp_path,
+                                                                      capsys):
+    out = tmp_path / "ext"
+    code = main(["sample", str(friction_record), "--freq", "0.6", "--free", "coulomb_friction[2]",
+                 "--walkers", "30", "--steps", "60", "--seed", "2", "--quiet", "--out", str(out)])
+    assert code == 0
+    row = json.loads((out / "summary.json").read_text())["coulomb_friction[2]"]
+    # Planted 0.01 N m; 25 s fix it to a few per cent, and the 94 % HDI must hold it.
+    assert row["hdi_3%"] < 0.01 < row["hdi_97%"], row
+
+
+def test_sample_with_free_friction_covers_the_planted_value(friction_record, tmp_path, capsys):
+    out = tmp_path / "ext"
+    # B, N and M at the values the stand-in was made with (scripts/make_reference_data.py);
+    # the damping, the friction and sigma free: the friction trades off against c2.
+    code = main(["sample", str(friction_record), "--freq", "0.6", "--free", "coulomb_friction[2]",
+                 "--fix", FIX_BNM, "--walkers", "12", "--steps", "30", "--seed", "2", "--quiet",
+                 "--out", str(out)])
+    assert code == 0
+    capsys.readouterr()
+    row = json.loads((out / "summary.json").read_text())["coulomb_friction[2]"]
+    # Planted 0.01 N m (scripts/make_reference_data.py); the 94 % HDI of a short
+    # chain started from the Laplace approximation must hold it.
+    assert row["hdi_3%"] < 0.01 < row["hdi_97%"], row
+    identity = json.loads((out / "run.json").read_text())
+    assert identity["settings"]["free"] == ["coulomb_friction[2]"]
+    assert identity["posterior"]["free_extensions"] == ["coulomb_friction[2]"]
+    assert identity["posterior"]["max_step"] == pytest.approx(0.0025)  # the friction's step
+    page = parse_page(out / "report.html")
+    assert "coulomb_friction[2]" in page["text"] and "N m" in page["text"]
+    # Resuming or reporting with another model is refused, naming the difference.
+    code = main(["sample", str(friction_record), "--freq", "0.6", "--free", "forcing_lag",
+                 "--fix", FIX_BNM, "--resume", "--quiet", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "free differs" in err
+    code = main(["report", str(out), "--free", "forcing_lag"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--free differs" in err
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--free", "coulomb_friction[7]"], "coulomb_friction[7]"),
+    (["--free", "friction"], "is no model extension"),
+    (["--extensions", "coulomb_friction[2]"], "--extensions: expected NAME=VALUE"),
+    (["--free", "coulomb_friction[2]", "--extensions", "coulomb_friction=0.01"],
+     "both free (--free) and held (--extensions)"),
+])
+def test_extension_flags_are_checked(record_10s, tmp_path, capsys, flags, fragment):
+    code = main(["fit", str(record_10s), *flags, "--quiet", "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert code == 2 and fragment in err, err
+    assert not (tmp_path / "x" / "fit.json").exists()
+
+
+def test_held_extensions_are_recorded(record_10s, tmp_path, capsys):
+    out = tmp_path / "held"
+    assert main(["fit", str(record_10s), "--extensions", "coulomb_friction[2]=0.001",
+                 "--fix", FIX_BNM, "--quiet", "--out", str(out)]) == 0
+    capsys.readouterr()
+    identity = json.loads((out / "run.json").read_text())
+    assert identity["settings"]["extensions"] == {"coulomb_friction[2]": 0.001}
+    assert identity["posterior"]["extensions"]["coulomb_friction"] == [0.0, 0.001, 0.0]
+
+
+# --------------------------------------------------------------------------- progress
+
+def test_fit_reports_progress_unless_quiet(tmp_path):
+    record = tmp_path / "long.csv"
+    assert main(["simulate", "--t-end", "40", "--noise-deg", "0.1", "--seed", "3",
+                 "--out", str(record)]) == 0
+    # Most of mu held at the truth: the stages are what is tested, not the optimum.
+    command = [sys.executable, "-m", "bayespend", "fit", str(record), "--fix", FIX_BNM]
+    loud = subprocess.run(command + ["--out", str(tmp_path / "a")], capture_output=True, text=True)
+    assert loud.returncode == 0, loud.stderr
+    stages = [line for line in loud.stderr.splitlines() if line.startswith("fit: stage")]
+    assert len(stages) >= 5, loud.stderr  # 1, 2, 5, 10, 20 s, the whole record, Nelder-Mead
+    assert "the first 20 s" in loud.stderr and "Laplace" in loud.stderr
+    quiet = subprocess.run(command + ["--out", str(tmp_path / "b"), "--quiet"],
+                           capture_output=True, text=True)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "fit:" not in quiet.stderr, quiet.stderr
