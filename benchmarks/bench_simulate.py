@@ -12,11 +12,15 @@ every 0.01 s (10 001 samples).  Measured, in one process:
   parameter vectors (the reference and perturbations of it by 1 %), wall time
   per simulation and per simulation per core (wall time * cores / batch size),
   the cost that matters when a sampler keeps every core busy;
-- :func:`scipy.integrate.solve_ivp` the way a user would naively write it:
-  a plain Python right-hand side on :func:`bayespend.model.mass_matrix` and
-  :func:`bayespend.model.generalized_forces`, the torque evaluated inside it,
-  one call over the whole 100 s across the switches, with RK45
-  (rtol 1e-6, atol 1e-9) and DOP853 (rtol 1e-8, atol 1e-11); timed once;
+- :func:`scipy.integrate.solve_ivp` the way a competent user writes it (the
+  honest baseline): the matrices unpacked once, a NumPy right-hand side that
+  builds ``M(psi)`` and the forces directly and calls ``np.linalg.solve`` on
+  the 3x3 system, the torque inside it, one call over the whole 100 s across
+  the switches, with RK45 (rtol 1e-6, atol 1e-9) and DOP853 (rtol 1e-8,
+  atol 1e-11); timed once.  The speed targets are ratios to these;
+- the same through the package's own NumPy model functions
+  (:func:`bayespend.model.mass_matrix`, :func:`~bayespend.model.generalized_forces`,
+  which unpack ``mu`` at every call): slower, shown for comparison only;
 - the tight reference, ``simulate(..., backend="scipy")``: DOP853 at
   rtol = atol = 1e-12, piecewise between the switches; timed once.
 
@@ -77,8 +81,30 @@ def _deviation_deg(angles, reference):
     return float(np.degrees(np.max(np.abs(angles - reference))))
 
 
+def user_solve_ivp(mu, t, method, rtol, atol):
+    """What a user writes: matrices unpacked once, ``np.linalg.solve`` in the RHS."""
+    B, N, M, c = bp.model.unpack_params(mu)
+    C = bp.model.damping_matrix(c)
+    diag = np.diag(B)
+
+    def rhs(time_, y):
+        psi, omega = y[:3], y[3:]
+        d = psi[:, None] - psi[None, :]
+        mass = diag + N * np.cos(d)
+        tau = np.array([Q * np.sign(np.sin(2 * np.pi * FREQ * time_ + PHASE)), 0.0, 0.0])
+        force = (tau - np.append(tau[1:], 0.0)) - (N * np.sin(d)) @ omega ** 2 - C @ omega \
+            - M * np.sin(psi)
+        return np.concatenate([omega, np.linalg.solve(mass, force)])
+
+    sol = solve_ivp(rhs, (t[0], t[-1]), np.zeros(6), method=method, rtol=rtol, atol=atol,
+                    t_eval=t)
+    if sol.status != 0:
+        raise RuntimeError(f"solve_ivp {method} failed: {sol.message}")
+    return sol.y[:3].T, sol.nfev
+
+
 def naive_solve_ivp(mu, t, method, rtol, atol):
-    """One ``solve_ivp`` call over the whole record, torque inside the RHS."""
+    """One ``solve_ivp`` call over the whole record through the package's model functions."""
 
     def rhs(time_, y):
         psi, omega = y[:3], y[3:]
@@ -135,10 +161,13 @@ def run(repeats, batch):
 
     for key, method, rtol, atol in (("rk45", "RK45", 1e-6, 1e-9),
                                     ("dop853", "DOP853", 1e-8, 1e-11)):
-        _log(f"naive solve_ivp {method} ...")
+        _log(f"user-style solve_ivp {method} ...")
         seconds, (angles, nfev) = _median_time(
-            lambda: naive_solve_ivp(mu, t, method, rtol, atol), 1)
-        add(key, f"solve_ivp {method} rtol {rtol:g}", seconds, angles, nfev)
+            lambda: user_solve_ivp(mu, t, method, rtol, atol), 1)
+        add(key, f"user solve_ivp {method} {rtol:g}", seconds, angles, nfev)
+    _log("solve_ivp RK45 through bayespend.model ...")
+    seconds, (angles, nfev) = _median_time(lambda: naive_solve_ivp(mu, t, "RK45", 1e-6, 1e-9), 1)
+    add("rk45_model", "model-fn solve_ivp RK45 1e-6", seconds, angles, nfev)
 
     add("reference", "reference DOP853 rtol 1e-12", ref_seconds, None, ref_result.n_rhs)
 
@@ -148,6 +177,7 @@ def run(repeats, batch):
 
     per_core = rows["fast_batch"]["ms_per_sim_per_core"]
     rk45_ratio = rows["rk45"]["ratio_to_fast"]
+    dop853_ratio = rows["dop853"]["ratio_to_fast"]
     deviation = max(fast["deviation_deg"], rows["fast_batch"]["deviation_deg"])
     targets = [
         {"name": f"fast batched <= {TARGET_MS_PER_CORE:g} ms per sim per core",
@@ -155,8 +185,10 @@ def run(repeats, batch):
         {"name": f"fast single <= {TARGET_MS_SINGLE:g} ms per sim",
          "value": f"{fast['ms_per_sim']:.2f} ms",
          "passed": fast["ms_per_sim"] <= TARGET_MS_SINGLE},
-        {"name": f"RK45 / fast >= {TARGET_RK45_RATIO:g}x",
+        {"name": f"user RK45 / fast >= {TARGET_RK45_RATIO:g}x",
          "value": f"{rk45_ratio:.0f}x", "passed": rk45_ratio >= TARGET_RK45_RATIO},
+        {"name": "user DOP853 / fast (reported)", "value": f"{dop853_ratio:.0f}x",
+         "passed": True},
         {"name": f"fast (max_step {DEFAULT_MAX_STEP:g}) deviation <= {TARGET_DEVIATION_DEG:g} deg",
          "value": f"{deviation:.2g} deg", "passed": deviation <= TARGET_DEVIATION_DEG},
     ]

@@ -191,11 +191,26 @@ def test_n_links_mismatch(tmp_path):
 
 
 def test_degrees_warning(tmp_path):
-    path = write_text(tmp_path, [HEADER, "0,10,0.2", "1,-90,0.3"])
-    with pytest.warns(DegreesWarning, match=r"column 'psi1'.*psi1_deg.*legitimately exceed 2 pi"):
+    # 100 degrees in 0.01 s read as radians: 10,000 rad/s, no pendulum's rate.
+    path = write_text(tmp_path, [HEADER, "0,10,0.2", "0.01,-90,0.3"])
+    with pytest.warns(DegreesWarning, match=r"column 'psi1'.*look like degrees.*psi1_deg"):
         record = read_record(path)
     # The warning does not stop the read; values stay as given.
     np.testing.assert_array_equal(record.angles[:, 0], [10, -90])
+
+
+def test_a_link_that_turns_over_is_read_quietly(tmp_path):
+    # Five turns at 3 rad/s (a video-tracked link turning over): beyond 2 pi,
+    # at a rate a pendulum has.  No warning; the record says which links turn.
+    times = np.arange(0, 10.5, 0.01)
+    angle = 3.0 * times
+    rows = [f"{t:.2f},{a:.6f},{0.1 * np.sin(t):.6f}" for t, a in zip(times, angle)]
+    path = write_text(tmp_path, [HEADER] + rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DegreesWarning)
+        record = read_record(path)
+    assert record.turning_links == (1,)
+    assert record.turning_joints == (1, 2)
 
 
 # --- Record validates what is built in code --------------------------------

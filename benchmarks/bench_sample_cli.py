@@ -1,0 +1,107 @@
+"""``bayespend sample`` with default flags, end to end: wall time and the ESS reached.
+
+The issue's command on the issue's record: a synthetic reference record of
+100 s at 0.01 s (square drive 2 N m at 0.4 Hz, phase 0.163, 0.2 deg angle
+noise, seed 7), a start 25 % off every entry of mu, then
+
+    bayespend sample rec.csv --forcing square --q 2 --freq 0.4 --phase 0.163
+                     --start s.json --out DIR --seed 1 --quiet
+
+with nothing else: the fit from the start included, the sampler stopping at
+its default target (ESS 1000).  Reported: the wall time (target <= 60 s on the
+2-core machine), the ess_bulk range of the summary (target 1000-3000), the
+steps run and the stop reason.  Baseline, in the same process: the same fit
+and walkers with the previous default rule (emcee's 50 tau with tau stable to
+1 %, no ESS target), its time and ESS: the ratio is what the new default saves.
+
+    python benchmarks/bench_sample_cli.py [--json FILE]
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import bayespend as bp
+from bayespend.posterior import ess_bulk
+from bayespend.sample import ShortChainWarning
+from bayespend.workflow import sample_from_fit
+
+TARGET_SECONDS = 60.0
+ESS_RANGE = (1000.0, 3000.0)
+
+
+def make_inputs(folder):
+    drive = bp.SquareWave(2.0, 0.4, 0.163)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, drive, np.arange(10001) * 0.01,
+                                 noise_sd=np.deg2rad(0.2), seed=7)
+    path = folder / "rec.csv"
+    bp.write_record(path, record)
+    start = dict(zip(bp.param_names(3), map(float, bp.PAPER_PARAMS * 1.25)))
+    (folder / "s.json").write_text(json.dumps(start))
+    return path, folder / "s.json", start
+
+
+def run_cli(folder, path, start_path):
+    out = folder / "run"
+    command = [sys.executable, "-m", "bayespend", "sample", str(path), "--forcing", "square",
+               "--q", "2", "--freq", "0.4", "--phase", "0.163", "--start", str(start_path),
+               "--out", str(out), "--seed", "1", "--quiet"]
+    t0 = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    rows = summary.get("parameters", summary)
+    ess = [row["ess_bulk"] for row in rows.values() if isinstance(row, dict) and "ess_bulk" in row]
+    return seconds, (min(ess), max(ess)), done.stdout + done.stderr
+
+
+def run_old_rule(path, start):
+    record = bp.read_record(path)
+    lp = bp.LogPosterior(bp.Experiment(record, bp.SquareWave(2.0, 0.4, 0.163)))
+    t0 = time.perf_counter()
+    result = bp.fit(lp, start)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        samples = sample_from_fit(lp, result, seed=1, progress=False, target_ess=None,
+                                  min_tau_multiple=50, tau_rtol=0.01, check_interval=100)
+    seconds = time.perf_counter() - t0
+    ess = ess_bulk(samples.chain[samples.burn_in:])
+    return seconds, (float(ess.min()), float(ess.max())), samples.n_steps
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="FILE")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        path, start_path, start = make_inputs(folder)
+        print("bayespend sample, default flags ...", file=sys.stderr, flush=True)
+        seconds, ess, output = run_cli(folder, path, start_path)
+        print("the previous default rule (50 tau, stable to 1 %) ...", file=sys.stderr, flush=True)
+        old_seconds, old_ess, old_steps = run_old_rule(path, start)
+    results = {"cli_seconds": seconds, "cli_ess_bulk": ess,
+               "old_rule_seconds": old_seconds, "old_rule_ess_bulk": old_ess,
+               "old_rule_steps": old_steps, "speedup": old_seconds / seconds}
+    print(f"bayespend sample (defaults): {seconds:.1f} s, ess_bulk {ess[0]:.0f}-{ess[1]:.0f}")
+    print(f"previous default rule:       {old_seconds:.1f} s, ess_bulk "
+          f"{old_ess[0]:.0f}-{old_ess[1]:.0f} ({old_steps} steps); ratio {old_seconds / seconds:.1f}x")
+    ok = seconds <= TARGET_SECONDS and ESS_RANGE[0] <= ess[0] and ess[1] <= ESS_RANGE[1]
+    print(f"{'PASS' if ok else 'FAIL'}  <= {TARGET_SECONDS:g} s and ess_bulk in "
+          f"[{ESS_RANGE[0]:g}, {ESS_RANGE[1]:g}]")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
