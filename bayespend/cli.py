@@ -11,21 +11,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 import time
 import warnings
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .data import RecordError, read_record, write_record
+from .data import RecordError, escape_control, read_record, write_record
 from .forcing import NoForcing, SineWave, SquareWave
-from .model import PAPER_PARAMS, param_names, params_from_dict
+from .model import PAPER_PARAMS, check_realisable, param_names, params_from_dict
+from .report import write_fit_page, write_sample_page, write_sweep_page
 from .rundir import (PosteriorSettings, RunFolder, atomic_write, posterior_from_settings,
                      run_identity, write_json)
+from .simulate import check_budget
 
 __all__ = ["build_parser", "main"]
 
@@ -81,6 +84,17 @@ def _positive(convert, what):
 
 
 _positive_int = _positive(int, "integer")
+
+
+def _seed(text):
+    """argparse type of a seed: NumPy takes non-negative integers only."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
 _positive_float = _positive(float, "number")
 
 
@@ -193,12 +207,19 @@ def _cmd_simulate(args):
     if args.links < 1 or args.links > 3:
         raise CLIError(f"--links must be 1, 2 or 3, got {args.links}")
     mu = _default_params(args)
+    realisable = check_realisable(mu)
+    if not realisable.realisable:
+        raise CLIError(f"--params {args.params}: no physical pendulum has these parameters: "
+                       f"{realisable.message}")
     forcing = _forcing_from_args(args)
     if not (args.t_end > 0 and args.dt > 0 and np.isfinite(args.t_end) and np.isfinite(args.dt)):
         raise CLIError(f"--t-end and --dt must be positive, got {args.t_end} and {args.dt}")
-    if args.t_end / args.dt > 5e7:
-        raise CLIError(f"--t-end / --dt asks for {args.t_end / args.dt:.3g} samples; "
-                       "at most 5e7")
+    try:
+        check_budget(forcing, math.floor(args.t_end / args.dt) + 1, args.links, 0.0, args.t_end)
+    except ValueError as exc:
+        flags = f"--t-end {args.t_end:g} --dt {args.dt:g}" + (
+            "" if args.forcing == "none" else f" --freq {args.freq}")
+        raise CLIError(f"{flags}: {exc}") from None
     if not (args.noise_deg >= 0 and np.isfinite(args.noise_deg)):
         raise CLIError(f"--noise-deg must be non-negative, got {args.noise_deg}")
     times = np.arange(int(round(args.t_end / args.dt)) + 1) * args.dt
@@ -206,8 +227,11 @@ def _cmd_simulate(args):
     _writable_parent(args.out, "--out")
     if args.plot:
         _writable_parent(args.plot, "--plot")
-    record = synthetic_record(mu, forcing, times, y0=y0, noise_sd=np.deg2rad(args.noise_deg),
-                              seed=args.seed, include_rates=args.noise_deg == 0)
+    try:
+        record = synthetic_record(mu, forcing, times, y0=y0, noise_sd=np.deg2rad(args.noise_deg),
+                                  seed=args.seed, include_rates=args.noise_deg == 0)
+    except RuntimeError as exc:  # the integration failed: say from which flags
+        raise CLIError(f"{exc} (from --y0 {args.y0})" if args.y0 else str(exc)) from None
     write_record(args.out, record)
     print(f"wrote {args.out}: {record.n_links} link(s), {record.n_samples} samples, "
           f"{record.duration:g} s")
@@ -227,26 +251,79 @@ def _settings_from_args(args) -> PosteriorSettings:
         freq=tuple(_parse_floats(args.freq, "--freq", None)), phase=args.phase,
         start=_read_json_object(args.start, "start file") if args.start else None,
         noise=args.noise, noise_deg=args.noise_deg, ar1=args.ar1, fix=_parse_fix(args.fix),
-        initial_state=args.initial_state, window=args.window)
+        initial_state=args.initial_state, window=args.window,
+        priors=_parse_priors(getattr(args, "prior", None)),
+        free=_parse_free(args.free), extensions=_parse_values(args.extensions, "--extensions"))
+
+
+def _parse_free(text):
+    """``--free NAME,...`` as a tuple of names."""
+    return tuple(item.strip() for item in (text or "").split(",") if item.strip())
+
+
+def _parse_values(text, flag):
+    """``NAME=VALUE,...`` as a dict."""
+    values = {}
+    for item in (text or "").split(","):
+        if item.strip():
+            name, sep, value = item.partition("=")
+            try:
+                values[name.strip()] = float(value)
+            except ValueError:
+                sep = ""
+            if not sep:
+                raise CLIError(f"{flag}: expected NAME=VALUE, got {item!r}")
+    return values
+
+
+def _parse_priors(items):
+    """``--prior NAME=LOW:HIGH`` (repeatable) -> name -> [low, high]."""
+    out = {}
+    for item in items or []:
+        name, eq, bounds = item.partition("=")
+        low, colon, high = bounds.partition(":")
+        try:
+            if not (eq and colon):
+                raise ValueError
+            out[name.strip()] = [float(low), float(high)]
+        except ValueError:
+            raise ValueError(f"--prior {item!r}: expected NAME=LOW:HIGH") from None
+    return out
+
+
+def _add_extension_args(p, *, confirm=False):
+    check = " (checked against the run's: a report never changes the model)" if confirm else ""
+    p.add_argument("--free", metavar="NAME,...",
+                   help="model extensions to estimate, e.g. coulomb_friction[2],forcing_lag "
+                        "(an effect without brackets: every joint, link or channel)" + check)
+    p.add_argument("--extensions", metavar="NAME=VALUE,...",
+                   help="model extensions held at given values, e.g. coulomb_friction[2]=0.01"
+                        + check)
 
 
 def _add_record_args(p):
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="records of one rig, each once")
     _add_forcing_args(p, records=True)
     p.add_argument("--start", metavar="FILE.json",
-                   help="rough start, the JSON of simulate --params (default: the reference "
-                        "values); for 1 or 2 links also the scale of the default priors")
+                   help="rough start and centre of the default priors: the JSON of simulate "
+                        "--params or of bayespend start (default: estimated from the records)")
     p.add_argument("--noise", choices=["shared", "per_channel", "known"], default="shared",
                    help="angle noise sd: one sampled sd, one per channel, or --noise-deg")
     _number_option(p, "--noise-deg", type=float,
                    help="known noise sd, degrees (with --noise known)")
     p.add_argument("--ar1", action="store_true", help="correlated (AR(1)) noise")
     p.add_argument("--fix", metavar="NAME=VALUE,...", help="parameters held fixed")
+    p.add_argument("--prior", action="append", metavar="NAME=LOW:HIGH",
+                   help="replace a default prior (log-uniform for positive parameters, "
+                        "uniform otherwise); repeatable")
     p.add_argument("--initial-state", choices=["auto", "rest", "record", "estimate"],
                    default="auto", help="rest for driven records, read off the record for free "
                                         "swings (auto); or estimated")
-    _number_option(p, "--window", type=float, metavar="SECONDS",
-                   help="multiple-shooting windows for long or chaotic records")
+    p.add_argument("--window", default="auto", metavar="SECONDS|auto|none",
+                   help="multiple-shooting windows for long or chaotic records; auto "
+                        "(default): from how long a first fit predicts the record (records "
+                        "over 5 s)")
+    _add_extension_args(p)
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true",
                    help="write over a folder that holds another kind of run (or, for sample, "
@@ -254,34 +331,82 @@ def _add_record_args(p):
 
 
 def _print_fit(lp, result, path):
+    from .fit import fit_warnings
+
     sd = result.sd
+    problems = fit_warnings(lp, result)
+    if lp.start_estimate is not None and lp.start_estimate.scale_convention:
+        print(f"scale: {lp.start_estimate.scale_convention}")
     print(f"F = {result.F:.6g} rad^2 over {lp.n_observations} residuals, sigma = "
           f"{np.rad2deg(result.sigma.mean()):.4g} deg, {result.n_evaluations} simulations, "
-          f"{'converged' if result.converged else 'NOT converged: ' + result.message}")
+          f"{'converged' if not problems else 'see the warnings below'}")
     for name in lp.names:
         print(f"  {name:>22s} = {result.values[name]:.6g} +- {sd[name]:.2g}")
+    for line in problems:
+        print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {path}")
 
 
-def _fit_into(folder, lp, start, identity):
-    """Fit, write fit.json then run.json, print the result."""
+def _fit_into(folder, lp, start, identity, *, progress=True, timings=None):
+    """Fit, write fit.json then run.json, print the result; its seconds go into ``timings``."""
     from .fit import fit
 
-    result = fit(lp, start)
+    clock = time.perf_counter()
+    result = fit(lp, start, progress=progress)
+    if timings is not None:
+        timings["fit"] = time.perf_counter() - clock
     folder.save_fit(result)
     folder.write_identity(identity)
     _print_fit(lp, result, folder.fit_file)
     return result
 
 
+def _cmd_convert(args):
+    from .markers import read_marker_track
+
+    record = read_marker_track(args.markers, y_axis=args.y_axis, frame_rate=args.fps)
+    write_record(args.out, record)
+    turning = f"; link(s) {', '.join(map(str, record.turning_links))} turn over" \
+        if record.turning_links else ""
+    print(f"{record.n_samples} samples of {record.n_links} link(s) over {record.duration:g} s"
+          f"{turning}; wrote {args.out}")
+    return 0
+
+
+def _note(line):
+    """A choice the package made from the data, said on stderr."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def _cmd_start(args):
+
+
+    settings = PosteriorSettings(data=args.data, forcing=args.forcing, q=args.q,
+                                 freq=tuple(_parse_floats(args.freq, "--freq", None)),
+                                 phase=args.phase, window=None)
+    estimate = posterior_from_settings(settings).start_estimate
+    write_json(args.out, estimate.to_dict())
+    residual = estimate.equation_residual
+    print(f"equation-error residual {residual['total']:.3g} (relative rms; per link "
+          + ", ".join(f"{v:.3g}" for k, v in residual.items() if k != "total") + ")")
+    if estimate.scale_convention:
+        print(f"scale: {estimate.scale_convention}")
+    for name, value in zip(estimate.names, estimate.mu):
+        print(f"  {name:>4s} = {value:.6g}")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_fit(args):
     settings = _settings_from_args(args)
-    lp = posterior_from_settings(settings)
+    lp = posterior_from_settings(settings, note=_note)
     start = settings.fit_start(lp)
     folder = RunFolder(args.out)
     identity = run_identity("fit", lp, settings=settings, command=args.command_line)
     folder.prepare(identity, force=args.force)
-    _fit_into(folder, lp, start, identity)
+    timings = {}
+    result = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
+    print(f"wrote {write_fit_page(folder.path, lp, result, identity=identity, timings=timings)}")
     return 0
 
 
@@ -289,7 +414,9 @@ def _cmd_sample(args):
     from .workflow import check_sample_options
 
     settings = _settings_from_args(args)
-    lp = posterior_from_settings(settings)
+    if args.resume:
+        RunFolder(args.out).check_resume_settings(settings)
+    lp = posterior_from_settings(settings, note=_note)
     start = settings.fit_start(lp)
     check_sample_options(lp, n_walkers=args.walkers, n_steps=args.steps, max_steps=args.max_steps)
     folder = RunFolder(args.out)
@@ -297,7 +424,10 @@ def _cmd_sample(args):
     resuming = folder.prepare(identity, resume=args.resume, force=args.force)
     if args.resume and not resuming:
         print(f"nothing to resume in {folder.chain_file}; starting a new run")
-    fit_result = folder.load_fit() if resuming else _fit_into(folder, lp, start, identity)
+    timings = {}
+    fit_result = (folder.load_fit() if resuming else
+                  _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings))
+    clock = time.perf_counter()
     samples, table = folder.sample(
         lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
         n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess, progress=not args.quiet,
@@ -311,7 +441,10 @@ def _cmd_sample(args):
         print(f"  {name:>22s}  mean {row['mean']:.6g}  sd {row['sd']:.2g}  "
               f"ess_bulk {row['ess_bulk'] or float('nan'):.0f}  "
               f"r_hat {row['r_hat'] or float('nan'):.3f}")
-    print(f"wrote {folder.chain_file}, {folder.posterior_file}, {folder.summary_file}")
+    timings["sample"] = time.perf_counter() - clock
+    page = write_sample_page(folder.path, lp, fit_result, samples, table, identity=identity,
+                             timings=timings)
+    print(f"wrote {folder.chain_file}, {folder.posterior_file}, {folder.summary_file}, {page}")
     return 0
 
 
@@ -319,14 +452,18 @@ def _cmd_diagnose(args):
     from .discrepancy import diagnose
 
     settings = _settings_from_args(args)
-    lp = posterior_from_settings(settings)
+    lp = posterior_from_settings(settings, note=_note)
     start = settings.fit_start(lp)
     folder = RunFolder(args.out)
     identity = run_identity("diagnose", lp, settings=settings, command=args.command_line)
     folder.prepare(identity, force=args.force)
-    diagnosis = diagnose(lp, start=start, candidates=args.candidates, n_confirm=args.confirm,
+    timings = {}
+    # The baseline is fitted here, so that its continuation stages show progress.
+    baseline = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
+    diagnosis = diagnose(lp, baseline, candidates=args.candidates, n_confirm=args.confirm,
                          seed=args.seed, progress=not args.quiet)
-    written = folder.save_diagnosis(lp, diagnosis)
+    timings.update((k, v) for k, v in diagnosis.timings.items() if k != "baseline_fit")
+    written = folder.save_diagnosis(lp, diagnosis, identity=identity, timings=timings)
     folder.write_identity(identity)
     print("\n".join(diagnosis.verdict_lines()))
     print(f"wrote {written['diagnosis']}, {written['summary']} and {len(written) - 2} more files")
@@ -339,13 +476,23 @@ def _cmd_demo(args):
     options = dict(duration=20.0, n_steps=40, extended_steps=0) if args.quick else {}
     start = time.perf_counter()
     written = run_demo(args.out, seed=args.seed, progress=not args.quiet, force=args.force,
-                       **options)
-    print(f"demo finished in {time.perf_counter() - start:.0f} s; open {written['summary']}")
+                       command=args.command_line, **options)
+    print(f"demo finished in {time.perf_counter() - start:.0f} s; open {written['page']} "
+          f"(or {written['summary']})")
     return 0
 
 
 def _cmd_report(args):
-    for path in RunFolder(args.dir).write_report().values():
+    folder = RunFolder(args.dir)
+    stored = (folder.identity() or {}).get("settings") or {}
+    # --free and --extensions only confirm the run's model: a report never changes it.
+    for flag, key, given in (("--free", "free", args.free and list(_parse_free(args.free))),
+                             ("--extensions", "extensions",
+                              args.extensions and _parse_values(args.extensions, "--extensions"))):
+        if given and given != stored.get(key, [] if key == "free" else {}):
+            raise CLIError(f"report: {flag} differs: the run has "
+                           f"{json.dumps(stored.get(key))}, now {json.dumps(given)}")
+    for path in folder.write_report().values():
         print(f"wrote {path}")
     return 0
 
@@ -381,21 +528,144 @@ def _cmd_sweep(args):
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CLIError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    clock = time.perf_counter()
     try:
-        sweep = bifurcation_sweep(mu, q=args.q, freqs=freqs, phase=args.phase,
-                                  t_transient=args.t_transient, n_periods=args.periods,
-                                  progress=not args.quiet)
+        if args.scheduler is None:
+            sweep = bifurcation_sweep(mu, q=args.q, freqs=freqs, phase=args.phase,
+                                      t_transient=args.t_transient, n_periods=args.periods,
+                                      progress=not args.quiet)
+        else:
+            from .calibrate import map_tasks
+
+            tasks = {f"{i}": dict(mu=mu, q=args.q, freqs=[float(f)], phase=args.phase,
+                                  t_transient=args.t_transient, n_periods=args.periods)
+                     for i, f in enumerate(freqs)}
+            sweep = list(map_tasks(_sweep_point, tasks, scheduler=args.scheduler,
+                                   progress=not args.quiet, desc="sweep").results.values())
     except RuntimeError as exc:
         raise CLIError(str(exc)) from None
+    timings = {"sweep": time.perf_counter() - clock}
     write_json(out / "sweep.json", [p.to_dict() for p in sweep])
     with atomic_write(out / "bifurcation.png") as temporary:
         plot_bifurcation(sweep).savefig(temporary, dpi=120)
+    # A sweep writes no run.json; its page says what was run from the flags.
+    settings = {k: getattr(args, k) for k in ("freq_min", "freq_max", "n", "t_transient",
+                                              "periods", "q", "phase", "params")}
+    write_sweep_page(out, sweep, (out / "bifurcation.png").read_bytes(), timings=timings,
+                     identity={"kind": "sweep", "command": args.command_line,
+                               "bayespend_version": __version__, "settings": settings})
     for p in sweep:
         kind = f"period {p.period}" if p.periodic else "not periodic"
         print(f"  {p.freq:8.4f} Hz  lambda = {p.lyapunov:+.3f} 1/s  "
               f"{p.poincare_points:4d} Poincare point(s)  {kind}")
-    print(f"wrote {out / 'sweep.json'}, {out / 'bifurcation.png'}")
+    print(f"wrote {out / 'sweep.json'}, {out / 'bifurcation.png'}, {out / 'report.html'}")
     return 0
+
+
+def _sweep_point(options):
+    """One frequency of a sweep, as a task of :func:`bayespend.calibrate.map_tasks`."""
+    from .chaos import bifurcation_sweep
+
+    return bifurcation_sweep(progress=False, **options)[0]
+
+
+def _parse_magnitudes(items):
+    """``--magnitudes NAME=LOW:HIGH:COUNT`` or ``NAME=V1,V2,...`` (repeatable) -> dict."""
+    out = {}
+    for item in items or []:
+        name, eq, values = item.partition("=")
+        try:
+            if not eq:
+                raise ValueError
+            if ":" in values:
+                low, high, count = values.split(":")
+                out[name.strip()] = (float(low), float(high), int(count))
+            else:
+                out[name.strip()] = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise CLIError(f"--magnitudes {item!r}: expected NAME=LOW:HIGH:COUNT or "
+                           "NAME=V1,V2,...") from None
+    return out
+
+
+def _calibration_folder(path):
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"--out {out}: cannot create it ({exc.strerror})") from None
+    return out
+
+
+def _cmd_calibrate_posterior(args):
+    from .calibrate import calibrate_posterior, narrow_priors
+    from .plots import plot_rank_histograms
+
+    if not (np.isfinite(args.noise_deg) and args.noise_deg > 0):
+        raise CLIError(f"--noise-deg must be positive, got {args.noise_deg}")
+    priors = ("default" if args.prior == "default"
+              else narrow_priors(width=args.prior_width, noise_deg=args.noise_deg))
+    out = _calibration_folder(args.out)
+    sbc = calibrate_posterior(n_datasets=args.datasets, priors=priors, duration=args.duration,
+                              dt=args.dt, target_ess=args.ess, max_steps=args.max_steps,
+                              n_draws=args.draws, seed=args.seed, out=out,
+                              scheduler=args.scheduler, n_workers=args.workers,
+                              progress=not args.quiet)
+    sbc.save(out / "sbc.json")
+    with atomic_write(out / "sbc_ranks.png") as temporary:
+        plot_rank_histograms(sbc, n_bins=args.bins).savefig(temporary, dpi=120)
+    summary = sbc.summary(args.bins)
+    print(f"{sbc.n_datasets} datasets ranked ({summary['n_failed']} failed; "
+          f"{sbc.settings['ran']} run now, {sbc.settings['reused']} reused)")
+    print(f"all rank histograms within the 99 % band: {summary['all_within_band']}; "
+          "coverage of the 50 % intervals {:.2f}-{:.2f}, of the 90 % intervals {:.2f}-{:.2f}"
+          .format(*summary["coverage_50_range"], *summary["coverage_90_range"]))
+    print(f"wrote {out / 'sbc.json'}, {out / 'sbc_ranks.png'}")
+    return 0
+
+
+def _cmd_calibrate_diagnosis(args):
+    from .calibrate import calibrate_diagnosis
+    from .plots import plot_power_curves
+
+    split = (lambda text: [v.strip() for v in text.split(",") if v.strip()])
+    out = _calibration_folder(args.out)
+    power = calibrate_diagnosis(
+        effects=split(args.effects) if args.effects else None,
+        placements=split(args.placements) if args.placements else None,
+        magnitudes=_parse_magnitudes(args.magnitudes),
+        durations=_parse_floats(args.durations, "--durations", None),
+        noise_degs=_parse_floats(args.noise_deg, "--noise-deg", None),
+        n_datasets=args.datasets, n_clean=args.clean, seed=args.seed, out=out,
+        scheduler=args.scheduler, n_workers=args.workers, progress=not args.quiet)
+    power.save(out / "power.json")
+    written = [out / "power.json"]
+    for duration in power.settings["durations"]:
+        for noise in power.settings["noise_degs"]:
+            if not power.cells:
+                continue
+            path = out / f"power_{duration:g}s_{noise:g}deg.png"
+            with atomic_write(path) as temporary:
+                plot_power_curves(power, duration=duration, noise_deg=noise).savefig(
+                    temporary, dpi=120)
+            written.append(path)
+    for c in power.clean:
+        print(f"clean records, {c['duration']:g} s at {c['noise_deg']:g} deg: false alarms "
+              f"{c['false_alarms']}/{c['n']}, causes named {c['wrong_names']}/{c['n']}")
+    if power.cells:
+        print("minimal detectable effects at 80 % power (the coefficient named):")
+        print("\n".join(power.mde_table()))
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def _add_scheduler_args(p, *, workers=True):
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler of an existing cluster (default: a local cluster of one "
+                        "single-threaded process per core)")
+    if workers:
+        p.add_argument("--workers", type=_positive_int,
+                       help="processes of the local cluster (default: every core)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -420,15 +690,36 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial angles (rad) then rates (rad/s); rest by default")
     _number_option(p, "--noise-deg", type=float, default=0.0,
                    help="sd of white angle noise, degrees (default: 0)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the noise")
+    p.add_argument("--seed", type=_seed, default=None, help="seed of the noise")
     p.add_argument("--out", required=True, metavar="FILE.csv")
     p.add_argument("--plot", metavar="FILE.png", help="also plot the angles")
     p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser("convert", help="a record from another format (marker tracks)",
+                       description="Turn pivot/joint/tip image coordinates of a tracked "
+                                   "pendulum into a record of absolute link angles from the "
+                                   "downward vertical, unwrapped.")
+    p.add_argument("--markers", required=True, metavar="TRACK.csv",
+                   help="columns t (s) or frame, then x0,y0 (pivot), x1,y1, ..., xN,yN")
+    p.add_argument("--y-axis", choices=["down", "up"], default="down",
+                   help="direction of the image's +y axis (default: down, as image rows)")
+    _number_option(p, "--fps", type=_positive_float, help="frame rate, with a frame column")
+    p.add_argument("--out", required=True, metavar="FILE.csv")
+    p.set_defaults(run=_cmd_convert)
+
+    p = sub.add_parser("start", help="a start for mu from the data alone (equation error)",
+                       description="Estimate mu from the records by equation-error regression "
+                                   "(docs/design.md §3.3); writes FILE.json for --start.")
+    p.add_argument("data", nargs="+", metavar="DATA.csv", help="records of one rig, each once")
+    _add_forcing_args(p, records=True)
+    p.add_argument("--out", required=True, metavar="FILE.json")
+    p.set_defaults(run=_cmd_start)
 
     p = sub.add_parser("fit", help="least-squares optimum of F and its Laplace approximation",
                        description="Minimise F(mu), the sum of squared angle deviations, from a "
                                    "rough start; writes DIR/fit.json.")
     _add_record_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(run=_cmd_fit)
 
     p = sub.add_parser("sample", help="posterior by emcee, started at the optimum",
@@ -446,7 +737,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 1000)")
     p.add_argument("--max-steps", type=_positive_int, default=20000,
                    help="cap without --steps")
-    p.add_argument("--seed", type=int, help="seed of the walkers and the sampler")
+    p.add_argument("--seed", type=_seed, help="seed of the walkers and the sampler")
     p.add_argument("--resume", action="store_true",
                    help="continue DIR/chain.h5 (refused if the flags or records differ)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -456,6 +747,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Read a finished sample run from DIR and write "
                                    "DIR/identifiability.json, the plots and DIR/report.md.")
     p.add_argument("dir", metavar="DIR", help="the --out folder of bayespend sample")
+    _add_extension_args(p, confirm=True)
     p.set_defaults(run=_cmd_report)
 
     p = sub.add_parser("diagnose", help="what the model gets wrong, its cause, and the gain",
@@ -469,7 +761,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(coulomb_friction[2]) to try (default: every one)")
     p.add_argument("--confirm", type=_positive_int, default=3, metavar="N",
                    help="best-scoring candidates to refit (default: 3)")
-    p.add_argument("--seed", type=int, help="seed of the Laplace draws for the ELPD")
+    p.add_argument("--seed", type=_seed, help="seed of the Laplace draws for the ELPD")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(run=_cmd_diagnose)
 
@@ -481,7 +773,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default: bayespend-demo)")
     p.add_argument("--quick", action="store_true",
                    help="20 s of each record and a short chain (about a minute)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start and the sampler")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the start and the sampler")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.add_argument("--force", action="store_true",
                    help="write over a folder that holds another kind of run")
@@ -512,7 +804,66 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameters as for simulate --params (default: the reference values)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the frequencies on this Dask scheduler's cluster")
     p.set_defaults(run=_cmd_sweep)
+
+    p = sub.add_parser("calibrate", help="calibration at scale: SBC and the diagnosis's power",
+                       description="Thousands of seeded fits on Dask distributed; every "
+                                   "finished task is kept in DIR/tasks, so a rerun skips it.")
+    calibrate = p.add_subparsers(dest="study", required=True, metavar="STUDY")
+    p = calibrate.add_parser("posterior", help="simulation-based calibration (Talts et al. 2018)",
+                             description="Draw datasets from the prior, fit and sample each, "
+                                         "rank the truths among the draws; writes "
+                                         "DIR/sbc.json and DIR/sbc_ranks.png.")
+    p.add_argument("--datasets", type=_positive_int, default=100, help="(default: 100)")
+    p.add_argument("--prior", choices=["narrow", "default"], default="narrow",
+                   help="log-normal around the reference values (narrow, default) or the "
+                        "package's default priors")
+    p.add_argument("--prior-width", type=_positive_float, default=0.05,
+                   help="sd of log mu of the narrow prior (default: 0.05)")
+    _number_option(p, "--noise-deg", type=float, default=0.1,
+                   help="median noise sd of the narrow prior, degrees (default: 0.1)")
+    p.add_argument("--duration", type=_positive_float, default=10.0,
+                   help="record length, s (default: 10)")
+    p.add_argument("--dt", type=_positive_float, default=0.01, help="sample interval, s")
+    p.add_argument("--ess", type=_positive_float, default=200.0,
+                   help="target ESS of each chain (default: 200)")
+    p.add_argument("--max-steps", type=_positive_int, default=3000,
+                   help="step cap of each chain (default: 3000)")
+    p.add_argument("--draws", type=_positive_int, default=99,
+                   help="thinned draws each truth is ranked among (default: 99)")
+    p.add_argument("--bins", type=_positive_int, help="histogram bins (default: datasets / 10)")
+    p.add_argument("--seed", type=_seed, default=0, help="base seed (default: 0)")
+    _add_scheduler_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(run=_cmd_calibrate_posterior)
+
+    p = calibrate.add_parser("diagnosis", help="power of the diagnosis, false alarms",
+                             description="Hide each effect at each placement and magnitude in "
+                                         "records of the reference rig, diagnose them, and "
+                                         "diagnose clean records; writes DIR/power.json and a "
+                                         "power-curve figure per length and noise.")
+    p.add_argument("--effects", metavar="NAME,...", help="effects to hide (default: every one)")
+    p.add_argument("--placements", metavar="NAME[j],...",
+                   help="coefficients to hide (default: every placement of --effects)")
+    p.add_argument("--magnitudes", action="append", metavar="NAME=LOW:HIGH:COUNT",
+                   help="magnitude grid of an effect or coefficient (geometric), or "
+                        "NAME=V1,V2,...; repeatable")
+    p.add_argument("--durations", default="20", metavar="S,...",
+                   help="record lengths, s (default: 20)")
+    p.add_argument("--noise-deg", default="0.1", metavar="DEG,...",
+                   help="noise sds, degrees (default: 0.1)")
+    p.add_argument("--datasets", type=_positive_int, default=20,
+                   help="records per magnitude (default: 20)")
+    p.add_argument("--clean", type=int, default=100,
+                   help="clean records per length and noise (default: 100)")
+    p.add_argument("--seed", type=_seed, default=0, help="base seed (default: 0)")
+    _add_scheduler_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(run=_cmd_calibrate_diagnosis)
     return parser
 
 
@@ -520,7 +871,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _one_line_warnings():
     """Show each warning as one line ``warning: ...``, without the source line."""
     def show(message, category, filename, lineno, file=None, line=None):
-        text = " ".join(str(message).split())
+        text = escape_control(" ".join(str(message).split()))
         print(f"warning: {text}", file=sys.stderr if file is None else file)
 
     saved = warnings.showwarning
@@ -531,6 +882,15 @@ def _one_line_warnings():
         warnings.showwarning = saved
 
 
+#: Commands that write a run folder (``--out DIR``): one process at a time.
+_FOLDER_COMMANDS = ("fit", "sample", "diagnose")
+
+
+def _held_folder(args):
+    """The lock on the run folder of a command that writes one (else a no-op)."""
+    return RunFolder(args.out).lock() if args.command in _FOLDER_COMMANDS else nullcontext()
+
+
 def main(argv=None) -> int:
     """Entry point of the ``bayespend`` command."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -539,9 +899,10 @@ def main(argv=None) -> int:
     args.command_line = ["bayespend", *argv]
     with _one_line_warnings():
         try:
-            return args.run(args)
+            with _held_folder(args):
+                return args.run(args)
         except (CLIError, RecordError, OSError, ValueError) as exc:
-            message = " ".join(str(exc).split())
+            message = escape_control(" ".join(str(exc).split()))
             print(f"bayespend {args.command}: error: {message}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:

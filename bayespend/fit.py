@@ -25,6 +25,8 @@ keeps directions the data do not determine at their prior width).
 from __future__ import annotations
 
 import json
+import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -421,9 +423,37 @@ def _stage(lp, values, method, max_evaluations):
     return out, float(F), count[0], converged
 
 
+class _Progress:
+    """The stage lines of :func:`fit` on stderr (nothing when off)."""
+
+    def __init__(self, on, n_stages, n_starts):
+        self.on, self.n_stages, self.n_starts = bool(on), n_stages, n_starts
+        self.count = 0
+        self.clock = self.start = time.perf_counter()
+
+    def stage(self, start_index, stage, *, final):
+        if not self.on:
+            return
+        self.count += 1
+        now = time.perf_counter()
+        where = "the whole records" if final else f"the first {stage['horizon']:g} s"
+        which = (f" (start {start_index + 1}/{self.n_starts})"
+                 if self.n_starts > 1 and start_index is not None else "")
+        step = (self.count - 1) % self.n_stages + 1
+        print(f"fit: stage {step}/{self.n_stages}{which}, {where}, {stage['method']}: "
+              f"F = {stage['F']:.4g} rad^2, {stage['n_evaluations']} simulations, "
+              f"{now - self.clock:.1f} s", file=sys.stderr, flush=True)
+        self.clock = now
+
+    def done(self, n_simulations):
+        if self.on:
+            print(f"fit: Laplace covariance ({n_simulations} simulations); "
+                  f"{time.perf_counter() - self.start:.1f} s in all", file=sys.stderr, flush=True)
+
+
 def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
         spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True,
-        continuation=True) -> FitResult:
+        continuation=True, progress=False) -> FitResult:
     """Minimise F from a rough start; estimate the noise; Laplace covariance at the optimum.
 
     Parameters
@@ -448,6 +478,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     continuation : bool
         Fit growing stretches of the records first; off, only the full
         records (for a start already near the optimum, such as a refit).
+    progress : bool
+        One line on stderr per stage (its stretch of the records, F, the
+        simulations and seconds it took), so that a long fit shows it is moving.
 
     Returns
     -------
@@ -479,7 +512,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     best = None
     total = 0
     summaries = []
-    for values in starts:
+    say = _Progress(progress, len(horizons) + bool(final_nelder_mead and method != "nelder-mead"),
+                    len(starts))
+    for k, values in enumerate(starts):
         stages = []
         for horizon in horizons:
             stage_lp = lp if horizon == np.inf else lp.restricted(horizon)
@@ -487,6 +522,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
             total += n_eval
             stages.append({"horizon": float(min(horizon, duration)), "F": F,
                            "n_evaluations": n_eval, "method": method})
+            say.stage(k, stages[-1], final=horizon == np.inf)
         summaries.append({"F": F, "mu": {k: values[k] for k in lp.mu_names if k in values}})
         if best is None or F < best[1]:
             best = (values, F, stages, converged)
@@ -496,17 +532,88 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         total += n_eval
         stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
                        "method": "nelder-mead"})
+        say.stage(None, stages[-1], final=True)
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
     noise = _noise_estimate(lp, theta)
+    failure = None
+    for name, value in noise.items():
+        low, high = lp.priors[name].bounds()
+        if not low <= value <= high:
+            # Residuals beyond any plausible noise: the fit failed, and the
+            # noise is put back inside its prior so that the result exists.
+            failure = (f"the fit failed: the residuals' {name} = {value:.3g} is outside its "
+                       f"prior [{low:.3g}, {high:.3g}]: the simulation does not follow the "
+                       "record (a wrong forcing, or a chaotic record: try --window)")
+            prior = lp.priors[name]
+            noise[name] = float(prior.to_natural(inside_bounds(
+                prior.to_sampled(value), *prior.sampled_bounds(), margin=1e-3)))
     values.update(noise)
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
     covariance = laplace_covariance(lp, theta)
+    say.done(2 * _structural(lp).size + 1)
     total += 2 * _structural(lp).size + 1
     natural = lp.to_natural(theta)
     sigma, _ = lp.noise_model.sigma_and_ar1({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
     message = "converged" if converged else "the final stage stopped at its evaluation cap"
+    if failure is not None:
+        converged, message = False, failure
     return FitResult(mu=lp.mu(theta), values={k: float(v) for k, v in natural.items()},
                      theta=theta, F=F, sigma=np.asarray(sigma[0], dtype=float),
                      covariance=covariance, names=list(lp.names), log_scale=lp.log_scale.copy(),
                      n_evaluations=total, converged=converged, message=message, stages=stages,
                      starts=summaries)
+
+
+#: A fit whose residual rms exceeds this many noise floors is called poor: a
+#: right model leaves residuals at the floor (excess 1.0-1.02 on the
+#: discrepancy tests), a missing effect leaves 1.02-5, a fit that went wrong
+#: (a wrong basin, a chaotic record fitted in one piece) tens to hundreds.
+POOR_FIT_EXCESS = 5.0
+#: A parameter within this share of its prior's width (in the sampled
+#: space) from a bound is said to sit on it.
+ON_BOUND_SHARE = 0.01
+
+
+def fit_warnings(log_posterior, result: FitResult) -> list[str]:
+    """What a user must be told about a fit beyond its optimiser's word.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    result : FitResult
+
+    Returns
+    -------
+    list of str
+        One line per problem, none for a sane fit: a failed optimiser, a
+        residual rms far above the noise floor of the records (measured from
+        the records alone, :func:`bayespend.residuals.noise_floor`), and each
+        parameter on a bound of its prior (with the flag that widens it).
+    """
+    from .residuals import noise_floor
+
+    lp = log_posterior
+    lines = []
+    if not result.converged:
+        lines.append(f"the fit failed: {result.message}")
+    residuals = lp.residuals(result.theta)
+    excess = []
+    for e, r in zip(lp.experiments, residuals):
+        floor = noise_floor(e.record.angles, e.record.times)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            excess.append(np.sqrt(np.mean(r ** 2, axis=0)) / floor)
+    worst = float(np.nanmax(np.concatenate(excess))) if excess else np.nan
+    if not np.isfinite(worst) or worst > POOR_FIT_EXCESS:
+        lines.append(f"converged to a poor fit: residual {worst:.0f}x the noise floor "
+                     "(try --window for a long or chaotic record, a --start nearer the rig, "
+                     "or bayespend diagnose for a missing effect)")
+    for i, name in enumerate(lp.names):
+        low, high = lp.priors[name].sampled_bounds()
+        if not (np.isfinite(low) and np.isfinite(high)):
+            continue
+        share = (result.theta[i] - low) / (high - low)
+        if share < ON_BOUND_SHARE or share > 1 - ON_BOUND_SHARE:
+            side = "lower" if share < 0.5 else "upper"
+            lines.append(f"{name} = {result.values[name]:.4g} is on the {side} bound of its prior "
+                         f"{lp.priors[name].to_dict()}: widen it with --prior {name}=LOW:HIGH")
+    return lines

@@ -36,6 +36,7 @@ estimated, so that an error in the state does not grow over the whole record.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,36 +49,81 @@ from .noise import NoiseModel
 from .priors import LogUniform, Normal, Prior
 from .simulate import simulate_batch
 
-__all__ = ["Experiment", "LogPosterior", "default_priors", "state_from_record"]
+__all__ = ["Experiment", "LogPosterior", "StartWarning", "default_priors", "record_states", "state_from_record"]
+
+class StartWarning(UserWarning):
+    """The start from the data could not be used; the fit starts elsewhere."""
+
 
 #: The default log-uniform prior on each entry of mu reaches this factor
 #: either side of its scale.
 PRIOR_FACTOR = 10.0
-#: Prior standard deviations of estimated states around the record's values.
+#: Prior sd of an estimated state: this many times the stated error of the
+#: smoothed record state, so that the fit can correct what the smoother got
+#: wrong while the state stays anchored to the data.
+STATE_PRIOR_ERRORS = 10.0
+#: Prior sds of estimated states when the record is too short or too still to
+#: be smoothed (:func:`bayespend.start.smoothed_states` refuses it).
 STATE_PRIOR_SD = {"psi": 0.1, "omega": 1.0}
-def state_from_record(record: Record, index: int = 0, *, half_width: int = 5) -> np.ndarray:
-    """State (angles then rates) at sample ``index`` read off a record.
+def record_states(record: Record, indices) -> tuple[np.ndarray, np.ndarray]:
+    """States (angles then rates) at samples ``indices`` read off a record, with their errors.
 
-    Angles and (without ``omega`` columns) rates come from a quadratic fitted
-    to ``2 half_width + 1`` samples around ``index`` (shifted inwards near
-    the ends of the record), which averages the angle noise down instead of
-    taking one noisy sample.
+    From the smoothed record (:func:`bayespend.start.smoothed_states`: a
+    Savitzky-Golay filter whose window follows from the sampling rate and
+    the noise floor, so the rates do not depend on the sampling rate), the
+    rates from the ``omega`` columns where present.  A record too short or
+    too still to smooth falls back to a quadratic through 11 samples around
+    each index, with the wide errors of :data:`STATE_PRIOR_SD`.
+
+    Parameters
+    ----------
+    record : Record
+    indices : array_like of int, shape (k,)
+
+    Returns
+    -------
+    states, errors : ndarray, shape (k, 2 n)
+        Values (rad, rad/s) and the estimated sd of their errors.
+    """
+    from .start import smoothed_states
+
+    indices = np.atleast_1d(np.asarray(indices, dtype=int))
+    n = record.n_links
+    try:
+        smoothed = smoothed_states(record)
+    except ValueError:
+        states = np.array([_quadratic_state(record, i) for i in indices])
+        errors = np.tile([STATE_PRIOR_SD["psi"]] * n + [STATE_PRIOR_SD["omega"]] * n, (indices.size, 1))
+        return states, errors
+    if record.rates is not None:
+        rates, rate_errors = record.rates[indices], np.broadcast_to(smoothed.noise_sd, (indices.size, n))
+    else:
+        rates, rate_errors = smoothed.rates[indices], smoothed.rates_error[indices]
+    return (np.concatenate([smoothed.angles[indices], rates], axis=1),
+            np.concatenate([smoothed.angles_error[indices], rate_errors], axis=1))
+
+
+def state_from_record(record: Record, index: int = 0) -> np.ndarray:
+    """State (angles then rates) at sample ``index`` read off a record (:func:`record_states`).
 
     Returns
     -------
     ndarray, shape (2 n,)
     """
+    return record_states(record, [index])[0][0]
+
+
+def _quadratic_state(record, index, half_width=5):
+    """A quadratic through ``2 half_width + 1`` samples about ``index`` (shifted inwards at the ends)."""
     width = 2 * half_width + 1
     if record.n_samples < 3:
         raise ValueError("need at least 3 samples to read a state")
-    # Near an end the window shifts inwards rather than shrinking.
     lo = max(0, min(index - half_width, record.n_samples - width))
     hi = min(record.n_samples, lo + width)
     t = record.times[lo:hi] - record.times[index]
     coeff = np.polynomial.polynomial.polyfit(t, record.angles[lo:hi], 2)
-    angles = coeff[0]
     rates = record.rates[index] if record.rates is not None else coeff[1]
-    return np.concatenate([angles, rates])
+    return np.concatenate([coeff[0], rates])
 
 
 @dataclass
@@ -143,6 +189,27 @@ class Experiment:
         return starts[starts < t.size - 1]
 
 
+#: An entry of a start from the data that comes out zero (the least-squares
+#: bound: a damping the data cannot see) is put at this share of the largest
+#: entry of its block (B, N, M or c), so that a log-scale prior can be
+#: centred on it; the prior's factor of 10 either side still reaches zero's
+#: neighbourhood.
+ZERO_ENTRY_SHARE = 1e-3
+
+
+def _positive_start(mu, n_links):
+    """``mu`` with its zero entries raised to :data:`ZERO_ENTRY_SHARE` of their block."""
+    mu = np.array(mu, dtype=float)
+    n_pairs = n_links * (n_links - 1) // 2
+    edges = np.cumsum([0, n_links, n_pairs, n_links, n_links])
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        block = mu[lo:hi]
+        if block.size:
+            top = block.max() if block.max() > 0 else mu[:n_links].max()
+            mu[lo:hi] = np.maximum(block, ZERO_ENTRY_SHARE * top)
+    return mu
+
+
 def default_priors(n_links: int, scale=None) -> dict[str, Prior]:
     """Default priors on ``mu``: log-uniform within a factor of 10 of ``scale``.
 
@@ -203,14 +270,14 @@ class LogPosterior:
         Angle noise sd (rad) when ``noise="known"``.
     ar1 : bool
         Correlated (Ornstein-Uhlenbeck) noise with a sampled lag-one correlation.
-    start : array_like, shape (n_params,), optional
-        Rough ``mu``: the scale of the default priors and the default values.
-        By default the reference values for three links, and for any other
-        chain the equation-error estimate from the records
+    start : array_like, shape (n_params,), or "data", optional
+        Rough ``mu``: the centre of the default priors and the default
+        values.  ``"data"``: the equation-error estimate from the records
         (:func:`bayespend.start.start_from_data`, kept as
-        :attr:`start_estimate`); for a free swing that also fixes the scale
+        :attr:`start_estimate`), which for a free swing also fixes the scale
         of mu by its convention (``B1 = 1``) unless ``fixed`` holds some
-        entry of mu.
+        entry of mu.  By default the reference values for three links and
+        ``"data"`` for any other chain.
     priors : dict, optional
         Name -> :class:`~bayespend.priors.Prior`, overriding the defaults.
     fixed : dict, optional
@@ -281,13 +348,28 @@ class LogPosterior:
     def _mu_priors(self, start):
         """Default priors and values of ``mu``, on the scale of ``start``."""
         n = self.n_links
-        if start is None and n == 3:
-            start = PAPER_PARAMS
-        elif start is None:
+        if start is None:
+            start = PAPER_PARAMS if n == 3 else "data"
+        if isinstance(start, str):
+            if start != "data":
+                raise ValueError(f"start must be a rough mu or 'data', got {start!r}")
             from .start import start_from_data
 
-            self.start_estimate = start_from_data(self.experiments)
-            start = self.start_estimate.mu
+            try:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    estimate = start_from_data(self.experiments)
+            except ValueError as exc:
+                if n != 3:
+                    raise ValueError(f"no start from the data: {exc}; check the forcing "
+                                     "flags, or give a start (--start)") from None
+                # A rough record (short, still, a wrong drive) still has the
+                # reference rig to start from.
+                warnings.warn(f"no start from the data ({exc}); starting from the reference "
+                              "values instead", StartWarning, stacklevel=4)
+                start = PAPER_PARAMS
+            else:
+                self.start_estimate = estimate
+                start = _positive_start(estimate.mu, n)
         start = np.asarray(start, dtype=float)
         if n_links_from_params(start) != n:
             raise ValueError(f"start has {start.size} entries; {n} links need {n_params(n)}")
@@ -320,21 +402,27 @@ class LogPosterior:
         priors, defaults = {}, {}
         for e in self.experiments:
             windows = []
-            for w, start_index in enumerate(e.window_starts):
-                mode = e.initial_state if w == 0 else e.window_states
+            modes = [e.initial_state if w == 0 else e.window_states
+                     for w in range(len(e.window_starts))]
+            read = [w for w, mode in enumerate(modes) if isinstance(mode, str) and mode != "rest"]
+            if read:
+                # One smoothing of the record serves every window.
+                read_values, read_errors = record_states(e.record, e.window_starts[read])
+                from_record = {w: (v, err) for w, v, err in zip(read, read_values, read_errors)}
+            for w, (start_index, mode) in enumerate(zip(e.window_starts, modes)):
                 if isinstance(mode, np.ndarray):
                     value = mode
                 elif mode == "rest":
                     value = np.zeros(2 * n)
                 else:
-                    value = state_from_record(e.record, start_index)
+                    value, error = from_record[w]
                 if isinstance(mode, str) and mode == "estimate":
                     t = e.record.times[start_index]
                     kinds = ["psi"] * n + ["omega"] * n
                     state_names = [f"{e.name}:{kind}{i % n + 1}@{t:g}"
                                    for i, kind in enumerate(kinds)]
-                    for name, kind, v in zip(state_names, kinds, value):
-                        priors[name] = Normal(float(v), STATE_PRIOR_SD[kind])
+                    for name, v, err in zip(state_names, value, error):
+                        priors[name] = Normal(float(v), STATE_PRIOR_ERRORS * float(err))
                         defaults[name] = float(v)
                     self.state_names += state_names
                     windows.append((value, state_names))

@@ -35,7 +35,13 @@ __all__ = [
     "plot_correlation",
     "plot_cross_correlations",
     "plot_eigenspectrum",
+    "plot_fit",
+    "plot_heldout",
+    "plot_identifiability",
+    "plot_path",
+    "plot_power_curves",
     "plot_predictive",
+    "plot_rank_histograms",
     "plot_record",
     "plot_reference_response",
     "plot_residual_analysis",
@@ -1147,4 +1153,362 @@ def plot_causes(ranked_causes, *, fig=None):
         fig.legend([Patch(color=BAND_COLOR), Patch(color=MEASUREMENT_COLOR)],
                    ["refitted (ΔBIC shown)", "not refitted"], loc="outside upper center",
                    frameon=False, ncols=2)
+    return fig
+
+
+# --------------------------------------------------------------------------- the report page's questions
+
+CLASS_COLORS = {"well_determined": "tab:green", "combination_only": "tab:orange",
+                "not_determined": "tab:red"}
+
+
+def plot_fit(record, fitted, residuals, *, noise_sd=None, title=None, fig=None):
+    """Does the fit match the data?  Each link's record with the fit, and the residuals beside it.
+
+    Parameters
+    ----------
+    record : Record
+        ``times`` shape (n_samples,), ``angles`` shape (n_samples, n_links), rad.
+    fitted : ndarray, shape (n_samples, n_links)
+        The fitted model's predicted angles (rad) on the record's grid.
+    residuals : ndarray, shape (n_samples, n_links)
+        Measurement minus fit (rad).
+    noise_sd : float or ndarray, shape (n_links,), optional
+        Noise sd (rad) of the fit; dashed lines at plus and minus twice it.
+    title : str, optional
+        Names the record, in the panel titles.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the 2 n_links axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        n_links rows of two axes: left the measurement (grey, ``"measurement"``)
+        and the fit (black, ``"fit"``) in degrees, right the residual in
+        degrees; time in s on the bottom row.
+    """
+    n = record.n_links
+    fitted = _on_record_grid("fitted", fitted, record)
+    residuals = _on_record_grid("residuals", residuals, record)
+    if noise_sd is not None:
+        noise_sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), (n,))
+    if fig is None:
+        fig = _new_figure((10.0, 0.9 + 1.9 * n))
+    if not fig.axes:
+        axes = fig.subplots(n, 2, sharex=True, squeeze=False, width_ratios=(3, 2))
+    elif len(fig.axes) == 2 * n:
+        axes = np.array(fig.axes).reshape(n, 2)
+    else:
+        raise ValueError(f"fig holds {len(fig.axes)} axes, this plot needs {2 * n}: "
+                         "pass an empty figure, one from the same plot, or none")
+    t = record.times
+    for i in range(n):
+        left, right = axes[i]
+        # Wide and light under the fit, so that the record shows wherever the fit leaves it.
+        left.plot(t, np.rad2deg(record.angles[:, i]), color="0.72", lw=2.4,
+                  label="measurement")
+        left.plot(t, np.rad2deg(fitted[:, i]), color=SIMULATION_COLOR, lw=0.7, label="fit")
+        left.set_ylabel(_link_label(i))
+        right.axhline(0.0, color="0.8", lw=0.8, zorder=0)
+        right.plot(t, np.rad2deg(residuals[:, i]), color=SIMULATION_COLOR, lw=0.5,
+                   label="residual")
+        if noise_sd is not None:
+            for sign in (1, -1):
+                right.axhline(sign * 2 * np.rad2deg(noise_sd[i]), color="tab:red", ls="--",
+                              lw=0.9, label=r"$\pm$2 noise sd" if sign > 0 else None)
+        right.set_ylabel(rf"$\Delta\psi_{i + 1}$ (deg)")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[-1, 1].set_xlabel("t (s)")
+    # The record's name goes in the panel titles: a suptitle would sit on the legend.
+    prefix = f"{title}: " if title else ""
+    axes[0, 0].set_title(f"{prefix}record and fit", fontsize=10)
+    axes[0, 1].set_title(f"{prefix}residual = record - fit", fontsize=10)
+    if not fig.legends:
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        more, more_labels = axes[0, 1].get_legend_handles_labels()
+        fig.legend(handles + more[1:], labels + more_labels[1:], loc="outside upper center",
+                   frameon=False, ncols=4)
+    return fig
+
+
+def plot_identifiability(names, classes, rel_sd, conditional_rel_sd=None, *, threshold=0.1,
+                         fig=None):
+    """Which parameters are pinned down?  Relative posterior sd of each, coloured by class.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The parameters, drawn top to bottom in this order.
+    classes : dict
+        Name -> ``"well_determined"``, ``"combination_only"`` or ``"not_determined"``.
+    rel_sd : dict
+        Name -> marginal relative posterior sd (> 0; log scale).
+    conditional_rel_sd : dict, optional
+        Name -> relative sd with the other parameters held fixed, drawn as a
+        marker (``"others held fixed"``).
+    threshold : float
+        Relative sd at which a parameter counts as determined: a dashed line.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the one axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes, log x (relative sd, dimensionless), one bar per parameter.
+    """
+    from matplotlib.patches import Patch
+
+    names = [str(n) for n in names]
+    if not names:
+        raise ValueError("names is empty: nothing to plot")
+    missing = [n for n in names if n not in classes or n not in rel_sd]
+    if missing:
+        raise ValueError(f"classes and rel_sd need every name; missing {missing}")
+    fig, ax = _single_axes(fig, (8.0, 1.3 + 0.32 * len(names)))
+    y = np.arange(len(names))[::-1]
+    values = np.array([rel_sd[n] if rel_sd[n] is not None else np.nan for n in names], float)
+    drawn = np.where(np.isfinite(values) & (values > 0), values, np.nan)
+    colors = [CLASS_COLORS.get(classes[n], MEASUREMENT_COLOR) for n in names]
+    ax.barh(y, drawn, height=0.65, color=colors, label="relative sd")
+    if conditional_rel_sd is not None:
+        cond = np.array([conditional_rel_sd.get(n) or np.nan for n in names], float)
+        ax.plot(cond, y, "k|", ms=12, mew=2, label="others held fixed")
+    ax.axvline(threshold, color="k", ls="--", lw=0.9)
+    ax.set_xscale("log")
+    ax.set_yticks(y, names, fontsize=9)
+    ax.set_ylim(-0.6, len(names) - 0.4)
+    ax.set_xlabel("relative posterior sd (dimensionless; log scale)")
+    ax.grid(True, axis="x", which="major", color="0.9", lw=0.8)
+    ax.set_axisbelow(True)
+    handles = [Patch(color=c, label=k.replace("_", " ")) for k, c in CLASS_COLORS.items()]
+    if conditional_rel_sd is not None:
+        handles.append(ax.lines[0])
+    if not fig.legends:
+        fig.legend(handles=handles, loc="outside upper center", frameon=False,
+                   ncols=len(handles))
+    return fig
+
+
+def plot_heldout(before, after, *, noise_floor=None, labels=("baseline", "extended"), fig=None):
+    """Did it help?  Residual rms on the held-out part of the records, before and after.
+
+    Parameters
+    ----------
+    before, after : array_like, shape (n_links,)
+        Held-out residual rms per channel (rad) of the baseline and of the
+        extended model, each fitted without the held-out part.
+    noise_floor : array_like, shape (n_links,), optional
+        Noise floor per channel (rad), drawn as a dash over each pair.
+    labels : (str, str)
+        Names of the two models.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the one axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes: two bars per channel (deg), labelled by ``labels``.
+    """
+    before = np.atleast_1d(np.asarray(before, dtype=float))
+    after = np.atleast_1d(np.asarray(after, dtype=float))
+    if before.shape != after.shape or before.ndim != 1:
+        raise ValueError(f"before and after must have one shape (n_links,), got "
+                         f"{before.shape} and {after.shape}")
+    n = before.size
+    fig, ax = _single_axes(fig, (max(5.0, 1.6 * n + 2.0), 3.4))
+    x = np.arange(n)
+    ax.bar(x - 0.2, np.rad2deg(before), width=0.38, color=MEASUREMENT_COLOR, label=labels[0])
+    ax.bar(x + 0.2, np.rad2deg(after), width=0.38, color=BAND_COLOR, label=labels[1])
+    if noise_floor is not None:
+        floor = np.rad2deg(np.broadcast_to(np.asarray(noise_floor, dtype=float), (n,)))
+        ax.hlines(floor, x - 0.45, x + 0.45, color="tab:red", ls="--", lw=1.2,
+                  label="noise floor")
+    if noise_floor is not None:
+        # The excess over the floor is what the question is about: say it in numbers.
+        for shift, values in ((-0.2, before), (0.2, after)):
+            for xk, value, f in zip(x, np.rad2deg(values), floor):
+                ax.text(xk + shift, value, f"{value / f:.2f}x", ha="center", va="bottom",
+                        fontsize=8)
+    ax.set_xticks(x, [_channel_label(i) for i in range(n)])
+    ax.set_ylabel("held-out residual rms (deg)")
+    ax.set_ylim(0, None)
+    ax.grid(True, axis="y", color="0.9", lw=0.8)
+    ax.set_axisbelow(True)
+    if not fig.legends:
+        _unique_legend(fig, [ax], ncols=3)
+    return fig
+
+
+def plot_path(steps, *, noise_floor=None, fig=None):
+    """What was missing, step by step: the misfit and the held-out residuals along a diagnosis's path.
+
+    Parameters
+    ----------
+    steps : sequence of dict
+        In order, the baseline first.  Each with ``"parameter"`` (str, the
+        extension added at the step; None for the baseline), ``"misfit"``
+        (residual rms over the noise floor, dimensionless) and optionally
+        ``"heldout_rms"`` (per channel, rad).
+    noise_floor : array_like, shape (n_links,), optional
+        Noise floor per channel (rad), drawn dashed on the held-out panel.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the two axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes side by side, x the steps: left the misfit (x noise floor,
+        a dotted line at 1), right the held-out rms of each channel (deg).
+    """
+    steps = list(steps)
+    if not steps:
+        raise ValueError("steps is empty: nothing to plot")
+    labels = ["baseline" if s.get("parameter") is None else f"+ {s['parameter']}" for s in steps]
+    if fig is None:
+        fig = _new_figure((max(8.0, 1.6 * len(steps) + 5.0), 3.4))
+    if not fig.axes:
+        ax_misfit, ax_heldout = fig.subplots(1, 2)
+    elif len(fig.axes) == 2:
+        ax_misfit, ax_heldout = fig.axes
+    else:
+        raise ValueError(f"fig holds {len(fig.axes)} axes, this plot needs 2: "
+                         "pass an empty figure, one from the same plot, or none")
+    x = np.arange(len(steps))
+    misfit = np.array([np.nan if s.get("misfit") is None else float(s["misfit"]) for s in steps])
+    ax_misfit.plot(x, misfit, "o-", color=SIMULATION_COLOR, label="misfit")
+    ax_misfit.axhline(1.0, color="tab:red", ls=":", lw=1.0, label="noise floor")
+    ax_misfit.set_ylabel("residual rms / noise floor")
+    heldout = [s.get("heldout_rms") for s in steps]
+    if all(h is not None for h in heldout):
+        heldout = np.rad2deg(np.array(heldout, dtype=float))
+        for i in range(heldout.shape[1]):
+            ax_heldout.plot(x, heldout[:, i], "o-", lw=1.0, label=_channel_label(i))
+        if noise_floor is not None:
+            floor = np.rad2deg(np.broadcast_to(np.asarray(noise_floor, float), (heldout.shape[1],)))
+            for i, f in enumerate(floor):
+                ax_heldout.axhline(f, color=f"C{i}", ls="--", lw=0.8)
+    ax_heldout.set_ylabel("held-out residual rms (deg)")
+    for ax in (ax_misfit, ax_heldout):
+        ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+        ax.set_xlabel("step of the path")
+        ax.grid(True, axis="y", color="0.9", lw=0.8)
+        ax.set_axisbelow(True)
+        ax.set_xlim(-0.4, len(steps) - 0.6)
+    if not fig.legends:
+        _unique_legend(fig, [ax_misfit, ax_heldout])
+    return fig
+
+
+# --------------------------------------------------------------------------- calibration
+
+def _grid_axes(fig, n_panels, *, n_cols, panel=(2.2, 1.7)):
+    """``n_panels`` axes in a grid of ``n_cols`` columns: ``fig`` itself, filled, or a new one."""
+    n_rows = -(-n_panels // n_cols)
+    if fig is None:
+        fig = _new_figure((panel[0] * n_cols, 0.4 + panel[1] * n_rows))
+    if len(fig.axes) == n_panels:
+        return fig, list(fig.axes)
+    if fig.axes:
+        raise ValueError(f"fig holds {len(fig.axes)} axes, this plot needs {n_panels}: "
+                         "pass an empty figure, one from the same plot, or none")
+    grid = fig.subplots(n_rows, n_cols, squeeze=False).ravel()
+    for ax in grid[n_panels:]:
+        ax.remove()
+    return fig, list(grid[:n_panels])
+
+
+def plot_rank_histograms(sbc, *, n_bins=None, prob=0.99, fig=None):
+    """Rank histograms of a simulation-based calibration, with the band uniform ranks fill.
+
+    Parameters
+    ----------
+    sbc : bayespend.calibrate.SBCResult
+    n_bins : int, optional
+        Bins per histogram; ``sbc.default_bins()`` by default.
+    prob : float
+        Probability of the band (:meth:`SBCResult.band`): a histogram of
+        uniform ranks lies wholly inside it with at least this probability.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per parameter: the counts per bin (bars, red where outside
+        the band), the band shaded, the expected count dashed.
+    """
+    counts, edges = sbc.histograms(n_bins)
+    low, high = sbc.band(counts.shape[1], prob)
+    fig, axes = _grid_axes(fig, len(sbc.names), n_cols=4)
+    centres = 0.5 * (edges[:-1] + edges[1:]) - 0.5
+    widths = np.diff(edges)
+    expected = sbc.n_datasets * widths / (sbc.n_draws + 1)
+    for ax, name, c in zip(axes, sbc.names, counts):
+        ax.fill_between(np.repeat(edges, 2)[1:-1] - 0.5, np.repeat(low, 2), np.repeat(high, 2),
+                        color=BAND_COLOR, alpha=0.2, lw=0)
+        outside = (c < low) | (c > high)
+        ax.bar(centres, c, width=0.9 * widths,
+               color=np.where(outside, "tab:red", "0.45").tolist())
+        ax.step(edges - 0.5, np.append(expected, expected[-1]), where="post", color="k", ls="--",
+                lw=0.8)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlim(-0.5, sbc.n_draws + 0.5)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(f"SBC ranks: {sbc.n_datasets} datasets, ranks among {sbc.n_draws} draws, "
+                 f"{100 * prob:g} % band of uniform ranks", fontsize=9)
+    return fig
+
+
+def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, level=0.8,
+                      fig=None):
+    """Power of the diagnosis against effect size: one panel per effect, one line per placement.
+
+    Parameters
+    ----------
+    power : bayespend.calibrate.PowerResult
+    duration, noise_deg : float, optional
+        The record length and noise of the curves drawn; by default the
+        first of the study's.
+    effects : sequence of str, optional
+        Effects drawn; every one with curves by default.
+    level : float
+        The power at which the minimal detectable effect is marked.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Share of records whose hidden coefficient the diagnosis names (solid)
+        and share flagged as a discrepancy (dotted), against the magnitude
+        (log scale); the minimal detectable effect marked on the level line.
+    """
+    curves = power.curves()
+    if not curves:
+        raise ValueError("the power study holds no curves")
+    duration = curves[0]["duration"] if duration is None else float(duration)
+    noise_deg = curves[0]["noise_deg"] if noise_deg is None else float(noise_deg)
+    curves = [c for c in curves if c["duration"] == duration and c["noise_deg"] == noise_deg]
+    if not curves:
+        raise ValueError(f"no curves for {duration:g} s at {noise_deg:g} deg")
+    effects = list(dict.fromkeys(c["effect"] for c in curves)) if effects is None else list(effects)
+    fig, axes = _grid_axes(fig, len(effects), n_cols=min(3, len(effects)), panel=(3.0, 2.3))
+    for ax, effect in zip(axes, effects):
+        mine = [c for c in curves if c["effect"] == effect]
+        for k, c in enumerate(mine):
+            where = c["parameter"][len(effect):] or "drive"
+            ax.plot(c["magnitudes"], c["power"], "o-", color=f"C{k}", ms=3, lw=1.2,
+                    label=f"{where}" + ("" if c["mde"] is None else f" (MDE {c['mde']:.2g})"))
+            ax.plot(c["magnitudes"], c["detection"], ":", color=f"C{k}", lw=1.0)
+            if c["mde"] is not None:
+                ax.plot([c["mde"]], [level], "v", color=f"C{k}", ms=6)
+        ax.axhline(level, color="0.5", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_title(effect, fontsize=9)
+        ax.set_ylabel("power")
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6, loc="lower right", frameon=False)
+    fig.suptitle(f"diagnosis power, {duration:g} s at {noise_deg:g} deg noise: named (solid), "
+                 "flagged (dotted)", fontsize=9)
     return fig

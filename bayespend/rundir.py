@@ -26,29 +26,36 @@ written over by another (:meth:`RunFolder.prepare`).
 
 Every file is written under a temporary name in its folder and renamed when
 complete (:func:`atomic_write`), so a kill never leaves half a file under
-the final name.  ``chain.h5`` is the exception: emcee appends to it step by
-step, which is what makes ``--resume`` possible.
+the final name.  ``chain.h5`` is the exception: it grows step by step, each
+step one transaction that a kill or Ctrl-C never cuts in half
+(:class:`bayespend.sample.ChainBackend`), which is what makes ``--resume``
+possible.  One process at a time writes a folder (:meth:`RunFolder.lock`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import math
 import os
+import re
 import tempfile
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .data import read_record
+from .data import escape_control, read_record
 from .fit import FitResult
 from .forcing import NoForcing, SineWave, SquareWave, TabulatedTorque
 from .likelihood import Experiment, LogPosterior
 from .model import PAPER_PARAMS, params_from_dict
-from .sample import DEFAULT_TARGET_ESS, SampleResult
+from .priors import LogUniform, Uniform
+from .sample import DEFAULT_TARGET_ESS, SampleResult, read_chain, writer_lock
+from .simulate import check_budget
 from .workflow import inference_data, sample_from_fit
 
 __all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError", "atomic_write",
@@ -152,8 +159,20 @@ class PosteriorSettings:
     fix : dict
         Parameters held fixed, name -> value.
     initial_state : {"auto", "rest", "record", "estimate"}
-    window : float or None
-        Multiple-shooting window, s.
+    window : float, "auto" or None
+        Multiple-shooting window, s; None: one trajectory; ``"auto"``: chosen
+        from the data (:func:`bayespend.windows.choose_window`) for records
+        longer than :data:`AUTO_WINDOW_SECONDS`.
+    priors : dict
+        Name -> ``[low, high]`` of priors that replace the defaults
+        (``--prior``): log-uniform where the default prior is on the log
+        scale, uniform otherwise.
+    free : tuple of str
+        Model extension coefficients to estimate (``--free``), e.g.
+        ``"coulomb_friction[2]"``; an effect's plain name frees every placement.
+    extensions : dict
+        Extension coefficients held at given values (``--extensions``), name
+        (``"coulomb_friction[2]"``, or the effect for every placement) -> value.
     """
 
     data: tuple
@@ -167,7 +186,10 @@ class PosteriorSettings:
     ar1: bool = False
     fix: dict = field(default_factory=dict)
     initial_state: str = "auto"
-    window: float | None = None
+    window: float | str | None = "auto"
+    priors: dict = field(default_factory=dict)
+    free: tuple = ()
+    extensions: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.data = tuple(str(Path(path).resolve()) for path in self.data)
@@ -196,15 +218,42 @@ class PosteriorSettings:
             raise ValueError("--noise known needs --noise-deg")
         if self.noise_deg is not None and not (np.isfinite(self.noise_deg) and self.noise_deg > 0):
             raise ValueError(f"--noise-deg must be positive, got {self.noise_deg}")
-        if self.window is not None and not (np.isfinite(self.window) and self.window > 0):
-            raise ValueError(f"--window must be a positive number of seconds, got {self.window}")
+        if self.window == "none":
+            self.window = None
+        if self.window not in (None, "auto"):
+            try:
+                self.window = float(self.window)
+            except (TypeError, ValueError):
+                self.window = math.nan
+            if not (np.isfinite(self.window) and self.window > 0):
+                raise ValueError("--window must be a positive number of seconds, auto or none")
         self.fix = {str(k): float(v) for k, v in self.fix.items()}
+        for name, value in self.fix.items():
+            if not np.isfinite(value):
+                raise ValueError(f"--fix {name}={value}: must be a finite number")
         self.ar1 = bool(self.ar1)
+        self.priors = {str(k): [float(v[0]), float(v[1])] for k, v in self.priors.items()}
+        for name, (low, high) in self.priors.items():
+            if not (np.isfinite(low) and np.isfinite(high) and low < high):
+                raise ValueError(f"--prior {name}: needs finite LOW < HIGH, got {low}:{high}")
+        self.free = tuple(dict.fromkeys(str(name).strip() for name in self.free))
+        self.extensions = {str(k).strip(): float(v) for k, v in self.extensions.items()}
+        for flag, names in (("--free", self.free), ("--extensions", self.extensions)):
+            for name in names:
+                _check_extension_name(name, flag)
+        for name, value in self.extensions.items():
+            if not np.isfinite(value):
+                raise ValueError(f"--extensions {name}: must be finite, got {value}")
+        both = _overlap(self.free, self.extensions)
+        if both:
+            raise ValueError(f"{', '.join(both)}: both free (--free) and held (--extensions); "
+                             "give each coefficient once")
 
     def to_dict(self) -> dict:
         """JSON form, the ``settings`` of ``run.json``."""
         out = asdict(self)
         out["data"], out["freq"] = list(self.data), list(self.freq)
+        out["free"] = list(self.free)
         return out
 
     @classmethod
@@ -221,6 +270,69 @@ class PosteriorSettings:
                 if name in log_posterior.names}
 
 
+def _check_extension_name(name, flag):
+    """Refuse a name that is no extension coefficient (the joint's range is checked later)."""
+    from .extensions import EXTENSION_NAMES, get_effect
+
+    effect, bracket, rest = name.partition("[")
+    try:
+        per_placement = get_effect(effect).per_placement
+    except (KeyError, ValueError):
+        per_placement = None
+    index_ok = not bracket or (rest.endswith("]") and rest[:-1].isdigit() and int(rest[:-1]) > 0)
+    if per_placement is None or not index_ok or (bracket and not per_placement):
+        raise ValueError(f"{flag}: {name!r} is no model extension coefficient; expected one of "
+                         f"{', '.join(EXTENSION_NAMES)}, with the joint, link or channel in "
+                         "brackets (coulomb_friction[2]) or without for every one")
+
+
+def _overlap(free, held):
+    """Coefficients both free and held: the same name, or an effect named whole on one side."""
+    def effect(name):
+        return name.partition("[")[0]
+
+    return sorted({h for h in held for f in free
+                   if h == f or (effect(h) == effect(f) and ("[" not in h or "[" not in f))})
+
+
+def _extension_options(settings, n_links):
+    """``free_extensions``, ``extensions`` and ``max_step`` of the posterior of ``settings``."""
+    from .extensions import extension_parameters, get_effect, parse_extension_parameter
+
+    free = []
+    for name in settings.free:
+        try:
+            names = [name] if "[" in name or not get_effect(name).per_placement \
+                else extension_parameters(n_links, [name])
+            for coefficient in names:
+                parse_extension_parameter(coefficient, n_links)
+        except ValueError as exc:
+            raise ValueError(f"--free: {exc}") from None
+        free += [n for n in names if n not in free]
+    held = {}
+    for name, value in settings.extensions.items():
+        try:
+            effect, index = parse_extension_parameter(name, n_links) if "[" in name \
+                else (name, None)
+            per_placement = get_effect(effect).per_placement
+        except ValueError as exc:
+            raise ValueError(f"--extensions: {exc}") from None
+        if per_placement:
+            values = np.asarray(held.get(effect, np.zeros(n_links)), dtype=float)
+            values[slice(None) if index is None else index] = value
+            held[effect] = values.tolist()
+        else:
+            held[effect] = value
+    # A free friction's kink needs a finer simulator step than the default,
+    # as the diagnosis's refit uses (Effect.refit_max_step).
+    steps = [get_effect(parse_extension_parameter(n, n_links)[0]).refit_max_step for n in free]
+    steps = [s for s in steps if s is not None]
+    options = {"free_extensions": free, "extensions": held or None}
+    if steps:
+        options["max_step"] = min(steps)
+    return options
+
+
 def _start_mu(start, n_links):
     default = PAPER_PARAMS if n_links == 3 else None
     try:
@@ -229,29 +341,119 @@ def _start_mu(start, n_links):
         raise ValueError(f"--start: {exc}") from None
 
 
+#: Free-text forcing metadata: ``square q=2 freq=0.4 phase=0.163``.
+_FORCING_TEXT = re.compile(r"(?P<type>[A-Za-z_]+)((?:\s+[A-Za-z_]+\s*=\s*\S+)*)\s*")
+_FORCING_ITEM = re.compile(r"([A-Za-z_]+)\s*=\s*(\S+)")
+
+
+def _forcing_metadata(said, path):
+    """The record's ``# forcing:`` line as a dict (``type`` and numbers), or None if unreadable."""
+    if said.strip() == "none":
+        return {"type": "none"}
+    try:
+        spec = json.loads(said)
+    except RecursionError:
+        raise ValueError(f"{path}: the forcing metadata is nested too deeply to read") from None
+    except json.JSONDecodeError:
+        match = _FORCING_TEXT.fullmatch(said.strip())
+        if match is None:
+            return None  # prose: nothing to check against
+        spec = {"type": match["type"]}
+        for key, value in _FORCING_ITEM.findall(match.group(2)):
+            try:
+                spec[key] = float(value)
+            except ValueError:
+                spec[key] = value
+    if not isinstance(spec, dict) or "type" not in spec:
+        return None
+    for key in ("q", "freq", "phase"):
+        value = spec.get(key, 0.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{path}: the forcing metadata gives {key} = "
+                             f"{escape_control(json.dumps(value))[:40]}, not a finite number")
+    return spec
+
+
 def _check_forcing_matches(record, forcing, path):
     """Refuse a forcing that contradicts what the record's metadata say it was."""
     said = record.metadata.get("forcing")
     if said is None:
         return
-    try:
-        spec = {"type": "none"} if said.strip() == "none" else json.loads(said)
-    except json.JSONDecodeError:
-        return  # free text: nothing to check against
-    if not isinstance(spec, dict) or "type" not in spec:
+    spec = _forcing_metadata(said, path)
+    if spec is None:
         return
     given = forcing.to_dict()
     if spec["type"] != given["type"]:
-        raise ValueError(f"{path}: the record says its forcing was {said}, but the flags give "
-                         f"--forcing {given['type']}")
+        raise ValueError(f"{path}: the record says its forcing was {escape_control(said)[:80]}, "
+                         f"but the flags give --forcing {given['type']}")
     for key in ("q", "freq", "phase"):
         if key in spec and key in given and not np.isclose(spec[key], given[key], rtol=1e-9):
-            raise ValueError(f"{path}: the record says its forcing had {key} = {spec[key]}, "
-                             f"but the flags give --{key} {given[key]}")
+            raise ValueError(f"{path}: the record says its forcing had {key} = {spec[key]:g}, "
+                             f"but the flags give --{key} {given[key]:g}")
 
 
-def posterior_from_settings(settings: PosteriorSettings) -> LogPosterior:
+#: Residuals a fit needs per free parameter: fewer, and least squares either
+#: cannot start (fewer residuals than parameters) or ends on the priors' bounds.
+MIN_RESIDUALS_PER_PARAMETER = 5
+#: Samples a multiple-shooting window must span: shorter windows are each
+#: simulated afresh at every evaluation, so a fit of them would run for hours.
+MIN_WINDOW_SAMPLES = 10
+
+
+def _check_posterior(lp, settings):
+    """Refuse, before any fit, a posterior that nothing could be learnt from or that excludes its fixed values."""
+    for name, value in settings.fix.items():
+        prior = lp.priors.get(name)
+        if prior is not None and not prior.contains(value):
+            low, high = prior.bounds()
+            raise ValueError(f"--fix {name}={value:g}: outside {name}'s prior, which allows "
+                             f"{low:g} to {high:g}")
+    if lp.n_dim == 0:
+        raise ValueError(f"--fix holds all {len(lp.names_all)} parameters fixed: nothing is left "
+                         "to fit")
+    if not set(lp.names) - set(lp.noise_names):
+        raise ValueError(f"--fix holds every model parameter fixed ({', '.join(lp.fixed)}): only "
+                         f"the noise ({', '.join(lp.noise_names)}) is left, which the fit "
+                         "estimates from a model fit; free at least one parameter")
+    for path, e in zip(settings.data, lp.experiments):
+        name = Path(path).name
+        if np.all(np.ptp(e.record.angles, axis=0) == 0):
+            raise ValueError(f"{name}: every angle is constant over the record: there is no motion "
+                             "to fit (and no noise to estimate)")
+        if e.window is not None and e.window < MIN_WINDOW_SAMPLES * e.record.sample_interval:
+            raise ValueError(f"--window {e.window:g}: a window spans "
+                             f"{e.window / e.record.sample_interval:.3g} samples of {name} (one "
+                             f"every {e.record.sample_interval:g} s); it must span at least "
+                             f"{MIN_WINDOW_SAMPLES} ({MIN_WINDOW_SAMPLES * e.record.sample_interval:g} s)")
+        try:
+            check_budget(e.forcing, e.record.n_samples, lp.n_links, e.record.times[0],
+                         e.record.times[-1], max_step=lp.max_step)
+        except ValueError as exc:
+            raise ValueError(f"{name} with --forcing {settings.forcing} --freq "
+                             f"{','.join(f'{f:g}' for f in settings.freq)}: {exc}") from None
+    needed = MIN_RESIDUALS_PER_PARAMETER * lp.n_dim
+    if lp.n_observations < needed:
+        samples = ", ".join(f"{Path(path).name}: {e.record.n_samples}"
+                            for path, e in zip(settings.data, lp.experiments))
+        raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "
+                         f"({samples} rows) for {lp.n_dim} free parameters; need at least "
+                         f"{needed} ({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
+
+
+#: Records up to this long (s) are fitted as one trajectory by ``--window auto``
+#: without a look: a few seconds of a laboratory pendulum stay predictable.
+AUTO_WINDOW_SECONDS = 5.0
+
+
+def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPosterior:
     """Read the records of ``settings`` and build their posterior.
+
+    Parameters
+    ----------
+    settings : PosteriorSettings
+    note : callable, optional
+        Called with one line for each choice made from the data (the
+        window of ``window="auto"``).
 
     Raises
     ------
@@ -271,6 +473,10 @@ def posterior_from_settings(settings: PosteriorSettings) -> LogPosterior:
     records = [read_record(path) for path in settings.data]
     n_links = records[0].n_links
     for path, record in zip(settings.data, records):
+        if record.turning_links and note is not None:
+            note(f"{Path(path).name}: link(s) {', '.join(map(str, record.turning_links))} turn "
+                 "over (angles unwrapped over more than a turn): accepted")
+    for path, record in zip(settings.data, records):
         if record.n_links != n_links:
             raise ValueError(f"{path} has {record.n_links} links but {settings.data[0]} has {n_links}")
     freqs = settings.freq * len(records) if len(settings.freq) == 1 else settings.freq
@@ -287,16 +493,36 @@ def posterior_from_settings(settings: PosteriorSettings) -> LogPosterior:
         name = Path(path).stem if len(records) > 1 else "record"
         if name in (e.name for e in experiments):
             name = f"{name}_{k + 1}"
+        window = None if settings.window == "auto" else settings.window
         experiments.append(Experiment(record, forcing, initial_state=settings.initial_state,
-                                      name=name, window=settings.window))
-    start = None if settings.start is None else _start_mu(settings.start, n_links)
+                                      name=name, window=window))
+    # Without --start, the start (and the centre of the default priors) comes
+    # from the records, for every chain: a new rig has no mu yet.
+    start = "data" if settings.start is None else _start_mu(settings.start, n_links)
     noise_sd = None if settings.noise_deg is None else np.deg2rad(settings.noise_deg)
-    # The default priors are centred on the reference values for the triple
-    # pendulum, not on whatever start the user gives.
-    return LogPosterior(experiments, noise=settings.noise,
-                        noise_sd=noise_sd if settings.noise == "known" else None,
-                        ar1=settings.ar1, start=None if n_links == 3 else start,
-                        fixed=settings.fix)
+    options = dict(noise=settings.noise, noise_sd=noise_sd if settings.noise == "known" else None,
+                   ar1=settings.ar1, start=start, fixed=settings.fix,
+                   **_extension_options(settings, n_links))
+    if settings.priors:
+        defaults = LogPosterior(experiments, **options).priors
+        unknown = sorted(set(settings.priors) - set(defaults))
+        if unknown:
+            raise ValueError(f"--prior: unknown parameter(s) {', '.join(unknown)}")
+        options["priors"] = {
+            name: (LogUniform if defaults[name].log_scale else Uniform)(low, high)
+            for name, (low, high) in settings.priors.items()}
+    lp = LogPosterior(experiments, **options)
+    _check_posterior(lp, settings)
+    if settings.window == "auto" and min(r.duration for r in records) > AUTO_WINDOW_SECONDS:
+        from .windows import choose_window
+
+        choice = choose_window(lp)
+        if note is not None:
+            note(f"window auto: {choice.reason}")
+        if choice.window is not None:
+            lp = lp.derive(experiments=[dataclasses.replace(e, window=choice.window)
+                                        for e in experiments])
+    return lp
 
 
 # --------------------------------------------------------------------------
@@ -412,6 +638,21 @@ def _first_difference(old, new, where=""):
     return None if old == new else (where, old, new)
 
 
+def check_settings(stored: dict, settings: dict, *, context: str):
+    """Refuse settings (:meth:`PosteriorSettings.to_dict`) that differ from a stored identity's.
+
+    The cheap part of :func:`check_identity`, done before any record is read
+    or any start is estimated, so that a resume with other flags is refused
+    first and alone.
+    """
+    old_settings = stored.get("settings") or {}
+    for key in list(old_settings) + [k for k in settings if k not in old_settings]:
+        old, new = old_settings.get(key), settings.get(key)
+        if old != new:
+            raise RunFolderError(f"{context}: {key} differs: run has {_show(old)}, "
+                                 f"now {_show(new)}")
+
+
 def check_identity(stored: dict, current: dict, *, context: str):
     """Refuse a run whose identity differs from the stored one, naming the first difference.
 
@@ -432,12 +673,7 @@ def check_identity(stored: dict, current: dict, *, context: str):
     if stored.get("kind") != current.get("kind"):
         raise RunFolderError(f"{context}: the folder holds a {stored.get('kind')} run, "
                              f"not a {current.get('kind')} run")
-    old_settings, new_settings = stored.get("settings") or {}, current.get("settings") or {}
-    for key in list(old_settings) + [k for k in new_settings if k not in old_settings]:
-        old, new = old_settings.get(key), new_settings.get(key)
-        if old != new:
-            raise RunFolderError(f"{context}: {key} differs: run has {_show(old)}, "
-                                 f"now {_show(new)}")
+    check_settings(stored, current.get("settings") or {}, context=context)
     old_records = {f["path"]: f["sha256"] for f in stored.get("records", [])}
     for record in current["records"]:
         if record["path"] in old_records and old_records[record["path"]] != record["sha256"]:
@@ -525,7 +761,49 @@ class RunFolder:
             raise RunFolderError(f"{self.run_file} is damaged (not JSON)") from None
         if not isinstance(stored, dict):
             raise RunFolderError(f"{self.run_file} is damaged (not a JSON object)")
+        # Every later read may then index it: a file edited or cut short says so here.
+        for key, kind in (("kind", str), ("bayespend_version", str), ("settings", (dict, type(None))),
+                          ("records", list), ("posterior", (dict, type(None)))):
+            if key not in stored:
+                raise RunFolderError(f"{self.run_file} is damaged: it has no {key!r}")
+            if not isinstance(stored[key], kind):
+                raise RunFolderError(f"{self.run_file} is damaged: its {key!r} is "
+                                     f"{type(stored[key]).__name__}")
+        for record in stored["records"]:
+            if not (isinstance(record, dict) and isinstance(record.get("path"), (str, type(None)))
+                    and isinstance(record.get("sha256"), str)):
+                raise RunFolderError(f"{self.run_file} is damaged: a record entry without path "
+                                     "and sha256")
         return stored
+
+    @contextmanager
+    def lock(self):
+        """Hold the folder for this process: a second writer is refused at once.
+
+        Creates the folder, and removes it again if it is still empty on exit
+        (a refused command leaves no trace).  The lock (``.lock`` in the
+        folder, removed on exit) is dropped by the kernel if the process dies.
+
+        Raises
+        ------
+        RunFolderError
+            The folder cannot be created, or another process holds it.
+        """
+        if self.path.exists() and not self.path.is_dir():
+            raise RunFolderError(f"{self.path} exists and is not a folder")
+        created = not self.path.exists()
+        try:
+            with ExitStack() as stack:
+                try:
+                    self.path.mkdir(parents=True, exist_ok=True)
+                    stack.enter_context(writer_lock(self.path / ".lock",
+                                                    what=f"the run folder {self.path}"))
+                except OSError as exc:
+                    raise RunFolderError(f"cannot write to {self.path}: {exc.strerror}") from None
+                yield self
+        finally:
+            if created and self.path.is_dir() and not any(self.path.iterdir()):
+                self.path.rmdir()
 
     @property
     def kind(self) -> str | None:
@@ -534,16 +812,25 @@ class RunFolder:
         return None if stored is None else stored.get("kind", "unknown")
 
     def stored_steps(self) -> int:
-        """Steps stored in ``chain.h5`` (0 without a readable chain)."""
-        import emcee
+        """Steps stored in ``chain.h5`` (0 without one).
 
+        Raises
+        ------
+        RunFolderError
+            ``chain.h5`` is damaged.
+        """
         if not self.chain_file.exists():
             return 0
         try:
-            backend = emcee.backends.HDFBackend(str(self.chain_file), read_only=True)
-            return int(backend.iteration) if backend.initialized else 0
-        except (OSError, KeyError, AttributeError):
-            return 0
+            return read_chain(self.chain_file)[0].shape[0]
+        except ValueError as exc:
+            raise RunFolderError(str(exc)) from None
+
+    def check_resume_settings(self, settings: PosteriorSettings):
+        """Before any work: refuse to resume a stored run with other settings."""
+        stored = self.identity() if self.chain_file.exists() else None
+        if stored is not None and "settings" in stored:
+            check_settings(stored, settings.to_dict(), context="--resume")
 
     def prepare(self, identity: dict, *, resume=False, force=False) -> bool:
         """Check that the run may write here, then create the folder.
@@ -577,7 +864,13 @@ class RunFolder:
         if stored_kind is not None and stored_kind != kind and not force:
             raise RunFolderError(f"{self.path} holds a run of kind {stored_kind}; a {kind} run "
                                  "would write over it: choose another folder or use --force")
-        steps = self.stored_steps() if kind == "sample" else 0
+        damaged = False
+        try:
+            steps = self.stored_steps() if kind == "sample" else 0
+        except RunFolderError as exc:
+            if not force:
+                raise RunFolderError(f"{exc}: move it away, or use --force to start over") from None
+            damaged, steps = True, 0
         resuming = resume and steps > 0
         if resuming:
             stored = self.identity()
@@ -597,6 +890,8 @@ class RunFolder:
                 pass
         except OSError as exc:
             raise RunFolderError(f"cannot write to {self.path}: {exc.strerror}") from None
+        if damaged:  # --force: the new chain starts over a file that cannot be read
+            self.chain_file.unlink()
         return resuming
 
     def write_identity(self, identity: dict):
@@ -670,22 +965,25 @@ class RunFolder:
 
     def load_sample(self) -> SampleResult:
         """The finished chain: ``chain.h5`` with ``sample.json``."""
-        import emcee
-
         missing = [p.name for p in (self.run_file, self.fit_file, self.chain_file,
                                     self.sample_file, self.posterior_file) if not p.exists()]
         if missing:
             raise RunFolderError(f"{self.path} is not a finished sample run: missing "
                                  f"{', '.join(missing)}")
-        info = json.loads(self.sample_file.read_text())
-        backend = emcee.backends.HDFBackend(str(self.chain_file), read_only=True)
-        chain, log_prob = backend.get_chain(), backend.get_log_prob()
+        try:
+            info = json.loads(self.sample_file.read_text())
+            info["n_steps"], info["tau"], info["names"], info["converged"], info["stop_reason"], info["moves"]
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+            raise RunFolderError(f"{self.sample_file} is damaged ({type(exc).__name__}: {exc})") from None
+        try:
+            chain, log_prob, acceptance = read_chain(self.chain_file)
+        except ValueError as exc:
+            raise RunFolderError(str(exc)) from None
         if chain.shape[0] != info["n_steps"]:
             raise RunFolderError(f"{self.chain_file} holds {chain.shape[0]} steps but "
                                  f"{self.sample_file.name} says {info['n_steps']}: the chain "
                                  "was changed after the run finished")
-        return SampleResult(chain=chain, log_prob=log_prob,
-                            acceptance_fraction=np.asarray(backend.accepted, float) / chain.shape[0],
+        return SampleResult(chain=chain, log_prob=log_prob, acceptance_fraction=acceptance,
                             tau=np.array([np.nan if t is None else t for t in info["tau"]]),
                             names=info["names"], n_steps=info["n_steps"],
                             converged=info["converged"], stop_reason=info["stop_reason"],
@@ -748,11 +1046,11 @@ class RunFolder:
 
     # -- diagnose ----------------------------------------------------------------------
 
-    def save_diagnosis(self, log_posterior: LogPosterior, diagnosis) -> dict:
-        """Write the diagnosis files (:func:`bayespend.report.write_diagnosis`)."""
+    def save_diagnosis(self, log_posterior: LogPosterior, diagnosis, **options) -> dict:
+        """Write the diagnosis files (:func:`bayespend.report.write_diagnosis`, with ``options``)."""
         from .report import write_diagnosis
 
-        return write_diagnosis(self.path, log_posterior, diagnosis)
+        return write_diagnosis(self.path, log_posterior, diagnosis, **options)
 
     def load_diagnosis(self) -> DiagnosisRecord:
         """Read the diagnosis written by :meth:`save_diagnosis`."""

@@ -211,9 +211,11 @@ def test_fit_rejects_inconsistent_flags(short_record, tmp_path, capsys, flags, f
 
 
 def test_fit_rejects_a_start_outside_the_prior(short_record, tmp_path, capsys):
+    # The default priors are centred on the start; a --prior can still exclude it.
     start = tmp_path / "start.json"
     start.write_text(json.dumps({"c2": 1.0}))
-    code, _, err = run_cli(capsys, "fit", short_record, "--start", start, "--out", tmp_path / "x")
+    code, _, err = run_cli(capsys, "fit", short_record, "--start", start, "--prior",
+                           "c2=0.001:0.01", "--out", tmp_path / "x")
     assert_one_line_error(code, err, "c2 = 1.0 is outside its prior")
 
 

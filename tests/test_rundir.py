@@ -179,8 +179,9 @@ def test_version(tmp_path):
 
 
 def test_warnings_are_one_line(tmp_path):
+    # Degrees read as radians: beyond 2 pi, at 200 "rad/s".
     bp.write_record(tmp_path / "deg.csv", bp.Record(times=np.arange(5) * 0.1,
-                                                    angles=np.full((5, 1), 20.0)))
+                                                    angles=20.0 * np.arange(5)[:, None]))
     done = cli("inspect", "deg.csv", cwd=tmp_path)
     assert done.returncode == 0
     assert done.stderr.startswith("warning: ") and done.stderr.count("\n") == 1, done.stderr
