@@ -410,6 +410,18 @@ def _cmd_fit(args):
     return 0
 
 
+@contextmanager
+def _walker_pool(scheduler):
+    """emcee's ``pool`` on a Dask cluster (``--scheduler``): the client's executor maps walkers."""
+    if scheduler is None:
+        yield None
+        return
+    from .calibrate import dask_client
+
+    with dask_client(scheduler) as client:
+        yield client.get_executor()
+
+
 def _cmd_sample(args):
     from .workflow import check_sample_options
 
@@ -428,10 +440,12 @@ def _cmd_sample(args):
     fit_result = (folder.load_fit() if resuming else
                   _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings))
     clock = time.perf_counter()
-    samples, table = folder.sample(
-        lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
-        n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess, progress=not args.quiet,
-        attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
+    with _walker_pool(args.scheduler) as pool:
+        samples, table = folder.sample(
+            lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
+            n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess,
+            progress=not args.quiet, pool=pool,
+            attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
     if table is None:
         print(f"interrupted after {samples.n_steps} steps, all kept in {folder.chain_file}; "
               "run the same command with --resume to continue", file=sys.stderr)
@@ -741,6 +755,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue DIR/chain.h5 (refused if the flags or records differ)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="map the walkers over this Dask scheduler's cluster (long records, "
+                        "where one evaluation is expensive)")
     p.set_defaults(run=_cmd_sample)
 
     p = sub.add_parser("report", help="identifiability, diagnostic plots and a summary page",

@@ -335,7 +335,7 @@ class LogPosterior:
             if not set(fixed or {}) & set(self.mu_names):
                 fixed = {**self.start_estimate.fixed, **(fixed or {})}
             # A derived posterior keeps this start and scale, not a new estimate.
-            self._options.update(start=self.start_estimate.mu, fixed=fixed)
+            self._options.update(start=_positive_start(self.start_estimate.mu, n), fixed=fixed)
         self.fixed = self._fixed_values(fixed)
         self.defaults = defaults
         self.names = [name for name in self.names_all if name not in self.fixed]

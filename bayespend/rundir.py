@@ -915,7 +915,7 @@ class RunFolder:
 
     def sample(self, log_posterior: LogPosterior, fit_result: FitResult, *, resume=False,
                n_walkers=None, seed=None, n_steps=None, max_steps=20000,
-               target_ess=DEFAULT_TARGET_ESS, progress=True, attrs=None):
+               target_ess=DEFAULT_TARGET_ESS, progress=True, pool=None, attrs=None):
         """Sample from the fit into ``chain.h5``; save the posterior and its summary when finished.
 
         Parameters
@@ -926,8 +926,9 @@ class RunFolder:
         resume : bool
             Continue ``chain.h5``; otherwise start a new chain, after
             removing the previous run's results.
-        n_walkers, seed, n_steps, max_steps, target_ess, progress
-            As :func:`bayespend.workflow.sample_from_fit` takes them.
+        n_walkers, seed, n_steps, max_steps, target_ess, progress, pool
+            As :func:`bayespend.workflow.sample_from_fit` takes them (``pool``:
+            an object with ``map`` over the walkers, e.g. a Dask executor).
         attrs : dict, optional
             Extra attributes of ``posterior.nc``.
 
@@ -945,6 +946,7 @@ class RunFolder:
                 stale.unlink(missing_ok=True)
         samples = sample_from_fit(log_posterior, fit_result, n_walkers=n_walkers, seed=seed,
                                   n_steps=n_steps, max_steps=max_steps, target_ess=target_ess,
+                                  pool=pool,
                                   backend_path=str(self.chain_file), resume=resume,
                                   progress=progress)
         if samples.interrupted:
