@@ -99,9 +99,59 @@ def torque_bias_term(t, y, n, j, coef, par, drive):
     return coef
 
 
+# Kinds of factor of the torque basis term (its ``par[0]`` and ``par[5]``).
+(BASIS_CONST, BASIS_RATE, BASIS_RATE_ABS, BASIS_SIGN, BASIS_STRIBECK, BASIS_SIN, BASIS_COS,
+ BASIS_DRIVE) = range(8)
+#: Smoothing rate (rad/s) of the sign inside the Stribeck factor of the basis term.
+BASIS_EPS = 1e-3
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _basis_factor(par, k, y, n, drive):
+    """One factor of the torque basis term, read from ``par[k:k + 5]``.
+
+    ``par[k:k + 5] = [kind, a, b, harmonic, scale]``; ``a`` and ``b`` are
+    1-based links (0 the frame), ``x = psi_a - psi_b`` and ``w = psi_a' -
+    psi_b'``.  A kind of 0 is the constant 1, so zero padding is no factor.
+    """
+    kind = int(par[k])
+    if kind == BASIS_CONST:
+        return 1.0
+    if kind == BASIS_DRIVE:
+        return drive
+    a, b = int(par[k + 1]), int(par[k + 2])
+    x = (y[a - 1] if a > 0 else 0.0) - (y[b - 1] if b > 0 else 0.0)
+    w = (y[n + a - 1] if a > 0 else 0.0) - (y[n + b - 1] if b > 0 else 0.0)
+    if kind == BASIS_RATE:
+        return w
+    if kind == BASIS_RATE_ABS:
+        return w * abs(w)
+    if kind == BASIS_SIGN:
+        return math.tanh(w / par[k + 4])
+    if kind == BASIS_STRIBECK:
+        return math.exp(-(w / par[k + 4]) ** 2) * math.tanh(w / BASIS_EPS)
+    if kind == BASIS_SIN:
+        return math.sin(par[k + 3] * x)
+    return math.cos(par[k + 3] * x)
+
+
+@term
+def torque_basis_term(t, y, n, j, coef, par, drive):
+    """``coef`` times a basis function of the state and drive, or a product of two.
+
+    ``par = [kind, a, b, harmonic, scale]`` for one factor, ten entries for
+    a product (see :func:`_basis_factor`): the ``torque_term_*`` extensions
+    found outside the physical library share this one compiled term.
+    """
+    value = coef * _basis_factor(par, 0, y, n, drive)
+    if par.shape[0] >= 10:
+        value *= _basis_factor(par, 5, y, n, drive)
+    return value
+
+
 #: The built-in terms; code k of the kernels is BUILTIN_TERMS[k].
 BUILTIN_TERMS = (coulomb_friction_term, quadratic_drag_term, joint_stiffness_term,
-                 stribeck_friction_term, torque_bias_term)
+                 stribeck_friction_term, torque_bias_term, torque_basis_term)
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -115,7 +165,9 @@ def _builtin_term(code, t, y, n, j, coef, par, drive):
         return joint_stiffness_term(t, y, n, j, coef, par, drive)
     if code == 3:
         return stribeck_friction_term(t, y, n, j, coef, par, drive)
-    return torque_bias_term(t, y, n, j, coef, par, drive)
+    if code == 4:
+        return torque_bias_term(t, y, n, j, coef, par, drive)
+    return torque_basis_term(t, y, n, j, coef, par, drive)
 
 
 def _user_term(terms, index, t, y, n, j, coef, par, drive):

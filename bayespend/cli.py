@@ -178,17 +178,7 @@ def _parse_floats(text, name, count):
 
 def _parse_fix(text):
     """``--fix NAME=VALUE,...`` as a dict."""
-    fixed = {}
-    for item in (text or "").split(","):
-        if item.strip():
-            name, sep, value = item.partition("=")
-            try:
-                fixed[name.strip()] = float(value)
-            except ValueError:
-                sep = ""
-            if not sep:
-                raise CLIError(f"--fix: expected NAME=VALUE, got {item!r}")
-    return fixed
+    return _parse_values(text, "--fix")
 
 
 def _writable_parent(path, flag):

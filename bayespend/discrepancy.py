@@ -26,10 +26,24 @@
    the best such candidate by delta BIC is named, with the Laplace interval
    of its coefficient.  A discrepancy that no candidate removes is reported
    as unexplained, with what the residuals still show;
-5. measures the gain of the extended model (the named cause, or else the
-   best refit): delta log-likelihood, delta BIC, delta ELPD (PSIS-LOO on
+5. follows a forward path: after the first decisive step, scores every
+   remaining candidate at the extended optimum, refits the best and keeps
+   it when delta BIC > 10 against the model before it, until the residuals
+   reach the noise floor or nothing more is decisive; then a backward step
+   drops, once each, every kept term whose removal is not decisively worse.
+   Several terms of one kind are allowed (friction in joints 2 and 3).
+   With ``outside_library=True``, a path that ends above the noise floor
+   asks :func:`bayespend.missing_term.propose_torque_terms` for the form of
+   the missing joint torque and refits what it proposes as further steps;
+6. measures the gain of the final model (every kept term; else the best
+   single refit): delta log-likelihood, delta BIC, delta ELPD (PSIS-LOO on
    draws from each model's Laplace approximation), and the residual rms on a
    held-out later part of every record, both models fitted without it.
+
+The misfit counts as explained only when the final model reaches the noise
+floor; ``named_cause`` (kept for compatibility) is then its strongest step,
+``named_causes`` every kept term, and ``unexplained`` says when the final
+model still misses the floor.
 
 Candidates are the names of :func:`bayespend.extensions.extension_parameters`
 (``"coulomb_friction[2]"``, ``"forcing_lag"``, ...); the drive extensions are
@@ -51,6 +65,7 @@ from scipy.stats import norm
 from .extensions import (
     extension_parameters,
     get_effect,
+    is_torque_term,
     parse_extension_parameter,
     placement,
 )
@@ -75,14 +90,24 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
 
     Every placement of every extension in ``effects`` (all by default), less
     those already free, and the drive extensions only when some record has a
-    square or sine drive.
+    square or sine drive (``forcing_delay`` only with drives at two or more
+    frequencies).  Torque terms outside the library
+    (:func:`bayespend.extensions.register_torque_term`) are candidates only
+    when named in ``effects``.
     """
     lp = log_posterior
     driven = any(isinstance(e.forcing, PeriodicDrive) for e in lp.experiments)
+    # A clock offset is a phase shift 2 pi freq dt: with one drive frequency
+    # it is forcing_phase exactly, and only records at several tell them apart.
+    frequencies = {e.forcing.freq for e in lp.experiments if isinstance(e.forcing, PeriodicDrive)}
     names = []
     for name in extension_parameters(lp.n_links, effects):
         effect, _ = parse_extension_parameter(name, lp.n_links)
         if get_effect(effect).needs_periodic_drive and not driven:
+            continue
+        if effects is None and is_torque_term(effect):
+            continue  # found by the out-of-library search, not a library candidate
+        if effect == "forcing_delay" and len(frequencies) < 2:
             continue
         if name not in lp.extension_names:
             names.append(name)
@@ -159,8 +184,9 @@ class Diagnosis:
     ranked : list of Cause
         Best first: refitted candidates by delta BIC, then the rest by score.
     named : Cause or None
+        The strongest kept step, when the final model reaches the noise floor.
     unexplained : bool
-        A discrepancy that no candidate brings to the noise floor.
+        A discrepancy the final model does not bring to the noise floor.
     gain : dict
         ``delta_log_likelihood``, ``delta_bic``, ``delta_elpd``,
         ``heldout_rms_before``, ``heldout_rms_after`` (per channel, rad),
@@ -173,6 +199,18 @@ class Diagnosis:
     criterion : str
     timings : dict
         Seconds per stage.
+    path : list of PathStep
+        The baseline, then each term the forward path kept, in order.
+    final : PathStep
+        The model after the backward step.
+    removed : list of dict
+        Terms the backward step dropped, ``{parameter, delta_bic_loss}``.
+    proposals : list of TorqueProposal
+        What the out-of-library search proposed (empty when it did not run).
+    extended_fit : FitResult or None
+        Optimum of ``extended``.
+    extended_analyses : list of ResidualAnalysis or None
+        Its residuals, one per record.
     """
 
     baseline: FitResult
@@ -189,17 +227,46 @@ class Diagnosis:
     heldout_fraction: float
     criterion: str
     timings: dict = field(default_factory=dict)
+    path: list = field(default_factory=list)
+    final: PathStep | None = None
+    removed: list = field(default_factory=list)
+    proposals: list = field(default_factory=list)
+    extended_fit: FitResult | None = None
+    extended_analyses: list | None = None
+
+    def _cause_dict(self, parameter):
+        effect, index = parse_extension_parameter(parameter, self.final.model.n_links)
+        value = float(self.final.fit.values[parameter])
+        return {"effect": effect, "where": placement(effect, index),
+                "parameters": {parameter: value},
+                "interval": {parameter: _interval_at(self.final.model, self.final.fit, parameter,
+                                                     self.interval_prob)},
+                "interval_prob": self.interval_prob,
+                "outside_library": is_torque_term(effect),
+                "formula": term_formula(parameter, value, self.final.model.n_links)}
+
+    @property
+    def named_causes(self) -> list:
+        """Every term of the final model, as :attr:`named_cause` gives one; in path order.
+
+        Listed whenever a decisive term was kept; they explain the misfit only
+        when :attr:`unexplained` is False.
+        """
+        if self.final is None or not self.discrepancy_detected:
+            return []
+        return [self._cause_dict(name) for name in self.final.chosen]
 
     @property
     def named_cause(self) -> dict | None:
-        """``{effect, where, parameters, interval}`` of the named cause, or None."""
+        """``{effect, where, parameters, interval}`` of the strongest kept step, or None.
+
+        None unless the final model reaches the noise floor; values and
+        intervals are those of the final model.
+        """
         c = self.named
         if c is None:
             return None
-        return {"effect": c.effect, "where": c.where,
-                "parameters": {c.parameter: float(c.refit.values[c.parameter])},
-                "interval": {c.parameter: _interval(c, self.extended, self.interval_prob)},
-                "interval_prob": self.interval_prob,
+        return {**self._cause_dict(c.parameter),
                 "alternatives": {a.parameter: float(c.delta_bic - a.delta_bic)
                                  for a in self.alternatives}}
 
@@ -207,10 +274,12 @@ class Diagnosis:
     def alternatives(self) -> list:
         """Other refitted candidates that also meet the naming criterion, best first.
 
+        Only for a single named term: the candidates refitted at the baseline
+        that also reach the noise floor with a decisive gain.
         ``named_cause["alternatives"]`` gives how many BIC units each trails
         the named one by: under 10, the data do not decisively tell them apart.
         """
-        if self.named is None:
+        if self.named is None or len(self.final.chosen) != 1:
             return []
         return [c for c in self.ranked if c is not self.named and c.delta_bic is not None
                 and c.delta_bic > DECISIVE_BIC and c.reaches_noise_floor]
@@ -227,16 +296,14 @@ class Diagnosis:
             "gain": self.gain,
             "criterion": self.criterion,
             "findings": [f for a in self.analyses for f in a.findings],
-            "findings_after": ([f for a in self._gain_cause.analyses for f in a.findings]
-                               if self._gain_cause is not None else None),
+            "findings_after": ([f for a in self.extended_analyses for f in a.findings]
+                               if self.extended_analyses is not None else None),
+            "path": [step.to_dict(self.interval_prob) for step in self.path],
+            "backward_removed": self.removed,
+            "outside_library_proposals": [q.to_dict() for q in self.proposals],
+            "named_causes": self.named_causes,
             "timings": self.timings,
         }
-
-    @property
-    def _gain_cause(self):
-        if self.gain.get("extension") is None:
-            return None
-        return next(c for c in self.ranked if c.parameter == self.gain["extension"])
 
     def save(self, path):
         """Write :meth:`to_dict` as JSON."""
@@ -246,27 +313,38 @@ class Diagnosis:
         """The verdict alone: the named cause (and its rivals), or why nothing is named."""
         lines = []
         named = self.named_cause
+        percent = f"{100 * self.interval_prob:.0f} %"
         if named is not None:
             (name, value), = named["parameters"].items()
             low, high = named["interval"][name]
             lines.append(f"**Named cause: {named['effect']} at {named['where']}**, "
-                         f"{name} = {value:.4g} ({100 * self.interval_prob:.0f} % interval "
-                         f"[{low:.4g}, {high:.4g}]).")
+                         f"{name} = {value:.4g} ({percent} interval [{low:.4g}, {high:.4g}]).")
             for other, behind in named["alternatives"].items():
                 verdict = ("not decisively worse" if behind < DECISIVE_BIC
                            else "decisively worse")
                 lines.append(f"{other} also brings the residuals to the noise floor, delta BIC "
                              f"{behind:.1f} behind: {verdict}.")
-        elif self.unexplained:
-            lines.append("**The misfit remains unexplained**: no candidate extension brings the "
-                         "residuals to the noise floor with a decisive gain.")
-            cause = self._gain_cause
-            if cause is not None:
+        if len(self.named_causes) > 1 or (self.named_causes and named is None):
+            lines.append("")
+            lines.append("Terms of the final model" + ("" if named is not None else
+                                                        " (together they do not reach the "
+                                                        "noise floor)") + ":")
+            for c in self.named_causes:
+                (name, value), = c["parameters"].items()
+                low, high = c["interval"][name]
+                label = (" -- **outside the physical library**: a fitted basis function, not "
+                         "a named physical effect" if c["outside_library"] else "")
+                lines.append(f"- {c['formula']} ({percent} interval [{low:.4g}, "
+                             f"{high:.4g}]){label}")
+        if self.unexplained:
+            lines.append("")
+            lines.append("**The misfit remains unexplained**: no set of candidate terms brings "
+                         "the residuals to the noise floor with decisive gains.")
+            if self.extended_analyses is not None:
                 lines.append("")
-                lines.append(f"After the best refit ({cause.effect} at {cause.where}) the "
-                             "residuals still show:")
-                lines += [f"- {f}" for a in cause.analyses for f in a.findings]
-        else:
+                lines.append("After the best model found the residuals still show:")
+                lines += [f"- {f}" for a in self.extended_analyses for f in a.findings]
+        elif named is None:
             lines.append("No discrepancy beyond the noise: nothing to name.")
         return lines
 
@@ -286,11 +364,27 @@ class Diagnosis:
             floor = {None: "", True: "yes", False: "no"}[c.reaches_noise_floor]
             lines.append(f"| {k} | {c.effect} | {c.where} | {c.score:.3g} | "
                          f"{c.explained_fraction:.2f} | {bic} | {floor} |")
+        if len(self.path) > 1:
+            lines += ["", "## Path", "",
+                      "| step | term | value | delta BIC | explained | misfit / floor | "
+                      "held-out rms (deg) |", "|---|---|---|---|---|---|---|"]
+            for step in self.path:
+                d = step.to_dict(self.interval_prob)
+                term = ("baseline" if d["parameter"] is None else d["parameter"]
+                        + (" (outside the library)" if d["outside_library"] else ""))
+                value = "" if d["value"] is None else f"{d['value']:.4g}"
+                bic = "" if d["delta_bic"] is None else f"{d['delta_bic']:.1f}"
+                lines.append(f"| {d['step']} | {term} | {value} | {bic} | "
+                             f"{d['explained_fraction']:.2f} | {d['misfit']:.3g} | "
+                             + ", ".join(f"{deg(x):.3g}" for x in d["heldout_rms"]) + " |")
+            for r in self.removed:
+                lines.append(f"\nBackward step: dropped {r['parameter']} (its removal costs "
+                             f"delta BIC {r['delta_bic_loss']:.1f}, not decisive).")
         lines += ["", "## Verdict", "", f"Criterion: {self.criterion}", ""]
         lines += self.verdict_lines()
         g = self.gain
         if g.get("extension") is not None:
-            lines += ["", f"## Gain of the extended model ({g['extension']} free)", "",
+            lines += ["", f"## Gain of the extended model ({', '.join(g['extensions'])} free)", "",
                       f"- delta log-likelihood {g['delta_log_likelihood']:.1f}",
                       f"- delta BIC {g['delta_bic']:.1f}",
                       "- delta ELPD (PSIS-LOO, Laplace draws) "
@@ -300,20 +394,6 @@ class Diagnosis:
                       + "; after " + ", ".join(f"{deg(x):.3g}" for x in g["heldout_rms_after"])]
         lines += ["", "Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items())]
         return lines
-
-
-def _interval(cause, extended, prob):
-    """Laplace interval of the cause's coefficient, cut to its prior's support."""
-    refit = cause.refit
-    i = refit.names.index(cause.parameter)
-    sd = float(np.sqrt(refit.covariance[i, i]))
-    value = float(refit.values[cause.parameter])
-    z = float(norm.ppf(0.5 + prob / 2))
-    low, high = value - z * sd, value + z * sd
-    if extended is not None:
-        support_low, support_high = extended.priors[cause.parameter].bounds()
-        low, high = max(low, support_low), min(high, support_high)
-    return [low, high]
 
 
 def _drive_signal(experiment, n_links):
@@ -476,7 +556,7 @@ def _say(progress, text):
 
 def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, candidates=None,
              n_confirm=3, interval_prob=0.95, heldout_fraction=0.25, n_draws=200, seed=None,
-             start=None, progress=False) -> Diagnosis:
+             start=None, progress=False, max_terms=6, outside_library=True) -> Diagnosis:
     """Find what the model gets wrong and which extension, if any, explains it.
 
     Parameters
@@ -503,6 +583,13 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         Start of the baseline fit.
     progress : bool
         Report stages on stderr.
+    max_terms : int
+        Most terms the forward path adds.
+    outside_library : bool
+        When the path ends above the noise floor, search for the missing
+        joint torque outside the library
+        (:func:`bayespend.missing_term.propose_torque_terms`) and refit what
+        it proposes as further steps of the path.
 
     Returns
     -------
@@ -568,41 +655,262 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     ranked = refitted + [c for c in causes if c.refit is None]
     timings["refits"] = time.perf_counter() - clock
 
-    named = None
+    clock = time.perf_counter()
+    search = _PathSearch(lp, names, weights=weights, total=total, misfit=misfit,
+                         n_confirm=int(n_confirm), heldout_fraction=heldout_fraction,
+                         max_terms=int(max_terms), progress=progress)
+    first_state = search.state(lp, baseline, [], analyses, step=0, cause=None)
+    path = [first_state]
+    final, removed, proposals = first_state, [], []
     if detected:
-        named = next((c for c in refitted
-                      if c.delta_bic > DECISIVE_BIC and c.reaches_noise_floor), None)
-    unexplained = detected and named is None
+        final = search.forward(first_state, names, path, first_refits=(refitted, extended_lps))
+        final = search.backward(final, removed)
+        if outside_library and not final.reaches_noise_floor:
+            _say(progress, "out of the library: sparse regression of the missing joint torque ...")
+            from .missing_term import propose_torque_terms
+
+            proposals = propose_torque_terms(final.model, final.fit)
+            if proposals:
+                _say(progress, "proposed: " + ", ".join(f"{q.formula_in_joint}"
+                                                        for q in proposals))
+                final = search.forward(final, [q.parameter for q in proposals], path)
+                final = search.backward(final, removed)
+    timings["path"] = time.perf_counter() - clock
+
+    chosen = [step for step in path[1:] if step.parameter in final.chosen]
+    named = None
+    if detected and chosen and final.reaches_noise_floor:
+        named = max(chosen, key=lambda step: step.delta_bic).cause
+    unexplained = detected and not final.reaches_noise_floor
 
     clock = time.perf_counter()
-    gain_cause = named or (refitted[0] if refitted else None)
-    gain = {"extension": None, "delta_log_likelihood": None, "delta_bic": None,
-            "delta_elpd": None, "heldout_rms_before": None, "heldout_rms_after": None}
-    extended = None
-    if gain_cause is not None:
-        extended = extended_lps[gain_cause.parameter]
-        _say(progress, f"gain of {gain_cause.parameter}: ELPD and held-out prediction ...")
+    if chosen:
+        strongest = max(chosen, key=lambda step: step.delta_bic)
+        gain_model, gain_fit, gain_name = final.model, final.fit, strongest.parameter
+        gain_analyses = final.analyses
+        ll_gain = final.log_likelihood
+    elif refitted:
+        gain_cause = refitted[0]
+        gain_model, gain_fit, gain_name = (extended_lps[gain_cause.parameter], gain_cause.refit,
+                                           gain_cause.parameter)
+        gain_analyses = gain_cause.analyses
+        ll_gain = ll_base + gain_cause.delta_log_likelihood
+    else:
+        gain_model = gain_fit = gain_name = gain_analyses = None
+    gain = {"extension": None, "extensions": [], "delta_log_likelihood": None,
+            "delta_bic": None, "delta_elpd": None, "heldout_rms_before": None,
+            "heldout_rms_after": None}
+    if gain_model is not None:
+        _say(progress, f"gain of {', '.join(final.chosen) or gain_name}: ELPD and held-out "
+                       "prediction ...")
         elpd_base = _elpd(lp, baseline, n_draws, rng)
-        elpd_ext = _elpd(extended, gain_cause.refit, n_draws, rng)
+        elpd_ext = _elpd(gain_model, gain_fit, n_draws, rng)
+        after = (final.heldout_rms if chosen
+                 else _heldout_rms(gain_model, gain_fit.values, heldout_fraction))
         gain.update(
-            extension=gain_cause.parameter,
-            delta_log_likelihood=float(gain_cause.delta_log_likelihood),
-            delta_bic=float(gain_cause.delta_bic),
+            extension=gain_name, extensions=list(final.chosen) or [gain_name],
+            delta_log_likelihood=float(ll_gain - ll_base),
+            delta_bic=float(bic_base - _bic(gain_model, ll_gain)),
             delta_elpd=(None if elpd_base is None or elpd_ext is None
                         else float(elpd_ext["elpd_loo"] - elpd_base["elpd_loo"])),
-            heldout_rms_before=_heldout_rms(lp, baseline.values, heldout_fraction).tolist(),
-            heldout_rms_after=_heldout_rms(extended, gain_cause.refit.values,
-                                           heldout_fraction).tolist())
+            heldout_rms_before=first_state.heldout_rms.tolist(),
+            heldout_rms_after=np.asarray(after).tolist())
     timings["gain"] = time.perf_counter() - clock
 
-    criterion = (f"name a cause only when the baseline residuals show a discrepancy, the refit "
-                 f"gains delta BIC > {DECISIVE_BIC:g}, and the extended model's residuals pass "
-                 f"the detection rule ({analyses[0].rule}) in every channel")
+    criterion = (f"add a term only when its refit gains delta BIC > {DECISIVE_BIC:g} over the "
+                 "model before it, stop when the residuals pass the detection rule "
+                 f"({analyses[0].rule}) in every channel or no candidate is decisive, then "
+                 f"drop every term whose removal costs delta BIC <= {DECISIVE_BIC:g}; the "
+                 "misfit is explained only when the final model reaches the noise floor")
     return Diagnosis(baseline=baseline, analyses=analyses, noise_floor=floor, residual_rms=rms,
                      discrepancy_detected=detected, ranked=ranked, named=named,
-                     unexplained=unexplained, gain=gain, extended=extended,
+                     unexplained=unexplained, gain=gain, extended=gain_model,
                      interval_prob=float(interval_prob), heldout_fraction=float(heldout_fraction),
-                     criterion=criterion, timings=timings)
+                     criterion=criterion, timings=timings, path=path, final=final,
+                     removed=removed, proposals=proposals, extended_fit=gain_fit,
+                     extended_analyses=gain_analyses)
+
+
+@dataclass
+class PathStep:
+    """One model of the forward path: the terms added so far and its fit.
+
+    Attributes
+    ----------
+    step : int
+        0 for the baseline.
+    parameter : str or None
+        The term this step added (None for the baseline and after a backward drop).
+    chosen : list of str
+        Every term added so far (still in the model).
+    model : LogPosterior
+    fit : FitResult
+    analyses : list of ResidualAnalysis
+    log_likelihood, bic : float
+    delta_bic : float or None
+        Against the previous model of the path.
+    explained_fraction : float
+        Share of the baseline's misfit beyond the noise floor removed so far.
+    residual_rms : ndarray, shape (n_links,)
+        Pooled over the records (rad).
+    heldout_rms : ndarray, shape (n_links,)
+        On the held-out later part of every record, fitted without it (rad).
+    misfit : float
+        Residual rms over the noise floor, the rms over the channels.
+    cause : Cause or None
+        The refitted candidate of this step.
+    """
+
+    step: int
+    parameter: str | None
+    chosen: list
+    model: LogPosterior
+    fit: FitResult
+    analyses: list
+    log_likelihood: float
+    bic: float
+    delta_bic: float | None
+    explained_fraction: float
+    residual_rms: np.ndarray
+    heldout_rms: np.ndarray
+    misfit: float
+    cause: Cause | None = None
+
+    @property
+    def reaches_noise_floor(self) -> bool:
+        """Whether the residuals pass the detection rule in every channel of every record."""
+        return not any(a.discrepancy_detected for a in self.analyses)
+
+    @property
+    def outside_library(self) -> bool:
+        return self.parameter is not None and is_torque_term(
+            parse_extension_parameter(self.parameter, self.model.n_links)[0])
+
+    def to_dict(self, interval_prob) -> dict:
+        """``{step, effect, where, parameter, value, interval, delta_bic, ...}``."""
+        out = {"step": self.step, "effect": None, "where": None, "parameter": self.parameter,
+               "value": None, "interval": None, "delta_bic": _opt(self.delta_bic),
+               "explained_fraction": float(self.explained_fraction),
+               "heldout_rms": self.heldout_rms.tolist(), "residual_rms": self.residual_rms.tolist(),
+               "misfit": float(self.misfit), "reaches_noise_floor": self.reaches_noise_floor,
+               "outside_library": self.outside_library, "formula": None}
+        if self.parameter is not None:
+            effect, index = parse_extension_parameter(self.parameter, self.model.n_links)
+            out.update(effect=effect, where=placement(effect, index),
+                       value=float(self.fit.values[self.parameter]),
+                       interval=_interval_at(self.model, self.fit, self.parameter, interval_prob),
+                       formula=term_formula(self.parameter, self.fit.values[self.parameter],
+                                            self.model.n_links))
+        return out
+
+
+def term_formula(parameter: str, value: float, n_links: int) -> str:
+    """The term as it acts: ``"joint 3 torque -0.0213 * sin(6 (psi3 - psi2))"``."""
+    effect, index = parse_extension_parameter(parameter, n_links)
+    e = get_effect(effect)
+    return f"{placement(effect, index)}: {effect} = {value:.4g} in {e.description}"
+
+
+class _PathSearch:
+    """The forward and backward steps of :func:`diagnose`, sharing its weights and misfit."""
+
+    def __init__(self, lp, names, *, weights, total, misfit, n_confirm, heldout_fraction,
+                 max_terms, progress):
+        self.lp, self.names, self.weights = lp, names, weights
+        self.total, self.misfit = total, misfit
+        self.n_confirm, self.heldout_fraction = n_confirm, heldout_fraction
+        self.max_terms, self.progress = max_terms, progress
+
+    def state(self, model, result, chosen, analyses, *, step, cause, delta_bic=None):
+        ll = _log_likelihood(model, result.theta)
+        after = sum(a.n_samples * float(np.sum((a.residual_rms * self.weights) ** 2))
+                    for a in analyses)
+        floor, rms = _pooled(analyses, "noise_floor"), _pooled(analyses, "residual_rms")
+        return PathStep(step=step, parameter=None if cause is None else cause.parameter,
+                        chosen=list(chosen), model=model, fit=result, analyses=analyses,
+                        log_likelihood=ll, bic=float(_bic(model, ll)), delta_bic=delta_bic,
+                        explained_fraction=float(np.clip((self.total - after) / self.misfit,
+                                                         0.0, 1.0)),
+                        residual_rms=rms,
+                        heldout_rms=_heldout_rms(model, result.values, self.heldout_fraction),
+                        misfit=float(np.sqrt(np.mean((rms / floor) ** 2))), cause=cause)
+
+    def _refits(self, state, remaining):
+        """Score the remaining candidates at ``state``'s optimum and refit the best."""
+        scores, _ = _score_test(state.model, state.fit, remaining, self.weights)
+        causes = sorted((Cause(parameter=name, effect=effect,
+                               where=placement(effect, parse_extension_parameter(
+                                   name, self.lp.n_links)[1]),
+                               score=drop, estimate=estimate,
+                               explained_fraction=min(drop / self.misfit, 1.0))
+                         for name, effect, drop, estimate in scores), key=lambda c: -c.score)
+        models = {}
+        for cause in causes[:self.n_confirm]:
+            if cause.score <= 0:
+                continue
+            model, result = _refit(state.model, state.fit, cause, self.progress)
+            ll = _log_likelihood(model, result.theta)
+            cause.refit = result
+            cause.delta_log_likelihood = ll - state.log_likelihood
+            cause.delta_bic = float(state.bic - _bic(model, ll))
+            cause.analyses, _ = _analyse(model, result.theta)
+            models[cause.parameter] = model
+        return [c for c in causes if c.refit is not None], models
+
+    def forward(self, state, candidates, path, *, first_refits=None):
+        """Add the most decisive candidate while the residuals are above the noise floor."""
+        while not state.reaches_noise_floor and len(state.chosen) < self.max_terms:
+            remaining = [name for name in candidates if name not in state.model.extension_names]
+            if not remaining:
+                break
+            if first_refits is not None:
+                refits, models = first_refits
+                first_refits = None
+            else:
+                refits, models = self._refits(state, remaining)
+            best = max(refits, key=lambda c: c.delta_bic, default=None)
+            if best is None or not best.delta_bic > DECISIVE_BIC:
+                _say(self.progress, "forward: nothing more is decisive"
+                     + ("" if best is None else f" (best {best.parameter}, delta BIC "
+                                                f"{best.delta_bic:.1f})"))
+                break
+            state = self.state(models[best.parameter], best.refit, state.chosen + [best.parameter],
+                               best.analyses, step=path[-1].step + 1, cause=best,
+                               delta_bic=best.delta_bic)
+            path.append(state)
+            _say(self.progress, f"forward step {state.step}: {best.parameter} = "
+                                f"{best.refit.values[best.parameter]:.4g}, delta BIC "
+                                f"{best.delta_bic:.1f}, misfit {state.misfit:.3g} x floor")
+        return state
+
+    def backward(self, state, removed):
+        """Drop, once each, every chosen term whose removal is not decisively worse."""
+        for name in list(state.chosen):
+            if len(state.chosen) < 2:
+                break  # a single term was decisive against the model without it
+            model = state.model.derive(
+                free_extensions=[x for x in state.model.extension_names if x != name])
+            result = fit(model, _values_for(model, state.fit.values), continuation=False,
+                         final_nelder_mead=False)
+            ll = _log_likelihood(model, result.theta)
+            loss = float(_bic(model, ll) - state.bic)
+            _say(self.progress, f"backward: dropping {name} costs delta BIC {loss:.1f}")
+            if loss <= DECISIVE_BIC:
+                analyses, _ = _analyse(model, result.theta)
+                removed.append({"parameter": name, "delta_bic_loss": loss})
+                state = self.state(model, result, [x for x in state.chosen if x != name],
+                                   analyses, step=state.step, cause=None)
+        return state
+
+
+def _interval_at(model, result, name, prob):
+    """Laplace interval of ``name`` at ``result``, cut to its prior's support."""
+    i = result.names.index(name)
+    sd = float(np.sqrt(result.covariance[i, i]))
+    value = float(result.values[name])
+    z = float(norm.ppf(0.5 + prob / 2))
+    support_low, support_high = model.priors[name].bounds()
+    return [max(value - z * sd, support_low), min(value + z * sd, support_high)]
 
 
 def _candidate_names(lp, candidates):

@@ -42,17 +42,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import statistics
 import sys
-import time
 
 import numba
 import numpy as np
-import scipy
 from scipy.integrate import solve_ivp
 
 import bayespend as bp
+from timing import machine, median_time
 from bayespend.model import generalized_forces, mass_matrix
 from bayespend.simulate import DEFAULT_MAX_STEP
 
@@ -65,16 +62,6 @@ TARGET_MS_PER_CORE = 3.0
 TARGET_MS_SINGLE = 3.0
 TARGET_RK45_RATIO = 1000.0
 TARGET_DEVIATION_DEG = 0.005
-
-
-def _median_time(call, repeats):
-    """Median wall time (s) of ``repeats`` calls, and the last call's result."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = call()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), result
 
 
 def _deviation_deg(angles, reference):
@@ -137,14 +124,14 @@ def run(repeats, batch):
                      "n_rhs": int(n_rhs)}
 
     _log("tight reference (DOP853, rtol 1e-12) ...")
-    ref_seconds, ref_result = _median_time(
+    ref_seconds, ref_result = median_time(
         lambda: bp.simulate(mu, forcing, t, backend="scipy", rtol=1e-12, atol=1e-12), 1)
     ref = ref_result.angles
 
     _log("fast path, single ...")
     bp.simulate(mu, forcing, t)
     for key, max_step in (("fast", DEFAULT_MAX_STEP), ("fast_half_step", 0.5 * DEFAULT_MAX_STEP)):
-        seconds, result = _median_time(
+        seconds, result = median_time(
             lambda: bp.simulate(mu, forcing, t, max_step=max_step), repeats)
         add(key, f"fast, max_step {max_step:g}", seconds, result.angles, result.n_rhs)
 
@@ -153,7 +140,7 @@ def run(repeats, batch):
     mus = mu * (1 + PERTURBATION * rng.standard_normal((batch, mu.size)))
     mus[0] = mu
     bp.simulate_batch(mus[:2], forcing, t)
-    seconds, result = _median_time(lambda: bp.simulate_batch(mus, forcing, t), repeats)
+    seconds, result = median_time(lambda: bp.simulate_batch(mus, forcing, t), repeats)
     if result.n_failed:
         raise RuntimeError(f"{result.n_failed} of {batch} batched simulations failed")
     add("fast_batch", f"fast, batch of {batch}", seconds / batch, result.angles[0],
@@ -162,11 +149,11 @@ def run(repeats, batch):
     for key, method, rtol, atol in (("rk45", "RK45", 1e-6, 1e-9),
                                     ("dop853", "DOP853", 1e-8, 1e-11)):
         _log(f"user-style solve_ivp {method} ...")
-        seconds, (angles, nfev) = _median_time(
+        seconds, (angles, nfev) = median_time(
             lambda: user_solve_ivp(mu, t, method, rtol, atol), 1)
         add(key, f"user solve_ivp {method} {rtol:g}", seconds, angles, nfev)
     _log("solve_ivp RK45 through bayespend.model ...")
-    seconds, (angles, nfev) = _median_time(lambda: naive_solve_ivp(mu, t, "RK45", 1e-6, 1e-9), 1)
+    seconds, (angles, nfev) = median_time(lambda: naive_solve_ivp(mu, t, "RK45", 1e-6, 1e-9), 1)
     add("rk45_model", "model-fn solve_ivp RK45 1e-6", seconds, angles, nfev)
 
     add("reference", "reference DOP853 rtol 1e-12", ref_seconds, None, ref_result.n_rhs)
@@ -192,14 +179,11 @@ def run(repeats, batch):
         {"name": f"fast (max_step {DEFAULT_MAX_STEP:g}) deviation <= {TARGET_DEVIATION_DEG:g} deg",
          "value": f"{deviation:.2g} deg", "passed": deviation <= TARGET_DEVIATION_DEG},
     ]
-    machine = {"cores": n_cores, "numba_threads": numba.get_num_threads(),
-               "processor": platform.processor() or platform.machine(),
-               "python": platform.python_version(), "numpy": np.__version__,
-               "scipy": scipy.__version__, "numba": numba.__version__}
+    machine_info = machine()
     settings = {"repeats": repeats, "batch": batch, "duration_s": DURATION, "dt_s": DT,
                 "n_samples": t.size, "forcing": forcing.to_dict(),
                 "perturbation": PERTURBATION, "seed": SEED}
-    return {"machine": machine, "settings": settings, "results": rows, "targets": targets}
+    return {"machine": machine_info, "settings": settings, "results": rows, "targets": targets}
 
 
 def _cell(value, fmt):

@@ -27,17 +27,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import statistics
 import sys
-import time
 from itertools import combinations
 
 import numpy as np
-import scipy
 
 import bayespend as bp
+from timing import machine, median_time
 from bayespend.model import joint_to_generalized
 from bayespend.start import start_from_data
 
@@ -48,16 +44,6 @@ SEED = 20240601
 
 TARGET_SECONDS = 1.0
 TARGET_MAX_ERROR = 0.2
-
-
-def _median_time(call, repeats):
-    """Median wall time (s) of ``repeats`` calls, and the last call's result."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = call()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), result
 
 
 def baseline(record, forcing):
@@ -102,9 +88,9 @@ def run(repeats):
 
     _log("start_from_data ...")
     start_from_data(record, forcing)
-    seconds, start = _median_time(lambda: start_from_data(record, forcing), repeats)
+    seconds, start = median_time(lambda: start_from_data(record, forcing), repeats)
     _log("baseline ...")
-    base_seconds, base_mu = _median_time(lambda: baseline(record, forcing), repeats)
+    base_seconds, base_mu = median_time(lambda: baseline(record, forcing), repeats)
     rows = {}
     for key, label, secs, estimate in (("start", "start_from_data", seconds, start.mu),
                                        ("baseline", "np.gradient x2 + lstsq", base_seconds,
@@ -123,14 +109,12 @@ def run(repeats):
          "value": f"{rows['start']['max_rel_error']:.3g}",
          "passed": rows["start"]["max_rel_error"] <= TARGET_MAX_ERROR},
     ]
-    machine = {"cores": os.cpu_count(), "processor": platform.processor() or platform.machine(),
-               "python": platform.python_version(), "numpy": np.__version__,
-               "scipy": scipy.__version__}
+    machine_info = machine()
     settings = {"repeats": repeats, "duration_s": DURATION, "dt_s": DT, "n_samples": t.size,
                 "noise_deg": NOISE_DEG, "forcing": forcing.to_dict(), "seed": SEED,
                 "window_s": start.window, "n_rows": start.n_rows,
                 "equation_residual": start.equation_residual}
-    return {"machine": machine, "settings": settings, "results": rows, "targets": targets,
+    return {"machine": machine_info, "settings": settings, "results": rows, "targets": targets,
             "start": start.to_dict()}
 
 

@@ -27,7 +27,7 @@ import pytest
 
 import bayespend as bp
 from bayespend.discrepancy import candidate_parameters, diagnose
-from bayespend.extensions import EXTENSION_NAMES, extension_parameters
+from bayespend.extensions import EXTENSION_NAMES, extension_parameters, is_torque_term
 from bayespend.likelihood import Experiment, LogPosterior
 
 TIMES = np.arange(2001) * 0.01
@@ -56,6 +56,9 @@ NOT_HIDDEN = {
     # Named at 0.01 N m in joint 1 and 0.005 N m in joint 3 (one seed, delta BIC 700-1700,
     # sensor_offset the runner-up): far above detectability, the lower end is not measured.
     "torque_bias": "new in the registry; its range near detectability is not measured",
+    # forcing_delay is a candidate only with drives at two or more frequencies: on one
+    # record it is forcing_phase exactly (phase - 2 pi freq dt).
+    "forcing_delay": "needs records at several drive frequencies; these cases have one",
 }
 #: Seed of each effect's fast case, and of its slow ones.
 FAST_SEEDS = [0]
@@ -140,7 +143,9 @@ def test_more_hidden_effects_are_named(effect, seed, record_with, run):
 
 def test_the_hidden_cases_cover_every_effect():
     assert not set(HIDDEN_EFFECTS) & set(NOT_HIDDEN)
-    assert set(HIDDEN_EFFECTS) | set(NOT_HIDDEN) == set(EXTENSION_NAMES)
+    # Torque terms outside the library are registered by diagnoses, not hidden here.
+    library = {name for name in EXTENSION_NAMES if not is_torque_term(name)}
+    assert set(HIDDEN_EFFECTS) | set(NOT_HIDDEN) == library
     assert set(MAGNITUDES) == set(HIDDEN_EFFECTS)
     for effect in HIDDEN_EFFECTS:
         assert hidden_case(effect, 0)[0].split("[")[0] == effect
@@ -185,7 +190,10 @@ def test_candidates_follow_the_forcing_and_the_free_parameters(record_with, driv
     lp = LogPosterior(Experiment(record, drive_06hz), free_extensions=["sensor_gain[1]"])
     names = candidate_parameters(lp)
     assert "sensor_gain[1]" not in names and "forcing_lag" in names
-    assert len(names) == len(extension_parameters(3)) - 1
+    # Every library coefficient but the free one and forcing_delay (one drive frequency).
+    library = [n for n in extension_parameters(3) if not is_torque_term(n.split("[")[0])]
+    assert "forcing_delay" not in names
+    assert len(names) == len(library) - 2
     free_swing = bp.Record(times=TIMES[:200], angles=record.angles[:200])
     lp = LogPosterior(Experiment(free_swing, bp.NoForcing(), initial_state="record"))
     assert "forcing_lag" not in candidate_parameters(lp)

@@ -1,0 +1,175 @@
+"""Several effects at once: the forward path names each, the backward step adds nothing.
+
+Every compound record is 20 s of the reference experiment (0.6 Hz) at
+0.1 deg noise, generated at a finer step (0.0025 s) than the fits use, with
+two or three effects of different kinds hidden in it.  A case is drawn from
+a generator seeded by the seed alone: the kinds, their placements (joint 1
+stiffness excluded: M1 absorbs it, see tests/test_discrepancy.py) and
+magnitudes.  The magnitude ranges are those of tests/test_discrepancy.py,
+near what one effect alone on this record shows.
+
+Also here: the torque basis term (one compiled term, its settings selecting
+the function) against the SciPy path, and the clock offset of the drive.
+"""
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.discrepancy import diagnose
+from bayespend.extensions import (EXTENSION_NAMES, BasisFactor, extension_parameters,
+                                  is_torque_term, register_torque_term, unregister)
+from bayespend.likelihood import Experiment, LogPosterior
+
+TIMES = np.arange(2001) * 0.01
+GENERATOR_STEP = 0.0025
+
+#: Magnitudes (low, high), drawn log-uniformly; as in tests/test_discrepancy.py.
+MAGNITUDES = {
+    "coulomb_friction": (0.01, 0.02),     # N m
+    "quadratic_drag": (0.005, 0.01),      # kg m^2
+    "joint_stiffness": (0.2, 0.4),        # N m / rad
+    "forcing_lag": (0.01, 0.03),          # s
+    "sensor_offset": (0.003, 0.006),      # rad, either sign
+    "sensor_gain": (0.02, 0.04),          # either sign
+}
+FAST_SEEDS = [0]
+SLOW_SEEDS = list(range(1, 21))
+
+
+@pytest.fixture(autouse=True)
+def _no_new_torque_terms():
+    """Torque terms a test registers are removed after it: the registry is global."""
+    before = set(EXTENSION_NAMES)
+    yield
+    for name in set(EXTENSION_NAMES) - before:
+        if is_torque_term(name):
+            unregister(name)
+
+
+def compound_case(seed):
+    """(truth: parameter -> value, extensions dict, noise seed) of compound case ``seed``.
+
+    Two effects for even seeds, three for odd ones, of different kinds.
+    """
+    rng = np.random.default_rng([20240611, seed])
+    kinds = [str(k) for k in rng.choice(sorted(MAGNITUDES), size=2 + seed % 2, replace=False)]
+    truth, extensions = {}, {}
+    for effect in kinds:
+        names = [n for n in extension_parameters(3, [effect]) if n != "joint_stiffness[1]"]
+        name = names[rng.integers(len(names))]
+        low, high = MAGNITUDES[effect]
+        value = float(np.exp(rng.uniform(np.log(low), np.log(high))))
+        if effect.startswith("sensor_"):
+            value *= float(rng.choice([-1, 1]))
+        truth[name] = value
+        if "[" in name:
+            index = int(name[name.index("[") + 1:-1]) - 1
+            extensions[effect] = [value if i == index else 0.0 for i in range(3)]
+        else:
+            extensions[effect] = value
+    return truth, extensions, int(rng.integers(2 ** 31))
+
+
+def run_compound(seed, reference_mu, drive, noise_sd):
+    truth, extensions, noise_seed = compound_case(seed)
+    record = bp.synthetic_record(reference_mu, drive, TIMES, noise_sd=noise_sd, seed=noise_seed,
+                                 extensions=extensions, max_step=GENERATOR_STEP)
+    lp = LogPosterior(Experiment(record, drive))
+    return truth, diagnose(lp, start=reference_mu, seed=0, interval_prob=0.999)
+
+
+def check_compound(truth, d):
+    """Every planted effect named, in place, its interval over the truth; extras returned."""
+    assert d.discrepancy_detected
+    named = {name: c for c in d.named_causes for name in c["parameters"]}
+    for name, value in truth.items():
+        assert name in named, (name, truth, list(named), d.to_dict()["path"])
+        # 99.9 % intervals, as in tests/test_discrepancy.py: with 2-3 terms per
+        # case and 20 cases, 95 % ones would miss about three times by chance.
+        low, high = named[name]["interval"][name]
+        assert low <= value <= high, (name, value, named[name])
+        effect = name.split("[")[0]
+        assert named[name]["effect"] == effect
+    return sorted(set(named) - set(truth))
+
+
+@pytest.mark.parametrize("seed", FAST_SEEDS)
+def test_a_compound_discrepancy_is_named_term_by_term(seed, reference_mu, drive_06hz, noise_sd):
+    truth, d = run_compound(seed, reference_mu, drive_06hz, noise_sd)
+    extra = check_compound(truth, d)
+    assert not extra, (extra, truth)
+    assert not d.unexplained and d.named_cause is not None
+    out = d.to_dict()
+    path = out["path"]
+    assert path[0]["parameter"] is None and len(path) >= 1 + len(truth)
+    # Each kept step is decisive, and the held-out rms improves at each.
+    for before, after in zip(path[:-1], path[1:]):
+        assert after["delta_bic"] > 10
+        assert np.mean(after["heldout_rms"]) < np.mean(before["heldout_rms"])
+    assert path[-1]["explained_fraction"] > 0.8
+    assert set(out["gain"]["extensions"]) == set(truth)
+    assert any(line.startswith("| 1 |") for line in d.summary_lines())
+
+
+@pytest.mark.slow
+def test_compound_paths_hold_at_most_one_false_term_in_twenty(reference_mu, drive_06hz,
+                                                              noise_sd):
+    false_paths = []
+    for seed in SLOW_SEEDS:
+        truth, d = run_compound(seed, reference_mu, drive_06hz, noise_sd)
+        extra = check_compound(truth, d)
+        if extra:
+            false_paths.append((seed, extra))
+    # The issue's bound: a term that was not planted in at most 1 of 20 paths.
+    assert len(false_paths) <= 1, false_paths
+
+
+def test_a_torque_basis_term_simulates_alike_on_both_paths():
+    detent = register_torque_term(BasisFactor("sin", 3, 2, 6))
+    product = register_torque_term([BasisFactor("drive"), BasisFactor("cos", 1, 0, 1)])
+    rate = register_torque_term(BasisFactor("rate_abs", 2, 0))
+    assert detent.name == "torque_term_sin6_psi3_psi2"
+    assert product.name == "torque_term_drive_x_cos1_psi1"
+    assert register_torque_term(BasisFactor("sin", 3, 2, 6)) is detent  # idempotent
+    times = np.arange(0, 10.001, 0.01)
+    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    ext = {detent.name: [0, 0, -0.05], product.name: [0, 0.05, 0], rate.name: [0.01, 0, 0]}
+    fast = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, max_step=GENERATOR_STEP)
+    scipy = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, backend="scipy")
+    plain = bp.simulate(bp.PAPER_PARAMS, drive, times, max_step=GENERATOR_STEP)
+    assert fast.success and scipy.success
+    # RK4 at a quarter of the default step: 6e-6 deg from the reference
+    # (measured); a wrong function, joint or sign costs degrees.
+    assert np.rad2deg(np.abs(fast.angles - scipy.angles).max()) < 1e-3
+    assert np.rad2deg(np.abs(fast.angles - plain.angles).max()) > 1.0
+
+
+def test_a_stribeck_basis_term_is_the_stribeck_friction():
+    term = register_torque_term(BasisFactor("stribeck", 2, 1))
+    times = np.arange(0, 5.001, 0.01)
+    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    basis = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={term.name: [0, -0.03, 0]})
+    library = bp.simulate(bp.PAPER_PARAMS, drive, times,
+                          extensions={"stribeck_friction": [0, 0.03, 0]})
+    np.testing.assert_allclose(basis.angles, library.angles, atol=1e-12)
+
+
+def test_a_clock_offset_of_the_drive_is_its_phase_shift():
+    times = np.arange(0, 10.001, 0.01)
+    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    dt = 0.05
+    delayed = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={"forcing_delay": dt})
+    shifted = bp.simulate(bp.PAPER_PARAMS, drive, times,
+                          extensions={"forcing_phase": -2 * np.pi * drive.freq * dt})
+    reference = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={"forcing_delay": dt},
+                            backend="scipy")
+    np.testing.assert_array_equal(delayed.angles, shifted.angles)
+    # The default step, 0.0028 deg from the reference on the reference experiment.
+    assert np.rad2deg(np.abs(delayed.angles - reference.angles).max()) < 0.005
+    # A batch of different offsets runs as one batch per drive phase.
+    batch = bp.simulate_batch(np.array([bp.PAPER_PARAMS] * 3), drive, times,
+                              extensions=[{"forcing_delay": dt}, {}, {"forcing_delay": dt}])
+    np.testing.assert_array_equal(batch.angles[0], delayed.angles)
+    np.testing.assert_array_equal(batch.angles[2], delayed.angles)
+    assert np.abs(batch.angles[1] - delayed.angles).max() > 1e-3
