@@ -615,16 +615,31 @@ def _cmd_calibrate_posterior(args):
                               n_draws=args.draws, seed=args.seed, out=out,
                               scheduler=args.scheduler, n_workers=args.workers,
                               progress=not args.quiet)
+    from .report_page import Image, Section, Table, write_page
+
     sbc.save(out / "sbc.json")
+    figure = plot_rank_histograms(sbc, n_bins=args.bins)
     with atomic_write(out / "sbc_ranks.png") as temporary:
-        plot_rank_histograms(sbc, n_bins=args.bins).savefig(temporary, dpi=120)
+        figure.savefig(temporary, dpi=120)
     summary = sbc.summary(args.bins)
+    write_page(out, [Section("Simulation-based calibration", [
+        f"{sbc.n_datasets} datasets drawn from the prior, each fitted and sampled; the rank of "
+        "each true value among its posterior draws.",
+        Table(["quantity", "value"], [
+            ["all rank histograms within the 99 % band", str(summary["all_within_band"])],
+            ["coverage of the 50 % intervals", "{:.2f}-{:.2f}".format(*summary["coverage_50_range"])],
+            ["coverage of the 90 % intervals", "{:.2f}-{:.2f}".format(*summary["coverage_90_range"])],
+            ["failed datasets", summary["n_failed"]]]),
+        Image(figure, "Rank of each true value among the posterior draws, per parameter. Look "
+                      "for: bars inside the grey band uniform ranks fill 99 % of the time; a "
+                      "U shape means intervals too narrow, a hump too wide, a slope a bias.")])],
+        title="bayespend calibrate posterior")
     print(f"{sbc.n_datasets} datasets ranked ({summary['n_failed']} failed; "
           f"{sbc.settings['ran']} run now, {sbc.settings['reused']} reused)")
     print(f"all rank histograms within the 99 % band: {summary['all_within_band']}; "
           "coverage of the 50 % intervals {:.2f}-{:.2f}, of the 90 % intervals {:.2f}-{:.2f}"
           .format(*summary["coverage_50_range"], *summary["coverage_90_range"]))
-    print(f"wrote {out / 'sbc.json'}, {out / 'sbc_ranks.png'}")
+    print(f"wrote {out / 'sbc.json'}, {out / 'sbc_ranks.png'}, {out / 'report.html'}")
     return 0
 
 
@@ -642,17 +657,30 @@ def _cmd_calibrate_diagnosis(args):
         noise_degs=_parse_floats(args.noise_deg, "--noise-deg", None),
         n_datasets=args.datasets, n_clean=args.clean, seed=args.seed, out=out,
         scheduler=args.scheduler, n_workers=args.workers, progress=not args.quiet)
+    from .report_page import Image, Section, Table, write_page
+
     power.save(out / "power.json")
     written = [out / "power.json"]
+    blocks = [Table(["record", "noise (deg)", "false alarms", "causes named"],
+                    [[f"{c['duration']:g} s", c["noise_deg"], f"{c['false_alarms']}/{c['n']}",
+                      f"{c['wrong_names']}/{c['n']}"] for c in power.clean],
+                    caption="Clean records: a false alarm is a discrepancy reported where there "
+                            "is none; a named cause there is a wrong name.")]
     for duration in power.settings["durations"]:
         for noise in power.settings["noise_degs"]:
             if not power.cells:
                 continue
             path = out / f"power_{duration:g}s_{noise:g}deg.png"
+            figure = plot_power_curves(power, duration=duration, noise_deg=noise)
             with atomic_write(path) as temporary:
-                plot_power_curves(power, duration=duration, noise_deg=noise).savefig(
-                    temporary, dpi=120)
+                figure.savefig(temporary, dpi=120)
             written.append(path)
+            blocks.append(Image(figure, f"Detection power against effect size, {duration:g} s "
+                                        f"at {noise:g} deg of noise. Look for: where each curve "
+                                        "crosses 80 %, the minimal detectable effect."))
+    write_page(out, [Section("The power of the diagnosis", blocks)],
+               title="bayespend calibrate diagnosis")
+    written.append(out / "report.html")
     for c in power.clean:
         print(f"clean records, {c['duration']:g} s at {c['noise_deg']:g} deg: false alarms "
               f"{c['false_alarms']}/{c['n']}, causes named {c['wrong_names']}/{c['n']}")

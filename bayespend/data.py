@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["DegreesWarning", "Record", "RecordError", "read_record", "write_record"]
+__all__ = ["DegreesWarning", "Record", "RecordError", "escape_control", "read_record", "write_record"]
 
 # Relative tolerance on the sampling intervals for a record to count as uniform.
 _UNIFORM_RTOL = 1e-6
@@ -59,6 +59,34 @@ class RecordError(ValueError):
 
 class DegreesWarning(UserWarning):
     """A radian angle column holds values that look like degrees."""
+
+
+#: Angular rate (rad/s, about 16 turns per second) beyond which a pendulum
+#: record's radian column is taken for degrees: the fastest laboratory links
+#: turn over at a few tens of rad/s, while degrees read as radians are 57x
+#: their true rate.
+MAX_PLAUSIBLE_RATE = 100.0
+
+
+def _typical_peak_rate(times, angle):
+    """The 99th percentile of ``|d angle / dt|`` between samples (robust to a few glitches)."""
+    if angle.size < 2:
+        return 0.0
+    return float(np.percentile(np.abs(np.diff(angle) / np.diff(times)), 99))
+
+
+# C0 and C1 control characters and DEL, but not tab: a terminal acts on them
+# (an ANSI escape sequence recolours or rewrites the screen).
+_CONTROL_RE = re.compile(r"[\x00-\x08\x0a-\x1f\x7f-\x9f]")
+
+
+def escape_control(text):
+    """``text`` with its control characters shown as escapes (``\x1b``), safe to print.
+
+    Messages and descriptions that quote a file's content pass through it, so
+    that a comment line holding an ANSI escape sequence is shown, not obeyed.
+    """
+    return _CONTROL_RE.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
 
 
 def _parse_comment(body):
@@ -213,6 +241,18 @@ class Record:
         return float(self.times[-1] - self.times[0])
 
     @property
+    def turning_links(self):
+        """tuple of int : Links (1-based) whose absolute angle spans more than a turn."""
+        span = np.ptp(self.angles, axis=0)
+        return tuple(int(i) + 1 for i in np.flatnonzero(span > 2 * np.pi))
+
+    @property
+    def turning_joints(self):
+        """tuple of int : Joints (1-based) whose relative angle spans more than a turn."""
+        span = np.ptp(np.diff(self.angles, axis=1, prepend=0.0), axis=0)
+        return tuple(int(i) + 1 for i in np.flatnonzero(span > 2 * np.pi))
+
+    @property
     def sample_interval(self):
         """float : Median interval between samples in seconds."""
         return float(np.median(np.diff(self.times)))
@@ -297,7 +337,7 @@ class Record:
         if self.comments:
             lines.append("  comments:")
             lines += [f"    {comment}" for comment in self.comments]
-        return "\n".join(lines)
+        return "\n".join(escape_control(line) for line in lines)
 
     def __repr__(self):
         return (
@@ -534,11 +574,15 @@ def read_record(path, *, n_links=None):
             angles[:, k - 1] = np.deg2rad(angles[:, k - 1])
             continue
         peak = float(np.max(np.abs(angles[:, k - 1])))
-        if peak > 2 * np.pi:
+        rate = _typical_peak_rate(times, angles[:, k - 1])
+        if peak > 2 * np.pi and rate > MAX_PLAUSIBLE_RATE:
+            # Beyond 2 pi a link may simply turn over (quietly accepted, see
+            # Record.turning_links); degrees read as radians also swing 57x
+            # too fast, and that is what gives them away.
             warnings.warn(
-                f"{where}, column 'psi{k}': max |psi{k}| = {peak:.6g} exceeds 2 pi; if "
-                f"the values are degrees, name the column psi{k}_deg. (A rotating link "
-                "can legitimately exceed 2 pi; then ignore this warning.)",
+                f"{where}, column 'psi{k}': max |psi{k}| = {peak:.6g} and rates near "
+                f"{rate:.3g} rad/s: these look like degrees; if so, name the column "
+                f"psi{k}_deg",
                 DegreesWarning,
                 stacklevel=2,
             )
@@ -595,5 +639,9 @@ def write_record(path, record, *, comments=None):
     with atomic_write(path) as temporary, \
             open(temporary, "w", encoding="utf-8", newline="\n") as handle:
         handle.write("\n".join(preamble) + "\n")
-        for row in np.hstack(columns).tolist():
-            handle.write(",".join(map(repr, row)) + "\n")
+        values = np.hstack(columns)
+        # In blocks: the Python floats of a whole long record would take ten
+        # times the memory of its array.
+        for start in range(0, values.shape[0], 10_000):
+            for row in values[start:start + 10_000].tolist():
+                handle.write(",".join(map(repr, row)) + "\n")

@@ -3,7 +3,7 @@
 :func:`sample` runs :class:`emcee.EnsembleSampler` on a caller's log posterior,
 keeps every finished step in an HDF5 file (when asked), resumes from it, and
 stops when the effective sample size asked for is reached (docs/design.md
-§3.3): the ESS is estimated as ``n_walkers * kept steps / max(tau)`` once the
+§3.5): the ESS is estimated as ``n_walkers * kept steps / max(tau)`` once the
 estimate of the integrated autocorrelation time ``tau`` is reliable (the chain
 at least ``min_tau_multiple`` times ``tau`` long and ``tau`` no longer moving by
 more than ``tau_rtol``), and confirmed by ArviZ's rank-normalised bulk ESS of
@@ -29,8 +29,9 @@ Facts about emcee 3.1.6 this module relies on (read from its source):
   one after the other give the same chain.  :func:`sample` therefore always
   sets the sampler's generator itself, from ``seed`` (fresh OS entropy when
   ``seed`` is None).
-- Every saved step stores the generator state after that step (in the HDF5
-  file as attributes ``random_state_0..4``).  A resumed run restores it, so
+- Every saved step stores the generator state after that step (emcee keeps
+  it as attributes ``random_state_0..4``; :class:`ChainBackend` in datasets,
+  two slots).  A resumed run restores it, so
   ``K`` steps, a stop (even a ``KeyboardInterrupt`` or a kill mid-step) and a
   resume for ``M`` more steps give bit for bit the chain of one ``K + M`` step
   run with the same seed; ``seed`` is not used when resuming.
@@ -40,40 +41,55 @@ Facts about emcee 3.1.6 this module relies on (read from its source):
   ``sampler.log_prob_fn`` by its own wrapper, so Ctrl-C is quiet and other
   exceptions propagate with a note giving the parameters.
 - :class:`emcee.backends.HDFBackend` opens and closes the file for every
-  step (a few ms per step) and bumps the stored iteration count last, so a
-  ``KeyboardInterrupt`` or a kill between or inside steps leaves every
-  finished step readable, as a rule: of about 210 SIGKILLs at random moments
-  of a run that spent most of its time writing, one left a file whose chain
-  could no longer be read ("len not positive after adjustment for EOA";
-  HDF5 keeps no journal), which :func:`sample` then reports instead of
-  overwriting.  Each step also leaves about 4 kB of dead space in the file
-  (the rewritten generator-state attributes), whatever the chain size.
+  step and bumps the stored iteration count last, but a ``KeyboardInterrupt``
+  inside that write can leave the generator state half rewritten (h5py
+  replaces an attribute by creating, deleting and renaming; one Ctrl-C in 9
+  left no ``random_state_0``, and emcee's silent ``set_state`` then failed on
+  resume), an interrupt raised in one of h5py's weakref callbacks is printed
+  and swallowed (the run goes on), and a kill while HDF5 allocates room (new
+  chunks, rewritten attributes: about 4 kB of dead space per step) could
+  leave a file whose chain no longer reads (1 in about 210 SIGKILLs).
+  :class:`ChainBackend` therefore writes each step as one transaction into
+  room allocated beforehand, with the iteration count written last, in
+  place; :func:`sample` defers Ctrl-C to the end of the step (a signal
+  handler sets a flag), then stops with the chain intact.  It also stores
+  the moves (:func:`bayespend.moves.moves_to_dict`), which a resume restores.
 - HDF5 locks the file while it is open: a reader in another process makes
   the writer's open fail with ``BlockingIOError``, and emcee's
   ``initialized`` then takes the file for a new one.  The backend used here
   waits for the lock (up to :data:`LOCK_TIMEOUT` s) instead.  Look at a
-  running chain with ``emcee.backends.HDFBackend(path, read_only=True)``
-  (it opens and closes the file per call) or
-  ``h5py.File(path, "r", locking=False)``, and close it promptly.
+  running chain with :func:`read_chain` or ``emcee.backends.HDFBackend(path,
+  read_only=True)`` (both open and close the file per call), and close any
+  other handle promptly.  A second writer is refused at once: :func:`sample`
+  holds :func:`writer_lock` on ``.NAME.lock`` beside the chain file.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import signal
+import tempfile
+import threading
 import time
 import warnings
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = [
+    "ChainBackend",
+    "ChainLockedError",
     "SampleResult",
     "ShortChainWarning",
     "default_moves",
     "describe_moves",
     "initial_walkers",
+    "read_chain",
     "sample",
+    "writer_lock",
 ]
 
 #: Default ESS the sampler stops at: enough for 5 %-quantiles and sds to
@@ -548,40 +564,301 @@ def _fmt_tau(tau, multiple):
 
 
 # --------------------------------------------------------------------------
-# Backend
+# Backend: the chain file, its writer lock, and Ctrl-C between steps
 # --------------------------------------------------------------------------
 
 
 LOCK_TIMEOUT = 60.0
-"""Seconds to keep retrying when another process holds a lock on the HDF5 file."""
+"""Seconds to keep retrying when another process holds HDF5's lock on the chain file."""
+
+#: Value of the ``format`` attribute of a chain file written by :class:`ChainBackend`.
+CHAIN_FORMAT = "bayespend-chain-1"
+#: Steps a new chain file has room for; the room doubles when it is full.
+_FIRST_CAPACITY = 64
 
 
-def _hdf_backend_class():
+class ChainLockedError(ValueError):
+    """Another process is writing the chain (or the run folder) already."""
+
+
+@contextmanager
+def writer_lock(path, *, what):
+    """Hold an exclusive lock on ``path`` (created, and removed on exit), or refuse at once.
+
+    An advisory ``flock`` lock: the kernel drops it when the process dies, so
+    a killed writer never leaves a folder locked (the stale file is reused).
+
+    Parameters
+    ----------
+    path : path-like
+        The lock file; its folder must exist.
+    what : str
+        What the lock guards, for the message (e.g. ``"the chain data/run/chain.h5"``).
+
+    Raises
+    ------
+    ChainLockedError
+        Another process holds the lock; the message gives its pid.
+    """
+    import fcntl
+
+    path = os.fspath(path)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ChainLockedError(f"{what} is being written by another process (pid {holder}); "
+                                   "wait for it to finish or stop it") from None
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file as we locked it: lock the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        # Removed while still held, so that no one locks the old file meanwhile.
+        os.unlink(path)
+        os.close(fd)
+
+
+class _DeferredInterrupt:
+    """Ctrl-C during :func:`sample`: a flag acted on between steps, never inside a write.
+
+    The first SIGINT sets :attr:`pending` (the run ends once the current step
+    is stored); a second one outside a write raises ``KeyboardInterrupt`` at
+    once, dropping the half-done step.  Raising from the handler at any other
+    moment could cut a write in half, or land in a weakref callback of h5py,
+    where Python prints and swallows it and the run goes on.
+    """
+
+    def __init__(self):
+        self.pending = False
+        self.writing = 0
+        self._saved = None
+
+    def install(self):
+        # Only the main thread gets signals; SIG_IGN (a background job) stays.
+        if threading.current_thread() is not threading.main_thread():
+            return
+        current = signal.getsignal(signal.SIGINT)
+        if current in (signal.SIG_IGN, None):
+            return
+        self._saved = current
+        signal.signal(signal.SIGINT, self._handle)
+
+    def restore(self):
+        if self._saved is not None:
+            signal.signal(signal.SIGINT, self._saved)
+            self._saved = None
+
+    def _handle(self, signum, frame):
+        if self.pending and not self.writing:
+            raise KeyboardInterrupt
+        self.pending = True
+
+    @contextmanager
+    def write(self):
+        self.writing += 1
+        try:
+            yield
+        finally:
+            self.writing -= 1
+
+
+def _hdf_backend_base():
     from emcee.backends import HDFBackend
 
-    class _WaitingHDFBackend(HDFBackend):
-        """emcee's HDFBackend, waiting (up to LOCK_TIMEOUT s) for a file lock held elsewhere.
+    return HDFBackend
 
-        HDF5 locks the file while it is open: a reader in another process
-        makes the writer's ``h5py.File(path, "a")`` fail with
-        ``BlockingIOError``, which would end the run, and emcee's
-        ``initialized`` would take the file for uninitialised.
-        """
 
-        def open(self, mode="r"):
-            deadline = time.monotonic() + LOCK_TIMEOUT
-            delay = 0.01
-            while True:
-                try:
-                    return super().open(mode)
-                except BlockingIOError as exc:
-                    if time.monotonic() > deadline:
-                        _add_note(exc, f"{self.filename} stayed locked by another process for {LOCK_TIMEOUT:g} s")
-                        raise
-                    time.sleep(delay)
-                    delay = min(0.5, 2 * delay)
+class ChainBackend(_hdf_backend_base()):
+    """emcee's HDFBackend, made safe against interrupts, kills and a second writer.
 
-    return _WaitingHDFBackend
+    Each step is one transaction: the step's chain, log_prob, acceptance and
+    generator state are written into room allocated beforehand (no HDF5
+    structure changes, only raw data), flushed, and only then is the stored
+    ``iteration`` bumped, in place.  A kill at any moment leaves either the
+    old or the new iteration count, and all it counts is on disk.  The
+    generator state is kept in two slots (after an odd and after an even
+    step), so the state of the last counted step is never overwritten.  When
+    the room is full, a file twice the size is written beside it and renamed
+    over it.  Readable by :class:`emcee.backends.HDFBackend` too (``chain``,
+    ``log_prob``, ``iteration``); files in emcee's own format (older runs) are
+    read, not resumed.
+
+    Parameters
+    ----------
+    filename : path-like
+    moves : list of dict or None, keyword-only
+        :func:`bayespend.moves.moves_to_dict` of the moves, stored by
+        :meth:`reset` (None: not storable).
+    read_only : bool, keyword-only
+    interrupts : _DeferredInterrupt, optional, keyword-only
+        Ctrl-C is deferred while it writes.
+    """
+
+    def __init__(self, filename, *, moves=None, read_only=False, interrupts=None):
+        super().__init__(os.fspath(filename), name="mcmc", read_only=read_only)
+        self.moves = moves
+        self.interrupts = interrupts
+
+    def open(self, mode="r"):
+        # HDF5 locks the file while it is open: a reader in another process
+        # makes an open fail with BlockingIOError; wait for it instead.
+        deadline = time.monotonic() + LOCK_TIMEOUT
+        delay = 0.01
+        while True:
+            try:
+                return super().open(mode)
+            except BlockingIOError as exc:
+                if time.monotonic() > deadline:
+                    _add_note(exc, f"{self.filename} stayed locked by another process for {LOCK_TIMEOUT:g} s")
+                    raise
+                time.sleep(delay)
+                delay = min(0.5, 2 * delay)
+
+    def _write_block(self):
+        return self.interrupts.write() if self.interrupts is not None else nullcontext()
+
+    @property
+    def own_format(self) -> bool:
+        """bool : The file is in :data:`CHAIN_FORMAT` (not emcee's own)."""
+        with self.open() as f:
+            return f[self.name].attrs.get("format") == CHAIN_FORMAT
+
+    @property
+    def stored_moves(self):
+        """list of dict or None : The moves stored with the chain."""
+        with self.open() as f:
+            text = f[self.name].attrs.get("moves")
+        return None if text is None else json.loads(text)
+
+    def reset(self, nwalkers, ndim):
+        """Start an empty chain (the file is replaced whole, atomically)."""
+        empty = {"chain": np.empty((0, nwalkers, ndim)), "log_prob": np.empty((0, nwalkers)),
+                 "accepted_steps": np.empty((0, nwalkers), dtype=np.uint8)}
+        self._replace_file(int(nwalkers), int(ndim), _FIRST_CAPACITY, empty, None, self.moves)
+
+    def _replace_file(self, n_walkers, n_dim, capacity, rows, states, moves):
+        """Write a complete chain file beside the old one, then rename it over it."""
+        import emcee
+        import h5py
+
+        directory, base = os.path.split(os.path.abspath(self.filename))
+        handle, temporary = tempfile.mkstemp(dir=directory, prefix=f".{base}.", suffix=".partial.h5")
+        os.close(handle)
+        n = rows["chain"].shape[0]
+        try:
+            with self._write_block():
+                with h5py.File(temporary, "w") as f:
+                    g = f.create_group(self.name)
+                    g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
+                                    "has_blobs": False, "format": CHAIN_FORMAT,
+                                    "moves": json.dumps(moves)})
+                    shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
+                              "accepted_steps": (n_walkers,)}
+                    for name, shape in shapes.items():
+                        data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
+                        data[:n] = rows[name]
+                        data[capacity - 1] = 0  # allocates the whole (contiguous) room now
+                    g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
+                    g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
+                    g.create_dataset("random_state_gauss", data=np.zeros(2))
+                    if states is not None:
+                        for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
+                            g[name][...] = states[name]
+                    g.attrs["iteration"] = np.int64(n)
+                os.replace(temporary, self.filename)
+        finally:
+            if os.path.exists(temporary):
+                os.unlink(temporary)
+
+    def grow(self, ngrow, blobs):
+        """Room is made step by step in :meth:`save_step`; blobs are not stored."""
+        if blobs is not None:
+            raise ValueError("ChainBackend does not store blobs: the log posterior must return floats")
+
+    def save_step(self, state, accepted):
+        """Store one step as one transaction (see the class docstring)."""
+        if state.blobs is not None:
+            raise ValueError("ChainBackend does not store blobs: the log posterior must return floats")
+        with self._write_block():
+            with self.open() as f:
+                g = f[self.name]
+                iteration, capacity = int(g.attrs["iteration"]), g["chain"].shape[0]
+                n_walkers, n_dim = int(g.attrs["nwalkers"]), int(g.attrs["ndim"])
+            if state.coords.shape != (n_walkers, n_dim) or np.shape(accepted) != (n_walkers,):
+                raise ValueError(f"save_step: a step of shape {state.coords.shape} for a chain of "
+                                 f"(n_walkers, n_dim) = {(n_walkers, n_dim)}")
+            if iteration >= capacity:
+                self._regrow(2 * capacity)
+            _, key, pos, has_gauss, cached = state.random_state
+            slot = (iteration + 1) % 2
+            with self.open("a") as f:
+                g = f[self.name]
+                g["chain"][iteration] = state.coords
+                g["log_prob"][iteration] = state.log_prob
+                g["accepted_steps"][iteration] = np.asarray(accepted, dtype=np.uint8)
+                g["random_state_key"][slot] = key
+                g["random_state_pos"][slot] = (pos, has_gauss)
+                g["random_state_gauss"][slot] = cached
+                # Everything the step holds reaches the file before the count
+                # that makes it part of the chain.
+                f.flush()
+                g.attrs.modify("iteration", np.int64(iteration + 1))
+
+    def _regrow(self, capacity):
+        with self.open() as f:
+            g = f[self.name]
+            n = int(g.attrs["iteration"])
+            rows = {name: g[name][:n] for name in ("chain", "log_prob", "accepted_steps")}
+            states = {name: g[name][...] for name in ("random_state_key", "random_state_pos",
+                                                      "random_state_gauss")}
+            moves = json.loads(g.attrs["moves"])
+            n_walkers, n_dim = int(g.attrs["nwalkers"]), int(g.attrs["ndim"])
+        self._replace_file(n_walkers, n_dim, capacity, rows, states, moves)
+
+    @property
+    def accepted(self):
+        """ndarray, shape (n_walkers,) : Accepted proposals of each walker over the stored steps."""
+        with self.open() as f:
+            g = f[self.name]
+            if g.attrs.get("format") != CHAIN_FORMAT:
+                return g["accepted"][...]
+            n = int(g.attrs["iteration"])
+            return g["accepted_steps"][:n].sum(axis=0, dtype=float)
+
+    @property
+    def random_state(self):
+        """tuple or None : The generator state after the last stored step (None before any)."""
+        with self.open() as f:
+            g = f[self.name]
+            if g.attrs.get("format") != CHAIN_FORMAT:
+                state = [v for k, v in sorted(g.attrs.items()) if k.startswith("random_state_")]
+                return tuple(state) if len(state) == 5 else None
+            n = int(g.attrs["iteration"])
+            if n == 0:
+                return None
+            slot = n % 2
+            pos, has_gauss = (int(v) for v in g["random_state_pos"][slot])
+            return ("MT19937", g["random_state_key"][slot], pos, has_gauss,
+                    float(g["random_state_gauss"][slot]))
+
+
+def _remove_partial_files(path):
+    """Remove what a writer killed while replacing the chain file left beside it."""
+    directory, base = os.path.split(os.path.abspath(path))
+    for name in os.listdir(directory):
+        if name.startswith(f".{base}.") and name.endswith(".partial.h5"):
+            os.unlink(os.path.join(directory, name))
 
 
 def _stored_iterations(backend):
@@ -590,25 +867,69 @@ def _stored_iterations(backend):
     return int(backend.iteration)
 
 
-def _open_backend(backend_path, resume, n_walkers, n_dim):
-    """The HDF5 backend and whether to continue from its last step."""
+def read_chain(path):
+    """The chain stored in an HDF5 file of :func:`sample`, checked to be readable.
+
+    Parameters
+    ----------
+    path : path-like
+        A chain file (this package's format or emcee's).
+
+    Returns
+    -------
+    chain : ndarray, shape (n_steps, n_walkers, n_dim)
+    log_prob : ndarray, shape (n_steps, n_walkers)
+    acceptance_fraction : ndarray, shape (n_walkers,)
+        NaN without steps.
+
+    Raises
+    ------
+    ValueError
+        The file is missing, not a chain file, or damaged.
+    """
+    import h5py
+
+    path = os.fspath(path)
+    try:
+        if not h5py.is_hdf5(path):
+            raise ValueError(f"{path} is not an HDF5 file")
+        backend = ChainBackend(path, read_only=True)
+        with backend.open() as f:
+            if backend.name not in f:
+                raise ValueError(f"{path} holds no chain")
+        n = int(backend.iteration)
+        n_walkers, n_dim = (int(s) for s in backend.shape)
+        if n == 0:
+            return np.empty((0, n_walkers, n_dim)), np.empty((0, n_walkers)), np.full(n_walkers, np.nan)
+        chain, log_prob = np.array(backend.get_chain()), np.array(backend.get_log_prob())
+        accepted = np.asarray(backend.accepted, dtype=float)
+    except (OSError, KeyError, AttributeError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is damaged and cannot be read ({type(exc).__name__}: {exc})") from None
+    if chain.shape != (n, n_walkers, n_dim) or log_prob.shape != (n, n_walkers):
+        raise ValueError(f"{path} is damaged: it says {n} steps but holds {chain.shape[0]}")
+    return chain, log_prob, accepted / n
+
+
+def _open_backend(backend_path, resume, n_walkers, n_dim, moves, interrupts):
+    """The chain file's backend and whether to continue from its last step."""
     import h5py
 
     path = os.fspath(backend_path)
     if os.path.exists(path) and not h5py.is_hdf5(path):
         raise ValueError(f"backend_path {path!r} exists and is not an HDF5 file; refusing to overwrite it")
-    backend = _hdf_backend_class()(path)
+    backend = ChainBackend(path, moves=moves, interrupts=interrupts)
     if os.path.exists(path):
         try:  # emcee's ``initialized`` would take an unreadable file for a new one
             with backend.open():
                 pass
             if resume and backend.initialized and _stored_iterations(backend) > 0:
-                backend.get_chain(), backend.get_log_prob(), backend.accepted, backend.random_state
+                read_chain(path)
+                backend.random_state, backend.stored_moves
         except BlockingIOError:
             raise
-        except OSError as exc:
+        except (OSError, ValueError, KeyError) as exc:
             raise ValueError(f"backend_path {path!r} is damaged and cannot be read ({exc}); "
-                             "a kill during a write can do this (HDF5 keeps no journal). "
+                             "a kill during a write by an older version can do this. "
                              "Move it away to start over") from exc
     if resume and backend.initialized:
         shape = tuple(int(s) for s in backend.shape)
@@ -617,12 +938,38 @@ def _open_backend(backend_path, resume, n_walkers, n_dim):
             raise ValueError(f"resume: the backend {path!r} holds (n_walkers, n_dim) = {shape}, "
                              f"but this run has {wanted}")
         if _stored_iterations(backend) > 0:
+            if not backend.own_format:
+                raise ValueError(f"resume: {path!r} was written in emcee's own format (by an older "
+                                 "bayespend): it can be read but not continued; start over")
             return backend, True
     if n_walkers is None:
         raise ValueError(f"initial is None but there is nothing to resume in {path!r}"
                          if resume else "initial is None: give starting walkers (or resume=True)")
     backend.reset(n_walkers, n_dim)  # start over (before the sampler checks the shape)
     return backend, False
+
+
+def _resume_moves(backend, moves):
+    """The moves of a resumed chain: the stored ones, or the given ones if they are the same."""
+    from .moves import MoveStorageError, moves_from_dict, moves_to_dict
+
+    stored = backend.stored_moves
+    if moves is None:
+        if stored is None:
+            raise ValueError(f"resume: the moves of {backend.filename} were not stored with it; "
+                             "give them (moves=...)")
+        return moves_from_dict(stored)
+    pairs = _normalise_moves(moves)
+    if stored is not None:
+        try:
+            given = moves_to_dict(pairs)
+        except MoveStorageError:
+            given = None
+        if given != stored:
+            raise ValueError(f"resume: the moves given ({describe_moves(pairs)}) differ from the "
+                             f"chain's ({describe_moves(moves_from_dict(stored))}); leave moves=None "
+                             "to continue with the chain's")
+    return pairs
 
 
 # --------------------------------------------------------------------------
@@ -673,7 +1020,8 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         Steps between evaluations of the rule when ``n_steps`` is None.
     moves : emcee moves, optional, keyword-only
         As :class:`emcee.EnsembleSampler` takes them; default
-        :func:`default_moves`.
+        :func:`default_moves`.  Stored with the chain; when resuming, None
+        continues with the stored moves, and moves given must equal them.
     backend_path : str or path-like, optional, keyword-only
         HDF5 file (:class:`emcee.backends.HDFBackend`) holding every finished
         step.  Without it the chain is kept in memory only.
@@ -707,8 +1055,10 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
     ValueError
         Bad shapes or options, ``n_walkers < 2 * n_dim``, initial walkers
         with log posterior -inf or not linearly independent, ``resume`` into
-        a file whose (n_walkers, n_dim) differ, or ``initial`` None with
-        nothing to resume.
+        a file whose (n_walkers, n_dim) differ, ``initial`` None with
+        nothing to resume, or moves that differ from the resumed chain's.
+    ChainLockedError
+        Another process is writing ``backend_path``.
 
     Warns
     -----
@@ -717,7 +1067,6 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         tau is unknown.
     """
     import emcee
-    from emcee.state import State
 
     n_dim, names = _n_dim_and_names(log_posterior)
     n_steps = _positive_int(n_steps, "n_steps", allow_none=True)
@@ -746,19 +1095,55 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         if not np.all(np.isfinite(initial)):
             raise ValueError("initial has non-finite entries")
 
-    pairs = _normalise_moves(moves)
-    moves_text = describe_moves(pairs)
+    interrupts = _DeferredInterrupt()
+    with ExitStack() as stack:
+        interrupts.install()
+        stack.callback(interrupts.restore)
+        if backend_path is not None:
+            backend_path = os.fspath(backend_path)
+            stack.enter_context(writer_lock(_lock_path(backend_path), what=f"the chain {backend_path}"))
+            _remove_partial_files(backend_path)
+            backend, resuming = _open_backend(backend_path, resume, n_walkers, n_dim,
+                                              _storable_moves(moves), interrupts)
+            n_walkers = int(backend.shape[0])
+        else:
+            if n_walkers is None:
+                raise ValueError("initial is None: give starting walkers (or resume=True with backend_path)")
+            backend, resuming = emcee.backends.Backend(), False
+        if resuming:
+            _check_walker_count(n_walkers, n_dim, "sample")
+            pairs = _resume_moves(backend, moves)
+        else:
+            pairs = _normalise_moves(moves)
+        return _run(log_posterior, initial, backend, resuming, pairs, interrupts, n_walkers=n_walkers,
+                    n_dim=n_dim, names=names, n_steps=n_steps, max_steps=max_steps, target_ess=target_ess,
+                    min_tau_multiple=min_tau_multiple, tau_rtol=tau_rtol, check_interval=check_interval,
+                    backend_path=backend_path, seed=seed, pool=pool, progress=progress)
 
-    if backend_path is not None:
-        backend, resuming = _open_backend(backend_path, resume, n_walkers, n_dim)
-        backend_path = os.fspath(backend_path)
-        n_walkers = int(backend.shape[0])
-    else:
-        if n_walkers is None:
-            raise ValueError("initial is None: give starting walkers (or resume=True with backend_path)")
-        backend, resuming = emcee.backends.Backend(), False
-    if resuming:
-        _check_walker_count(n_walkers, n_dim, "sample")
+
+def _lock_path(backend_path):
+    directory, base = os.path.split(os.path.abspath(backend_path))
+    return os.path.join(directory, f".{base}.lock")
+
+
+def _storable_moves(moves):
+    """:func:`bayespend.moves.moves_to_dict` of ``moves``, None where they cannot be stored."""
+    from .moves import MoveStorageError, moves_to_dict
+
+    try:
+        return moves_to_dict(_normalise_moves(moves))
+    except MoveStorageError:
+        return None
+
+
+def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walkers, n_dim, names,
+         n_steps, max_steps, target_ess, min_tau_multiple, tau_rtol, check_interval, backend_path,
+         seed, pool, progress):
+    """The sampling loop of :func:`sample`, on a backend opened (and locked) there."""
+    import emcee
+    from emcee.state import State
+
+    moves_text = describe_moves(pairs)
 
     if pool is None:
         fn = _Vectorised(log_posterior)
@@ -796,6 +1181,10 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
             # == run_mcmc(None, ...): the last stored step, with the generator
             # state stored with it (emcee's sample() restores it from the State).
             start = sampler.get_last_sample()
+            sampler.random_state = start.random_state  # emcee's setter fails silently: check it took
+            if not _same_state(sampler.random_state, start.random_state):
+                raise ValueError(f"resume: the generator state stored in {backend_path} cannot be "
+                                 "restored; the chain cannot be continued bit for bit")
         else:
             state = _sampler_random_state(seed)
             sampler.random_state = state  # emcee's setter fails silently: check it took
@@ -810,13 +1199,15 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
                 raise ValueError(f"initial: walkers {bad[:10].tolist()}{'...' if bad.size > 10 else ''} have "
                                  f"log_posterior {lp0[bad[0]]}; start inside the support (initial_walkers)")
             start = State(initial, log_prob=lp0, random_state=state)
-        if to_run > 0:
+        if to_run > 0 and not interrupts.pending:
             generator = sampler.sample(start, iterations=to_run, progress=False,
                                        skip_initial_state_check=resuming)
             done = 0
             for _ in generator:
                 done += 1
                 bar.step()
+                if interrupts.pending:
+                    break
                 if n_steps is None and done % check_interval == 0:
                     n_total = start_iteration + done
                     chain_now = sampler.get_chain()
@@ -859,6 +1250,8 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
     else:
         tau_before = None
     holds, long_enough, stable, rel = _rule(n_total, tau, tau_before, min_tau_multiple, tau_rtol)
+    # A Ctrl-C after the last step (while the chain was read back) counts too.
+    interrupted = interrupted or interrupts.pending
     # With n_steps None only the in-loop checks count: at the cap it is False.
     converged = bool(holds) and not interrupted and (n_steps is not None or converged_in_loop)
 
@@ -886,7 +1279,7 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
 
     if n_total > 0 and not (np.all(np.isfinite(tau)) and n_total >= min_tau_multiple * np.max(tau)):
         warnings.warn(f"the chain has {n_total} steps, fewer than {_fmt_tau(tau, min_tau_multiple)}: "
-                      "estimates from it are unreliable; run longer", ShortChainWarning, stacklevel=2)
+                      "estimates from it are unreliable; run longer", ShortChainWarning, stacklevel=3)
 
     return SampleResult(chain=chain, log_prob=log_prob, acceptance_fraction=acceptance, tau=tau,
                         names=names, n_steps=int(n_total), converged=converged, stop_reason=stop_reason,

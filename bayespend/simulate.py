@@ -22,11 +22,18 @@ from .forcing import Forcing, NoForcing, PeriodicDrive, SquareWave
 from .model import generalized_forces, mass_matrix, n_links_from_params
 
 __all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
-           "DEFAULT_MAX_STEP"]
+           "DEFAULT_MAX_STEP", "MAX_SAMPLES", "MAX_STEPS", "check_budget"]
 
 #: Default largest step of the fast path (s); see benchmarks/bench_simulate.py
 #: for the accuracy it buys on the reference experiment.
 DEFAULT_MAX_STEP = 0.01
+
+#: Most output values (simulations x times x links) one call may ask for:
+#: its angles and rates are then 320 MB.  More is refused, not swapped for.
+MAX_SAMPLES = 20_000_000
+#: Most integration steps one simulation may take (a minute or so of the fast
+#: path): an extreme drive frequency or a long record is refused, not run for hours.
+MAX_STEPS = 200_000_000
 
 _MESSAGES = {
     _kernels.STATUS_OK: "The integration finished.",
@@ -157,10 +164,68 @@ def _check_forcing(forcing, ext):
     forcing = NoForcing() if forcing is None else forcing
     if not isinstance(forcing, Forcing):
         raise TypeError(f"forcing must be a bayespend Forcing, got {type(forcing).__name__}")
-    if (ext.forcing_lag or ext.forcing_phase) and not isinstance(forcing, PeriodicDrive):
-        raise ValueError("forcing_lag and forcing_phase act on a square or sine drive, "
-                         f"not on {type(forcing).__name__}")
+    if ((ext.forcing_lag or ext.forcing_phase or ext.forcing_delay)
+            and not isinstance(forcing, PeriodicDrive)):
+        raise ValueError("forcing_lag, forcing_phase and forcing_delay act on a square or sine "
+                         f"drive, not on {type(forcing).__name__}")
     return forcing
+
+
+def _phase_shift(forcing, ext):
+    """Shift of the drive's phase (rad) by ``forcing_phase`` and ``forcing_delay``.
+
+    A delay ``dt`` between the drive's clock and the angle channels' (the
+    drive acts at ``t - dt`` of the record's time) is, for a periodic drive
+    of frequency ``freq``, the phase shift ``-2 pi freq dt``.
+    """
+    shift = ext.forcing_phase
+    if ext.forcing_delay:
+        shift -= 2.0 * np.pi * forcing.freq * ext.forcing_delay
+    return shift
+
+
+def check_budget(forcing, n_times, n_links, t0, t_end, *, n_sims=1, max_step=None):
+    """Refuse a simulation beyond :data:`MAX_SAMPLES` output values or :data:`MAX_STEPS` steps.
+
+    Checked from the sizes alone, before anything is allocated or integrated.
+
+    Parameters
+    ----------
+    forcing : Forcing or None
+    n_times, n_links : int
+        Output times and links of each simulation.
+    t0, t_end : float
+        Time span integrated (s).
+    n_sims : int, keyword-only
+    max_step : float, optional, keyword-only
+        Largest step (s); :data:`DEFAULT_MAX_STEP` by default.
+
+    Raises
+    ------
+    ValueError
+        Too many values; too many steps (the span over the step, the output
+        times and the square wave's jumps, which each end a step); or a sine
+        drive whose period is shorter than two steps, which the fixed step
+        cannot resolve.
+    """
+    max_step = _check_max_step(max_step)
+    values = float(n_sims) * n_times * n_links
+    if values > MAX_SAMPLES:
+        raise ValueError(f"the simulation asks for {values:.3g} values ({n_sims} x {n_times} times "
+                         f"x {n_links} links); at most {MAX_SAMPLES:.3g}: shorten it or sample "
+                         "it more coarsely")
+    span = float(t_end) - float(t0)
+    steps = span / max_step + n_times
+    if isinstance(forcing, SquareWave):
+        steps += 2.0 * forcing.freq * span
+    elif isinstance(forcing, PeriodicDrive) and forcing.freq * 2.0 * max_step > 1.0:
+        raise ValueError(f"the drive's frequency {forcing.freq:g} Hz is beyond what a step of "
+                         f"{max_step:g} s resolves (at most {0.5 / max_step:g} Hz)")
+    if steps > MAX_STEPS:
+        raise ValueError(f"the simulation would take {steps:.3g} integration steps over {span:g} s"
+                         + (f" (the square drive at {forcing.freq:g} Hz jumps {2 * forcing.freq * span:.3g} "
+                            "times)" if isinstance(forcing, SquareWave) else "")
+                         + f"; at most {MAX_STEPS:.3g}")
 
 
 def _check_max_step(max_step):
@@ -173,8 +238,9 @@ def _check_max_step(max_step):
 def _kernel_inputs(forcing, ext, n, t0, t_end, max_step):
     form = forcing.kernel_form(n, t0, t_end, max_step=max_step)
     fpar = np.array(form.params, dtype=float)
-    fpar[2] += ext.forcing_phase
-    breaks = np.asarray(forcing.breakpoints(t0, t_end, phase_shift=ext.forcing_phase), dtype=float)
+    shift = _phase_shift(forcing, ext)
+    fpar[2] += shift
+    breaks = np.asarray(forcing.breakpoints(t0, t_end, phase_shift=shift), dtype=float)
     return (form.kind, fpar, np.ascontiguousarray(form.table_times, dtype=float),
             np.ascontiguousarray(form.table_torques, dtype=float), breaks)
 
@@ -216,6 +282,7 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
     ext = Extensions.from_dict(extensions, n)
     forcing = _check_forcing(forcing, ext)
     state0 = _check_state(y0, n)
+    check_budget(forcing, times.size, n, t0, times[-1], max_step=max_step)
     if backend == "fast":
         max_step = _check_max_step(max_step)
         kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, ext, n, t0, times[-1], max_step)
@@ -245,8 +312,9 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     y0 : array_like, shape (2 n,) or (n_sims, 2 n), optional
     t0 : float, optional
     extensions : dict, Extensions, or a sequence of n_sims of them, optional
-        Shared extension coefficients, or one set per simulation.  Drive
-        extensions (``forcing_phase``) must be the same for all.
+        Shared extension coefficients, or one set per simulation.  Simulations
+        whose drive phase differs (``forcing_phase``, ``forcing_delay``) run
+        as separate batches, since a batch shares the drive's breakpoints.
     max_step : float, optional
 
     Returns
@@ -269,13 +337,15 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
         exts = [Extensions.from_dict(e, n) for e in extensions]
     else:
         exts = [Extensions.from_dict(extensions, n)] * k
-    if len({e.forcing_phase for e in exts}) > 1:
-        raise ValueError("forcing_phase must be the same for every simulation of a batch")
     forcing = _check_forcing(forcing, exts[0])
     for e in exts:
         _check_forcing(forcing, e)
+    shifts = np.array([_phase_shift(forcing, e) for e in exts])
+    if np.any(shifts != shifts[0]):
+        return _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts)
     state0 = np.ascontiguousarray(_check_state(y0, n, (k,)))
     max_step = _check_max_step(max_step)
+    check_budget(forcing, times.size, n, t0, times[-1], n_sims=k, max_step=max_step)
     kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1], max_step)
     terms, codes, slots, coefs, pars, acts = kernel_layout(exts)
     lags = np.array([e.forcing_lag for e in exts])
@@ -292,6 +362,23 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     else:
         _kernels.integrate_batch(mus, n, terms, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u,
                                  breaks, times, t0, state0, max_step, angles, rates, status, n_rhs)
+    return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
+
+
+def _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts):
+    """:func:`simulate_batch` of simulations with different drive phases, one batch per phase."""
+    k, n = mus.shape[0], exts[0].n_links
+    y0 = None if y0 is None else np.broadcast_to(np.asarray(y0, dtype=float), (k, 2 * n))
+    angles = np.empty((k, times.size, n))
+    rates = np.empty_like(angles)
+    status = np.empty(k, dtype=np.int64)
+    n_rhs = np.empty(k, dtype=np.int64)
+    for shift in np.unique(shifts):
+        rows = np.flatnonzero(shifts == shift)
+        run = simulate_batch(mus[rows], forcing, times, y0=None if y0 is None else y0[rows],
+                             t0=t0, extensions=[exts[i] for i in rows], max_step=max_step)
+        angles[rows], rates[rows], status[rows], n_rhs[rows] = (run.angles, run.rates, run.status,
+                                                                run.n_rhs)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 
 
@@ -328,7 +415,8 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
         accel = cho_solve((np.linalg.cholesky(mass_matrix(mu, psi)), True), force)
         return np.concatenate([omega, accel, [du]])
 
-    edges = np.concatenate([[t0], forcing.breakpoints(t0, times[-1], phase_shift=ext.forcing_phase),
+    shift = _phase_shift(forcing, ext)
+    edges = np.concatenate([[t0], forcing.breakpoints(t0, times[-1], phase_shift=shift),
                             [times[-1]]])
     angles = np.full((times.size, n), np.nan)
     rates = np.full((times.size, n), np.nan)
@@ -339,7 +427,7 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
         inside = (times >= a) & (times <= b)
         # Evaluate at the piece's end too: its state starts the next piece.
         t_eval = np.union1d(times[inside], [b])
-        torque = _piece_torque(forcing, n, a, b, ext.forcing_phase)
+        torque = _piece_torque(forcing, n, a, b, shift)
         try:
             sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=rtol, atol=atol,
                             t_eval=t_eval, args=(torque,))

@@ -1,0 +1,215 @@
+"""Hostile input: each bad value is refused with one line naming the flag or the line, exit 2.
+
+Every case runs the real command in a subprocess and checks its exit code,
+its error line, that no traceback was printed, and what the folder holds
+afterwards.  The records are tiny (3 s at 100 Hz) and shared.
+"""
+
+import dataclasses
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+
+REFERENCE = ",".join(f"{k}={v}" for k, v in zip(bp.PARAM_NAMES, bp.PAPER_PARAMS))
+
+
+def cli(*argv, cwd, timeout=300):
+    return subprocess.run([sys.executable, "-m", "bayespend", *map(str, argv)], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def run_all(commands, *, cwd, timeout=300):
+    """:func:`cli` of each command, two at a time (the start-up, not the refusal, takes the time)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(lambda argv: cli(*argv, cwd=cwd, timeout=timeout), commands))
+
+
+def assert_refused(done, *fragments):
+    """Exit 2, no traceback, and exactly one error line holding every fragment.
+
+    Other lines on stderr (progress, warnings about the start) are allowed: the
+    error is the one line that says ``error:``.
+    """
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr, done.stderr
+    errors = [line for line in done.stderr.splitlines() if ": error: " in line]
+    assert len(errors) == 1, done.stderr
+    for fragment in fragments:
+        assert fragment in errors[0], errors[0]
+    return errors[0]
+
+
+def files(folder):
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
+
+
+@pytest.fixture(scope="module")
+def place(tmp_path_factory):
+    """A folder with a 3 s record (forcing metadata in JSON) and variants of it."""
+    folder = tmp_path_factory.mktemp("hostile")
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+                                 noise_sd=np.deg2rad(0.2), seed=1)
+    bp.write_record(folder / "rec.csv", record)
+    plain = dataclasses.replace(record, metadata={})
+    bp.write_record(folder / "plain.csv", plain)
+    for name, said in [("text", "square q=2 freq=0.4"),
+                       ("abc", '{"type": "square", "q": 2.0, "freq": "abc", "phase": 0.163}'),
+                       ("null", '{"type": "square", "q": 2.0, "freq": null, "phase": 0.163}'),
+                       ("deep", "[" * 100_000 + "]" * 100_000)]:
+        bp.write_record(folder / f"{name}.csv", dataclasses.replace(record, metadata={"forcing": said}))
+    bp.write_record(folder / "two.csv", plain.select(0, 0.01))
+    bp.write_record(folder / "six.csv", plain.select(0, 0.05))
+    bp.write_record(folder / "zeros.csv", bp.Record(times=times, angles=np.zeros((301, 3))))
+    for name, params in [("M1", {"M1": -11}), ("c1", {"c1": -1}), ("B1", {"B1": 0}),
+                         ("N12", {"N12": 5})]:
+        (folder / f"{name}.json").write_text(json.dumps(params))
+    return folder
+
+
+# ------------------------------------------------------------------- simulate
+
+
+SIMULATE = [
+    (["--params", "M1.json"], ["--params M1.json", "wrong sign: M1"]),
+    (["--params", "c1.json"], ["--params c1.json", "wrong sign: c1"]),
+    (["--params", "B1.json"], ["--params B1.json", "wrong sign: B1", "mass matrix not positive"]),
+    (["--params", "N12.json"], ["--params N12.json", "mass matrix not positive definite"]),
+    (["--y0", "0,0,0,1e6,0,0"], ["diverged", "--y0 0,0,0,1e6,0,0"]),
+    (["--seed", "-1"], ["argument --seed: must be a non-negative integer, got '-1'"]),
+    (["--t-end", "4e5"], ["--t-end 400000", "1.2e+08 values", "at most 2e+07"]),
+    (["--freq", "1e9"], ["--freq 1e9", "2e+09 integration steps", "jumps 2e+09 times"]),
+    (["--freq", "1e9", "--forcing", "sine"], ["--freq 1e9", "beyond what a step of 0.01 s resolves"]),
+]
+
+
+#: Cases of the fast tier, one of each kind (each command costs seconds of start-up).
+FAST_SIMULATE = (0, 4, 6)
+FAST_FIT = (2, 7, 9, 12)
+
+
+@pytest.mark.parametrize("cases", [
+    FAST_SIMULATE,
+    pytest.param(tuple(k for k in range(len(SIMULATE)) if k not in FAST_SIMULATE),
+                 marks=pytest.mark.slow)], ids=["fast", "rest"])
+def test_simulate_refuses(place, tmp_path, cases):
+    commands = [["simulate", "--t-end", 1, *SIMULATE[k][0], "--out", tmp_path / f"out{k}.csv"]
+                for k in cases]
+    for k, done in zip(cases, run_all(commands, cwd=place)):
+        assert_refused(done, *SIMULATE[k][1])
+    assert files(tmp_path) == []
+
+
+# ------------------------------------------------------------------- fit: flags and records
+
+
+FIT = [
+    ("rec.csv", ["--noise", "known", "--noise-deg", "nan"], ["--noise-deg must be positive, got nan"]),
+    ("rec.csv", ["--fix", "M1=nan"], ["--fix M1=nan: must be a finite number"]),
+    ("rec.csv", ["--fix", "M1=-11"], ["--fix M1=-11: outside M1's prior"]),
+    ("rec.csv", ["--fix", "B1=0"], ["--fix B1=0: outside B1's prior"]),
+    ("rec.csv", ["--fix", REFERENCE], ["--fix holds every model parameter fixed", "sigma"]),
+    ("rec.csv", ["--fix", REFERENCE + ",sigma=0.0035"], ["--fix holds all 13 parameters fixed"]),
+    ("rec.csv", ["--window", "0.001"], ["--window 0.001", "at least 10"]),
+    ("plain.csv", ["--freq", "1e9"], ["plain.csv", "--freq 1e+09", "integration steps"]),
+    ("text.csv", ["--freq", "0.6"], ["text.csv", "forcing had freq = 0.4", "--freq 0.6"]),
+    ("abc.csv", [], ["abc.csv", 'freq = "abc", not a finite number']),
+    ("null.csv", [], ["null.csv", "freq = null, not a finite number"]),
+    ("deep.csv", [], ["deep.csv", "nested too deeply"]),
+    ("two.csv", [], ["too short to fit", "two.csv: 2 rows", "need at least 65"]),
+    ("six.csv", [], ["too short to fit", "six.csv: 6 rows"]),
+    ("zeros.csv", [], ["zeros.csv: every angle is constant"]),
+]
+
+
+@pytest.mark.parametrize("cases", [
+    FAST_FIT,
+    pytest.param(tuple(k for k in range(len(FIT)) if k not in FAST_FIT), marks=pytest.mark.slow)],
+    ids=["fast", "rest"])
+def test_fit_refuses_at_once(place, tmp_path, cases):
+    commands = [["fit", FIT[k][0], *FIT[k][1], "--out", tmp_path / f"run{k}"] for k in cases]
+    # At once: the fit of a 3 s record takes tens of seconds, the timeout is longer than start-up.
+    for k, done in zip(cases, run_all(commands, cwd=place, timeout=60)):
+        assert_refused(done, *FIT[k][2])
+    assert files(tmp_path) == []  # nothing written, not even the folders
+
+
+def test_sample_and_diagnose_refuse_a_negative_seed_and_constant_records(place, tmp_path):
+    done = cli("sample", "rec.csv", "--seed", "-1", "--out", tmp_path / "run", cwd=place)
+    assert_refused(done, "argument --seed: must be a non-negative integer")
+    done = cli("diagnose", "zeros.csv", "--out", tmp_path / "run", cwd=place, timeout=60)
+    assert_refused(done, "zeros.csv: every angle is constant")
+    assert files(tmp_path) == []
+
+
+def test_control_characters_of_a_record_are_escaped(place, tmp_path):
+    path = tmp_path / "ansi.csv"
+    path.write_text("# \x1b[31mred\x1b[0m comment\n# note: \x1b]0;title\x07\nt,psi1\n0,0\n0.1,x\x1b[2J\n")
+    done = cli("inspect", path, cwd=place)
+    line = assert_refused(done, "line 5", "x\\x1b[2J")
+    assert "\x1b" not in done.stderr and "\\x1b" in line
+    path.write_text("# \x1b[31mred\x1b[0m comment\n# note: \x1b]0;title\x07\nt,psi1\n0,0\n0.1,0.1\n")
+    done = cli("inspect", path, cwd=place)
+    assert done.returncode == 0, done.stderr
+    assert "\x1b" not in done.stdout and "\x07" not in done.stdout
+    assert "\\x1b[31mred" in done.stdout and "\\x07" in done.stdout
+
+
+# ------------------------------------------------------------------- a finished run, damaged
+
+
+@pytest.fixture(scope="module")
+def finished(place):
+    """A finished 4-step sample run of rec.csv."""
+    done = cli("sample", "plain.csv", "--out", "run", "--walkers", 28, "--steps", 4, "--seed", 1,
+               "--quiet", cwd=place)
+    assert done.returncode == 0, done.stderr
+    return place / "run"
+
+
+def copy_run(run, tmp_path):
+    import shutil
+
+    target = tmp_path / "run"
+    shutil.copytree(run, target)
+    return target
+
+
+@pytest.mark.parametrize("key", ["settings", *(pytest.param(k, marks=pytest.mark.slow) for k in
+                                                ("kind", "records", "posterior", "bayespend_version"))])
+def test_a_run_json_missing_a_key_is_refused(finished, tmp_path, key):
+    run = copy_run(finished, tmp_path)
+    identity = json.loads((run / "run.json").read_text())
+    del identity[key]
+    (run / "run.json").write_text(json.dumps(identity))
+    before = files(run)
+    commands = [["report", run], ["sample", finished.parent / "plain.csv", "--out", run, "--resume",
+                                  "--steps", 1, "--quiet"]]
+    for done in run_all(commands, cwd=finished.parent):
+        assert_refused(done, "run.json is damaged", f"no {key!r}")
+    assert files(run) == before
+
+
+def test_report_and_resume_on_a_truncated_chain_are_refused(finished, tmp_path):
+    run = copy_run(finished, tmp_path)
+    chain = run / "chain.h5"
+    chain.write_bytes(chain.read_bytes()[: chain.stat().st_size // 2])
+    before = {name: (run / name).read_bytes() for name in files(run)}
+    report, resume = run_all([["report", run],
+                              ["sample", finished.parent / "plain.csv", "--out", run, "--resume",
+                               "--steps", 1, "--quiet"]], cwd=finished.parent)
+    assert_refused(report, "chain.h5 is damaged")
+    assert_refused(resume, "chain.h5 is damaged", "--force")
+    assert {name: (run / name).read_bytes() for name in files(run)} == before
+
+
+def test_a_finished_run_holds_no_lock_or_partial_file(finished):
+    assert not [name for name in files(finished) if re.search(r"lock|partial", name)]
