@@ -311,8 +311,8 @@ def _add_record_args(p):
                                         "swings (auto); or estimated")
     p.add_argument("--window", default="auto", metavar="SECONDS|auto|none",
                    help="multiple-shooting windows for long or chaotic records; auto "
-                        "(default): from how long a first fit predicts the record (records "
-                        "over 5 s)")
+                        "(default): for a free swing over 5 s, from how long a first fit "
+                        "predicts it; one trajectory for a driven record")
     _add_extension_args(p)
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true",

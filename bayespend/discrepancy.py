@@ -556,7 +556,7 @@ def _say(progress, text):
 
 def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, candidates=None,
              n_confirm=3, interval_prob=0.95, heldout_fraction=0.25, n_draws=200, seed=None,
-             start=None, progress=False, max_terms=6, outside_library=True) -> Diagnosis:
+             start=None, progress=False, max_terms=6, outside_library=False) -> Diagnosis:
     """Find what the model gets wrong and which extension, if any, explains it.
 
     Parameters
@@ -589,7 +589,8 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         When the path ends above the noise floor, search for the missing
         joint torque outside the library
         (:func:`bayespend.missing_term.propose_torque_terms`) and refit what
-        it proposes as further steps of the path.
+        it proposes as further steps of the path.  Off by default: the search
+        does not yet thin its collinear library (docs/design.md §4.3).
 
     Returns
     -------

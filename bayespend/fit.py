@@ -545,8 +545,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
                        f"prior [{low:.3g}, {high:.3g}]: the simulation does not follow the "
                        "record (a wrong forcing, or a chaotic record: try --window)")
             prior = lp.priors[name]
-            noise[name] = float(prior.to_natural(inside_bounds(
-                prior.to_sampled(value), *prior.sampled_bounds(), margin=1e-3)))
+            z_low, z_high = prior.sampled_bounds()
+            z = prior.to_sampled(value) if np.isfinite(value) else 0.5 * (z_low + z_high)
+            noise[name] = float(prior.to_natural(inside_bounds(z, z_low, z_high, margin=1e-3)))
     values.update(noise)
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
     covariance = laplace_covariance(lp, theta)

@@ -197,6 +197,15 @@ class Experiment:
 ZERO_ENTRY_SHARE = 1e-3
 
 
+def _within(prior, value, share=1e-3):
+    """``value`` moved inside ``prior``'s support by ``share`` of its width (sampled space)."""
+    low, high = prior.sampled_bounds()
+    z = float(prior.to_sampled(value))
+    if np.isfinite(low) and np.isfinite(high):
+        z = float(np.clip(z, low + share * (high - low), high - share * (high - low)))
+    return float(prior.to_natural(z))
+
+
 def _positive_start(mu, n_links):
     """``mu`` with its zero entries raised to :data:`ZERO_ENTRY_SHARE` of their block."""
     mu = np.array(mu, dtype=float)
@@ -332,6 +341,10 @@ class LogPosterior:
         self.names_all = self.mu_names + self.extension_names + self.noise_names + self.state_names
         self.priors = self._overridden(all_priors, priors)
         if self.start_estimate is not None:
+            # A start from the data is no value the user gave: inside a prior
+            # the user narrowed, it moves to the nearest point within it.
+            for name in self.mu_names:
+                defaults[name] = _within(self.priors[name], defaults[name])
             if not set(fixed or {}) & set(self.mu_names):
                 fixed = {**self.start_estimate.fixed, **(fixed or {})}
             # A derived posterior keeps this start and scale, not a new estimate.

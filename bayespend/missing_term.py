@@ -51,7 +51,7 @@ from .extensions import (BasisFactor, Extensions, get_effect, is_torque_term,
                          parse_extension_parameter, register_torque_term)
 from .forcing import PeriodicDrive
 from .model import joint_to_generalized, unpack_params
-from .start import smoothed_states
+from .start import bump_kernels, smoothed_states
 
 __all__ = ["MAX_HARMONIC", "TorqueProposal", "basis_library", "propose_torque_terms",
            "residual_torques"]
@@ -184,23 +184,6 @@ def _drive_torques(forcing, ext, times, n):
     return tau
 
 
-def _bump_kernels(half, dt):
-    """The smooth window ``(1 - (s / H)^2)^4`` of unit integral and its two derivatives.
-
-    Sampled on ``2 half + 1`` points and times ``dt``, so that they act as
-    integrals on the samples; the window vanishes at its ends with three
-    derivatives, so integration by parts leaves no boundary terms.  (The
-    window of :mod:`bayespend.start`, written here for the residual.)
-    """
-    u = np.arange(-half, half + 1) / half
-    H = half * dt
-    w = (1 - u**2) ** 4
-    w1 = -8 * u * (1 - u**2) ** 3 / H
-    w2 = (-8 * (1 - u**2) ** 3 + 48 * u**2 * (1 - u**2) ** 2) / H**2
-    norm = np.sum(w) * dt
-    return w / norm * dt, w1 / norm * dt, w2 / norm * dt
-
-
 def residual_torques(model, result, experiment):
     """Window-averaged equation error of the fitted model on one record, and its columns.
 
@@ -238,7 +221,7 @@ def residual_torques(model, result, experiment):
     t, psi, omega = states.times, states.angles, states.rates
     dt = float(np.median(np.diff(t)))
     half = max(4, int(round(AVERAGING_WINDOWS * states.window / dt)))
-    kernels = _bump_kernels(half, dt)
+    kernels = bump_kernels(half, dt)
     valid = np.flatnonzero(states.valid)
     centers = np.arange(valid[0] + half, valid[-1] - half + 1,
                         max(1, (2 * half + 1) // ROWS_PER_WINDOW))
@@ -255,7 +238,7 @@ def residual_torques(model, result, experiment):
     # errs by a sample's share of the jump (0.03 N m at 100 Hz); on a grid
     # DRIVE_REFINE times finer, with the other factor interpolated, it does not.
     fine_t = t[0] + np.arange((t.size - 1) * DRIVE_REFINE + 1) * (dt / DRIVE_REFINE)
-    fine_kernel = _bump_kernels(half * DRIVE_REFINE, dt / DRIVE_REFINE)[0][::-1]
+    fine_kernel = bump_kernels(half * DRIVE_REFINE, dt / DRIVE_REFINE)[0][::-1]
     fine_tau = _drive_torques(experiment.forcing, ext, fine_t, n)
     fine_drive = fine_tau[:, getattr(experiment.forcing, "joint", 1) - 1]
 

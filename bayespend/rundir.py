@@ -161,8 +161,9 @@ class PosteriorSettings:
     initial_state : {"auto", "rest", "record", "estimate"}
     window : float, "auto" or None
         Multiple-shooting window, s; None: one trajectory; ``"auto"``: chosen
-        from the data (:func:`bayespend.windows.choose_window`) for records
-        longer than :data:`AUTO_WINDOW_SECONDS`.
+        from the data (:func:`bayespend.windows.choose_window`) for free
+        swings longer than :data:`AUTO_WINDOW_SECONDS`, one trajectory for
+        driven records.
     priors : dict
         Name -> ``[low, high]`` of priors that replace the defaults
         (``--prior``): log-uniform where the default prior is on the log
@@ -440,8 +441,11 @@ def _check_posterior(lp, settings):
                          f"{needed} ({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
 
 
-#: Records up to this long (s) are fitted as one trajectory by ``--window auto``
-#: without a look: a few seconds of a laboratory pendulum stay predictable.
+#: Free swings up to this long (s) are fitted as one trajectory by ``--window
+#: auto`` without a look: a few seconds of a laboratory pendulum stay
+#: predictable.  Driven records are fitted as one trajectory: the fit's
+#: continuation in time follows them, and a first fit's drift there is its
+#: parameters' error, not chaos (a chaotic driven record needs --window).
 AUTO_WINDOW_SECONDS = 5.0
 
 
@@ -513,7 +517,8 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
             for name, (low, high) in settings.priors.items()}
     lp = LogPosterior(experiments, **options)
     _check_posterior(lp, settings)
-    if settings.window == "auto" and min(r.duration for r in records) > AUTO_WINDOW_SECONDS:
+    if (settings.window == "auto" and min(r.duration for r in records) > AUTO_WINDOW_SECONDS
+            and all(isinstance(e.forcing, NoForcing) for e in experiments)):
         from .windows import choose_window
 
         choice = choose_window(lp)

@@ -44,7 +44,8 @@ from .forcing import Forcing, forcing_from_record
 from .model import Realisability, check_realisable, joint_to_generalized, param_names
 from .residuals import noise_floor
 
-__all__ = ["POLYORDER", "SmoothedStates", "StartEstimate", "smoothed_states", "start_from_data"]
+__all__ = ["POLYORDER", "SmoothedStates", "StartEstimate", "bump_kernels", "smoothed_states",
+           "start_from_data"]
 
 #: Degree of the local polynomials of the smoother.  Degree 4 fits angles,
 #: rates and accelerations with a bias of order h^6, h^4 and h^4 in the
@@ -470,7 +471,7 @@ def _extension_columns(extensions, n):
     return out
 
 
-def _bump_kernels(half, dt):
+def bump_kernels(half, dt):
     """A smooth window and its first two derivatives, sampled: shapes (2 half + 1,) each.
 
     ``w(s) = (1 - (s / H)^2)^4`` on ``|s| < H = half * dt``, scaled so that
@@ -514,7 +515,7 @@ def _filtered_regressors(psi_raw, psi, omega, t, drive, tau, ext_columns, kernel
     tau : ndarray, shape (n_grid, n)
         Joint torques of the drive.
     kernels : tuple of 3 ndarray, shape (2 half + 1,)
-        :func:`_bump_kernels`.
+        :func:`bump_kernels`.
     centers : ndarray of int, shape (K,)
         Grid indices of the window centres, at least ``half`` from the ends.
 
@@ -585,7 +586,7 @@ def _averaging_half_width(angles, sigma, start, dt):
     best, best_ratio = None, np.inf
     half = max(POLYORDER, start)
     while 2 * half + 1 <= n // 8:
-        w2 = _bump_kernels(half, dt)[2]
+        w2 = bump_kernels(half, dt)[2]
         averaged = oaconvolve(angles, w2[:, None], mode="valid", axes=0)
         signal = np.sqrt(np.mean(averaged**2, axis=0))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -619,7 +620,7 @@ def _record_rows(record, forcing, ext_columns, smoothing):
     drive_joint = getattr(forcing, "joint", 1) - 1
     A, b, inertial = _filtered_regressors(info["raw_angles"], states["angles"], states["rates"],
                                           grid, tau[:, drive_joint], tau, ext_columns,
-                                          _bump_kernels(half, dt), centers)
+                                          bump_kernels(half, dt), centers)
     return {"A": A, "b": b, "inertial": inertial, "driven": bool(np.any(tau != 0)),
             "rates_error": states["rates_error"][centers], "window": info["m"] * dt}
 

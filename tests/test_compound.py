@@ -94,22 +94,41 @@ def check_compound(truth, d):
     return sorted(set(named) - set(truth))
 
 
-@pytest.mark.parametrize("seed", FAST_SEEDS)
-def test_a_compound_discrepancy_is_named_term_by_term(seed, reference_mu, drive_06hz, noise_sd):
-    truth, d = run_compound(seed, reference_mu, drive_06hz, noise_sd)
+def check_path(truth, d):
+    """The path of a compound case: decisive steps, held-out rms improving, all named."""
     extra = check_compound(truth, d)
     assert not extra, (extra, truth)
     assert not d.unexplained and d.named_cause is not None
     out = d.to_dict()
     path = out["path"]
     assert path[0]["parameter"] is None and len(path) >= 1 + len(truth)
-    # Each kept step is decisive, and the held-out rms improves at each.
     for before, after in zip(path[:-1], path[1:]):
         assert after["delta_bic"] > 10
         assert np.mean(after["heldout_rms"]) < np.mean(before["heldout_rms"])
     assert path[-1]["explained_fraction"] > 0.8
     assert set(out["gain"]["extensions"]) == set(truth)
+
+
+def test_a_friction_and_a_sensor_offset_are_both_named(reference_mu, drive_06hz, noise_sd):
+    # The fast tier's compound case: two effects of different kinds and
+    # placements (a joint torque, a channel offset) near detectability on
+    # 20 s; 5 s of diagnosis on this machine.  The drawn cases are in the slow tier.
+    truth = {"coulomb_friction[2]": 0.015, "sensor_offset[3]": 0.004}
+    extensions = {"coulomb_friction": [0.0, 0.015, 0.0], "sensor_offset": [0.0, 0.0, 0.004]}
+    record = bp.synthetic_record(reference_mu, drive_06hz, TIMES, noise_sd=noise_sd, seed=5,
+                                 extensions=extensions, max_step=GENERATOR_STEP)
+    d = diagnose(LogPosterior(Experiment(record, drive_06hz)), start=reference_mu, seed=0,
+                 interval_prob=0.999)
+    check_path(truth, d)
     assert any(line.startswith("| 1 |") for line in d.summary_lines())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", FAST_SEEDS)
+def test_a_compound_discrepancy_is_named_term_by_term(seed, reference_mu, drive_06hz, noise_sd):
+    # Seed 0 (joint_stiffness[3] and forcing_lag): 340 s on this machine.
+    truth, d = run_compound(seed, reference_mu, drive_06hz, noise_sd)
+    check_path(truth, d)
 
 
 @pytest.mark.slow

@@ -71,7 +71,8 @@ def test_run_demo_checks_its_options(tmp_path):
 def test_run_demo_refuses_a_folder_of_another_run(tmp_path):
     from bayespend.rundir import RunFolderError
 
-    (tmp_path / "run.json").write_text('{"kind": "sample"}')
+    (tmp_path / "run.json").write_text('{"kind": "sample", "bayespend_version": "0.1.0", '
+                                       '"settings": null, "records": [], "posterior": null}')
     before = (tmp_path / "run.json").stat().st_mtime_ns
     with pytest.raises(RunFolderError, match="holds a run of kind sample"):
         run_demo(tmp_path, duration=20.0, n_steps=10, progress=False)

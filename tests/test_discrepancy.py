@@ -270,10 +270,11 @@ def test_the_real_triple_pendulum_misfit_is_unexplained():
     # The real rig (first 5 s, 100 Hz, M1 fixed for the free swing's scale):
     # the plain model misses it by 100-500x the noise floor, and no single
     # extension of the library brings it there -- which is what must be said.
+    # One step of the path here (the whole path: the slow test below).
     record = bp.real_record(3).select(end=5.0, every=10)
     lp = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="record"),
                       fixed={"M1": 11.02})
-    d = diagnose(lp, seed=0)
+    d = diagnose(lp, seed=0, max_terms=1)
     assert d.discrepancy_detected
     assert np.all(d.residual_rms > 50 * d.noise_floor)
     assert d.named_cause is None and d.unexplained
@@ -281,6 +282,22 @@ def test_the_real_triple_pendulum_misfit_is_unexplained():
     # A refit holds the baseline, so it is never reported as fitting worse.
     # (A refit pinned at zero sits 1e-9 of its prior width inside: -3e-5 here.)
     assert all(c.delta_log_likelihood > -1e-3 for c in d.ranked if c.refit is not None)
+
+
+@pytest.mark.slow
+def test_the_real_triple_pendulum_path_improves_held_out_rms_at_every_step():
+    # Issue "Diagnose real rigs": the path on 5 s at 100 Hz.  Its numbers go in
+    # the closing note; here every kept step must be decisive and predict the
+    # held-out quarter better than the step before.
+    record = bp.real_record(3).select(end=5.0, every=10)
+    lp = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="record"),
+                      fixed={"M1": 11.02})
+    d = diagnose(lp, seed=0)
+    path = d.to_dict()["path"]
+    assert len(path) >= 2
+    for before, after in zip(path[:-1], path[1:]):
+        assert after["delta_bic"] > 10
+        assert np.mean(after["heldout_rms"]) < np.mean(before["heldout_rms"])
 
 
 @pytest.mark.slow

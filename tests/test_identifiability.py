@@ -366,7 +366,8 @@ def test_free_swing_is_scale_degenerate(free_swing):
     # All 12 weights equal (measured 1 +- 0.002): the common scale of mu.
     assert list(sloppy.coefficients) == MU_NAMES
     np.testing.assert_allclose(list(sloppy.coefficients.values()), 1.0, atol=0.05)
-    assert sloppy.label == " + ".join(MU_NAMES)
+    # Its label names every entry (weights that round to 0.99 or 1.01 show).
+    assert [term.split()[-1] for term in sloppy.label.split(" + ")] == MU_NAMES
     assert res.scale_angle < 2.0
     # Only the prior bounds it: along the unit direction the sd is the prior's 1.33.
     assert sloppy.rel_sd == pytest.approx(math.sqrt(DEFAULT_PRIOR_VAR), rel=0.05)

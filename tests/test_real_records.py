@@ -30,10 +30,15 @@ def one_line_error(done):
 
 @pytest.fixture(scope="module")
 def torque_record(tmp_path_factory):
-    """A 2-link rig driven by a measured motor torque in a tau1 column (20 s at 100 Hz)."""
+    """A 2-link rig driven by a measured motor torque in a tau1 column (20 s at 100 Hz).
+
+    0.5 N m swings the links by 44-48 deg, a regular motion (a 0.1 % error in
+    mu moves the angles by 0.08 deg over 10 s); at 1 N m the rig turns over
+    and is chaotic, and one trajectory cannot hold 20 s of it.
+    """
     folder = tmp_path_factory.mktemp("torque")
     times = np.arange(0, 20.001, 0.01)
-    torque = bp.TabulatedTorque(times, 1.0 * np.sign(np.sin(2 * np.pi * 0.7 * times + 0.1)))
+    torque = bp.TabulatedTorque(times, 0.5 * np.sign(np.sin(2 * np.pi * 0.7 * times + 0.1)))
     record = bp.synthetic_record(MU2, torque, times, noise_sd=np.deg2rad(0.1), seed=11)
     record = bp.Record(times=record.times, angles=record.angles,
                        torques=torque.joint_torques(times, 2))
@@ -92,7 +97,7 @@ def test_the_real_double_pendulum_fits_with_estimated_states(tmp_path):
 def test_a_wrong_drive_on_a_new_rig_gets_one_actionable_line(torque_record, tmp_path):
     # A square drive claimed for a record driven by its tau column: the
     # regression cannot explain the motion with a positive mu.
-    done = cli("fit", torque_record, "--forcing", "square", "--q", "5", "--freq", "3",
+    done = cli("fit", torque_record, "--forcing", "square", "--q", "5", "--freq", "3.3",
                "--out", tmp_path / "f", cwd=tmp_path)
     line = one_line_error(done)
     assert "start from the data" in line and ("--start" in line or "forcing" in line)

@@ -184,8 +184,10 @@ def test_not_realisable_is_refused_or_reported():
 
 def test_a_posterior_without_start_fits_a_new_rig_to_the_optimum_of_the_truth():
     # Issue "Real records": a 2-link rig with no hand-made mu.  The fit from
-    # the data's own start must end where a fit started at the truth ends
-    # (F equal to 1e-6 relative: both are the same least-squares optimum).
+    # the data's own start must end where a fit started at the truth ends:
+    # F no higher than that fit's, to 1e-6 relative.  (It may end lower: the
+    # fit from the truth itself stops 4e-4 above the optimum here, Nelder-
+    # Mead's own tolerance; a different basin would cost far more.)
     mu = physical_to_params([1.0, 0.6], [0.12, 0.1], [0.25, 0.2], [0.01, 0.004],
                             damping=[0.05, 0.01])
     times = np.arange(0, 20.001, 0.01)
@@ -198,4 +200,5 @@ def test_a_posterior_without_start_fits_a_new_rig_to_the_optimum_of_the_truth():
     assert lp.start_estimate is not None and not lp.fixed  # a drive fixes the scale
     from_data = bp.fit(lp)
     from_truth = bp.fit(lp, mu)
-    assert abs(from_data.F - from_truth.F) <= 1e-6 * from_truth.F
+    assert from_data.F <= (1 + 1e-6) * from_truth.F
+    assert from_data.F >= 0.99 * from_truth.F
