@@ -20,19 +20,14 @@ from bayespend.discrepancy import diagnose
 from bayespend.extensions import (EXTENSION_NAMES, BasisFactor, extension_parameters,
                                   is_torque_term, register_torque_term, unregister)
 from bayespend.likelihood import Experiment, LogPosterior
+from test_discrepancy import GENERATOR_STEP, TIMES
+from test_discrepancy import MAGNITUDES as HIDDEN_MAGNITUDES
 
-TIMES = np.arange(2001) * 0.01
-GENERATOR_STEP = 0.0025
-
-#: Magnitudes (low, high), drawn log-uniformly; as in tests/test_discrepancy.py.
-MAGNITUDES = {
-    "coulomb_friction": (0.01, 0.02),     # N m
-    "quadratic_drag": (0.005, 0.01),      # kg m^2
-    "joint_stiffness": (0.2, 0.4),        # N m / rad
-    "forcing_lag": (0.01, 0.03),          # s
-    "sensor_offset": (0.003, 0.006),      # rad, either sign
-    "sensor_gain": (0.02, 0.04),          # either sign
-}
+# The hidden-effect cases' grid and magnitudes (tests/test_discrepancy.py), for
+# the kinds the drawn compound cases combine (the drive phase is not one).
+COMPOUND_KINDS = ("coulomb_friction", "quadratic_drag", "joint_stiffness", "forcing_lag",
+                  "sensor_offset", "sensor_gain")
+MAGNITUDES = {kind: HIDDEN_MAGNITUDES[kind] for kind in COMPOUND_KINDS}
 FAST_SEEDS = [0]
 SLOW_SEEDS = list(range(1, 21))
 
