@@ -91,7 +91,9 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     Every placement of every extension in ``effects`` (all by default), less
     those already free, and the drive extensions only when some record has a
     square or sine drive (``forcing_delay`` only with drives at two or more
-    frequencies).  Torque terms outside the library
+    frequencies), and not the effects that mean nothing on a joint or
+    channel that turns over (``Effect.on_turning_joint``) there.  Torque
+    terms outside the library
     (:func:`bayespend.extensions.register_torque_term`) are candidates only
     when named in ``effects``.
     """
@@ -100,10 +102,18 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     # A clock offset is a phase shift 2 pi freq dt: with one drive frequency
     # it is forcing_phase exactly, and only records at several tell them apart.
     frequencies = {e.forcing.freq for e in lp.experiments if isinstance(e.forcing, PeriodicDrive)}
+    # Joints and channels whose angle turns over in some record: a stiffness
+    # or a gain on an unwrapped angle means nothing there.
+    turning = {"joint": {j for e in lp.experiments for j in e.record.turning_joints},
+               "channel": {i for e in lp.experiments for i in e.record.turning_links}}
     names = []
     for name in extension_parameters(lp.n_links, effects):
-        effect, _ = parse_extension_parameter(name, lp.n_links)
-        if get_effect(effect).needs_periodic_drive and not driven:
+        effect, index = parse_extension_parameter(name, lp.n_links)
+        record = get_effect(effect)
+        if record.needs_periodic_drive and not driven:
+            continue
+        if (not record.on_turning_joint and index is not None
+                and index + 1 in turning.get(record.placed_on, ())):
             continue
         if effects is None and is_torque_term(effect):
             continue  # found by the out-of-library search, not a library candidate

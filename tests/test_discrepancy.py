@@ -313,3 +313,17 @@ def test_a_disturbance_torque_outside_the_library_is_unexplained(reference_mu, d
                                  noise_sd=noise_sd, seed=14)
     _, d = run(bp.Record(times=record.times, angles=record.angles))
     assert d.discrepancy_detected and d.unexplained and d.named_cause is None
+
+
+def test_no_stiffness_or_gain_where_a_link_turns_over():
+    # Link 2 turns over (unwrapped past a turn, as video-tracked rigs do):
+    # joint 2 and channel 2 lose the stiffness and the gain, nothing else.
+    times = np.arange(0, 5.001, 0.01)
+    angles = np.stack([0.3 * np.sin(times), 4.0 * times, 0.2 * np.sin(2 * times)], axis=1)
+    lp = LogPosterior(Experiment(bp.Record(times=times, angles=angles), bp.NoForcing()))
+    names = candidate_parameters(lp)
+    assert "joint_stiffness[2]" not in names and "sensor_gain[2]" not in names
+    # Joint 3 turns too (psi3 - psi2 spans 20 rad); joint 1 and channels 1, 3 do not.
+    assert "joint_stiffness[3]" not in names
+    assert {"joint_stiffness[1]", "sensor_gain[1]", "sensor_gain[3]",
+            "coulomb_friction[2]", "sensor_offset[2]"} <= set(names)
