@@ -387,13 +387,18 @@ def _cmd_start(args):
     return 0
 
 
-def _cmd_fit(args):
+def _prepared_run(args, kind):
+    """The posterior of the flags, its fit's start, and the run folder checked for ``kind``."""
     settings = _settings_from_args(args)
     lp = posterior_from_settings(settings, note=_note)
-    start = settings.fit_start(lp)
     folder = RunFolder(args.out)
-    identity = run_identity("fit", lp, settings=settings, command=args.command_line)
+    identity = run_identity(kind, lp, settings=settings, command=args.command_line)
     folder.prepare(identity, force=args.force)
+    return lp, settings.fit_start(lp), folder, identity
+
+
+def _cmd_fit(args):
+    lp, start, folder, identity = _prepared_run(args, "fit")
     timings = {}
     result = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
     print(f"wrote {write_fit_page(folder.path, lp, result, identity=identity, timings=timings)}")
@@ -455,12 +460,7 @@ def _cmd_sample(args):
 def _cmd_diagnose(args):
     from .discrepancy import diagnose
 
-    settings = _settings_from_args(args)
-    lp = posterior_from_settings(settings, note=_note)
-    start = settings.fit_start(lp)
-    folder = RunFolder(args.out)
-    identity = run_identity("diagnose", lp, settings=settings, command=args.command_line)
-    folder.prepare(identity, force=args.force)
+    lp, start, folder, identity = _prepared_run(args, "diagnose")
     timings = {}
     # The baseline is fitted here, so that its continuation stages show progress.
     baseline = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
