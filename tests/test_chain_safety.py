@@ -140,8 +140,15 @@ def interrupt_and_resume(script, folder, how, delay, reference):
     np.testing.assert_array_equal(log_prob_now, reference.log_prob)
     np.testing.assert_allclose(acceptance, reference.acceptance_fraction, rtol=0, atol=1e-12)
     assert more is None or not more.interrupted
-    # Nothing left beside the chain: no lock, no half-written copy.
-    assert sorted(p.name for p in folder.iterdir()) == ["chain.h5"]
+    # Nothing left beside the chain: no half-written copy, and no lock unless a
+    # SIGKILL hit a finished run before it removed its lock (nothing resumed to
+    # remove it); such a lock is stale, and the next writer takes it.
+    left = sorted(p.name for p in folder.iterdir())
+    if more is None and how == signal.SIGKILL and left == [".chain.h5.lock", "chain.h5"]:
+        with writer_lock(folder / ".chain.h5.lock", what="the chain"):
+            pass
+        left = sorted(p.name for p in folder.iterdir())
+    assert left == ["chain.h5"]
     return k
 
 
