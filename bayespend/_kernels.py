@@ -183,6 +183,78 @@ def _overload_user_term(terms, index, t, y, n, j, coef, par, drive):
                                                                           par, drive)
 
 
+#: Sub-steps of a step near a reversal of a term's switching rate.
+REVERSAL_SUBSTEPS = 8
+#: A step whose switching rate, at either end, is within NEAR steps of zero at
+#: that end's rate of change is taken in sub-steps; beyond FAR steps it is
+#: not; in between, the two results are blended smoothly.
+REVERSAL_NEAR, REVERSAL_FAR = 0.5, 1.0
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _switching_rate(code, y, n, j, par):
+    """The rate whose sign switches built-in term ``code`` in placement j; nan if none does.
+
+    Coulomb and Stribeck friction switch with the joint's relative rate, a
+    torque basis term with a sign or Stribeck factor with that factor's rate.
+    """
+    if code == 0 or code == 3:
+        return _joint_rel(y, n, j)[1]
+    if code == 5:
+        for k in range(0, min(par.shape[0], 10), 5):
+            kind = int(par[k])
+            if kind == BASIS_SIGN or kind == BASIS_STRIBECK:
+                a, b = int(par[k + 1]), int(par[k + 2])
+                return (y[n + a - 1] if a > 0 else 0.0) - (y[n + b - 1] if b > 0 else 0.0)
+    return math.nan
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _steps_to_reversal(y, dy, h, n, codes, slots, coefs, pars):
+    """The fewest steps h in which a switching rate of an active built-in term reaches zero.
+
+    ``dy`` is the derivative at ``y``, so :func:`_switching_rate` of it is
+    the rate's own rate of change; inf without such terms.
+    """
+    fewest = math.inf
+    for s in range(slots.shape[0]):
+        r, j = slots[s, 0], slots[s, 1]
+        code = codes[r]
+        if code < 0 or coefs[r, j] == 0.0:
+            continue
+        w = abs(_switching_rate(code, y, n, j, pars[r]))
+        a = abs(_switching_rate(code, dy, n, j, pars[r])) * h
+        if w < fewest * a:
+            fewest = w / a
+    return fewest
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _has_switches(codes, slots, pars, n, y):
+    """Whether any evaluated built-in term switches with the sign of a rate."""
+    for s in range(slots.shape[0]):
+        r = slots[s, 0]
+        if codes[r] >= 0 and not math.isnan(_switching_rate(codes[r], y, n, slots[s, 1], pars[r])):
+            return True
+    return False
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _substep_weight(steps):
+    """1 within REVERSAL_NEAR steps of a reversal, 0 beyond REVERSAL_FAR, a C1 blend between.
+
+    A smooth weight keeps F(mu) continuous: a hard choice between one step
+    and sub-steps jumps (by about one log-likelihood unit, measured) when a
+    reversal moves across the threshold.
+    """
+    if steps <= REVERSAL_NEAR:
+        return 1.0
+    if steps >= REVERSAL_FAR:
+        return 0.0
+    x = (REVERSAL_FAR - steps) / (REVERSAL_FAR - REVERSAL_NEAR)
+    return x * x * (3.0 - 2.0 * x)
+
+
 # -- the integrator -------------------------------------------------------------------------
 
 @njit(cache=True, _nrt=False)
@@ -385,6 +457,60 @@ def _table_index(tab_t, t):
 
 
 @njit(cache=True, _nrt=False)
+def _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
+              kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link, exact_lag, k1_ready):
+    """One RK4 step of size h from (ts, y), in place; False if M(psi) was not positive definite.
+
+    ``k1_ready``: ``k1`` already holds the derivative at (ts, y).
+
+    The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
+    exp(-s / T) with p a particular solution (the level of a square drive; a
+    phase-shifted, damped copy of a sine), and is written into the stages
+    instead of integrated: a lag far shorter than the step stays stable
+    (explicit RK4 would need h < 2.8 T).  The mid-step stages get the decay
+    that makes RK4's Simpson weights integrate it exactly over the step (it
+    tends to exp(-h / 2T) as T grows), so the impulse of a short lag at each
+    switch is right too.
+    """
+    size = 2 * n + 1
+    p_mid = p1 = u0 = decay = mid_weight = 0.0
+    if exact_lag:
+        x = h / lag
+        decay = math.exp(-x)
+        mid_weight = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
+        p_mid = _lag_particular(ts + 0.5 * h, kind, fpar, level, lag)
+        p1 = _lag_particular(ts + h, kind, fpar, level, lag)
+        u0 = y[2 * n] - _lag_particular(ts, kind, fpar, level, lag)
+    ok = True
+    if not k1_ready:
+        ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind,
+                         fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+    for i in range(size):
+        tmp[i] = y[i] + 0.5 * h * k1[i]
+    if exact_lag:
+        tmp[2 * n] = p_mid + u0 * mid_weight
+    ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                      acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+    for i in range(size):
+        tmp[i] = y[i] + 0.5 * h * k2[i]
+    if exact_lag:
+        tmp[2 * n] = p_mid + u0 * mid_weight
+    ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                      acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+    for i in range(size):
+        tmp[i] = y[i] + h * k3[i]
+    if exact_lag:
+        tmp[2 * n] = p1 + u0 * decay
+    ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
+                      kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+    for i in range(size):
+        y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    if exact_lag:
+        y[2 * n] = p1 + u0 * decay
+    return ok
+
+
+@njit(cache=True, _nrt=False)
 def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, breaks, times, t0,
               y0, max_step, angles, rates, mats, vecs):
     """Integrate one trajectory, writing ``angles`` and ``rates`` (n_times, n).
@@ -396,9 +522,17 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
     placement, ``pars`` (n_terms, n_settings) the settings, ``acts``
     (n_terms,) how each acts (:data:`ACTS_ON_JOINT`, :data:`ACTS_ON_LINK`);
     ``lag`` is the ``forcing_lag`` time constant.
-    ``mats`` (2, n, n) and ``vecs`` (12, 2 n + 1) are scratch space from
+    ``mats`` (2, n, n) and ``vecs`` (14, 2 n + 1) are scratch space from
     :func:`scratch`: the kernel allocates nothing, so numba compiles it
     without reference counting, which would otherwise cost half its time.
+
+    A built-in term that switches with the sign of a rate (friction's
+    tanh(w / eps), a kink at the default step) costs RK4 its order in the
+    step where that rate reverses: the steps near a reversal
+    (:func:`_steps_to_reversal`) are taken in :data:`REVERSAL_SUBSTEPS`
+    sub-steps, blended with the plain step by :func:`_substep_weight`, so the
+    kink is resolved where it is instead of by a smaller step everywhere,
+    and F(mu) stays continuous (docs/design.md §5.2).
 
     Returns
     -------
@@ -413,6 +547,7 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
     B, Mg, c, Q = vecs[0, :n], vecs[1, :n], vecs[2, :n], vecs[3, :n]
     y, k1, k2, k3, k4, tmp = vecs[4], vecs[5], vecs[6], vecs[7], vecs[8], vecs[9]
     tau, link = vecs[10, :n], vecs[11, :n]
+    before, coarse = vecs[12], vecs[13]
     _unpack(mu, n, B, Nm, Mg, c)
     for i in range(size):
         y[i] = y0[i]
@@ -420,15 +555,8 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
     n_breaks = breaks.shape[0]
     b = 0
     t = t0
-    # The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
-    # exp(-s / T) with p a particular solution (the level of a square drive; a
-    # phase-shifted, damped copy of a sine), and is written into the stages
-    # instead of integrated: a lag far shorter than the step stays stable
-    # (explicit RK4 would need h < 2.8 T).  The mid-step stages get the decay
-    # that makes RK4's Simpson weights integrate it exactly over the step (it
-    # tends to exp(-h / 2T) as T grows), so the impulse of a short lag at each
-    # switch is right too.
     exact_lag = (kind == KIND_SQUARE or kind == KIND_SINE) and lag > 0.0
+    switches = _has_switches(codes, slots, pars, n, y)
     for out in range(times.shape[0]):
         target = times[out]
         while t < target:
@@ -449,51 +577,49 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
                 level = fpar[0] if s > 0.0 else (-fpar[0] if s < 0.0 else 0.0)
             elif kind == KIND_TABLE:
                 tab_i = _table_index(tab_t, mid)
-            t_seg = t
-            decay = 0.0
-            mid_weight = 0.0
-            if exact_lag:
-                x = h / lag
-                decay = math.exp(-x)
-                mid_weight = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
+            k1_ready = False  # k1 at the step's start, left by the step before in this segment
             for step in range(n_sub):
-                ts = t_seg + step * h
-                p0 = p_mid = p1 = u0 = 0.0
-                if exact_lag:
-                    p0 = _lag_particular(ts, kind, fpar, level, lag)
-                    p_mid = _lag_particular(ts + 0.5 * h, kind, fpar, level, lag)
-                    p1 = _lag_particular(ts + h, kind, fpar, level, lag)
-                    u0 = y[2 * n] - p0
-                ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind,
-                                 fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
-                for i in range(size):
-                    tmp[i] = y[i] + 0.5 * h * k1[i]
-                if exact_lag:
-                    tmp[2 * n] = p_mid + u0 * mid_weight
-                ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
-                                  acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau,
-                                  link)
-                for i in range(size):
-                    tmp[i] = y[i] + 0.5 * h * k2[i]
-                if exact_lag:
-                    tmp[2 * n] = p_mid + u0 * mid_weight
-                ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
-                                  acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau,
-                                  link)
-                for i in range(size):
-                    tmp[i] = y[i] + h * k3[i]
-                if exact_lag:
-                    tmp[2 * n] = p1 + u0 * decay
-                ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
-                                  kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
-                n_rhs += 4
+                ts = t + step * h
+                ok = True
+                if switches and not k1_ready:
+                    ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
+                                     kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+                    n_rhs += 1
+                    k1_ready = True
+                near = math.inf
+                if switches:
+                    near = _steps_to_reversal(y, k1, h, n, codes, slots, coefs, pars)
+                    for i in range(size):
+                        before[i] = y[i]
+                ok &= _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slots, coefs,
+                                pars, acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link,
+                                exact_lag, k1_ready)
+                n_rhs += 3 if k1_ready else 4
+                k1_ready = False
+                if switches and ok:
+                    # The end's derivative: the next step's k1, and the end's distance to a reversal.
+                    ok &= _derivative(ts + h, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                                      acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+                    n_rhs += 1
+                    k1_ready = True
+                    weight = _substep_weight(min(near, _steps_to_reversal(y, k1, h, n, codes, slots, coefs,
+                                                                          pars)))
+                    if weight > 0.0:
+                        for i in range(size):
+                            coarse[i] = y[i]
+                            y[i] = before[i]
+                        hr = h / REVERSAL_SUBSTEPS
+                        for q in range(REVERSAL_SUBSTEPS):
+                            ok &= _rk4_step(ts + q * hr, hr, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c,
+                                            terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag,
+                                            tab_t, tab_u, tab_i, A, Q, tau, link, exact_lag, False)
+                        n_rhs += 4 * REVERSAL_SUBSTEPS
+                        for i in range(size):
+                            y[i] = weight * y[i] + (1.0 - weight) * coarse[i]
+                        k1_ready = False
                 if not ok:
                     _fill_nan(angles, rates, out)
                     return STATUS_NOT_POSITIVE_DEFINITE, n_rhs, ts
-                for i in range(size):
-                    y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-                if exact_lag:
-                    y[2 * n] = p1 + u0 * decay
             t = seg_end
             for i in range(n):
                 if not (abs(y[n + i]) < RATE_LIMIT and math.isfinite(y[i])):
@@ -515,7 +641,7 @@ def _fill_nan(angles, rates, start):
 
 def scratch(n):
     """Scratch arrays ``(mats, vecs)`` for :func:`integrate`."""
-    return np.empty((2, n, n)), np.empty((12, 2 * n + 1))
+    return np.empty((2, n, n)), np.empty((14, 2 * n + 1))
 
 
 @njit(cache=True, parallel=True)
@@ -529,7 +655,7 @@ def integrate_batch(mus, n, terms, codes, slots, coefs, pars, acts, lags, kind, 
     """
     for i in prange(mus.shape[0]):
         mats = np.empty((2, n, n))
-        vecs = np.empty((12, 2 * n + 1))
+        vecs = np.empty((14, 2 * n + 1))
         st, nr, _ = integrate(mus[i], n, terms, codes, slots, coefs[i], pars, acts, lags[i], kind, fpar, tab_t,
                               tab_u, breaks, times, t0, y0s[i], max_step, angles[i], rates[i],
                               mats, vecs)

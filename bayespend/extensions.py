@@ -95,8 +95,9 @@ class Effect:
         :func:`bayespend.residuals.build_regressors`) that the effect at 1-based
         ``index`` leaves in the residuals of a model without it.
     refit_max_step : float, optional
-        Largest simulator step when the coefficient is refitted (a kink that
-        RK4 at the default step would resolve poorly).
+        Largest simulator step when the coefficient is refitted: for a kink
+        that RK4 at the default step would resolve poorly and the kernel's
+        sub-steps at rate reversals do not see (an out-of-tree term's).
     needs_periodic_drive : bool
         Only meaningful with a square or sine drive.
     on_turning_joint : bool
@@ -209,12 +210,11 @@ register(Effect(
     prior=Uniform(0.0, 0.5), secant_step=2e-3, non_negative=True,
     kernel_term=_kernels.coulomb_friction_term,
     numpy_term=lambda t, psi, omega, coef, s, drive: -coef * np.tanh(_relative(omega) / s[0]),
-    settings=(FRICTION_EPS,), signature=_joint_rate_regressor,
-    # RK4 loses its order at the near-kink of tanh(w / eps) at each joint
-    # reversal: at the default 0.01 s the fitted friction came out 8 % low on
-    # 100 s of the reference record (0.0092 for 0.01 N m, 4 sd); at 0.0025 s
-    # it is 0.0099.
-    refit_max_step=0.0025))
+    # The near-kink of tanh(w / eps) at each joint reversal is resolved by
+    # the kernel's sub-steps there (docs/design.md §5.2), so the default step
+    # serves: 0.0016 deg from DOP853 over 10 s of the reference drive,
+    # against 0.010 deg before at 0.01 s and 0.0028 deg at 0.0025 s.
+    settings=(FRICTION_EPS,), signature=_joint_rate_regressor))
 
 register(Effect(
     "quadratic_drag", "link", "kg m^2", "-d_i psi_i' |psi_i'|",
@@ -262,8 +262,7 @@ register(Effect(
     kernel_term=_kernels.stribeck_friction_term,
     numpy_term=lambda t, psi, omega, coef, s, drive: (
         -coef * np.exp(-(_relative(omega) / s[0]) ** 2) * np.tanh(_relative(omega) / s[1])),
-    settings=(STRIBECK_RATE, FRICTION_EPS), signature=_joint_rate_regressor,
-    refit_max_step=0.0025))
+    settings=(STRIBECK_RATE, FRICTION_EPS), signature=_joint_rate_regressor))
 
 register(Effect(
     "torque_bias", "joint", "N m", "b_j",
@@ -656,14 +655,11 @@ def register_torque_term(factors, *, prior: Prior | None = None) -> Effect:
     name = torque_term_name(factors)
     if is_torque_term(name):
         return get_effect(name)
-    sharp = any(f.kind in ("sign", "stribeck") for f in factors)
     effect = register(Effect(
         name, "joint", "N m", " * ".join(f.formula for f in factors),
         prior=Uniform(-2.0, 2.0) if prior is None else prior, secant_step=1e-3,
         kernel_term=_kernels.torque_basis_term, numpy_term=_torque_term_numpy(factors),
-        settings=sum((f.settings for f in factors), ()),
-        # As coulomb_friction: RK4 resolves the near-kink of a sign poorly at 0.01 s.
-        refit_max_step=0.0025 if sharp else None))
+        settings=sum((f.settings for f in factors), ())))
     _TORQUE_TERMS[name] = factors
     return effect
 

@@ -137,6 +137,50 @@ def test_extensions_match_reference_and_change_the_motion(name):
     assert max_deg(fast.angles, plain.angles) > 500 * tolerance
 
 
+#: Friction cases, with a bound on the fast path's error (deg) at the default step.
+#: Measured over 10 s: 0.0016, 0.0043 and 0.0043 deg from DOP853; without the
+#: sub-steps near reversals 0.010, 0.051 and 0.117 deg, and 0.0028, 0.014 and
+#: 0.014 deg at a global 0.0025 s step.
+REVERSAL_CASES = {
+    "coulomb2": ({"coulomb_friction": [0.0, 0.01, 0.0]}, 0.0025),
+    "stribeck2": ({"stribeck_friction": [0.0, 0.02, 0.0]}, 0.0065),
+    "coulomb123": ({"coulomb_friction": [0.005, 0.01, 0.01]}, 0.0065),
+}
+
+
+@pytest.mark.parametrize("case", REVERSAL_CASES)
+def test_friction_reversals_are_resolved_at_the_default_step(case):
+    # The steps near a joint-rate reversal are taken in sub-steps.
+    ext, tolerance = REVERSAL_CASES[case]
+    times = np.arange(1001) * 0.01
+    fast = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times, extensions=ext)
+    reference = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times, extensions=ext,
+                            backend="scipy", rtol=1e-10, atol=1e-10)
+    plain = bp.simulate(bp.PAPER_PARAMS, REFERENCE_FORCING, times)
+    assert max_deg(fast.angles, reference.angles) < tolerance
+    assert max_deg(reference.angles, plain.angles) > 8 * tolerance  # the effect is seen
+    # Less work than the global quarter step it replaces (2.1x and 3.6x the plain model's).
+    assert fast.n_rhs < 4 * plain.n_rhs
+
+
+def test_the_misfit_stays_continuous_in_mu_across_reversals():
+    # Whether a step is sub-stepped depends on mu; a hard choice made F jump
+    # (9 of 800 second differences over 10x their median, up to 60x, along
+    # B1 here; about one log-likelihood unit at 0.1 deg noise).  The blended
+    # choice leaves none over 10x.
+    times = np.arange(2001) * 0.01
+    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    ext = {"coulomb_friction": [0.0, 0.01, 0.0]}
+    data = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, max_step=0.0025).angles
+    data = data + np.random.default_rng(1).normal(0.0, np.deg2rad(0.1), data.shape)
+    shifts = np.linspace(-2e-3, 2e-3, 801)
+    mus = np.array(bp.PAPER_PARAMS) * (1.0 + np.outer(shifts, np.eye(12)[0]))
+    misfit = np.array([np.sum((bp.simulate(mu, drive, times, extensions=ext).angles - data) ** 2)
+                       for mu in mus])
+    second = np.abs(np.diff(misfit, 2))
+    assert second.max() < 10 * np.median(second)
+
+
 @pytest.mark.parametrize("drive", [REFERENCE_FORCING, bp.SineWave(2.0, 0.6, 0.163)],
                          ids=["square", "sine"])
 @pytest.mark.parametrize("lag", [0.001, 0.005])
