@@ -221,7 +221,8 @@ def test_bad_options_are_refused(record_with, drive_06hz):
 
 def test_cli_diagnose_writes_the_diagnosis(tmp_path, record_with, drive_06hz, reference_mu):
     name, value, extensions, seed = "coulomb_friction[3]", 0.015, {"coulomb_friction": [0, 0, 0.015]}, 11
-    record = record_with(extensions, seed)
+    # 10 s: the friction's score is still thousands (1.1e4 on 20 s), at half the cost.
+    record = record_with(extensions, seed).select(end=10.0)
     data = tmp_path / "record.csv"
     bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
                                     metadata={"forcing": json.dumps(drive_06hz.to_dict())}))
