@@ -181,9 +181,15 @@ def test_the_misfit_stays_continuous_in_mu_across_reversals():
     assert second.max() < 10 * np.median(second)
 
 
-@pytest.mark.parametrize("drive", [REFERENCE_FORCING, bp.SineWave(2.0, 0.6, 0.163)],
-                         ids=["square", "sine"])
-@pytest.mark.parametrize("lag", [0.001, 0.005])
+SINE_DRIVE = bp.SineWave(2.0, 0.6, 0.163)
+
+
+# The SciPy reference of a 1 ms lag under a sine takes most of a minute: slow tier.
+@pytest.mark.parametrize("lag, drive", [
+    pytest.param(0.001, REFERENCE_FORCING, id="0.001-square"),
+    pytest.param(0.005, REFERENCE_FORCING, id="0.005-square"),
+    pytest.param(0.001, SINE_DRIVE, id="0.001-sine", marks=pytest.mark.slow),
+    pytest.param(0.005, SINE_DRIVE, id="0.005-sine")])
 def test_a_lag_shorter_than_the_step_is_stable_and_accurate(lag, drive):
     # Explicit RK4 on T u' = f - u diverges for h > 2.8 T; the kernel writes the
     # exact u into the stages instead.  Measured error at the default step,
