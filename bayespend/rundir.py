@@ -324,8 +324,8 @@ def _extension_options(settings, n_links):
             held[effect] = values.tolist()
         else:
             held[effect] = value
-    # A free friction's kink needs a finer simulator step than the default,
-    # as the diagnosis's refit uses (Effect.refit_max_step).
+    # A free term with a kink the kernel's sub-steps at rate reversals do not
+    # see needs a finer step, as the diagnosis's refit uses (Effect.refit_max_step).
     steps = [get_effect(parse_extension_parameter(n, n_links)[0]).refit_max_step for n in free]
     steps = [s for s in steps if s is not None]
     options = {"free_extensions": free, "extensions": held or None}

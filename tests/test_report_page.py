@@ -223,7 +223,8 @@ def test_sample_with_free_friction_covers_the_planted_value(friction_record, tmp
     identity = json.loads((out / "run.json").read_text())
     assert identity["settings"]["free"] == ["coulomb_friction[2]"]
     assert identity["posterior"]["free_extensions"] == ["coulomb_friction[2]"]
-    assert identity["posterior"]["max_step"] == pytest.approx(0.0025)  # the friction's step
+    # The default step: the kernel sub-steps the friction's reversals itself.
+    assert identity["posterior"]["max_step"] is None
     page = parse_page(out / "report.html")
     assert "coulomb_friction[2]" in page["text"] and "N m" in page["text"]
     # Resuming or reporting with another model is refused, naming the difference.
