@@ -17,6 +17,7 @@ import sys
 import time
 import warnings
 from contextlib import contextmanager, nullcontext
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -234,8 +235,38 @@ def _cmd_simulate(args):
     return 0
 
 
+def _check_fix_realisable(fix):
+    """Refuse ``--fix`` values that no physical pendulum has, whatever the free parameters.
+
+    The mass matrix ``M(psi)`` holds only the B and N entries.  Every
+    principal submatrix of a positive definite matrix is positive definite,
+    so for every set of links whose B and N entries are all fixed, the mass
+    matrix of those links alone must be definite in every configuration: no
+    value of the free parameters can repair it.  (Each value alone is
+    checked against its prior later, with the posterior.)
+    """
+    links = {int(name[1:]) for name in fix if re.fullmatch(r"B[1-9]", name)}
+    for size in range(len(links), 1, -1):
+        for subset in combinations(sorted(links), size):
+            pairs = list(combinations(subset, 2))
+            if not all(f"N{i}{j}" in fix for i, j in pairs):
+                continue
+            # The chain of these links alone; its M and c only need a valid sign.
+            sub = ([fix[f"B{i}"] for i in subset] + [fix[f"N{i}{j}"] for i, j in pairs]
+                   + [1.0] * size + [0.0] * size)
+            realisable = check_realisable(sub)
+            if not realisable.realisable:
+                reason = realisable.message.split(" (constraint")[0]
+                given = ",".join(f"{name}={fix[name]:g}" for name in
+                                 [f"B{i}" for i in subset] + [f"N{i}{j}" for i, j in pairs])
+                raise CLIError(f"--fix {given}: no physical pendulum has these values, whatever "
+                               f"the free parameters: {reason} (the chain of links "
+                               f"{', '.join(map(str, subset))} alone)")
+
+
 def _settings_from_args(args) -> PosteriorSettings:
     """The flags that define the posterior, checked; the records are not read yet."""
+    _check_fix_realisable(_parse_fix(args.fix))
     return PosteriorSettings(
         data=args.data, forcing=args.forcing, q=args.q,
         freq=tuple(_parse_floats(args.freq, "--freq", None)), phase=args.phase,
@@ -321,15 +352,21 @@ def _add_record_args(p):
 
 
 def _print_fit(lp, result, path):
-    from .fit import fit_warnings
+    from .fit import fit_warnings, residual_summary
 
     sd = result.sd
-    problems = fit_warnings(lp, result)
+    summary = residual_summary(lp, result)
+    problems = fit_warnings(lp, result, summary=summary)
     if lp.start_estimate is not None and lp.start_estimate.scale_convention:
         print(f"scale: {lp.start_estimate.scale_convention}")
     print(f"F = {result.F:.6g} rad^2 over {lp.n_observations} residuals, sigma = "
           f"{np.rad2deg(result.sigma.mean()):.4g} deg, {result.n_evaluations} simulations, "
           f"{'converged' if not problems else 'see the warnings below'}")
+    for part in summary:
+        where = f" of {part['name']}" if len(summary) > 1 else ""
+        print(f"residual rms{where} against the record's noise floor (deg): " + ", ".join(
+            f"psi{i + 1} {np.rad2deg(r):.3g} / {np.rad2deg(f):.3g}"
+            for i, (r, f) in enumerate(zip(part["rms"], part["floor"]))))
     for name in lp.names:
         print(f"  {name:>22s} = {result.values[name]:.6g} +- {sd[name]:.2g}")
     for line in problems:
@@ -368,13 +405,38 @@ def _note(line):
     print(line, file=sys.stderr, flush=True)
 
 
-def _cmd_start(args):
+def _posterior(settings, *, note=None):
+    """The posterior of ``settings``; a record with no motion to identify is refused at once."""
+    from .start import StillRecordError, still_reason
 
+    try:
+        lp = posterior_from_settings(settings, note=note)
+    except StillRecordError as exc:
+        name = Path(settings.data[exc.index or 0]).name  # index None: the only record
+        raise CLIError(f"{name}: {exc}: there is nothing to identify") from None
+    # With --start the records were not smoothed for a start: check them here,
+    # before a fit that could only fail, a minute later.
+    for path, e in zip(settings.data, lp.experiments):
+        still = still_reason(e.record.angles, e.record.times)
+        if still is not None:
+            raise CLIError(f"{Path(path).name}: {still}: there is nothing to identify")
+    return lp
+
+
+def _cmd_start(args):
+    from .likelihood import StartWarning
 
     settings = PosteriorSettings(data=args.data, forcing=args.forcing, q=args.q,
                                  freq=tuple(_parse_floats(args.freq, "--freq", None)),
                                  phase=args.phase, window=None)
-    estimate = posterior_from_settings(settings).start_estimate
+    with warnings.catch_warnings():
+        # The start is what this command makes: no falling back to the reference values.
+        warnings.simplefilter("error", StartWarning)
+        try:
+            estimate = _posterior(settings).start_estimate
+        except StartWarning as exc:
+            raise CLIError(f"no start from the data: {exc.reason}; check the forcing "
+                           "flags") from None
     write_json(args.out, estimate.to_dict())
     residual = estimate.equation_residual
     print(f"equation-error residual {residual['total']:.3g} (relative rms; per link "
@@ -390,7 +452,7 @@ def _cmd_start(args):
 def _prepared_run(args, kind):
     """The posterior of the flags, its fit's start, and the run folder checked for ``kind``."""
     settings = _settings_from_args(args)
-    lp = posterior_from_settings(settings, note=_note)
+    lp = _posterior(settings, note=_note)
     folder = RunFolder(args.out)
     identity = run_identity(kind, lp, settings=settings, command=args.command_line)
     folder.prepare(identity, force=args.force)
@@ -423,7 +485,7 @@ def _cmd_sample(args):
     settings = _settings_from_args(args)
     if args.resume:
         RunFolder(args.out).check_resume_settings(settings)
-    lp = posterior_from_settings(settings, note=_note)
+    lp = _posterior(settings, note=_note)
     start = settings.fit_start(lp)
     check_sample_options(lp, n_walkers=args.walkers, n_steps=args.steps, max_steps=args.max_steps)
     folder = RunFolder(args.out)

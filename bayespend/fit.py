@@ -35,8 +35,11 @@ from scipy.optimize import least_squares, minimize, minimize_scalar
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
 
-__all__ = ["FitResult", "fisher_information", "fit", "laplace_covariance", "sensitivities"]
+__all__ = ["FitResult", "fisher_information", "fit", "fit_warnings", "laplace_covariance",
+           "residual_summary", "sensitivities"]
 
+#: How the message of a failed fit begins (``FitResult.message``).
+FAILED = "the fit failed"
 #: Horizons (s) of the continuation; the last stage is always the whole record.
 HORIZONS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
 
@@ -541,16 +544,29 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         if not low <= value <= high:
             # Residuals beyond any plausible noise: the fit failed, and the
             # noise is put back inside its prior so that the result exists.
-            failure = (f"the fit failed: the residuals' {name} = {value:.3g} is outside its "
-                       f"prior [{low:.3g}, {high:.3g}]: the simulation does not follow the "
-                       "record (a wrong forcing, or a chaotic record: try --window)")
+            # Said without "outside its prior": that is kept for a value the user gave.
+            found = (f"its residuals give a noise {name} of {value:.3g}, beyond the "
+                     f"{low:.3g} to {high:.3g} its prior allows: the simulation does not "
+                     "follow the record" if np.isfinite(value) else
+                     "the simulation fails at its optimum, so its residuals give no noise "
+                     "estimate")
+            failure = f"{FAILED}: {found} (a wrong forcing, or a chaotic record: try --window)"
             prior = lp.priors[name]
             z_low, z_high = prior.sampled_bounds()
             z = prior.to_sampled(value) if np.isfinite(value) else 0.5 * (z_low + z_high)
             noise[name] = float(prior.to_natural(inside_bounds(z, z_low, z_high, margin=1e-3)))
     values.update(noise)
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
-    covariance = laplace_covariance(lp, theta)
+    try:
+        covariance = laplace_covariance(lp, theta)
+    except RuntimeError as exc:
+        # The simulation fails next to the optimum (it sits where the model
+        # breaks down): no curvature there, so the priors' alone, and the
+        # fit is said to have failed -- a result, not a traceback.
+        covariance = np.diag([lp.priors[name].sampled_variance() for name in lp.names])
+        failure = failure or (f"{FAILED}: {exc}, so it has no Laplace covariance (a wrong "
+                              "forcing, a chaotic record: try --window, or a --start nearer "
+                              "the rig)")
     say.done(2 * _structural(lp).size + 1)
     total += 2 * _structural(lp).size + 1
     natural = lp.to_natural(theta)
@@ -575,13 +591,46 @@ POOR_FIT_EXCESS = 5.0
 ON_BOUND_SHARE = 0.01
 
 
-def fit_warnings(log_posterior, result: FitResult) -> list[str]:
+def residual_summary(log_posterior, result: FitResult) -> list[dict]:
+    """Residual rms of a fit against the records' own noise floor, per record and channel.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    result : FitResult
+
+    Returns
+    -------
+    list of dict
+        One per experiment: ``name``; ``rms`` and ``floor``, ndarray of shape
+        (n_links,), rad: the residual rms of each channel at the optimum and
+        the noise floor of the record's channel, measured from the record
+        alone (:func:`bayespend.residuals.noise_floor`); ``excess``, their
+        ratio (``inf`` where the floor is zero, NaN where the simulation
+        failed).
+    """
+    from .residuals import noise_floor
+
+    out = []
+    for e, r in zip(log_posterior.experiments, log_posterior.residuals(result.theta)):
+        floor = noise_floor(e.record.angles, e.record.times)
+        rms = np.sqrt(np.mean(r ** 2, axis=0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            excess = rms / floor
+        out.append({"name": e.name, "rms": rms, "floor": floor, "excess": excess})
+    return out
+
+
+def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]:
     """What a user must be told about a fit beyond its optimiser's word.
 
     Parameters
     ----------
     log_posterior : LogPosterior
     result : FitResult
+    summary : list of dict, optional
+        :func:`residual_summary` of the fit, if already computed (it costs
+        one simulation).
 
     Returns
     -------
@@ -591,23 +640,29 @@ def fit_warnings(log_posterior, result: FitResult) -> list[str]:
         the records alone, :func:`bayespend.residuals.noise_floor`), and each
         parameter on a bound of its prior (with the flag that widens it).
     """
-    from .residuals import noise_floor
-
     lp = log_posterior
     lines = []
+    # fit's own word that it failed (and why), as against stopping at its cap.
+    failed = result.message.startswith(FAILED)
     if not result.converged:
-        lines.append(f"the fit failed: {result.message}")
-    residuals = lp.residuals(result.theta)
-    excess = []
-    for e, r in zip(lp.experiments, residuals):
-        floor = noise_floor(e.record.angles, e.record.times)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            excess.append(np.sqrt(np.mean(r ** 2, axis=0)) / floor)
-    worst = float(np.nanmax(np.concatenate(excess))) if excess else np.nan
-    if not np.isfinite(worst) or worst > POOR_FIT_EXCESS:
-        lines.append(f"converged to a poor fit: residual {worst:.0f}x the noise floor "
-                     "(try --window for a long or chaotic record, a --start nearer the rig, "
-                     "or bayespend diagnose for a missing effect)")
+        lines.append(result.message if failed else f"{FAILED}: {result.message}")
+    if summary is None:
+        summary = residual_summary(lp, result)
+    excess = np.concatenate([part["excess"] for part in summary])
+    if np.any(np.isnan(excess)):
+        if not failed:
+            lines.append(f"{FAILED}: the simulation at its optimum does not run through the "
+                         "records (try --window for a long or chaotic record, or a --start "
+                         "nearer the rig)")
+    elif np.max(excess) > POOR_FIT_EXCESS:
+        lines.append(f"{'a' if failed else 'converged to a'} poor fit: residual "
+                     f"{np.max(excess):.0f}x the noise floor (try --window for a long or "
+                     "chaotic record, a --start nearer the rig, or bayespend diagnose for a "
+                     "missing effect)")
+    if failed:
+        # Where a failed fit left its parameters (its noise put back inside
+        # the prior by fit) says nothing a wider prior would fix.
+        return lines
     for i, name in enumerate(lp.names):
         low, high = lp.priors[name].sampled_bounds()
         if not (np.isfinite(low) and np.isfinite(high)):

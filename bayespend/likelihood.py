@@ -52,7 +52,17 @@ from .simulate import simulate_batch
 __all__ = ["Experiment", "LogPosterior", "StartWarning", "default_priors", "record_states", "state_from_record"]
 
 class StartWarning(UserWarning):
-    """The start from the data could not be used; the fit starts elsewhere."""
+    """The start from the data could not be used; the fit starts elsewhere.
+
+    Attributes
+    ----------
+    reason : str or None
+        Why the records gave no start.
+    """
+
+    def __init__(self, message, reason=None):
+        super().__init__(message)
+        self.reason = reason
 
 
 #: The default log-uniform prior on each entry of mu reaches this factor
@@ -286,7 +296,9 @@ class LogPosterior:
         :attr:`start_estimate`), which for a free swing also fixes the scale
         of mu by its convention (``B1 = 1``) unless ``fixed`` holds some
         entry of mu.  By default the reference values for three links and
-        ``"data"`` for any other chain.
+        ``"data"`` for any other chain.  A record that does not move raises
+        :class:`bayespend.start.StillRecordError` here: there is nothing to
+        identify from it.
     priors : dict, optional
         Name -> :class:`~bayespend.priors.Prior`, overriding the defaults.
     fixed : dict, optional
@@ -366,19 +378,22 @@ class LogPosterior:
         if isinstance(start, str):
             if start != "data":
                 raise ValueError(f"start must be a rough mu or 'data', got {start!r}")
-            from .start import start_from_data
+            from .start import StillRecordError, start_from_data
 
             try:
                 with np.errstate(divide="ignore", invalid="ignore"):
                     estimate = start_from_data(self.experiments)
+            except StillRecordError:
+                raise  # nothing to identify: the reference values would not change that
             except ValueError as exc:
                 if n != 3:
                     raise ValueError(f"no start from the data: {exc}; check the forcing "
                                      "flags, or give a start (--start)") from None
-                # A rough record (short, still, a wrong drive) still has the
+                # A rough record (short, a wrong drive) still has the
                 # reference rig to start from.
-                warnings.warn(f"no start from the data ({exc}); starting from the reference "
-                              "values instead", StartWarning, stacklevel=4)
+                warnings.warn(StartWarning(f"no start from the data ({exc}); starting from "
+                                           "the reference values instead", reason=str(exc)),
+                              stacklevel=4)
                 start = PAPER_PARAMS
             else:
                 self.start_estimate = estimate
@@ -499,14 +514,19 @@ class LogPosterior:
         Returns
         -------
         LogPosterior
-            A new posterior (its evaluation counters at zero).
+            A new posterior (its evaluation counters at zero); unless
+            ``start`` changes it keeps :attr:`start_estimate`.
         """
         unknown = sorted(set(changes) - set(self._options) - {"experiments"})
         if unknown:
             raise TypeError(f"derive() got unknown option(s) {', '.join(unknown)}; options: "
                             f"experiments, {', '.join(self._options)}")
         experiments = changes.pop("experiments", self.experiments)
-        return LogPosterior(experiments, **{**self._options, **changes})
+        derived = LogPosterior(experiments, **{**self._options, **changes})
+        if "start" not in changes:
+            # The same start from the data (and its scale convention), not a new estimate.
+            derived.start_estimate = self.start_estimate
+        return derived
 
     def restricted(self, duration: float) -> "LogPosterior":
         """The same posterior on the first ``duration`` seconds of every record.

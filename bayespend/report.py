@@ -30,8 +30,8 @@ from .report_page import Bullets, Image, Section, Table, write_page
 from .rundir import atomic_write, write_json
 
 __all__ = ["diagnosis_sections", "display_unit", "fit_section", "posterior_sections",
-           "write_diagnosis", "write_fit_page", "write_report", "write_sample_page",
-           "write_sweep_page"]
+           "scale_note", "write_diagnosis", "write_fit_page", "write_report",
+           "write_sample_page", "write_sweep_page"]
 
 #: Posterior draws simulated for the predictive bands.
 N_PREDICTIVE = 40
@@ -86,6 +86,34 @@ def _unit_label(name, n_links):
     return unit if unit else "-"
 
 
+def scale_note(lp: LogPosterior) -> str | None:
+    """How the scale of mu was fixed by convention, as one paragraph; None if it was not.
+
+    A free swing's equations are homogeneous in mu (docs/design.md §1.4):
+    without a drive, :func:`bayespend.start.start_from_data` fixes the scale
+    by the convention of its ``scale_convention`` (``B1 = 1``), unless the
+    user fixed an entry of mu.  Every report of such a run says so, since
+    every other entry is then relative to that one.
+
+    Parameters
+    ----------
+    lp : LogPosterior
+
+    Returns
+    -------
+    str or None
+    """
+    estimate = lp.start_estimate
+    if estimate is None or not estimate.scale_convention or not estimate.fixed:
+        return None
+    if any(lp.fixed.get(name) != value for name, value in estimate.fixed.items()):
+        return None  # the user fixed the scale another way
+    names = ", ".join(estimate.fixed)
+    return (f"Scale fixed by convention: {estimate.scale_convention}.  A free swing cannot "
+            f"tell the scale, so every entry of mu is relative to {names}; to get physical "
+            "units, fix one entry you know with `--fix` (e.g. `--fix M1=...`).")
+
+
 # --------------------------------------------------------------------------
 # Sections of the pages
 # --------------------------------------------------------------------------
@@ -117,6 +145,9 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
               f"{np.rad2deg(sigma.mean()):.4g} deg, {fit_result.n_evaluations} simulations, "
               + ("converged." if fit_result.converged else
                  f"**not converged**: {fit_result.message}.")]
+    scale = scale_note(lp)
+    if scale:
+        blocks.append(scale)
     predictions, ok = lp.predict(fit_result.theta[None, :])
     for e, prediction in zip(lp.experiments, predictions):
         residuals = e.record.angles - prediction[0]
@@ -679,6 +710,9 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     chain_note = (f"Chain: {chain.shape[0]} steps of {chain.shape[1]} walkers; kept {kept} after "
                   f"the first {burn}.")
     lines += [chain_note, ""]
+    scale = scale_note(lp)
+    if scale:
+        lines += [scale, ""]
     if warning:
         lines += [f"**Warning:** {warning}", ""]
         chain_note += f"  **Warning:** {warning}"

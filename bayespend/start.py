@@ -44,8 +44,8 @@ from .forcing import Forcing, forcing_from_record
 from .model import Realisability, check_realisable, joint_to_generalized, param_names
 from .residuals import noise_floor
 
-__all__ = ["POLYORDER", "SmoothedStates", "StartEstimate", "bump_kernels", "smoothed_states",
-           "start_from_data"]
+__all__ = ["POLYORDER", "SmoothedStates", "StartEstimate", "StillRecordError", "bump_kernels",
+           "smoothed_states", "start_from_data", "still_reason"]
 
 #: Degree of the local polynomials of the smoother.  Degree 4 fits angles,
 #: rates and accelerations with a bias of order h^6, h^4 and h^4 in the
@@ -69,9 +69,62 @@ AVERAGING_NOISE_RATIO = 0.003
 ROWS_PER_UNKNOWN = 10
 #: Reweighting passes after the first, unweighted solve.
 REWEIGHT_PASSES = 2
+#: Largest equation-error residual (rms over the rms of the inertial and
+#: centripetal forces, :attr:`StartEstimate.equation_residual`) of a start
+#: that is used: beyond it the regression leaves more unexplained than the
+#: inertia itself.  Right models measured 0.002-0.08 (synthetic rigs, the
+#: real free swings); a square drive claimed for a record driven otherwise,
+#: 6-12.
+MAX_EQUATION_RESIDUAL = 0.5
 #: Relative tolerance on the sampling intervals for a record to count as uniform
 #: (as in :mod:`bayespend.data`).
 UNIFORM_RTOL = 1e-6
+
+
+class StillRecordError(ValueError):
+    """A record whose angles do not move beyond their noise: there is nothing to identify.
+
+    Attributes
+    ----------
+    index : int or None
+        Which of the records given it is (0-based), when known.
+    """
+
+    def __init__(self, message, *, index=None):
+        super().__init__(message)
+        self.index = index
+
+
+def still_reason(angles, times) -> str | None:
+    """Why a record shows no motion to learn anything from; None when it moves.
+
+    A record moves when some angle spans more than :data:`MOVES_BY` times its
+    noise floor (:func:`bayespend.residuals.noise_floor`).  White noise alone
+    spans about 6 sds over 300 samples and 9 over 10^5, so a record of
+    noise (or of constants) is told apart from a swing before any fit.
+
+    Parameters
+    ----------
+    angles : ndarray, shape (n_samples, n_links)
+        Angles (rad).
+    times : ndarray, shape (n_samples,)
+
+    Returns
+    -------
+    str or None
+        One sentence naming the widest channel, its span and its noise sd.
+    """
+    span = np.ptp(angles, axis=0)
+    if np.all(span == 0):
+        return ("every angle is constant over the record: there is no motion to fit (and no "
+                "noise to estimate)")
+    sigma = noise_floor(angles, times)
+    if np.any(span > MOVES_BY * sigma):
+        return None
+    k = int(np.argmax(span / sigma))
+    return (f"the record does not move: no angle spans more than {MOVES_BY:g} times its noise "
+            f"sd (the widest, psi{k + 1}, spans {np.degrees(span[k]):.3g} deg, "
+            f"{span[k] / sigma[k]:.2g} times its noise sd of {np.degrees(sigma[k]):.3g} deg)")
 
 
 # -- the smoother ---------------------------------------------------------------------------------
@@ -267,10 +320,10 @@ def _smooth_on_grid(record, smoothing):
         return CubicSpline(record.times, values, axis=0)(grid) if resampled else np.asarray(values)
 
     angles = on_grid(record.angles)
+    still = still_reason(angles, grid)
+    if still is not None:
+        raise StillRecordError(still)
     sigma_angles = noise_floor(angles, grid)
-    if not np.any(np.ptp(angles, axis=0) > MOVES_BY * sigma_angles):
-        raise ValueError(f"the record does not move: no angle spans more than {MOVES_BY:g} "
-                         f"times its noise sd ({np.degrees(sigma_angles.max()):.3g} deg)")
     measured = record.rates is not None
     signal = on_grid(record.rates) if measured else angles
     sigma = noise_floor(signal, grid) if measured else sigma_angles
@@ -337,10 +390,11 @@ def smoothed_states(record, *, smoothing=None) -> SmoothedStates:
 
     Raises
     ------
+    StillRecordError
+        A record that does not move (:func:`still_reason`).
     ValueError
-        Too few samples (fewer than four of the smallest windows), a record
-        that does not move (no angle spans more than :data:`MOVES_BY` noise
-        sds), or a ``smoothing`` window out of range.
+        Too few samples (fewer than four of the smallest windows), or a
+        ``smoothing`` window out of range.
     """
     grid, states, info = _smooth_on_grid(record, smoothing)
     times = record.times
@@ -477,15 +531,25 @@ def bump_kernels(half, dt):
     ``w(s) = (1 - (s / H)^2)^4`` on ``|s| < H = half * dt``, scaled so that
     its samples sum to 1 / dt (unit integral).  It vanishes at the ends with
     its first three derivatives, so integrating by parts leaves no boundary
-    terms: ``sum_k w(t - t_k) x''(t_k) dt = sum_k w''(t - t_k) x(t_k) dt``
-    up to quadrature error.
+    terms: ``sum_k w(t - t_k) x''(t_k) dt = sum_k w''(t - t_k) x(t_k) dt``.
+
+    The derivatives are the central differences of the sampled ``w`` (its
+    support stays ``|s| <= H``): summation by parts then holds exactly on
+    the samples, with ``x''`` and ``x'`` read as the central differences of
+    ``x`` -- an error of order ``dt^2`` times the fourth or third derivative
+    of the signal, whatever the window.  The derivatives of ``w`` in closed
+    form, sampled, satisfy it only up to quadrature error, which on a window
+    of a few samples is no approximation at all: at 9 samples the sampled
+    ``w''`` sums to 65 times ``w''``'s scale instead of zero, a column
+    proportional to the angle itself that the regression took for gravity
+    (the real single pendulum at 1 kHz came out with M1 / B1 70 times too
+    large).
     """
     s = np.arange(-half, half + 1) * dt
-    u = s / (half * dt)
-    H = half * dt
-    w = (1 - u**2) ** 4
-    w1 = -8 * u * (1 - u**2) ** 3 / H
-    w2 = (-8 * (1 - u**2) ** 3 + 48 * u**2 * (1 - u**2) ** 2) / H**2
+    w = np.pad((1 - (s / (half * dt)) ** 2) ** 4, 1)  # one zero beyond each end
+    w1 = (w[2:] - w[:-2]) / (2 * dt)
+    w2 = (w[2:] - 2 * w[1:-1] + w[:-2]) / dt**2
+    w = w[1:-1]
     norm = np.sum(w) * dt
     # Times dt: the kernels then act as integrals on the samples.
     return w / norm * dt, w1 / norm * dt, w2 / norm * dt
@@ -666,7 +730,9 @@ def start_from_data(records, forcings=None, *, extensions=(), smoothing=None,
         Smoothing window (s) instead of the automatic choice of
         :func:`smoothed_states`.
     require_realisable : bool
-        Raise when the solution is not physically realisable; otherwise
+        Raise when the solution is not physically realisable, or explains
+        the motion no better than an equation-error residual of
+        :data:`MAX_EQUATION_RESIDUAL` (a wrong forcing, mostly); otherwise
         return it with the failed check in ``realisable``.
 
     Returns
@@ -675,17 +741,24 @@ def start_from_data(records, forcings=None, *, extensions=(), smoothing=None,
 
     Raises
     ------
+    StillRecordError
+        A record that does not move (its ``index`` says which).
     ValueError
-        Too few samples or equations, a record that does not move, an extension
+        Too few samples or equations, an extension
         that is not linear in its coefficient, or (with
         ``require_realisable``) a solution that is not realisable, naming the
-        failed check.
+        failed check, or that leaves the equations unexplained.
     """
     pairs = _pairs(records, forcings)
     n = pairs[0][0].n_links
     names = param_names(n)
     ext_columns = _extension_columns(extensions, n)
-    blocks = [_record_rows(record, forcing, ext_columns, smoothing) for record, forcing in pairs]
+    blocks = []
+    for k, (record, forcing) in enumerate(pairs):
+        try:
+            blocks.append(_record_rows(record, forcing, ext_columns, smoothing))
+        except StillRecordError as exc:
+            raise StillRecordError(str(exc), index=k) from None
     n_unknowns = len(names) + len(ext_columns)
     n_rows = sum(block["b"].size for block in blocks)
     if n_rows < ROWS_PER_UNKNOWN * n_unknowns:
@@ -740,6 +813,10 @@ def start_from_data(records, forcings=None, *, extensions=(), smoothing=None,
     if require_realisable and not realisable.realisable:
         raise ValueError(f"the regression's mu is not realisable: {realisable.message}; "
                          f"equation residual {equation_residual['total']:.2g}")
+    if require_realisable and not total <= MAX_EQUATION_RESIDUAL:
+        raise ValueError(f"the regression does not explain the motion: its equation residual "
+                         f"is {total:.3g} times the inertial forces (at most "
+                         f"{MAX_EQUATION_RESIDUAL:g} for a model that holds)")
     rates_error = np.sqrt(np.mean(np.concatenate([block["rates_error"] for block in blocks]) ** 2,
                                   axis=0))
     return StartEstimate(

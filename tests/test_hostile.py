@@ -69,6 +69,8 @@ def place(tmp_path_factory):
     bp.write_record(folder / "two.csv", plain.select(0, 0.01))
     bp.write_record(folder / "six.csv", plain.select(0, 0.05))
     bp.write_record(folder / "zeros.csv", bp.Record(times=times, angles=np.zeros((301, 3))))
+    noise = np.deg2rad(0.2) * np.random.default_rng(2).standard_normal((301, 3))
+    bp.write_record(folder / "noise.csv", bp.Record(times=times, angles=noise))
     for name, params in [("M1", {"M1": -11}), ("c1", {"c1": -1}), ("B1", {"B1": 0}),
                          ("N12", {"N12": 5})]:
         (folder / f"{name}.json").write_text(json.dumps(params))
@@ -93,7 +95,7 @@ SIMULATE = [
 
 #: Cases of the fast tier, one of each kind (each command costs seconds of start-up).
 FAST_SIMULATE = (0, 4, 6)
-FAST_FIT = (2, 7, 9, 12)
+FAST_FIT = (2, 7, 9, 12, 15)
 
 
 @pytest.mark.parametrize("cases", [
@@ -127,6 +129,11 @@ FIT = [
     ("two.csv", [], ["too short to fit", "two.csv: 2 rows", "need at least 65"]),
     ("six.csv", [], ["too short to fit", "six.csv: 6 rows"]),
     ("zeros.csv", [], ["zeros.csv: every angle is constant"]),
+    # B1 B2 < N12^2: no mass matrix is definite at psi1 = psi2, whatever M and c.
+    ("rec.csv", ["--fix", "B1=0.2705,B2=0.1547,N12=0.3"],
+     ["--fix B1=0.2705,B2=0.1547,N12=0.3: no physical pendulum has these values, whatever the "
+      "free parameters: mass matrix not positive definite", "the chain of links 1, 2 alone"]),
+    ("noise.csv", [], ["noise.csv: the record does not move", "there is nothing to identify"]),
 ]
 
 
@@ -142,12 +149,42 @@ def test_fit_refuses_at_once(place, tmp_path, cases):
     assert files(tmp_path) == []  # nothing written, not even the folders
 
 
-def test_sample_and_diagnose_refuse_a_negative_seed_and_constant_records(place, tmp_path):
+def test_sample_refuses_a_negative_seed(place, tmp_path):
     done = cli("sample", "rec.csv", "--seed", "-1", "--out", tmp_path / "run", cwd=place)
     assert_refused(done, "argument --seed: must be a non-negative integer")
-    done = cli("diagnose", "zeros.csv", "--out", tmp_path / "run", cwd=place, timeout=60)
-    assert_refused(done, "zeros.csv: every angle is constant")
     assert files(tmp_path) == []
+
+
+@pytest.mark.parametrize("name, said", [
+    ("noise.csv", r"noise\.csv: the record does not move: no angle spans more than 10 times "
+                  r"its noise sd \(the widest, psi\d, spans [0-9.]+ deg, [0-9.]+ times its "
+                  r"noise sd of 0\.\d+ deg\): there is nothing to identify"),
+    ("zeros.csv", r"zeros\.csv: every angle is constant over the record")])
+def test_diagnose_refuses_a_record_with_nothing_to_identify_in_seconds(place, tmp_path, name,
+                                                                      said):
+    # Once: about a minute of fitting, then "the fit failed" (or an IndexError).
+    import time
+
+    clock = time.perf_counter()
+    done = cli("diagnose", name, "--out", tmp_path / "run", cwd=place, timeout=60)
+    seconds = time.perf_counter() - clock
+    line = assert_refused(done)
+    assert re.search(said, line), line
+    # Start-up and reading take 3-5 s here; a fit of the record would take
+    # tens of seconds more, and the refusal comes before any.
+    assert seconds < 20, seconds
+    assert files(tmp_path) == []
+
+
+def test_fixed_values_a_free_parameter_can_repair_are_not_refused():
+    # N12 = 0.3 with B1 fixed and B2 free: a large B2 makes the mass matrix
+    # definite, so the values are refused only by a fit that finds them wrong.
+    from bayespend.cli import CLIError, _check_fix_realisable
+
+    _check_fix_realisable({"B1": 0.2705, "N12": 0.3})
+    _check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.1176, "N13": 5.0})
+    with pytest.raises(CLIError, match="links 1, 2"):
+        _check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.3, "M1": 11.0})
 
 
 def test_control_characters_of_a_record_are_escaped(place, tmp_path):

@@ -7,7 +7,8 @@ import pytest
 
 import bayespend as bp
 from bayespend.model import physical_to_params
-from bayespend.start import smoothed_states, start_from_data
+from bayespend.rundir import PosteriorSettings, posterior_from_settings
+from bayespend.start import StillRecordError, smoothed_states, start_from_data
 
 NOISE = np.radians(0.1)
 
@@ -155,11 +156,19 @@ def test_extension_that_is_not_linear_is_refused():
         start_from_data(record, DRIVE[1], extensions=["sensor_offset[1]"])
 
 
-def test_constant_record_is_refused():
+@pytest.mark.parametrize("kind, match", [
+    ("constant", "every angle is constant over the record"),
+    # White noise of 1000 samples spans about 6.5 sds, far below the 10 of a motion.
+    ("noise", r"does not move: .*\(the widest, psi\d, spans [0-9.]+ deg, [0-9.]+ times its noise")])
+def test_a_record_without_motion_is_refused(kind, match):
     t = np.arange(0, 10, 0.01)
-    record = bp.Record(times=t, angles=np.full((t.size, 2), 0.1))
-    with pytest.raises(ValueError, match="does not move"):
-        start_from_data(record, bp.NoForcing())
+    angles = np.full((t.size, 2), 0.1)
+    if kind == "noise":
+        angles += NOISE * np.random.default_rng(7).standard_normal(angles.shape)
+    record = bp.Record(times=t, angles=angles)
+    with pytest.raises(StillRecordError, match=match) as raised:
+        start_from_data([record], bp.NoForcing())
+    assert raised.value.index == 0  # which record, for a message that names its file
 
 
 def test_too_few_samples_are_refused():
@@ -182,23 +191,66 @@ def test_not_realisable_is_refused_or_reported():
     assert not start.realisable.realisable
 
 
-def test_a_posterior_without_start_fits_a_new_rig_to_the_optimum_of_the_truth():
-    # Issue "Real records": a 2-link rig with no hand-made mu.  The fit from
-    # the data's own start must end where a fit started at the truth ends:
-    # F no higher than that fit's, to 1e-6 relative.  (It may end lower: the
-    # fit from the truth itself stops 4e-4 above the optimum here, Nelder-
-    # Mead's own tolerance; a different basin would cost far more.)
-    mu = physical_to_params([1.0, 0.6], [0.12, 0.1], [0.25, 0.2], [0.01, 0.004],
-                            damping=[0.05, 0.01])
-    times = np.arange(0, 20.001, 0.01)
-    drive = bp.SquareWave(1.0, 0.7, 0.1)
-    run = bp.simulate(mu, drive, times)
-    rng = np.random.default_rng(3)
-    record = bp.Record(times=times, angles=run.angles
-                       + np.deg2rad(0.1) * rng.standard_normal(run.angles.shape))
-    lp = bp.LogPosterior(bp.Experiment(record, drive))
+#: Drive amplitudes (N m) of the forced records fitted from the data's start:
+#: swings of 35-65 deg, a regular motion; the rigs' DRIVE turns the links over.
+FORCED_Q = {1: 0.3, 2: 0.4, 3: 0.5}
+#: Length of the forced records (s): a few swings keep each fit to a few seconds.
+FORCED_SECONDS = 5.0
+
+
+def _forced_settings(n_links, kind, folder):
+    """A record of RIGS[n_links] from rest, written, and the settings of ``bayespend fit`` on it
+    with default flags.
+
+    ``kind`` "square": a square drive given by the flags; "column": a
+    measured motor torque (a sine) in the record's tau columns, ``--forcing
+    column``.
+    """
+    mu = RIGS[n_links]
+    t = np.arange(0, FORCED_SECONDS + 0.005, 0.01)
+    path = folder / f"{n_links}_{kind}.csv"
+    if kind == "square":
+        drive = bp.SquareWave(FORCED_Q[n_links], 0.6, 0.163)
+        bp.write_record(path, bp.synthetic_record(mu, drive, t, noise_sd=NOISE, seed=n_links))
+        return PosteriorSettings(data=[path], forcing="square", q=FORCED_Q[n_links],
+                                 freq=(0.6,), phase=0.163)
+    torque = bp.TabulatedTorque(t, bp.SineWave(FORCED_Q[n_links], 0.6, 0.163)
+                                .joint_torques(t, n_links))
+    record = bp.synthetic_record(mu, torque, t, noise_sd=NOISE, seed=10 + n_links)
+    bp.write_record(path, bp.Record(times=t, angles=record.angles,
+                                    torques=torque.joint_torques(t, n_links)))
+    return PosteriorSettings(data=[path], forcing="column")
+
+
+@pytest.mark.parametrize("n_links, kind", [
+    # The fast representative: the issue's own case, a 2-link rig with a measured torque.
+    (2, "column"),
+    *(pytest.param(n, kind, marks=pytest.mark.slow)
+      for n, kind in [(1, "square"), (1, "column"), (2, "square"), (3, "square"), (3, "column")])])
+def test_a_forced_record_fits_from_the_data_to_the_optimum_of_the_truth(n_links, kind, tmp_path):
+    # Issue "Real records": a rig with no hand-made mu, default flags (the
+    # settings of `bayespend fit` without options), no --start.
+    from bayespend.fit import fit_warnings
+
+    mu = RIGS[n_links]
+    settings = _forced_settings(n_links, kind, tmp_path)
+    lp = posterior_from_settings(settings)
     assert lp.start_estimate is not None and not lp.fixed  # a drive fixes the scale
+    assert settings.fit_start(lp) is None  # the fit starts at the data's start
+    start = lp.start_estimate.mu
+    # The issue's 20 % for the start alone (measured: within 6 %, but for c1
+    # of the single link on a square drive, 11 % low: its damping acts least).
+    assert np.all(_relative_error(start, mu) < TOLERANCE), dict(zip(lp.mu_names, start / mu))
     from_data = bp.fit(lp)
     from_truth = bp.fit(lp, mu)
-    assert from_data.F <= (1 + 1e-6) * from_truth.F
-    assert from_data.F >= 0.99 * from_truth.F
+    # The same optimum: F equal to 1e-6 relative (measured: 4e-14 or closer).
+    # One-sided where the data's fit ends below the truth's: a fit started at
+    # the truth stops where Nelder-Mead's tolerance stops it (once 4e-4 above
+    # the optimum, on 20 s of the 2-link rig), so a lower F is the same
+    # optimum found more closely, while another basin would cost far more
+    # than 1e-6.  The 1 % floor catches a truth-started fit that went wrong.
+    assert from_data.F <= (1 + 1e-6) * from_truth.F, (from_data.F, from_truth.F)
+    assert from_data.F >= 0.99 * from_truth.F, (from_data.F, from_truth.F)
+    # A sane fit, as the command would say: converged, at the noise floor,
+    # nothing on a prior bound.
+    assert fit_warnings(lp, from_data) == []
