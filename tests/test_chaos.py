@@ -334,8 +334,22 @@ def test_shipped_stand_in_follows_its_recipe(freq, reference_mu, reference_drive
     assert np.rad2deg(np.sqrt(excess)) > 0.05  # measured 0.08 to 0.23 deg
 
 
+#: How far (deg) the regenerated angles may lie from the shipped ones.  The
+#: files were written by an earlier version of the kernel: its integration
+#: error (1e-5 deg a step) grows through 300 s of chaotic motion, to 0.0035 deg
+#: now.  A tenth of the noise sd still catches any change of the recipe: a
+#: seed, the drive or the planted friction move the angles by 0.05 deg or more.
+REGENERATED_DEG = 0.01
+
+
 def test_generator_script_reproduces_the_shipped_file(tmp_path):
     generator = load_generator()
     path = tmp_path / "reference_0.6Hz.csv"
     bp.write_record(path, generator.make_record(0.6))
-    assert path.read_bytes() == data_path("reference/reference_0.6Hz.csv").read_bytes()
+    new, shipped = bp.read_record(path), reference_record(0.6)
+    assert new.metadata == shipped.metadata
+    np.testing.assert_array_equal(new.times, shipped.times)
+    # Not the bytes: a failed bytes comparison of two 1.2 MB files sends
+    # pytest's diff into hours of work.
+    worst = float(np.rad2deg(np.abs(new.angles - shipped.angles).max()))
+    assert worst < REGENERATED_DEG, worst
