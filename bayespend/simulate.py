@@ -12,8 +12,11 @@ to the reference.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from . import _kernels
@@ -302,7 +305,20 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
 
 def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
                    max_step=None) -> BatchSimulationResult:
-    """Simulate many parameter vectors at once, in parallel over the cores.
+    """Simulate many parameter vectors at once, side by side in vectors and over the cores.
+
+    The simulations take the steps of :func:`simulate`'s fast path.  With
+    two or more of them they run :data:`~bayespend._kernels.LANES` at a time
+    in the lanes of the batch kernel (:func:`bayespend._kernels.integrate_lanes`),
+    in parallel over the cores, and differ from :func:`simulate`'s results
+    by rounding alone (their sin and cos are computed apart from libm's):
+    about 1e-15 rad after 100 s of the reference experiment.  They run one
+    simulation per core through :func:`simulate`'s own kernel instead, with
+    the same results as :func:`simulate`, when there is one simulation, or
+    when a term is defined outside the package (a first-class function) or
+    switches with the sign of a rate (Coulomb and Stribeck friction, a
+    torque term with a sign or Stribeck factor), since the fast path
+    sub-steps each simulation where that rate reverses.
 
     Parameters
     ----------
@@ -353,16 +369,57 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     rates = np.empty((k, times.size, n))
     status = np.empty(k, dtype=np.int64)
     n_rhs = np.empty(k, dtype=np.int64)
+    # One contiguous array type whatever the caller's times: one compilation.
+    times = np.ascontiguousarray(times)
+    args = (mus, n, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks, times, t0, state0,
+            max_step, angles, rates, status, n_rhs)
     if k == 1:
         # One simulation gains nothing from the thread pool, and waking it
         # leaves OpenMP threads spinning against the caller's next NumPy call.
         status[0], n_rhs[0], _ = _kernels.integrate(
             mus[0], n, terms, codes, slots, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
             times, t0, state0[0], max_step, angles[0], rates[0], *_kernels.scratch(n))
+    elif terms is None and not _kernels.has_switches(codes, slots, pars, n, state0[0]):
+        _integrate_lanes(args, k, n, coefs.shape[1])
     else:
-        _kernels.integrate_batch(mus, n, terms, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u,
-                                 breaks, times, t0, state0, max_step, angles, rates, status, n_rhs)
+        _kernels.integrate_batch(mus, n, terms, *args[2:])
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
+
+
+# Threads for the batch kernel (it releases the GIL): process id -> (size, pool).
+_LANE_POOL = {}
+
+
+def _lane_threads(count):
+    """A pool of at least ``count`` threads, made in this process (a fork inherits no threads)."""
+    size, pool = _LANE_POOL.get(os.getpid(), (0, None))
+    if size < count:
+        pool = ThreadPoolExecutor(max_workers=count, thread_name_prefix="bayespend-lanes")
+        _LANE_POOL.clear()
+        _LANE_POOL[os.getpid()] = (count, pool)
+    return pool
+
+
+def _integrate_lanes(args, k, n, n_terms):
+    """:func:`bayespend._kernels.integrate_lanes` on ``args``, whole chunks of lanes to a core.
+
+    ``args`` are the kernel's arguments after ``lo, hi`` and before its
+    scratch; the batch is cut into one contiguous range of chunks per core,
+    the first run by the calling thread.
+    """
+    lanes = _kernels.LANES
+    chunks = -(-k // lanes)
+    workers = min(chunks, numba.config.NUMBA_NUM_THREADS)
+    bounds = [min(k, lanes * (chunks * i // workers)) for i in range(workers + 1)]
+
+    def run(lo, hi):
+        _kernels.integrate_lanes(lo, hi, *args, _kernels.lane_scratch(n, n_terms), np.empty(n))
+
+    others = [_lane_threads(workers - 1).submit(run, lo, hi)
+              for lo, hi in zip(bounds[1:-1], bounds[2:])] if workers > 1 else []
+    run(bounds[0], bounds[1])
+    for future in others:
+        future.result()
 
 
 def _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts):

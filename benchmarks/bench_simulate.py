@@ -9,15 +9,21 @@ every 0.01 s (10 001 samples).  Measured, in one process:
   single calls at ``max_step`` 0.01 s (the default) and 0.005 s: median of
   ``--repeats`` calls after a warm-up call that compiles the kernel;
 - the fast path batched: :func:`bayespend.simulate_batch` of ``--batch``
-  parameter vectors (the reference and perturbations of it by 1 %), wall time
-  per simulation and per simulation per core (wall time * cores / batch size),
-  the cost that matters when a sampler keeps every core busy;
+  parameter vectors (the reference and perturbations of it by 1 %), which
+  runs them in the lanes of the batch kernel (``_kernels.integrate_lanes``,
+  LANES simulations to a vector, the vectors spread over the cores): wall
+  time per simulation and per simulation per core (wall time * cores / batch
+  size), the cost that matters when a sampler keeps every core busy, and the
+  CPU time per simulation, which a machine shared with other jobs inflates
+  less than the wall time;
 - :func:`scipy.integrate.solve_ivp` the way a competent user writes it (the
   honest baseline): the matrices unpacked once, a NumPy right-hand side that
   builds ``M(psi)`` and the forces directly and calls ``np.linalg.solve`` on
   the 3x3 system, the torque inside it, one call over the whole 100 s across
   the switches, with RK45 (rtol 1e-6, atol 1e-9) and DOP853 (rtol 1e-8,
-  atol 1e-11); timed once.  The speed targets are ratios to these;
+  atol 1e-11); timed once.  The speed targets are ratios of these to the
+  batch's time per simulation per core (column "vs batch"; "vs fast" is the
+  ratio to one call of the fast path);
 - the same through the package's own NumPy model functions
   (:func:`bayespend.model.mass_matrix`, :func:`~bayespend.model.generalized_forces`,
   which unpack ``mu`` at every call): slower, shown for comparison only;
@@ -26,7 +32,10 @@ every 0.01 s (10 001 samples).  Measured, in one process:
 
 Accuracy is the largest deviation of any link angle at any sample from the
 tight reference, in degrees.  For the batch it is that of the unperturbed
-member, which must reproduce the single call.
+member, which must reproduce the single call to rounding (the batch kernel's
+sin and cos are not libm's); that difference is reported too.  So is the
+time of the first batch call, the kernel's compilation unless numba's cache
+already holds it.
 
 Absolute times depend on the machine, so the speed claim against SciPy is a
 ratio to a baseline measured in the same process on the same machine; the
@@ -42,13 +51,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import sys
+import time
 
 import numba
 import numpy as np
 from scipy.integrate import solve_ivp
 
 import bayespend as bp
+from bayespend import _kernels
 from timing import machine, median_time
 from bayespend.model import generalized_forces, mass_matrix
 from bayespend.simulate import DEFAULT_MAX_STEP
@@ -58,7 +70,7 @@ DURATION, DT = 100.0, 0.01
 PERTURBATION = 0.01
 SEED = 20240601
 
-TARGET_MS_PER_CORE = 3.0
+TARGET_MS_PER_CORE = 1.0
 TARGET_MS_SINGLE = 3.0
 TARGET_RK45_RATIO = 1000.0
 TARGET_DEVIATION_DEG = 0.005
@@ -110,6 +122,17 @@ def _log(message):
     print(message, file=sys.stderr, flush=True)
 
 
+def timed(call, repeats):
+    """Median wall and CPU time (s) of ``repeats`` calls, and the last call's result."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        result = call()
+        cpus.append(time.process_time() - cpu)
+        walls.append(time.perf_counter() - wall)
+    return statistics.median(walls), statistics.median(cpus), result
+
+
 def run(repeats, batch):
     mu = np.array(bp.PAPER_PARAMS)
     forcing = bp.SquareWave(Q, FREQ, PHASE)
@@ -117,9 +140,10 @@ def run(repeats, batch):
     n_cores = os.cpu_count() or numba.get_num_threads()
     rows = {}
 
-    def add(key, label, seconds, angles, n_rhs, per_core=None):
+    def add(key, label, seconds, angles, n_rhs, per_core=None, cpu=None):
         rows[key] = {"label": label, "ms_per_sim": 1e3 * seconds,
                      "ms_per_sim_per_core": None if per_core is None else 1e3 * per_core,
+                     "cpu_ms_per_sim": None if cpu is None else 1e3 * cpu,
                      "deviation_deg": None if angles is None else _deviation_deg(angles, ref),
                      "n_rhs": int(n_rhs)}
 
@@ -131,58 +155,64 @@ def run(repeats, batch):
     _log("fast path, single ...")
     bp.simulate(mu, forcing, t)
     for key, max_step in (("fast", DEFAULT_MAX_STEP), ("fast_half_step", 0.5 * DEFAULT_MAX_STEP)):
-        seconds, result = median_time(
-            lambda: bp.simulate(mu, forcing, t, max_step=max_step), repeats)
-        add(key, f"fast, max_step {max_step:g}", seconds, result.angles, result.n_rhs)
+        seconds, cpu, result = timed(lambda: bp.simulate(mu, forcing, t, max_step=max_step), repeats)
+        add(key, f"fast, max_step {max_step:g}", seconds, result.angles, result.n_rhs, cpu=cpu)
 
     _log(f"fast path, batch of {batch} ...")
     rng = np.random.default_rng(SEED)
     mus = mu * (1 + PERTURBATION * rng.standard_normal((batch, mu.size)))
     mus[0] = mu
-    bp.simulate_batch(mus[:2], forcing, t)
-    seconds, result = median_time(lambda: bp.simulate_batch(mus, forcing, t), repeats)
+    first_call, _, _ = timed(lambda: bp.simulate_batch(mus[:2], forcing, t), 1)
+    seconds, cpu, result = timed(lambda: bp.simulate_batch(mus, forcing, t), repeats)
     if result.n_failed:
         raise RuntimeError(f"{result.n_failed} of {batch} batched simulations failed")
     add("fast_batch", f"fast, batch of {batch}", seconds / batch, result.angles[0],
-        result.n_rhs[0], per_core=seconds * n_cores / batch)
+        result.n_rhs[0], per_core=seconds * n_cores / batch, cpu=cpu / batch)
+    batch_vs_single_deg = _deviation_deg(result.angles[0], bp.simulate(mu, forcing, t).angles)
 
     for key, method, rtol, atol in (("rk45", "RK45", 1e-6, 1e-9),
                                     ("dop853", "DOP853", 1e-8, 1e-11)):
         _log(f"user-style solve_ivp {method} ...")
-        seconds, (angles, nfev) = median_time(
-            lambda: user_solve_ivp(mu, t, method, rtol, atol), 1)
-        add(key, f"user solve_ivp {method} {rtol:g}", seconds, angles, nfev)
+        seconds, cpu, (angles, nfev) = timed(lambda: user_solve_ivp(mu, t, method, rtol, atol), 1)
+        add(key, f"user solve_ivp {method} {rtol:g}", seconds, angles, nfev, cpu=cpu)
     _log("solve_ivp RK45 through bayespend.model ...")
-    seconds, (angles, nfev) = median_time(lambda: naive_solve_ivp(mu, t, "RK45", 1e-6, 1e-9), 1)
-    add("rk45_model", "model-fn solve_ivp RK45 1e-6", seconds, angles, nfev)
+    seconds, cpu, (angles, nfev) = timed(lambda: naive_solve_ivp(mu, t, "RK45", 1e-6, 1e-9), 1)
+    add("rk45_model", "model-fn solve_ivp RK45 1e-6", seconds, angles, nfev, cpu=cpu)
 
     add("reference", "reference DOP853 rtol 1e-12", ref_seconds, None, ref_result.n_rhs)
 
     fast = rows["fast"]
+    per_core = rows["fast_batch"]["ms_per_sim_per_core"]
     for row in rows.values():
         row["ratio_to_fast"] = row["ms_per_sim"] / fast["ms_per_sim"]
+        row["ratio_to_batch"] = row["ms_per_sim"] / per_core
 
-    per_core = rows["fast_batch"]["ms_per_sim_per_core"]
-    rk45_ratio = rows["rk45"]["ratio_to_fast"]
-    dop853_ratio = rows["dop853"]["ratio_to_fast"]
+    rk45_ratio = rows["rk45"]["ratio_to_batch"]
+    dop853_ratio = rows["dop853"]["ratio_to_batch"]
     deviation = max(fast["deviation_deg"], rows["fast_batch"]["deviation_deg"])
     targets = [
         {"name": f"fast batched <= {TARGET_MS_PER_CORE:g} ms per sim per core",
-         "value": f"{per_core:.2f} ms", "passed": per_core <= TARGET_MS_PER_CORE},
+         "value": f"{per_core:.3f} ms", "passed": per_core <= TARGET_MS_PER_CORE},
+        {"name": "fast batched, CPU per sim (reported)",
+         "value": f"{rows['fast_batch']['cpu_ms_per_sim']:.3f} ms", "passed": True},
         {"name": f"fast single <= {TARGET_MS_SINGLE:g} ms per sim",
          "value": f"{fast['ms_per_sim']:.2f} ms",
          "passed": fast["ms_per_sim"] <= TARGET_MS_SINGLE},
-        {"name": f"user RK45 / fast >= {TARGET_RK45_RATIO:g}x",
+        {"name": f"user RK45 / fast batched >= {TARGET_RK45_RATIO:g}x",
          "value": f"{rk45_ratio:.0f}x", "passed": rk45_ratio >= TARGET_RK45_RATIO},
-        {"name": "user DOP853 / fast (reported)", "value": f"{dop853_ratio:.0f}x",
+        {"name": "user DOP853 / fast batched (reported)", "value": f"{dop853_ratio:.0f}x",
          "passed": True},
         {"name": f"fast (max_step {DEFAULT_MAX_STEP:g}) deviation <= {TARGET_DEVIATION_DEG:g} deg",
          "value": f"{deviation:.2g} deg", "passed": deviation <= TARGET_DEVIATION_DEG},
+        {"name": "batch member 0 vs single call (reported)",
+         "value": f"{batch_vs_single_deg:.1e} deg", "passed": True},
+        {"name": "first batch call, compilation unless cached (reported)",
+         "value": f"{first_call:.1f} s", "passed": True},
     ]
     machine_info = machine()
     settings = {"repeats": repeats, "batch": batch, "duration_s": DURATION, "dt_s": DT,
                 "n_samples": t.size, "forcing": forcing.to_dict(),
-                "perturbation": PERTURBATION, "seed": SEED}
+                "perturbation": PERTURBATION, "seed": SEED, "lanes": _kernels.LANES}
     return {"machine": machine_info, "settings": settings, "results": rows, "targets": targets}
 
 
@@ -202,17 +232,19 @@ def report(results):
         f"f={s['forcing']['freq']:g} Hz phase={s['forcing']['phase']:g}, from rest",
         f"Machine: {m['cores']} cores, {m['numba_threads']} numba threads, "
         f"Python {m['python']}, NumPy {m['numpy']}, SciPy {m['scipy']}, numba {m['numba']}",
-        f"Fast path: median of {s['repeats']} after a warm-up; SciPy: timed once",
+        f"Fast path: median of {s['repeats']} after a warm-up, batches {s['lanes']} "
+        "simulations to a vector; SciPy: timed once",
         "",
     ]
-    header = (f"{'method':<30} {'ms/sim':>10} {'ms/sim/core':>12} {'vs fast':>9} "
-              f"{'max dev (deg)':>14} {'n_rhs':>9}")
+    header = (f"{'method':<30} {'ms/sim':>10} {'ms/sim/core':>12} {'cpu ms/sim':>11} "
+              f"{'vs fast':>9} {'vs batch':>9} {'max dev (deg)':>14} {'n_rhs':>9}")
     lines += [header, "-" * len(header)]
     for row in results["results"].values():
         lines.append(
-            f"{row['label']:<30} {row['ms_per_sim']:>10.2f} "
-            f"{_cell(row['ms_per_sim_per_core'], '.2f'):>12} "
-            f"{_ratio(row['ratio_to_fast']):>9} "
+            f"{row['label']:<30} {row['ms_per_sim']:>10.3f} "
+            f"{_cell(row['ms_per_sim_per_core'], '.3f'):>12} "
+            f"{_cell(row['cpu_ms_per_sim'], '.3f'):>11} "
+            f"{_ratio(row['ratio_to_fast']):>9} {_ratio(row['ratio_to_batch']):>9} "
             f"{_cell(row['deviation_deg'], '.2e'):>14} {row['n_rhs']:>9}")
     lines += ["", "Targets:"]
     for target in results["targets"]:

@@ -184,6 +184,7 @@ def test_a_clock_offset_of_the_drive_is_its_phase_shift():
     # A batch of different offsets runs as one batch per drive phase.
     batch = bp.simulate_batch(np.array([bp.PAPER_PARAMS] * 3), drive, times,
                               extensions=[{"forcing_delay": dt}, {}, {"forcing_delay": dt}])
-    np.testing.assert_array_equal(batch.angles[0], delayed.angles)
-    np.testing.assert_array_equal(batch.angles[2], delayed.angles)
+    # Rounding alone between the batch kernel and simulate's (its own sin and cos).
+    np.testing.assert_allclose(batch.angles[0], delayed.angles, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(batch.angles[2], delayed.angles, rtol=0, atol=1e-12)
     assert np.abs(batch.angles[1] - delayed.angles).max() > 1e-3

@@ -270,10 +270,13 @@ def test_batch_equals_one_by_one():
     batch = bp.simulate_batch(mus, REFERENCE_FORCING, times)
     assert batch.angles.shape == (6, 1001, 3)
     assert batch.n_failed == 0 and batch.success.all()
+    # The batch kernel's own sin and cos (bayespend._kernels.lane_sincos, within
+    # 1 ulp of libm's) leave rounding differences alone: about 1e-15 rad after
+    # 10 s; 1e-12 rad (1e-11 rad/s for rates) still catches any change of step.
     for k, mu in enumerate(mus):
         one = bp.simulate(mu, REFERENCE_FORCING, times)
-        np.testing.assert_array_equal(batch.angles[k], one.angles)
-        np.testing.assert_array_equal(batch.rates[k], one.rates)
+        np.testing.assert_allclose(batch.angles[k], one.angles, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch.rates[k], one.rates, rtol=0, atol=1e-11)
         assert batch.n_rhs[k] == one.n_rhs
     # Per-member initial states and extensions.
     y0s = rng.normal(0, 0.2, (6, 6))
@@ -281,7 +284,7 @@ def test_batch_equals_one_by_one():
     batch = bp.simulate_batch(mus, REFERENCE_FORCING, times, y0=y0s, extensions=exts)
     for k in (0, 5):
         one = bp.simulate(mus[k], REFERENCE_FORCING, times, y0=y0s[k], extensions=exts[k])
-        np.testing.assert_array_equal(batch.angles[k], one.angles)
+        np.testing.assert_allclose(batch.angles[k], one.angles, rtol=0, atol=1e-12)
 
 
 def test_failures_are_reported_not_hidden():
