@@ -32,9 +32,11 @@
    reach the noise floor or nothing more is decisive; then a backward step
    drops, once each, every kept term whose removal is not decisively worse.
    Several terms of one kind are allowed (friction in joints 2 and 3).
-   With ``outside_library=True``, a path that ends above the noise floor
-   asks :func:`bayespend.missing_term.propose_torque_terms` for the form of
-   the missing joint torque and refits what it proposes as further steps;
+   A path that ends above the noise floor then searches outside the
+   library (:func:`bayespend.missing_term.search_torque_terms`): functions
+   of the state and the drive, each in each joint, scored by the same test
+   and refitted as further steps while decisive, labelled as outside the
+   physical library, followed by the backward step again;
 6. measures the gain of the final model (every kept term; else the best
    single refit): delta log-likelihood, delta BIC, delta ELPD (PSIS-LOO on
    draws from each model's Laplace approximation), and the residual rms on a
@@ -72,10 +74,13 @@ from .extensions import (
 from .fit import FitResult, fit, inside_bounds, sensitivities
 from .forcing import PeriodicDrive
 from .likelihood import LogPosterior
+from .missing_term import MAX_TERMS as MAX_OUTSIDE_TERMS
+from .missing_term import TorqueSearch, search_torque_terms
 from .residuals import analyse_residuals
 from .simulate import DEFAULT_MAX_STEP
 
-__all__ = ["DECISIVE_BIC", "Cause", "Diagnosis", "candidate_parameters", "diagnose"]
+__all__ = ["DECISIVE_BIC", "Cause", "Diagnosis", "PathSearch", "PathStep", "candidate_parameters",
+           "diagnose", "term_formula"]
 
 #: Delta BIC above which a refit counts as decisive.
 DECISIVE_BIC = 10.0
@@ -215,8 +220,10 @@ class Diagnosis:
         The model after the backward step.
     removed : list of dict
         Terms the backward step dropped, ``{parameter, delta_bic_loss}``.
-    proposals : list of TorqueProposal
-        What the out-of-library search proposed (empty when it did not run).
+    outside : TorqueSearch or None
+        What the search outside the library did (None when it did not run).
+    failed : list of str
+        Candidates the score tests skipped because a simulation failed.
     extended_fit : FitResult or None
         Optimum of ``extended``.
     extended_analyses : list of ResidualAnalysis or None
@@ -240,7 +247,8 @@ class Diagnosis:
     path: list = field(default_factory=list)
     final: PathStep | None = None
     removed: list = field(default_factory=list)
-    proposals: list = field(default_factory=list)
+    outside: TorqueSearch | None = None
+    failed: list = field(default_factory=list)
     extended_fit: FitResult | None = None
     extended_analyses: list | None = None
 
@@ -254,6 +262,30 @@ class Diagnosis:
                 "interval_prob": self.interval_prob,
                 "outside_library": is_torque_term(effect),
                 "formula": term_formula(parameter, value, self.final.model.n_links)}
+
+    @property
+    def outside_library_terms(self) -> list:
+        """The final model's torque terms outside the physical library, in path order.
+
+        Each ``{parameter, joint, where, formula, coefficient, interval,
+        interval_prob, delta_bic, outside_library}``: the formula in the
+        joint where it acts, the coefficient and interval of the final
+        model, and the delta BIC of the step that added it.
+        """
+        if self.final is None:
+            return []
+        added = {step.parameter: step.delta_bic for step in self.path[1:]}
+        out = []
+        for name in self.final.chosen:
+            effect, index = parse_extension_parameter(name, self.final.model.n_links)
+            if not is_torque_term(effect):
+                continue
+            cause = self._cause_dict(name)
+            out.append({"parameter": name, "joint": index + 1, "where": cause["where"],
+                        "formula": cause["formula"], "coefficient": cause["parameters"][name],
+                        "interval": cause["interval"][name], "interval_prob": self.interval_prob,
+                        "delta_bic": _opt(added.get(name)), "outside_library": True})
+        return out
 
     @property
     def named_causes(self) -> list:
@@ -310,7 +342,9 @@ class Diagnosis:
                                if self.extended_analyses is not None else None),
             "path": [step.to_dict(self.interval_prob) for step in self.path],
             "backward_removed": self.removed,
-            "outside_library_proposals": [q.to_dict() for q in self.proposals],
+            "outside_library_search": None if self.outside is None else self.outside.to_dict(),
+            "outside_library_terms": self.outside_library_terms,
+            "failed_candidates": list(self.failed),
             "named_causes": self.named_causes,
             "timings": self.timings,
         }
@@ -327,8 +361,14 @@ class Diagnosis:
         if named is not None:
             (name, value), = named["parameters"].items()
             low, high = named["interval"][name]
-            lines.append(f"**Named cause: {named['effect']} at {named['where']}**, "
-                         f"{name} = {value:.4g} ({percent} interval [{low:.4g}, {high:.4g}]).")
+            if named["outside_library"]:
+                lines.append(f"**Named cause, outside the physical library: {named['formula']}** "
+                             f"({percent} interval [{low:.4g}, {high:.4g}]): a fitted basis "
+                             "function, not a named physical effect.")
+            else:
+                lines.append(f"**Named cause: {named['effect']} at {named['where']}**, "
+                             f"{name} = {value:.4g} ({percent} interval [{low:.4g}, "
+                             f"{high:.4g}]).")
             for other, behind in named["alternatives"].items():
                 verdict = ("not decisively worse" if behind < DECISIVE_BIC
                            else "decisively worse")
@@ -390,6 +430,23 @@ class Diagnosis:
             for r in self.removed:
                 lines.append(f"\nBackward step: dropped {r['parameter']} (its removal costs "
                              f"delta BIC {r['delta_bic_loss']:.1f}, not decisive).")
+        if self.outside is not None:
+            o = self.outside
+            lines += ["", "## Outside the physical library", "",
+                      f"Scored {o.n_candidates} torque terms (functions of the state and the "
+                      f"drive, each in each joint) in {o.rounds} rounds, refitted the best, "
+                      f"kept a term only at delta BIC > {DECISIVE_BIC:g}; "
+                      f"{len(o.failed)} skipped (a simulation failed); {o.seconds:.0f} s; "
+                      f"stopped: {o.stopped}.", ""]
+            terms = self.outside_library_terms
+            if terms:
+                lines += ["| joint | term (outside the physical library) | "
+                          f"{100 * self.interval_prob:g} % interval | delta BIC |",
+                          "|---|---|---|---|"]
+                lines += [f"| {t['joint']} | {t['formula']} | [{t['interval'][0]:.4g}, "
+                          f"{t['interval'][1]:.4g}] | {t['delta_bic']:.1f} |" for t in terms]
+            else:
+                lines.append("No term outside the library was decisive.")
         lines += ["", "## Verdict", "", f"Criterion: {self.criterion}", ""]
         lines += self.verdict_lines()
         g = self.gain
@@ -432,6 +489,12 @@ def _pooled(analyses, attribute):
     return np.sqrt(np.sum(n[:, None] * values**2, axis=0) / n.sum())
 
 
+def _weighted_squares(analyses, attribute, weights):
+    """Sum over the records of ``n_samples * sum((attribute * weights)^2)``."""
+    return sum(a.n_samples * float(np.sum((getattr(a, attribute) * weights) ** 2))
+               for a in analyses)
+
+
 def _log_likelihood(lp, theta):
     return float(sum(p.sum() for p in lp.log_likelihood_pointwise(theta[None, :]).values()))
 
@@ -454,8 +517,25 @@ def _values_for(lp, values):
     return {k: v for k, v in values.items() if k in lp.names_all and k not in lp.fixed}
 
 
+#: Candidates simulated per batch of the score test.  Every simulation of a
+#: batch visits every candidate's term at each right-hand side (those at zero
+#: are skipped, but visited), so hundreds at once cost more than their share:
+#: 630 torque terms took 16 s in one batch, 11 s in batches of 100.
+_SCORE_BATCH = 64
+
+
 def _score_test(lp, baseline, candidates, weights):
-    """Score, linearised estimate and sum-of-squares drop of each candidate at the baseline."""
+    """Score, linearised estimate and sum-of-squares drop of each candidate at the baseline.
+
+    Returns
+    -------
+    results : list of (name, effect, drop, estimate)
+        For the candidates whose simulations ran, in the order given.
+    rss : float
+        Weighted residual sum of squares at the baseline.
+    failed : list of str
+        Candidates skipped because a simulation a secant step away failed.
+    """
     theta = baseline.theta
     _, jacobians = sensitivities(lp, theta)
     residuals = lp.residuals(theta)
@@ -465,43 +545,51 @@ def _score_test(lp, baseline, candidates, weights):
     q, _ = np.linalg.qr(J)
     r_perp = r - q @ (q.T @ r)
 
-    wide = _with_free(lp, candidates)
-    origin = wide.to_theta(_values_for(wide, baseline.values))
-    points, steps = [origin], []
-    for name in candidates:
-        effect, _ = parse_extension_parameter(name, lp.n_links)
-        step = get_effect(effect).secant_step
-        i = wide.names.index(name)
-        plus = origin.copy()
-        plus[i] += step
-        points.append(plus)
-        if not get_effect(effect).non_negative:
-            minus = origin.copy()
-            minus[i] -= step
-            points.append(minus)
-        steps.append((effect, step))
-    predictions, ok = wide.predict(np.array(points))
-    if not ok.all():
-        raise RuntimeError("a simulation failed within a score-test step of the baseline")
-    flat = np.concatenate([p.reshape(p.shape[0], -1) for p in predictions], axis=1)
-    results = []
-    k = 1
-    for name, (effect, step) in zip(candidates, steps):
-        if get_effect(effect).non_negative:
-            g, k = (flat[k] - flat[0]) / step, k + 1
-        else:
-            g, k = (flat[k] - flat[k + 1]) / (2 * step), k + 2
-        g = w * g
-        g_perp = g - q @ (q.T @ g)
-        gg = float(g_perp @ g_perp)
-        gr = float(g_perp @ r_perp)
-        estimate = gr / gg if gg > 0 else 0.0
-        if get_effect(effect).non_negative and estimate < 0:
-            estimate, drop = 0.0, 0.0  # one-sided: the effect cannot be negative
-        else:
-            drop = gr * gr / gg if gg > 0 else 0.0
-        results.append((name, effect, drop, estimate))
-    return results, float(r @ r)
+    results, failed = [], []
+    for first in range(0, len(candidates), _SCORE_BATCH):
+        batch = candidates[first:first + _SCORE_BATCH]
+        wide = _with_free(lp, batch)
+        origin = wide.to_theta(_values_for(wide, baseline.values))
+        points, rows = [origin], []
+        for name in batch:
+            effect = get_effect(parse_extension_parameter(name, lp.n_links)[0])
+            i = wide.names.index(name)
+            # One-sided for an effect that cannot be negative; and for a torque
+            # term outside the library, one of hundreds, whose coefficient
+            # enters the equations linearly: the forward difference is within
+            # 0.3 % of the central one (the median over the library on the
+            # reference record; 12 % for a term 98 % in the model's span),
+            # and costs one simulation instead of two.
+            one_sided = effect.non_negative or is_torque_term(effect.name)
+            steps = [effect.secant_step] if one_sided else [effect.secant_step, -effect.secant_step]
+            for step in steps:
+                point = origin.copy()
+                point[i] += step
+                points.append(point)
+            rows.append((name, effect, len(points) - len(steps), steps))
+        predictions, ok = wide.predict(np.array(points))
+        if not ok[0]:
+            raise RuntimeError("the simulation at the baseline failed")
+        flat = np.concatenate([p.reshape(p.shape[0], -1) for p in predictions], axis=1)
+        for name, effect, k, steps in rows:
+            if not ok[k:k + len(steps)].all():
+                failed.append(name)
+                continue
+            if len(steps) == 1:
+                g = (flat[k] - flat[0]) / steps[0]
+            else:
+                g = (flat[k] - flat[k + 1]) / (2 * steps[0])
+            g = w * g
+            g_perp = g - q @ (q.T @ g)
+            gg = float(g_perp @ g_perp)
+            gr = float(g_perp @ r_perp)
+            estimate = gr / gg if gg > 0 else 0.0
+            if effect.non_negative and estimate < 0:
+                estimate, drop = 0.0, 0.0  # one-sided: the effect cannot be negative
+            else:
+                drop = gr * gr / gg if gg > 0 else 0.0
+            results.append((name, effect.name, drop, estimate))
+    return results, float(r @ r), failed
 
 
 def _refit(lp, baseline, cause, progress):
@@ -566,7 +654,8 @@ def _say(progress, text):
 
 def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, candidates=None,
              n_confirm=3, interval_prob=0.95, heldout_fraction=0.25, n_draws=200, seed=None,
-             start=None, progress=False, max_terms=6, outside_library=False) -> Diagnosis:
+             start=None, progress=False, max_terms=6, outside_library=True,
+             max_outside_terms=MAX_OUTSIDE_TERMS) -> Diagnosis:
     """Find what the model gets wrong and which extension, if any, explains it.
 
     Parameters
@@ -594,13 +683,18 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     progress : bool
         Report stages on stderr.
     max_terms : int
-        Most terms the forward path adds.
+        Most terms the forward path adds from the library.
     outside_library : bool
         When the path ends above the noise floor, search for the missing
         joint torque outside the library
-        (:func:`bayespend.missing_term.propose_torque_terms`) and refit what
-        it proposes as further steps of the path.  Off by default: the search
-        does not yet thin its collinear library (docs/design.md §4.3).
+        (:func:`bayespend.missing_term.search_torque_terms`: some 600
+        functions of the state and the drive, each in each joint, scored and
+        refitted as further steps of the path), then take the backward step
+        again.  It runs only where the verdict would otherwise be
+        "unexplained", and costs a few seconds per round of scores on a 20 s
+        record (docs/design.md §4.3).
+    max_outside_terms : int
+        Most terms the search outside the library adds.
 
     Returns
     -------
@@ -613,6 +707,9 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         raise ValueError(f"heldout_fraction must lie in (0, 0.5), got {heldout_fraction!r}")
     if int(n_confirm) != n_confirm or n_confirm < 1:
         raise ValueError(f"n_confirm must be a positive integer, got {n_confirm!r}")
+    if int(max_outside_terms) != max_outside_terms or max_outside_terms < 0:
+        raise ValueError(f"max_outside_terms must be a non-negative integer, got "
+                         f"{max_outside_terms!r}")
     names = _candidate_names(lp, candidates)
     rng = np.random.default_rng(seed)
     timings = {}
@@ -633,10 +730,11 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     _say(progress, f"residuals: rms {np.rad2deg(rms)} deg, noise floor {np.rad2deg(floor)} deg; "
                    f"discrepancy {'detected' if detected else 'not detected'}")
 
-    weights = 1.0 / np.maximum(floor, 1e-9 * np.max(rms))
-    scores, total = _score_test(lp, baseline, names, weights)
-    floor_ss = sum(a.n_samples * float(np.sum((a.noise_floor * weights) ** 2)) for a in analyses)
-    misfit = max(total - floor_ss, _MIN_MISFIT_SHARE * total)
+    search = PathSearch.start(lp, analyses, n_confirm=int(n_confirm),
+                              heldout_fraction=heldout_fraction, max_terms=int(max_terms),
+                              progress=progress)
+    weights, total, misfit = search.weights, search.total, search.misfit
+    scores, _, failed = _score_test(lp, baseline, names, weights)
     causes = [Cause(parameter=name, effect=effect,
                     where=placement(effect, parse_extension_parameter(name, lp.n_links)[1]),
                     score=drop, estimate=estimate, explained_fraction=min(drop / misfit, 1.0))
@@ -658,8 +756,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         cause.delta_log_likelihood = ll - ll_base
         cause.delta_bic = float(bic_base - _bic(extended, ll))
         cause.analyses, _ = _analyse(extended, result.theta)
-        after = sum(a.n_samples * float(np.sum((a.residual_rms * weights) ** 2))
-                    for a in cause.analyses)
+        after = _weighted_squares(cause.analyses, "residual_rms", weights)
         cause.explained_fraction = float(np.clip((total - after) / misfit, 0.0, 1.0))
         extended_lps[cause.parameter] = extended
     refitted = sorted([c for c in causes if c.refit is not None], key=lambda c: -c.delta_bic)
@@ -667,26 +764,23 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     timings["refits"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    search = _PathSearch(lp, names, weights=weights, total=total, misfit=misfit,
-                         n_confirm=int(n_confirm), heldout_fraction=heldout_fraction,
-                         max_terms=int(max_terms), progress=progress)
     first_state = search.state(lp, baseline, [], analyses, step=0, cause=None)
     path = [first_state]
-    final, removed, proposals = first_state, [], []
+    final, removed, outside = first_state, [], None
     if detected:
         final = search.forward(first_state, names, path, first_refits=(refitted, extended_lps))
         final = search.backward(final, removed)
-        if outside_library and not final.reaches_noise_floor:
-            _say(progress, "out of the library: sparse regression of the missing joint torque ...")
-            from .missing_term import propose_torque_terms
-
-            proposals = propose_torque_terms(final.model, final.fit)
-            if proposals:
-                _say(progress, "proposed: " + ", ".join(f"{q.formula_in_joint}"
-                                                        for q in proposals))
-                final = search.forward(final, [q.parameter for q in proposals], path)
-                final = search.backward(final, removed)
     timings["path"] = time.perf_counter() - clock
+    if detected and outside_library and not final.reaches_noise_floor:
+        clock = time.perf_counter()
+        _say(progress, "outside the library: scoring torque terms in every joint ...")
+        final, outside = search_torque_terms(search, final, path, max_terms=max_outside_terms)
+        _say(progress, f"outside the library: {outside.n_candidates} candidates, "
+                       f"{len(outside.failed)} failed, added {outside.added or 'nothing'} "
+                       f"({outside.stopped})")
+        if outside.added:
+            final = search.backward(final, removed)
+        timings["outside_library"] = time.perf_counter() - clock
 
     chosen = [step for step in path[1:] if step.parameter in final.chosen]
     named = None
@@ -738,7 +832,8 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
                      unexplained=unexplained, gain=gain, extended=gain_model,
                      interval_prob=float(interval_prob), heldout_fraction=float(heldout_fraction),
                      criterion=criterion, timings=timings, path=path, final=final,
-                     removed=removed, proposals=proposals, extended_fit=gain_fit,
+                     removed=removed, outside=outside, failed=sorted(search.failed | set(failed)),
+                     extended_fit=gain_fit,
                      extended_analyses=gain_analyses)
 
 
@@ -816,26 +911,83 @@ class PathStep:
 
 
 def term_formula(parameter: str, value: float, n_links: int) -> str:
-    """The term as it acts: ``"joint 3 torque -0.0213 * sin(6 (psi3 - psi2))"``."""
+    """The term as it acts.
+
+    ``"joint 3 torque: -0.0213 * sin(6 (psi3 - psi2))"`` (``"joint 2
+    torque: 0.005, constant"``) for a torque term outside the library,
+    ``"joint 2: coulomb_friction = 0.015 in -F_j tanh(w_j / eps)"`` for a
+    library effect.
+    """
     effect, index = parse_extension_parameter(parameter, n_links)
     e = get_effect(effect)
+    if is_torque_term(effect):
+        function = ", constant" if e.description == "1" else f" * {e.description}"
+        return f"{placement(effect, index)} torque: {value:.4g}{function}"
     return f"{placement(effect, index)}: {effect} = {value:.4g} in {e.description}"
 
 
-class _PathSearch:
-    """The forward and backward steps of :func:`diagnose`, sharing its weights and misfit."""
+class PathSearch:
+    """The forward and backward steps of :func:`diagnose`, sharing its weights and misfit.
 
-    def __init__(self, lp, names, *, weights, total, misfit, n_confirm, heldout_fraction,
-                 max_terms, progress):
-        self.lp, self.names, self.weights = lp, names, weights
+    Public so that the search outside the library
+    (:func:`bayespend.missing_term.search_torque_terms`) runs the same steps
+    over its own candidates.
+
+    Parameters
+    ----------
+    lp : LogPosterior
+        The baseline model.
+    weights : ndarray, shape (n_links,)
+        Inverse noise floor per channel (1/rad).
+    total, misfit : float
+        The baseline's weighted sum of squares, and its part beyond the noise floor.
+    n_confirm : int
+        Candidates refitted per forward step, the best by score.
+    heldout_fraction : float
+    max_terms : int
+        Most terms a forward step may bring the model to, unless it is told otherwise.
+    progress : bool
+
+    Attributes
+    ----------
+    failed : set of str
+        Candidates the score tests skipped: a simulation a secant step away failed.
+    rounds : int
+        Score tests run by the forward steps.
+    stopped : str
+        Why the last forward run stopped: ``"noise floor"``, ``"nothing
+        decisive"``, ``"max terms"`` or ``"no candidates"``.
+    """
+
+    def __init__(self, lp, *, weights, total, misfit, n_confirm, heldout_fraction, max_terms,
+                 progress):
+        self.lp, self.weights = lp, weights
         self.total, self.misfit = total, misfit
         self.n_confirm, self.heldout_fraction = n_confirm, heldout_fraction
         self.max_terms, self.progress = max_terms, progress
+        self.failed, self.rounds, self.stopped = set(), 0, ""
+
+    @classmethod
+    def start(cls, lp, analyses, *, n_confirm=3, heldout_fraction=0.25, max_terms=6,
+              progress=False) -> "PathSearch":
+        """The search from the baseline ``lp`` whose residuals are ``analyses`` (one per record).
+
+        The weights are the inverse noise floor, pooled over the records;
+        the misfit is the weighted sum of squares beyond the floor's (at
+        least a twentieth of the sum, so that fractions of it stay finite).
+        """
+        floor = _pooled(analyses, "noise_floor")
+        rms = _pooled(analyses, "residual_rms")
+        weights = 1.0 / np.maximum(floor, 1e-9 * np.max(rms))
+        total = _weighted_squares(analyses, "residual_rms", weights)
+        misfit = max(total - _weighted_squares(analyses, "noise_floor", weights),
+                     _MIN_MISFIT_SHARE * total)
+        return cls(lp, weights=weights, total=total, misfit=misfit, n_confirm=n_confirm,
+                   heldout_fraction=heldout_fraction, max_terms=max_terms, progress=progress)
 
     def state(self, model, result, chosen, analyses, *, step, cause, delta_bic=None):
         ll = _log_likelihood(model, result.theta)
-        after = sum(a.n_samples * float(np.sum((a.residual_rms * self.weights) ** 2))
-                    for a in analyses)
+        after = _weighted_squares(analyses, "residual_rms", self.weights)
         floor, rms = _pooled(analyses, "noise_floor"), _pooled(analyses, "residual_rms")
         return PathStep(step=step, parameter=None if cause is None else cause.parameter,
                         chosen=list(chosen), model=model, fit=result, analyses=analyses,
@@ -848,7 +1000,11 @@ class _PathSearch:
 
     def _refits(self, state, remaining):
         """Score the remaining candidates at ``state``'s optimum and refit the best."""
-        scores, _ = _score_test(state.model, state.fit, remaining, self.weights)
+        scores, _, failed = _score_test(state.model, state.fit, remaining, self.weights)
+        self.failed.update(failed)
+        self.rounds += 1
+        if failed:
+            _say(self.progress, f"  {len(failed)} candidates skipped: a simulation failed")
         causes = sorted((Cause(parameter=name, effect=effect,
                                where=placement(effect, parse_extension_parameter(
                                    name, self.lp.n_links)[1]),
@@ -868,11 +1024,18 @@ class _PathSearch:
             models[cause.parameter] = model
         return [c for c in causes if c.refit is not None], models
 
-    def forward(self, state, candidates, path, *, first_refits=None):
-        """Add the most decisive candidate while the residuals are above the noise floor."""
-        while not state.reaches_noise_floor and len(state.chosen) < self.max_terms:
+    def forward(self, state, candidates, path, *, first_refits=None, max_terms=None):
+        """Add the most decisive candidate while the residuals are above the noise floor.
+
+        ``max_terms`` (default: the search's) bounds the number of chosen terms.
+        """
+        max_terms = self.max_terms if max_terms is None else max_terms
+        while True:
             remaining = [name for name in candidates if name not in state.model.extension_names]
-            if not remaining:
+            self.stopped = ("noise floor" if state.reaches_noise_floor
+                            else "max terms" if len(state.chosen) >= max_terms
+                            else "no candidates" if not remaining else "")
+            if self.stopped:
                 break
             if first_refits is not None:
                 refits, models = first_refits
@@ -881,6 +1044,7 @@ class _PathSearch:
                 refits, models = self._refits(state, remaining)
             best = max(refits, key=lambda c: c.delta_bic, default=None)
             if best is None or not best.delta_bic > DECISIVE_BIC:
+                self.stopped = "nothing decisive"
                 _say(self.progress, "forward: nothing more is decisive"
                      + ("" if best is None else f" (best {best.parameter}, delta BIC "
                                                 f"{best.delta_bic:.1f})"))

@@ -364,8 +364,13 @@ class Extensions:
 
     def replace(self, values: dict) -> "Extensions":
         """The same extensions with some coefficients replaced (name -> value)."""
+        # Only the settings that differ from their effect's defaults are given
+        # (and checked): a torque term's defaults hold zeros (the constant's
+        # kind, the frame as link 0), which are no user's settings.
+        settings = {name: value for name, value in self.settings.items()
+                    if value != tuple(map(float, get_effect(name).settings))}
         return Extensions.from_dict({**self.coefficients, **values}, self.n_links,
-                                    settings=self.settings)
+                                    settings=settings)
 
     def to_dict(self) -> dict:
         """Non-zero coefficients, name -> value (lists for per-placement ones)."""
@@ -383,8 +388,10 @@ class Extensions:
 
     def active_terms(self) -> list[Effect]:
         """Joint and link effects with a non-zero coefficient, in registry order."""
+        # An effect registered after these coefficients were set (a torque term
+        # a diagnosis found) is zero here.
         return [e for name, e in _REGISTRY.items()
-                if e.placed_on in ("joint", "link") and np.any(self.coefficients[name])]
+                if e.placed_on in ("joint", "link") and np.any(self.coefficients.get(name, 0.0))]
 
     def forces(self, t, psi, omega, drive=0.0):
         """Joint torques and link forces of the active terms at one state.
@@ -452,9 +459,11 @@ def kernel_layout(extensions: Sequence[Extensions]):
         else:
             user_terms.append(e.kernel_term)
             codes[r] = -len(user_terms)
-        coefs[:, r] = [ext.coefficients[e.name] for ext in extensions]
-        s = extensions[0].settings[e.name]
-        if any(ext.settings[e.name] != s for ext in extensions):
+        # Extensions built before e was registered hold no entry for it: zero, defaults.
+        default = tuple(map(float, e.settings))
+        coefs[:, r] = [ext.coefficients.get(e.name, 0.0) for ext in extensions]
+        s = extensions[0].settings.get(e.name, default)
+        if any(ext.settings.get(e.name, default) != s for ext in extensions):
             raise ValueError(f"settings of {e.name} must be the same for every simulation of a batch")
         pars[r, :len(s)] = s
         acts[r] = _kernels.ACTS_ON_JOINT if e.placed_on == "joint" else _kernels.ACTS_ON_LINK
