@@ -271,11 +271,12 @@ def test_the_real_triple_pendulum_misfit_is_unexplained():
     # The real rig (first 5 s, 100 Hz, M1 fixed for the free swing's scale):
     # the plain model misses it by 100-500x the noise floor, and no single
     # extension of the library brings it there -- which is what must be said.
-    # One step of the path here (the whole path: the slow test below).
+    # One step of the path here, and no search outside the library (the
+    # whole path and the search: the slow test below).
     record = bp.real_record(3).select(end=5.0, every=10)
     lp = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="record"),
                       fixed={"M1": 11.02})
-    d = diagnose(lp, seed=0, max_terms=1)
+    d = diagnose(lp, seed=0, max_terms=1, outside_library=False)
     assert d.discrepancy_detected
     assert np.all(d.residual_rms > 50 * d.noise_floor)
     assert d.named_cause is None and d.unexplained
