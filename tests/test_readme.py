@@ -13,8 +13,8 @@ def readme_commands():
 
 def test_readme_opens_with_install_and_test_commands():
     run, test = readme_commands()
-    assert "pip install ." in run and "bayespend " in run
-    assert 'pip install ".[test]"' in test and "pytest" in test
+    assert "pip install -e ." in run and "bayespend " in run
+    assert 'pip install -e ".[test]"' in test and "pytest" in test
 
 
 def test_ci_runs_exactly_the_readme_commands():
