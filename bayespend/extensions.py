@@ -280,6 +280,27 @@ register(Effect(
 
 # -- coefficients of one simulation -------------------------------------------------------------
 
+#: The plain model's Extensions per chain length, for the registry they were
+#: built under (the ids of its effects): most simulations have no extension,
+#: and building the record costs half of a short simulation's overhead.
+_PLAIN = {}
+
+
+def _plain_model(n_links):
+    """All coefficients zero, shared: its arrays are read-only."""
+    key = (int(n_links), tuple(map(id, _REGISTRY.values())))
+    plain = _PLAIN.get(key)
+    if plain is None:
+        plain = Extensions.build({}, n_links)
+        for value in plain.coefficients.values():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+        if len(_PLAIN) > 8:
+            _PLAIN.clear()  # built under registries gone since
+        _PLAIN[key] = plain
+    return plain
+
+
 @dataclass(frozen=True)
 class Extensions:
     """Coefficients of the model extensions of an ``n_links`` chain.
@@ -325,6 +346,13 @@ class Extensions:
             if values.n_links != n_links:
                 raise ValueError(f"extensions are for {values.n_links} links, the model has {n_links}")
             return values
+        if not values and not settings:
+            return _plain_model(n_links)
+        return cls.build(values, n_links, settings=settings)
+
+    @classmethod
+    def build(cls, values: dict, n_links: int, *, settings: dict | None = None):
+        """A new record of ``values`` (:meth:`from_dict` without its shared plain model)."""
         values = dict(values or {})
         for name in values:
             get_effect(name)

@@ -124,7 +124,9 @@ class BatchSimulationResult:
 
 
 def _check_times(times, t0):
-    times = np.asarray(times, dtype=float)
+    # A writable copy: numba compiles a kernel once per argument type, and a
+    # read-only array (a Record's times) is another type than a writable one.
+    times = np.array(times, dtype=float)
     if times.ndim != 1 or times.size == 0:
         raise ValueError(f"times must be a non-empty 1-D array, got shape {times.shape}")
     if not np.all(np.isfinite(times)):
@@ -154,7 +156,7 @@ def _check_state(y0, n, leading=()):
 
 
 def _check_mu(mu):
-    mu = np.asarray(mu, dtype=float)
+    mu = np.array(mu, dtype=float)  # writable, as _check_times says why
     if mu.ndim != 1:
         raise ValueError(f"mu must be 1-D, got shape {mu.shape}")
     n = n_links_from_params(mu)
@@ -243,9 +245,10 @@ def _kernel_inputs(forcing, ext, n, t0, t_end, max_step):
     fpar = np.array(form.params, dtype=float)
     shift = _phase_shift(forcing, ext)
     fpar[2] += shift
-    breaks = np.asarray(forcing.breakpoints(t0, t_end, phase_shift=shift), dtype=float)
-    return (form.kind, fpar, np.ascontiguousarray(form.table_times, dtype=float),
-            np.ascontiguousarray(form.table_torques, dtype=float), breaks)
+    breaks = np.array(forcing.breakpoints(t0, t_end, phase_shift=shift), dtype=float)
+    # Writable copies, as _check_times says why (a forcing's tables are read-only).
+    return (form.kind, fpar, np.array(form.table_times, dtype=float),
+            np.array(form.table_torques, dtype=float), breaks)
 
 
 def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
@@ -339,7 +342,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     """
     if times is None:
         raise ValueError("times is required")
-    mus = np.ascontiguousarray(mus, dtype=float)
+    mus = np.array(mus, dtype=float)  # writable and contiguous, as _check_times says why
     if mus.ndim != 2:
         raise ValueError(f"mus must have shape (n_sims, n_params), got {mus.shape}")
     n = n_links_from_params(mus[0])
@@ -369,8 +372,6 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     rates = np.empty((k, times.size, n))
     status = np.empty(k, dtype=np.int64)
     n_rhs = np.empty(k, dtype=np.int64)
-    # One contiguous array type whatever the caller's times: one compilation.
-    times = np.ascontiguousarray(times)
     args = (mus, n, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks, times, t0, state0,
             max_step, angles, rates, status, n_rhs)
     if k == 1:
