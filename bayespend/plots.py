@@ -546,9 +546,13 @@ def plot_autocorrelation(chain, names, *, max_lag=None, log_lag=False, fig=None)
     n_steps, _, n_dim = chain.shape
     names = _names(names, n_dim, "parameters of the chain")
     acf = _walker_mean_autocorrelation(chain)
-    taus = np.atleast_1d(integrated_time(chain, tol=0, quiet=True))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        taus = np.atleast_1d(integrated_time(chain, tol=0, quiet=True))
     if max_lag is None:
-        max_lag = int(np.clip(np.ceil(10 * np.nanmax(taus)), 50, n_steps - 1))
+        # A parameter that never moves (a stuck chain) has no tau: NaN, not drawn.
+        finite = taus[np.isfinite(taus)]
+        longest = float(finite.max()) if finite.size else 0.0
+        max_lag = int(np.clip(np.ceil(10 * longest), 50, n_steps - 1))
     max_lag = int(max_lag)
     if not 1 <= max_lag <= n_steps - 1:
         raise ValueError(f"max_lag must be in [1, n_steps - 1 = {n_steps - 1}], got {max_lag}")

@@ -371,6 +371,16 @@ def test_plot_autocorrelation_walker_mean_function_and_tau(chain):
         n_steps - 1, max(50, int(np.ceil(10 * taus.max()))))
     with pytest.raises(ValueError, match="max_lag"):
         plots.plot_autocorrelation(chain, NAMES, max_lag=n_steps)
+    # A parameter that never moved has no tau (NaN): the others still set the lags.
+    stuck = chain.copy()
+    stuck[:, :, 0] = 1.0
+    fig = plots.plot_autocorrelation(stuck, NAMES)
+    assert len(fig.axes[1].lines[0].get_xdata()) - 1 == min(
+        n_steps - 1, max(50, int(np.ceil(10 * np.nanmax(taus[1:])))))
+    # None moved: the shortest default, not a crash (it once raised "cannot
+    # convert float NaN to integer").
+    fig = plots.plot_autocorrelation(np.ones_like(chain), NAMES)
+    assert len(fig.axes[0].lines[0].get_xdata()) - 1 == min(n_steps - 1, 50)
 
 
 # --------------------------------------------------------------------------- covariance
