@@ -613,8 +613,9 @@ def _refit(lp, baseline, cause, progress):
         result = fit(extended, nested, continuation=False, final_nelder_mead=False,
                      max_evaluations=1)
         _say(progress, f"  refit {cause.parameter}: no better than the baseline")
-    _say(progress, f"  refit {cause.parameter}: {cause.parameter} = "
-                   f"{result.values[cause.parameter]:.4g}")
+    else:
+        _say(progress, f"  refit {cause.parameter}: {cause.parameter} = "
+                       f"{result.values[cause.parameter]:.4g}")
     return extended, result
 
 
