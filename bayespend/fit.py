@@ -142,11 +142,31 @@ def _structural(log_posterior):
                      if name not in log_posterior.noise_names], dtype=int)
 
 
+#: How far the optimiser may go on an unbounded side of a prior: this many of
+#: the prior's sds in the sampling space from its mean.  Far beyond any
+#: posterior mass, but finite: on the short first stretches of a fit a
+#: parameter they do not pin ran off until exp(z) underflowed (a log-normal
+#: c2 reached 0.0 in 3 of 100 SBC fits, which then failed).
+SEARCH_SDS = 40.0
+
+
 def _bounds(log_posterior, index):
-    """Prior support of the entries ``index`` of theta in the sampling space: (lo, hi),
-    each of shape (len(index),), infinite on an unbounded side."""
-    bounds = [log_posterior.priors[log_posterior.names[i]].sampled_bounds() for i in index]
-    lo, hi = np.array(bounds, dtype=float).reshape(-1, 2).T
+    """Where the optimiser searches the entries ``index`` of theta, in the sampling space.
+
+    Returns ``(lo, hi)``, each of shape (len(index),): the prior's support,
+    with an unbounded side cut at :data:`SEARCH_SDS` sds from the prior's mean.
+    """
+    lo, hi = np.empty(len(index)), np.empty(len(index))
+    for k, i in enumerate(index):
+        prior = log_posterior.priors[log_posterior.names[i]]
+        lo[k], hi[k] = prior.sampled_bounds()
+        if np.isfinite(lo[k]) and np.isfinite(hi[k]):
+            continue
+        centre = float(prior.to_sampled(prior.mean))
+        reach = SEARCH_SDS * float(np.sqrt(prior.sampled_variance()))
+        if np.isfinite(centre) and np.isfinite(reach):
+            lo[k] = max(lo[k], centre - reach)
+            hi[k] = min(hi[k], centre + reach)
     return lo, hi
 
 

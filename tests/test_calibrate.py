@@ -144,6 +144,24 @@ def test_uniform_ranks_fill_the_band_and_cover_at_their_level(tmp_path):
     assert back.summary() == sbc.summary()
 
 
+def test_a_dataset_whose_fit_once_underflowed_a_log_normal_parameter_is_ranked():
+    # One of the 3 in 100 SBC datasets of the narrow prior whose fit failed:
+    # on its first 1-s stretch Levenberg-Marquardt ran log c2, which that
+    # stretch does not pin, off until exp underflowed ("c2 = 0.0 is outside
+    # its prior").  The search is now boxed at 40 prior sds (SEARCH_SDS).
+    # The sampling settings are TINY's: they do not change the data drawn.
+    from bayespend.calibrate import DEFAULT_DRIVE, narrow_priors, sbc_task
+
+    priors = narrow_priors()
+    payload = {"priors": {name: prior.to_dict() for name, prior in priors.items()},
+               "forcing": dict(DEFAULT_DRIVE), "duration": 10.0, "dt": 0.01,
+               "target_ess": TINY["target_ess"], "max_steps": TINY["max_steps"],
+               "n_draws": TINY["n_draws"], "seed": 18299860460059406454}
+    result = sbc_task(payload)
+    assert "error" not in result, result["error"]
+    assert set(result["rank"]) == set(priors) and 0 <= result["rank"]["c2"] <= TINY["n_draws"]
+
+
 def test_the_band_holds_whole_uniform_histograms_at_99_percent():
     # Bonferroni over the bins: at least 99 % of uniform histograms lie wholly
     # inside.  5200 histograms of 100 datasets: 0.985 is 3.5 sd below 0.99.
