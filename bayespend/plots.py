@@ -545,11 +545,12 @@ def plot_autocorrelation(chain, names, *, max_lag=None, log_lag=False, fig=None)
     chain = _chain(chain)
     n_steps, _, n_dim = chain.shape
     names = _names(names, n_dim, "parameters of the chain")
-    acf = _walker_mean_autocorrelation(chain)
+    # A parameter that never moves (a stuck chain) has a NaN autocorrelation
+    # and tau: its panel is left empty, and the others are drawn.
     with np.errstate(invalid="ignore", divide="ignore"):
+        acf = _walker_mean_autocorrelation(chain)
         taus = np.atleast_1d(integrated_time(chain, tol=0, quiet=True))
     if max_lag is None:
-        # A parameter that never moves (a stuck chain) has no tau: NaN, not drawn.
         finite = taus[np.isfinite(taus)]
         longest = float(finite.max()) if finite.size else 0.0
         max_lag = int(np.clip(np.ceil(10 * longest), 50, n_steps - 1))
@@ -565,7 +566,9 @@ def plot_autocorrelation(chain, names, *, max_lag=None, log_lag=False, fig=None)
         ax.text(0.99, 0.92, rf"$\tau$ = {taus[d]:.1f}", transform=ax.transAxes,
                 ha="right", va="top", fontsize=9, color="tab:red")
         ax.set_ylabel(names[d])
-        ax.set_ylim(min(-0.2, np.nanmin(acf[: max_lag + 1, d]) - 0.05), 1.05)
+        shown = acf[: max_lag + 1, d]
+        lowest = np.min(shown[np.isfinite(shown)], initial=0.0)
+        ax.set_ylim(min(-0.2, lowest - 0.05), 1.05)
         if log_lag:
             ax.set_xscale("log")
     if log_lag:

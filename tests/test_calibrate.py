@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -151,13 +152,17 @@ def test_a_dataset_whose_fit_once_underflowed_a_log_normal_parameter_is_ranked()
     # its prior").  The search is now boxed at 40 prior sds (SEARCH_SDS).
     # The sampling settings are TINY's: they do not change the data drawn.
     from bayespend.calibrate import DEFAULT_DRIVE, narrow_priors, sbc_task
+    from bayespend.sample import ShortChainWarning
 
     priors = narrow_priors()
     payload = {"priors": {name: prior.to_dict() for name, prior in priors.items()},
                "forcing": dict(DEFAULT_DRIVE), "duration": 10.0, "dt": 0.01,
                "target_ess": TINY["target_ess"], "max_steps": TINY["max_steps"],
                "n_draws": TINY["n_draws"], "seed": 18299860460059406454}
-    result = sbc_task(payload)
+    with warnings.catch_warnings():
+        # TINY's chain is short by design: the fit is what is tested here.
+        warnings.simplefilter("ignore", ShortChainWarning)
+        result = sbc_task(payload)
     assert "error" not in result, result["error"]
     assert set(result["rank"]) == set(priors) and 0 <= result["rank"]["c2"] <= TINY["n_draws"]
 
