@@ -72,3 +72,15 @@ def reference_run_06hz(reference_mu, drive_06hz, noise_sd):
     simulated = bp.simulate(reference_mu, drive_06hz, times).angles
     simulated.setflags(write=False)
     return _read_only(record), simulated
+
+
+@pytest.fixture
+def no_new_torque_terms():
+    """Torque terms a test registers are removed after it: the registry is global."""
+    from bayespend.extensions import EXTENSION_NAMES, is_torque_term, unregister
+
+    before = set(EXTENSION_NAMES)
+    yield
+    for name in set(EXTENSION_NAMES) - before:
+        if is_torque_term(name):
+            unregister(name)

@@ -17,8 +17,7 @@ import pytest
 
 import bayespend as bp
 from bayespend.discrepancy import diagnose
-from bayespend.extensions import (EXTENSION_NAMES, BasisFactor, extension_parameters,
-                                  is_torque_term, register_torque_term, unregister)
+from bayespend.extensions import BasisFactor, extension_parameters, register_torque_term
 from bayespend.likelihood import Experiment, LogPosterior
 from test_discrepancy import GENERATOR_STEP, TIMES
 from test_discrepancy import MAGNITUDES as HIDDEN_MAGNITUDES
@@ -32,14 +31,8 @@ FAST_SEEDS = [0]
 SLOW_SEEDS = list(range(1, 21))
 
 
-@pytest.fixture(autouse=True)
-def _no_new_torque_terms():
-    """Torque terms a test registers are removed after it: the registry is global."""
-    before = set(EXTENSION_NAMES)
-    yield
-    for name in set(EXTENSION_NAMES) - before:
-        if is_torque_term(name):
-            unregister(name)
+#: Torque terms a test registers leave the global registry after it.
+pytestmark = pytest.mark.usefixtures("no_new_torque_terms")
 
 
 def compound_case(seed):

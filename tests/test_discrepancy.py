@@ -302,18 +302,25 @@ def test_the_real_triple_pendulum_path_improves_held_out_rms_at_every_step():
         assert np.mean(after["heldout_rms"]) < np.mean(before["heldout_rms"])
 
 
+def disturbed_record(mu, drive, noise_sd):
+    """TIMES of ``drive`` plus 0.03 N m at 1.37 Hz on joint 2 (not a drive harmonic).
+
+    Generated as a tabulated torque at 1 ms; the record holds the angles alone,
+    so a model fitted to it knows only ``drive``.
+    """
+    fine = np.arange(round(TIMES[-1] / 0.001) + 1) * 0.001
+    torques = np.zeros((fine.size, 3))
+    torques[:, 0] = drive.joint_torques(fine, 3)[:, 0]
+    torques[:, 1] = 0.03 * np.sin(2 * np.pi * 1.37 * fine)
+    record = bp.synthetic_record(mu, bp.TabulatedTorque(fine, torques), TIMES,
+                                 noise_sd=noise_sd, seed=14)
+    return bp.Record(times=record.times, angles=record.angles)
+
+
 @pytest.mark.slow
 def test_a_disturbance_torque_outside_the_library_is_unexplained(reference_mu, drive_06hz,
                                                                     noise_sd, run):
-    # A sinusoidal torque at 1.37 Hz (not a drive harmonic) on joint 2, as
-    # a tabulated forcing the fitted model does not know.
-    fine = np.arange(round(TIMES[-1] / 0.001) + 1) * 0.001
-    torques = np.zeros((fine.size, 3))
-    torques[:, 0] = drive_06hz.joint_torques(fine, 3)[:, 0]
-    torques[:, 1] = 0.03 * np.sin(2 * np.pi * 1.37 * fine)
-    record = bp.synthetic_record(reference_mu, bp.TabulatedTorque(fine, torques), TIMES,
-                                 noise_sd=noise_sd, seed=14)
-    _, d = run(bp.Record(times=record.times, angles=record.angles))
+    _, d = run(disturbed_record(reference_mu, drive_06hz, noise_sd))
     assert d.discrepancy_detected and d.unexplained and d.named_cause is None
 
 

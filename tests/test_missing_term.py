@@ -43,7 +43,7 @@ from bayespend.fit import fit
 from bayespend.likelihood import Experiment, LogPosterior
 from bayespend.missing_term import basis_library, candidate_torque_terms, search_torque_terms
 from bayespend.priors import Uniform
-from test_discrepancy import GENERATOR_STEP, TIMES
+from test_discrepancy import GENERATOR_STEP, TIMES, disturbed_record
 
 #: The fast tier's records: the first 10 s of the reference experiment.
 SHORT_TIMES = TIMES[:1001]
@@ -55,14 +55,8 @@ DETENT = BasisFactor("sin", 3, 2, 6)
 INTERVAL_PROB = 0.999
 
 
-@pytest.fixture(autouse=True)
-def _no_new_torque_terms():
-    """Torque terms a test registers are removed after it: the registry is global."""
-    before = set(EXTENSION_NAMES)
-    yield
-    for name in set(EXTENSION_NAMES) - before:
-        if is_torque_term(name):
-            unregister(name)
+#: Torque terms a test registers leave the global registry after it.
+pytestmark = pytest.mark.usefixtures("no_new_torque_terms")
 
 
 def planted_record(times, extensions, seed, drive):
@@ -247,13 +241,7 @@ def test_a_torque_at_a_frequency_of_its_own_is_unexplained_or_outside_the_librar
         reference_mu, drive_06hz, noise_sd):
     # 0.03 N m at 1.37 Hz on joint 2 (not a drive harmonic, not a function of
     # the state), as a tabulated torque the fitted model does not know.
-    fine = np.arange(round(TIMES[-1] / 0.001) + 1) * 0.001
-    torques = np.zeros((fine.size, 3))
-    torques[:, 0] = drive_06hz.joint_torques(fine, 3)[:, 0]
-    torques[:, 1] = 0.03 * np.sin(2 * np.pi * 1.37 * fine)
-    record = bp.synthetic_record(reference_mu, bp.TabulatedTorque(fine, torques), TIMES,
-                                 noise_sd=noise_sd, seed=14)
-    lp = LogPosterior(Experiment(bp.Record(times=record.times, angles=record.angles), drive_06hz))
+    lp = LogPosterior(Experiment(disturbed_record(reference_mu, drive_06hz, noise_sd), drive_06hz))
     # The library path is cut at two terms: the whole path on this record is
     # tests/test_discrepancy.py's test of it (an hour here), and this control
     # is about the search outside the library that starts where the path ends.
