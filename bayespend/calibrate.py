@@ -72,24 +72,35 @@ GENERATOR_STEP = 0.0025
 #: Power at which the minimal detectable effect is read off.
 POWER_LEVEL = 0.8
 
-#: Magnitude grids of the diagnosis study (low, high, count; geometric), chosen
-#: around what 20 s at 0.1 deg can show: the lower ends of the ranges of
-#: tests/test_discrepancy.py, named there with delta BIC 150-4000, sit in the
-#: upper half of each grid, so the grid reaches down to where power is lost.
-#: Keys may also be one placement (``"joint_stiffness[1]"``), which then
-#: has its own grid: gravity absorbs most of a stiffness in joint 1.
+#: Part of every diagnosis task's inputs, so that a store written by a task
+#: that returned less (before ``not_told_apart``, version 1) is not reused.
+DIAGNOSIS_TASK_VERSION = 2
+
+#: Magnitude grids of the diagnosis study (low, high, count; geometric) for
+#: :data:`REFERENCE_CONDITION`: four magnitudes, each twice the last, from a
+#: third of the minimal detectable effect that a first pass (4 records a
+#: magnitude, 20 s at 0.1 deg) found to about three times it, so that the
+#: 80 % crossing lies inside.  Keys may also be one placement
+#: (``"joint_stiffness[1]"``), which then has its own grid: gravity absorbs
+#: most of a stiffness in joint 1.
 DEFAULT_MAGNITUDES = {
-    "coulomb_friction": (0.001, 0.02, 5),     # N m
-    "quadratic_drag": (0.0005, 0.01, 5),      # kg m^2
-    "joint_stiffness": (0.02, 0.4, 5),        # N m / rad
-    "joint_stiffness[1]": (0.2, 4.0, 5),
-    "stribeck_friction": (0.002, 0.04, 5),    # N m
-    "torque_bias": (0.0005, 0.01, 5),         # N m
-    "forcing_lag": (0.001, 0.02, 5),          # s
-    "forcing_phase": (0.001, 0.02, 5),        # rad
-    "sensor_offset": (0.0003, 0.006, 5),      # rad
-    "sensor_gain": (0.002, 0.04, 5),          # relative
+    "coulomb_friction": (0.0035, 0.028, 4),   # N m
+    "quadratic_drag": (0.0003, 0.0024, 4),    # kg m^2
+    "joint_stiffness": (0.012, 0.096, 4),     # N m / rad
+    "joint_stiffness[1]": (0.2, 1.6, 4),
+    "stribeck_friction": (0.02, 0.16, 4),     # N m
+    "torque_bias": (0.0007, 0.0056, 4),       # N m
+    "forcing_lag": (0.0002, 0.0016, 4),       # s
+    "forcing_phase": (0.0005, 0.004, 4),      # rad
+    "forcing_delay": (0.00015, 0.0012, 4),    # s
+    "sensor_offset": (0.0002, 0.0016, 4),     # rad
+    "sensor_gain": (0.012, 0.096, 4),         # relative
 }
+#: (duration s, noise deg) the default grids are set for.  At another length
+#: and noise they are scaled by (noise / 0.1) sqrt(20 / duration): a small
+#: effect's signal-to-noise grows as its magnitude times sqrt(samples) over
+#: the noise sd, so the detectable magnitude moves that way.
+REFERENCE_CONDITION = (20.0, 0.1)
 
 
 # =====================================================================================
@@ -711,22 +722,28 @@ def calibrate_posterior(*, n_datasets=100, priors=None, duration=10.0, dt=0.01, 
 # The power of the diagnosis
 # =====================================================================================
 
-def magnitude_grid(parameter: str, magnitudes=None) -> list[float]:
+def magnitude_grid(parameter: str, magnitudes=None, *, duration=REFERENCE_CONDITION[0],
+                   noise_deg=REFERENCE_CONDITION[1]) -> list[float]:
     """Magnitudes tried for one extension coefficient (``"coulomb_friction[2]"``).
 
     ``magnitudes`` maps an effect or one placement to a list of values or to
-    ``(low, high, count)`` (geometric); :data:`DEFAULT_MAGNITUDES` fills the
-    rest, and an effect in neither gets a decade of multiples of its
-    score-test step.
+    ``(low, high, count)`` (geometric), used as given.  :data:`DEFAULT_MAGNITUDES`
+    fills the rest, scaled from :data:`REFERENCE_CONDITION` to ``duration``
+    (s) and ``noise_deg``; an effect in neither gets a decade of multiples
+    of its score-test step.
     """
     from .extensions import get_effect
 
     effect = parameter.split("[")[0]
-    table = {**DEFAULT_MAGNITUDES, **(magnitudes or {})}
-    if (magnitudes or {}).get(effect) is not None and parameter not in (magnitudes or {}):
-        spec = magnitudes[effect]  # the user's grid for the effect replaces a default placement grid
+    given = magnitudes or {}
+    scale = 1.0
+    if parameter in given:
+        spec = given[parameter]
+    elif effect in given:
+        spec = given[effect]  # the user's grid for the effect replaces a default placement grid
     else:
-        spec = table.get(parameter, table.get(effect))
+        spec = DEFAULT_MAGNITUDES.get(parameter, DEFAULT_MAGNITUDES.get(effect))
+        scale = (noise_deg / REFERENCE_CONDITION[1]) * math.sqrt(REFERENCE_CONDITION[0] / duration)
     if spec is None:
         step = get_effect(effect).secant_step
         spec = (step / 2, 10 * step, 5)
@@ -737,7 +754,7 @@ def magnitude_grid(parameter: str, magnitudes=None) -> list[float]:
         values = np.atleast_1d(np.asarray(spec, dtype=float))
     if not np.all(np.isfinite(values) & (values > 0)):
         raise ValueError(f"magnitudes of {parameter} must be positive, got {spec!r}")
-    return [float(f"{v:.4g}") for v in values]
+    return [float(f"{v:.4g}") for v in scale * values]
 
 
 def diagnosis_task(payload: dict) -> dict:
@@ -755,10 +772,14 @@ def diagnosis_task(payload: dict) -> dict:
     dict
         ``value`` hidden (signed), ``detected`` (the baseline shows a
         discrepancy), ``named`` (the parameter named, or None),
-        ``unexplained``, and the hidden parameter's place in the ranking
-        (``truth_rank``, 1-based, or None) and its ``truth_delta_bic``.
+        ``not_told_apart`` (the named cause's alternatives that trail it by
+        under :data:`~bayespend.discrepancy.DECISIVE_BIC`: the record cannot
+        tell them from it, as ``forcing_phase`` and ``forcing_delay`` on one
+        periodic drive), ``unexplained``, and the hidden parameter's place in
+        the ranking (``truth_rank``, 1-based, or None) and its
+        ``truth_delta_bic``.
     """
-    from .discrepancy import diagnose
+    from .discrepancy import DECISIVE_BIC, diagnose
     from .extensions import get_effect, parse_extension_parameter
     from .likelihood import Experiment, LogPosterior
     from .synthetic import synthetic_record
@@ -789,6 +810,8 @@ def diagnosis_task(payload: dict) -> dict:
     truth = next((c for c in d.ranked if c.parameter == parameter), None)
     return {"value": value, "detected": bool(d.discrepancy_detected),
             "named": None if named is None else next(iter(named["parameters"])),
+            "not_told_apart": [] if named is None else
+            [other for other, behind in named["alternatives"].items() if behind < DECISIVE_BIC],
             "unexplained": bool(d.unexplained),
             "truth_rank": None if truth is None else ranking.index(parameter) + 1,
             "truth_delta_bic": None if truth is None or truth.delta_bic is None
@@ -830,9 +853,12 @@ class PowerResult:
     ----------
     cells : list of dict
         One per (duration, noise_deg, parameter, magnitude): ``n``,
-        ``named_right`` (the hidden parameter named), ``named_wrong``
-        (another one named), ``detected`` (a discrepancy seen), their rates,
-        and ``errors``.
+        ``named_right`` (the hidden parameter named), ``named_equivalent``
+        (another named, with the hidden one among the alternatives the record
+        cannot tell from it), ``named_wrong`` (another named, the hidden one
+        decisively worse or not a rival), ``detected`` (a discrepancy seen),
+        ``power`` (right or equivalent), ``exact_power`` (right), the other
+        rates, and ``errors``.
     clean : list of dict
         One per (duration, noise_deg): ``n``, ``false_alarms`` (a
         discrepancy seen), ``wrong_names`` (a cause named), rates with 95 %
@@ -864,6 +890,7 @@ class PowerResult:
             out.append({"duration": duration, "noise_deg": noise, "parameter": parameter,
                         "effect": parameter.split("[")[0], "magnitudes": magnitudes,
                         "power": power, "detection": detection, "n": [c["n"] for c in cells],
+                        "exact_power": [c["exact_power"] for c in cells],
                         "wrong_name_rate": [c["wrong_name_rate"] for c in cells],
                         "mde": _crossing(magnitudes, power, POWER_LEVEL),
                         "mde_detect": _crossing(magnitudes, detection, POWER_LEVEL)})
@@ -884,6 +911,56 @@ class PowerResult:
         data = json.loads(Path(path).read_text())
         return cls(cells=data["cells"], clean=data["clean"], settings=data["settings"])
 
+    @classmethod
+    def from_results(cls, results: dict, cells_of: dict, settings: dict) -> "PowerResult":
+        """Tally the diagnosis tasks' results into cells.
+
+        Parameters
+        ----------
+        results : dict
+            Task key -> what :func:`diagnosis_task` returned.
+        cells_of : dict
+            Task key -> ``(duration, noise_deg, parameter, magnitude)``;
+            ``parameter`` None for a clean record.
+        settings : dict
+        """
+        tallies = {}
+        for key, result in results.items():
+            cell = cells_of[key]
+            t = tallies.setdefault(cell, {"n": 0, "named_right": 0, "named_equivalent": 0,
+                                          "named_wrong": 0, "detected": 0, "errors": 0})
+            if "error" in result:
+                t["errors"] += 1
+                continue
+            t["n"] += 1
+            t["detected"] += int(result["detected"])
+            if result["named"] is not None:
+                if result["named"] == cell[2]:
+                    t["named_right"] += 1
+                elif cell[2] in result["not_told_apart"]:
+                    t["named_equivalent"] += 1
+                else:
+                    t["named_wrong"] += 1
+        cells, clean = [], []
+        for (duration, noise, parameter, magnitude), t in tallies.items():
+            n = max(t["n"], 1)
+            if parameter is None:
+                clean.append({"duration": duration, "noise_deg": noise, "n": t["n"],
+                              "false_alarms": t["detected"], "wrong_names": t["named_wrong"],
+                              "false_alarm_rate": t["detected"] / n,
+                              "false_alarm_interval": _wilson(t["detected"], t["n"]),
+                              "wrong_name_rate": t["named_wrong"] / n,
+                              "wrong_name_interval": _wilson(t["named_wrong"], t["n"]),
+                              "errors": t["errors"]})
+            else:
+                cells.append({"duration": duration, "noise_deg": noise, "parameter": parameter,
+                              "magnitude": magnitude, **t,
+                              "power": (t["named_right"] + t["named_equivalent"]) / n,
+                              "exact_power": t["named_right"] / n,
+                              "detection_rate": t["detected"] / n,
+                              "wrong_name_rate": t["named_wrong"] / n})
+        return cls(cells=cells, clean=clean, settings=settings)
+
     def mde_table(self) -> list[str]:
         """Minimal detectable effects as Markdown table rows, one per parameter."""
         curves = self.curves()
@@ -899,6 +976,8 @@ class PowerResult:
                     row.append("")
                 elif c["mde"] is None:
                     row.append(f"> {max(c['magnitudes']):.3g}")
+                elif c["power"][0] >= POWER_LEVEL:  # found at the grid's lowest magnitude
+                    row.append(f"≤ {min(c['magnitudes']):.3g}")
                 else:
                     row.append(f"{c['mde']:.3g}")
             lines.append(f"| {parameter} | " + " | ".join(row) + " |")
@@ -924,8 +1003,9 @@ def calibrate_diagnosis(*, effects=None, placements=None, magnitudes=None, durat
         ``effects`` by default.
     magnitudes : dict, optional
         Effect or coefficient -> list of magnitudes or ``(low, high, count)``
-        (see :func:`magnitude_grid`).  A signed effect is hidden with either
-        sign at random.
+        (see :func:`magnitude_grid`), used at every length and noise; the
+        default grids are scaled to each.  A signed effect is hidden with
+        either sign at random.
     durations : sequence of float
         Record lengths (s).
     noise_degs : sequence of float
@@ -970,13 +1050,15 @@ def calibrate_diagnosis(*, effects=None, placements=None, magnitudes=None, durat
     if not all(d > 0 for d in durations) or not all(n > 0 for n in noise_degs):
         raise ValueError("durations and noise levels must be positive")
     candidates = None if candidates is None else list(candidates)
-    grids = {parameter: magnitude_grid(parameter, magnitudes) for parameter in parameters}
-    tasks, cells_of = {}, {}
+    tasks, cells_of, grids_of = {}, {}, {}
     for duration in durations:
         for noise in noise_degs:
             common = {"duration": duration, "dt": float(dt), "noise_deg": noise, "forcing": drive,
-                      "candidates": candidates}
+                      "candidates": candidates, "version": DIAGNOSIS_TASK_VERSION}
             prefix = f"T{duration:g}-n{noise:g}"
+            grids = {parameter: magnitude_grid(parameter, magnitudes, duration=duration,
+                                               noise_deg=noise) for parameter in parameters}
+            grids_of[prefix] = grids
             for i in range(int(n_clean)):
                 key = f"{prefix}-clean-{i}"
                 tasks[key] = {**common, "parameter": None, "magnitude": 0.0,
@@ -992,41 +1074,11 @@ def calibrate_diagnosis(*, effects=None, placements=None, magnitudes=None, durat
     store = None if out is None else TaskStore(Path(out) / "tasks")
     done = map_tasks(diagnosis_task, tasks, scheduler=scheduler, store=store, progress=progress,
                      n_workers=n_workers, desc="diagnosis", stored_only=stored_only)
-    tallies = {}
-    for key, result in done.results.items():
-        cell = cells_of[key]
-        t = tallies.setdefault(cell, {"n": 0, "named_right": 0, "named_wrong": 0, "detected": 0,
-                                      "errors": 0})
-        if "error" in result:
-            t["errors"] += 1
-            continue
-        t["n"] += 1
-        t["detected"] += int(result["detected"])
-        if result["named"] is not None:
-            right = result["named"] == cell[2]
-            t["named_right"] += int(right)
-            t["named_wrong"] += int(not right)
-    cells, clean = [], []
-    for (duration, noise, parameter, magnitude), t in tallies.items():
-        n = max(t["n"], 1)
-        if parameter is None:
-            clean.append({"duration": duration, "noise_deg": noise, "n": t["n"],
-                          "false_alarms": t["detected"], "wrong_names": t["named_wrong"],
-                          "false_alarm_rate": t["detected"] / n,
-                          "false_alarm_interval": _wilson(t["detected"], t["n"]),
-                          "wrong_name_rate": t["named_wrong"] / n,
-                          "wrong_name_interval": _wilson(t["named_wrong"], t["n"]),
-                          "errors": t["errors"]})
-        else:
-            cells.append({"duration": duration, "noise_deg": noise, "parameter": parameter,
-                          "magnitude": magnitude, **t, "power": t["named_right"] / n,
-                          "detection_rate": t["detected"] / n,
-                          "wrong_name_rate": t["named_wrong"] / n})
-    settings = {"effects": effects, "parameters": parameters, "magnitudes": grids,
+    settings = {"effects": effects, "parameters": parameters, "magnitudes": grids_of,
                 "durations": durations, "noise_degs": noise_degs, "n_datasets": int(n_datasets),
                 "n_clean": int(n_clean), "dt": float(dt), "drive": drive, "candidates": candidates,
                 "generator_step": GENERATOR_STEP, "seed": int(seed), "power_level": POWER_LEVEL,
                 "ran": len(done.ran), "reused": len(done.reused),
                 "task_seconds_mean": (float(np.mean(list(done.seconds.values())))
                                       if done.seconds else None)}
-    return PowerResult(cells=cells, clean=clean, settings=settings)
+    return PowerResult.from_results(done.results, cells_of, settings)

@@ -185,8 +185,9 @@ def test_piled_up_ranks_leave_the_band():
 
 def test_power_curves_read_the_minimal_detectable_effect_off_in_log_magnitude(tmp_path):
     cells = [{"duration": 20.0, "noise_deg": 0.1, "parameter": "torque_bias[2]", "magnitude": m,
-              "n": 10, "named_right": k, "named_wrong": 0, "detected": k, "errors": 0,
-              "power": k / 10, "detection_rate": k / 10, "wrong_name_rate": 0.0}
+              "n": 10, "named_right": k, "named_equivalent": 0, "named_wrong": 0, "detected": k,
+              "errors": 0, "power": k / 10, "exact_power": k / 10, "detection_rate": k / 10,
+              "wrong_name_rate": 0.0}
              for m, k in ((0.001, 0), (0.002, 6), (0.004, 10))]
     power = PowerResult(cells=cells, clean=[], settings={})
     (curve,) = power.curves()
@@ -197,9 +198,40 @@ def test_power_curves_read_the_minimal_detectable_effect_off_in_log_magnitude(tm
     assert "| torque_bias[2] | 0.00283 |" in power.mde_table()
 
 
+def test_a_cause_the_record_cannot_tell_from_the_hidden_one_is_not_a_wrong_name():
+    cell = (20.0, 0.1, "forcing_delay", 0.002)
+    results = {"a": {"detected": True, "named": "forcing_delay", "not_told_apart": ["forcing_phase"]},
+               "b": {"detected": True, "named": "forcing_phase", "not_told_apart": ["forcing_delay"]},
+               "c": {"detected": True, "named": "forcing_lag", "not_told_apart": []},
+               "d": {"detected": False, "named": None, "not_told_apart": []},
+               "e": {"error": "RuntimeError: no fit"},
+               "f": {"detected": True, "named": "torque_bias[1]", "not_told_apart": []}}
+    cells_of = {k: cell for k in "abcde"} | {"f": (20.0, 0.1, None, 0.0)}
+    power = PowerResult.from_results(results, cells_of, settings={})
+    (tally,), (clean,) = power.cells, power.clean
+    assert (tally["named_right"], tally["named_equivalent"], tally["named_wrong"]) == (1, 1, 1)
+    assert tally["n"] == 4 and tally["errors"] == 1
+    assert tally["power"] == 0.5 and tally["exact_power"] == 0.25 and tally["wrong_name_rate"] == 0.25
+    assert clean["wrong_names"] == 1 and clean["false_alarms"] == 1
+
+
+def test_a_curve_that_starts_above_the_power_level_is_an_upper_bound():
+    cells = [{"duration": 20.0, "noise_deg": 0.1, "parameter": "forcing_lag", "magnitude": m,
+              "n": 4, "named_right": 4, "named_equivalent": 0, "named_wrong": 0, "detected": 4,
+              "errors": 0, "power": 1.0, "exact_power": 1.0, "detection_rate": 1.0,
+              "wrong_name_rate": 0.0} for m in (0.001, 0.01)]
+    assert "| forcing_lag | ≤ 0.001 |" in PowerResult(cells=cells, clean=[], settings={}).mde_table()
+
+
 def test_magnitude_grids():
-    assert magnitude_grid("coulomb_friction[2]") == pytest.approx(np.geomspace(0.001, 0.02, 5), rel=1e-3)
+    assert magnitude_grid("coulomb_friction[2]") == pytest.approx(np.geomspace(0.0035, 0.028, 4), rel=1e-3)
+    # Five times the samples at twice the noise: the signal-to-noise of a given
+    # magnitude falls by 2 / sqrt(5).
+    assert magnitude_grid("coulomb_friction[2]", duration=100.0, noise_deg=0.2) == pytest.approx(
+        np.geomspace(0.0035, 0.028, 4) * 2 / np.sqrt(5), rel=1e-3)
     assert magnitude_grid("joint_stiffness[1]")[0] == 0.2  # its own grid: gravity absorbs it
+    # A grid the user gives is theirs: not scaled.
+    assert magnitude_grid("torque_bias[2]", {"torque_bias": [0.001]}, duration=100.0) == [0.001]
     assert magnitude_grid("joint_stiffness[1]", {"joint_stiffness": [0.1, 0.2]}) == [0.1, 0.2]
     with pytest.raises(ValueError, match="positive"):
         magnitude_grid("torque_bias[1]", {"torque_bias": [-1.0]})
@@ -229,8 +261,9 @@ def test_the_figures(tmp_path):
     assert len(fig.axes) == 13
     assert plot_rank_histograms(_uniform_sbc(100, seed=1), fig=fig) is fig
     cells = [{"duration": 20.0, "noise_deg": 0.1, "parameter": p, "magnitude": m, "n": 4,
-              "named_right": k, "named_wrong": 0, "detected": k, "errors": 0, "power": k / 4,
-              "detection_rate": k / 4, "wrong_name_rate": 0.0}
+              "named_right": k, "named_equivalent": 0, "named_wrong": 0, "detected": k,
+              "errors": 0, "power": k / 4, "exact_power": k / 4, "detection_rate": k / 4,
+              "wrong_name_rate": 0.0}
              for p in ("torque_bias[1]", "forcing_lag") for m, k in ((0.001, 1), (0.01, 4))]
     fig = plot_power_curves(PowerResult(cells=cells, clean=[], settings={}))
     assert len(fig.axes) == 2
