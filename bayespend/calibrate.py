@@ -72,6 +72,12 @@ GENERATOR_STEP = 0.0025
 #: Power at which the minimal detectable effect is read off.
 POWER_LEVEL = 0.8
 
+#: Part of every SBC task's inputs, so that a store of tasks fitted before the
+#: search box of :data:`bayespend.fit.SEARCH_SDS` (version 1) is not reused:
+#: unboxed, Levenberg-Marquardt left 6 of 100 narrow-prior datasets in a wrong
+#: basin (sigma 4-110 % high, its rank 0), which made sigma's 90 % interval
+#: cover 81 %.
+SBC_TASK_VERSION = 2
 #: Part of every diagnosis task's inputs, so that a store written by a task
 #: that returned less (before ``not_told_apart``, version 1) is not reused.
 DIAGNOSIS_TASK_VERSION = 2
@@ -697,7 +703,7 @@ def calibrate_posterior(*, n_datasets=100, priors=None, duration=10.0, dt=0.01, 
     _forcing(drive)  # refuses a bad drive before any work
     common = {"priors": {name: priors[name].to_dict() for name in names}, "forcing": drive,
               "duration": float(duration), "dt": float(dt), "target_ess": float(target_ess),
-              "max_steps": int(max_steps), "n_draws": int(n_draws)}
+              "max_steps": int(max_steps), "n_draws": int(n_draws), "version": SBC_TASK_VERSION}
     tasks = {f"sbc-{i}": {**common, "seed": task_seed(seed, f"sbc-{i}")} for i in range(int(n_datasets))}
     store = None if out is None else TaskStore(Path(out) / "tasks")
     done = map_tasks(sbc_task, tasks, scheduler=scheduler, store=store, progress=progress,

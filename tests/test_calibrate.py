@@ -167,6 +167,28 @@ def test_a_dataset_whose_fit_once_underflowed_a_log_normal_parameter_is_ranked()
     assert set(result["rank"]) == set(priors) and 0 <= result["rank"]["c2"] <= TINY["n_draws"]
 
 
+def test_a_dataset_whose_fit_once_ended_in_a_wrong_basin_fits_its_noise():
+    # One of the 6 in 100 narrow-prior datasets whose fit, before the search
+    # was boxed at 40 prior sds, ended in a wrong basin with sigma 2.09 times
+    # the truth; their chains could not leave it, and sigma's 90 % interval
+    # covered 81 %.  At the optimum the noise estimate is the truth's within
+    # its sampling error (1/sqrt(2 x 3000 residuals) = 1.3 %; 5 % is 4 sd).
+    from bayespend.calibrate import DEFAULT_DRIVE, SBC_TASK_VERSION, narrow_priors, sbc_task
+    from bayespend.sample import ShortChainWarning
+
+    priors = narrow_priors()
+    payload = {"priors": {name: prior.to_dict() for name, prior in priors.items()},
+               "forcing": dict(DEFAULT_DRIVE), "duration": 10.0, "dt": 0.01,
+               "target_ess": TINY["target_ess"], "max_steps": TINY["max_steps"],
+               "n_draws": TINY["n_draws"], "seed": 18120179633618958507,
+               "version": SBC_TASK_VERSION}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        result = sbc_task(payload)
+    assert "error" not in result, result["error"]
+    assert result["fit_sigma_deg"] == pytest.approx(np.rad2deg(result["truth"]["sigma"]), rel=0.05)
+
+
 def test_the_band_holds_whole_uniform_histograms_at_99_percent():
     # Bonferroni over the bins: at least 99 % of uniform histograms lie wholly
     # inside.  5200 histograms of 100 datasets: 0.985 is 3.5 sd below 0.99.
