@@ -224,6 +224,9 @@ class Diagnosis:
         What the search outside the library did (None when it did not run).
     failed : list of str
         Candidates the score tests skipped because a simulation failed.
+    rejected : list of dict
+        Decisive refits not kept since they predicted the held-out end
+        worse (:attr:`PathSearch.rejected`).
     extended_fit : FitResult or None
         Optimum of ``extended``.
     extended_analyses : list of ResidualAnalysis or None
@@ -249,6 +252,7 @@ class Diagnosis:
     removed: list = field(default_factory=list)
     outside: TorqueSearch | None = None
     failed: list = field(default_factory=list)
+    rejected: list = field(default_factory=list)
     extended_fit: FitResult | None = None
     extended_analyses: list | None = None
 
@@ -345,6 +349,7 @@ class Diagnosis:
             "outside_library_search": None if self.outside is None else self.outside.to_dict(),
             "outside_library_terms": self.outside_library_terms,
             "failed_candidates": list(self.failed),
+            "rejected_by_heldout": list(self.rejected),
             "named_causes": self.named_causes,
             "timings": self.timings,
         }
@@ -430,6 +435,9 @@ class Diagnosis:
             for r in self.removed:
                 lines.append(f"\nBackward step: dropped {r['parameter']} (its removal costs "
                              f"delta BIC {r['delta_bic_loss']:.1f}, not decisive).")
+        for r in self.rejected:
+            lines.append(f"\nNot kept after step {r['after_step']}: {r['parameter']} (delta BIC "
+                         f"{r['delta_bic']:.1f}) predicts the held-out end worse.")
         if self.outside is not None:
             o = self.outside
             lines += ["", "## Outside the physical library", "",
@@ -825,7 +833,8 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
 
     criterion = (f"add a term only when its refit gains delta BIC > {DECISIVE_BIC:g} over the "
                  "model before it, stop when the residuals pass the detection rule "
-                 f"({analyses[0].rule}) in every channel or no candidate is decisive, then "
+                 f"({analyses[0].rule}) in every channel or no candidate is decisive, keep "
+                 "only steps that predict the held-out end of the records better, then "
                  f"drop every term whose removal costs delta BIC <= {DECISIVE_BIC:g}; the "
                  "misfit is explained only when the final model reaches the noise floor")
     return Diagnosis(baseline=baseline, analyses=analyses, noise_floor=floor, residual_rms=rms,
@@ -834,6 +843,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
                      interval_prob=float(interval_prob), heldout_fraction=float(heldout_fraction),
                      criterion=criterion, timings=timings, path=path, final=final,
                      removed=removed, outside=outside, failed=sorted(search.failed | set(failed)),
+                     rejected=list(search.rejected),
                      extended_fit=gain_fit,
                      extended_analyses=gain_analyses)
 
@@ -957,7 +967,12 @@ class PathSearch:
         Score tests run by the forward steps.
     stopped : str
         Why the last forward run stopped: ``"noise floor"``, ``"nothing
-        decisive"``, ``"max terms"`` or ``"no candidates"``.
+        decisive"``, ``"held-out worse"`` (every decisive refit predicted the
+        held-out end worse), ``"max terms"`` or ``"no candidates"``.
+    rejected : list of dict
+        Decisive refits not kept because they predicted the held-out end
+        worse (:meth:`predicts_better`): ``parameter``, ``after_step``,
+        ``delta_bic``, ``heldout_rms``.
     """
 
     def __init__(self, lp, *, weights, total, misfit, n_confirm, heldout_fraction, max_terms,
@@ -967,6 +982,7 @@ class PathSearch:
         self.n_confirm, self.heldout_fraction = n_confirm, heldout_fraction
         self.max_terms, self.progress = max_terms, progress
         self.failed, self.rounds, self.stopped = set(), 0, ""
+        self.rejected = []
 
     @classmethod
     def start(cls, lp, analyses, *, n_confirm=3, heldout_fraction=0.25, max_terms=6,
@@ -1028,7 +1044,10 @@ class PathSearch:
     def forward(self, state, candidates, path, *, first_refits=None, max_terms=None):
         """Add the most decisive candidate while the residuals are above the noise floor.
 
-        ``max_terms`` (default: the search's) bounds the number of chosen terms.
+        Of the refits decisive by delta BIC, the best that also predicts the
+        held-out end better (:meth:`predicts_better`) is kept, so that
+        held-out rms falls at every kept step.  ``max_terms`` (default: the
+        search's) bounds the number of chosen terms.
         """
         max_terms = self.max_terms if max_terms is None else max_terms
         while True:
@@ -1043,21 +1062,48 @@ class PathSearch:
                 first_refits = None
             else:
                 refits, models = self._refits(state, remaining)
-            best = max(refits, key=lambda c: c.delta_bic, default=None)
-            if best is None or not best.delta_bic > DECISIVE_BIC:
+            ordered = sorted(refits, key=lambda c: -c.delta_bic)
+            decisive = [c for c in ordered if c.delta_bic > DECISIVE_BIC]
+            if not decisive:
                 self.stopped = "nothing decisive"
                 _say(self.progress, "forward: nothing more is decisive"
-                     + ("" if best is None else f" (best {best.parameter}, delta BIC "
-                                                f"{best.delta_bic:.1f})"))
+                     + ("" if not ordered else f" (best {ordered[0].parameter}, delta BIC "
+                                               f"{ordered[0].delta_bic:.1f})"))
                 break
-            state = self.state(models[best.parameter], best.refit, state.chosen + [best.parameter],
-                               best.analyses, step=path[-1].step + 1, cause=best,
-                               delta_bic=best.delta_bic)
+            step = None
+            for cause in decisive:
+                trial = self.state(models[cause.parameter], cause.refit,
+                                   state.chosen + [cause.parameter], cause.analyses,
+                                   step=path[-1].step + 1, cause=cause, delta_bic=cause.delta_bic)
+                if self.predicts_better(trial, state):
+                    step = trial
+                    break
+                self.rejected.append({"parameter": cause.parameter, "after_step": state.step,
+                                      "delta_bic": float(cause.delta_bic),
+                                      "heldout_rms": trial.heldout_rms.tolist()})
+                _say(self.progress, f"forward: {cause.parameter} is decisive (delta BIC "
+                                    f"{cause.delta_bic:.1f}) but predicts the held-out end worse: "
+                                    "not kept")
+            if step is None:
+                self.stopped = "held-out worse"
+                break
+            state = step
             path.append(state)
-            _say(self.progress, f"forward step {state.step}: {best.parameter} = "
-                                f"{best.refit.values[best.parameter]:.4g}, delta BIC "
-                                f"{best.delta_bic:.1f}, misfit {state.misfit:.3g} x floor")
+            _say(self.progress, f"forward step {state.step}: {state.parameter} = "
+                                f"{state.fit.values[state.parameter]:.4g}, delta BIC "
+                                f"{state.delta_bic:.1f}, misfit {state.misfit:.3g} x floor")
         return state
+
+    def predicts_better(self, step, before) -> bool:
+        """Whether ``step`` predicts the held-out end of the records better than ``before``.
+
+        Both fitted without the end (:attr:`heldout_fraction`); compared by
+        the sum of squares weighted by :attr:`weights`, as the misfit is.  A
+        term that buys its delta BIC on the fitted part and loses on the
+        unseen end fits something the records do not repeat.
+        """
+        after = np.sum((self.weights * step.heldout_rms) ** 2)
+        return bool(after < np.sum((self.weights * before.heldout_rms) ** 2))
 
     def backward(self, state, removed):
         """Drop, once each, every chosen term whose removal is not decisively worse."""

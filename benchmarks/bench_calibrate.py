@@ -10,7 +10,7 @@ command can be stopped at any time and rerun to continue, and a larger grid
 reuses what a smaller one ran (task seeds come from the task keys);
 ``--stored-only`` prints the numbers of the tasks finished so far.
 
-SBC: 100 datasets from the narrow prior (log-normal, 5 % on every entry of
+SBC: 100 datasets (``--sbc-datasets``) from the narrow prior (log-normal, 5 % on every entry of
 mu, 20 % on the noise sd around 0.1 deg), 10 s records at 100 Hz under the
 reference square drive at 0.6 Hz, each fitted and sampled to an ESS of 200,
 truths ranked among 99 draws one autocorrelation time apart.
@@ -44,9 +44,9 @@ def first_pass_placements():
             for name in EXTENSION_NAMES]
 
 
-def run_sbc(out, *, scheduler, n_workers, stored_only):
+def run_sbc(out, *, n_datasets, scheduler, n_workers, stored_only):
     clock = time.perf_counter()
-    sbc = calibrate_posterior(n_datasets=100, duration=10.0, target_ess=200.0, max_steps=3000,
+    sbc = calibrate_posterior(n_datasets=n_datasets, duration=10.0, target_ess=200.0, max_steps=3000,
                               n_draws=99, seed=0, out=out, scheduler=scheduler,
                               n_workers=n_workers, stored_only=stored_only)
     sbc.save(out / "sbc.json")
@@ -93,6 +93,8 @@ def main():
     parser.add_argument("--out", default="calibration-study")
     parser.add_argument("--first", action="store_true", help="the first pass of the power study")
     parser.add_argument("--only", choices=["sbc", "power"])
+    parser.add_argument("--sbc-datasets", type=int, default=100,
+                        help="SBC datasets (default 100); more reuse the first ones")
     parser.add_argument("--scheduler")
     parser.add_argument("--workers", type=int)
     parser.add_argument("--stored-only", action="store_true",
@@ -101,7 +103,7 @@ def main():
     out = Path(args.out)
     if args.only in (None, "sbc"):
         (out / "sbc").mkdir(parents=True, exist_ok=True)
-        run_sbc(out / "sbc", scheduler=args.scheduler, n_workers=args.workers,
+        run_sbc(out / "sbc", n_datasets=args.sbc_datasets, scheduler=args.scheduler, n_workers=args.workers,
                 stored_only=args.stored_only)
     if args.only in (None, "power"):
         (out / "power").mkdir(parents=True, exist_ok=True)
