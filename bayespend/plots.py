@@ -1467,19 +1467,22 @@ def plot_rank_histograms(sbc, *, n_bins=None, prob=0.99, fig=None):
 
 
 def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, level=0.8,
-                      fig=None):
-    """Power of the diagnosis against effect size: one panel per effect, one line per placement.
+                      across_conditions=False, fig=None):
+    """Power of the diagnosis against effect size: one panel per effect.
 
     Parameters
     ----------
     power : bayespend.calibrate.PowerResult
     duration, noise_deg : float, optional
         The record length and noise of the curves drawn; by default the
-        first of the study's.
+        first of the study's.  Ignored with ``across_conditions``.
     effects : sequence of str, optional
         Effects drawn; every one with curves by default.
     level : float
         The power at which the minimal detectable effect is marked.
+    across_conditions : bool
+        One line per record length and noise (of each effect's first
+        placement) instead of one per placement at one length and noise.
     fig : matplotlib.figure.Figure, optional
         Empty, or holding the axes of an earlier call.
 
@@ -1493,29 +1496,43 @@ def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, lev
     curves = power.curves()
     if not curves:
         raise ValueError("the power study holds no curves")
-    duration = curves[0]["duration"] if duration is None else float(duration)
-    noise_deg = curves[0]["noise_deg"] if noise_deg is None else float(noise_deg)
-    curves = [c for c in curves if c["duration"] == duration and c["noise_deg"] == noise_deg]
-    if not curves:
-        raise ValueError(f"no curves for {duration:g} s at {noise_deg:g} deg")
+    if across_conditions:
+        first = {}
+        for c in curves:
+            first.setdefault(c["effect"], c["parameter"])
+        curves = [c for c in curves if c["parameter"] == first[c["effect"]]]
+        title = "diagnosis power: named (solid), flagged (dotted)"
+    else:
+        duration = curves[0]["duration"] if duration is None else float(duration)
+        noise_deg = curves[0]["noise_deg"] if noise_deg is None else float(noise_deg)
+        curves = [c for c in curves if c["duration"] == duration and c["noise_deg"] == noise_deg]
+        if not curves:
+            raise ValueError(f"no curves for {duration:g} s at {noise_deg:g} deg")
+        title = (f"diagnosis power, {duration:g} s at {noise_deg:g} deg noise: named (solid), "
+                 "flagged (dotted)")
     effects = list(dict.fromkeys(c["effect"] for c in curves)) if effects is None else list(effects)
+    conditions = sorted({(c["duration"], c["noise_deg"]) for c in curves})
     fig, axes = _grid_axes(fig, len(effects), n_cols=min(3, len(effects)), panel=(3.0, 2.3))
     for ax, effect in zip(axes, effects):
         mine = [c for c in curves if c["effect"] == effect]
+        if across_conditions:
+            mine.sort(key=lambda c: conditions.index((c["duration"], c["noise_deg"])))
         for k, c in enumerate(mine):
             where = c["parameter"][len(effect):] or "drive"
+            label = (f"{c['duration']:g} s, {c['noise_deg']:g} deg" if across_conditions
+                     else where)
             ax.plot(c["magnitudes"], c["power"], "o-", color=f"C{k}", ms=3, lw=1.2,
-                    label=f"{where}" + ("" if c["mde"] is None else f" (MDE {c['mde']:.2g})"))
+                    label=label + ("" if c["mde"] is None else f" (MDE {c['mde']:.2g})"))
             ax.plot(c["magnitudes"], c["detection"], ":", color=f"C{k}", lw=1.0)
             if c["mde"] is not None:
                 ax.plot([c["mde"]], [level], "v", color=f"C{k}", ms=6)
         ax.axhline(level, color="0.5", lw=0.8, ls="--")
         ax.set_xscale("log")
         ax.set_ylim(-0.03, 1.03)
-        ax.set_title(effect, fontsize=9)
+        ax.set_title(effect + (mine[0]["parameter"][len(effect):] if across_conditions and mine
+                               else ""), fontsize=9)
         ax.set_ylabel("power")
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc="lower right", frameon=False)
-    fig.suptitle(f"diagnosis power, {duration:g} s at {noise_deg:g} deg noise: named (solid), "
-                 "flagged (dotted)", fontsize=9)
+    fig.suptitle(title, fontsize=9)
     return fig

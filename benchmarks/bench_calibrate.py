@@ -2,6 +2,7 @@
 
     python benchmarks/bench_calibrate.py --out calibration-study            # everything
     python benchmarks/bench_calibrate.py --out calibration-study --first    # the first pass
+    python benchmarks/bench_calibrate.py --out calibration-study --full     # every placement
     python benchmarks/bench_calibrate.py --out DIR --scheduler tcp://host:8786
 
 Runs on Dask distributed (a LocalCluster on every core unless --scheduler);
@@ -15,17 +16,18 @@ mu, 20 % on the noise sd around 0.1 deg), 10 s records at 100 Hz under the
 reference square drive at 0.6 Hz, each fitted and sampled to an ESS of 200,
 truths ranked among 99 draws one autocorrelation time apart.
 
-Power: every effect and placement of the library on a geometric grid of
-5 magnitudes (``bayespend.calibrate.DEFAULT_MAGNITUDES``), 20 records per
-magnitude, 100 clean records, for 20 s and 100 s at 0.1 and 0.2 deg.  That is
-about 9,500 diagnoses: ~5 s each for 20 s on one core, ~5x that for 100 s.
-``--first`` runs the first pass: 20 s at 0.1 deg, one placement per effect
-(joint, link or channel 2; the drive), 4 records per magnitude, 40 clean.
+Power (the default study): one placement per effect (joint, link or
+channel 2; the drive), 4 magnitudes (``bayespend.calibrate.DEFAULT_MAGNITUDES``,
+set for 20 s at 0.1 deg and scaled to each length and noise), 4 records per
+magnitude, 40 clean records, for 20 s and 100 s at 0.1 and 0.2 deg: 800
+diagnoses, ~5 s each for 20 s and ~15 s for 100 s on one core.  ``--first``
+runs 20 s at 0.1 deg alone; ``--full`` every placement, 20 records per
+magnitude and 100 clean (about 8,000 diagnoses: a cluster's work).
 
 Printed: the SBC numbers (band, coverage, chi-squared) and the power
 numbers (false alarms, minimal detectable effects); written: DIR/sbc/sbc.json,
-DIR/sbc/sbc_ranks.png, DIR/power/power.json and one power-curve figure per
-record length and noise.
+DIR/sbc/sbc_ranks.png, DIR/power/power.json, one power-curve figure per
+record length and noise, and DIR/power/power_curves.png with all of them.
 """
 
 import argparse
@@ -64,11 +66,17 @@ def run_sbc(out, *, n_datasets, scheduler, n_workers, stored_only):
               + ("" if row["within_band"] else "  OUTSIDE THE BAND"))
 
 
-def run_power(out, *, first, scheduler, n_workers, stored_only):
+def run_power(out, *, size, scheduler, n_workers, stored_only):
     clock = time.perf_counter()
-    options = (dict(placements=first_pass_placements(), durations=[20.0], noise_degs=[0.1],
-                    n_datasets=4, n_clean=40) if first else
-               dict(durations=[20.0, 100.0], noise_degs=[0.1, 0.2], n_datasets=20, n_clean=100))
+    if size == "first":
+        options = dict(placements=first_pass_placements(), durations=[20.0], noise_degs=[0.1],
+                       n_datasets=4, n_clean=40)
+    elif size == "study":
+        options = dict(placements=first_pass_placements(), durations=[20.0, 100.0],
+                       noise_degs=[0.1, 0.2], n_datasets=4, n_clean=40)
+    else:
+        options = dict(durations=[20.0, 100.0], noise_degs=[0.1, 0.2], n_datasets=20,
+                       n_clean=100)
     power = calibrate_diagnosis(seed=0, out=out, scheduler=scheduler, n_workers=n_workers,
                                 stored_only=stored_only, **options)
     power.save(out / "power.json")
@@ -79,6 +87,10 @@ def run_power(out, *, first, scheduler, n_workers, stored_only):
                 continue
             plot_power_curves(power, duration=duration, noise_deg=noise).savefig(
                 out / f"power_{duration:g}s_{noise:g}deg.png", dpi=120)
+    if len({(c["duration"], c["noise_deg"]) for c in power.cells}) > 1:
+        # The README's figure (docs/power_curves.png): every length and noise.
+        figure = plot_power_curves(power, across_conditions=True)
+        figure.savefig(out / "power_curves.png", dpi=110)
     print(f"power: {len(power.cells)} cells, {time.perf_counter() - clock:.0f} s")
     for c in power.clean:
         print(f"  clean, {c['duration']:g} s at {c['noise_deg']:g} deg: false alarms "
@@ -91,7 +103,10 @@ def run_power(out, *, first, scheduler, n_workers, stored_only):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="calibration-study")
-    parser.add_argument("--first", action="store_true", help="the first pass of the power study")
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--first", action="store_true", help="the power study's first pass alone")
+    size.add_argument("--full", action="store_true",
+                      help="every placement, 20 records per magnitude, 100 clean")
     parser.add_argument("--only", choices=["sbc", "power"])
     parser.add_argument("--sbc-datasets", type=int, default=100,
                         help="SBC datasets (default 100); more reuse the first ones")
@@ -107,7 +122,7 @@ def main():
                 stored_only=args.stored_only)
     if args.only in (None, "power"):
         (out / "power").mkdir(parents=True, exist_ok=True)
-        run_power(out / "power", first=args.first, scheduler=args.scheduler,
+        run_power(out / "power", size="first" if args.first else "full" if args.full else "study", scheduler=args.scheduler,
                   n_workers=args.workers, stored_only=args.stored_only)
 
 

@@ -290,6 +290,14 @@ def test_the_figures(tmp_path):
     fig = plot_power_curves(PowerResult(cells=cells, clean=[], settings={}))
     assert len(fig.axes) == 2
     fig.savefig(tmp_path / "power.png")
+    longer = [{**c, "duration": 100.0} for c in cells]
+    fig = plot_power_curves(PowerResult(cells=cells + longer, clean=[], settings={}),
+                            across_conditions=True)
+    # Per effect, one power curve per record length.
+    assert len(fig.axes) == 2
+    assert [sum(line.get_marker() == "o" for line in ax.lines) for ax in fig.axes] == [2, 2]
+    assert [t.get_text().split(" (")[0] for t in fig.axes[0].get_legend().get_texts()] == [
+        "20 s, 0.1 deg", "100 s, 0.1 deg"]
 
 
 def test_sweep_runs_its_frequencies_on_a_scheduler(clusters, tmp_path):

@@ -181,3 +181,39 @@ def test_a_clock_offset_of_the_drive_is_its_phase_shift():
     np.testing.assert_allclose(batch.angles[0], delayed.angles, rtol=0, atol=1e-12)
     np.testing.assert_allclose(batch.angles[2], delayed.angles, rtol=0, atol=1e-12)
     assert np.abs(batch.angles[1] - delayed.angles).max() > 1e-3
+
+
+def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
+    # The forward step's rule alone, on stand-ins for the refits: of two
+    # decisive refits the better by delta BIC predicts the held-out end worse
+    # than the model before it, so the other one is kept and the first is
+    # recorded as rejected.  Weights make channel 2 count 4x.
+    from types import SimpleNamespace
+
+    from bayespend.discrepancy import PathSearch
+
+    heldout = {None: [1.0, 1.0], "a[1]": [0.8, 1.2], "b[1]": [1.1, 0.9]}
+
+    class Search(PathSearch):
+        def state(self, model, result, chosen, analyses, *, step, cause, delta_bic=None):
+            return SimpleNamespace(model=model, fit=result, chosen=chosen, step=step,
+                                   parameter=cause.parameter, delta_bic=delta_bic,
+                                   reaches_noise_floor=False, misfit=1.0,
+                                   heldout_rms=np.array(heldout[cause.parameter]))
+
+        def _refits(self, state, remaining):
+            return [], {}
+
+    search = Search(None, weights=np.array([1.0, 2.0]), total=1.0, misfit=1.0, n_confirm=2,
+                    heldout_fraction=0.25, max_terms=3, progress=False)
+    before = SimpleNamespace(model=SimpleNamespace(extension_names=[]), chosen=[], step=0,
+                             reaches_noise_floor=False, heldout_rms=np.array(heldout[None]))
+    causes = [SimpleNamespace(parameter=name, delta_bic=bic, refit=SimpleNamespace(values={name: 1.0}),
+                              analyses=None) for name, bic in (("a[1]", 50.0), ("b[1]", 20.0))]
+    models = {name: SimpleNamespace(extension_names=[name]) for name in ("a[1]", "b[1]")}
+    path = [before]
+    end = search.forward(before, ["a[1]", "b[1]"], path, first_refits=(causes, models))
+    # a: 0.64 + 4 x 1.44 = 6.4 > 5 before; b: 1.21 + 4 x 0.81 = 4.45 < 5.
+    assert end.parameter == "b[1]" and end.model is models["b[1]"] and len(path) == 2
+    assert [r["parameter"] for r in search.rejected] == ["a[1]"]
+    assert search.rejected[0]["after_step"] == 0 and search.stopped == "nothing decisive"
