@@ -1003,7 +1003,8 @@ def calibrate_diagnosis(*, effects=None, placements=None, magnitudes=None, durat
     Parameters
     ----------
     effects : sequence of str, optional
-        Extensions to hide; every registered one by default.
+        Extensions to hide; every registered one but the start errors by
+        default (the records start at rest).
     placements : sequence of str, optional
         Coefficients to hide (``"coulomb_friction[2]"``); every placement of
         ``effects`` by default.
@@ -1045,7 +1046,9 @@ def calibrate_diagnosis(*, effects=None, placements=None, magnitudes=None, durat
     for name, value in (("n_datasets", n_datasets), ("n_clean", n_clean)):
         if int(value) != value or value < 0:
             raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-    effects = list(EXTENSION_NAMES) if effects is None else list(effects)
+    # The study's records start at rest, a start known exactly: no start errors.
+    effects = ([name for name in EXTENSION_NAMES if get_effect(name).placed_on != "start"]
+               if effects is None else list(effects))
     for effect in effects:
         get_effect(effect)
     drive = dict(DEFAULT_DRIVE if drive is None else drive)

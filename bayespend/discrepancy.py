@@ -96,7 +96,8 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     Every placement of every extension in ``effects`` (all by default), less
     those already free, and the drive extensions only when some record has a
     square or sine drive (``forcing_delay`` only with drives at two or more
-    frequencies), and not the effects that mean nothing on a joint or
+    frequencies), the start errors only for a single record whose start is
+    read off it or given, and not the effects that mean nothing on a joint or
     channel that turns over (``Effect.on_turning_joint``) there.  Torque
     terms outside the library
     (:func:`bayespend.extensions.register_torque_term`) are candidates only
@@ -111,11 +112,18 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     # or a gain on an unwrapped angle means nothing there.
     turning = {"joint": {j for e in lp.experiments for j in e.record.turning_joints},
                "channel": {i for e in lp.experiments for i in e.record.turning_links}}
+    # A start error corrects the start a record is read off or given: not a
+    # start at rest, nor an estimated one; and one record's, as the
+    # coefficients are shared by the records of a posterior.
+    start = lp.experiments[0].initial_state
+    given_start = len(lp.experiments) == 1 and (not isinstance(start, str) or start == "record")
     names = []
     for name in extension_parameters(lp.n_links, effects):
         effect, index = parse_extension_parameter(name, lp.n_links)
         record = get_effect(effect)
         if record.needs_periodic_drive and not driven:
+            continue
+        if record.placed_on == "start" and not given_start:
             continue
         if (not record.on_turning_joint and index is not None
                 and index + 1 in turning.get(record.placed_on, ())):

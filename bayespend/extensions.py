@@ -22,6 +22,8 @@ forcing_delay        drive      the drive acts at ``t - dt`` of the angle channe
                                 clock: its phase is ``phase - 2 pi freq dt``
 sensor_offset        channel i  measured angle ``psi_i + b_i``
 sensor_gain          channel i  measured angle ``(1 + s_i) psi_i``
+start_angle_error    link i     the simulation starts from the given angle ``+ e_i``
+start_rate_error     link i     the simulation starts from the given rate ``+ e_i``
 ===================  =========  ====================================================
 
 Torques outside the physical library (:func:`register_torque_term`,
@@ -34,6 +36,9 @@ How an effect acts follows from where it is placed: a joint effect is a joint
 torque, a link effect a generalised force on its link, a channel effect acts
 on the measurement, and a drive effect on the drive (the last are handled by
 name in :mod:`bayespend.simulate`, since each changes the drive differently).
+A start effect adds to the start state a simulation is given
+(:meth:`Extensions.start_offset`); a likelihood applies it to a record's own
+start only, not to the windows after it.
 """
 
 from __future__ import annotations
@@ -50,7 +55,7 @@ __all__ = ["EXTENSION_NAMES", "BasisFactor", "Effect", "Extensions", "extension_
            "get_effect", "is_torque_term", "parse_extension_parameter", "placement", "register",
            "register_torque_term", "torque_term_factors", "unregister"]
 
-PLACEMENTS = ("joint", "link", "channel", "drive")
+PLACEMENTS = ("joint", "link", "channel", "drive", "start")
 
 
 @dataclass(frozen=True)
@@ -61,9 +66,10 @@ class Effect:
     ----------
     name : str
         Used in every output and in parameter names (``"coulomb_friction[2]"``).
-    placed_on : {"joint", "link", "channel", "drive"}
+    placed_on : {"joint", "link", "channel", "drive", "start"}
         Where it acts: a joint torque, a generalised force on a link, the
-        measured angle of a channel, or the drive (one coefficient).
+        measured angle of a channel, the drive (one coefficient), or the
+        start state of a link (added to the start a simulation is given).
     unit : str
         Of the coefficient.
     description : str
@@ -103,6 +109,8 @@ class Effect:
     on_turning_joint : bool
         Meaningful on a joint or channel whose angle turns over (a stiffness
         or gain on an unwrapped angle is not).
+    state_part : {"angles", "rates"}, optional
+        Of a start effect: the half of the start state it adds to.
     """
 
     name: str
@@ -121,6 +129,7 @@ class Effect:
     refit_max_step: float | None = None
     needs_periodic_drive: bool = False
     on_turning_joint: bool = True
+    state_part: str | None = None
 
     def __post_init__(self):
         if self.placed_on not in PLACEMENTS:
@@ -137,6 +146,10 @@ class Effect:
                              "numpy_term (the fast and the reference simulator)")
         if self.placed_on == "channel" and self.measure is None:
             raise ValueError(f"{self.name}: a channel effect needs measure")
+        if (self.placed_on == "start") != (self.state_part is not None) or \
+                self.state_part not in (None, "angles", "rates"):
+            raise ValueError(f"{self.name}: a start effect, and only one, takes state_part "
+                             "'angles' or 'rates'")
 
     @property
     def per_placement(self) -> bool:
@@ -145,6 +158,8 @@ class Effect:
 
 
 _REGISTRY: dict[str, Effect] = {}
+#: The start effects of the registry (:func:`_start_effects`), emptied by every registration.
+_START_CACHE: dict = {}
 
 
 def register(effect: Effect) -> Effect:
@@ -156,6 +171,7 @@ def register(effect: Effect) -> Effect:
     if not effect.name.isidentifier():
         raise ValueError(f"extension names are identifiers, got {effect.name!r}")
     _REGISTRY[effect.name] = effect
+    _START_CACHE.clear()
     return effect
 
 
@@ -163,6 +179,7 @@ def unregister(name: str) -> None:
     """Remove an extension from the library (for out-of-tree effects and tests)."""
     get_effect(name)
     del _REGISTRY[name]
+    _START_CACHE.clear()
 
 
 def get_effect(name: str) -> Effect:
@@ -172,6 +189,13 @@ def get_effect(name: str) -> Effect:
     except KeyError:
         raise ValueError(f"unknown extension {name!r}; expected one of "
                          f"{', '.join(_REGISTRY)}") from None
+
+
+def _start_effects() -> tuple:
+    """The registered start effects; kept between registrations, as every simulation asks."""
+    if "effects" not in _START_CACHE:
+        _START_CACHE["effects"] = tuple(e for e in _REGISTRY.values() if e.placed_on == "start")
+    return _START_CACHE["effects"]
 
 
 class _RegisteredNames(Sequence):
@@ -276,6 +300,20 @@ register(Effect(
     # shift -2 pi freq dt, shared by records at different frequencies.
     prior=Uniform(-0.2, 0.2), secant_step=1e-3,
     signature=lambda _: "drive", needs_periodic_drive=True))
+
+# The start a simulation is given is read off the record for a free swing
+# (smoothed angles and their rates) or given by the user; either may be off.
+# On a chaotic swing a rate off by 0.01 rad/s grows into degrees within
+# seconds, a misfit no torque explains.  Candidates only where the start is
+# read off the record or given, not at rest, nor where it is estimated
+# (bayespend.discrepancy.candidate_parameters).
+register(Effect(
+    "start_angle_error", "start", "rad", "psi_i(t0) = given + e_i",
+    prior=Uniform(-0.1, 0.1), secant_step=1e-4, state_part="angles"))
+
+register(Effect(
+    "start_rate_error", "start", "rad/s", "psi_i'(t0) = given + e_i",
+    prior=Uniform(-2.0, 2.0), secant_step=1e-3, state_part="rates"))
 
 
 # -- coefficients of one simulation -------------------------------------------------------------
@@ -408,11 +446,19 @@ class Extensions:
                 out[name] = value.tolist() if np.ndim(value) else value
         return out
 
-    @property
-    def any_dynamic(self) -> bool:
-        """Whether any extension changes the equations of motion."""
-        return any(np.any(value) for name, value in self.coefficients.items()
-                   if _REGISTRY[name].placed_on in ("joint", "link", "drive"))
+    def start_offset(self) -> np.ndarray:
+        """What the start effects add to a given start state: angles then rates, shape (2 n,)."""
+        n = self.n_links
+        offset = np.zeros(2 * n)
+        for e in _start_effects():
+            part = slice(0, n) if e.state_part == "angles" else slice(n, 2 * n)
+            offset[part] += self.coefficients.get(e.name, 0.0)
+        return offset
+
+    def without_start(self) -> "Extensions":
+        """The same extensions with every start effect at zero."""
+        zero = {e.name: 0.0 for e in _start_effects() if np.any(self.coefficients.get(e.name, 0.0))}
+        return self.replace(zero) if zero else self
 
     def active_terms(self) -> list[Effect]:
         """Joint and link effects with a non-zero coefficient, in registry order."""
@@ -541,8 +587,11 @@ def parse_extension_parameter(name: str, n_links: int) -> tuple[str, int | None]
 
 
 def placement(effect: str, index: int | None) -> str:
-    """Where an extension acts, as outputs say it: ``"joint 2"``, ``"channel 1"``, ``"drive"``."""
+    """Where an extension acts, as outputs say it: ``"joint 2"``, ``"channel 1"``, ``"drive"``,
+    ``"link 3 start"``."""
     e = get_effect(effect)
+    if e.placed_on == "start":
+        return f"link {index + 1} start"
     return f"{e.placed_on} {index + 1}" if e.per_placement else "drive"
 
 

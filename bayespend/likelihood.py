@@ -411,6 +411,8 @@ class LogPosterior:
         self.extension_names = list(dict.fromkeys(free_extensions))
         # (effect, index) of each free coefficient, in the order of extension_names.
         self._extension_slots = [parse_extension_parameter(name, n) for name in self.extension_names]
+        self._start_effects = bool(np.any(self.extensions.start_offset())) or any(
+            get_effect(effect).placed_on == "start" for effect, _ in self._extension_slots)
         priors, defaults = {}, {}
         for name, (effect, _) in zip(self.extension_names, self._extension_slots):
             priors[name] = get_effect(effect).prior
@@ -644,6 +646,10 @@ class LogPosterior:
         # A batch shares its drive breakpoints: a free phase simulates point by point.
         groups = ([[i] for i in range(k)] if "forcing_phase" in self.extension_names
                   else [list(range(k))])
+        # Start effects (start_angle_error, ...) correct the start a record is
+        # given or read off; a window after it, or an estimated start, has none.
+        unstarted = ([x.without_start() for x in extensions] if self._start_effects
+                     else extensions)
         predictions, states = [], []
         for e, windows in zip(self.experiments, self._states):
             times = e.record.times
@@ -654,11 +660,12 @@ class LogPosterior:
                 lo, hi = starts[w], starts[w + 1]
                 y0 = (np.stack([values[name] for name in names], axis=-1) if names
                       else np.broadcast_to(value, (k, value.size)))
+                window_extensions = extensions if w == 0 and not names else unstarted
                 for rows in groups:
                     # A window ends where the next begins; simulate up to and including hi - 1.
                     run = simulate_batch(mus[rows], e.forcing, times[lo:hi], y0=y0[rows],
                                          t0=times[lo], max_step=self.max_step,
-                                         extensions=[extensions[i] for i in rows])
+                                         extensions=[window_extensions[i] for i in rows])
                     predicted[rows, lo:hi] = run.measured_angles
                     ok[rows] &= run.success
                     if with_states:

@@ -266,6 +266,8 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
         Strictly increasing output times (s), uniform or not.
     y0 : array_like, shape (2 n,), optional
         Initial angles (rad) then rates (rad/s) at ``t0``; rest by default.
+        The start effects of ``extensions`` (``start_angle_error``,
+        ``start_rate_error``) are added to it.
     t0 : float, optional
         Time of the initial state; ``times[0]`` by default.
     extensions : dict or Extensions, optional
@@ -288,6 +290,7 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
     ext = Extensions.from_dict(extensions, n)
     forcing = _check_forcing(forcing, ext)
     state0 = _check_state(y0, n)
+    state0[:2 * n] += ext.start_offset()
     check_budget(forcing, times.size, n, t0, times[-1], max_step=max_step)
     if backend == "fast":
         max_step = _check_max_step(max_step)
@@ -363,6 +366,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     if np.any(shifts != shifts[0]):
         return _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts)
     state0 = np.ascontiguousarray(_check_state(y0, n, (k,)))
+    state0[:, :2 * n] += np.array([e.start_offset() for e in exts])
     max_step = _check_max_step(max_step)
     check_budget(forcing, times.size, n, t0, times[-1], n_sims=k, max_step=max_step)
     kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1], max_step)

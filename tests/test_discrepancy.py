@@ -336,3 +336,33 @@ def test_no_stiffness_or_gain_where_a_link_turns_over():
     assert "joint_stiffness[3]" not in names
     assert {"joint_stiffness[1]", "sensor_gain[1]", "sensor_gain[3]",
             "coulomb_friction[2]", "sensor_offset[2]"} <= set(names)
+
+
+def test_a_wrong_given_start_is_named_as_a_start_error():
+    # A free swing whose given start is 0.05 rad/s off in link 2's rate: the
+    # misfit it leaves (1.4x the floor in channel 2) is the start's, not a
+    # torque's, and the diagnosis says so with the value (truth -0.05).
+    times = np.arange(0, 5.0001, 0.01)
+    y0 = np.array([0.6, 0.3, -0.2, 0.0, 0.0, 0.0])
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.NoForcing(), times, y0=y0,
+                                 noise_sd=np.deg2rad(0.1), seed=5, max_step=GENERATOR_STEP)
+    given = y0 + np.array([0, 0, 0, 0, 0.05, 0])
+    lp = LogPosterior(Experiment(record, bp.NoForcing(), initial_state=given),
+                      fixed={"M1": bp.PAPER_PARAMS[6]})
+    d = diagnose(lp, start=bp.PAPER_PARAMS, seed=0)
+    assert d.final.chosen == ["start_rate_error[2]"] and not d.unexplained
+    (low, high), = d.named_cause["interval"].values()
+    assert low < -0.05 < high and d.named_cause["where"] == "link 2 start"
+
+
+def test_start_errors_are_candidates_only_where_the_start_is_given():
+    times = np.arange(0, 1.0001, 0.01)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.NoForcing(), times,
+                                 y0=[0.3, 0, 0, 0, 0, 0], seed=1)
+    starts = {mode: {c for c in candidate_parameters(LogPosterior(
+        Experiment(record, bp.NoForcing(), initial_state=mode))) if c.startswith("start_")}
+        for mode in ("record", "rest", "estimate")}
+    assert len(starts["record"]) == 6 and starts["rest"] == starts["estimate"] == set()
+    two = LogPosterior([Experiment(record, bp.NoForcing(), initial_state="record", name=name)
+                        for name in ("a", "b")])
+    assert not any(c.startswith("start_") for c in candidate_parameters(two))

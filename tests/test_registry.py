@@ -84,6 +84,42 @@ def test_the_registry_refuses_bad_records():
                measure=lambda a, c: a)
     with pytest.raises(ValueError, match="unknown extension 'nope'"):
         bp.simulate(bp.PAPER_PARAMS, None, [0.0, 0.1], extensions={"nope": 1.0})
+    with pytest.raises(ValueError, match="state_part"):
+        Effect("no_half", "start", "rad", "x", prior=Uniform(-1, 1), secant_step=1e-3)
+
+
+@pytest.mark.parametrize("backend", ["fast", "scipy"])
+def test_a_start_error_is_the_start_it_adds_to(backend):
+    times = np.linspace(0.0, 2.0, 201)
+    given = np.array([0.3, 0.1, 0.0, 0.0, 0.0, 0.0])
+    error = {"start_angle_error": [0.0, 0.02, 0.0], "start_rate_error": [0.0, 0.0, -0.1]}
+    moved = bp.simulate(bp.PAPER_PARAMS, None, times, y0=given, extensions=error, backend=backend)
+    truth = bp.simulate(bp.PAPER_PARAMS, None, times, y0=given + [0, 0.02, 0, 0, 0, -0.1],
+                        backend=backend)
+    np.testing.assert_allclose(moved.angles, truth.angles, atol=1e-12)
+    batch = bp.simulate_batch(np.tile(bp.PAPER_PARAMS, (2, 1)), None, times, y0=given,
+                              extensions=[error, {}])
+    fast = bp.simulate(bp.PAPER_PARAMS, None, times, y0=given + [0, 0.02, 0, 0, 0, -0.1])
+    np.testing.assert_allclose(batch.angles[0], fast.angles, atol=1e-12)
+    assert np.all(batch.angles[1, 0] == given[:3])
+
+
+def test_a_likelihood_applies_a_start_error_to_the_record_start_alone():
+    # Windows after the first start from the record; the error is the given start's.
+    from bayespend.likelihood import Experiment, LogPosterior
+
+    times = np.arange(0, 2.0001, 0.01)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, None, times, y0=[0.3, 0.1, 0, 0, 0, 0], seed=2)
+    lp = LogPosterior(Experiment(record, None, initial_state="record", window=1.0),
+                      free_extensions=["start_rate_error[2]"])
+    theta = lp.to_theta(lp.defaults)
+    moved = theta.copy()
+    moved[lp.names.index("start_rate_error[2]")] = 0.2
+    (plain,), _ = lp.predict(theta[None])
+    (shifted,), _ = lp.predict(moved[None])
+    first, later = times < 1.0, times >= 1.0
+    assert np.max(np.abs(shifted[0, first] - plain[0, first])) > 1e-3
+    np.testing.assert_array_equal(shifted[0, later], plain[0, later])
 
 
 class Chirp(bp.Forcing):
