@@ -155,7 +155,9 @@ class Cause:
         Share of the baseline's misfit beyond the noise floor it removes:
         linearised, or from the refit when there is one.
     delta_bic, delta_log_likelihood : float or None
-        Of the refit against the baseline; None when not refitted.
+        Of the refit against the model before it, at the better of that
+        model's optimum and the refit's point with the new coefficient at
+        zero; None when not refitted.
     refit : FitResult or None
     analyses : list of ResidualAnalysis or None
         Residuals of the refit, one per record.
@@ -519,6 +521,21 @@ def _bic(lp, log_likelihood):
     return lp.n_dim * np.log(lp.n_observations) - 2.0 * log_likelihood
 
 
+def _base_log_likelihood(lp, log_likelihood, refit, name):
+    """The better of ``lp``'s optimum so far and the point a refit found, its new term at zero.
+
+    A refit frees every parameter; from the base model's optimum it may
+    reach a better optimum of the base model itself (on 5 s of the real
+    triple pendulum a Stribeck friction refitted to 5e-6 N m gained 106 BIC
+    units: the term did nothing, the other parameters moved).  Measured
+    against this, a term is credited with what it adds, not with the
+    optimiser's luck.
+    """
+    theta = lp.to_theta(_values_for(lp, {**refit.values, name: 0.0}))
+    at_zero = _log_likelihood(lp, theta)
+    return max(log_likelihood, at_zero) if np.isfinite(at_zero) else log_likelihood
+
+
 def _with_free(lp, names, *, refit=False) -> LogPosterior:
     max_step = lp.max_step
     if refit:
@@ -769,9 +786,10 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
             continue
         extended, result = _refit(lp, baseline, cause, progress)
         ll = _log_likelihood(extended, result.theta)
+        before = _base_log_likelihood(lp, ll_base, result, cause.parameter)
         cause.refit = result
-        cause.delta_log_likelihood = ll - ll_base
-        cause.delta_bic = float(bic_base - _bic(extended, ll))
+        cause.delta_log_likelihood = ll - before
+        cause.delta_bic = float(_bic(lp, before) - _bic(extended, ll))
         cause.analyses, _ = _analyse(extended, result.theta)
         after = _weighted_squares(cause.analyses, "residual_rms", weights)
         cause.explained_fraction = float(np.clip((total - after) / misfit, 0.0, 1.0))
@@ -816,7 +834,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         gain_model, gain_fit, gain_name = (extended_lps[gain_cause.parameter], gain_cause.refit,
                                            gain_cause.parameter)
         gain_analyses = gain_cause.analyses
-        ll_gain = ll_base + gain_cause.delta_log_likelihood
+        ll_gain = _log_likelihood(gain_model, gain_fit.theta)
     else:
         gain_model = gain_fit = gain_name = gain_analyses = None
     gain = {"extension": None, "extensions": [], "delta_log_likelihood": None,
@@ -1042,9 +1060,10 @@ class PathSearch:
                 continue
             model, result = _refit(state.model, state.fit, cause, self.progress)
             ll = _log_likelihood(model, result.theta)
+            before = _base_log_likelihood(state.model, state.log_likelihood, result, cause.parameter)
             cause.refit = result
-            cause.delta_log_likelihood = ll - state.log_likelihood
-            cause.delta_bic = float(state.bic - _bic(model, ll))
+            cause.delta_log_likelihood = ll - before
+            cause.delta_bic = float(_bic(state.model, before) - _bic(model, ll))
             cause.analyses, _ = _analyse(model, result.theta)
             models[cause.parameter] = model
         return [c for c in causes if c.refit is not None], models

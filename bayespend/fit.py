@@ -427,6 +427,14 @@ def _stage(lp, values, method, max_evaluations):
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
+        # Put back inside, a point LM left past a bound can fit worse than the
+        # start (on 5 s of the real triple pendulum, c2 and c3 on their lower
+        # bounds: a refit that dropped a term of 5e-6 N m lost 240 BIC units).
+        # A local stage never ends worse than it began.
+        r0 = residual_vector(z0)
+        F0 = float(np.sum(r0 * r0))
+        if F0 < F:
+            z, F = z0, F0
     else:
         def objective(z):
             if np.any(z < lo) or np.any(z > hi):

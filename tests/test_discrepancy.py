@@ -59,6 +59,10 @@ NOT_HIDDEN = {
     # forcing_delay is a candidate only with drives at two or more frequencies: on one
     # record it is forcing_phase exactly (phase - 2 pi freq dt).
     "forcing_delay": "needs records at several drive frequencies; these cases have one",
+    # These records start at rest, a start known exactly: a start error is a
+    # candidate only for a given or read-off start (test_a_wrong_given_start_...).
+    "start_angle_error": "these records start at rest",
+    "start_rate_error": "these records start at rest",
 }
 #: Seed of each effect's fast case, and of its slow ones.
 FAST_SEEDS = [0]
@@ -190,13 +194,15 @@ def test_candidates_follow_the_forcing_and_the_free_parameters(record_with, driv
     lp = LogPosterior(Experiment(record, drive_06hz), free_extensions=["sensor_gain[1]"])
     names = candidate_parameters(lp)
     assert "sensor_gain[1]" not in names and "forcing_lag" in names
-    # Every library coefficient but the free one and forcing_delay (one drive frequency).
+    # Every library coefficient but the free one, forcing_delay (one drive
+    # frequency) and the six start errors (the record starts at rest).
     library = [n for n in extension_parameters(3) if not is_torque_term(n.split("[")[0])]
-    assert "forcing_delay" not in names
-    assert len(names) == len(library) - 2
+    assert "forcing_delay" not in names and not any(n.startswith("start_") for n in names)
+    assert len(names) == len(library) - 2 - 6
     free_swing = bp.Record(times=TIMES[:200], angles=record.angles[:200])
     lp = LogPosterior(Experiment(free_swing, bp.NoForcing(), initial_state="record"))
     assert "forcing_lag" not in candidate_parameters(lp)
+    assert "start_rate_error[3]" in candidate_parameters(lp)
 
 
 @pytest.mark.parametrize("candidates, message", [
