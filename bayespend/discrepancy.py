@@ -1125,12 +1125,11 @@ class PathSearch:
         """Whether ``step`` predicts the held-out end of the records better than ``before``.
 
         Both fitted without the end (:attr:`heldout_fraction`); compared by
-        the sum of squares weighted by :attr:`weights`, as the misfit is.  A
-        term that buys its delta BIC on the fitted part and loses on the
+        the held-out rms over every channel, unweighted as the fit's F is.
+        A term that buys its delta BIC on the fitted part and loses on the
         unseen end fits something the records do not repeat.
         """
-        after = np.sum((self.weights * step.heldout_rms) ** 2)
-        return bool(after < np.sum((self.weights * before.heldout_rms) ** 2))
+        return bool(np.sum(step.heldout_rms ** 2) < np.sum(before.heldout_rms ** 2))
 
     def backward(self, state, removed):
         """Drop, once each, every chosen term whose removal is not decisively worse."""

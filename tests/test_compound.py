@@ -187,12 +187,12 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
     # The forward step's rule alone, on stand-ins for the refits: of two
     # decisive refits the better by delta BIC predicts the held-out end worse
     # than the model before it, so the other one is kept and the first is
-    # recorded as rejected.  Weights make channel 2 count 4x.
+    # recorded as rejected.
     from types import SimpleNamespace
 
     from bayespend.discrepancy import PathSearch
 
-    heldout = {None: [1.0, 1.0], "a[1]": [0.8, 1.2], "b[1]": [1.1, 0.9]}
+    heldout = {None: [1.0, 1.0], "a[1]": [0.8, 1.2], "b[1]": [0.9, 1.0]}
 
     class Search(PathSearch):
         def state(self, model, result, chosen, analyses, *, step, cause, delta_bic=None):
@@ -213,7 +213,8 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
     models = {name: SimpleNamespace(extension_names=[name]) for name in ("a[1]", "b[1]")}
     path = [before]
     end = search.forward(before, ["a[1]", "b[1]"], path, first_refits=(causes, models))
-    # a: 0.64 + 4 x 1.44 = 6.4 > 5 before; b: 1.21 + 4 x 0.81 = 4.45 < 5.
+    # Sums of squares: a 0.64 + 1.44 = 2.08 > 2 before (though better in
+    # channel 1); b 0.81 + 1 = 1.81 < 2.
     assert end.parameter == "b[1]" and end.model is models["b[1]"] and len(path) == 2
     assert [r["parameter"] for r in search.rejected] == ["a[1]"]
     assert search.rejected[0]["after_step"] == 0 and search.stopped == "nothing decisive"

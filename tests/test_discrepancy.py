@@ -305,7 +305,8 @@ def test_the_real_triple_pendulum_path_improves_held_out_rms_at_every_step():
     assert len(path) >= 2
     for before, after in zip(path[:-1], path[1:]):
         assert after["delta_bic"] > 10
-        assert np.mean(after["heldout_rms"]) < np.mean(before["heldout_rms"])
+        # The rms over every held-out sample and channel.
+        assert np.sum(np.square(after["heldout_rms"])) < np.sum(np.square(before["heldout_rms"]))
 
 
 def disturbed_record(mu, drive, noise_sd):
