@@ -72,11 +72,11 @@ GENERATOR_STEP = 0.0025
 #: Power at which the minimal detectable effect is read off.
 POWER_LEVEL = 0.8
 
-#: Part of every SBC task's inputs, so that a store of tasks fitted before the
-#: search box of :data:`bayespend.fit.SEARCH_SDS` (version 1) is not reused:
-#: unboxed, Levenberg-Marquardt left 6 of 100 narrow-prior datasets in a wrong
-#: basin (sigma 4-110 % high, its rank 0), which made sigma's 90 % interval
-#: cover 81 %.
+#: Part of every SBC task's inputs, so that a store written by older code
+#: (version 1, commit 2e46fff) is not reused: there 6 of 100 narrow-prior
+#: datasets ended their fit in a wrong basin (sigma 4-110 % high, its rank 0),
+#: which made sigma's 90 % interval cover 81 %; the same datasets now fit to
+#: their noise (tests/test_calibrate.py holds one).
 SBC_TASK_VERSION = 2
 #: Part of every diagnosis task's inputs, so that a store written by a task
 #: that returned less (before ``not_told_apart``, version 1) is not reused.

@@ -168,11 +168,11 @@ def test_a_dataset_whose_fit_once_underflowed_a_log_normal_parameter_is_ranked()
 
 
 def test_a_dataset_whose_fit_once_ended_in_a_wrong_basin_fits_its_noise():
-    # One of the 6 in 100 narrow-prior datasets whose fit, before the search
-    # was boxed at 40 prior sds, ended in a wrong basin with sigma 2.09 times
-    # the truth; their chains could not leave it, and sigma's 90 % interval
-    # covered 81 %.  At the optimum the noise estimate is the truth's within
-    # its sampling error (1/sqrt(2 x 3000 residuals) = 1.3 %; 5 % is 4 sd).
+    # One of the 6 in 100 narrow-prior datasets whose fit, by the code of
+    # commit 2e46fff, ended in a wrong basin with sigma 2.09 times the truth;
+    # their chains could not leave it, and sigma's 90 % interval covered 81 %.
+    # At the optimum the noise estimate is the truth's within its sampling
+    # error (1/sqrt(2 x 3000 residuals) = 1.3 %; 5 % is 4 sd).
     from bayespend.calibrate import DEFAULT_DRIVE, SBC_TASK_VERSION, narrow_priors, sbc_task
     from bayespend.sample import ShortChainWarning
 
