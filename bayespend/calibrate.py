@@ -815,7 +815,7 @@ def diagnosis_task(payload: dict) -> dict:
     ranking = [c.parameter for c in d.ranked]
     truth = next((c for c in d.ranked if c.parameter == parameter), None)
     return {"value": value, "detected": bool(d.discrepancy_detected),
-            "named": None if named is None else next(iter(named["parameters"])),
+            "named": None if named is None else next(iter(named["parameters"]), named["effect"]),
             "not_told_apart": [] if named is None else
             [other for other, behind in named["alternatives"].items() if behind < DECISIVE_BIC],
             "unexplained": bool(d.unexplained),

@@ -54,6 +54,7 @@ candidates only for records with a square or sine drive.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -79,11 +80,46 @@ from .missing_term import TorqueSearch, search_torque_terms
 from .residuals import analyse_residuals
 from .simulate import DEFAULT_MAX_STEP
 
-__all__ = ["DECISIVE_BIC", "Cause", "Diagnosis", "PathSearch", "PathStep", "candidate_parameters",
-           "diagnose", "term_formula"]
+__all__ = ["DECISIVE_BIC", "WINDOW_STARTS", "Cause", "Diagnosis", "PathSearch", "PathStep",
+           "candidate_parameters", "diagnose", "diagnosis_candidates", "in_model", "term_formula"]
 
 #: Delta BIC above which a refit counts as decisive.
 DECISIVE_BIC = 10.0
+
+#: The candidate that is not a model term: the start state of every window
+#: after the first, estimated instead of read off the record (the likelihood's
+#: own ``window_states="estimate"``), one candidate for all of them.  On the
+#: whole real triple pendulum (33.8 s in windows of 1.13 s) estimating them
+#: took F from 0.144 to 0.0216 rad^2.  It has no cheap score: while it is not
+#: in the model, every round of the path refits it beside the best by score.
+WINDOW_STARTS = "window_starts"
+
+
+def _window_starts_candidate(lp) -> bool:
+    """Whether some record has windows after the first whose starts are read off it."""
+    return any(len(e.window_starts) > 1 and e.window_states == "record" for e in lp.experiments)
+
+
+def _with_window_starts(lp, free: bool) -> LogPosterior:
+    """``lp`` with the starts of the windows after the first estimated (``free``) or read off."""
+    experiments = [dataclasses.replace(e, window_states="estimate" if free else "record")
+                   if len(e.window_starts) > 1 else e for e in lp.experiments]
+    return lp.derive(experiments=experiments)
+
+
+def in_model(lp, name) -> bool:
+    """Whether candidate ``name`` (a coefficient, or :data:`WINDOW_STARTS`) is free in ``lp``."""
+    if name == WINDOW_STARTS:
+        windowed = any(len(e.window_starts) > 1 for e in lp.experiments)
+        return windowed and not _window_starts_candidate(lp)
+    return name in lp.extension_names
+
+
+def _window_starts_formula(lp) -> str:
+    windows = sum(len(e.window_starts) - 1 for e in lp.experiments)
+    return (f"the start state of each of the {windows} windows after the first, estimated "
+            f"({2 * lp.n_links * windows} parameters) instead of read off the record")
+
 
 #: Below this share of the residual sum of squares, the misfit beyond the
 #: noise floor is taken as no misfit when computing explained fractions.
@@ -148,9 +184,10 @@ class Cause:
     effect, where : str
         ``"coulomb_friction"``, ``"joint 2"``.
     score : float
-        Score statistic at the baseline (weighted by the noise floor).
+        Score statistic at the baseline (weighted by the noise floor); NaN
+        for :data:`WINDOW_STARTS`, which has none.
     estimate : float
-        Linearised estimate of the coefficient.
+        Linearised estimate of the coefficient (NaN for :data:`WINDOW_STARTS`).
     explained_fraction : float
         Share of the baseline's misfit beyond the noise floor it removes:
         linearised, or from the refit when there is one.
@@ -183,15 +220,25 @@ class Cause:
 
     def to_dict(self) -> dict:
         return {"effect": self.effect, "where": self.where, "parameter": self.parameter,
-                "score": float(self.score), "delta_bic": _opt(self.delta_bic),
+                "score": _finite(self.score), "delta_bic": _opt(self.delta_bic),
                 "explained_fraction": float(self.explained_fraction),
-                "estimate": float(self.estimate),
+                "estimate": _finite(self.estimate),
                 "delta_log_likelihood": _opt(self.delta_log_likelihood),
                 "reaches_noise_floor": self.reaches_noise_floor}
 
 
 def _opt(x):
     return None if x is None else float(x)
+
+
+def _finite(x):
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
+def _window_starts_cause() -> "Cause":
+    """The :data:`WINDOW_STARTS` candidate, unscored."""
+    return Cause(parameter=WINDOW_STARTS, effect=WINDOW_STARTS, where="windows after the first",
+                 score=np.nan, estimate=np.nan, explained_fraction=0.0)
 
 
 @dataclass
@@ -267,6 +314,10 @@ class Diagnosis:
     extended_analyses: list | None = None
 
     def _cause_dict(self, parameter):
+        if parameter == WINDOW_STARTS:
+            return {"effect": WINDOW_STARTS, "where": "windows after the first", "parameters": {},
+                    "interval": {}, "interval_prob": self.interval_prob, "outside_library": False,
+                    "formula": _window_starts_formula(self.final.model)}
         effect, index = parse_extension_parameter(parameter, self.final.model.n_links)
         value = float(self.final.fit.values[parameter])
         return {"effect": effect, "where": placement(effect, index),
@@ -291,6 +342,8 @@ class Diagnosis:
         added = {step.parameter: step.delta_bic for step in self.path[1:]}
         out = []
         for name in self.final.chosen:
+            if name == WINDOW_STARTS:
+                continue
             effect, index = parse_extension_parameter(name, self.final.model.n_links)
             if not is_torque_term(effect):
                 continue
@@ -373,7 +426,9 @@ class Diagnosis:
         lines = []
         named = self.named_cause
         percent = f"{100 * self.interval_prob:.0f} %"
-        if named is not None:
+        if named is not None and named["effect"] == WINDOW_STARTS:
+            lines.append(f"**Named cause: the starts of the windows**: {named['formula']}.")
+        elif named is not None:
             (name, value), = named["parameters"].items()
             low, high = named["interval"][name]
             if named["outside_library"]:
@@ -395,6 +450,9 @@ class Diagnosis:
                                                         " (together they do not reach the "
                                                         "noise floor)") + ":")
             for c in self.named_causes:
+                if c["effect"] == WINDOW_STARTS:
+                    lines.append(f"- {c['formula']}")
+                    continue
                 (name, value), = c["parameters"].items()
                 low, high = c["interval"][name]
                 label = (" -- **outside the physical library**: a fitted basis function, not "
@@ -427,7 +485,8 @@ class Diagnosis:
         for k, c in enumerate(self.ranked, 1):
             bic = "" if c.delta_bic is None else f"{c.delta_bic:.1f}"
             floor = {None: "", True: "yes", False: "no"}[c.reaches_noise_floor]
-            lines.append(f"| {k} | {c.effect} | {c.where} | {c.score:.3g} | "
+            score = f"{c.score:.3g}" if np.isfinite(c.score) else ""
+            lines.append(f"| {k} | {c.effect} | {c.where} | {score} | "
                          f"{c.explained_fraction:.2f} | {bic} | {floor} |")
         if len(self.path) > 1:
             lines += ["", "## Path", "",
@@ -537,6 +596,8 @@ def _base_log_likelihood(lp, log_likelihood, refit, name):
 
 
 def _with_free(lp, names, *, refit=False) -> LogPosterior:
+    if list(names) == [WINDOW_STARTS]:
+        return _with_window_starts(lp, True)
     max_step = lp.max_step
     if refit:
         for name in names:
@@ -628,6 +689,12 @@ def _score_test(lp, baseline, candidates, weights):
 def _refit(lp, baseline, cause, progress):
     """Refit with the cause's coefficient free, from the baseline and its estimate."""
     extended = _with_free(lp, [cause.parameter], refit=True)
+    if cause.parameter == WINDOW_STARTS:
+        # The starts begin where the record puts them: the model before it.
+        result = fit(extended, _values_for(extended, baseline.values), continuation=False,
+                     final_nelder_mead=False)
+        _say(progress, f"  refit {WINDOW_STARTS}: F = {result.F:.4g}")
+        return extended, result
     prior = extended.priors[cause.parameter]
     low, high = prior.bounds()
     start = float(inside_bounds(cause.estimate, low, high, margin=1e-6))
@@ -657,7 +724,12 @@ def _heldout_rms(lp, values, fraction):
     duration = min(e.record.duration for e in lp.experiments)
     train = lp.restricted((1.0 - fraction) * duration)
     result = fit(train, _values_for(train, values), continuation=False, final_nelder_mead=False)
-    theta = lp.to_theta(_values_for(lp, {**values, **result.values}))
+    merged = {**values, **result.values}
+    # An estimated start of a window in the held-out end was fitted to it:
+    # there the starts are read off the record, as the model before had them.
+    merged.update({name: lp.defaults[name] for name in lp.state_names
+                   if name not in train.names_all})
+    theta = lp.to_theta(_values_for(lp, merged))
     squares, count = 0.0, 0
     for e, r in zip(lp.experiments, lp.residuals(theta)):
         later = e.record.times > e.record.times[0] + (1.0 - fraction) * duration
@@ -744,7 +816,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     if int(max_outside_terms) != max_outside_terms or max_outside_terms < 0:
         raise ValueError(f"max_outside_terms must be a non-negative integer, got "
                          f"{max_outside_terms!r}")
-    names = _candidate_names(lp, candidates)
+    names = diagnosis_candidates(lp, candidates)
     rng = np.random.default_rng(seed)
     timings = {}
     clock = time.perf_counter()
@@ -768,7 +840,8 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
                               heldout_fraction=heldout_fraction, max_terms=int(max_terms),
                               progress=progress)
     weights, total, misfit = search.weights, search.total, search.misfit
-    scores, _, failed = _score_test(lp, baseline, names, weights)
+    scores, _, failed = _score_test(lp, baseline, [n for n in names if n != WINDOW_STARTS],
+                                    weights)
     causes = [Cause(parameter=name, effect=effect,
                     where=placement(effect, parse_extension_parameter(name, lp.n_links)[1]),
                     score=drop, estimate=estimate, explained_fraction=min(drop / misfit, 1.0))
@@ -781,7 +854,8 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     ll_base = _log_likelihood(lp, baseline.theta)
     bic_base = _bic(lp, ll_base)
     extended_lps = {}
-    for cause in causes[:int(n_confirm)]:
+    group = [_window_starts_cause()] if WINDOW_STARTS in names else []
+    for cause in causes[:int(n_confirm)] + group:
         if cause.score <= 0:
             continue
         extended, result = _refit(lp, baseline, cause, progress)
@@ -794,6 +868,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         after = _weighted_squares(cause.analyses, "residual_rms", weights)
         cause.explained_fraction = float(np.clip((total - after) / misfit, 0.0, 1.0))
         extended_lps[cause.parameter] = extended
+    causes += group
     refitted = sorted([c for c in causes if c.refit is not None], key=lambda c: -c.delta_bic)
     ranked = refitted + [c for c in causes if c.refit is None]
     timings["refits"] = time.perf_counter() - clock
@@ -926,7 +1001,7 @@ class PathStep:
 
     @property
     def outside_library(self) -> bool:
-        return self.parameter is not None and is_torque_term(
+        return self.parameter not in (None, WINDOW_STARTS) and is_torque_term(
             parse_extension_parameter(self.parameter, self.model.n_links)[0])
 
     def to_dict(self, interval_prob) -> dict:
@@ -937,7 +1012,10 @@ class PathStep:
                "heldout_rms": self.heldout_rms.tolist(), "residual_rms": self.residual_rms.tolist(),
                "misfit": float(self.misfit), "reaches_noise_floor": self.reaches_noise_floor,
                "outside_library": self.outside_library, "formula": None}
-        if self.parameter is not None:
+        if self.parameter == WINDOW_STARTS:
+            out.update(effect=WINDOW_STARTS, where="windows after the first",
+                       formula=_window_starts_formula(self.model))
+        elif self.parameter is not None:
             effect, index = parse_extension_parameter(self.parameter, self.model.n_links)
             out.update(effect=effect, where=placement(effect, index),
                        value=float(self.fit.values[self.parameter]),
@@ -1042,7 +1120,12 @@ class PathSearch:
                         misfit=float(np.sqrt(np.mean((rms / floor) ** 2))), cause=cause)
 
     def _refits(self, state, remaining):
-        """Score the remaining candidates at ``state``'s optimum and refit the best."""
+        """Score the remaining candidates at ``state``'s optimum and refit the best.
+
+        :data:`WINDOW_STARTS`, unscored, is refitted beside them while it remains.
+        """
+        group = [_window_starts_cause()] if WINDOW_STARTS in remaining else []
+        remaining = [name for name in remaining if name != WINDOW_STARTS]
         scores, _, failed = _score_test(state.model, state.fit, remaining, self.weights)
         self.failed.update(failed)
         self.rounds += 1
@@ -1055,18 +1138,22 @@ class PathSearch:
                                explained_fraction=min(drop / self.misfit, 1.0))
                          for name, effect, drop, estimate in scores), key=lambda c: -c.score)
         models = {}
-        for cause in causes[:self.n_confirm]:
+        for cause in causes[:self.n_confirm] + group:
             if cause.score <= 0:
                 continue
             model, result = _refit(state.model, state.fit, cause, self.progress)
             ll = _log_likelihood(model, result.theta)
-            before = _base_log_likelihood(state.model, state.log_likelihood, result, cause.parameter)
+            before = _base_log_likelihood(state.model, state.log_likelihood, result,
+                                          cause.parameter)
             cause.refit = result
             cause.delta_log_likelihood = ll - before
             cause.delta_bic = float(_bic(state.model, before) - _bic(model, ll))
             cause.analyses, _ = _analyse(model, result.theta)
+            if any(cause is g for g in group):
+                after = _weighted_squares(cause.analyses, "residual_rms", self.weights)
+                cause.explained_fraction = float(np.clip((self.total - after) / self.misfit, 0, 1))
             models[cause.parameter] = model
-        return [c for c in causes if c.refit is not None], models
+        return [c for c in causes + group if c.refit is not None], models
 
     def forward(self, state, candidates, path, *, first_refits=None, max_terms=None):
         """Add the most decisive candidate while the residuals are above the noise floor.
@@ -1078,7 +1165,7 @@ class PathSearch:
         """
         max_terms = self.max_terms if max_terms is None else max_terms
         while True:
-            remaining = [name for name in candidates if name not in state.model.extension_names]
+            remaining = [name for name in candidates if not in_model(state.model, name)]
             self.stopped = ("noise floor" if state.reaches_noise_floor
                             else "max terms" if len(state.chosen) >= max_terms
                             else "no candidates" if not remaining else "")
@@ -1116,8 +1203,9 @@ class PathSearch:
                 break
             state = step
             path.append(state)
-            _say(self.progress, f"forward step {state.step}: {state.parameter} = "
-                                f"{state.fit.values[state.parameter]:.4g}, delta BIC "
+            value = ("" if state.parameter == WINDOW_STARTS
+                     else f" = {state.fit.values[state.parameter]:.4g}")
+            _say(self.progress, f"forward step {state.step}: {state.parameter}{value}, delta BIC "
                                 f"{state.delta_bic:.1f}, misfit {state.misfit:.3g} x floor")
         return state
 
@@ -1136,8 +1224,9 @@ class PathSearch:
         for name in list(state.chosen):
             if len(state.chosen) < 2:
                 break  # a single term was decisive against the model without it
-            model = state.model.derive(
-                free_extensions=[x for x in state.model.extension_names if x != name])
+            model = (_with_window_starts(state.model, False) if name == WINDOW_STARTS else
+                     state.model.derive(free_extensions=[x for x in state.model.extension_names
+                                                         if x != name]))
             result = fit(model, _values_for(model, state.fit.values), continuation=False,
                          final_nelder_mead=False)
             ll = _log_likelihood(model, result.theta)
@@ -1161,15 +1250,38 @@ def _interval_at(model, result, name, prob):
     return [max(value - z * sd, support_low), min(value + z * sd, support_high)]
 
 
-def _candidate_names(lp, candidates):
+def diagnosis_candidates(lp, candidates=None) -> list[str]:
+    """What :func:`diagnose` tries: extension coefficients, and :data:`WINDOW_STARTS` where it can.
+
+    Parameters
+    ----------
+    lp : LogPosterior
+    candidates : str or sequence of str, optional
+        Effects (every placement), coefficients or :data:`WINDOW_STARTS`;
+        comma-separated in a string.  All of :func:`candidate_parameters`
+        and :data:`WINDOW_STARTS` (where some record has windows after the
+        first whose starts are read off it) by default.
+
+    Raises
+    ------
+    ValueError
+        A candidate that cannot be one here, or none given.
+    """
     available = candidate_parameters(lp)
+    group = [WINDOW_STARTS] if _window_starts_candidate(lp) else []
     if candidates is None:
-        return available
+        return available + group
     if isinstance(candidates, str):
         candidates = [c for c in candidates.split(",") if c.strip()]
     names = []
     for item in candidates:
         item = item.strip()
+        if item == WINDOW_STARTS:
+            if not group:
+                raise ValueError(f"{WINDOW_STARTS} cannot be a candidate here (no record has "
+                                 "windows after the first whose starts are read off it)")
+            names += [item] if item not in names else []
+            continue
         if "[" in item or item in ("forcing_lag", "forcing_phase"):
             parse_extension_parameter(item, lp.n_links)  # names the valid choices if wrong
             chosen = [item]

@@ -231,7 +231,9 @@ def search_torque_terms(search, state, path, *, max_terms=MAX_TERMS):
     # keep leave it, so that a session's later models do not carry hundreds of
     # zero terms; the models of the new steps, built while they were in, are
     # built again without them.
-    kept = {parse_extension_parameter(name, state.model.n_links)[0] for name in end.chosen}
+    # (Of the chosen, only registry coefficients: the diagnosis's window_starts is none.)
+    kept = {parse_extension_parameter(name, state.model.n_links)[0] for name in end.chosen
+            if "[" in name or name in registered}
     for name in set(EXTENSION_NAMES) - registered - kept:
         unregister(name)
     for step in path[length:]:

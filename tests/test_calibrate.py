@@ -222,7 +222,8 @@ def test_power_curves_read_the_minimal_detectable_effect_off_in_log_magnitude(tm
 
 def test_a_cause_the_record_cannot_tell_from_the_hidden_one_is_not_a_wrong_name():
     cell = (20.0, 0.1, "forcing_delay", 0.002)
-    results = {"a": {"detected": True, "named": "forcing_delay", "not_told_apart": ["forcing_phase"]},
+    results = {"a": {"detected": True, "named": "forcing_delay",
+                     "not_told_apart": ["forcing_phase"]},
                "b": {"detected": True, "named": "forcing_phase", "not_told_apart": ["forcing_delay"]},
                "c": {"detected": True, "named": "forcing_lag", "not_told_apart": []},
                "d": {"detected": False, "named": None, "not_told_apart": []},
@@ -246,7 +247,8 @@ def test_a_curve_that_starts_above_the_power_level_is_an_upper_bound():
 
 
 def test_magnitude_grids():
-    assert magnitude_grid("coulomb_friction[2]") == pytest.approx(np.geomspace(0.0035, 0.028, 4), rel=1e-3)
+    assert magnitude_grid("coulomb_friction[2]") == pytest.approx(np.geomspace(0.0035, 0.028, 4),
+                                                                  rel=1e-3)
     # Five times the samples at twice the noise: the signal-to-noise of a given
     # magnitude falls by 2 / sqrt(5).
     assert magnitude_grid("coulomb_friction[2]", duration=100.0, noise_deg=0.2) == pytest.approx(

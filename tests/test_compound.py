@@ -208,8 +208,9 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
                     heldout_fraction=0.25, max_terms=3, progress=False)
     before = SimpleNamespace(model=SimpleNamespace(extension_names=[]), chosen=[], step=0,
                              reaches_noise_floor=False, heldout_rms=np.array(heldout[None]))
-    causes = [SimpleNamespace(parameter=name, delta_bic=bic, refit=SimpleNamespace(values={name: 1.0}),
-                              analyses=None) for name, bic in (("a[1]", 50.0), ("b[1]", 20.0))]
+    causes = [SimpleNamespace(parameter=name, delta_bic=bic, analyses=None,
+                              refit=SimpleNamespace(values={name: 1.0}))
+              for name, bic in (("a[1]", 50.0), ("b[1]", 20.0))]
     models = {name: SimpleNamespace(extension_names=[name]) for name in ("a[1]", "b[1]")}
     path = [before]
     end = search.forward(before, ["a[1]", "b[1]"], path, first_refits=(causes, models))

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.discrepancy import candidate_parameters, diagnose
+from bayespend.discrepancy import candidate_parameters, diagnose, diagnosis_candidates
 from bayespend.extensions import EXTENSION_NAMES, extension_parameters, is_torque_term
 from bayespend.likelihood import Experiment, LogPosterior
 
@@ -373,3 +373,27 @@ def test_start_errors_are_candidates_only_where_the_start_is_given():
     two = LogPosterior([Experiment(record, bp.NoForcing(), initial_state="record", name=name)
                         for name in ("a", "b")])
     assert not any(c.startswith("start_") for c in candidate_parameters(two))
+
+
+def test_window_starts_read_off_a_noisy_record_are_named_as_the_cause():
+    # The model is exact, but the windows after the first start where the
+    # smoothed noisy record puts them: on a swing from 1.2 rad the misfit
+    # that leaves (1.5-3.2x the floor) is the starts', one candidate for all.
+    from bayespend.discrepancy import WINDOW_STARTS
+
+    times = np.arange(0, 6.0001, 0.01)
+    y0 = np.array([1.2, 0.8, -0.6, 0.0, 0.0, 0.0])
+    record = bp.synthetic_record(bp.PAPER_PARAMS, None, times, y0=y0, noise_sd=np.deg2rad(0.1),
+                                 seed=3, max_step=GENERATOR_STEP)
+    lp = LogPosterior(Experiment(record, None, initial_state=y0, window=1.5),
+                      fixed={"M1": bp.PAPER_PARAMS[6]})
+    assert WINDOW_STARTS in diagnosis_candidates(lp)
+    d = diagnose(lp, start=bp.PAPER_PARAMS, seed=0)
+    assert d.final.chosen == [WINDOW_STARTS] and not d.unexplained
+    assert d.named_cause["effect"] == WINDOW_STARTS and "3 windows" in d.named_cause["formula"]
+    assert d.final.model.experiments[0].window_states == "estimate"
+    path = json.loads(json.dumps(d.to_dict()))["path"]  # plain JSON, no NaN
+    assert path[1]["effect"] == WINDOW_STARTS and path[1]["value"] is None
+    with pytest.raises(ValueError, match="cannot be a candidate here"):
+        diagnosis_candidates(LogPosterior(Experiment(record, None, initial_state=y0)),
+                             WINDOW_STARTS)
