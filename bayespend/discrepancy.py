@@ -725,10 +725,18 @@ def _heldout_rms(lp, values, fraction):
     train = lp.restricted((1.0 - fraction) * duration)
     result = fit(train, _values_for(train, values), continuation=False, final_nelder_mead=False)
     merged = {**values, **result.values}
-    # An estimated start of a window in the held-out end was fitted to it:
-    # there the starts are read off the record, as the model before had them.
-    merged.update({name: lp.defaults[name] for name in lp.state_names
-                   if name not in train.names_all})
+    # The estimated starts of the windows in the held-out end are local to
+    # them: no fit without the end can know them.  Each model gets them its
+    # own way there -- read off the record, or, where they are estimated,
+    # fitted to the end with every other parameter frozen at the fit without
+    # it -- so the end still tests what carries over: mu and the terms.
+    local = [name for name in lp.state_names if name not in train.names_all]
+    if local:
+        frozen = lp.derive(fixed={**(lp.fixed or {}), **{
+            name: merged[name] for name in lp.names if name not in local}})
+        starts = fit(frozen, {name: lp.defaults[name] for name in local}, continuation=False,
+                     final_nelder_mead=False)
+        merged.update({name: starts.values[name] for name in local})
     theta = lp.to_theta(_values_for(lp, merged))
     squares, count = 0.0, 0
     for e, r in zip(lp.experiments, lp.residuals(theta)):
