@@ -78,6 +78,12 @@ POWER_LEVEL = 0.8
 #: which made sigma's 90 % interval cover 81 %; the same datasets now fit to
 #: their noise (tests/test_calibrate.py holds one).
 SBC_TASK_VERSION = 2
+#: A hidden effect that a record of one drive frequency cannot tell from
+#: another, which is then the diagnosis's candidate in its place: a clock
+#: offset dt of the drive is its phase shift -2 pi freq dt exactly
+#: (bayespend.discrepancy.candidate_parameters).  Naming the other counts as
+#: naming it.
+SAME_ON_ONE_DRIVE = {"forcing_delay": "forcing_phase"}
 #: Part of every diagnosis task's inputs, so that a store written by a task
 #: that returned less (before ``not_told_apart``, version 1) is not reused.
 DIAGNOSIS_TASK_VERSION = 2
@@ -861,7 +867,8 @@ class PowerResult:
         One per (duration, noise_deg, parameter, magnitude): ``n``,
         ``named_right`` (the hidden parameter named), ``named_equivalent``
         (another named, with the hidden one among the alternatives the record
-        cannot tell from it), ``named_wrong`` (another named, the hidden one
+        cannot tell from it, or its stand-in of :data:`SAME_ON_ONE_DRIVE`),
+        ``named_wrong`` (another named, the hidden one
         decisively worse or not a rival), ``detected`` (a discrepancy seen),
         ``power`` (right or equivalent), ``exact_power`` (right), the other
         rates, and ``errors``.
@@ -943,7 +950,8 @@ class PowerResult:
             if result["named"] is not None:
                 if result["named"] == cell[2]:
                     t["named_right"] += 1
-                elif cell[2] in result["not_told_apart"]:
+                elif (cell[2] in result["not_told_apart"]
+                      or result["named"] == SAME_ON_ONE_DRIVE.get(cell[2])):
                     t["named_equivalent"] += 1
                 else:
                     t["named_wrong"] += 1

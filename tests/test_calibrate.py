@@ -228,13 +228,15 @@ def test_a_cause_the_record_cannot_tell_from_the_hidden_one_is_not_a_wrong_name(
                "c": {"detected": True, "named": "forcing_lag", "not_told_apart": []},
                "d": {"detected": False, "named": None, "not_told_apart": []},
                "e": {"error": "RuntimeError: no fit"},
-               "f": {"detected": True, "named": "torque_bias[1]", "not_told_apart": []}}
-    cells_of = {k: cell for k in "abcde"} | {"f": (20.0, 0.1, None, 0.0)}
+               "f": {"detected": True, "named": "torque_bias[1]", "not_told_apart": []},
+               # forcing_delay is no candidate on one drive frequency: its stand-in is named.
+               "g": {"detected": True, "named": "forcing_phase", "not_told_apart": []}}
+    cells_of = {k: cell for k in "abcdeg"} | {"f": (20.0, 0.1, None, 0.0)}
     power = PowerResult.from_results(results, cells_of, settings={})
     (tally,), (clean,) = power.cells, power.clean
-    assert (tally["named_right"], tally["named_equivalent"], tally["named_wrong"]) == (1, 1, 1)
-    assert tally["n"] == 4 and tally["errors"] == 1
-    assert tally["power"] == 0.5 and tally["exact_power"] == 0.25 and tally["wrong_name_rate"] == 0.25
+    assert (tally["named_right"], tally["named_equivalent"], tally["named_wrong"]) == (1, 2, 1)
+    assert tally["n"] == 5 and tally["errors"] == 1
+    assert tally["power"] == 0.6 and tally["exact_power"] == 0.2 and tally["wrong_name_rate"] == 0.2
     assert clean["wrong_names"] == 1 and clean["false_alarms"] == 1
 
 
