@@ -1493,6 +1493,8 @@ def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, lev
         and share flagged as a discrepancy (dotted), against the magnitude
         (log scale); the minimal detectable effect marked on the level line.
     """
+    from matplotlib.ticker import NullFormatter
+
     curves = power.curves()
     if not curves:
         raise ValueError("the power study holds no curves")
@@ -1528,6 +1530,8 @@ def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, lev
                 ax.plot([c["mde"]], [level], "v", color=f"C{k}", ms=6)
         ax.axhline(level, color="0.5", lw=0.8, ls="--")
         ax.set_xscale("log")
+        # A grid within one decade would label every minor tick, overlapping.
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_ylim(-0.03, 1.03)
         ax.set_title(effect + (mine[0]["parameter"][len(effect):] if across_conditions and mine
                                else ""), fontsize=9)
