@@ -427,14 +427,6 @@ def _stage(lp, values, method, max_evaluations):
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
-        # Put back inside, a point LM left past a bound can fit worse than the
-        # start (on 5 s of the real triple pendulum, c2 and c3 on their lower
-        # bounds: a refit that dropped a term of 5e-6 N m lost 240 BIC units).
-        # A local stage never ends worse than it began.
-        r0 = residual_vector(z0)
-        F0 = float(np.sum(r0 * r0))
-        if F0 < F:
-            z, F = z0, F0
     else:
         def objective(z):
             if np.any(z < lo) or np.any(z > hi):
@@ -564,6 +556,18 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
                        "method": "nelder-mead"})
         say.stage(None, stages[-1], final=True)
+    # Put back inside the prior, a point LM left past a bound can fit worse
+    # than the start (on 5 s of the real triple pendulum, c2 and c3 on their
+    # lower bounds: a refit that dropped a term of 5e-6 N m lost 240 BIC
+    # units).  A fit never ends worse than its start.  (Checked on the whole
+    # records only: within the continuation a worse stage may still lead on
+    # to a better basin.)
+    theta_start = lp.to_theta({k: v for k, v in starts[0].items() if k in lp.names})
+    predictions, ok = lp.predict(theta_start[None, :])
+    F_start = (float(sum(np.sum((e.record.angles - p[0]) ** 2)
+                         for e, p in zip(lp.experiments, predictions))) if ok[0] else np.inf)
+    if F_start < F:
+        values, F = dict(starts[0]), F_start
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
     noise = _noise_estimate(lp, theta)
     failure = None

@@ -174,7 +174,21 @@ def test_twenty_interrupts_and_kills_each_leave_chains_that_resume_bit_for_bit(c
         interrupt_and_resume(child_script, tmp_path / f"m{i}", how, delay, reference)
 
 
-def test_sigint_inside_the_log_posterior_ends_the_run_after_that_step(tmp_path, capsys):
+@pytest.fixture
+def interactive_sigint():
+    """SIGINT as an interactive process has it, whatever the tests before left.
+
+    (In one CI run the deferral never armed in this test: the handler was no
+    longer Python's default, and sample leaves an ignored SIGINT alone, as a
+    background job wants.)
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_sigint_inside_the_log_posterior_ends_the_run_after_that_step(tmp_path, capsys,
+                                                                      interactive_sigint):
     """Ctrl-C is deferred to the end of the step: the step under way is stored, then the run ends."""
     class SelfInterrupting(NS["Gaussian"]):
         calls = 0
