@@ -55,6 +55,9 @@ CHILD = POSTERIOR + textwrap.dedent("""
     import signal, sys, time, warnings
     from bayespend.sample import sample
 
+    # Ctrl-C as an interactive run gets it: a test run started in the
+    # background (bash without job control) hands its children SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     warnings.simplefilter("ignore")
     path, resume = sys.argv[1], sys.argv[2] == "resume"
     clock = time.perf_counter()
@@ -176,11 +179,11 @@ def test_twenty_interrupts_and_kills_each_leave_chains_that_resume_bit_for_bit(c
 
 @pytest.fixture
 def interactive_sigint():
-    """SIGINT as an interactive process has it, whatever the tests before left.
+    """SIGINT as an interactive process has it.
 
-    (In one CI run the deferral never armed in this test: the handler was no
-    longer Python's default, and sample leaves an ignored SIGINT alone, as a
-    background job wants.)
+    A test run started in the background (bash without job control, as a CI
+    script may be) ignores SIGINT, and sample leaves an ignored SIGINT
+    alone, as a background job wants: the deferral would never arm.
     """
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
