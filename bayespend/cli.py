@@ -136,20 +136,55 @@ def _default_params(args):
     return np.array(PAPER_PARAMS)
 
 
+#: The drive of ``simulate`` and, with ``--forcing square`` or ``sine``, of the
+#: record commands when a number is not given: the reference experiment's.
+DRIVE_DEFAULTS = {"q": 2.0, "freq": "0.4", "phase": 0.163}
+
+
 def _add_forcing_args(parser, *, records=False):
-    choices = ["square", "sine", "none"] + (["column"] if records else [])
-    parser.add_argument("--forcing", choices=choices, default="square",
-                        help="drive torque in joint 1: q*sign(sin(2 pi freq t + phase)), "
-                             "q*sin(...), none (free swing)"
-                             + (", or the record's tau columns" if records else "")
-                             + " (default: square)")
-    _number_option(parser, "--q", type=float, default=2.0, help="amplitude, N m (default: 2)")
-    _number_option(parser, "--freq", default="0.4",
-                   help="frequency, Hz (default: 0.4)"
+    if records:
+        parser.add_argument(
+            "--forcing", choices=["record", "square", "sine", "none", "column"],
+            help="drive torque in joint 1: record: each record's own, from its tau columns or "
+                 "its '# forcing:' line; q*sign(sin(2 pi freq t + phase)), q*sin(...), none "
+                 "(free swing), or the record's tau columns (default: record; square when "
+                 "--q, --freq or --phase is given)")
+        drive_default = dict.fromkeys(DRIVE_DEFAULTS)
+        given = " (of a square or sine drive; default: {})"
+    else:
+        parser.add_argument("--forcing", choices=["square", "sine", "none"], default="square",
+                            help="drive torque in joint 1: q*sign(sin(2 pi freq t + phase)), "
+                                 "q*sin(...), none (free swing) (default: square)")
+        drive_default = DRIVE_DEFAULTS
+        given = " (default: {})"
+    _number_option(parser, "--q", type=float, default=drive_default["q"],
+                   help="amplitude, N m" + given.format(DRIVE_DEFAULTS["q"]))
+    _number_option(parser, "--freq", default=drive_default["freq"],
+                   help="frequency, Hz" + given.format(DRIVE_DEFAULTS["freq"])
                         + ("; one per record, comma-separated, for records driven at "
                            "different frequencies" if records else ""))
-    _number_option(parser, "--phase", type=float, default=0.163,
-                   help="initial phase, rad (default: 0.163)")
+    _number_option(parser, "--phase", type=float, default=drive_default["phase"],
+                   help="initial phase, rad" + given.format(DRIVE_DEFAULTS["phase"]))
+
+
+def _drive_options(args):
+    """``forcing, q, freq, phase`` of the settings.
+
+    Without ``--forcing``, each record's own forcing, or the square drive when
+    a drive number (``--q``, ``--freq``, ``--phase``) is given.
+    """
+    numbers = {name: getattr(args, name) for name in DRIVE_DEFAULTS}
+    given = [f"--{name}" for name, value in numbers.items() if value is not None]
+    forcing = args.forcing or ("square" if given else "record")
+    if given and forcing not in ("square", "sine"):
+        raise CLIError(f"{', '.join(given)} set a square or sine drive, but --forcing {forcing} "
+                       + ("takes each record's own forcing" if forcing == "record"
+                          else "has no such number"))
+    numbers = {name: DRIVE_DEFAULTS[name] if value is None else value
+               for name, value in numbers.items()}
+    return dict(forcing=forcing, q=numbers["q"],
+                freq=tuple(_parse_floats(numbers["freq"], "--freq", None)),
+                phase=numbers["phase"])
 
 
 def _forcing_from_args(args):
@@ -268,8 +303,7 @@ def _settings_from_args(args) -> PosteriorSettings:
     """The flags that define the posterior, checked; the records are not read yet."""
     _check_fix_realisable(_parse_fix(args.fix))
     return PosteriorSettings(
-        data=args.data, forcing=args.forcing, q=args.q,
-        freq=tuple(_parse_floats(args.freq, "--freq", None)), phase=args.phase,
+        data=args.data, **_drive_options(args),
         start=_read_json_object(args.start, "start file") if args.start else None,
         noise=args.noise, noise_deg=args.noise_deg, ar1=args.ar1, fix=_parse_fix(args.fix),
         initial_state=args.initial_state, window=args.window,
@@ -426,9 +460,7 @@ def _posterior(settings, *, note=None):
 def _cmd_start(args):
     from .likelihood import StartWarning
 
-    settings = PosteriorSettings(data=args.data, forcing=args.forcing, q=args.q,
-                                 freq=tuple(_parse_floats(args.freq, "--freq", None)),
-                                 phase=args.phase, window=None)
+    settings = PosteriorSettings(data=args.data, **_drive_options(args), window=None)
     with warnings.catch_warnings():
         # The start is what this command makes: no falling back to the reference values.
         warnings.simplefilter("error", StartWarning)

@@ -18,6 +18,9 @@ never as zero torque.
 
 from __future__ import annotations
 
+import json
+import math
+import re
 from typing import NamedTuple
 
 import numpy as np
@@ -35,6 +38,7 @@ __all__ = [
     "TabulatedTorque",
     "forcing_from_dict",
     "forcing_from_record",
+    "forcing_metadata",
 ]
 
 #: Sampling step of a forcing without a compiled form, as a fraction of the
@@ -321,6 +325,57 @@ def forcing_from_dict(spec: dict) -> Forcing:
     return build(spec, builders, "forcing")
 
 
+#: Free-text forcing metadata: ``square q=2 freq=0.4 phase=0.163``.
+_FORCING_TEXT = re.compile(r"(?P<type>[A-Za-z_]+)((?:\s+[A-Za-z_]+\s*=\s*\S+)*)\s*")
+_FORCING_ITEM = re.compile(r"([A-Za-z_]+)\s*=\s*(\S+)")
+
+
+def forcing_metadata(said: str) -> dict | None:
+    """A record's ``# forcing:`` line as a dict: ``type`` and the numbers it gives.
+
+    Parameters
+    ----------
+    said : str
+        The line's value: ``none``, the JSON of :meth:`Forcing.to_dict` (as
+        :func:`bayespend.synthetic_record` writes), or free text
+        ``square q=2 freq=0.4 phase=0.163``.
+
+    Returns
+    -------
+    dict or None
+        None for prose, which says nothing to check against.
+
+    Raises
+    ------
+    ValueError
+        A number that is not finite, or JSON nested too deeply to read.
+    """
+    if said.strip() == "none":
+        return {"type": "none"}
+    try:
+        spec = json.loads(said)
+    except RecursionError:
+        raise ValueError("the forcing metadata is nested too deeply to read") from None
+    except json.JSONDecodeError:
+        match = _FORCING_TEXT.fullmatch(said.strip())
+        if match is None:
+            return None
+        spec = {"type": match["type"]}
+        for key, value in _FORCING_ITEM.findall(match.group(2)):
+            try:
+                spec[key] = float(value)
+            except ValueError:
+                spec[key] = value
+    if not isinstance(spec, dict) or "type" not in spec:
+        return None
+    for key in ("q", "freq", "phase"):
+        value = spec.get(key, 0.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"the forcing metadata gives {key} = {json.dumps(value)[:40]}, "
+                             "not a finite number")
+    return spec
+
+
 def forcing_from_record(record) -> Forcing | None:
     """The forcing a record says drove it: its ``tau`` columns, else its metadata.
 
@@ -332,21 +387,27 @@ def forcing_from_record(record) -> Forcing | None:
     -------
     Forcing or None
         A :class:`TabulatedTorque` from the ``tau`` columns; else the forcing
-        of the metadata key ``forcing`` when it holds :meth:`Forcing.to_dict`
-        JSON (as :func:`bayespend.synthetic_record` writes) or ``none``; else
-        None (the record does not say).
-    """
-    import json
+        of the metadata key ``forcing`` (:func:`forcing_metadata`) when it
+        names a drive and gives all its numbers; else None (the record does
+        not say, or not all of it).
 
+    Raises
+    ------
+    ValueError
+        Metadata that :func:`forcing_metadata` refuses.
+    """
     if record.torques is not None:
         return TabulatedTorque.from_record(record)
     said = record.metadata.get("forcing")
-    if said is None:
+    spec = None if said is None else forcing_metadata(said)
+    if spec is None:
         return None
-    if said.strip() == "none":
-        return NoForcing()
+    if spec["type"] in ("square", "sine"):
+        if not {"q", "freq", "phase"} <= set(spec):
+            return None
+        if isinstance(spec.get("joint"), float) and spec["joint"].is_integer():
+            spec["joint"] = int(spec["joint"])  # free text reads every number as a float
     try:
-        spec = json.loads(said)
-    except json.JSONDecodeError:
-        return None  # free text
-    return forcing_from_dict(spec) if isinstance(spec, dict) and "type" in spec else None
+        return forcing_from_dict(spec)
+    except (KeyError, TypeError, ValueError):
+        return None  # a type or keys no forcing has: the record does not say one

@@ -50,7 +50,8 @@ import numpy as np
 from . import __version__
 from .data import escape_control, read_record
 from .fit import FitResult
-from .forcing import NoForcing, SineWave, SquareWave, TabulatedTorque
+from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
+                      forcing_metadata)
 from .likelihood import Experiment, LogPosterior
 from .model import PAPER_PARAMS, params_from_dict
 from .priors import LogUniform, Uniform
@@ -64,7 +65,9 @@ __all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError"
 
 #: The kinds of run a folder can hold.
 KINDS = ("fit", "sample", "diagnose", "demo")
-FORCINGS = ("square", "sine", "none", "column")
+#: ``"record"``: each record's own forcing (its ``tau`` columns, else its
+#: ``# forcing:`` line); ``"column"``: the ``tau`` columns, required.
+FORCINGS = ("record", "square", "sine", "none", "column")
 NOISE_MODELS = ("shared", "per_channel", "known")
 INITIAL_STATES = ("auto", "rest", "record", "estimate")
 
@@ -143,12 +146,17 @@ class PosteriorSettings:
     ----------
     data : tuple of str
         Record files, made absolute; each file (and each content) at most once.
-    forcing : {"square", "sine", "none", "column"}
-        ``"column"``: the records' ``tau`` columns.
+    forcing : {"record", "square", "sine", "none", "column"}
+        ``"record"`` (the default): each record's own, from its ``tau``
+        columns or its ``# forcing:`` metadata
+        (:func:`bayespend.forcing_from_record`); a record that says neither
+        is refused.  ``"column"``: the records' ``tau`` columns.
     q, phase : float
-        Amplitude (N m) and initial phase (rad) of a square or sine drive.
+        Amplitude (N m) and initial phase (rad) of a square or sine drive;
+        unused by the other forcings.
     freq : tuple of float
-        Drive frequency (Hz): one for all records, or one per record.
+        Drive frequency (Hz) of a square or sine drive: one for all records,
+        or one per record.
     start : dict or None
         Rough ``mu``, parameter name -> value (the rest from the reference
         values); for 1 or 2 links also the scale of the default priors.
@@ -177,7 +185,7 @@ class PosteriorSettings:
     """
 
     data: tuple
-    forcing: str = "square"
+    forcing: str = "record"
     q: float = 2.0
     freq: tuple = (0.4,)
     phase: float = 0.163
@@ -342,37 +350,20 @@ def _start_mu(start, n_links):
         raise ValueError(f"--start: {exc}") from None
 
 
-#: Free-text forcing metadata: ``square q=2 freq=0.4 phase=0.163``.
-_FORCING_TEXT = re.compile(r"(?P<type>[A-Za-z_]+)((?:\s+[A-Za-z_]+\s*=\s*\S+)*)\s*")
-_FORCING_ITEM = re.compile(r"([A-Za-z_]+)\s*=\s*(\S+)")
-
-
-def _forcing_metadata(said, path):
-    """The record's ``# forcing:`` line as a dict (``type`` and numbers), or None if unreadable."""
-    if said.strip() == "none":
-        return {"type": "none"}
+def _record_forcing(record, path):
+    """The forcing ``record`` says drove it, or a refusal that says which flags to give."""
     try:
-        spec = json.loads(said)
-    except RecursionError:
-        raise ValueError(f"{path}: the forcing metadata is nested too deeply to read") from None
-    except json.JSONDecodeError:
-        match = _FORCING_TEXT.fullmatch(said.strip())
-        if match is None:
-            return None  # prose: nothing to check against
-        spec = {"type": match["type"]}
-        for key, value in _FORCING_ITEM.findall(match.group(2)):
-            try:
-                spec[key] = float(value)
-            except ValueError:
-                spec[key] = value
-    if not isinstance(spec, dict) or "type" not in spec:
-        return None
-    for key in ("q", "freq", "phase"):
-        value = spec.get(key, 0.0)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"{path}: the forcing metadata gives {key} = "
-                             f"{escape_control(json.dumps(value))[:40]}, not a finite number")
-    return spec
+        forcing = forcing_from_record(record)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    if forcing is not None:
+        return forcing
+    said = record.metadata.get("forcing")
+    what = ("has no tau columns and no '# forcing:' line" if said is None else
+            f"says its forcing was {escape_control(said)[:80]!r}, which names no drive "
+            "with all of q, freq and phase")
+    raise ValueError(f"{path}: the record {what}: give --forcing none for a free swing, "
+                     "--forcing square or sine with --q --freq --phase for a periodic drive")
 
 
 def _check_forcing_matches(record, forcing, path):
@@ -380,7 +371,10 @@ def _check_forcing_matches(record, forcing, path):
     said = record.metadata.get("forcing")
     if said is None:
         return
-    spec = _forcing_metadata(said, path)
+    try:
+        spec = forcing_metadata(said)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
     if spec is None:
         return
     given = forcing.to_dict()
@@ -430,8 +424,8 @@ def _check_posterior(lp, settings):
             check_budget(e.forcing, e.record.n_samples, lp.n_links, e.record.times[0],
                          e.record.times[-1], max_step=lp.max_step)
         except ValueError as exc:
-            raise ValueError(f"{name} with --forcing {settings.forcing} --freq "
-                             f"{','.join(f'{f:g}' for f in settings.freq)}: {exc}") from None
+            raise ValueError(f"{name} with the forcing {_forcing_words(e.forcing)}: "
+                             f"{exc}") from None
     needed = MIN_RESIDUALS_PER_PARAMETER * lp.n_dim
     if lp.n_observations < needed:
         samples = ", ".join(f"{Path(path).name}: {e.record.n_samples}"
@@ -490,6 +484,8 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
             if record.torques is None:
                 raise ValueError(f"{path}: --forcing column needs tau columns, the record has none")
             forcing = TabulatedTorque.from_record(record)
+        elif settings.forcing == "record":
+            forcing = _record_forcing(record, path)
         else:
             drive = {"square": SquareWave, "sine": SineWave}.get(settings.forcing)
             forcing = NoForcing() if drive is None else drive(settings.q, freq, settings.phase)
@@ -533,6 +529,14 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
 # --------------------------------------------------------------------------
 # Identity of a run
 # --------------------------------------------------------------------------
+
+
+def _forcing_words(forcing):
+    """A forcing as a reader would write it: ``square q=2 freq=0.4 phase=0.163``."""
+    if isinstance(forcing, TabulatedTorque):
+        return "of the tau columns"
+    spec = forcing.to_dict()
+    return " ".join([spec.pop("type")] + [f"{key}={value:g}" for key, value in spec.items()])
 
 
 def _forcing_description(forcing):

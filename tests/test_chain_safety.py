@@ -280,8 +280,8 @@ def test_two_sample_runs_into_one_folder_one_refuses_the_other_finishes(tmp_path
     record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
                                  noise_sd=np.deg2rad(0.2), seed=0)
     bp.write_record(tmp_path / "rec.csv", dataclasses.replace(record, metadata={}))
-    command = [sys.executable, "-m", "bayespend", "sample", "rec.csv", "--out", "run",
-               "--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
+    command = [sys.executable, "-m", "bayespend", "sample", "rec.csv", "--forcing", "square",
+               "--out", "run", "--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
     first = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
     deadline = time.monotonic() + 120

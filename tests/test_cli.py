@@ -200,14 +200,44 @@ def test_sample_writes_chain_posterior_summary_and_resumes(short_record, tmp_pat
 @pytest.mark.parametrize("flags, fragment", [
     (["--forcing", "none"], "the record says its forcing was"),
     (["--freq", "0.6"], "freq = 0.4"),
+    (["--forcing", "none", "--q", "3"], "--q set a square or sine drive, but --forcing none"),
     (["--forcing", "column"], "needs tau columns"),
-    (["--freq", "0.4,0.6"], "2 frequencies for 1 records"),
+    (["--forcing", "square", "--freq", "0.4,0.6"], "2 frequencies for 1 records"),
     (["--fix", "c3"], "--fix: expected NAME=VALUE"),
     (["--noise", "known"], "--noise known needs --noise-deg"),
 ])
 def test_fit_rejects_inconsistent_flags(short_record, tmp_path, capsys, flags, fragment):
     code, _, err = run_cli(capsys, "fit", short_record, *flags, "--out", tmp_path / "x")
     assert_one_line_error(code, err, fragment)
+
+
+def test_record_commands_take_each_records_own_forcing(tmp_path, capsys):
+    # Without --forcing, the drive is the record's own: its '# forcing:' line,
+    # else its tau columns; a record that says neither is refused with the flags to give.
+    from bayespend.rundir import PosteriorSettings, posterior_from_settings
+
+    times = np.arange(0.0, 3.0, 0.01)
+    drive = bp.SineWave(1.0, 0.7, 0.3)
+    swing = bp.synthetic_record(bp.PAPER_PARAMS, bp.NoForcing(), times, y0=[0.4, 0, 0, 0, 0, 0])
+    driven = bp.synthetic_record(bp.PAPER_PARAMS, drive, times)
+    tabled = bp.Record(times=times, angles=driven.angles,
+                       torques=drive.joint_torques(times, 3))
+    silent = bp.Record(times=times, angles=swing.angles)
+    paths = {}
+    for name, record in (("swing", swing), ("driven", driven), ("tabled", tabled),
+                         ("silent", silent)):
+        paths[name] = tmp_path / f"{name}.csv"
+        bp.write_record(paths[name], record)
+    forcings = [e.forcing for e in posterior_from_settings(PosteriorSettings(
+        data=[paths["swing"], paths["driven"], paths["tabled"]], window=None)).experiments]
+    assert isinstance(forcings[0], bp.NoForcing)
+    assert forcings[1].to_dict() == drive.to_dict()
+    assert isinstance(forcings[2], bp.TabulatedTorque)
+    code, out, err = run_cli(capsys, "start", paths["swing"], "--out", tmp_path / "s.json")
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "fit", paths["silent"], "--out", tmp_path / "x")
+    assert_one_line_error(code, err, "has no tau columns and no '# forcing:' line",
+                          "give --forcing none for a free swing")
 
 
 def test_fit_rejects_a_start_outside_the_prior(short_record, tmp_path, capsys):

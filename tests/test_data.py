@@ -279,5 +279,13 @@ def test_forcing_from_record_reads_columns_then_metadata():
     table = bp.Record(times=times, angles=angles, torques=np.ones((11, 3)),
                       metadata={"forcing": json.dumps(drive.to_dict())})
     assert isinstance(bp.forcing_from_record(table), bp.TabulatedTorque)
-    for metadata in ({}, {"forcing": "a motor, roughly square"}):
+    text = bp.Record(times=times, angles=angles,
+                     metadata={"forcing": "sine q=1.5 freq=0.8 phase=-0.2 joint=2"})
+    assert bp.forcing_from_record(text).to_dict() == bp.SineWave(1.5, 0.8, -0.2, joint=2).to_dict()
+    # Prose, a drive without all its numbers, a number no drive takes: the record does not say.
+    for metadata in ({}, {"forcing": "a motor, roughly square"}, {"forcing": "square q=2 freq=0.4"},
+                     {"forcing": "square q=2 freq=0.4 phase=0 duty=0.3"}):
         assert bp.forcing_from_record(bp.Record(times=times, angles=angles, metadata=metadata)) is None
+    with pytest.raises(ValueError, match="freq = "):
+        bp.forcing_from_record(bp.Record(times=times, angles=angles,
+                                         metadata={"forcing": "square q=2 freq=inf phase=0"}))

@@ -113,6 +113,9 @@ def test_simulate_refuses(place, tmp_path, cases):
 # ------------------------------------------------------------------- fit: flags and records
 
 
+#: plain.csv and the records made from it say nothing of their drive: the flags give it.
+DRIVE = ["--forcing", "square"]
+
 FIT = [
     ("rec.csv", ["--noise", "known", "--noise-deg", "nan"], ["--noise-deg must be positive, got nan"]),
     ("rec.csv", ["--fix", "M1=nan"], ["--fix M1=nan: must be a finite number"]),
@@ -121,19 +124,21 @@ FIT = [
     ("rec.csv", ["--fix", REFERENCE], ["--fix holds every model parameter fixed", "sigma"]),
     ("rec.csv", ["--fix", REFERENCE + ",sigma=0.0035"], ["--fix holds all 13 parameters fixed"]),
     ("rec.csv", ["--window", "0.001"], ["--window 0.001", "at least 10"]),
-    ("plain.csv", ["--freq", "1e9"], ["plain.csv", "--freq 1e+09", "integration steps"]),
-    ("text.csv", ["--freq", "0.6"], ["text.csv", "forcing had freq = 0.4", "--freq 0.6"]),
+    ("plain.csv", ["--forcing", "square", "--freq", "1e9"],
+     ["plain.csv", "square q=2 freq=1e+09 phase=0.163", "integration steps"]),
+    ("text.csv", ["--forcing", "square", "--freq", "0.6"],
+     ["text.csv", "forcing had freq = 0.4", "--freq 0.6"]),
     ("abc.csv", [], ["abc.csv", 'freq = "abc", not a finite number']),
     ("null.csv", [], ["null.csv", "freq = null, not a finite number"]),
     ("deep.csv", [], ["deep.csv", "nested too deeply"]),
-    ("two.csv", [], ["too short to fit", "two.csv: 2 rows", "need at least 65"]),
-    ("six.csv", [], ["too short to fit", "six.csv: 6 rows"]),
-    ("zeros.csv", [], ["zeros.csv: every angle is constant"]),
+    ("two.csv", DRIVE, ["too short to fit", "two.csv: 2 rows", "need at least 65"]),
+    ("six.csv", DRIVE, ["too short to fit", "six.csv: 6 rows"]),
+    ("zeros.csv", DRIVE, ["zeros.csv: every angle is constant"]),
     # B1 B2 < N12^2: no mass matrix is definite at psi1 = psi2, whatever M and c.
     ("rec.csv", ["--fix", "B1=0.2705,B2=0.1547,N12=0.3"],
      ["--fix B1=0.2705,B2=0.1547,N12=0.3: no physical pendulum has these values, whatever the "
       "free parameters: mass matrix not positive definite", "the chain of links 1, 2 alone"]),
-    ("noise.csv", [], ["noise.csv: the record does not move", "there is nothing to identify"]),
+    ("noise.csv", DRIVE, ["noise.csv: the record does not move", "there is nothing to identify"]),
 ]
 
 
@@ -166,7 +171,7 @@ def test_diagnose_refuses_a_record_with_nothing_to_identify_in_seconds(place, tm
     import time
 
     clock = time.perf_counter()
-    done = cli("diagnose", name, "--out", tmp_path / "run", cwd=place, timeout=60)
+    done = cli("diagnose", name, *DRIVE, "--out", tmp_path / "run", cwd=place, timeout=60)
     seconds = time.perf_counter() - clock
     line = assert_refused(done)
     assert re.search(said, line), line
@@ -206,7 +211,7 @@ def test_control_characters_of_a_record_are_escaped(place, tmp_path):
 @pytest.fixture(scope="module")
 def finished(place):
     """A finished 4-step sample run of rec.csv."""
-    done = cli("sample", "plain.csv", "--out", "run", "--walkers", 28, "--steps", 4, "--seed", 1,
+    done = cli("sample", "plain.csv", *DRIVE, "--out", "run", "--walkers", 28, "--steps", 4, "--seed", 1,
                "--quiet", cwd=place)
     assert done.returncode == 0, done.stderr
     return place / "run"
@@ -228,7 +233,7 @@ def test_a_run_json_missing_a_key_is_refused(finished, tmp_path, key):
     del identity[key]
     (run / "run.json").write_text(json.dumps(identity))
     before = files(run)
-    commands = [["report", run], ["sample", finished.parent / "plain.csv", "--out", run, "--resume",
+    commands = [["report", run], ["sample", finished.parent / "plain.csv", *DRIVE, "--out", run, "--resume",
                                   "--steps", 1, "--quiet"]]
     for done in run_all(commands, cwd=finished.parent):
         assert_refused(done, "run.json is damaged", f"no {key!r}")
@@ -241,7 +246,7 @@ def test_report_and_resume_on_a_truncated_chain_are_refused(finished, tmp_path):
     chain.write_bytes(chain.read_bytes()[: chain.stat().st_size // 2])
     before = {name: (run / name).read_bytes() for name in files(run)}
     report, resume = run_all([["report", run],
-                              ["sample", finished.parent / "plain.csv", "--out", run, "--resume",
+                              ["sample", finished.parent / "plain.csv", *DRIVE, "--out", run, "--resume",
                                "--steps", 1, "--quiet"]], cwd=finished.parent)
     assert_refused(report, "chain.h5 is damaged")
     assert_refused(resume, "chain.h5 is damaged", "--force")

@@ -17,7 +17,9 @@ import bayespend as bp
 from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, atomic_write,
                               check_identity, file_sha256, posterior_from_settings, run_identity)
 
-SAMPLE = ["--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
+#: The records here say nothing of their drive (as measured records): the flags give it.
+DRIVE = ["--forcing", "square"]
+SAMPLE = [*DRIVE, "--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
 
 
 def cli(*argv, cwd):
@@ -132,7 +134,7 @@ def test_a_fresh_sample_over_a_finished_chain_is_refused(run):
 
 def test_fit_into_a_sample_folder_is_refused(run):
     before = snapshot(run)
-    done = cli("fit", "rec.csv", "--out", "run", cwd=run.parent)
+    done = cli("fit", "rec.csv", *DRIVE, "--out", "run", cwd=run.parent)
     assert_refused(done, "holds a run of kind sample", "--force")
     assert snapshot(run) == before
 
@@ -157,11 +159,11 @@ def test_an_output_folder_that_cannot_be_made_fails_at_once(run):
 
 
 def test_the_same_record_twice_is_refused(run, tmp_path):
-    done = cli("fit", run.parent / "rec.csv", "rec.csv", "--out", tmp_path / "x", cwd=run.parent)
+    done = cli("fit", run.parent / "rec.csv", "rec.csv", *DRIVE, "--out", tmp_path / "x", cwd=run.parent)
     assert_refused(done, "rec.csv is given twice")
     copy = tmp_path / "copy.csv"
     copy.write_bytes((run.parent / "rec.csv").read_bytes())
-    done = cli("fit", "rec.csv", copy, "--out", tmp_path / "x", cwd=run.parent)
+    done = cli("fit", "rec.csv", copy, *DRIVE, "--out", tmp_path / "x", cwd=run.parent)
     assert_refused(done, "rec.csv and copy.csv are the same record")
     assert not (tmp_path / "x").exists()
 
@@ -203,7 +205,7 @@ def test_atomic_write_leaves_nothing_behind_on_failure(tmp_path):
 
 def test_check_identity_names_the_first_difference(tmp_path):
     path = plain_record(tmp_path / "rec.csv")
-    settings = PosteriorSettings(data=[path])
+    settings = PosteriorSettings(data=[path], forcing="square")
     identity = run_identity("fit", posterior_from_settings(settings), settings=settings)
     check_identity(identity, identity, context="test")
     other = dataclasses.replace(settings, fix={"c3": 0.0028})
