@@ -84,9 +84,11 @@ SBC_TASK_VERSION = 2
 #: (bayespend.discrepancy.candidate_parameters).  Naming the other counts as
 #: naming it.
 SAME_ON_ONE_DRIVE = {"forcing_delay": "forcing_phase"}
-#: Part of every diagnosis task's inputs, so that a store written by a task
-#: that returned less (before ``not_told_apart``, version 1) is not reused.
-DIAGNOSIS_TASK_VERSION = 2
+#: Part of every diagnosis task's inputs, so that a store written by older
+#: code is not reused: version 1 returned no ``not_told_apart``; version 2
+#: ranked a friction by its narrow secant alone and refitted it without
+#: continuation.
+DIAGNOSIS_TASK_VERSION = 3
 
 #: Magnitude grids of the diagnosis study (low, high, count; geometric) for
 #: :data:`REFERENCE_CONDITION`: four magnitudes, each twice the last, from a

@@ -655,57 +655,85 @@ def _score_test(lp, baseline, candidates, weights):
             # reference record; 12 % for a term 98 % in the model's span),
             # and costs one simulation instead of two.
             one_sided = effect.non_negative or is_torque_term(effect.name)
-            steps = [effect.secant_step] if one_sided else [effect.secant_step, -effect.secant_step]
+            steps = ([effect.secant_step, *effect.wide_secant_steps] if one_sided
+                     else [effect.secant_step, -effect.secant_step])
             for step in steps:
                 point = origin.copy()
                 point[i] += step
                 points.append(point)
-            rows.append((name, effect, len(points) - len(steps), steps))
+            rows.append((name, effect, len(points) - len(steps), steps, one_sided))
         predictions, ok = wide.predict(np.array(points))
         if not ok[0]:
             raise RuntimeError("the simulation at the baseline failed")
         flat = np.concatenate([p.reshape(p.shape[0], -1) for p in predictions], axis=1)
-        for name, effect, k, steps in rows:
+        for name, effect, k, steps, one_sided in rows:
             if not ok[k:k + len(steps)].all():
                 failed.append(name)
                 continue
-            if len(steps) == 1:
-                g = (flat[k] - flat[0]) / steps[0]
+            if one_sided:
+                secants = [(flat[k + m] - flat[0]) / step for m, step in enumerate(steps)]
             else:
-                g = (flat[k] - flat[k + 1]) / (2 * steps[0])
-            g = w * g
-            g_perp = g - q @ (q.T @ g)
-            gg = float(g_perp @ g_perp)
-            gr = float(g_perp @ r_perp)
-            estimate = gr / gg if gg > 0 else 0.0
-            if effect.non_negative and estimate < 0:
-                estimate, drop = 0.0, 0.0  # one-sided: the effect cannot be negative
-            else:
-                drop = gr * gr / gg if gg > 0 else 0.0
+                secants = [(flat[k] - flat[k + 1]) / (2 * steps[0])]
+            # Of several secants (a friction's wide ones), the one that explains most.
+            drop, estimate = max((_secant_drop(w * g, q, r_perp, effect.non_negative)
+                                  for g in secants), key=lambda pair: pair[0])
             results.append((name, effect.name, drop, estimate))
     return results, float(r @ r), failed
+
+
+def _secant_drop(g, q, r_perp, non_negative):
+    """Sum-of-squares drop and estimate of one secant ``g``, beside the parameters (basis ``q``)."""
+    g_perp = g - q @ (q.T @ g)
+    gg = float(g_perp @ g_perp)
+    gr = float(g_perp @ r_perp)
+    estimate = gr / gg if gg > 0 else 0.0
+    if non_negative and estimate < 0:
+        return 0.0, 0.0  # one-sided: the effect cannot be negative
+    return (gr * gr / gg if gg > 0 else 0.0), estimate
+
+
+#: Simulations a refit may take, per free parameter and one more: 50
+#: Levenberg-Marquardt iterations.  A refit from the baseline takes 100-600
+#: simulations of a 13-parameter model; a wide-secant Stribeck estimate on a
+#: record of Coulomb friction went on for 48 000, and found nothing.
+REFIT_SIMULATIONS_PER_PARAMETER = 50
 
 
 def _refit(lp, baseline, cause, progress):
     """Refit with the cause's coefficient free, from the baseline and its estimate."""
     extended = _with_free(lp, [cause.parameter], refit=True)
+    budget = REFIT_SIMULATIONS_PER_PARAMETER * (extended.n_dim + 1)
     if cause.parameter == WINDOW_STARTS:
         # The starts begin where the record puts them: the model before it.
         result = fit(extended, _values_for(extended, baseline.values), continuation=False,
-                     final_nelder_mead=False)
+                     final_nelder_mead=False, max_evaluations=budget)
         _say(progress, f"  refit {WINDOW_STARTS}: F = {result.F:.4g}")
         return extended, result
     prior = extended.priors[cause.parameter]
     low, high = prior.bounds()
     start = float(inside_bounds(cause.estimate, low, high, margin=1e-6))
     values = {**_values_for(extended, baseline.values), cause.parameter: start}
-    result = fit(extended, values, continuation=False, final_nelder_mead=False)
+    result = fit(extended, values, continuation=False, final_nelder_mead=False,
+                 max_evaluations=budget)
+    if get_effect(parse_extension_parameter(cause.parameter, lp.n_links)[0]).wide_secant_steps:
+        # A friction that makes a joint stick bends the misfit into basins a
+        # fit of the whole record at once stays in: a Stribeck friction of
+        # 0.16 N m refitted to F 1.7x the noise floor's, from four starts 0.05
+        # to 0.2 N m, and to 1.04-1.14x by the baseline's continuation in time.
+        grown = fit(extended, values, continuation=True, final_nelder_mead=False,
+                    max_evaluations=budget)
+        if grown.F < result.F:
+            result = grown
     if result.F > baseline.F:
         # The extended model holds the baseline, so it cannot fit worse: LM
-        # stepped past a prior bound (c2 at the edge of its prior on the real
-        # record) and was put back there.  Nelder-Mead keeps within the bounds.
-        result = fit(extended, {**values, **result.values}, continuation=False,
-                     final_nelder_mead=True)
+        # went from the score's estimate into a worse basin, or stepped past a
+        # prior bound (c2 at the edge of its prior on the real record) and was
+        # put back there.  From the baseline itself, the term at zero, with
+        # steps kept inside the bounds.  (Nelder-Mead here took 10 000
+        # simulations of a 14-parameter model: three quarters of a diagnosis.)
+        nested = {**values, cause.parameter: float(np.clip(0.0, low, high))}
+        result = fit(extended, nested, method="bounded-least-squares", continuation=False,
+                     final_nelder_mead=False, max_evaluations=budget)
     if result.F > baseline.F:
         # Still worse (a rugged misfit): the best extended fit known is the
         # baseline itself, with the coefficient at zero (or its prior's edge).

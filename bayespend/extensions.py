@@ -80,6 +80,11 @@ class Effect:
         Coefficient step of the diagnosis's score test: small next to an
         effect worth naming, large enough that kinks (friction at zero rate,
         square-wave switches) do not dominate the secant.
+    wide_secant_steps : tuple of float
+        Further, larger steps of a one-sided score test, for an effect whose
+        signature changes with its size: a friction large enough to make a
+        joint stick.  The score test keeps the secant that explains most, and
+        the diagnosis refits the effect also by continuation in time.
     non_negative : bool
         A negative coefficient is outside the model.
     kernel_term : numba function, optional
@@ -119,6 +124,7 @@ class Effect:
     description: str
     prior: Prior
     secant_step: float
+    wide_secant_steps: tuple = ()
     non_negative: bool = False
     kernel_term: object = None
     numpy_term: object = None
@@ -140,6 +146,11 @@ class Effect:
                              "(the plain model)")
         if not self.secant_step > 0:
             raise ValueError(f"{self.name}: secant_step must be positive")
+        object.__setattr__(self, "wide_secant_steps", tuple(float(h) for h in self.wide_secant_steps))
+        if self.wide_secant_steps and not (
+                self.non_negative and all(h > self.secant_step for h in self.wide_secant_steps)):
+            raise ValueError(f"{self.name}: wide_secant_steps are one-sided steps beyond "
+                             "secant_step, for a non-negative effect")
         if self.placed_on in ("joint", "link") and (self.kernel_term is None
                                                      or self.numpy_term is None):
             raise ValueError(f"{self.name}: a {self.placed_on} effect needs kernel_term and "
@@ -228,11 +239,17 @@ def _joint_rate_regressor(j):
 
 #: Default smoothing rate of friction at zero joint rate (rad/s).
 FRICTION_EPS = 1e-3
+#: Wide secants of a friction's score test (N m).  A friction that makes a
+#: joint stick leaves a signature the 2e-3 N m secant does not see: a hidden
+#: Stribeck friction of 0.16 N m in joint 2 (20 s of the reference drive)
+#: ranked 15th of 17 on it, first by a factor of 25 on the 0.15 N m secant,
+#: whose estimate was 0.168.
+FRICTION_WIDE_STEPS = (0.02, 0.15)
 
 register(Effect(
     "coulomb_friction", "joint", "N m", "-F_j tanh(w_j / eps)",
-    prior=Uniform(0.0, 0.5), secant_step=2e-3, non_negative=True,
-    kernel_term=_kernels.coulomb_friction_term,
+    prior=Uniform(0.0, 0.5), secant_step=2e-3, wide_secant_steps=FRICTION_WIDE_STEPS,
+    non_negative=True, kernel_term=_kernels.coulomb_friction_term,
     numpy_term=lambda t, psi, omega, coef, s, drive: -coef * np.tanh(_relative(omega) / s[0]),
     # The near-kink of tanh(w / eps) at each joint reversal is resolved by
     # the kernel's sub-steps there (docs/design.md §5.2), so the default step
@@ -282,8 +299,8 @@ STRIBECK_RATE = 0.1
 
 register(Effect(
     "stribeck_friction", "joint", "N m", "-S_j exp(-(w_j / w_s)^2) tanh(w_j / eps)",
-    prior=Uniform(0.0, 0.5), secant_step=2e-3, non_negative=True,
-    kernel_term=_kernels.stribeck_friction_term,
+    prior=Uniform(0.0, 0.5), secant_step=2e-3, wide_secant_steps=FRICTION_WIDE_STEPS,
+    non_negative=True, kernel_term=_kernels.stribeck_friction_term,
     numpy_term=lambda t, psi, omega, coef, s, drive: (
         -coef * np.exp(-(_relative(omega) / s[0]) ** 2) * np.tanh(_relative(omega) / s[1])),
     settings=(STRIBECK_RATE, FRICTION_EPS), signature=_joint_rate_regressor))

@@ -417,16 +417,26 @@ def _stage(lp, values, method, max_evaluations):
         return np.concatenate([(e.record.angles - p[0]).ravel()
                                for e, p in zip(lp.experiments, predictions)])
 
+    # SciPy's max_nfev leaves out the simulations of the finite-difference
+    # Jacobian, (n + 1) per iteration: the cap is on simulations.
+    solver_evaluations = max(1, int(max_evaluations) // (z0.size + 1))
     if method == "least-squares":
         # Levenberg-Marquardt: on the reference record it needed about 60
         # simulations for the whole continuation where the bounded
         # trust-region solver needed 3 000-14 000.  The result is put back
         # inside the prior bounds.
         res = least_squares(residual_vector, z0, method="lm", diff_step=1e-5,
-                            max_nfev=max_evaluations)
+                            max_nfev=solver_evaluations)
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
+    elif method == "bounded-least-squares":
+        # The trust-region reflective solver keeps every step inside the
+        # prior bounds: for a start next to a bound that LM would step past.
+        res = least_squares(residual_vector, z0, method="trf", bounds=(lo, hi), diff_step=1e-5,
+                            max_nfev=solver_evaluations)
+        r = residual_vector(res.x)
+        z, F, converged = res.x, float(np.sum(r * r)), res.status > 0
     else:
         def objective(z):
             if np.any(z < lo) or np.any(z > hi):
@@ -486,8 +496,10 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     start : dict or array_like, optional
         Rough ``mu`` (array of ``n_params``) or natural values by name;
         ``log_posterior``'s defaults otherwise.  Must lie inside the prior.
-    method : {"least-squares", "nelder-mead"}
-        Local solver of the continuation stages.
+    method : {"least-squares", "bounded-least-squares", "nelder-mead"}
+        Local solver of the continuation stages: Levenberg-Marquardt (its
+        end put back inside the prior bounds), the trust-region reflective
+        solver within the bounds, or the reference procedure.
     n_starts : int
         Further starts are drawn log-uniformly within ``spread`` of ``start``;
         the lowest F wins.
@@ -495,7 +507,8 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         Relative spread of the extra starts.
     seed : int or numpy.random.Generator, optional
     max_evaluations : int
-        Cap on simulations per stage.
+        Cap on simulations per stage, those of finite-difference Jacobians
+        included.
     final_nelder_mead : bool
         End with the reference procedure on the full records.
     continuation : bool
@@ -510,8 +523,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     FitResult
     """
     lp = log_posterior
-    if method not in ("least-squares", "nelder-mead"):
-        raise ValueError(f"method must be 'least-squares' or 'nelder-mead', got {method!r}")
+    if method not in ("least-squares", "bounded-least-squares", "nelder-mead"):
+        raise ValueError("method must be 'least-squares', 'bounded-least-squares' or "
+                         f"'nelder-mead', got {method!r}")
     if int(n_starts) != n_starts or n_starts < 1:
         raise ValueError(f"n_starts must be a positive integer, got {n_starts!r}")
     if start is None:

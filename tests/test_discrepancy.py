@@ -155,6 +155,26 @@ def test_the_hidden_cases_cover_every_effect():
         assert hidden_case(effect, 0)[0].split("[")[0] == effect
 
 
+@pytest.mark.parametrize("effect", ["stribeck_friction", "coulomb_friction"])
+def test_a_friction_that_makes_a_joint_stick_is_ranked_first(effect, record_with, run):
+    # 0.16 N m in joint 2 makes it stick at reversals, a signature the 2e-3 N m
+    # secant misses: a hidden Stribeck friction ranked 15th of 17 on it.  The
+    # wide secants (FRICTION_WIDE_STEPS) rank it first and start its refit
+    # near the truth, and its refit by continuation reaches the noise floor,
+    # so it is named.
+    value = 0.16
+    _, d = run(record_with({effect: [0.0, value, 0.0]}, 5))
+    assert d.ranked[0].parameter == f"{effect}[2]", [c.parameter for c in d.ranked[:5]]
+    named = d.named_cause
+    assert named is not None and list(named["parameters"]) == [f"{effect}[2]"]
+    # Within 2 %, not within its interval: the Laplace interval of a sticking
+    # friction is narrower than its error (Stribeck: 0.15926, 99.9 % interval
+    # +-1.1e-4, beside two small terms the path also took); a fit of it alone
+    # from the truth gives 0.16001 +- 0.00015.  Before the wide secants and
+    # the continuation refit it was not named at all.
+    assert named["parameters"][f"{effect}[2]"] == pytest.approx(value, rel=0.02), named
+
+
 def test_a_stiffness_that_m1_absorbs_is_named_with_its_rival(record_with, run):
     _, d = run(record_with({"joint_stiffness": [1.0, 0.0, 0.0]}, 13))
     named = d.named_cause

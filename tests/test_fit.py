@@ -96,6 +96,24 @@ def test_multi_start_and_nelder_mead_on_a_small_problem():
     np.testing.assert_allclose(laplace_covariance(lp, result.theta), result.covariance, rtol=1e-8)
 
 
+@pytest.mark.parametrize("method", ["least-squares", "bounded-least-squares"])
+def test_max_evaluations_caps_simulations_jacobians_included(method):
+    # SciPy's max_nfev leaves out the (n + 1) simulations of each
+    # finite-difference Jacobian; passed through as it was, a cap of 60 let a
+    # 13-parameter fit run 60 iterations, 800 simulations.
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=2)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    result = fit(lp, bp.PAPER_PARAMS * 1.2, method=method, continuation=False,
+                 final_nelder_mead=False, max_evaluations=60)
+    n = lp.n_dim - 1  # the structural parameters the solver moves (sigma is estimated after)
+    # The start's Jacobian and one iteration past the cap at most, the
+    # put-back point and the start's check.
+    assert result.n_evaluations <= 60 + 2 * (n + 1) + 2, result.n_evaluations
+    start = lp.to_theta({**bp.params_to_dict(bp.PAPER_PARAMS * 1.2), "sigma": 0.01})
+    assert result.F < sum(np.sum(r ** 2) for r in lp.residuals(start))  # and it moved on
+
+
 def test_strongly_correlated_noise_gets_its_ar1_within_the_prior():
     # Ornstein-Uhlenbeck noise with lag-one correlation 0.998 (a 5 s
     # correlation time at 0.01 s): the estimate must be the likelihood's, not

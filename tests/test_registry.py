@@ -86,6 +86,12 @@ def test_the_registry_refuses_bad_records():
         bp.simulate(bp.PAPER_PARAMS, None, [0.0, 0.1], extensions={"nope": 1.0})
     with pytest.raises(ValueError, match="state_part"):
         Effect("no_half", "start", "rad", "x", prior=Uniform(-1, 1), secant_step=1e-3)
+    with pytest.raises(ValueError, match="wide_secant_steps are one-sided steps beyond"):
+        Effect("two_sided_wide", "channel", "", "x", prior=Uniform(-1, 1), secant_step=1e-3,
+               wide_secant_steps=(0.1,), measure=lambda a, c: a)
+    with pytest.raises(ValueError, match="wide_secant_steps are one-sided steps beyond"):
+        Effect("narrow_wide", "channel", "", "x", prior=Uniform(0, 1), secant_step=1e-3,
+               non_negative=True, wide_secant_steps=(1e-4,), measure=lambda a, c: a)
 
 
 @pytest.mark.parametrize("backend", ["fast", "scipy"])
