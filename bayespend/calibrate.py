@@ -76,8 +76,9 @@ POWER_LEVEL = 0.8
 #: (version 1, commit 2e46fff) is not reused: there 6 of 100 narrow-prior
 #: datasets ended their fit in a wrong basin (sigma 4-110 % high, its rank 0),
 #: which made sigma's 90 % interval cover 81 %; the same datasets now fit to
-#: their noise (tests/test_calibrate.py holds one).
-SBC_TASK_VERSION = 2
+#: their noise (tests/test_calibrate.py holds one).  Version 2: before fit's
+#: cap on simulations counted those of the finite-difference Jacobians.
+SBC_TASK_VERSION = 3
 #: A hidden effect that a record of one drive frequency cannot tell from
 #: another, which is then the diagnosis's candidate in its place: a clock
 #: offset dt of the drive is its phase shift -2 pi freq dt exactly

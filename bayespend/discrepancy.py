@@ -713,13 +713,15 @@ def _refit(lp, baseline, cause, progress):
     low, high = prior.bounds()
     start = float(inside_bounds(cause.estimate, low, high, margin=1e-6))
     values = {**_values_for(extended, baseline.values), cause.parameter: start}
+    nested = {**values, cause.parameter: float(np.clip(0.0, low, high))}  # the baseline itself
     result = fit(extended, values, continuation=False, final_nelder_mead=False,
                  max_evaluations=budget)
     if get_effect(parse_extension_parameter(cause.parameter, lp.n_links)[0]).wide_secant_steps:
         # A friction that makes a joint stick bends the misfit into basins a
         # fit of the whole record at once stays in: a Stribeck friction of
-        # 0.16 N m refitted to F 1.7x the noise floor's, from four starts 0.05
-        # to 0.2 N m, and to 1.04-1.14x by the baseline's continuation in time.
+        # 0.16 N m, refitted from four starts 0.05 to 0.2 N m, ended at 1.7-6.4
+        # times the noise floor's F, and at 1.04-1.14 times by the baseline's
+        # continuation in time.
         grown = fit(extended, values, continuation=True, final_nelder_mead=False,
                     max_evaluations=budget)
         if grown.F < result.F:
@@ -731,13 +733,11 @@ def _refit(lp, baseline, cause, progress):
         # put back there.  From the baseline itself, the term at zero, with
         # steps kept inside the bounds.  (Nelder-Mead here took 10 000
         # simulations of a 14-parameter model: three quarters of a diagnosis.)
-        nested = {**values, cause.parameter: float(np.clip(0.0, low, high))}
         result = fit(extended, nested, method="bounded-least-squares", continuation=False,
                      final_nelder_mead=False, max_evaluations=budget)
     if result.F > baseline.F:
         # Still worse (a rugged misfit): the best extended fit known is the
         # baseline itself, with the coefficient at zero (or its prior's edge).
-        nested = {**values, cause.parameter: float(np.clip(0.0, low, high))}
         result = fit(extended, nested, continuation=False, final_nelder_mead=False,
                      max_evaluations=1)
         _say(progress, f"  refit {cause.parameter}: no better than the baseline")

@@ -411,7 +411,7 @@ class LogPosterior:
         self.extension_names = list(dict.fromkeys(free_extensions))
         # (effect, index) of each free coefficient, in the order of extension_names.
         self._extension_slots = [parse_extension_parameter(name, n) for name in self.extension_names]
-        self._start_effects = bool(np.any(self.extensions.start_offset())) or any(
+        self._has_start_effects = bool(np.any(self.extensions.start_offset())) or any(
             get_effect(effect).placed_on == "start" for effect, _ in self._extension_slots)
         priors, defaults = {}, {}
         for name, (effect, _) in zip(self.extension_names, self._extension_slots):
@@ -648,7 +648,7 @@ class LogPosterior:
                   else [list(range(k))])
         # Start effects (start_angle_error, ...) correct the start a record is
         # given or read off; a window after it, or an estimated start, has none.
-        unstarted = ([x.without_start() for x in extensions] if self._start_effects
+        unstarted = ([x.without_start() for x in extensions] if self._has_start_effects
                      else extensions)
         predictions, states = [], []
         for e, windows in zip(self.experiments, self._states):
