@@ -155,7 +155,10 @@ def test_the_hidden_cases_cover_every_effect():
         assert hidden_case(effect, 0)[0].split("[")[0] == effect
 
 
-@pytest.mark.parametrize("effect", ["stribeck_friction", "coulomb_friction"])
+@pytest.mark.parametrize("effect", [
+    "stribeck_friction",
+    # Found on the narrow secant too: a control that the wide ones do not mislead.
+    pytest.param("coulomb_friction", marks=pytest.mark.slow)])
 def test_a_friction_that_makes_a_joint_stick_is_ranked_first(effect, record_with, run):
     # 0.16 N m in joint 2 makes it stick at reversals, a signature the 2e-3 N m
     # secant misses: a hidden Stribeck friction ranked 15th of 17 on it.  The
