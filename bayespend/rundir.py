@@ -39,7 +39,6 @@ import hashlib
 import json
 import math
 import os
-import re
 import tempfile
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
