@@ -8,7 +8,8 @@ effect's name and the seed, so adding an effect adds its own cases and
 leaves every other one as it was.  The
 magnitude ranges are what this record can show: measured with the
 diagnosis, the lower ends leave the baseline at 1.03x (a sensor gain of
-0.02 in channel 2) to 2x (an offset of 0.003 rad) the noise floor, all
+0.02 in channel 2, since raised to the power study's minimal detectable
+effect) to 2x (an offset of 0.003 rad) the noise floor, all
 structured, with delta BIC of 150 to 4000 for the right extension.
 
 A stiffness in joint 1 has its own range, ten times larger: M1 absorbs most
@@ -41,7 +42,9 @@ MAGNITUDES = {
     "forcing_lag": (0.01, 0.03),          # s
     "forcing_phase": (-0.03, 0.03),       # rad; |value| >= 0.01 below
     "sensor_offset": (0.003, 0.006),      # rad, either sign
-    "sensor_gain": (0.02, 0.04),          # either sign
+    # Either sign; at least the minimal detectable effect that the power study
+    # measured here (0.036 at 20 s and 0.1 deg, README): 0.0205 went unseen.
+    "sensor_gain": (0.04, 0.08),
 }
 #: Joint 1 stiffness, see the module docstring.
 JOINT1_STIFFNESS = (1.0, 2.0)
