@@ -394,7 +394,8 @@ def forcing_from_record(record) -> Forcing | None:
     Raises
     ------
     ValueError
-        Metadata that :func:`forcing_metadata` refuses.
+        Metadata that :func:`forcing_metadata` refuses, or a drive named in
+        full with values or keys it does not take.
     """
     if record.torques is not None:
         return TabulatedTorque.from_record(record)
@@ -402,12 +403,13 @@ def forcing_from_record(record) -> Forcing | None:
     spec = None if said is None else forcing_metadata(said)
     if spec is None:
         return None
+    if spec["type"] not in ("none", "square", "sine", "table"):
+        return None  # a type no forcing has: the record does not say one
     if spec["type"] in ("square", "sine"):
         if not {"q", "freq", "phase"} <= set(spec):
             return None
         if isinstance(spec.get("joint"), float) and spec["joint"].is_integer():
             spec["joint"] = int(spec["joint"])  # free text reads every number as a float
-    try:
-        return forcing_from_dict(spec)
-    except (KeyError, TypeError, ValueError):
-        return None  # a type or keys no forcing has: the record does not say one
+    # A drive it names in full but with values or keys no drive takes is an
+    # error of the record, said as such (not "the record says no forcing").
+    return forcing_from_dict(spec)

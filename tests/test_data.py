@@ -284,8 +284,12 @@ def test_forcing_from_record_reads_columns_then_metadata():
     assert bp.forcing_from_record(text).to_dict() == bp.SineWave(1.5, 0.8, -0.2, joint=2).to_dict()
     # Prose, a drive without all its numbers, a number no drive takes: the record does not say.
     for metadata in ({}, {"forcing": "a motor, roughly square"}, {"forcing": "square q=2 freq=0.4"},
-                     {"forcing": "square q=2 freq=0.4 phase=0 duty=0.3"}):
+                     {"forcing": "triangle q=2 freq=0.4 phase=0"}):
         assert bp.forcing_from_record(bp.Record(times=times, angles=angles, metadata=metadata)) is None
-    with pytest.raises(ValueError, match="freq = "):
-        bp.forcing_from_record(bp.Record(times=times, angles=angles,
-                                         metadata={"forcing": "square q=2 freq=inf phase=0"}))
+    # A drive named in full with a number or key no drive takes is the record's error, said so.
+    for said, message in [("square q=2 freq=inf phase=0", "freq = "),
+                          ("square q=2 freq=0.4 phase=0 duty=0.3", "duty"),
+                          ("square q=2 freq=0.4 phase=0 joint=0", "joint must be a positive")]:
+        with pytest.raises(ValueError, match=message):
+            bp.forcing_from_record(bp.Record(times=times, angles=angles,
+                                             metadata={"forcing": said}))
