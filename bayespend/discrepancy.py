@@ -699,8 +699,59 @@ def _secant_drop(g, q, r_perp, non_negative):
 REFIT_SIMULATIONS_PER_PARAMETER = 50
 
 
-def _refit(lp, baseline, cause, progress):
-    """Refit with the cause's coefficient free, from the baseline and its estimate."""
+#: Largest simulation error a refitted model may carry at its step, as a share
+#: of the noise floor per channel.  An error e adds e^2 to the residuals'
+#: variance: at a tenth of the floor their rms rises by 0.5 %, well inside the
+#: 2 % excess the detection rule allows (residuals.THRESHOLDS["excess"]).
+STEP_ERROR_SHARE = 0.1
+#: Halvings of the step a refit may take to get there.
+MAX_STEP_HALVINGS = 3
+
+
+def _step_error(model, theta):
+    """Estimated rms simulation error per channel at ``model``'s step, shape (n_links,).
+
+    From the difference to the same simulation at half the step, doubled: a
+    bound for any method of order one or more (RK4 is of order four where the
+    motion is smooth, order one across a joint that sticks).
+    """
+    step = model.max_step or DEFAULT_MAX_STEP
+    coarse, ok = model.predict(theta[None])
+    fine, ok_fine = model.derive(max_step=step / 2).predict(theta[None])
+    if not (ok[0] and ok_fine[0]):
+        return np.full(model.n_links, np.inf)
+    squares = sum(np.sum((c[0] - f[0]) ** 2, axis=0) for c, f in zip(coarse, fine))
+    count = sum(c.shape[1] for c in coarse)
+    return 2.0 * np.sqrt(squares / count)
+
+
+def _resolved(model, result, floor, budget, progress):
+    """``(model, result)`` refitted at halved steps until its simulation error is small against ``floor``.
+
+    A friction that makes a joint stick is simulated at the default step with
+    an error of 0.018 deg (0.16 N m Stribeck, a record of 0.1 deg noise): the
+    true model alone then leaves channel 2 at 1.04 times the floor, and
+    whether the path called it explained hung on the last bits of the fit.
+    """
+    for _ in range(MAX_STEP_HALVINGS):
+        error = _step_error(model, result.theta)
+        if np.all(error <= STEP_ERROR_SHARE * floor):
+            break
+        step = (model.max_step or DEFAULT_MAX_STEP) / 2
+        _say(progress, f"  simulation error {np.rad2deg(error.max()):.2g} deg at the step: "
+                       f"refitting at max_step {step:g} s")
+        model = model.derive(max_step=step)
+        result = fit(model, _values_for(model, result.values), continuation=False,
+                     final_nelder_mead=False, max_evaluations=budget)
+    return model, result
+
+
+def _refit(lp, baseline, cause, progress, floor):
+    """Refit with the cause's coefficient free, from the baseline and its estimate.
+
+    ``floor`` (rad, per channel) sets how small the refit's simulation error
+    must be (:func:`_resolved`).
+    """
     extended = _with_free(lp, [cause.parameter], refit=True)
     budget = REFIT_SIMULATIONS_PER_PARAMETER * (extended.n_dim + 1)
     if cause.parameter == WINDOW_STARTS:
@@ -742,6 +793,7 @@ def _refit(lp, baseline, cause, progress):
                      max_evaluations=1)
         _say(progress, f"  refit {cause.parameter}: no better than the baseline")
     else:
+        extended, result = _resolved(extended, result, floor, budget, progress)
         _say(progress, f"  refit {cause.parameter}: {cause.parameter} = "
                        f"{result.values[cause.parameter]:.4g}")
     return extended, result
@@ -894,7 +946,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     for cause in causes[:int(n_confirm)] + group:
         if cause.score <= 0:
             continue
-        extended, result = _refit(lp, baseline, cause, progress)
+        extended, result = _refit(lp, baseline, cause, progress, floor)
         ll = _log_likelihood(extended, result.theta)
         before = _base_log_likelihood(lp, ll_base, result, cause.parameter)
         cause.refit = result
@@ -1177,7 +1229,7 @@ class PathSearch:
         for cause in causes[:self.n_confirm] + group:
             if cause.score <= 0:
                 continue
-            model, result = _refit(state.model, state.fit, cause, self.progress)
+            model, result = _refit(state.model, state.fit, cause, self.progress, 1.0 / self.weights)
             ll = _log_likelihood(model, result.theta)
             before = _base_log_likelihood(state.model, state.log_likelihood, result,
                                           cause.parameter)

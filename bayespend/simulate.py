@@ -38,6 +38,64 @@ MAX_SAMPLES = 20_000_000
 #: path): an extreme drive frequency or a long record is refused, not run for hours.
 MAX_STEPS = 200_000_000
 
+#: Environment variable of the rounding probe: a positive integer k moves every
+#: finite, nonzero parameter the compiled kernels take (mu) by k ulp, up or
+#: down as the value's own bits say.  (Not the initial state: the first output
+#: sample is that state, exactly.)  The same input is always
+#: moved the same way, so every path (scalar, lanes, per-simulation batch)
+#: still sees the same numbers, while every result differs from an unprobed
+#: run by rounding alone, as it does on another processor.  CI runs the fast
+#: tier once with it (docs/design.md, "Rounding"): a test that flips under it
+#: tests the last bits of a sum, not the method.
+ROUNDING_PROBE_VARIABLE = "BAYESPEND_ROUNDING_PROBE"
+
+
+def _rounding_probe_ulps() -> int:
+    text = os.environ.get(ROUNDING_PROBE_VARIABLE, "").strip()
+    if not text:
+        return 0
+    try:
+        ulps = int(text)
+    except ValueError:
+        raise ValueError(f"{ROUNDING_PROBE_VARIABLE} must be a whole number of ulps, got {text!r}") from None
+    if not 0 <= ulps <= 1000:
+        raise ValueError(f"{ROUNDING_PROBE_VARIABLE} must be 0 to 1000 ulps, got {ulps}")
+    return ulps
+
+
+_PROBE_ULPS = _rounding_probe_ulps()
+# Fibonacci hashing: the top bit of bits * 2^64/phi decides the direction, so
+# neighbouring values move independently.
+_PROBE_HASH = np.uint64(0x9E3779B97F4A7C15)
+
+
+def probed(x, ulps=None):
+    """``x`` moved by the rounding probe (:data:`ROUNDING_PROBE_VARIABLE`); ``x`` itself when it is off.
+
+    Parameters
+    ----------
+    x : ndarray of float64
+        Kernel inputs, any shape; C-contiguous.
+    ulps : int, optional
+        Ulps to move by; the environment's setting by default.
+
+    Returns
+    -------
+    ndarray, same shape
+        A new array when moved.  Zeros, infinities and NaN stay as they are.
+    """
+    ulps = _PROBE_ULPS if ulps is None else ulps
+    if not ulps:
+        return x
+    x = np.ascontiguousarray(x, dtype=float)
+    up = ((x.view(np.uint64) * _PROBE_HASH) >> np.uint64(63)).astype(bool)
+    toward = np.where(up, np.inf, -np.inf)
+    moved = x.copy()
+    for _ in range(ulps):
+        moved = np.nextafter(moved, toward)
+    return np.where(np.isfinite(x) & (x != 0.0), moved, x)
+
+
 _MESSAGES = {
     _kernels.STATUS_OK: "The integration finished.",
     _kernels.STATUS_NOT_POSITIVE_DEFINITE: "The mass matrix is not positive definite",
@@ -299,7 +357,7 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
         angles = np.empty((times.size, n))
         rates = np.empty((times.size, n))
         status, n_rhs, t_fail = _kernels.integrate(
-            mu, n, terms, codes, slots, coefs[0], pars, acts, ext.forcing_lag, kind, fpar, tab_t, tab_u, breaks,
+            probed(mu), n, terms, codes, slots, coefs[0], pars, acts, ext.forcing_lag, kind, fpar, tab_t, tab_u, breaks,
             times, t0, state0, max_step, angles, rates, *_kernels.scratch(n))
         message = _MESSAGES[status] + ("" if status == 0 else f" at t = {t_fail:.6g} s.")
         return SimulationResult(times, angles, rates, int(status), message, int(n_rhs),
@@ -372,6 +430,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1], max_step)
     terms, codes, slots, coefs, pars, acts = kernel_layout(exts)
     lags = np.array([e.forcing_lag for e in exts])
+    mus = probed(mus)
     angles = np.empty((k, times.size, n))
     rates = np.empty((k, times.size, n))
     status = np.empty(k, dtype=np.int64)

@@ -3,9 +3,10 @@ against the scalar kernel that :func:`bayespend.simulate` runs.
 
 Each lane takes the scalar kernel's steps and only sin and cos differ (by an
 ulp at most), so a simulation in a batch must match the one run alone to
-rounding: 1e-12 rad is a thousand times the differences measured over these
-10-s runs (about 1e-15 rad; 2e-12 for a single link turning over), and a
-term, drive or lag handled wrongly costs 1e-6 rad or far more.
+rounding, within the bound that tests/rounding.py derives from that ulp for
+each trajectory (about 1e-10 to 1e-9 rad over these 10-s runs; measured differences
+are about 1e-15 rad), while a term, drive or lag handled wrongly costs
+1e-6 rad or far more.
 """
 
 import math
@@ -19,9 +20,10 @@ import bayespend as bp
 from bayespend._kernels import LANES, SINCOS_LIMIT, lane_sincos
 from bayespend.extensions import BasisFactor, register_torque_term, unregister
 
+from rounding import FLOW_GROWTH, flow_growth, lane_bounds
+
 TIMES = np.arange(1001) * 0.01
 SQUARE = bp.SquareWave(0.8, 0.4, 0.163)
-ATOL_ANGLES, ATOL_RATES = 1e-12, 1e-11
 
 
 @njit
@@ -123,14 +125,29 @@ def batch_and_alone(n, forcing, extensions=None, *, k=10, mus=None, times=TIMES)
     return batch, alone
 
 
-def assert_same_simulations(batch, alone, rows=None):
-    """Batch rows ``rows`` (all by default) are ``alone``'s simulations, to rounding."""
+def assert_same_simulations(batch, alone, rows=None, mus=None):
+    """Batch rows ``rows`` (all by default) are ``alone``'s simulations of ``mus``, to rounding.
+
+    ``mus`` defaults to the first of ``MUS[n]``; the bound is
+    :func:`rounding.lane_bounds` of each row's trajectory.
+    """
     rows = range(len(alone)) if rows is None else rows
+    mus = MUS[batch.angles.shape[2]][:len(alone)] if mus is None else mus
     assert batch.status.tolist() == [a.status for a in alone]
     assert batch.n_rhs.tolist() == [a.n_rhs for a in alone]
     for i in rows:
-        np.testing.assert_allclose(batch.angles[i], alone[i].angles, rtol=0, atol=ATOL_ANGLES)
-        np.testing.assert_allclose(batch.rates[i], alone[i].rates, rtol=0, atol=ATOL_RATES)
+        angle_bound, rate_bound = lane_bounds(mus[i], alone[i])
+        np.testing.assert_allclose(batch.angles[i], alone[i].angles, rtol=0, atol=angle_bound)
+        np.testing.assert_allclose(batch.rates[i], alone[i].rates, rtol=0, atol=rate_bound)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+@pytest.mark.parametrize("drive", ["square", "sine", "none"])
+def test_the_flow_does_not_amplify_a_small_error_past_the_bound_s_assumption(n, drive):
+    # The assumption of tests/rounding.py's bound, measured where the
+    # comparisons here run: an error in the state grows at most FLOW_GROWTH
+    # times (measured: 1.2-2 for one link, 10.7 for four).
+    assert flow_growth(MUS[n][0], DRIVES[drive], TIMES, Y0[n]) <= FLOW_GROWTH
 
 
 def assert_lanes_differ_from_scalar(batch, alone):
@@ -230,7 +247,8 @@ def test_uneven_output_times_an_earlier_start_and_a_state_per_lane_match_the_sca
     for i in range(10):
         alone = bp.simulate(MUS[3][i], SINE, times, y0=y0s[i], t0=0.5)
         assert batch.n_rhs[i] == alone.n_rhs
-        np.testing.assert_allclose(batch.angles[i], alone.angles, rtol=0, atol=ATOL_ANGLES)
+        np.testing.assert_allclose(batch.angles[i], alone.angles, rtol=0,
+                                   atol=lane_bounds(MUS[3][i], alone)[0])
 
 
 def test_a_failing_lane_fails_as_alone_and_leaves_the_others_alone():
@@ -244,7 +262,7 @@ def test_a_failing_lane_fails_as_alone_and_leaves_the_others_alone():
     batch, alone = batch_and_alone(3, SQUARE, mus=mus, times=times)
     assert batch.status.tolist() == [0, 0, 0, 1, 0, 0, 2, 0, 0, 0]
     ok = [0, 1, 2, 4, 5, 7, 8, 9]
-    assert_same_simulations(batch, alone, rows=ok)
+    assert_same_simulations(batch, alone, rows=ok, mus=mus)
     for i in (3, 6):
         failed_from = np.flatnonzero(np.isnan(alone[i].angles[:, 0]))[0]
         assert failed_from > 0

@@ -19,6 +19,8 @@ import bayespend as bp
 from bayespend.discrepancy import diagnose
 from bayespend.extensions import BasisFactor, extension_parameters, register_torque_term
 from bayespend.likelihood import Experiment, LogPosterior
+
+from rounding import lane_bounds
 from test_discrepancy import GENERATOR_STEP, TIMES
 from test_discrepancy import MAGNITUDES as HIDDEN_MAGNITUDES
 
@@ -159,7 +161,9 @@ def test_a_stribeck_basis_term_is_the_stribeck_friction():
     basis = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={term.name: [0, -0.03, 0]})
     library = bp.simulate(bp.PAPER_PARAMS, drive, times,
                           extensions={"stribeck_friction": [0, 0.03, 0]})
-    np.testing.assert_allclose(basis.angles, library.angles, atol=1e-12)
+    # One formula written twice: rounding alone, within tests/rounding.py's bound.
+    np.testing.assert_allclose(basis.angles, library.angles, rtol=0,
+                               atol=lane_bounds(bp.PAPER_PARAMS, library)[0])
 
 
 def test_a_clock_offset_of_the_drive_is_its_phase_shift():
@@ -177,9 +181,11 @@ def test_a_clock_offset_of_the_drive_is_its_phase_shift():
     # A batch of different offsets runs as one batch per drive phase.
     batch = bp.simulate_batch(np.array([bp.PAPER_PARAMS] * 3), drive, times,
                               extensions=[{"forcing_delay": dt}, {}, {"forcing_delay": dt}])
-    # Rounding alone between the batch kernel and simulate's (its own sin and cos).
-    np.testing.assert_allclose(batch.angles[0], delayed.angles, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(batch.angles[2], delayed.angles, rtol=0, atol=1e-12)
+    # Rounding alone between the batch kernel and simulate's (its own sin and
+    # cos), within tests/rounding.py's bound.
+    bound = lane_bounds(bp.PAPER_PARAMS, delayed)[0]
+    np.testing.assert_allclose(batch.angles[0], delayed.angles, rtol=0, atol=bound)
+    np.testing.assert_allclose(batch.angles[2], delayed.angles, rtol=0, atol=bound)
     assert np.abs(batch.angles[1] - delayed.angles).max() > 1e-3
 
 

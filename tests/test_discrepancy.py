@@ -158,26 +158,33 @@ def test_the_hidden_cases_cover_every_effect():
         assert hidden_case(effect, 0)[0].split("[")[0] == effect
 
 
-@pytest.mark.parametrize("effect", [
-    "stribeck_friction",
+@pytest.mark.parametrize("effect, seed", [
+    ("stribeck_friction", 5),
+    # Other draws of the noise: named in each (0.1587-0.1601), on this
+    # machine and under the rounding probe; before the step check, whether
+    # seed 5 was named depended on the processor.
+    *(pytest.param("stribeck_friction", seed, marks=pytest.mark.slow) for seed in (6, 7, 8, 9)),
     # Found on the narrow secant too: a control that the wide ones do not mislead.
-    pytest.param("coulomb_friction", marks=pytest.mark.slow)])
-def test_a_friction_that_makes_a_joint_stick_is_ranked_first(effect, record_with, run):
+    pytest.param("coulomb_friction", 5, marks=pytest.mark.slow)])
+def test_a_friction_that_makes_a_joint_stick_is_ranked_first(effect, seed, record_with, run):
     # 0.16 N m in joint 2 makes it stick at reversals, a signature the 2e-3 N m
     # secant misses: a hidden Stribeck friction ranked 15th of 17 on it.  The
     # wide secants (FRICTION_WIDE_STEPS) rank it first and start its refit
     # near the truth, and its refit by continuation reaches the noise floor,
     # so it is named.
     value = 0.16
-    _, d = run(record_with({effect: [0.0, value, 0.0]}, 5))
+    _, d = run(record_with({effect: [0.0, value, 0.0]}, seed))
     assert d.ranked[0].parameter == f"{effect}[2]", [c.parameter for c in d.ranked[:5]]
     named = d.named_cause
     assert named is not None and list(named["parameters"]) == [f"{effect}[2]"]
+    # At the default step (0.01 s) the fast path simulates the sticking joint
+    # 0.018 deg rms off, enough to keep even the true model above the floor
+    # (channel 2 at 1.04x): the refit halves the step until its simulation
+    # error is a tenth of the floor (discrepancy.STEP_ERROR_SHARE).
+    assert d.final.model.max_step < 0.01
     # Within 2 %, not within its interval: the Laplace interval of a sticking
-    # friction is narrower than its error (Stribeck: 0.15926, 99.9 % interval
-    # +-1.1e-4, beside two small terms the path also took); a fit of it alone
-    # from the truth gives 0.16001 +- 0.00015.  Before the wide secants and
-    # the continuation refit it was not named at all.
+    # friction is narrower than its error (Stribeck: 0.1592, 99.9 % interval
+    # +-1.1e-4); a fit of it alone from the truth gives 0.16001 +- 0.00015.
     assert named["parameters"][f"{effect}[2]"] == pytest.approx(value, rel=0.02), named
 
 

@@ -8,6 +8,8 @@ import bayespend as bp
 from bayespend.likelihood import Experiment, LogPosterior, state_from_record
 from bayespend.priors import LogUniform, Normal
 
+from rounding import lane_bounds, log_likelihood_bound
+
 TIMES = np.arange(1001) * 0.01
 DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
 NOISE = np.deg2rad(0.2)
@@ -127,7 +129,20 @@ def test_vectorised_equals_single(record):
     rng = np.random.default_rng(2)
     thetas = true_theta(lp, sigma=NOISE) + 0.001 * rng.standard_normal((5, lp.n_dim))
     batch = lp(thetas)
-    np.testing.assert_allclose(batch, [lp.single(t) for t in thetas], rtol=1e-12)
+    single = np.array([lp.single(t) for t in thetas])
+    # The batch runs in the lanes, single through the scalar kernel: they
+    # differ by rounding alone, bounded from the arithmetic (tests/rounding.py),
+    # not from one processor's run (1.1e-12 relative on one, 1e-15 on another).
+    sigma = lp.to_natural(thetas)["sigma"]
+    for k, theta in enumerate(thetas):
+        mu = lp.mu(theta[None])[0]
+        alone = bp.simulate(mu, DRIVE, TIMES)
+        angle_bound, _ = lane_bounds(mu, alone)
+        pointwise = lp.log_likelihood_pointwise(theta[None])["record"]
+        bound = log_likelihood_bound(lp.residuals(theta)[0], sigma[k], angle_bound, pointwise)
+        assert abs(batch[k] - single[k]) <= bound, (k, batch[k] - single[k], bound)
+        # Rounding's share, below what a wrong simulation (1e-6 rad or more) costs.
+        assert angle_bound < 1e-7
     with pytest.raises(ValueError, match="13 columns"):
         lp(thetas[:, :5])
 
