@@ -195,8 +195,9 @@ def test_a_lag_shorter_than_the_step_is_stable_and_accurate(lag, drive):
     # exact u into the stages instead.  Measured error at the default step,
     # square drive: 8 % of the effect for T = 1 ms, under 1 % for 5 ms (stage
     # values taken plainly from the exact u, without the Simpson-matched mid
-    # value: 57 %); sine drive: under 1 % for both.
-    times = np.arange(2001) * 0.01
+    # value: 57 %); sine drive: under 1 % for both.  Over 10 s, as over 20 s
+    # (8.2 % for T = 1 ms): the error is set by each switch, not by the length.
+    times = np.arange(1001) * 0.01
     ext = {"forcing_lag": lag}
     fast = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext)
     reference = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext,
