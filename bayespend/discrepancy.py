@@ -144,6 +144,7 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     # A clock offset is a phase shift 2 pi freq dt: with one drive frequency
     # it is forcing_phase exactly, and only records at several tell them apart.
     frequencies = {e.forcing.freq for e in lp.experiments if isinstance(e.forcing, PeriodicDrive)}
+    compiled = all(e.forcing.compiled for e in lp.experiments if isinstance(e.forcing, PeriodicDrive))
     # Joints and channels whose angle turns over in some record: a stiffness
     # or a gain on an unwrapped angle means nothing there.
     turning = {"joint": {j for e in lp.experiments for j in e.record.turning_joints},
@@ -168,6 +169,8 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
             continue  # found by the out-of-library search, not a library candidate
         if effect == "forcing_delay" and len(frequencies) < 2:
             continue
+        if effect == "forcing_lag" and not compiled:
+            continue  # the lag acts on the compiled square and sine drives alone
         if name not in lp.extension_names:
             names.append(name)
     return names

@@ -14,10 +14,18 @@ built-in forcings have compiled forms; any other subclass only defines
 :meth:`Forcing.joint_torques` (and :meth:`Forcing.breakpoints` where it jumps)
 and runs on the fast path as its torque sampled on a fine uniform grid,
 never as zero torque.
+
+The contract with records and run folders (:meth:`Forcing.to_dict`,
+:func:`forcing_from_dict`): a subclass that sets ``type_name`` is
+registered under it in :data:`FORCING_TYPES` when the class is created, and
+is rebuilt from its description as ``cls(**parameters)``.  A forcing whose
+class is not registered refuses :meth:`Forcing.to_dict`, so that nothing
+writes it down as some other forcing.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import re
@@ -39,7 +47,16 @@ __all__ = [
     "forcing_from_dict",
     "forcing_from_record",
     "forcing_metadata",
+    "FORCING_TYPES",
+    "joint_torques_at",
+    "breakpoints_at",
 ]
+
+#: Registered forcing classes by ``type_name``: what :func:`forcing_from_dict`,
+#: record metadata and run folders can name.
+FORCING_TYPES: dict[str, type] = {}
+
+_TYPE_NAME = re.compile(r"[a-z][a-z0-9_]*")
 
 #: Sampling step of a forcing without a compiled form, as a fraction of the
 #: simulator's step: linear interpolation between samples then misses a
@@ -77,12 +94,34 @@ class Forcing:
     is created.
     """
 
+    #: The name records and run folders give this forcing; set it to register
+    #: the class (:data:`FORCING_TYPES`).
+    type_name = None
+
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if (cls.joint_torques is Forcing.joint_torques
                 and cls.kernel_form is Forcing.kernel_form):
             raise TypeError(f"{cls.__name__} must define joint_torques (the torque in each "
                             "joint as a function of time)")
+        name = cls.__dict__.get("type_name")
+        if name is None:
+            return
+        if not isinstance(name, str) or not _TYPE_NAME.fullmatch(name):
+            raise ValueError(f"{cls.__name__}.type_name must be lower-case letters, digits and "
+                             f"underscores, starting with a letter; got {name!r}")
+        known = FORCING_TYPES.get(name)
+        if known is not None and (known.__module__, known.__qualname__) != (cls.__module__,
+                                                                            cls.__qualname__):
+            raise ValueError(f"type_name {name!r} of {cls.__qualname__} is taken by "
+                             f"{known.__module__}.{known.__qualname__}")
+        # The same class defined again (a notebook cell run twice) replaces itself.
+        FORCING_TYPES[name] = cls
+
+    @classmethod
+    def registered(cls) -> bool:
+        """Whether this class is the one :data:`FORCING_TYPES` holds under its ``type_name``."""
+        return cls.type_name is not None and FORCING_TYPES.get(cls.type_name) is cls
 
     def joint_torques(self, t, n_links: int, *, phase_shift: float = 0.0) -> np.ndarray:
         """Torques acting in the joints.
@@ -111,11 +150,30 @@ class Forcing:
         return np.empty(0)
 
     def to_dict(self) -> dict:
-        """JSON-serialisable description; inverse of :func:`forcing_from_dict`."""
-        return {"type": "none"}
+        """JSON-serialisable description; inverse of :func:`forcing_from_dict`.
+
+        ``{"type": type_name, **parameters}``, the parameters those of the
+        constructor.  A subclass with parameters defines it.
+
+        Raises
+        ------
+        TypeError
+            The class is not registered (no ``type_name`` of its own), or has
+            parameters it does not describe.
+        """
+        self._check_registered()
+        raise TypeError(f"{type(self).__name__} must define to_dict: its type_name and the "
+                        "parameters its constructor takes")
+
+    def _check_registered(self):
+        if not type(self).registered():
+            raise TypeError(
+                f"{type(self).__name__} is not a registered forcing, so no record or run folder "
+                "can name it: give the class a type_name of its own (and a to_dict of its "
+                "constructor's parameters)")
 
     def kernel_form(self, n_links: int, t_start: float, t_end: float, *,
-                    max_step: float) -> KernelForcing:
+                    max_step: float, phase_shift: float = 0.0) -> KernelForcing:
         """This forcing as the compiled kernels take it, on ``[t_start, t_end]``.
 
         Without a compiled form of its own, the torque of :meth:`joint_torques`
@@ -130,6 +188,8 @@ class Forcing:
             The simulated interval (s).
         max_step : float
             Largest step of the simulator (s).
+        phase_shift : float
+            Added to a drive's phase (the ``forcing_phase`` extension).
 
         Returns
         -------
@@ -138,7 +198,7 @@ class Forcing:
         step = SAMPLING_FRACTION * max_step
         count = max(2, int(np.ceil((t_end - t_start) / step)) + 2)
         grid = t_start + step * np.arange(count)
-        torques = np.asarray(self.joint_torques(grid, n_links), dtype=float)
+        torques = np.asarray(joint_torques_at(self, grid, n_links, phase_shift), dtype=float)
         if torques.shape != (count, n_links) or not np.all(np.isfinite(torques)):
             raise ValueError(f"{type(self).__name__}.joint_torques must return finite torques "
                              f"of shape (len(t), n_links), got shape {torques.shape}")
@@ -146,17 +206,63 @@ class Forcing:
                              np.array([t_start, step]), np.ascontiguousarray(torques))
 
     def __repr__(self):
-        args = ", ".join(f"{k}={v!r}" for k, v in self.to_dict().items() if k != "type")
+        try:
+            items = self.to_dict().items()
+        except TypeError:  # not registered: nothing to describe it by
+            return f"{type(self).__name__}()"
+        args = ", ".join(f"{k}={v!r}" for k, v in items if k != "type")
         return f"{type(self).__name__}({args})"
+
+
+def _takes_phase_shift(method) -> bool:
+    parameters = inspect.signature(method).parameters.values()
+    return any(p.name == "phase_shift" or p.kind is p.VAR_KEYWORD for p in parameters)
+
+
+def breakpoints_at(forcing: Forcing, t_start: float, t_end: float,
+                   phase_shift: float = 0.0) -> np.ndarray:
+    """``forcing.breakpoints(t_start, t_end)``, shifted by ``phase_shift`` as :func:`joint_torques_at` is."""
+    if phase_shift == 0.0:
+        return np.asarray(forcing.breakpoints(t_start, t_end), dtype=float)
+    if not _takes_phase_shift(forcing.breakpoints):
+        raise ValueError(f"forcing_phase and forcing_delay shift the drive's phase, but "
+                         f"{type(forcing).__name__}.breakpoints takes no phase_shift")
+    return np.asarray(forcing.breakpoints(t_start, t_end, phase_shift=phase_shift), dtype=float)
+
+
+def joint_torques_at(forcing: Forcing, t, n_links: int, phase_shift: float = 0.0) -> np.ndarray:
+    """``forcing.joint_torques(t, n_links)``, its phase shifted by ``phase_shift`` where not zero.
+
+    A subclass's ``joint_torques(t, n_links)`` need not take ``phase_shift``
+    (CONTRIBUTING's recipe): it is then called without it, and a shift it
+    cannot take is refused rather than dropped.
+
+    Raises
+    ------
+    ValueError
+        A non-zero ``phase_shift`` for a ``joint_torques`` that takes none.
+    """
+    if phase_shift == 0.0:
+        return forcing.joint_torques(t, n_links)
+    if not _takes_phase_shift(forcing.joint_torques):
+        raise ValueError(f"forcing_phase and forcing_delay shift the drive's phase, but "
+                         f"{type(forcing).__name__}.joint_torques takes no phase_shift")
+    return forcing.joint_torques(t, n_links, phase_shift=phase_shift)
 
 
 class NoForcing(Forcing):
     """No drive: free swing."""
 
+    type_name = "none"
+
     def joint_torques(self, t, n_links, *, phase_shift=0.0):
         return np.zeros(np.shape(t) + (n_links,))
 
-    def kernel_form(self, n_links, t_start, t_end, *, max_step):
+    def to_dict(self):
+        self._check_registered()
+        return {"type": "none"}
+
+    def kernel_form(self, n_links, t_start, t_end, *, max_step, phase_shift=0.0):
         return KernelForcing(KIND_NONE, np.zeros(4), np.zeros(1), np.zeros((1, n_links)))
 
 
@@ -165,12 +271,26 @@ class PeriodicDrive(Forcing):
 
     The base of :class:`SquareWave` and :class:`SineWave`; the drive
     extensions (``forcing_lag``, ``forcing_phase``) act on these.  A subclass
-    defines ``_drive(t, phase_shift)`` (the torque), ``kind`` (its compiled
-    code) and ``type_name``.
+    defines ``_drive(t, phase_shift)`` (the torque in the driven joint) or
+    ``joint_torques``, and ``type_name`` to be named in records and run
+    folders.  The built-in ones set ``kind``, their compiled code; any other
+    runs on the fast path sampled (:meth:`Forcing.kernel_form`), its phase
+    shifted as on the SciPy path, while ``forcing_lag``, which only the
+    compiled drives carry, is refused for it.
     """
 
     kind = None
-    type_name = None
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls._drive is PeriodicDrive._drive and cls.joint_torques is PeriodicDrive.joint_torques:
+            raise TypeError(f"{cls.__name__} must define _drive(t, phase_shift), the torque in "
+                            "the driven joint, or joint_torques")
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the kernels have this drive's own form (square and sine); else it is sampled."""
+        return self.kind is not None
 
     def __init__(self, q: float, freq: float, phase: float = 0.0, *, joint: int = 1):
         for name, value in (("q", q), ("freq", freq), ("phase", phase)):
@@ -200,12 +320,17 @@ class PeriodicDrive(Forcing):
         return out
 
     def to_dict(self):
+        self._check_registered()
         return {"type": self.type_name, "q": self.q, "freq": self.freq,
                 "phase": self.phase, "joint": self.joint}
 
-    def kernel_form(self, n_links, t_start, t_end, *, max_step):
+    def kernel_form(self, n_links, t_start, t_end, *, max_step, phase_shift=0.0):
         self._check_joint(n_links)
-        params = np.array([self.q, self.freq, self.phase, self.joint - 1], dtype=float)
+        if not self.compiled:
+            return super().kernel_form(n_links, t_start, t_end, max_step=max_step,
+                                       phase_shift=phase_shift)
+        params = np.array([self.q, self.freq, self.phase + phase_shift, self.joint - 1],
+                          dtype=float)
         return KernelForcing(self.kind, params, np.zeros(1), np.zeros((1, n_links)))
 
 
@@ -266,6 +391,8 @@ class TabulatedTorque(Forcing):
         Torque in each joint (N m); a 1-D array is the torque in joint 1.
     """
 
+    type_name = "table"
+
     def __init__(self, times, torques):
         times = np.asarray(times, dtype=float)
         torques = np.asarray(torques, dtype=float)
@@ -309,20 +436,20 @@ class TabulatedTorque(Forcing):
         return self.times[(self.times > t_start) & (self.times < t_end)]
 
     def to_dict(self):
+        self._check_registered()
         return {"type": "table", "times": self.times.tolist(), "torques": self.torques.tolist()}
 
     def __repr__(self):
         return (f"TabulatedTorque({self.times.size} samples, t = {self.times[0]:g}.."
                 f"{self.times[-1]:g} s, {self.torques.shape[1]} joint(s))")
 
-    def kernel_form(self, n_links, t_start, t_end, *, max_step):
+    def kernel_form(self, n_links, t_start, t_end, *, max_step, phase_shift=0.0):
         return KernelForcing(KIND_TABLE, np.zeros(4), self.times, self._padded(n_links))
 
 
 def forcing_from_dict(spec: dict) -> Forcing:
-    """Build a forcing from the output of :meth:`Forcing.to_dict`."""
-    builders = {"none": NoForcing, "square": SquareWave, "sine": SineWave, "table": TabulatedTorque}
-    return build(spec, builders, "forcing")
+    """Build a forcing from the output of :meth:`Forcing.to_dict`: any type in :data:`FORCING_TYPES`."""
+    return build(spec, FORCING_TYPES, "forcing")
 
 
 #: Free-text forcing metadata: ``square q=2 freq=0.4 phase=0.163``.
@@ -403,9 +530,9 @@ def forcing_from_record(record) -> Forcing | None:
     spec = None if said is None else forcing_metadata(said)
     if spec is None:
         return None
-    if spec["type"] not in ("none", "square", "sine", "table"):
+    if spec["type"] not in FORCING_TYPES:
         return None  # a type no forcing has: the record does not say one
-    if spec["type"] in ("square", "sine"):
+    if issubclass(FORCING_TYPES[spec["type"]], PeriodicDrive):
         if not {"q", "freq", "phase"} <= set(spec):
             return None
         if isinstance(spec.get("joint"), float) and spec["joint"].is_integer():

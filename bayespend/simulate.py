@@ -21,7 +21,8 @@ import numpy as np
 
 from . import _kernels
 from .extensions import Extensions, kernel_layout
-from .forcing import Forcing, NoForcing, PeriodicDrive, SquareWave
+from .forcing import (Forcing, NoForcing, PeriodicDrive, SquareWave, breakpoints_at,
+                      joint_torques_at)
 from .model import generalized_forces, mass_matrix, n_links_from_params
 
 __all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
@@ -229,8 +230,13 @@ def _check_forcing(forcing, ext):
         raise TypeError(f"forcing must be a bayespend Forcing, got {type(forcing).__name__}")
     if ((ext.forcing_lag or ext.forcing_phase or ext.forcing_delay)
             and not isinstance(forcing, PeriodicDrive)):
-        raise ValueError("forcing_lag, forcing_phase and forcing_delay act on a square or sine "
-                         f"drive, not on {type(forcing).__name__}")
+        raise ValueError("forcing_lag, forcing_phase and forcing_delay act on a periodic drive "
+                         f"(PeriodicDrive), not on {type(forcing).__name__}")
+    if ext.forcing_lag and not forcing.compiled:
+        # The lag's exact solution lives in the kernels' square and sine forms;
+        # a sampled drive would run unlagged on the fast path.
+        raise ValueError(f"forcing_lag acts on the square and sine drives, not on "
+                         f"{type(forcing).__name__}, which the fast path samples")
     return forcing
 
 
@@ -299,11 +305,10 @@ def _check_max_step(max_step):
 
 
 def _kernel_inputs(forcing, ext, n, t0, t_end, max_step):
-    form = forcing.kernel_form(n, t0, t_end, max_step=max_step)
-    fpar = np.array(form.params, dtype=float)
     shift = _phase_shift(forcing, ext)
-    fpar[2] += shift
-    breaks = np.array(forcing.breakpoints(t0, t_end, phase_shift=shift), dtype=float)
+    form = forcing.kernel_form(n, t0, t_end, max_step=max_step, phase_shift=shift)
+    fpar = np.array(form.params, dtype=float)
+    breaks = np.array(breakpoints_at(forcing, t0, t_end, shift), dtype=float)
     # Writable copies, as _check_times says why (a forcing's tables are read-only).
     return (form.kind, fpar, np.array(form.table_times, dtype=float),
             np.array(form.table_torques, dtype=float), breaks)
@@ -509,7 +514,7 @@ def _piece_torque(forcing, n, t_start, t_end, phase_shift):
         # Constant on the piece; reading it at an end would hit the jump.
         level = forcing.joint_torques(0.5 * (t_start + t_end), n, phase_shift=phase_shift)
         return lambda t: level
-    return lambda t: forcing.joint_torques(t, n, phase_shift=phase_shift)
+    return lambda t: joint_torques_at(forcing, t, n, phase_shift)
 
 
 def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
@@ -537,7 +542,7 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
         return np.concatenate([omega, accel, [du]])
 
     shift = _phase_shift(forcing, ext)
-    edges = np.concatenate([[t0], forcing.breakpoints(t0, times[-1], phase_shift=shift),
+    edges = np.concatenate([[t0], breakpoints_at(forcing, t0, times[-1], shift),
                             [times[-1]]])
     angles = np.full((times.size, n), np.nan)
     rates = np.full((times.size, n), np.nan)

@@ -66,12 +66,16 @@ def synthetic_record(mu, forcing=None, times=None, *, y0=None, noise_sd=0.0, see
     metadata = {
         "source": "synthetic (bayespend.synthetic_record)",
         "mu": json.dumps(params_to_dict(mu)),
-        "forcing": json.dumps(forcing.to_dict()) if not isinstance(forcing, TabulatedTorque)
-        else "table (tau columns)",
         "noise_sd_rad": json.dumps(noise_sd.tolist()),
         "seed": str(seed) if isinstance(seed, (int, np.integer)) else "none",
         "y0": json.dumps(np.zeros(2 * n).tolist() if y0 is None else np.asarray(y0, float).tolist()),
     }
+    if isinstance(forcing, TabulatedTorque):
+        metadata["forcing"] = "table (tau columns)"
+    elif type(forcing).registered():
+        metadata["forcing"] = json.dumps(forcing.to_dict())
+    # Else no name to write it under: the record leaves its forcing unsaid
+    # (read back, it asks for one) rather than naming another.
     if ext.to_dict():
         metadata["extensions"] = json.dumps(ext.to_dict())
     return Record(times=result.times, angles=angles,

@@ -188,6 +188,6 @@ def test_periodic_drives_share_a_public_base():
     assert isinstance(bp.SquareWave(1.0, 0.5), bp.PeriodicDrive)
     assert isinstance(bp.SineWave(1.0, 0.5), bp.PeriodicDrive)
     assert not isinstance(bp.NoForcing(), bp.PeriodicDrive)
-    with pytest.raises(ValueError, match="act on a square or sine drive"):
+    with pytest.raises(ValueError, match="act on a periodic drive"):
         bp.simulate(bp.PAPER_PARAMS, Chirp(1.0, 0.3, 0.9, 10.0), [0.0, 0.1],
                     extensions={"forcing_lag": 0.01})

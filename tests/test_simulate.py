@@ -324,7 +324,7 @@ def test_failures_are_reported_not_hidden():
     ({"max_step": 0.0}, "max_step must be positive"),
     ({"extensions": {"magnetic": 1.0}}, "unknown extension"),
     ({"extensions": {"coulomb_friction": [1.0, 2.0]}}, "needs 3 entries"),
-    ({"extensions": {"forcing_lag": 0.1}, "forcing": bp.NoForcing()}, "act on a square or sine"),
+    ({"extensions": {"forcing_lag": 0.1}, "forcing": bp.NoForcing()}, "act on a periodic drive"),
     ({"forcing": bp.SquareWave(1.0, 0.5, joint=4)}, "joint 4"),
 ])
 def test_bad_input_is_rejected(kwargs, match):
