@@ -155,9 +155,18 @@ def torque_basis_term(t, y, n, j, coef, par, drive):
     return value
 
 
-#: The built-in terms; code k of the kernels is BUILTIN_TERMS[k].
+#: The built-in terms; code k of the kernels is BUILTIN_TERMS[k].  Each is
+#: dispatched by :func:`_builtin_term`; those in LANE_TERMS also by
+#: :func:`_lane_term`, and the batch runs the others (and a batch holding
+#: any of them) through the per-simulation kernel.  An entry added here and
+#: not to _builtin_term makes every simulation with it fail (NaN torques,
+#: status "diverged"), never run as another term.
 BUILTIN_TERMS = (coulomb_friction_term, quadratic_drag_term, joint_stiffness_term,
                  stribeck_friction_term, torque_bias_term, torque_basis_term)
+#: The built-in terms :func:`_lane_term` computes lane-wise.
+LANE_TERMS = (quadratic_drag_term, joint_stiffness_term, torque_bias_term, torque_basis_term)
+#: Their codes.
+LANE_CODES = frozenset(BUILTIN_TERMS.index(t) for t in LANE_TERMS)
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -173,7 +182,9 @@ def _builtin_term(code, t, y, n, j, coef, par, drive):
         return stribeck_friction_term(t, y, n, j, coef, par, drive)
     if code == 4:
         return torque_bias_term(t, y, n, j, coef, par, drive)
-    return torque_basis_term(t, y, n, j, coef, par, drive)
+    if code == 5:
+        return torque_basis_term(t, y, n, j, coef, par, drive)
+    return math.nan
 
 
 def _user_term(terms, index, t, y, n, j, coef, par, drive):
@@ -932,7 +943,7 @@ def _lane_term(W, n, code, j, coef, par, target):
     elif code == 4:
         for l in range(lanes):
             value[l] = coef[l]
-    else:
+    elif code == 5:
         _lane_basis_factor(W, stage, n, par, 0, value)
         for l in range(lanes):
             value[l] = coef[l] * value[l]
@@ -941,6 +952,10 @@ def _lane_term(W, n, code, j, coef, par, target):
             _lane_basis_factor(W, stage, n, par, 5, second)
             for l in range(lanes):
                 value[l] *= second[l]
+    else:
+        # Not in LANE_CODES, which simulate_batch routes elsewhere: a failure, never another term.
+        for l in range(lanes):
+            value[l] = math.nan
     for l in range(lanes):
         target[l] = target[l] + value[l] if coef[l] != 0.0 else target[l]
 

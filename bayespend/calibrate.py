@@ -45,7 +45,7 @@ import numpy as np
 from scipy import stats
 
 from .model import PAPER_PARAMS, param_names
-from .rundir import write_json
+from ._io import write_json
 
 __all__ = [
     "DEFAULT_MAGNITUDES",
@@ -151,7 +151,7 @@ class TaskStore:
 
     A file holds the task's key, its payload (the inputs), its result and
     how long it took; it is written atomically
-    (:func:`bayespend.rundir.atomic_write`), so a kill leaves either the
+    (:func:`bayespend._io.atomic_write`), so a kill leaves either the
     whole file or none.  A stored task is reused only for the same payload:
     a folder holding the same key with other inputs is refused.
 

@@ -27,8 +27,8 @@ from .data import RecordError, escape_control, read_record, write_record
 from .forcing import NoForcing, SineWave, SquareWave
 from .model import PAPER_PARAMS, check_realisable, param_names, params_from_dict
 from .report import write_fit_page, write_sample_page, write_sweep_page
-from .rundir import (PosteriorSettings, RunFolder, atomic_write, posterior_from_settings,
-                     run_identity, write_json)
+from ._io import atomic_write, write_json
+from .rundir import PosteriorSettings, RunFolder, posterior_from_settings, run_identity
 from .simulate import check_budget
 
 __all__ = ["build_parser", "main"]

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._io import atomic_write
+
 __all__ = ["DegreesWarning", "Record", "RecordError", "escape_control", "read_record", "write_record"]
 
 # Relative tolerance on the sampling intervals for a record to count as uniform.
@@ -634,7 +636,6 @@ def write_record(path, record, *, comments=None):
     preamble.append(",".join(record.columns))
     columns = [record.times[:, None], record.angles]
     columns += [array for array in (record.rates, record.torques) if array is not None]
-    from .rundir import atomic_write  # rundir reads records: imported here, not at the top
 
     with atomic_write(path) as temporary, \
             open(temporary, "w", encoding="utf-8", newline="\n") as handle:

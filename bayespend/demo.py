@@ -39,7 +39,8 @@ from .plots import plot_reference_response
 from .report import (diagnosis_sections, display_unit, fit_section, posterior_sections,
                      write_diagnosis, write_report)
 from .report_page import Bullets, Image, Section, write_page
-from .rundir import RunFolder, atomic_write, run_identity
+from ._io import atomic_write
+from .rundir import RunFolder, run_identity
 from .sample import ShortChainWarning
 from .simulate import simulate
 

@@ -528,6 +528,13 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
                          f"'nelder-mead', got {method!r}")
     if int(n_starts) != n_starts or n_starts < 1:
         raise ValueError(f"n_starts must be a positive integer, got {n_starts!r}")
+    free_model = [name for name in lp.names if name not in lp.noise_names]
+    if not free_model:
+        # The noise alone is free: its estimate needs no search (sigma^2 = F/N
+        # at the fixed model), and the optimisers have no dimension to move in.
+        raise ValueError("every model parameter is fixed, so there is nothing to fit: the noise "
+                         "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
+                         "free at least one parameter")
     if start is None:
         start = {}
     elif not isinstance(start, dict):

@@ -9,7 +9,7 @@ loads the run from ``DIR`` and calls it.  :func:`write_diagnosis` writes what
 :func:`write_sweep_page` (``bayespend sweep``).  The sections of those pages
 (:func:`fit_section`, :func:`posterior_sections`, :func:`diagnosis_sections`)
 are public, so that a page of several runs (the demo's) is made of the same
-parts.  Every file is written through :func:`bayespend.rundir.atomic_write`.
+parts.  Every file is written through :func:`bayespend._io.atomic_write`.
 
 Units: every value is shown in the unit its table or axis names; angles and
 the noise sd in degrees (:func:`display_unit`).
@@ -27,7 +27,7 @@ from .fit import FitResult
 from .identifiability import analyse, fisher_information, run_length_warning
 from .likelihood import LogPosterior
 from .report_page import Bullets, Image, Section, Table, write_page
-from .rundir import atomic_write, write_json
+from ._io import atomic_write, write_json
 
 __all__ = ["diagnosis_sections", "display_unit", "fit_section", "posterior_sections",
            "scale_note", "write_diagnosis", "write_fit_page", "write_report",

@@ -21,7 +21,7 @@ A command of its own (``calibrate``, say) needs only::
     write_page(folder, [Section("Calibration", ["text", Image(fig, "caption")])],
                title="bayespend calibrate", timings={"calibrate": seconds})
 
-The page is written through :func:`bayespend.rundir.atomic_write`.
+The page is written through :func:`bayespend._io.atomic_write`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .rundir import atomic_write
+from ._io import atomic_write
 
 __all__ = ["PAGE_NAME", "Bullets", "Code", "Image", "Section", "Table", "render_page",
            "run_section", "timings_section", "write_page"]

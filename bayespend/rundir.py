@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from ._io import atomic_write, file_sha256, write_json
 from .data import escape_control, read_record
 from .fit import FitResult
 from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
@@ -58,9 +59,8 @@ from .sample import DEFAULT_TARGET_ESS, SampleResult, read_chain, writer_lock
 from .simulate import check_budget
 from .workflow import inference_data, sample_from_fit
 
-__all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError", "atomic_write",
-           "check_identity", "file_sha256", "posterior_description", "posterior_from_settings",
-           "run_identity", "write_json"]
+__all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError",
+           "check_identity", "posterior_description", "posterior_from_settings", "run_identity"]
 
 #: The kinds of run a folder can hold.
 KINDS = ("fit", "sample", "diagnose", "demo")
@@ -78,48 +78,6 @@ class RunFolderError(ValueError):
 # --------------------------------------------------------------------------
 # Writing files
 # --------------------------------------------------------------------------
-
-
-@contextmanager
-def atomic_write(path):
-    """A temporary path beside ``path``, renamed to ``path`` when the block ends without error.
-
-    Parameters
-    ----------
-    path : path-like
-        The file to write; its folder must exist.
-
-    Yields
-    ------
-    pathlib.Path
-        Write the whole file there.  It keeps ``path``'s suffix (matplotlib
-        and ArviZ choose the format by it) and is removed if the block fails.
-    """
-    path = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
-                                         suffix=f".partial{path.suffix}")
-    os.close(handle)
-    temporary = Path(temporary)
-    try:
-        yield temporary
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
-def write_json(path, data):
-    """Write ``data`` as indented JSON through :func:`atomic_write`."""
-    with atomic_write(path) as temporary:
-        temporary.write_text(json.dumps(data, indent=2) + "\n")
-
-
-def file_sha256(path) -> str:
-    """Hex sha256 of the bytes of the file at ``path``."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _array_sha256(*arrays) -> str:

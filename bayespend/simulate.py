@@ -387,7 +387,8 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     when a term is defined outside the package (a first-class function) or
     switches with the sign of a rate (Coulomb and Stribeck friction, a
     torque term with a sign or Stribeck factor), since the fast path
-    sub-steps each simulation where that rate reverses.
+    sub-steps each simulation where that rate reverses, or has no lane form
+    (not in :data:`bayespend._kernels.LANE_TERMS`).
 
     Parameters
     ----------
@@ -448,7 +449,8 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
         status[0], n_rhs[0], _ = _kernels.integrate(
             mus[0], n, terms, codes, slots, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
             times, t0, state0[0], max_step, angles[0], rates[0], *_kernels.scratch(n))
-    elif terms is None and not _kernels.has_switches(codes, slots, pars, n, state0[0]):
+    elif (terms is None and {int(codes[r]) for r in slots[:, 0]} <= _kernels.LANE_CODES
+          and not _kernels.has_switches(codes, slots, pars, n, state0[0])):
         _integrate_lanes(args, k, n, coefs.shape[1])
     else:
         _kernels.integrate_batch(mus, n, terms, *args[2:])

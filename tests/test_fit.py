@@ -79,6 +79,16 @@ def test_start_outside_the_prior_is_rejected():
         fit(lp, method="powell")
 
 
+def test_a_posterior_with_only_the_noise_free_is_refused_clearly():
+    # It raised ZeroDivisionError inside Nelder-Mead.
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, np.arange(101) * 0.01, noise_sd=NOISE,
+                                 seed=2)
+    lp = LogPosterior(Experiment(record, DRIVE), fixed=bp.params_to_dict(bp.PAPER_PARAMS))
+    assert lp.names == ["sigma"]
+    with pytest.raises(ValueError, match="every model parameter is fixed"):
+        fit(lp)
+
+
 def test_multi_start_and_nelder_mead_on_a_small_problem():
     times = np.arange(501) * 0.01
     record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=5)

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, atomic_write,
-                              check_identity, file_sha256, posterior_from_settings, run_identity)
+from bayespend._io import atomic_write, file_sha256
+from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, check_identity,
+                              posterior_from_settings, run_identity)
 
 #: The records here say nothing of their drive (as measured records): the flags give it.
 DRIVE = ["--forcing", "square"]
@@ -201,6 +202,18 @@ def test_atomic_write_leaves_nothing_behind_on_failure(tmp_path):
         assert temporary.parent == tmp_path and temporary.suffix == ".json"
         temporary.write_text("new")
     assert target.read_text() == "new" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_a_written_file_has_the_mode_open_would_give_it(tmp_path):
+    # A temporary file is 0600: results in a lab's shared folder were unreadable to others.
+    import os
+    import stat
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")  # 0666 less the umask
+    target = tmp_path / "atomic.txt"
+    with atomic_write(target) as temporary:
+        temporary.write_text("x")
+    assert stat.S_IMODE(os.stat(target).st_mode) == stat.S_IMODE(os.stat(plain).st_mode)
 
 
 def test_check_identity_names_the_first_difference(tmp_path):

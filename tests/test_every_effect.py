@@ -1,0 +1,88 @@
+"""Every effect of the registry three ways: ``simulate_batch`` equals ``simulate``, and both match SciPy.
+
+The cases come from the registry itself, not from a hand-written list, so
+an effect added to it (built in, or out of tree as a torque term) is held
+to the same three paths without a new test.  Before, the lane kernel read
+an unknown term code as a torque-basis term: a new built-in effect gave a
+right ``simulate`` and a ``simulate_batch`` 56 deg off with status OK.
+"""
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend._kernels import BUILTIN_TERMS, LANE_CODES, LANE_TERMS
+from bayespend.extensions import EXTENSION_NAMES, BasisFactor, get_effect, register_torque_term
+
+from rounding import lane_bounds
+
+TIMES = np.arange(301) * 0.01
+DRIVE = bp.SquareWave(2.0, 0.6, 0.163)
+Y0 = np.array([0.1, -0.1, 0.2, 0.0, 0.0, 0.0])
+#: Coefficients of each case, in secant steps (the score test's unit of the
+#: effect): large enough to move the angles 0.2-15 deg in 3 s, far above
+#: the fast path's 0.002 deg from SciPy.
+SCALE = 25.0
+#: Out-of-tree torque terms: one smooth (the lanes take it), one with a sign (it switches).
+OUT_OF_TREE = {"sin1_psi2_psi1": BasisFactor("sin", 2, 1, 1), "sign_rate_psi2": BasisFactor("sign", 2, 0)}
+
+
+def coefficients(name, n_links=3):
+    effect = get_effect(name)
+    value = SCALE * effect.secant_step
+    second = value / 2 if effect.non_negative else -value / 2
+    return [value, second, value / 3] if effect.per_placement else value
+
+
+def max_deg(a, b):
+    return float(np.rad2deg(np.abs(a - b).max()))
+
+
+@pytest.fixture(scope="module")
+def out_of_tree():
+    known = set(EXTENSION_NAMES)
+    names = {key: register_torque_term(factor).name for key, factor in OUT_OF_TREE.items()}
+    yield names
+    for name in names.values():
+        if name not in known:
+            bp.extensions.unregister(name)
+
+
+def check_three_ways(name):
+    ext = {name: coefficients(name)}
+    mu = np.array(bp.PAPER_PARAMS)
+    alone = bp.simulate(mu, DRIVE, TIMES, y0=Y0, extensions=ext)
+    plain = bp.simulate(mu, DRIVE, TIMES, y0=Y0)
+    scipy = bp.simulate(mu, DRIVE, TIMES, y0=Y0, extensions=ext, backend="scipy")
+    # Three lanes: the effect, none, the effect (the batch's union of terms).
+    batch = bp.simulate_batch(np.tile(mu, (3, 1)), DRIVE, TIMES, y0=Y0, extensions=[ext, {}, ext])
+    assert alone.status == 0 and batch.status.tolist() == [0, 0, 0]
+    moved = max_deg(alone.measured_angles, plain.measured_angles)
+    # The fast path's error is a small part of the effect: 0.002 deg at most
+    # over these 3 s (measured), the effects 0.2 deg or more.
+    assert max_deg(alone.measured_angles, scipy.measured_angles) < min(0.01, 0.1 * moved), moved
+    bound = np.rad2deg(lane_bounds(mu, alone)[0])
+    assert max_deg(batch.measured_angles[0], alone.measured_angles) <= bound
+    assert max_deg(batch.measured_angles[2], alone.measured_angles) <= bound
+    np.testing.assert_allclose(batch.measured_angles[1], plain.measured_angles, rtol=0,
+                               atol=lane_bounds(mu, plain)[0])
+
+
+@pytest.mark.parametrize("name", EXTENSION_NAMES)
+def test_every_built_in_effect_runs_alike_on_every_path(name):
+    check_three_ways(name)
+
+
+@pytest.mark.parametrize("key", OUT_OF_TREE)
+def test_an_out_of_tree_torque_term_runs_alike_on_every_path(key, out_of_tree):
+    check_three_ways(out_of_tree[key])
+
+
+def test_every_built_in_term_is_dispatched_and_the_lanes_take_only_their_own():
+    # The table's two halves agree: each lane term is a built-in term.
+    assert set(LANE_TERMS) <= set(BUILTIN_TERMS)
+    assert LANE_CODES == {BUILTIN_TERMS.index(t) for t in LANE_TERMS}
+    # Every registered effect with a kernel term uses a built-in one or its own.
+    for name in EXTENSION_NAMES:
+        term = get_effect(name).kernel_term
+        assert term is None or term in BUILTIN_TERMS or callable(term), name
