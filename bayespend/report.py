@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .extensions import get_effect, parse_extension_parameter
-from .fit import FitResult
+from .fit import FitResult, fit_warnings
 from .identifiability import analyse, fisher_information, run_length_warning
 from .likelihood import LogPosterior
 from .report_page import Bullets, Image, Section, Table, write_page
@@ -140,11 +140,18 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
     n = lp.n_links
     sigma = np.asarray(fit_result.sigma, dtype=float)
     rms = np.sqrt(fit_result.F / lp.n_observations)
+    # The CLI's warnings, said here too: a fit 52x above the noise floor was
+    # shown as "converged" while the terminal warned of it.
+    problems = fit_warnings(lp, fit_result)
+    verdict = ("converged." if fit_result.converged and not problems
+               else f"**not converged**: {fit_result.message}." if not fit_result.converged
+               else "the optimiser converged, **but see the warnings below**.")
     blocks = [f"Least-squares optimum: F = {fit_result.F:.4g} rad² over {lp.n_observations} "
               f"residuals (rms {np.rad2deg(rms):.4g} deg), noise sd sigma = "
               f"{np.rad2deg(sigma.mean()):.4g} deg, {fit_result.n_evaluations} simulations, "
-              + ("converged." if fit_result.converged else
-                 f"**not converged**: {fit_result.message}.")]
+              + verdict]
+    if problems:
+        blocks.append(Bullets([f"**Warning**: {line}" for line in problems]))
     scale = scale_note(lp)
     if scale:
         blocks.append(scale)

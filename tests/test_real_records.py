@@ -99,6 +99,8 @@ def test_a_fit_stuck_on_a_prior_bound_says_so_and_names_the_flag(torque_record, 
     assert "see the warnings below" in done.stdout
     assert re.search(r"c2 = [0-9.e-]+ is on the upper bound of its prior", done.stderr)
     assert "--prior c2=LOW:HIGH" in done.stderr
+    page = (tmp_path / "f" / "report.html").read_text()
+    assert "but see the warnings below" in page and "--prior c2=LOW:HIGH" in page
 
 
 def test_the_real_double_pendulum_fits_with_estimated_states(tmp_path):
@@ -195,6 +197,9 @@ def test_a_poor_fit_of_the_real_double_pendulum_says_so(tmp_path):
                        done.stderr)
     # The same excess as the printed rms and floors (3 digits each): 2 %.
     assert excess and abs(int(excess[1]) / np.max(rms / floor) - 1) < 0.02, done.stderr
+    # The page says it too, not "converged" (it did, while the terminal warned).
+    page = (tmp_path / "f" / "report.html").read_text()
+    assert "but see the warnings below" in page and f"poor fit: residual {excess[1]}x" in page
 
 
 @pytest.mark.slow
