@@ -186,6 +186,38 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
     return Section(title, blocks, anchor=anchor)
 
 
+#: The usual checks of a chain (Vehtari et al. 2021, "Rank-normalization,
+#: folding, and localization"): r_hat below 1.01 and a bulk ESS of 400 or
+#: more before its quantiles are read as settled.
+R_HAT_LIMIT, ESS_BULK_LIMIT = 1.01, 400
+
+
+def convergence_caveat(table: dict) -> str | None:
+    """A line saying which parameters fail the usual checks of a chain; None when all pass.
+
+    Parameters
+    ----------
+    table : dict
+        ``summary.json``: per parameter ``r_hat`` and ``ess_bulk``.
+    """
+    high = {name: row["r_hat"] for name, row in table.items()
+            if row.get("r_hat") is not None and row["r_hat"] > R_HAT_LIMIT}
+    low = {name: row["ess_bulk"] for name, row in table.items()
+           if row.get("ess_bulk") is not None and row["ess_bulk"] < ESS_BULK_LIMIT}
+    if not (high or low):
+        return None
+    parts = []
+    if high:
+        parts.append(f"r_hat up to {max(high.values()):.3g} (above {R_HAT_LIMIT}) for "
+                     f"{len(high)} of {len(table)} parameters")
+    if low:
+        parts.append(f"ess_bulk down to {min(low.values()):.0f} (below {ESS_BULK_LIMIT}) for "
+                     f"{len(low)} of {len(table)}")
+    return ("**The chain has not converged by the usual checks**: " + "; ".join(parts)
+            + ".  Means are rough and intervals may be too narrow; run it longer "
+              "(`bayespend sample ... --resume`).")
+
+
 def _posterior_table(lp, table, truth=None):
     n = lp.n_links
     columns = ["parameter", "unit", "mean", "sd", "hdi 3%", "hdi 97%", "ess bulk", "r_hat",
@@ -267,6 +299,9 @@ def posterior_sections(lp: LogPosterior, table: dict | None, ident: dict | None,
     """
     sections = []
     blocks = [chain_note] if chain_note else []
+    caveat = convergence_caveat(table) if table else None
+    if caveat:
+        blocks.append(caveat)
     if table:
         blocks.append(_posterior_table(lp, table, truth))
     if "predictive" in images:

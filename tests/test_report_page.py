@@ -278,3 +278,18 @@ def test_fit_reports_progress_unless_quiet(tmp_path):
                            capture_output=True, text=True)
     assert quiet.returncode == 0, quiet.stderr
     assert "fit:" not in quiet.stderr, quiet.stderr
+
+
+def test_a_chain_that_fails_the_usual_checks_is_said_to_on_the_page():
+    # The demo's extended posterior had converged: false (r_hat up to 1.086,
+    # ess_bulk 507-699) and its page showed no caveat.
+    from bayespend.report import ESS_BULK_LIMIT, R_HAT_LIMIT, convergence_caveat
+
+    good = {"B1": {"r_hat": 1.004, "ess_bulk": 1200.0}, "c1": {"r_hat": 1.0, "ess_bulk": 900.0}}
+    assert convergence_caveat(good) is None
+    slow = {**good, "c2": {"r_hat": 1.086, "ess_bulk": 507.0}}
+    line = convergence_caveat(slow)
+    assert "r_hat up to 1.09 (above 1.01) for 1 of 3" in line and "ess_bulk" not in line
+    short = {**good, "c3": {"r_hat": 1.0, "ess_bulk": ESS_BULK_LIMIT - 1.0}}
+    assert f"ess_bulk down to {ESS_BULK_LIMIT - 1:.0f}" in convergence_caveat(short)
+    assert R_HAT_LIMIT == 1.01
