@@ -17,7 +17,6 @@ import sys
 import time
 import warnings
 from contextlib import contextmanager, nullcontext
-from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,8 @@ import numpy as np
 from . import __version__
 from .data import RecordError, escape_control, read_record, write_record
 from .forcing import NoForcing, SineWave, SquareWave
-from .model import PAPER_PARAMS, check_realisable, param_names, params_from_dict
+from .model import (PAPER_PARAMS, check_fixed_realisable, check_realisable, param_names,
+                    params_from_dict)
 from .report import write_fit_page, write_sample_page, write_sweep_page
 from ._io import atomic_write, write_json
 from .rundir import PosteriorSettings, RunFolder, posterior_from_settings, run_identity
@@ -271,32 +271,11 @@ def _cmd_simulate(args):
 
 
 def _check_fix_realisable(fix):
-    """Refuse ``--fix`` values that no physical pendulum has, whatever the free parameters.
-
-    The mass matrix ``M(psi)`` holds only the B and N entries.  Every
-    principal submatrix of a positive definite matrix is positive definite,
-    so for every set of links whose B and N entries are all fixed, the mass
-    matrix of those links alone must be definite in every configuration: no
-    value of the free parameters can repair it.  (Each value alone is
-    checked against its prior later, with the posterior.)
-    """
-    links = {int(name[1:]) for name in fix if re.fullmatch(r"B[1-9]", name)}
-    for size in range(len(links), 1, -1):
-        for subset in combinations(sorted(links), size):
-            pairs = list(combinations(subset, 2))
-            if not all(f"N{i}{j}" in fix for i, j in pairs):
-                continue
-            # The chain of these links alone; its M and c only need a valid sign.
-            sub = ([fix[f"B{i}"] for i in subset] + [fix[f"N{i}{j}"] for i, j in pairs]
-                   + [1.0] * size + [0.0] * size)
-            realisable = check_realisable(sub)
-            if not realisable.realisable:
-                reason = realisable.message.split(" (constraint")[0]
-                given = ",".join(f"{name}={fix[name]:g}" for name in
-                                 [f"B{i}" for i in subset] + [f"N{i}{j}" for i, j in pairs])
-                raise CLIError(f"--fix {given}: no physical pendulum has these values, whatever "
-                               f"the free parameters: {reason} (the chain of links "
-                               f"{', '.join(map(str, subset))} alone)")
+    """:func:`bayespend.model.check_fixed_realisable` of ``--fix``, as a CLI error."""
+    try:
+        check_fixed_realisable(fix)
+    except ValueError as exc:
+        raise CLIError(f"--fix {exc}") from None
 
 
 def _settings_from_args(args) -> PosteriorSettings:

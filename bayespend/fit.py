@@ -35,8 +35,8 @@ from scipy.optimize import least_squares, minimize, minimize_scalar
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
 
-__all__ = ["FitResult", "fisher_information", "fit", "fit_warnings", "laplace_covariance",
-           "residual_summary", "sensitivities"]
+__all__ = ["FitResult", "check_fittable", "fisher_information", "fit", "fit_warnings",
+           "laplace_covariance", "residual_summary", "sensitivities"]
 
 #: How the message of a failed fit begins (``FitResult.message``).
 FAILED = "the fit failed"
@@ -484,6 +484,40 @@ class _Progress:
                   f"{time.perf_counter() - self.start:.1f} s in all", file=sys.stderr, flush=True)
 
 
+#: Residuals a fit needs per free parameter: fewer, and least squares either
+#: cannot start (fewer residuals than parameters) or ends on the priors' bounds.
+MIN_RESIDUALS_PER_PARAMETER = 5
+
+
+def check_fittable(log_posterior: LogPosterior) -> None:
+    """Refuse a posterior that no fit could learn from; the checks :func:`fit` makes first.
+
+    Raises
+    ------
+    ValueError
+        Every model parameter held fixed (only the noise free: its estimate
+        needs no search, sqrt(F / N) at the fixed values), a record whose
+        every angle is constant (no motion to fit: a fit of one under a drive
+        said "converged" with every parameter on a prior bound), or fewer
+        than :data:`MIN_RESIDUALS_PER_PARAMETER` angle samples per free
+        parameter.
+    """
+    lp = log_posterior
+    if not set(lp.names) - set(lp.noise_names):
+        raise ValueError("every model parameter is fixed, so there is nothing to fit: the noise "
+                         "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
+                         "free at least one parameter")
+    for e in lp.experiments:
+        if np.all(np.ptp(e.record.angles, axis=0) == 0):
+            raise ValueError(f"record {e.name}: every angle is constant over the record: there "
+                             "is no motion to fit (and no noise to estimate)")
+    needed = MIN_RESIDUALS_PER_PARAMETER * lp.n_dim
+    if lp.n_observations < needed:
+        raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "
+                         f"for {lp.n_dim} free parameters; need at least {needed} "
+                         f"({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
+
+
 def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
         spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True,
         continuation=True, progress=False) -> FitResult:
@@ -528,13 +562,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
                          f"'nelder-mead', got {method!r}")
     if int(n_starts) != n_starts or n_starts < 1:
         raise ValueError(f"n_starts must be a positive integer, got {n_starts!r}")
-    free_model = [name for name in lp.names if name not in lp.noise_names]
-    if not free_model:
-        # The noise alone is free: its estimate needs no search (sigma^2 = F/N
-        # at the fixed model), and the optimisers have no dimension to move in.
-        raise ValueError("every model parameter is fixed, so there is nothing to fit: the noise "
-                         "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
-                         "free at least one parameter")
+    check_fittable(lp)
     if start is None:
         start = {}
     elif not isinstance(start, dict):

@@ -44,7 +44,8 @@ import numpy as np
 from .data import Record
 from .extensions import Extensions, get_effect, parse_extension_parameter
 from .forcing import Forcing, NoForcing
-from .model import PAPER_PARAMS, mass_matrix_definite, n_links_from_params, n_params, param_names
+from .model import (PAPER_PARAMS, check_fixed_realisable, mass_matrix_definite, n_links_from_params,
+                    n_params, param_names)
 from .noise import NoiseModel
 from .priors import LogUniform, Normal, Prior
 from .simulate import simulate_batch
@@ -481,6 +482,7 @@ class LogPosterior:
                 raise ValueError(f"cannot fix unknown parameter {name!r}; parameters: "
                                  f"{', '.join(self.names_all)}")
             out[name] = float(value)
+        check_fixed_realisable(out)  # what no free parameter can repair, refused here
         return out
 
     @property

@@ -23,6 +23,7 @@ reference integrator and for checks.  The compiled fast path lives in
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from itertools import combinations
 
@@ -30,6 +31,7 @@ import numpy as np
 
 __all__ = [
     "GRAVITY",
+    "check_fixed_realisable",
     "PARAM_NAMES",
     "PAPER_PARAMS",
     "param_names",
@@ -574,3 +576,42 @@ def check_realisable(mu, *, g=GRAVITY) -> Realisability:
         constraint_relative=relative,
         message=message,
     )
+
+
+def check_fixed_realisable(fixed: dict) -> None:
+    """Refuse held values of mu that no physical pendulum has, whatever the free parameters.
+
+    The mass matrix ``M(psi)`` holds only the B and N entries.  Every
+    principal submatrix of a positive definite matrix is positive definite,
+    so for every set of links whose B and N entries are all held, the mass
+    matrix of those links alone must be definite in every configuration: no
+    value of the free parameters can repair it.
+
+    Parameters
+    ----------
+    fixed : dict
+        Parameter name -> held value; names other than mu's are ignored.
+
+    Raises
+    ------
+    ValueError
+        Naming the values and the links, e.g. ``B1=0.1,B2=0.1,N12=0.2: no
+        physical pendulum has these values, whatever the free parameters: ...``.
+    """
+    links = {int(name[1:]) for name in fixed if re.fullmatch(r"B[1-9]", name)}
+    for size in range(len(links), 1, -1):
+        for subset in combinations(sorted(links), size):
+            pairs = list(combinations(subset, 2))
+            if not all(f"N{i}{j}" in fixed for i, j in pairs):
+                continue
+            # The chain of these links alone; its M and c only need a valid sign.
+            sub = ([fixed[f"B{i}"] for i in subset] + [fixed[f"N{i}{j}"] for i, j in pairs]
+                   + [1.0] * size + [0.0] * size)
+            realisable = check_realisable(sub)
+            if not realisable.realisable:
+                reason = realisable.message.split(" (constraint")[0]
+                given = ",".join(f"{name}={fixed[name]:g}" for name in
+                                 [f"B{i}" for i in subset] + [f"N{i}{j}" for i, j in pairs])
+                raise ValueError(f"{given}: no physical pendulum has these values, whatever "
+                                 f"the free parameters: {reason} (the chain of links "
+                                 f"{', '.join(map(str, subset))} alone)")

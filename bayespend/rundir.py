@@ -49,7 +49,7 @@ import numpy as np
 from . import __version__
 from ._io import atomic_write, file_sha256, write_json
 from .data import escape_control, read_record
-from .fit import FitResult
+from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult
 from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
                       forcing_metadata)
 from .likelihood import Experiment, LogPosterior
@@ -344,9 +344,6 @@ def _check_forcing_matches(record, forcing, path):
                              f"but the flags give --{key} {given[key]:g}")
 
 
-#: Residuals a fit needs per free parameter: fewer, and least squares either
-#: cannot start (fewer residuals than parameters) or ends on the priors' bounds.
-MIN_RESIDUALS_PER_PARAMETER = 5
 #: Samples a multiple-shooting window must span: shorter windows are each
 #: simulated afresh at every evaluation, so a fit of them would run for hours.
 MIN_WINDOW_SAMPLES = 10

@@ -181,3 +181,20 @@ def test_estimated_initial_states_with_normal_priors_are_fitted():
         assert abs(result.values[name] - truth) < 4 * result.sd[name], (name, result.values[name])
     assert abs(np.log(result.mu[0] / bp.PAPER_PARAMS[0])) < 4 * result.sd["B1"] / result.mu[0]
     assert result.values["sigma"] == pytest.approx(NOISE, rel=0.1)
+
+
+def test_a_record_that_never_moved_is_refused_by_the_library_as_by_the_cli():
+    # bp.fit said converged=True with every parameter on a prior bound.
+    times = np.arange(201) * 0.01
+    still = bp.Record(times=times, angles=np.zeros((times.size, 3)))
+    lp = LogPosterior(Experiment(still, DRIVE))
+    with pytest.raises(ValueError, match="every angle is constant over the record"):
+        fit(lp)
+
+
+def test_held_values_no_pendulum_has_are_refused_by_the_posterior():
+    # N12^2 > B1 B2: M(psi) is not definite at psi1 = psi2, whatever the free parameters.
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, np.arange(101) * 0.01, noise_sd=NOISE,
+                                 seed=2)
+    with pytest.raises(ValueError, match="no physical pendulum has these values"):
+        LogPosterior(Experiment(record, DRIVE), fixed={"B1": 0.1, "B2": 0.1, "N12": 0.2})
