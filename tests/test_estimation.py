@@ -52,7 +52,14 @@ def test_ninety_percent_intervals_cover_the_truth(seeded_run):
     lp, result, samples = seeded_run
     truth = np.log(bp.PAPER_PARAMS)
     covered = interval_covers(samples, truth)
-    assert covered.all(), dict(zip(bp.PARAM_NAMES, covered))
+    # Twelve 90 % intervals all cover with probability 0.9^12 = 0.28 only: a
+    # test of that held by luck, on one seed and one processor's rounding.
+    # Misses are about Binomial(12, 0.1): 5 or more has probability 0.4 %
+    # (more where parameters are correlated, less where intervals are
+    # conservative).  The rate itself is measured over repeated datasets
+    # (test_coverage_over_repeated_datasets, slow).
+    misses = int(np.count_nonzero(~covered))
+    assert misses <= 4, dict(zip(bp.PARAM_NAMES, covered))
     # The posterior sd agrees with the Laplace sd (the posterior is close to
     # Gaussian at this noise): within 25 %, the Monte-Carlo error of an sd
     # from about 1000 effective draws being 2 %.

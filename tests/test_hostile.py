@@ -168,16 +168,13 @@ def test_sample_refuses_a_negative_seed(place, tmp_path):
 def test_diagnose_refuses_a_record_with_nothing_to_identify_in_seconds(place, tmp_path, name,
                                                                       said):
     # Once: about a minute of fitting, then "the fit failed" (or an IndexError).
-    import time
-
-    clock = time.perf_counter()
+    # The refusal comes before any fit: none of a fit's progress lines is
+    # printed (a wall-clock bound said the same on one machine only).
     done = cli("diagnose", name, *DRIVE, "--out", tmp_path / "run", cwd=place, timeout=60)
-    seconds = time.perf_counter() - clock
     line = assert_refused(done)
     assert re.search(said, line), line
-    # Start-up and reading take 3-5 s here; a fit of the record would take
-    # tens of seconds more, and the refusal comes before any.
-    assert seconds < 20, seconds
+    said_all = done.stdout + done.stderr
+    assert "fit: stage" not in said_all and "fitting the baseline" not in said_all, said_all
     assert files(tmp_path) == []
 
 
