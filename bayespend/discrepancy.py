@@ -158,7 +158,8 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
     for name in extension_parameters(lp.n_links, effects):
         effect, index = parse_extension_parameter(name, lp.n_links)
         record = get_effect(effect)
-        if record.needs_periodic_drive and not driven:
+        if (record.needs_periodic_drive and not driven
+                or record.needs_compiled_drive and not compiled):
             continue
         if record.placed_on == "start" and not given_start:
             continue
@@ -169,8 +170,6 @@ def candidate_parameters(log_posterior: LogPosterior, effects=None) -> list[str]
             continue  # found by the out-of-library search, not a library candidate
         if effect == "forcing_delay" and len(frequencies) < 2:
             continue
-        if effect == "forcing_lag" and not compiled:
-            continue  # the lag acts on the compiled square and sine drives alone
         if name not in lp.extension_names:
             names.append(name)
     return names
@@ -712,20 +711,21 @@ MAX_STEP_HALVINGS = 3
 
 
 def _step_error(model, theta):
-    """Estimated rms simulation error per channel at ``model``'s step, shape (n_links,).
+    """Estimated rms simulation error per channel at ``model``'s step, and ``model`` at half the step.
 
-    From the difference to the same simulation at half the step, doubled: a
-    bound for any method of order one or more (RK4 is of order four where the
-    motion is smooth, order one across a joint that sticks).
+    The error, shape (n_links,), is the difference to the same simulation at
+    half the step, doubled: a bound for any method of order one or more (RK4
+    is of order four where the motion is smooth, order one across a joint
+    that sticks).
     """
-    step = model.max_step or DEFAULT_MAX_STEP
+    finer = model.derive(max_step=(model.max_step or DEFAULT_MAX_STEP) / 2)
     coarse, ok = model.predict(theta[None])
-    fine, ok_fine = model.derive(max_step=step / 2).predict(theta[None])
+    fine, ok_fine = finer.predict(theta[None])
     if not (ok[0] and ok_fine[0]):
-        return np.full(model.n_links, np.inf)
+        return np.full(model.n_links, np.inf), finer
     squares = sum(np.sum((c[0] - f[0]) ** 2, axis=0) for c, f in zip(coarse, fine))
     count = sum(c.shape[1] for c in coarse)
-    return 2.0 * np.sqrt(squares / count)
+    return 2.0 * np.sqrt(squares / count), finer
 
 
 def _resolved(model, result, floor, budget, progress):
@@ -737,13 +737,12 @@ def _resolved(model, result, floor, budget, progress):
     whether the path called it explained hung on the last bits of the fit.
     """
     for _ in range(MAX_STEP_HALVINGS):
-        error = _step_error(model, result.theta)
+        error, finer = _step_error(model, result.theta)
         if np.all(error <= STEP_ERROR_SHARE * floor):
             break
-        step = (model.max_step or DEFAULT_MAX_STEP) / 2
         _say(progress, f"  simulation error {np.rad2deg(error.max()):.2g} deg at the step: "
-                       f"refitting at max_step {step:g} s")
-        model = model.derive(max_step=step)
+                       f"refitting at max_step {finer.max_step:g} s")
+        model = finer
         result = fit(model, _values_for(model, result.values), continuation=False,
                      final_nelder_mead=False, max_evaluations=budget)
     return model, result

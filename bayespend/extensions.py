@@ -110,7 +110,9 @@ class Effect:
         that RK4 at the default step would resolve poorly and the kernel's
         sub-steps at rate reversals do not see (an out-of-tree term's).
     needs_periodic_drive : bool
-        Only meaningful with a square or sine drive.
+        Only meaningful with a periodic drive (:class:`~bayespend.forcing.PeriodicDrive`).
+    needs_compiled_drive : bool
+        Only with the compiled square and sine drives, not a sampled one.
     on_turning_joint : bool
         Meaningful on a joint or channel whose angle turns over (a stiffness
         or gain on an unwrapped angle is not).
@@ -134,6 +136,7 @@ class Effect:
     signature: object = None
     refit_max_step: float | None = None
     needs_periodic_drive: bool = False
+    needs_compiled_drive: bool = False
     on_turning_joint: bool = True
     state_part: str | None = None
 
@@ -275,7 +278,7 @@ register(Effect(
 register(Effect(
     "forcing_lag", "drive", "s", "T u' = f - u",
     prior=Uniform(0.0, 0.5), secant_step=5e-3, non_negative=True,
-    signature=lambda _: "drive", needs_periodic_drive=True))
+    signature=lambda _: "drive", needs_periodic_drive=True, needs_compiled_drive=True))
 
 register(Effect(
     "forcing_phase", "drive", "rad", "phase + dphi",

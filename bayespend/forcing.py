@@ -25,6 +25,7 @@ writes it down as some other forcing.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import json
 import math
@@ -214,8 +215,10 @@ class Forcing:
         return f"{type(self).__name__}({args})"
 
 
-def _takes_phase_shift(method) -> bool:
-    parameters = inspect.signature(method).parameters.values()
+@functools.lru_cache(maxsize=None)
+def _takes_phase_shift(function) -> bool:
+    """Whether ``function`` (a class's method: cached, as the SciPy path asks at every step) takes ``phase_shift``."""
+    parameters = inspect.signature(function).parameters.values()
     return any(p.name == "phase_shift" or p.kind is p.VAR_KEYWORD for p in parameters)
 
 
@@ -224,7 +227,7 @@ def breakpoints_at(forcing: Forcing, t_start: float, t_end: float,
     """``forcing.breakpoints(t_start, t_end)``, shifted by ``phase_shift`` as :func:`joint_torques_at` is."""
     if phase_shift == 0.0:
         return np.asarray(forcing.breakpoints(t_start, t_end), dtype=float)
-    if not _takes_phase_shift(forcing.breakpoints):
+    if not _takes_phase_shift(type(forcing).breakpoints):
         raise ValueError(f"forcing_phase and forcing_delay shift the drive's phase, but "
                          f"{type(forcing).__name__}.breakpoints takes no phase_shift")
     return np.asarray(forcing.breakpoints(t_start, t_end, phase_shift=phase_shift), dtype=float)
@@ -244,7 +247,7 @@ def joint_torques_at(forcing: Forcing, t, n_links: int, phase_shift: float = 0.0
     """
     if phase_shift == 0.0:
         return forcing.joint_torques(t, n_links)
-    if not _takes_phase_shift(forcing.joint_torques):
+    if not _takes_phase_shift(type(forcing).joint_torques):
         raise ValueError(f"forcing_phase and forcing_delay shift the drive's phase, but "
                          f"{type(forcing).__name__}.joint_torques takes no phase_shift")
     return forcing.joint_torques(t, n_links, phase_shift=phase_shift)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend._kernels import BUILTIN_TERMS, LANE_CODES, LANE_TERMS
+from bayespend._kernels import BUILTIN_TERMS, LANE_TERMS, _builtin_term
 from bayespend.extensions import EXTENSION_NAMES, BasisFactor, get_effect, register_torque_term
 
 from rounding import lane_bounds
@@ -78,11 +78,24 @@ def test_an_out_of_tree_torque_term_runs_alike_on_every_path(key, out_of_tree):
     check_three_ways(out_of_tree[key])
 
 
-def test_every_built_in_term_is_dispatched_and_the_lanes_take_only_their_own():
-    # The table's two halves agree: each lane term is a built-in term.
-    assert set(LANE_TERMS) <= set(BUILTIN_TERMS)
-    assert LANE_CODES == {BUILTIN_TERMS.index(t) for t in LANE_TERMS}
-    # Every registered effect with a kernel term uses a built-in one or its own.
+def test_every_built_in_code_is_dispatched_to_its_own_term(out_of_tree):
+    # _builtin_term(code, ...) is BUILTIN_TERMS[code](...): a term appended to
+    # the table without its branch gives NaN here, not another term's value.
+    rng = np.random.default_rng(0)
+    # Each term with the settings of an effect that uses it (the torque-basis
+    # term with an out-of-tree factor's).
+    settings = {}
     for name in EXTENSION_NAMES:
-        term = get_effect(name).kernel_term
-        assert term is None or term in BUILTIN_TERMS or callable(term), name
+        effect = get_effect(name)
+        if effect.kernel_term is not None:
+            settings.setdefault(effect.kernel_term, np.array(effect.settings or [0.0], dtype=float))
+    assert set(settings) >= set(BUILTIN_TERMS), "a built-in term no effect uses"
+    for code, term in enumerate(BUILTIN_TERMS):
+        par = settings[term]
+        for _ in range(5):
+            y = rng.normal(0.0, 1.0, 6)
+            j, coef, t, drive = int(rng.integers(3)), float(rng.uniform(0.1, 1.0)), 1.3, 0.7
+            got = _builtin_term(code, t, y, 3, j, coef, par, drive)
+            assert got == term(t, y, 3, j, coef, par, drive), (code, term.__name__)
+    assert np.isnan(_builtin_term(len(BUILTIN_TERMS), 1.3, y, 3, 0, 0.5, np.zeros(1), 0.7))
+    assert set(LANE_TERMS) <= set(BUILTIN_TERMS)
