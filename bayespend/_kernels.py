@@ -22,7 +22,7 @@ functions at each call costs about 45 us per entry, and each tuple length
 is a compilation of its own.  ``slots`` lists the (term, placement) pairs to
 evaluate.
 
-:func:`integrate` runs one simulation, :func:`integrate_batch` one per core;
+:func:`integrate` runs one simulation (threads of :mod:`bayespend.simulate` run one per core);
 :func:`integrate_lanes` takes the same steps for :data:`LANES` simulations
 side by side in vector instructions (structure of arrays, its own branch-free
 sin and cos), for a batch of built-in terms that do not switch with the sign
@@ -33,7 +33,7 @@ import math
 import warnings
 
 import numpy as np
-from numba import njit, prange, types
+from numba import njit, types
 from numba.extending import overload
 from numba.core.errors import NumbaExperimentalFeatureWarning
 
@@ -478,7 +478,13 @@ def _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slot
               kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link, exact_lag, k1_ready):
     """One RK4 step of size h from (ts, y), in place; False if M(psi) was not positive definite.
 
-    ``k1_ready``: ``k1`` already holds the derivative at (ts, y).
+    ``k1`` to ``k4`` receive the stages' derivatives; ``k1_ready``: ``k1``
+    already holds the derivative at (ts, y).
+
+    The four stages run through one call of :func:`_derivative` in a loop:
+    numba inlines that function whole at each call site, and four sites
+    cost four times its compilation (a minute, in every process that meets
+    a new term tuple) for no speed.
 
     The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
     exp(-s / T) with p a particular solution (the level of a square drive; a
@@ -499,27 +505,22 @@ def _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slot
         p1 = _lag_particular(ts + h, kind, fpar, level, lag)
         u0 = y[2 * n] - _lag_particular(ts, kind, fpar, level, lag)
     ok = True
-    if not k1_ready:
-        ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind,
-                         fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
-    for i in range(size):
-        tmp[i] = y[i] + 0.5 * h * k1[i]
-    if exact_lag:
-        tmp[2 * n] = p_mid + u0 * mid_weight
-    ok &= _derivative(ts + 0.5 * h, tmp, k2, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
-                      acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
-    for i in range(size):
-        tmp[i] = y[i] + 0.5 * h * k2[i]
-    if exact_lag:
-        tmp[2 * n] = p_mid + u0 * mid_weight
-    ok &= _derivative(ts + 0.5 * h, tmp, k3, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
-                      acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
-    for i in range(size):
-        tmp[i] = y[i] + h * k3[i]
-    if exact_lag:
-        tmp[2 * n] = p1 + u0 * decay
-    ok &= _derivative(ts + h, tmp, k4, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
-                      kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+    for q in range(1 if k1_ready else 0, 4):
+        # Stage q: (ts, y), then (ts + h/2, y + h/2 k1), (ts + h/2, y + h/2 k2), (ts + h, y + h k3).
+        step = 0.0 if q == 0 else (h if q == 3 else 0.5 * h)
+        # Rows, not a 2-D slice: numba would type a slice's rows as strided.
+        k = k1 if q == 0 else (k2 if q == 1 else (k3 if q == 2 else k4))
+        if q == 0:
+            for i in range(size):
+                tmp[i] = y[i]
+        else:
+            before = k1 if q == 1 else (k2 if q == 2 else k3)
+            for i in range(size):
+                tmp[i] = y[i] + step * before[i]
+            if exact_lag:
+                tmp[2 * n] = p1 + u0 * decay if q == 3 else p_mid + u0 * mid_weight
+        ok &= _derivative(ts + step, tmp, k, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                          acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
     for i in range(size):
         y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     if exact_lag:
@@ -528,6 +529,14 @@ def _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slot
 
 
 @njit(cache=True, _nrt=False)
+def _derivative_at(t, y, dy, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level,
+                   lag, tab_t, tab_u, tab_i, A, Q, tau, link):
+    """:func:`_derivative`, compiled once for :func:`integrate`'s calls outside a step."""
+    return _derivative(t, y, dy, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind, fpar,
+                       level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, breaks, times, t0,
               y0, max_step, angles, rates, mats, vecs):
     """Integrate one trajectory, writing ``angles`` and ``rates`` (n_times, n).
@@ -599,8 +608,8 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
                 ts = t + step * h
                 ok = True
                 if switches and not k1_ready:
-                    ok = _derivative(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
-                                     kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+                    ok = _derivative_at(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
+                                        kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
                     n_rhs += 1
                     k1_ready = True
                 near = math.inf
@@ -615,8 +624,8 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
                 k1_ready = False
                 if switches and ok:
                     # The end's derivative: the next step's k1, and the end's distance to a reversal.
-                    ok &= _derivative(ts + h, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
-                                      acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+                    ok &= _derivative_at(ts + h, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                                         acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
                     n_rhs += 1
                     k1_ready = True
                     weight = _substep_weight(min(near, _steps_to_reversal(y, k1, h, n, codes, slots, coefs,
@@ -659,25 +668,6 @@ def _fill_nan(angles, rates, start):
 def scratch(n):
     """Scratch arrays ``(mats, vecs)`` for :func:`integrate`."""
     return np.empty((2, n, n)), np.empty((14, 2 * n + 1))
-
-
-@njit(cache=True, parallel=True)
-def integrate_batch(mus, n, terms, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks,
-                    times, t0, y0s, max_step, angles, rates, status, n_rhs):
-    """Integrate ``mus.shape[0]`` trajectories in parallel over cores.
-
-    ``mus`` (k, n_params), ``coefs`` (k, n_terms, n), ``lags`` (k,),
-    ``y0s`` (k, 2 n + 1); ``angles`` and ``rates`` (k, n_times, n),
-    ``status`` and ``n_rhs`` (k,) are written in place.
-    """
-    for i in prange(mus.shape[0]):
-        mats = np.empty((2, n, n))
-        vecs = np.empty((14, 2 * n + 1))
-        st, nr, _ = integrate(mus[i], n, terms, codes, slots, coefs[i], pars, acts, lags[i], kind, fpar, tab_t,
-                              tab_u, breaks, times, t0, y0s[i], max_step, angles[i], rates[i],
-                              mats, vecs)
-        status[i] = st
-        n_rhs[i] = nr
 
 
 # -- the batch kernel: simulations side by side ----------------------------------------------
@@ -1289,9 +1279,11 @@ def integrate_lanes(lo, hi, mus, n, codes, slots, coefs, pars, acts, lags, kind,
                     times, t0, y0s, max_step, angles, rates, status, n_rhs, W, tt):
     """Integrate simulations ``lo`` to ``hi - 1``, :data:`LANES` at a time side by side.
 
-    The arguments from ``mus`` to ``n_rhs`` are those of
-    :func:`integrate_batch` without ``terms``: built-in terms only (every
-    ``codes[r] >= 0``), and none that switches with the sign of a rate
+    The arguments from ``mus`` to ``n_rhs`` are those of :func:`integrate`
+    for a batch: ``mus`` (k, n_params), ``coefs`` (k, n_terms, n), ``lags``
+    (k,), ``y0s`` (k, 2 n + 1); ``angles`` and ``rates`` (k, n_times, n),
+    ``status`` and ``n_rhs`` (k,) are written in place.  No ``terms``:
+    built-in terms only (every ``codes[r] >= 0``), and none that switches with the sign of a rate
     (:func:`has_switches`): :func:`integrate` takes sub-steps where such a
     rate reverses, a step grid of each simulation's own, which lanes that
     share their steps cannot follow.  Each lane takes :func:`integrate`'s

@@ -224,15 +224,10 @@ class MapResult:
 
 def _timed(func, payload):
     """Run one task in a worker; its result and the seconds it took."""
-    import numba
+    from .simulate import set_batch_threads
 
     # One thread per task: the worker processes share the cores already.
-    # numba's thread mask, not NUMBA_NUM_THREADS: a worker's numba re-reads its
-    # configuration when it compiles, and an environment that changed after
-    # its threads started (seen intermittently under a LocalCluster) then
-    # fails the task with "Cannot set NUMBA_NUM_THREADS".  The mask is per
-    # thread, so it leaves a multi-threaded worker's other tasks alone.
-    numba.set_num_threads(1)
+    set_batch_threads(1)
     clock = time.perf_counter()
     with warnings.catch_warnings():
         # Short-chain and convergence warnings of single tasks are recorded in

@@ -13,6 +13,7 @@ to the reference.
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -453,44 +454,81 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
           and not _kernels.has_switches(codes, slots, pars, n, state0[0])):
         _integrate_lanes(args, k, n, coefs.shape[1])
     else:
-        _kernels.integrate_batch(mus, n, terms, *args[2:])
+        _integrate_each(args, k, n, terms)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 
 
-# Threads for the batch kernel (it releases the GIL): process id -> (size, pool).
-_LANE_POOL = {}
+# Threads for the batch kernels (they release the GIL): process id -> (size, pool).
+_THREAD_POOL = {}
+_BATCH_THREADS = threading.local()
 
 
-def _lane_threads(count):
+def set_batch_threads(count):
+    """Let this thread's :func:`simulate_batch` calls use at most ``count`` cores.
+
+    The default is numba's thread count (the cores).  A worker that shares
+    the cores with others (a Dask task of :mod:`bayespend.calibrate`) sets 1.
+    """
+    if int(count) != count or count < 1:
+        raise ValueError(f"count must be a positive integer, got {count!r}")
+    _BATCH_THREADS.count = int(count)
+
+
+def _pool(count):
     """A pool of at least ``count`` threads, made in this process (a fork inherits no threads)."""
-    size, pool = _LANE_POOL.get(os.getpid(), (0, None))
+    size, pool = _THREAD_POOL.get(os.getpid(), (0, None))
     if size < count:
-        pool = ThreadPoolExecutor(max_workers=count, thread_name_prefix="bayespend-lanes")
-        _LANE_POOL.clear()
-        _LANE_POOL[os.getpid()] = (count, pool)
+        pool = ThreadPoolExecutor(max_workers=count, thread_name_prefix="bayespend-batch")
+        _THREAD_POOL.clear()
+        _THREAD_POOL[os.getpid()] = (count, pool)
     return pool
+
+
+def _split_over_cores(k, unit, run):
+    """``run(lo, hi)`` over ``range(k)``, one contiguous range of whole units per core.
+
+    The first range runs in the calling thread, the others in the pool.
+    """
+    chunks = -(-k // unit)
+    workers = min(chunks, getattr(_BATCH_THREADS, "count", numba.config.NUMBA_NUM_THREADS))
+    bounds = [min(k, unit * (chunks * i // workers)) for i in range(workers + 1)]
+    others = [_pool(workers - 1).submit(run, lo, hi)
+              for lo, hi in zip(bounds[1:-1], bounds[2:])] if workers > 1 else []
+    run(bounds[0], bounds[1])
+    for future in others:
+        future.result()
 
 
 def _integrate_lanes(args, k, n, n_terms):
     """:func:`bayespend._kernels.integrate_lanes` on ``args``, whole chunks of lanes to a core.
 
-    ``args`` are the kernel's arguments after ``lo, hi`` and before its
-    scratch; the batch is cut into one contiguous range of chunks per core,
-    the first run by the calling thread.
+    ``args`` are the kernel's arguments after ``lo, hi`` and before its scratch.
     """
-    lanes = _kernels.LANES
-    chunks = -(-k // lanes)
-    workers = min(chunks, numba.config.NUMBA_NUM_THREADS)
-    bounds = [min(k, lanes * (chunks * i // workers)) for i in range(workers + 1)]
-
     def run(lo, hi):
         _kernels.integrate_lanes(lo, hi, *args, _kernels.lane_scratch(n, n_terms), np.empty(n))
 
-    others = [_lane_threads(workers - 1).submit(run, lo, hi)
-              for lo, hi in zip(bounds[1:-1], bounds[2:])] if workers > 1 else []
-    run(bounds[0], bounds[1])
-    for future in others:
-        future.result()
+    _split_over_cores(k, _kernels.LANES, run)
+
+
+def _integrate_each(args, k, n, terms):
+    """:func:`bayespend._kernels.integrate` on each simulation of ``args`` (those of the lanes).
+
+    One compiled kernel serves one simulation and a batch: a parallel
+    kernel around it would be a second compilation of the whole right-hand
+    side (18 s on a fresh install, and again for every tuple of terms
+    defined outside the package).
+    """
+    (mus, n, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks, times, t0, state0,
+     max_step, angles, rates, status, n_rhs) = args
+
+    def run(lo, hi):
+        mats, vecs = _kernels.scratch(n)
+        for i in range(lo, hi):
+            status[i], n_rhs[i], _ = _kernels.integrate(
+                mus[i], n, terms, codes, slots, coefs[i], pars, acts, lags[i], kind, fpar, tab_t, tab_u,
+                breaks, times, t0, state0[i], max_step, angles[i], rates[i], mats, vecs)
+
+    _split_over_cores(k, 1, run)
 
 
 def _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts):
