@@ -387,6 +387,17 @@ def _noise_estimate(lp, theta):
     return {k: v for k, v in values.items() if k not in lp.fixed}
 
 
+#: Nelder-Mead stops when its simplex's misfits agree within this many units
+#: of the profile log-likelihood -(N / 2) log F (F * 2e-3 / N in F; a fixed
+#: 1e-12 asked for 5e-8 units on the reference record) ...
+NM_LOG_LIKELIHOOD_TOLERANCE = 1e-3
+#: ... and its points within this in the sampled coordinates (0.001 % for a
+#: log-scale parameter).  On the 100-s reference record the optimum is that
+#: of 1e-7 within 0.002 sd in every parameter, after 1 690 simulations, not
+#: 2 076; at 1e-4 the simplex stopped 0.2 sd short in a flat valley.
+NM_XATOL = 1e-5
+
+
 def _stage(lp, values, method, max_evaluations):
     """One local optimisation of F on ``lp``; returns (values, F, evaluations, converged)."""
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names_all})
@@ -447,8 +458,10 @@ def _stage(lp, values, method, max_evaluations):
         # A simplex of 5 % steps in each parameter: SciPy's default 5 % of
         # log(x) is no step at all where log(x) is near 0.
         simplex = np.vstack([z0, z0 + 0.05 * np.eye(z0.size)])
+        F0 = objective(z0)
+        fatol = 2.0 * NM_LOG_LIKELIHOOD_TOLERANCE * F0 / failure.size if np.isfinite(F0) else 0.0
         res = minimize(objective, z0, method="Nelder-Mead",
-                       options={"maxfev": max_evaluations, "xatol": 1e-7, "fatol": 1e-12,
+                       options={"maxfev": max_evaluations, "xatol": NM_XATOL, "fatol": fatol,
                                 "adaptive": True, "initial_simplex": simplex})
         z, F, converged = res.x, float(res.fun), bool(res.success)
     out = dict(values)
