@@ -316,7 +316,7 @@ def test_what_the_lanes_do_not_take_runs_as_simulate_runs_it(case):
     # One simulation, or a term that switches with the sign of a rate (which
     # simulate sub-steps where the rate reverses): the scalar kernel, the
     # same results as simulate's to the bit.  (An out-of-tree term takes the
-    # same route; its batch kernel is a compilation of a minute of its own.)
+    # same route.)
     k, ext, sign = 3, None, None
     if case == "one simulation":
         k = 1
@@ -334,3 +334,34 @@ def test_what_the_lanes_do_not_take_runs_as_simulate_runs_it(case):
     for i, a in enumerate(alone):
         np.testing.assert_array_equal(batch.angles[i], a.angles)
         assert batch.n_rhs[i] == a.n_rhs
+
+
+@pytest.mark.parametrize("case", ["lanes", "coulomb_friction"])
+def test_one_batch_thread_runs_the_batch_in_the_caller_alone_with_the_same_results(case, monkeypatch):
+    import importlib
+    import threading
+
+    # The module, not bp.simulate, the function that shadows its name in the package.
+    simulate_module = importlib.import_module("bayespend.simulate")
+
+    ext = None if case == "lanes" else {case: [0.01, 0.005, 0.0]}
+    mus = np.tile(bp.PAPER_PARAMS, (2 * LANES + 1, 1)) * np.linspace(0.99, 1.01, 2 * LANES + 1)[:, None]
+    shared = bp.simulate_batch(mus, SQUARE, TIMES, extensions=ext)
+
+    def no_pool(count):
+        raise AssertionError("the pool was asked for threads")
+
+    done = {}
+
+    def in_a_worker_thread():
+        # The limit is the calling thread's: a Dask task's, not its worker's.
+        simulate_module.set_batch_threads(1)
+        done["batch"] = bp.simulate_batch(mus, SQUARE, TIMES, extensions=ext)
+
+    monkeypatch.setattr(simulate_module, "_pool", no_pool)
+    worker = threading.Thread(target=in_a_worker_thread)
+    worker.start()
+    worker.join()
+    np.testing.assert_array_equal(done["batch"].angles, shared.angles)
+    with pytest.raises(ValueError, match="positive integer"):
+        simulate_module.set_batch_threads(0)
