@@ -805,7 +805,11 @@ def _heldout_rms(lp, values, fraction):
     """Fit without the last ``fraction`` of each record; rms there, per channel (rad)."""
     duration = min(e.record.duration for e in lp.experiments)
     train = lp.restricted((1.0 - fraction) * duration)
-    result = fit(train, _values_for(train, values), continuation=False, final_nelder_mead=False)
+    # From the fit of the whole record, a refit's budget: without one, LM on
+    # a sticking friction's rugged misfit took 28 000 simulations here (110 s
+    # of a 140-s diagnosis) for a held-out rms.
+    result = fit(train, _values_for(train, values), continuation=False, final_nelder_mead=False,
+                 max_evaluations=REFIT_SIMULATIONS_PER_PARAMETER * (train.n_dim + 1))
     merged = {**values, **result.values}
     # The estimated starts of the windows in the held-out end are local to
     # them: no fit without the end can know them.  Each model gets them its
@@ -817,7 +821,8 @@ def _heldout_rms(lp, values, fraction):
         frozen = lp.derive(fixed={**(lp.fixed or {}), **{
             name: merged[name] for name in lp.names if name not in local}})
         starts = fit(frozen, {name: lp.defaults[name] for name in local}, continuation=False,
-                     final_nelder_mead=False)
+                     final_nelder_mead=False,
+                     max_evaluations=REFIT_SIMULATIONS_PER_PARAMETER * (frozen.n_dim + 1))
         merged.update({name: starts.values[name] for name in local})
     theta = lp.to_theta(_values_for(lp, merged))
     squares, count = 0.0, 0
