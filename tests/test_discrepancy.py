@@ -67,9 +67,13 @@ NOT_HIDDEN = {
     "start_angle_error": "these records start at rest",
     "start_rate_error": "these records start at rest",
 }
-#: Seed of each effect's fast case, and of its slow ones.
+#: Seed of each effect's first case, and of its others.
 FAST_SEEDS = [0]
 SLOW_SEEDS = [1, 2, 3]
+#: Effects whose first case is in the fast tier, one of each kind (a joint
+#: torque, the drive, a sensor); the first cases of the others are slow, with
+#: the rest (each diagnosis takes 5-15 s, twice in CI's two passes).
+FAST_EFFECTS = ["coulomb_friction", "forcing_lag", "sensor_gain"]
 
 
 def hidden_case(effect, seed):
@@ -136,7 +140,9 @@ def check_hidden_effect(effect, seed, record_with, run):
 
 
 @pytest.mark.parametrize("seed", FAST_SEEDS)
-@pytest.mark.parametrize("effect", HIDDEN_EFFECTS)
+@pytest.mark.parametrize("effect", [
+    effect if effect in FAST_EFFECTS else pytest.param(effect, marks=pytest.mark.slow)
+    for effect in HIDDEN_EFFECTS])
 def test_a_hidden_effect_is_named_with_its_placement_and_value(effect, seed, record_with, run):
     check_hidden_effect(effect, seed, record_with, run)
 
@@ -154,6 +160,7 @@ def test_the_hidden_cases_cover_every_effect():
     library = {name for name in EXTENSION_NAMES if not is_torque_term(name)}
     assert set(HIDDEN_EFFECTS) | set(NOT_HIDDEN) == library
     assert set(MAGNITUDES) == set(HIDDEN_EFFECTS)
+    assert set(FAST_EFFECTS) <= set(HIDDEN_EFFECTS)
     for effect in HIDDEN_EFFECTS:
         assert hidden_case(effect, 0)[0].split("[")[0] == effect
 

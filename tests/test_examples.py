@@ -5,6 +5,10 @@ settings, output into a temporary folder); each notebook in
 ``examples/notebooks/`` is executed with nbclient with its fast switch
 (``BAYESPEND_NOTEBOOK_FAST=1``); every notebook must be stored without outputs.
 The default-settings runs take minutes each and are marked ``slow``.
+
+Every test here is marked ``example``: the numbers the examples print come
+from library calls the other tests hold, and the rounding probe's pass of
+``.ci/run`` leaves them out (docs/design.md, section 5.3).
 """
 
 import json
@@ -17,6 +21,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+
+pytestmark = pytest.mark.example
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
