@@ -454,7 +454,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
           and not _kernels.has_switches(codes, slots, pars, n, state0[0])):
         _integrate_lanes(args, k, n, coefs.shape[1])
     else:
-        _integrate_each(args, k, n, terms)
+        _integrate_each(args, k, terms)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 
 
@@ -510,7 +510,7 @@ def _integrate_lanes(args, k, n, n_terms):
     _split_over_cores(k, _kernels.LANES, run)
 
 
-def _integrate_each(args, k, n, terms):
+def _integrate_each(args, k, terms):
     """:func:`bayespend._kernels.integrate` on each simulation of ``args`` (those of the lanes).
 
     One compiled kernel serves one simulation and a batch: a parallel
