@@ -482,9 +482,10 @@ def _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slot
     already holds the derivative at (ts, y).
 
     The four stages run through one call of :func:`_derivative` in a loop:
-    numba inlines that function whole at each call site, and four sites
-    cost four times its compilation (a minute, in every process that meets
-    a new term tuple) for no speed.
+    numba inlines that function whole at each call site: six sites (four
+    here, two in :func:`integrate`) compiled in 61 s, the two now in 20 s,
+    in every process that meets a new term tuple, for 3-8 % of speed
+    (docs/design.md, section 5.2).
 
     The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
     exp(-s / T) with p a particular solution (the level of a square drive; a
