@@ -710,6 +710,11 @@ STEP_ERROR_SHARE = 0.1
 MAX_STEP_HALVINGS = 3
 
 
+def _refit_budget(lp):
+    """Simulations a fit from a nearby optimum may take: REFIT_SIMULATIONS_PER_PARAMETER per dimension."""
+    return REFIT_SIMULATIONS_PER_PARAMETER * (lp.n_dim + 1)
+
+
 def _step_error(model, theta):
     """Estimated rms simulation error per channel at ``model``'s step, and ``model`` at half the step.
 
@@ -755,7 +760,7 @@ def _refit(lp, baseline, cause, progress, floor):
     must be (:func:`_resolved`).
     """
     extended = _with_free(lp, [cause.parameter], refit=True)
-    budget = REFIT_SIMULATIONS_PER_PARAMETER * (extended.n_dim + 1)
+    budget = _refit_budget(extended)
     if cause.parameter == WINDOW_STARTS:
         # The starts begin where the record puts them: the model before it.
         result = fit(extended, _values_for(extended, baseline.values), continuation=False,
@@ -809,7 +814,7 @@ def _heldout_rms(lp, values, fraction):
     # a sticking friction's rugged misfit took 28 000 simulations here (110 s
     # of a 140-s diagnosis) for a held-out rms.
     result = fit(train, _values_for(train, values), continuation=False, final_nelder_mead=False,
-                 max_evaluations=REFIT_SIMULATIONS_PER_PARAMETER * (train.n_dim + 1))
+                 max_evaluations=_refit_budget(train))
     merged = {**values, **result.values}
     # The estimated starts of the windows in the held-out end are local to
     # them: no fit without the end can know them.  Each model gets them its
@@ -822,7 +827,7 @@ def _heldout_rms(lp, values, fraction):
             name: merged[name] for name in lp.names if name not in local}})
         starts = fit(frozen, {name: lp.defaults[name] for name in local}, continuation=False,
                      final_nelder_mead=False,
-                     max_evaluations=REFIT_SIMULATIONS_PER_PARAMETER * (frozen.n_dim + 1))
+                     max_evaluations=_refit_budget(frozen))
         merged.update({name: starts.values[name] for name in local})
     theta = lp.to_theta(_values_for(lp, merged))
     squares, count = 0.0, 0
