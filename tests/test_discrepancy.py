@@ -19,8 +19,6 @@ a gain of sensor 1 explains it almost as well).
 """
 
 import json
-import subprocess
-import sys
 import zlib
 
 import numpy as np
@@ -30,6 +28,8 @@ import bayespend as bp
 from bayespend.discrepancy import candidate_parameters, diagnose, diagnosis_candidates
 from bayespend.extensions import EXTENSION_NAMES, extension_parameters, is_torque_term
 from bayespend.likelihood import Experiment, LogPosterior
+
+from cli_runner import run_bayespend
 
 TIMES = np.arange(2001) * 0.01
 GENERATOR_STEP = 0.0025
@@ -275,10 +275,9 @@ def test_cli_diagnose_writes_the_diagnosis(tmp_path, record_with, drive_06hz, re
     params = tmp_path / "start.json"
     params.write_text(json.dumps(bp.params_to_dict(reference_mu)))
     out = tmp_path / "diag"
-    done = subprocess.run([sys.executable, "-m", "bayespend", "diagnose", str(data), "--freq", "0.6",
-                           "--start", str(params), "--out", str(out),
-                           "--candidates", "coulomb_friction,sensor_offset", "--quiet"],
-                          capture_output=True, text=True)
+    done = run_bayespend("diagnose", data, "--freq", "0.6", "--start", params, "--out", out,
+                         "--candidates", "coulomb_friction,sensor_offset", "--quiet",
+                         cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     result = json.loads((out / "diagnosis.json").read_text())
     for key in ("discrepancy_detected", "noise_floor", "residual_rms", "ranked_causes",
@@ -306,9 +305,8 @@ def test_cli_diagnose_writes_the_diagnosis(tmp_path, record_with, drive_06hz, re
 def test_cli_diagnose_refuses_unknown_candidates(tmp_path, record_with):
     data = tmp_path / "record.csv"
     bp.write_record(data, record_with({}, 12))
-    done = subprocess.run([sys.executable, "-m", "bayespend", "diagnose", str(data), "--freq", "0.6",
-                           "--out", str(tmp_path / "d"), "--candidates", "magic"],
-                          capture_output=True, text=True)
+    done = run_bayespend("diagnose", data, "--freq", "0.6", "--out", tmp_path / "d",
+                         "--candidates", "magic", cwd=tmp_path)
     assert done.returncode == 2
     assert "unknown extension" in done.stderr and "Traceback" not in done.stderr
 

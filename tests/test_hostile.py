@@ -1,35 +1,29 @@
 """Hostile input: each bad value is refused with one line naming the flag or the line, exit 2.
 
-Every case runs the real command in a subprocess and checks its exit code,
-its error line, that no traceback was printed, and what the folder holds
+Every case runs the command as a user would, through ``bayespend.cli.main``
+in this process (``tests/cli_runner.py``: a subprocess would add seconds of
+start-up to refusals that take milliseconds), and checks its exit code, its
+error line, that no traceback was printed, and what the folder holds
 afterwards.  The records are tiny (3 s at 100 Hz) and shared.
 """
 
 import dataclasses
 import json
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import bayespend as bp
 
+from cli_runner import run_bayespend as cli
+
 REFERENCE = ",".join(f"{k}={v}" for k, v in zip(bp.PARAM_NAMES, bp.PAPER_PARAMS))
 
 
-def cli(*argv, cwd, timeout=300):
-    return subprocess.run([sys.executable, "-m", "bayespend", *map(str, argv)], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout)
-
-
-def run_all(commands, *, cwd, timeout=300):
-    """:func:`cli` of each command, two at a time (the start-up, not the refusal, takes the time)."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(lambda argv: cli(*argv, cwd=cwd, timeout=timeout), commands))
+def run_all(commands, *, cwd):
+    """:func:`cli` of each command, in turn."""
+    return [cli(*argv, cwd=cwd) for argv in commands]
 
 
 def assert_refused(done, *fragments):
@@ -93,20 +87,11 @@ SIMULATE = [
 ]
 
 
-#: Cases of the fast tier, one of each kind (each command costs seconds of start-up).
-FAST_SIMULATE = (0, 4, 6)
-FAST_FIT = (2, 7, 9, 12, 15)
-
-
-@pytest.mark.parametrize("cases", [
-    FAST_SIMULATE,
-    pytest.param(tuple(k for k in range(len(SIMULATE)) if k not in FAST_SIMULATE),
-                 marks=pytest.mark.slow)], ids=["fast", "rest"])
-def test_simulate_refuses(place, tmp_path, cases):
-    commands = [["simulate", "--t-end", 1, *SIMULATE[k][0], "--out", tmp_path / f"out{k}.csv"]
-                for k in cases]
-    for k, done in zip(cases, run_all(commands, cwd=place)):
-        assert_refused(done, *SIMULATE[k][1])
+def test_simulate_refuses(place, tmp_path):
+    commands = [["simulate", "--t-end", 1, *args, "--out", tmp_path / f"out{k}.csv"]
+                for k, (args, _) in enumerate(SIMULATE)]
+    for (_, said), done in zip(SIMULATE, run_all(commands, cwd=place)):
+        assert_refused(done, *said)
     assert files(tmp_path) == []
 
 
@@ -142,15 +127,12 @@ FIT = [
 ]
 
 
-@pytest.mark.parametrize("cases", [
-    FAST_FIT,
-    pytest.param(tuple(k for k in range(len(FIT)) if k not in FAST_FIT), marks=pytest.mark.slow)],
-    ids=["fast", "rest"])
-def test_fit_refuses_at_once(place, tmp_path, cases):
-    commands = [["fit", FIT[k][0], *FIT[k][1], "--out", tmp_path / f"run{k}"] for k in cases]
-    # At once: the fit of a 3 s record takes tens of seconds, the timeout is longer than start-up.
-    for k, done in zip(cases, run_all(commands, cwd=place, timeout=60)):
-        assert_refused(done, *FIT[k][2])
+def test_fit_refuses_at_once(place, tmp_path):
+    commands = [["fit", name, *args, "--out", tmp_path / f"run{k}"]
+                for k, (name, args, _) in enumerate(FIT)]
+    # At once: a fit that had started would have made its folder.
+    for (_, _, said), done in zip(FIT, run_all(commands, cwd=place)):
+        assert_refused(done, *said)
     assert files(tmp_path) == []  # nothing written, not even the folders
 
 
@@ -170,7 +152,7 @@ def test_diagnose_refuses_a_record_with_nothing_to_identify_in_seconds(place, tm
     # Once: about a minute of fitting, then "the fit failed" (or an IndexError).
     # The refusal comes before any fit: none of a fit's progress lines is
     # printed (a wall-clock bound said the same on one machine only).
-    done = cli("diagnose", name, *DRIVE, "--out", tmp_path / "run", cwd=place, timeout=60)
+    done = cli("diagnose", name, *DRIVE, "--out", tmp_path / "run", cwd=place)
     line = assert_refused(done)
     assert re.search(said, line), line
     said_all = done.stdout + done.stderr
@@ -222,8 +204,7 @@ def copy_run(run, tmp_path):
     return target
 
 
-@pytest.mark.parametrize("key", ["settings", *(pytest.param(k, marks=pytest.mark.slow) for k in
-                                                ("kind", "records", "posterior", "bayespend_version"))])
+@pytest.mark.parametrize("key", ["settings", "kind", "records", "posterior", "bayespend_version"])
 def test_a_run_json_missing_a_key_is_refused(finished, tmp_path, key):
     run = copy_run(finished, tmp_path)
     identity = json.loads((run / "run.json").read_text())

@@ -1,14 +1,13 @@
 """Marker tracks: link angles from tracked image coordinates."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
 import bayespend as bp
 from bayespend.data import RecordError
 from bayespend.markers import marker_angles, read_marker_track
+
+from cli_runner import run_bayespend
 
 
 def _track(angles, lengths, *, y_axis="down", pivot=(320.0, 100.0)):
@@ -80,11 +79,9 @@ def test_cli_convert_writes_a_record_the_package_reads(tmp_path):
     x, y = _track(truth, [90.0, 60.0])
     track = _write(tmp_path / "track.csv", times, x, y)
     out = tmp_path / "rec.csv"
-    done = subprocess.run([sys.executable, "-m", "bayespend", "convert", "--markers", str(track),
-                           "--out", str(out)], capture_output=True, text=True)
+    done = run_bayespend("convert", "--markers", track, "--out", out, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     np.testing.assert_allclose(bp.read_record(out).angles, truth, atol=1e-8)
-    done = subprocess.run([sys.executable, "-m", "bayespend", "convert", "--markers",
-                           str(tmp_path / "nope.csv"), "--out", str(out)],
-                          capture_output=True, text=True)
+    done = run_bayespend("convert", "--markers", tmp_path / "nope.csv", "--out", out,
+                         cwd=tmp_path)
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1

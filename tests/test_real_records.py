@@ -1,9 +1,10 @@
-"""Records of rigs the package has never seen, with default flags: a start from the data, honest ends."""
+"""Records of rigs the package has never seen, with default flags: a start from the data, honest ends.
+
+The commands run as a user would run them, in this process (``tests/cli_runner.py``).
+"""
 
 import json
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,14 +13,11 @@ import bayespend as bp
 from bayespend.fit import POOR_FIT_EXCESS
 from bayespend.model import physical_to_params
 
+from cli_runner import run_bayespend as cli
+
 # A 2-link rig unlike the reference one (masses 1.0 / 0.6 kg, links 25 / 20 cm).
 MU2 = physical_to_params([1.0, 0.6], [0.12, 0.1], [0.25, 0.2], [0.01, 0.004],
                          damping=[0.05, 0.01])
-
-
-def cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "bayespend", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd)
 
 
 def residuals_against_floor(stdout):
@@ -31,11 +29,8 @@ def residuals_against_floor(stdout):
 
 
 def run_all(commands, *, cwd):
-    """:func:`cli` of each command, two at a time (start-up is most of each one's time)."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(lambda argv: cli(*argv, cwd=cwd), commands))
+    """:func:`cli` of each command, in turn."""
+    return [cli(*argv, cwd=cwd) for argv in commands]
 
 
 def one_line_error(done):

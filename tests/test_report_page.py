@@ -1,8 +1,6 @@
 """report.html: one self-contained page per run folder, with what each command must show."""
 
 import json
-import subprocess
-import sys
 
 import html5lib
 import numpy as np
@@ -14,6 +12,8 @@ from bayespend import plots
 from bayespend.cli import main
 from bayespend.report import display_unit
 from bayespend.report_page import Bullets, Code, Image, Section, Table, render_page, write_page
+
+from cli_runner import run_bayespend
 
 
 #: B, N and M held at the reference values: the tests of the pages and of the
@@ -268,14 +268,13 @@ def test_fit_reports_progress_unless_quiet(tmp_path):
     assert main(["simulate", "--t-end", "40", "--noise-deg", "0.1", "--seed", "3",
                  "--out", str(record)]) == 0
     # Most of mu held at the truth: the stages are what is tested, not the optimum.
-    command = [sys.executable, "-m", "bayespend", "fit", str(record), "--fix", FIX_BNM]
-    loud = subprocess.run(command + ["--out", str(tmp_path / "a")], capture_output=True, text=True)
+    command = ["fit", record, "--fix", FIX_BNM]
+    loud = run_bayespend(*command, "--out", tmp_path / "a", cwd=tmp_path)
     assert loud.returncode == 0, loud.stderr
     stages = [line for line in loud.stderr.splitlines() if line.startswith("fit: stage")]
     assert len(stages) >= 5, loud.stderr  # 1, 2, 5, 10, 20 s, the whole record, Nelder-Mead
     assert "the first 20 s" in loud.stderr and "Laplace" in loud.stderr
-    quiet = subprocess.run(command + ["--out", str(tmp_path / "b"), "--quiet"],
-                           capture_output=True, text=True)
+    quiet = run_bayespend(*command, "--out", tmp_path / "b", "--quiet", cwd=tmp_path)
     assert quiet.returncode == 0, quiet.stderr
     assert "fit:" not in quiet.stderr, quiet.stderr
 

@@ -1,14 +1,13 @@
 """Run folders: the run identity, refusals that leave the folder as it was, atomic writes.
 
-The CLI tests run the real command in a subprocess and check its exit code,
+The CLI tests run the command as a user would, in this process
+(``tests/cli_runner.py``), and check its exit code,
 its one-line message and that the folder's files are byte for byte (and
 mtime for mtime) what they were.
 """
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -18,14 +17,11 @@ from bayespend._io import atomic_write, file_sha256
 from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, check_identity,
                               posterior_from_settings, run_identity)
 
+from cli_runner import run_bayespend as cli
+
 #: The records here say nothing of their drive (as measured records): the flags give it.
 DRIVE = ["--forcing", "square"]
 SAMPLE = [*DRIVE, "--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
-
-
-def cli(*argv, cwd):
-    return subprocess.run([sys.executable, "-m", "bayespend", *map(str, argv)], cwd=cwd,
-                          capture_output=True, text=True)
 
 
 def assert_refused(done, *fragments):
