@@ -494,16 +494,33 @@ class Extensions:
         -------
         joint_torques, link_forces : ndarray, shape (n,)
         """
-        tau = np.zeros(self.n_links)
-        link = np.zeros(self.n_links)
-        for e in self.active_terms():
-            value = e.numpy_term(t, psi, omega, self.coefficients[e.name],
-                                 self.settings[e.name], drive)
-            if e.placed_on == "joint":
-                tau += value
-            else:
-                link += value
-        return tau, link
+        return self.force_function()(t, psi, omega, drive)
+
+    def force_function(self):
+        """:meth:`forces` with the active terms looked up once, for an integrator's many calls.
+
+        Returns
+        -------
+        callable
+            ``forces(t, psi, omega, drive=0.0)`` -> ``(joint_torques, link_forces)``,
+            each of shape (n,).
+        """
+        n = self.n_links
+        terms = [(e.numpy_term, e.placed_on == "joint", self.coefficients[e.name],
+                  self.settings[e.name]) for e in self.active_terms()]
+
+        def forces(t, psi, omega, drive=0.0):
+            tau = np.zeros(n)
+            link = np.zeros(n)
+            for term, in_joint, coefficient, settings in terms:
+                value = term(t, psi, omega, coefficient, settings, drive)
+                if in_joint:
+                    tau += value
+                else:
+                    link += value
+            return tau, link
+
+        return forces
 
     def measure(self, angles) -> np.ndarray:
         """Angles as the sensors read them, shape (..., n)."""

@@ -352,6 +352,40 @@ def _generalized_forces(N, M, C, psi, omega, joint_torques):
     return joint_to_generalized(joint_torques) - coriolis - C @ omega - M * np.sin(psi)
 
 
+def equations_of_motion(mu):
+    """The mass matrix and the generalised forces of one ``mu``, as functions of the state.
+
+    :func:`mass_matrix` and :func:`generalized_forces` with ``mu`` unpacked
+    once: an integrator calls them thousands of times for the same ``mu``
+    (unpacking took half of each call of the SciPy reference's right-hand side).
+
+    Parameters
+    ----------
+    mu : array_like, shape (n_params,)
+
+    Returns
+    -------
+    mass : callable
+        ``mass(psi)``, psi of shape (n,): ``M(psi)``, shape (n, n).
+    forces : callable
+        ``forces(psi, omega, joint_torques)``, each of shape (n,): the
+        generalised forces, shape (n,).
+    """
+    B, N, M, c = unpack_params(mu)
+    if B.ndim != 1:
+        raise ValueError(f"mu must be one parameter vector, got shape {np.shape(mu)}")
+    C = damping_matrix(c)
+    diagonal = np.diag(B)
+
+    def mass(psi):
+        return N * np.cos(psi[:, None] - psi[None, :]) + diagonal
+
+    def forces(psi, omega, joint_torques):
+        return _generalized_forces(N, M, C, psi, omega, joint_torques)
+
+    return mass, forces
+
+
 def energy(mu, psi, omega) -> np.ndarray:
     """Total mechanical energy ``1/2 psi'^T M(psi) psi' - sum_i M_i cos(psi_i)``.
 

@@ -24,7 +24,7 @@ from . import _kernels
 from .extensions import Extensions, kernel_layout
 from .forcing import (Forcing, NoForcing, PeriodicDrive, SquareWave, breakpoints_at,
                       joint_torques_at)
-from .model import generalized_forces, mass_matrix, n_links_from_params
+from .model import equations_of_motion, n_links_from_params
 
 __all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
            "DEFAULT_MAX_STEP", "MAX_SAMPLES", "MAX_STEPS", "check_budget"]
@@ -565,6 +565,8 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
     # The drive torque the extension terms see: the periodic drive's applied
     # torque, else the torque in joint 1 (as in the kernels).
     drive_joint = forcing.joint - 1 if isinstance(forcing, PeriodicDrive) else 0
+    mass, forces = equations_of_motion(mu)
+    term_forces = ext.force_function()
 
     def rhs(t, y, torque):
         psi, omega, u = y[:n], y[n:2 * n], y[2 * n]
@@ -574,11 +576,12 @@ def _simulate_scipy(mu, n, forcing, times, t0, state0, ext, rtol, atol):
             du = (tau[drive_joint] - u) / lag
             tau = np.zeros(n)
             tau[drive_joint] = u
-        extra_torques, link_forces = ext.forces(t, psi, omega, tau[drive_joint])
-        force = generalized_forces(mu, psi, omega, tau + extra_torques) + link_forces
+        extra_torques, link_forces = term_forces(t, psi, omega, tau[drive_joint])
+        force = forces(psi, omega, tau + extra_torques) + link_forces
         # Cholesky, as in the fast path: a mass matrix that is not positive
-        # definite is a failure, not something to solve through.
-        accel = cho_solve((np.linalg.cholesky(mass_matrix(mu, psi)), True), force)
+        # definite is a failure, not something to solve through.  (A NaN
+        # state is caught after the piece, so its check is not repeated here.)
+        accel = cho_solve((np.linalg.cholesky(mass(psi)), True), force, check_finite=False)
         return np.concatenate([omega, accel, [du]])
 
     shift = _phase_shift(forcing, ext)
