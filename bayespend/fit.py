@@ -396,10 +396,64 @@ NM_LOG_LIKELIHOOD_TOLERANCE = 1e-3
 #: of 1e-7 within 0.002 sd in every parameter, after 1 690 simulations, not
 #: 2 076; at 1e-4 the simplex stopped 0.2 sd short in a flat valley.
 NM_XATOL = 1e-5
+#: A Nelder-Mead stage that follows a converged least-squares one works in
+#: coordinates whitened by the least-squares covariance, u = L^-1 (z - z0)
+#: with L L^T = inv(J^T J) F / (N - p): there F is nearly isotropic, however
+#: correlated the parameters (0.99 and more on a record of seconds), and the
+#: simplex starts at NM_STEP_SDS standard errors along each axis and stops
+#: within NM_XATOL_SD of one.  From steps of 5 % in z (hundreds of standard
+#: errors) the simplex spent thousands of simulations shrinking back to where
+#: it started, and in a flat correlated valley a small simplex is not a
+#: converged one.
+NM_STEP_SDS = 10.0
+NM_XATOL_SD = 0.01
+#: The simplex's steps without that covariance (sampled coordinates: 5 % of a
+#: log-scale parameter), and the largest step along any axis with it.
+#: SciPy's default 5 % of log(x) is no step at all where log(x) is near 0.
+NM_MAX_STEP = 0.05
 
 
-def _stage(lp, values, method, max_evaluations):
-    """One local optimisation of F on ``lp``; returns (values, F, evaluations, converged)."""
+def least_squares_whitening(res):
+    """Cholesky factor L (p, p) of the Gauss-Newton covariance of a ``least_squares`` solution.
+
+    ``L L^T = inv(J^T J) F / (N - p)``, from the solver's Jacobian at its
+    solution; None where that covariance does not exist (a singular or
+    non-finite Jacobian, no more residuals than parameters).
+
+    Parameters
+    ----------
+    res : scipy.optimize.OptimizeResult
+        Of ``scipy.optimize.least_squares``: its ``jac`` (N, p) and ``cost``.
+
+    Returns
+    -------
+    ndarray, shape (p, p), lower triangular, or None
+    """
+    jac = np.asarray(res.jac, dtype=float)
+    n_res, n_free = jac.shape
+    if n_res <= n_free or not np.all(np.isfinite(jac)):
+        return None
+    try:
+        with np.errstate(all="ignore"):
+            cov = np.linalg.inv(jac.T @ jac) * (2.0 * res.cost / (n_res - n_free))
+        factor = np.linalg.cholesky(0.5 * (cov + cov.T))
+    except np.linalg.LinAlgError:
+        return None
+    return factor if np.all(np.isfinite(factor)) else None
+
+
+def _stage(lp, values, method, max_evaluations, *, whitening=None):
+    """One local optimisation of F on ``lp``.
+
+    ``whitening`` (shape (p, p) over the sampled coordinates, or None): the
+    factor L of a least-squares covariance, for a Nelder-Mead stage to work in
+    ``u = L^-1 (z - z0)`` (NM_STEP_SDS).
+
+    Returns
+    -------
+    values, F, evaluations, converged, whitening
+        ``whitening``: that factor from a converged least-squares stage, else None.
+    """
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names_all})
     index = _structural(lp)
     lo, hi = _bounds(lp, index)
@@ -441,6 +495,7 @@ def _stage(lp, values, method, max_evaluations):
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
+        whitening = least_squares_whitening(res) if converged else None
     elif method == "bounded-least-squares":
         # The trust-region reflective solver keeps every step inside the
         # prior bounds: for a start next to a bound that LM would step past.
@@ -448,6 +503,7 @@ def _stage(lp, values, method, max_evaluations):
                             max_nfev=solver_evaluations)
         r = residual_vector(res.x)
         z, F, converged = res.x, float(np.sum(r * r)), res.status > 0
+        whitening = least_squares_whitening(res) if converged else None
     else:
         def objective(z):
             if np.any(z < lo) or np.any(z > hi):
@@ -455,18 +511,27 @@ def _stage(lp, values, method, max_evaluations):
             r = residual_vector(z)
             return float(np.sum(r * r))
 
-        # A simplex of 5 % steps in each parameter: SciPy's default 5 % of
-        # log(x) is no step at all where log(x) is near 0.
-        simplex = np.vstack([z0, z0 + 0.05 * np.eye(z0.size)])
+        if whitening is None:
+            scale, steps, xatol = np.eye(z0.size), np.full(z0.size, NM_MAX_STEP), NM_XATOL
+        else:
+            # Column i of L is one standard error along axis i of u; no step
+            # of the first simplex beyond NM_MAX_STEP in any coordinate.
+            scale, xatol = whitening, NM_XATOL_SD
+            steps = np.minimum(NM_STEP_SDS, NM_MAX_STEP / np.max(np.abs(whitening), axis=0))
+
+        def objective_u(u):
+            return objective(z0 + scale @ u)
+
+        simplex = np.vstack([np.zeros(z0.size), np.diag(steps)])
         F0 = objective(z0)
         fatol = 2.0 * NM_LOG_LIKELIHOOD_TOLERANCE * F0 / failure.size if np.isfinite(F0) else 0.0
-        res = minimize(objective, z0, method="Nelder-Mead",
-                       options={"maxfev": max_evaluations, "xatol": NM_XATOL, "fatol": fatol,
+        res = minimize(objective_u, np.zeros(z0.size), method="Nelder-Mead",
+                       options={"maxfev": max_evaluations, "xatol": xatol, "fatol": fatol,
                                 "adaptive": True, "initial_simplex": simplex})
-        z, F, converged = res.x, float(res.fun), bool(res.success)
+        z, F, converged, whitening = z0 + scale @ res.x, float(res.fun), bool(res.success), None
     out = dict(values)
     out.update({k: float(v) for k, v in lp.to_natural(point(z)).items()})
-    return out, float(F), count[0], converged
+    return out, float(F), count[0], converged, whitening
 
 
 class _Progress:
@@ -603,17 +668,19 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         stages = []
         for horizon in horizons:
             stage_lp = lp if horizon == np.inf else lp.restricted(horizon)
-            values, F, n_eval, converged = _stage(stage_lp, values, method, max_evaluations)
+            values, F, n_eval, converged, whitening = _stage(stage_lp, values, method,
+                                                             max_evaluations)
             total += n_eval
             stages.append({"horizon": float(min(horizon, duration)), "F": F,
                            "n_evaluations": n_eval, "method": method})
             say.stage(k, stages[-1], final=horizon == np.inf)
         summaries.append({"F": F, "mu": {k: values[k] for k in lp.mu_names if k in values}})
         if best is None or F < best[1]:
-            best = (values, F, stages, converged)
-    values, F, stages, converged = best
+            best = (values, F, stages, converged, whitening)
+    values, F, stages, converged, whitening = best
     if final_nelder_mead and method != "nelder-mead":
-        values, F, n_eval, converged = _stage(lp, values, "nelder-mead", max_evaluations)
+        values, F, n_eval, converged, _ = _stage(lp, values, "nelder-mead", max_evaluations,
+                                                 whitening=whitening)
         total += n_eval
         stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
                        "method": "nelder-mead"})

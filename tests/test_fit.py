@@ -198,3 +198,48 @@ def test_held_values_no_pendulum_has_are_refused_by_the_posterior():
                                  seed=2)
     with pytest.raises(ValueError, match="no physical pendulum has these values"):
         LogPosterior(Experiment(record, DRIVE), fixed={"B1": 0.1, "B2": 0.1, "N12": 0.2})
+
+
+def test_the_least_squares_whitening_is_the_gauss_newton_covariance():
+    # A linear model with its Jacobian given: least_squares's Jacobian is A
+    # exactly, so L L^T must be inv(A^T A) RSS / (N - p) to rounding.
+    from scipy.optimize import least_squares
+
+    from bayespend.fit import least_squares_whitening
+
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((200, 4)) * [1.0, 10.0, 0.1, 3.0]
+    A[:, 3] += 0.9 * A[:, 1]  # correlated columns, as the pendulum's parameters are
+    y = A @ [1.0, -2.0, 0.5, 3.0] + 0.1 * rng.standard_normal(200)
+    res = least_squares(lambda x: A @ x - y, np.zeros(4), jac=lambda x: A, method="lm")
+    L = least_squares_whitening(res)
+    rss = np.sum((A @ res.x - y) ** 2)
+    np.testing.assert_allclose(L @ L.T, np.linalg.inv(A.T @ A) * rss / (200 - 4), rtol=1e-9)
+    assert np.allclose(L, np.tril(L))
+    # No covariance without more residuals than parameters, or with a singular J.
+    few = least_squares(lambda x: A[:4] @ x - y[:4], np.zeros(4), jac=lambda x: A[:4],
+                        method="lm")
+    assert least_squares_whitening(few) is None
+    B = np.c_[A[:, :3], np.zeros(200)]  # a parameter the residuals do not depend on
+    assert least_squares_whitening(least_squares(lambda x: B @ x - y, np.zeros(4),
+                                                 jac=lambda x: B, method="lm")) is None
+
+
+def test_the_whitened_polish_reaches_the_optimum_of_a_nelder_mead_fit():
+    # The final Nelder-Mead works in coordinates whitened by the least-squares
+    # covariance.  It must end where Nelder-Mead from 5 % steps in the plain
+    # coordinates ends (method="nelder-mead", every stage), within 0.1 Laplace
+    # sd: both stop within about 1e-3 units of log-likelihood of the optimum,
+    # which is 0.05 sd along the worst direction.
+    times = np.arange(501) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=2)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    start = bp.PAPER_PARAMS * np.exp(np.random.default_rng(4).uniform(-0.05, 0.05, 12))
+    polished = fit(lp, start)
+    plain = fit(lp, start, method="nelder-mead", continuation=False)
+    assert polished.converged and plain.converged
+    assert polished.stages[-1]["method"] == "nelder-mead"
+    sd = np.sqrt(np.diag(polished.covariance))
+    gap = (polished.theta - plain.theta) / sd
+    assert np.max(np.abs(gap)) < 0.1, dict(zip(lp.names, gap.round(3)))
+    assert polished.F <= plain.F * (1 + 1e-6)
