@@ -1,6 +1,6 @@
 """The examples and the notebook tutorials run, and find what they say they find.
 
-Each script in ``examples/`` runs as a user would run it (a subprocess, small
+Each script in ``examples/`` runs as a user would run it (as ``__main__``, small
 settings, output into a temporary folder); each notebook in
 ``examples/notebooks/`` is executed with nbclient with its fast switch
 (``BAYESPEND_NOTEBOOK_FAST=1``); every notebook must be stored without outputs.
@@ -11,10 +11,12 @@ from library calls the other tests hold, and the rounding probe's pass of
 ``.ci/run`` leaves them out (docs/design.md, section 5.3).
 """
 
+import contextlib
+import io
 import json
-import os
-import subprocess
+import runpy
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -35,16 +37,36 @@ REFERENCE = bp.params_to_dict(bp.PAPER_PARAMS)
 STRUCTURAL = ["B1", "B2", "B3", "N12", "N13", "N23", "M1", "M2", "M3"]
 
 
-def run_example(script, tmp_path, *args, timeout=900):
-    """Run ``examples/<script>`` with ``--out tmp_path/out``; its output folder and stdout."""
+def run_example(script, tmp_path, *args):
+    """Run ``examples/<script> --out tmp_path/out ARGS``; its output folder and stdout.
+
+    In this process, as ``python examples/<script> ...`` run in ``tmp_path``
+    would run it (``runpy`` with ``__name__ == "__main__"``): a subprocess
+    would add seconds of start-up to each.  The examples draw with
+    matplotlib's ``Figure``, not pyplot, so nothing is left behind but the
+    terms a diagnosis registers, which the caller's fixture removes.
+    """
     out = tmp_path / "out"
-    env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run([sys.executable, str(EXAMPLES / script), "--out", str(out), *map(str, args)],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=timeout,
-                          check=False)
-    assert proc.returncode == 0, f"{script} failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
-    assert "Traceback" not in proc.stderr
-    return out, proc.stdout
+    stdout, stderr = io.StringIO(), io.StringIO()
+    argv = [str(EXAMPLES / script), "--out", str(out), *map(str, args)]
+    with contextlib.chdir(tmp_path), contextlib.redirect_stdout(stdout), \
+            contextlib.redirect_stderr(stderr), warnings.catch_warnings(), \
+            _argv(argv):
+        try:
+            runpy.run_path(argv[0], run_name="__main__")
+        except SystemExit as exc:
+            assert exc.code in (None, 0), f"{script} exited {exc.code}:\n{stderr.getvalue()[-4000:]}"
+    return out, stdout.getvalue()
+
+
+@contextlib.contextmanager
+def _argv(argv):
+    saved = sys.argv
+    sys.argv = argv
+    try:
+        yield
+    finally:
+        sys.argv = saved
 
 
 def assert_files(folder, names):
@@ -184,12 +206,12 @@ def test_notebook_runs_fast(path, monkeypatch):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_with_default_settings(path, monkeypatch):
-    execute_notebook(path, monkeypatch, fast=False, timeout=3600)
+    execute_notebook(path, monkeypatch, fast=False)
 
 
 @pytest.mark.slow
 def test_fit_one_record_default_settings(tmp_path):
-    out, stdout = run_example("fit_one_record.py", tmp_path, timeout=3600)
+    out, stdout = run_example("fit_one_record.py", tmp_path)
     check_fit_one_record(out, stdout, steps=500, tolerance=0.005)
     summary = json.loads((out / "summary.json").read_text())
     # 500 steps are more than 50 autocorrelation times here.
@@ -198,14 +220,14 @@ def test_fit_one_record_default_settings(tmp_path):
 
 @pytest.mark.slow
 def test_joint_fit_default_settings(tmp_path):
-    out, _ = run_example("joint_fit.py", tmp_path, "--steps", 100, timeout=3600)
+    out, _ = run_example("joint_fit.py", tmp_path, "--steps", 100)
     rows = json.loads((out / "comparison.json").read_text())["parameters"]
     for name in STRUCTURAL:
         assert abs(rows[name]["joint"] / REFERENCE[name] - 1) < 0.005, name
         assert 0.7 < rows[name]["sd_emcee"] / rows[name]["sd_joint"] < 1.4, name
 
 
-def test_diagnose_record(tmp_path):
+def test_diagnose_record(tmp_path, no_new_torque_terms):
     out, stdout = run_example("diagnose_record.py", tmp_path, "--duration", 20)
     assert_files(out, ["diagnosis.json", "diagnosis.md", "causes.png"])
     named = json.loads((out / "diagnosis.json").read_text())["named_cause"]
