@@ -27,7 +27,11 @@ numbers per sample. Columns, in any order:
 
 Every problem found is reported as a `RecordError` naming the file, the
 line (1-based, counted in the file) and/or the column, and the offending
-value. Nothing in a file is ever evaluated or unpickled.
+value, quoted to at most :data:`QUOTE_LENGTH` characters.  Values no
+pendulum gives are refused too: an angle that jumps between two samples
+faster than :data:`MAX_RECORD_RATE`, or a rate beyond it.  A file larger
+than ``max_bytes`` (:data:`MAX_RECORD_BYTES` by default) is refused before
+it is read.  Nothing in a file is ever evaluated or unpickled.
 """
 
 import dataclasses
@@ -40,7 +44,8 @@ import numpy as np
 
 from ._io import atomic_write
 
-__all__ = ["DegreesWarning", "Record", "RecordError", "escape_control", "read_record", "write_record"]
+__all__ = ["DegreesWarning", "MAX_RECORD_BYTES", "MAX_RECORD_RATE", "Record", "RecordError",
+           "escape_control", "read_record", "write_record"]
 
 # Relative tolerance on the sampling intervals for a record to count as uniform.
 _UNIFORM_RTOL = 1e-6
@@ -68,6 +73,33 @@ class DegreesWarning(UserWarning):
 #: turn over at a few tens of rad/s, while degrees read as radians are 57x
 #: their true rate.
 MAX_PLAUSIBLE_RATE = 100.0
+
+
+#: Angular rate (rad/s) beyond which a record is refused, not warned about:
+#: the simulator's own limit (``bayespend._kernels.RATE_LIMIT``, where a
+#: solution is said to diverge), so no fit could follow such a motion; 100
+#: times :data:`MAX_PLAUSIBLE_RATE`, so that degrees read as radians (57x too
+#: fast) are still only warned about.
+MAX_RECORD_RATE = 1.0e4
+
+#: Largest file :func:`read_record` reads by default (bytes): 200 MB, a
+#: 3-link record of some 2.5 million rows (7 hours at 100 Hz), and some 4 GB
+#: of memory while it is parsed.  ``max_bytes`` lifts it.
+MAX_RECORD_BYTES = 200_000_000
+
+#: Characters of a file's line or field that an error message quotes: a
+#: damaged file may hold a line of megabytes.
+QUOTE_LENGTH = 80
+
+
+def _quoted(value):
+    """``repr(value)`` cut to :data:`QUOTE_LENGTH` characters of a str (or of the repr), with an ellipsis."""
+    if not isinstance(value, str):
+        shown = repr(value)
+        return shown if len(shown) <= QUOTE_LENGTH else shown[:QUOTE_LENGTH] + "…"
+    if len(value) <= QUOTE_LENGTH:
+        return repr(value)
+    return f"{value[:QUOTE_LENGTH]!r}… ({len(value)} characters)"
 
 
 def _typical_peak_rate(times, angle):
@@ -203,11 +235,12 @@ class Record:
         for key, value in dict(self.metadata).items():
             if not isinstance(key, str) or not isinstance(value, str):
                 raise RecordError(
-                    f"Record.metadata: keys and values must be str, got {key!r}: {value!r}"
+                    f"Record.metadata: keys and values must be str, got {_quoted(key)}: "
+                    f"{_quoted(value)}"
                 )
             if not re.fullmatch(_KEY_PATTERN, key) or not _is_single_line(value):
                 raise RecordError(
-                    f"Record.metadata: {key!r}: {value!r} cannot be written as a "
+                    f"Record.metadata: {_quoted(key)}: {_quoted(value)} cannot be written as a "
                     "'# key: value' line (key must be one word, value one line)"
                 )
             metadata[key] = value.strip()
@@ -216,11 +249,11 @@ class Record:
         comments = tuple(self.comments)
         for comment in comments:
             if not isinstance(comment, str) or not _is_single_line(comment):
-                raise RecordError(f"Record.comments: {comment!r} is not a single-line str")
+                raise RecordError(f"Record.comments: {_quoted(comment)} is not a single-line str")
             if _parse_comment(comment.strip()) is not None:
                 # It would come back as metadata after a write/read round trip.
                 raise RecordError(
-                    f"Record.comments: {comment!r} reads as a '# key: value' "
+                    f"Record.comments: {_quoted(comment)} reads as a '# key: value' "
                     "metadata line; put it in metadata instead"
                 )
         object.__setattr__(self, "comments", tuple(c.strip() for c in comments))
@@ -370,7 +403,7 @@ def _parse_header(where, line_number, header):
     seen = set()
     for position, name in enumerate(names):
         if name in seen:
-            raise RecordError(f"{at}: column {name!r} appears more than once")
+            raise RecordError(f"{at}: column {_quoted(name)} appears more than once")
         seen.add(name)
         match = _COLUMN_RE.fullmatch(name)
         kind = match and match["kind"]
@@ -378,7 +411,7 @@ def _parse_header(where, line_number, header):
         if match is None or (kind == "t") != (match["index"] is None) or (
             match["deg"] and kind != "psi"
         ):
-            shown = repr(name) if name else f"(empty, field {position + 1})"
+            shown = _quoted(name) if name else f"(empty, field {position + 1})"
             raise RecordError(
                 f"{at}: unknown column {shown}; accepted columns are {_ACCEPTED_COLUMNS}"
             )
@@ -396,10 +429,10 @@ def _parse_header(where, line_number, header):
         layout[kind][index] = position
 
     if layout["t"] is None:
-        raise RecordError(f"{at}: no time column 't' in header {header.strip()!r}")
+        raise RecordError(f"{at}: no time column 't' in header {_quoted(header.strip())}")
     if not layout["psi"]:
         raise RecordError(
-            f"{at}: no angle column (psi1 or psi1_deg) in header {header.strip()!r}"
+            f"{at}: no angle column (psi1 or psi1_deg) in header {_quoted(header.strip())}"
         )
     n_links = max(layout["psi"])
     missing = sorted(set(range(1, n_links + 1)) - set(layout["psi"]))
@@ -451,19 +484,63 @@ def _scan_rows(where, line_numbers, rows, names):
         if len(fields) != len(names):
             raise RecordError(
                 f"{at}: expected {len(names)} fields ({','.join(names)}), "
-                f"found {len(fields)}: {row.strip()!r}"
+                f"found {len(fields)}: {_quoted(row.strip())}"
             )
         for j, text in enumerate(fields):
             value = _to_float(text)
             if value is None:
                 raise RecordError(
-                    f"{at}, column {names[j]!r}: {text.strip()!r} is not a number"
+                    f"{at}, column {names[j]!r}: {_quoted(text.strip())} is not a number"
                 )
             values[i, j] = value
     return values
 
 
-def read_record(path, *, n_links=None):
+def _too_large(where, size, max_bytes):
+    """The message refusing a file beyond ``max_bytes`` (``size`` None: known only from reading it)."""
+    found = "" if size is None else f" ({size / 1e6:.4g} MB)"
+    return (f"{where}: the file{found} is larger than the {max_bytes / 1e6:.4g} MB a record is "
+            "read to (max_bytes; bayespend --max-record-mb): if it is a record, raise the limit")
+
+
+def _check_plausible(where, line_numbers, values, layout, times, angles, rates):
+    """Refuse angles that jump, or rates that reach, beyond :data:`MAX_RECORD_RATE`.
+
+    A jump may also add a turn (``2 pi``), as a tracker's wrap does, and is
+    refused only beyond that: this spares fast-sampled noise.  The sample
+    named is the one of the pair farther from its column's median (the
+    spike, not its neighbour).
+    """
+    steps = np.diff(times)[:, None]
+    limit = MAX_RECORD_RATE * steps + 2 * np.pi
+    with np.errstate(over="ignore", invalid="ignore"):
+        jumps = np.abs(np.diff(angles, axis=0))
+    bad = np.argwhere(~(jumps <= limit))
+    if bad.size:
+        pair, k = (int(i) for i in bad[0])
+        median = np.median(angles[:, k])
+        with np.errstate(over="ignore"):
+            row = pair + 1 if abs(angles[pair + 1, k] - median) >= abs(angles[pair, k] - median) \
+                else pair
+        other = pair if row == pair + 1 else pair + 1
+        column = layout["psi"][k + 1]
+        name = f"psi{k + 1}_deg" if k + 1 in layout["deg"] else f"psi{k + 1}"
+        raise RecordError(
+            f"{where}, line {line_numbers[row]}, column {name!r}: {float(values[row, column])!r} "
+            f"is {float(jumps[pair, k]):.3g} rad from the angle of line {line_numbers[other]}, "
+            f"{float(steps[pair, 0]):.3g} s away: faster than {MAX_RECORD_RATE:g} rad/s, which no "
+            "pendulum reaches (a spike or a damaged value)")
+    if rates is not None:
+        bad = np.argwhere(~(np.abs(rates) <= MAX_RECORD_RATE))
+        if bad.size:
+            row, k = (int(i) for i in bad[0])
+            raise RecordError(
+                f"{where}, line {line_numbers[row]}, column 'omega{k + 1}': "
+                f"{float(rates[row, k])!r} rad/s is beyond {MAX_RECORD_RATE:g} rad/s, which no "
+                "pendulum reaches (a spike or a damaged value)")
+
+
+def read_record(path, *, n_links=None, max_bytes=MAX_RECORD_BYTES):
     """Read and validate a pendulum record CSV file.
 
     Parameters
@@ -473,6 +550,9 @@ def read_record(path, *, n_links=None):
     n_links : int, optional
         Expected number of links; if given, a file with a different number
         of angle columns is rejected.
+    max_bytes : int or None
+        Largest file read (bytes), :data:`MAX_RECORD_BYTES` by default; a
+        larger file is refused before it is read.  None: no limit.
 
     Returns
     -------
@@ -484,8 +564,13 @@ def read_record(path, *, n_links=None):
     Raises
     ------
     RecordError
-        If the file is missing or malformed; the message names the file,
-        the line and/or the column, and the offending value.
+        If the file is missing, larger than ``max_bytes`` or malformed, or
+        holds values no pendulum gives (an angle that jumps between two
+        samples faster than :data:`MAX_RECORD_RATE`, a rate beyond it); the
+        message names the file, the line and/or the column, and the
+        offending value.
+    TypeError
+        If ``path`` is not a str or os.PathLike (the file's contents, say).
 
     Warns
     -----
@@ -493,15 +578,34 @@ def read_record(path, *, n_links=None):
         If a radian angle column ``psiK`` exceeds 2 pi in magnitude, which
         suggests degrees mislabelled as radians.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        # Not os.fspath's bytes either: a bytes object is more often a file's
+        # contents than its name, and a message quoting it would be as long.
+        raise TypeError(f"read_record: path must be a str or os.PathLike naming the file, "
+                        f"got {type(path).__name__}")
+    if max_bytes is not None and (isinstance(max_bytes, bool) or int(max_bytes) != max_bytes
+                                  or max_bytes < 1):
+        raise ValueError(f"read_record: max_bytes must be a positive integer or None, got "
+                         f"{max_bytes!r}")
     where = os.fspath(path)
     try:
+        size = os.stat(path).st_size
+        if max_bytes is not None and size > max_bytes:
+            raise RecordError(_too_large(where, size, max_bytes))
         # 'utf-8-sig' drops the byte-order mark some spreadsheet exports add.
         with open(path, encoding="utf-8-sig") as handle:
-            lines = handle.read().splitlines()
+            # Bounded again: a pipe or a device has no size to check first.
+            text = handle.read(-1 if max_bytes is None else max_bytes + 1)
     except FileNotFoundError:
         raise RecordError(f"{where}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
+        raise RecordError(f"{where}: cannot read as a text file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
         raise RecordError(f"{where}: cannot read as a text file ({exc})") from None
+    if max_bytes is not None and len(text) > max_bytes:
+        raise RecordError(_too_large(where, None, max_bytes))
+    lines = text.splitlines()
+    del text  # the lines are all that is parsed: free the text's memory now
 
     metadata, comments = {}, []
     header_index = None
@@ -518,7 +622,7 @@ def read_record(path, *, n_links=None):
             comments.append(body)
         elif parsed[0] in metadata:
             raise RecordError(
-                f"{where}, line {index + 1}: metadata key {parsed[0]!r} given twice"
+                f"{where}, line {index + 1}: metadata key {_quoted(parsed[0])} given twice"
             )
         else:
             metadata[parsed[0]] = parsed[1]
@@ -571,9 +675,14 @@ def read_record(path, *, n_links=None):
 
     links = range(1, n_found + 1)
     angles = values[:, [layout["psi"][k] for k in links]]
+    for k in layout["deg"]:
+        angles[:, k - 1] = np.deg2rad(angles[:, k - 1])
+    rates = None
+    if layout["omega"]:
+        rates = values[:, [layout["omega"][k] for k in links]]
+    _check_plausible(where, line_numbers, values, layout, times, angles, rates)
     for k in links:
         if k in layout["deg"]:
-            angles[:, k - 1] = np.deg2rad(angles[:, k - 1])
             continue
         peak = float(np.max(np.abs(angles[:, k - 1])))
         rate = _typical_peak_rate(times, angles[:, k - 1])
@@ -588,9 +697,6 @@ def read_record(path, *, n_links=None):
                 DegreesWarning,
                 stacklevel=2,
             )
-    rates = None
-    if layout["omega"]:
-        rates = values[:, [layout["omega"][k] for k in links]]
     torques = None
     if layout["tau"]:
         torques = np.zeros_like(angles)

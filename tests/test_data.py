@@ -213,6 +213,105 @@ def test_a_link_that_turns_over_is_read_quietly(tmp_path):
     assert record.turning_joints == (1, 2)
 
 
+def swing_rows(n=200, dt=0.01):
+    """Rows of a two-link swing at 100 Hz: t, psi1, psi2, omega1, omega2."""
+    t = np.arange(n) * dt
+    return [f"{a:.2f},{0.5 * np.sin(a):.6f},{0.2 * np.cos(a):.6f},{0.5 * np.cos(a):.6f},"
+            f"{-0.2 * np.sin(a):.6f}" for a in t]
+
+
+@pytest.mark.parametrize("line, column, value, match", [
+    # A value no tracker or encoder gives (the 1e300 of a damaged export): line 51 of the file.
+    (51, 1, "1e300", r"line 51, column 'psi1': 1e\+300 is 1e\+300 rad from the angle of line 50"),
+    # In the first row the spike is the first sample, not its neighbour.
+    (2, 2, "-5e4", r"line 2, column 'psi2': -50000.0 is 5e\+04 rad from the angle of line 3"),
+    (120, 4, "1e300", r"line 120, column 'omega2': 1e\+300 rad/s is beyond 10000 rad/s"),
+])
+def test_values_no_pendulum_gives_are_refused_naming_line_and_column(tmp_path, line, column, value,
+                                                                     match):
+    rows = swing_rows()
+    fields = rows[line - 2].split(",")
+    fields[column] = value
+    rows[line - 2] = ",".join(fields)
+    path = write_text(tmp_path, ["t,psi1,psi2,omega1,omega2"] + rows)
+    with pytest.raises(RecordError, match=match) as info:
+        read_record(path)
+    assert str(info.value).startswith(f"{path}, line {line}") and "\n" not in str(info.value)
+
+
+def test_a_degrees_spike_is_refused_and_fast_true_motion_is_not(tmp_path):
+    rows = [f"{0.01 * k:.2f},{10.0 * k:.1f}" for k in range(50)]  # 1000 deg/s: 17 rad/s
+    assert read_record(write_text(tmp_path, ["t,psi1_deg"] + rows)).n_samples == 50
+    rows[20] = "0.20,1e300"
+    with pytest.raises(RecordError, match=r"line 22, column 'psi1_deg': 1e\+300 is"):
+        read_record(write_text(tmp_path, ["t,psi1_deg"] + rows))
+    # A jump of a whole turn plus what 1e4 rad/s gives in 1 ms passes; a little more does not.
+    limit = bp.data.MAX_RECORD_RATE * 1e-3 + 2 * np.pi
+    for jump, refused in ((0.999 * limit, False), (1.001 * limit, True)):
+        path = write_text(tmp_path, ["t,psi1", "0,0", f"0.001,{jump!r}", "0.002,0"])
+        if refused:
+            with pytest.raises(RecordError, match="faster than 10000 rad/s"):
+                read_record(path)
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DegreesWarning)
+                read_record(path)
+
+
+def test_the_rate_a_record_may_reach_is_the_simulator_s():
+    from bayespend import _kernels
+
+    assert bp.data.MAX_RECORD_RATE == _kernels.RATE_LIMIT
+
+
+def test_a_file_over_max_bytes_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    path = write_text(tmp_path, [HEADER] + GOOD_ROWS)
+    size = path.stat().st_size
+    assert read_record(path, max_bytes=size).n_samples == 3
+    assert read_record(path, max_bytes=None).n_samples == 3
+
+    def no_open(*args, **kwargs):
+        raise AssertionError("the file was opened")
+
+    monkeypatch.setattr(bp.data, "open", no_open, raising=False)
+    with pytest.raises(RecordError, match=rf"{re.escape(str(path))}: the file \({size / 1e6:.4g} MB\) "
+                                          rf"is larger than the {(size - 1) / 1e6:.4g} MB .*max_bytes"
+                                          r".*--max-record-mb"):
+        read_record(path, max_bytes=size - 1)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="max_bytes must be a positive integer or None"):
+            read_record(path, max_bytes=bad)
+
+
+def test_the_default_limit_refuses_a_huge_file_at_once(tmp_path):
+    path = write_text(tmp_path, [HEADER] + GOOD_ROWS)
+    with open(path, "r+b") as handle:
+        handle.truncate(bp.data.MAX_RECORD_BYTES + 1)  # sparse: nothing is written
+    with pytest.raises(RecordError, match=r"\(200 MB\) is larger than the 200 MB"):
+        read_record(path)
+
+
+def test_a_long_line_is_quoted_cut_short(tmp_path):
+    long = "7" * 10_000 + "x"
+    for rows, fragment in (([GOOD_ROWS[0], f"0.01,{long},0.2"], "is not a number"),
+                           ([GOOD_ROWS[0], "0.01," + "\x00" * 10_000], "found 2")):
+        with pytest.raises(RecordError, match=fragment) as info:
+            read_record(write_text(tmp_path, [HEADER] + rows))
+        message = str(info.value)
+        assert len(message) < len(str(tmp_path)) + 500, message
+        assert "\u2026 (10001 characters)" in message or "\u2026 (10005 characters)" in message
+    with pytest.raises(RecordError, match=r"no time column 't' in header '.{80}'\u2026"):
+        read_record(write_text(tmp_path, [",".join(f"psi{k}" for k in range(1, 3000)), "0,1", "1,2"]))
+
+
+def test_a_path_of_another_type_is_a_short_type_error(tmp_path):
+    contents = write_text(tmp_path, [HEADER] + GOOD_ROWS * 3000).read_bytes()
+    for path in (contents, 3, None):
+        with pytest.raises(TypeError, match=r"path must be a str or os.PathLike") as info:
+            read_record(path)
+        assert len(str(info.value)) < 100
+
+
 # --- Record validates what is built in code --------------------------------
 
 
