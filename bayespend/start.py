@@ -184,6 +184,12 @@ def _choose_window(y, sigma, dt):
     so every channel counts alike.  Candidates grow by :data:`WINDOW_GROWTH`
     from the smallest window of the degree, up to a third of the record; the
     search stops two candidates after the risk has started to rise.
+
+    Raises
+    ------
+    ValueError
+        No window has a finite risk: the record holds values far beyond any
+        motion (a spike of 1e300 overflows every sum of squares).
     """
     n = y.shape[0]
     scale = np.where(sigma > 0, sigma, 1.0) ** 2
@@ -201,6 +207,9 @@ def _choose_window(y, sigma, dt):
         else:
             rising += 1
         m = max(m + 2, _odd(round(m * WINDOW_GROWTH)))
+    if best is None:
+        raise ValueError(f"no smoothing window has a finite error: the record holds values far "
+                         f"beyond any motion (the largest |value| is {np.max(np.abs(y)):.3g})")
     return best
 
 
