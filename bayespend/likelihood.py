@@ -45,7 +45,7 @@ from .data import Record
 from .extensions import Extensions, get_effect, parse_extension_parameter
 from .forcing import Forcing, NoForcing
 from .model import (PAPER_PARAMS, check_fixed_realisable, mass_matrix_definite, n_links_from_params,
-                    n_params, param_names)
+                    n_params, param_names, unphysical_entries)
 from .noise import NoiseModel
 from .priors import LogUniform, Normal, Prior
 from .simulate import simulate_batch
@@ -278,8 +278,10 @@ class LogPosterior:
     log-scale priors): ``log_posterior(thetas)`` with ``thetas`` of shape
     ``(k, n_dim)`` returns ``(k,)`` log densities, simulating all ``k`` at
     once over the cores; ``single(theta)`` is the same for one point (for a
-    process pool).  Outside the prior support, or where the simulation fails,
-    the value is ``-inf``; failures are counted in ``n_failed``.
+    process pool).  Outside the prior support, at a ``mu`` no pendulum has
+    (:func:`bayespend.model.unphysical_entries`: a prior the user widened
+    may hold a negative damping), or where the simulation fails, the value
+    is ``-inf``; failed simulations are counted in ``n_failed``.
 
     Parameters
     ----------
@@ -621,9 +623,10 @@ class LogPosterior:
         -------
         predictions : list of ndarray, shape (k, n_samples, n) per experiment
         ok : ndarray of bool, shape (k,)
-            Whether every simulation of the point succeeded (and its extension
-            coefficients are physical: friction, drag, stiffness and lag not
-            negative).
+            Whether every simulation of the point succeeded (and its mu and
+            extension coefficients are physical: no inertia but positive, no
+            damping, friction, drag, stiffness or lag negative; a point with
+            an unphysical mu is not simulated, its predictions NaN).
         """
         predictions, _, ok = self._simulate(thetas)
         return predictions, ok
@@ -645,9 +648,15 @@ class LogPosterior:
         values = self.to_natural(thetas)
         mus = np.ascontiguousarray(np.stack([values[name] for name in self.mu_names], axis=-1))
         extensions, ok = self._extensions_at(values, k)
+        # A point no pendulum has (a negative damping within a prior the user
+        # widened, a step of the optimiser past zero) fails without a simulation,
+        # which would refuse it.
+        physical = ~unphysical_entries(mus).any(axis=1)
+        ok &= physical
+        simulated = np.flatnonzero(physical)
         # A batch shares its drive breakpoints: a free phase simulates point by point.
-        groups = ([[i] for i in range(k)] if "forcing_phase" in self.extension_names
-                  else [list(range(k))])
+        groups = ([[i] for i in simulated] if "forcing_phase" in self.extension_names
+                  else [list(simulated)] if simulated.size else [])
         # Start effects (start_angle_error, ...) correct the start a record is
         # given or read off; a window after it, or an estimated start, has none.
         unstarted = ([x.without_start() for x in extensions] if self._has_start_effects
@@ -656,8 +665,9 @@ class LogPosterior:
         for e, windows in zip(self.experiments, self._states):
             times = e.record.times
             starts = list(e.window_starts) + [times.size]
-            predicted = np.empty((k, times.size, self.n_links))
-            angles, rates = (np.empty_like(predicted), np.empty_like(predicted)) if with_states else (None, None)
+            predicted = np.full((k, times.size, self.n_links), np.nan)  # NaN where not simulated
+            angles, rates = (np.full_like(predicted, np.nan), np.full_like(predicted, np.nan)) \
+                if with_states else (None, None)
             for w, (value, names) in enumerate(windows):
                 lo, hi = starts[w], starts[w + 1]
                 y0 = (np.stack([values[name] for name in names], axis=-1) if names
@@ -746,7 +756,8 @@ class LogPosterior:
         lp = self.log_prior(thetas)
         inside = np.isfinite(lp)
         if inside.any():
-            inside[inside] = mass_matrix_definite(self.mu(thetas[inside]))
+            mus = self.mu(thetas[inside])
+            inside[inside] = mass_matrix_definite(mus) & ~unphysical_entries(mus).any(axis=1)
         lp[~inside] = -np.inf
         if inside.any():
             pointwise = self.log_likelihood_pointwise(thetas[inside])

@@ -32,6 +32,8 @@ import numpy as np
 __all__ = [
     "GRAVITY",
     "check_fixed_realisable",
+    "check_physical",
+    "unphysical_entries",
     "PARAM_NAMES",
     "PAPER_PARAMS",
     "param_names",
@@ -612,6 +614,84 @@ def check_realisable(mu, *, g=GRAVITY) -> Realisability:
     )
 
 
+#: Why an entry of mu is refused, by its block (the first letter of its name).
+_UNPHYSICAL = {"B": "an inertia B_i must be positive",
+               "c": "a damping c_i must not be negative"}
+
+
+def _unphysical(block, values, allow_negative_damping):
+    """Which ``values`` of the block ``"B"``, ``"N"``, ``"M"`` or ``"c"`` no pendulum has."""
+    values = np.asarray(values, dtype=float)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(values)
+        if block == "B":
+            bad |= ~(values > 0)
+        elif block == "c" and not allow_negative_damping:
+            bad |= values < 0
+    return bad
+
+
+def _entry_problem(name, value, allow_negative_damping=False):
+    """Why the entry ``name`` of mu (``"B1"``, ``"c3"``) cannot be ``value``; None if it can."""
+    if not np.isfinite(value):
+        return "must be finite"
+    if _unphysical(name[0], value, allow_negative_damping):
+        return _UNPHYSICAL[name[0]]
+    return None
+
+
+def unphysical_entries(mus, *, allow_negative_damping=False) -> np.ndarray:
+    """Which entries of mu no pendulum has: not finite, an inertia ``B_i <= 0``, a damping ``c_i < 0``.
+
+    The signs a simulation needs; :func:`check_realisable` checks the rest
+    (``M_i``, ``N_ij`` and a definite mass matrix).
+
+    Parameters
+    ----------
+    mus : array_like, shape (..., n_params)
+    allow_negative_damping : bool
+        Let ``c_i < 0`` pass: a rig that gains energy (a test of divergence).
+
+    Returns
+    -------
+    ndarray of bool, shape (..., n_params)
+    """
+    mus = np.asarray(mus, dtype=float)
+    names = param_names(n_links_from_params(mus))
+    bad = np.zeros(mus.shape, dtype=bool)
+    for j, name in enumerate(names):
+        bad[..., j] = _unphysical(name[0], mus[..., j], allow_negative_damping)
+    return bad
+
+
+def check_physical(mus, *, allow_negative_damping=False, label="mu") -> None:
+    """Refuse mu with an entry :func:`unphysical_entries` flags, naming the first.
+
+    Parameters
+    ----------
+    mus : array_like, shape (n_params,) or (k, n_params)
+    allow_negative_damping : bool
+    label : str
+        What the message calls ``mus``: ``"mu: c1 = -0.5: ..."``, or for
+        several ``"mus[3]: c1 = -0.5: ..."``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the row, the entry, its value and why.
+    """
+    mus = np.asarray(mus, dtype=float)
+    bad = np.argwhere(unphysical_entries(mus, allow_negative_damping=allow_negative_damping))
+    if not bad.size:
+        return
+    index = tuple(int(i) for i in bad[0])
+    name = param_names(n_links_from_params(mus))[index[-1]]
+    value = float(mus[index])
+    where = label + "".join(f"[{i}]" for i in index[:-1])
+    raise ValueError(f"{where}: {name} = {value:g}: "
+                     f"{_entry_problem(name, value, allow_negative_damping)}")
+
+
 def check_fixed_realisable(fixed: dict) -> None:
     """Refuse held values of mu that no physical pendulum has, whatever the free parameters.
 
@@ -629,9 +709,16 @@ def check_fixed_realisable(fixed: dict) -> None:
     Raises
     ------
     ValueError
-        Naming the values and the links, e.g. ``B1=0.1,B2=0.1,N12=0.2: no
-        physical pendulum has these values, whatever the free parameters: ...``.
+        An entry :func:`unphysical_entries` refuses (``B1=0: an inertia
+        B_i must be positive``); or values that are each physical but not
+        together, naming them and the links, e.g. ``B1=0.1,B2=0.1,N12=0.2:
+        no physical pendulum has these values, whatever the free parameters: ...``.
     """
+    for name, value in fixed.items():
+        problem = (_entry_problem(name, value)
+                   if re.fullmatch(r"[BNMc][1-9][0-9]*", name) else None)
+        if problem is not None:
+            raise ValueError(f"{name}={value:g}: {problem}")
     links = {int(name[1:]) for name in fixed if re.fullmatch(r"B[1-9]", name)}
     for size in range(len(links), 1, -1):
         for subset in combinations(sorted(links), size):

@@ -24,7 +24,7 @@ from . import _kernels
 from .extensions import Extensions, kernel_layout
 from .forcing import (Forcing, NoForcing, PeriodicDrive, SquareWave, breakpoints_at,
                       joint_torques_at)
-from .model import equations_of_motion, n_links_from_params
+from .model import check_physical, equations_of_motion, n_links_from_params
 
 __all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
            "DEFAULT_MAX_STEP", "MAX_SAMPLES", "MAX_STEPS", "check_budget"]
@@ -215,13 +215,12 @@ def _check_state(y0, n, leading=()):
     return np.concatenate([y0, np.zeros(leading + (1,))], axis=-1)
 
 
-def _check_mu(mu):
+def _check_mu(mu, allow_negative_damping):
     mu = np.array(mu, dtype=float)  # writable, as _check_times says why
     if mu.ndim != 1:
         raise ValueError(f"mu must be 1-D, got shape {mu.shape}")
     n = n_links_from_params(mu)
-    if not np.all(np.isfinite(mu)):
-        raise ValueError("mu must be finite")
+    check_physical(mu, allow_negative_damping=allow_negative_damping)
     return mu, n
 
 
@@ -316,7 +315,8 @@ def _kernel_inputs(forcing, ext, n, t0, t_end, max_step):
 
 
 def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
-             backend="fast", max_step=None, rtol=1e-12, atol=1e-12) -> SimulationResult:
+             backend="fast", max_step=None, rtol=1e-12, atol=1e-12,
+             allow_negative_damping=False) -> SimulationResult:
     """Simulate the pendulum with parameters ``mu``.
 
     Parameters
@@ -342,14 +342,25 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
         Largest step of the fast path (s); :data:`DEFAULT_MAX_STEP` by default.
     rtol, atol : float
         Tolerances of the SciPy reference.
+    allow_negative_damping : bool
+        Simulate a negative damping ``c_i`` (a rig that gains energy, as a
+        test of divergence) rather than refuse it.
 
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    ValueError
+        A ``mu`` no pendulum has (:func:`bayespend.model.unphysical_entries`:
+        an entry not finite, an inertia ``B_i <= 0``, a damping ``c_i < 0``),
+        named in one line; or other bad input.  A mass matrix that is not
+        definite, or a solution that diverges, is a failed result (``status``).
     """
     if times is None:
         raise ValueError("times is required")
-    mu, n = _check_mu(mu)
+    mu, n = _check_mu(mu, allow_negative_damping)
     times, t0 = _check_times(times, t0)
     ext = Extensions.from_dict(extensions, n)
     forcing = _check_forcing(forcing, ext)
@@ -374,7 +385,7 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
 
 
 def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
-                   max_step=None) -> BatchSimulationResult:
+                   max_step=None, allow_negative_damping=False) -> BatchSimulationResult:
     """Simulate many parameter vectors at once, side by side in vectors and over the cores.
 
     The simulations take the steps of :func:`simulate`'s fast path.  With
@@ -403,10 +414,19 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
         whose drive phase differs (``forcing_phase``, ``forcing_delay``) run
         as separate batches, since a batch shares the drive's breakpoints.
     max_step : float, optional
+    allow_negative_damping : bool
+        As for :func:`simulate`.
 
     Returns
     -------
     BatchSimulationResult
+
+    Raises
+    ------
+    ValueError
+        As :func:`simulate`: a row of ``mus`` no pendulum has is named
+        (``mus[3]: c1 = -0.5: ...``).  (:class:`bayespend.LogPosterior`
+        gives such a point -inf without simulating it.)
     """
     if times is None:
         raise ValueError("times is required")
@@ -414,8 +434,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     if mus.ndim != 2:
         raise ValueError(f"mus must have shape (n_sims, n_params), got {mus.shape}")
     n = n_links_from_params(mus[0])
-    if not np.all(np.isfinite(mus)):
-        raise ValueError("mus must be finite")
+    check_physical(mus, allow_negative_damping=allow_negative_damping, label="mus")
     k = mus.shape[0]
     times, t0 = _check_times(times, t0)
     if isinstance(extensions, (list, tuple)):
@@ -541,8 +560,10 @@ def _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts):
     n_rhs = np.empty(k, dtype=np.int64)
     for shift in np.unique(shifts):
         rows = np.flatnonzero(shifts == shift)
+        # mus were checked by the caller: negative damping among them was allowed.
         run = simulate_batch(mus[rows], forcing, times, y0=None if y0 is None else y0[rows],
-                             t0=t0, extensions=[exts[i] for i in rows], max_step=max_step)
+                             t0=t0, extensions=[exts[i] for i in rows], max_step=max_step,
+                             allow_negative_damping=True)
         angles[rows], rates[rows], status[rows], n_rhs[rows] = (run.angles, run.rates, run.status,
                                                                 run.n_rhs)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)

@@ -115,13 +115,16 @@ MUS = {n: mu_for(n) * (1 + 0.01 * np.random.default_rng(3).standard_normal((10, 
 Y0 = {n: np.r_[np.linspace(0.3, -0.2, n), np.zeros(n)] for n in (1, 2, 3, 4)}
 
 
-def batch_and_alone(n, forcing, extensions=None, *, k=10, mus=None, times=TIMES):
+def batch_and_alone(n, forcing, extensions=None, *, k=10, mus=None, times=TIMES,
+                    allow_negative_damping=False):
     """``simulate_batch`` of the first k of ``MUS[n]`` (or of ``mus``), and ``simulate`` of each."""
     mus = MUS[n][:k] if mus is None else mus
     y0 = Y0[n]
     exts = extensions if isinstance(extensions, list) else [extensions] * len(mus)
-    batch = bp.simulate_batch(mus, forcing, times, y0=y0, extensions=exts)
-    alone = [bp.simulate(mu, forcing, times, y0=y0, extensions=e) for mu, e in zip(mus, exts)]
+    batch = bp.simulate_batch(mus, forcing, times, y0=y0, extensions=exts,
+                              allow_negative_damping=allow_negative_damping)
+    alone = [bp.simulate(mu, forcing, times, y0=y0, extensions=e,
+                         allow_negative_damping=allow_negative_damping) for mu, e in zip(mus, exts)]
     return batch, alone
 
 
@@ -259,7 +262,7 @@ def test_a_failing_lane_fails_as_alone_and_leaves_the_others_alone():
     unstable[9] = -5.0  # strong negative damping: diverges
     mus = np.concatenate([good[:3], [singular], good[3:5], [unstable], good[5:]])
     times = np.arange(2001) * 0.01
-    batch, alone = batch_and_alone(3, SQUARE, mus=mus, times=times)
+    batch, alone = batch_and_alone(3, SQUARE, mus=mus, times=times, allow_negative_damping=True)
     assert batch.status.tolist() == [0, 0, 0, 1, 0, 0, 2, 0, 0, 0]
     ok = [0, 1, 2, 4, 5, 7, 8, 9]
     assert_same_simulations(batch, alone, rows=ok, mus=mus)

@@ -234,9 +234,10 @@ def test_bad_input_raises_a_clear_value_error(call, match, drive_06hz):
 
 
 def test_failed_simulation_is_an_error_not_a_result(reference_mu, drive_06hz):
-    # A negative inertia loses the mass matrix's positive definiteness.
+    # N12^2 > B1 B2: the mass matrix is singular where psi1 - psi2 is near 0.
+    # (A negative inertia is refused before any simulation, a ValueError.)
     bad = np.array(reference_mu)
-    bad[0] = -1.0
+    bad[3] = 0.25
     with pytest.raises(RuntimeError, match="positive definite"):
         chaos.poincare_section(bad, drive_06hz, t_transient=1.0, n_periods=2)
     with pytest.raises(RuntimeError, match="positive definite"):

@@ -6,7 +6,7 @@ from scipy.stats import multivariate_normal
 
 import bayespend as bp
 from bayespend.likelihood import Experiment, LogPosterior, state_from_record
-from bayespend.priors import LogUniform, Normal
+from bayespend.priors import LogUniform, Normal, Uniform
 
 from rounding import lane_bounds, log_likelihood_bound
 
@@ -232,6 +232,30 @@ def test_a_negative_friction_is_outside_the_model(record):
     _, ok = lp.predict(theta[None])
     assert not ok[0]
     assert lp(theta[None])[0] == -np.inf
+
+
+def test_a_negative_damping_within_a_widened_prior_has_zero_density_not_an_exception(record):
+    # The simulators refuse c1 < 0; a walker (or an optimiser's step) there gets -inf.
+    lp = LogPosterior(Experiment(record, DRIVE), priors={"c1": Uniform(-1.0, 1.0)})
+    theta = true_theta(lp, sigma=NOISE)
+    theta[lp.names.index("c1")] = -0.5
+    failed = lp.n_failed
+    assert lp(np.stack([theta, true_theta(lp, sigma=NOISE)]))[0] == -np.inf
+    assert np.isfinite(lp(true_theta(lp, sigma=NOISE)[None])[0])
+    assert lp.n_failed == failed  # refused before any simulation
+    predictions, ok = lp.predict(theta[None])
+    assert not ok[0] and np.isnan(predictions[0]).all()
+    assert lp.sum_of_squares(theta[None])[0] == np.inf
+
+
+@pytest.mark.parametrize("fixed, match", [
+    ({"c1": -0.5}, "c1=-0.5: a damping c_i must not be negative"),
+    ({"B2": 0.0}, "B2=0: an inertia B_i must be positive"),
+    ({"M1": np.nan}, "M1=nan: must be finite"),
+])
+def test_unphysical_fixed_values_are_refused_naming_them(record, fixed, match):
+    with pytest.raises(ValueError, match=match):
+        LogPosterior(Experiment(record, DRIVE), fixed=fixed)
 
 
 def test_free_extension_names_are_checked(record):

@@ -1,5 +1,7 @@
 """The simulator: the fast path against physics, analytic solutions and the SciPy reference."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -299,23 +301,59 @@ def test_failures_are_reported_not_hidden():
     assert np.isnan(run.angles[1:]).all()
     reference = bp.simulate(bad, REFERENCE_FORCING, times[:50], backend="scipy")
     assert reference.status == 1 and "positive definite" in reference.message
-    # Strong negative damping blows the solution up.
+    # Strong negative damping, asked for, blows the solution up.
     unstable = np.array(bp.PAPER_PARAMS)
     unstable[9] = -5.0
-    run = bp.simulate(unstable, REFERENCE_FORCING, times)
+    run = bp.simulate(unstable, REFERENCE_FORCING, times, allow_negative_damping=True)
     assert run.status == 2 and "diverged" in run.message
     failed_from = np.argmax(np.isnan(run.angles[:, 0]))
     assert failed_from > 0 and np.isnan(run.angles[failed_from:]).all()
     assert np.isfinite(run.angles[:failed_from]).all()
     # In a batch the failure stays with its member.
-    batch = bp.simulate_batch(np.stack([bp.PAPER_PARAMS, bad, unstable]), REFERENCE_FORCING, times)
+    batch = bp.simulate_batch(np.stack([bp.PAPER_PARAMS, bad, unstable]), REFERENCE_FORCING, times,
+                              allow_negative_damping=True)
     np.testing.assert_array_equal(batch.status, [0, 1, 2])
     assert batch.n_failed == 2 and np.isfinite(batch.angles[0]).all()
 
 
+@pytest.mark.parametrize("entry, value, match", [
+    # Before: status 0 and a swing grown to 34 rad; status 1 and NaN angles.
+    (9, -0.5, "c1 = -0.5: a damping c_i must not be negative"),
+    (0, -0.27, "B1 = -0.27: an inertia B_i must be positive"),
+    (1, 0.0, "B2 = 0: an inertia B_i must be positive"),
+    (6, np.inf, "M1 = inf: must be finite"),
+])
+@pytest.mark.parametrize("backend", ["fast", "scipy", "batch"])
+def test_a_mu_no_pendulum_has_is_refused_naming_the_entry(entry, value, match, backend):
+    mu = np.array(bp.PAPER_PARAMS)
+    mu[entry] = value
+    times = REFERENCE_TIMES[:101]
+    if backend == "batch":
+        with pytest.raises(ValueError, match=rf"^mus\[1\]: {re.escape(match)}$"):
+            bp.simulate_batch(np.stack([bp.PAPER_PARAMS, mu]), REFERENCE_FORCING, times)
+    else:
+        with pytest.raises(ValueError, match=rf"^mu: {re.escape(match)}$"):
+            bp.simulate(mu, REFERENCE_FORCING, times, backend=backend)
+
+
+def test_negative_damping_is_simulated_when_asked_for():
+    mu = np.array(bp.PAPER_PARAMS)
+    mu[9] = -0.5
+    times = REFERENCE_TIMES[:501]
+    run = bp.simulate(mu, REFERENCE_FORCING, times, allow_negative_damping=True)
+    batch = bp.simulate_batch(np.stack([mu, mu]), REFERENCE_FORCING, times,
+                              allow_negative_damping=True)
+    assert run.success and batch.success.all()
+    np.testing.assert_array_equal(batch.angles[0], batch.angles[1])
+    # A phase per simulation splits the batch; the permission goes with it.
+    split = bp.simulate_batch(np.stack([mu, mu]), REFERENCE_FORCING, times, allow_negative_damping=True,
+                              extensions=[{"forcing_phase": 0.0}, {"forcing_phase": 0.1}])
+    assert split.success.all()
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"mu": np.ones(11)}, "11 entries"),
-    ({"mu": np.r_[bp.PAPER_PARAMS[:-1], np.nan]}, "mu must be finite"),
+    ({"mu": np.r_[bp.PAPER_PARAMS[:-1], np.nan]}, "mu: c3 = nan: must be finite"),
     ({"times": [0.0, 0.2, 0.1]}, r"strictly increasing: times\[2\]"),
     ({"times": [[0.0, 0.1]]}, "1-D"),
     ({"y0": [0.1, 0.2]}, "3 angles then 3 rates"),
