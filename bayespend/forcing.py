@@ -199,10 +199,7 @@ class Forcing:
         step = SAMPLING_FRACTION * max_step
         count = max(2, int(np.ceil((t_end - t_start) / step)) + 2)
         grid = t_start + step * np.arange(count)
-        torques = np.asarray(joint_torques_at(self, grid, n_links, phase_shift), dtype=float)
-        if torques.shape != (count, n_links) or not np.all(np.isfinite(torques)):
-            raise ValueError(f"{type(self).__name__}.joint_torques must return finite torques "
-                             f"of shape (len(t), n_links), got shape {torques.shape}")
+        torques = joint_torques_at(self, grid, n_links, phase_shift)
         return KernelForcing(KIND_SAMPLED, np.array([0.0, 0.0, 0.0, 0.0]),
                              np.array([t_start, step]), np.ascontiguousarray(torques))
 
@@ -240,17 +237,48 @@ def joint_torques_at(forcing: Forcing, t, n_links: int, phase_shift: float = 0.0
     (CONTRIBUTING's recipe): it is then called without it, and a shift it
     cannot take is refused rather than dropped.
 
+    Every simulator (the fast path's sampled table, the SciPy reference at
+    each step) takes a forcing's torques through here, so that a
+    ``joint_torques`` that returns the wrong shape or non-finite torques is
+    refused alike on every path.
+
+    Returns
+    -------
+    ndarray of float, shape ``np.shape(t) + (n_links,)``
+
     Raises
     ------
     ValueError
-        A non-zero ``phase_shift`` for a ``joint_torques`` that takes none.
+        A non-zero ``phase_shift`` for a ``joint_torques`` that takes none,
+        or torques not finite or not of that shape.
     """
     if phase_shift == 0.0:
-        return forcing.joint_torques(t, n_links)
-    if not _takes_phase_shift(type(forcing).joint_torques):
+        torques = forcing.joint_torques(t, n_links)
+    elif not _takes_phase_shift(type(forcing).joint_torques):
         raise ValueError(f"forcing_phase and forcing_delay shift the drive's phase, but "
                          f"{type(forcing).__name__}.joint_torques takes no phase_shift")
-    return forcing.joint_torques(t, n_links, phase_shift=phase_shift)
+    else:
+        torques = forcing.joint_torques(t, n_links, phase_shift=phase_shift)
+    return _checked_torques(forcing, t, n_links, torques)
+
+
+def _checked_torques(forcing, t, n_links, torques):
+    """``torques`` as a float array, refused unless finite and of shape ``np.shape(t) + (n_links,)``."""
+    expected = np.shape(t) + (n_links,)
+    said = (f"{type(forcing).__name__}.joint_torques(t, {n_links}) must return finite torques of "
+            f"shape {expected} (that of t, then one per joint), got")
+    try:
+        array = np.asarray(torques, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{said} {type(torques).__name__}") from None
+    if array.shape != expected:
+        raise ValueError(f"{said} shape {array.shape}")
+    bad = np.argwhere(~np.isfinite(array))
+    if bad.size:
+        index = tuple(int(i) for i in bad[0])
+        at = float(np.asarray(t, dtype=float)[index[:-1]])
+        raise ValueError(f"{said} {float(array[index])!r} in joint {index[-1] + 1} at t = {at:g} s")
+    return array
 
 
 class NoForcing(Forcing):

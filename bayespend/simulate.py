@@ -573,7 +573,7 @@ def _piece_torque(forcing, n, t_start, t_end, phase_shift):
     """Joint torques on one smooth piece ``[t_start, t_end]`` of the forcing."""
     if isinstance(forcing, SquareWave):
         # Constant on the piece; reading it at an end would hit the jump.
-        level = forcing.joint_torques(0.5 * (t_start + t_end), n, phase_shift=phase_shift)
+        level = joint_torques_at(forcing, 0.5 * (t_start + t_end), n, phase_shift)
         return lambda t: level
     return lambda t: joint_torques_at(forcing, t, n, phase_shift)
 

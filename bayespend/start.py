@@ -40,7 +40,7 @@ from scipy.signal import oaconvolve, savgol_coeffs
 
 from .data import Record
 from .extensions import get_effect, parse_extension_parameter
-from .forcing import Forcing, forcing_from_record
+from .forcing import Forcing, forcing_from_record, joint_torques_at
 from .model import Realisability, check_realisable, joint_to_generalized, param_names
 from .residuals import noise_floor
 
@@ -689,7 +689,7 @@ def _record_rows(record, forcing, ext_columns, smoothing):
     if centers.size == 0:
         raise ValueError(f"too few samples: {record.times.size} samples hold no full window "
                          f"of {2 * margin + 1} samples")
-    tau = np.asarray(forcing.joint_torques(grid, n), dtype=float)
+    tau = joint_torques_at(forcing, grid, n)
     drive_joint = getattr(forcing, "joint", 1) - 1
     A, b, inertial = _filtered_regressors(info["raw_angles"], states["angles"], states["rates"],
                                           grid, tau[:, drive_joint], tau, ext_columns,

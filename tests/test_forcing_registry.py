@@ -83,6 +83,38 @@ def test_what_a_sampled_drive_cannot_carry_is_refused(drives):
         type("Empty", (bp.PeriodicDrive,), {})
 
 
+class _Broken(bp.Forcing):
+    """A forcing whose joint_torques returns ``self.kind`` of wrong answer."""
+
+    def __init__(self, kind):
+        self.kind = kind
+
+    def joint_torques(self, t, n_links):
+        t = np.asarray(t, dtype=float)
+        if self.kind == "shape":
+            return np.zeros(t.shape + (n_links + 1,))
+        if self.kind == "scalar":
+            return 0.5
+        out = np.zeros(t.shape + (n_links,))
+        out[..., 1] = np.where(t >= 0.0, np.nan, 0.0)
+        return out
+
+
+@pytest.mark.parametrize("kind, said", [
+    # Before, on SciPy: "operands could not be broadcast", "'float' object is not
+    # subscriptable", "array must not contain infs or NaNs".
+    ("shape", r"got shape \((\d+, )?4,?\)$"),
+    ("scalar", r"got shape \(\)$"),
+    ("nan", r"got nan in joint 2 at t = 0 s$"),
+])
+@pytest.mark.parametrize("backend", ["fast", "scipy"])
+def test_a_forcing_with_bad_torques_is_refused_alike_on_every_path(kind, said, backend):
+    with pytest.raises(ValueError, match=r"^_Broken\.joint_torques\(t, 3\) must return finite torques "
+                                         r"of shape \((\d+, )?3,?\) \(that of t, then one per joint\), "
+                                         + said):
+        bp.simulate(bp.PAPER_PARAMS, _Broken(kind), TIMES[:101], backend=backend)
+
+
 def test_a_registered_forcing_round_trips_through_a_record(drives, tmp_path):
     drive = drives[0]
     assert drive.to_dict() == {"type": "test_triangle", "q": 2.0, "freq": 0.6, "phase": 0.2,
