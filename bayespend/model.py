@@ -634,7 +634,7 @@ def _unphysical(block, values, allow_negative_damping):
 def _entry_problem(name, value, allow_negative_damping=False):
     """Why the entry ``name`` of mu (``"B1"``, ``"c3"``) cannot be ``value``; None if it can."""
     if not np.isfinite(value):
-        return "must be finite"
+        return "must be a finite number"
     if _unphysical(name[0], value, allow_negative_damping):
         return _UNPHYSICAL[name[0]]
     return None

@@ -251,7 +251,7 @@ def test_a_negative_damping_within_a_widened_prior_has_zero_density_not_an_excep
 @pytest.mark.parametrize("fixed, match", [
     ({"c1": -0.5}, "c1=-0.5: a damping c_i must not be negative"),
     ({"B2": 0.0}, "B2=0: an inertia B_i must be positive"),
-    ({"M1": np.nan}, "M1=nan: must be finite"),
+    ({"M1": np.nan}, "M1=nan: must be a finite number"),
 ])
 def test_unphysical_fixed_values_are_refused_naming_them(record, fixed, match):
     with pytest.raises(ValueError, match=match):

@@ -321,7 +321,7 @@ def test_failures_are_reported_not_hidden():
     (9, -0.5, "c1 = -0.5: a damping c_i must not be negative"),
     (0, -0.27, "B1 = -0.27: an inertia B_i must be positive"),
     (1, 0.0, "B2 = 0: an inertia B_i must be positive"),
-    (6, np.inf, "M1 = inf: must be finite"),
+    (6, np.inf, "M1 = inf: must be a finite number"),
 ])
 @pytest.mark.parametrize("backend", ["fast", "scipy", "batch"])
 def test_a_mu_no_pendulum_has_is_refused_naming_the_entry(entry, value, match, backend):
@@ -353,7 +353,7 @@ def test_negative_damping_is_simulated_when_asked_for():
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"mu": np.ones(11)}, "11 entries"),
-    ({"mu": np.r_[bp.PAPER_PARAMS[:-1], np.nan]}, "mu: c3 = nan: must be finite"),
+    ({"mu": np.r_[bp.PAPER_PARAMS[:-1], np.nan]}, "mu: c3 = nan: must be a finite number"),
     ({"times": [0.0, 0.2, 0.1]}, r"strictly increasing: times\[2\]"),
     ({"times": [[0.0, 0.1]]}, "1-D"),
     ({"y0": [0.1, 0.2]}, "3 angles then 3 rates"),
