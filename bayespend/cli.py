@@ -420,20 +420,15 @@ def _note(line):
 
 def _posterior(settings, *, note=None):
     """The posterior of ``settings``; a record with no motion to identify is refused at once."""
-    from .start import StillRecordError, still_reason
+    from .start import StillRecordError
 
     try:
-        lp = posterior_from_settings(settings, note=note)
+        # With --start, posterior_from_settings refuses such a record itself
+        # (bayespend.fit.check_fittable); without, the start from the data does.
+        return posterior_from_settings(settings, note=note)
     except StillRecordError as exc:
         name = Path(settings.data[exc.index or 0]).name  # index None: the only record
         raise CLIError(f"{name}: {exc}: there is nothing to identify") from None
-    # With --start the records were not smoothed for a start: check them here,
-    # before a fit that could only fail, a minute later.
-    for path, e in zip(settings.data, lp.experiments):
-        still = still_reason(e.record.angles, e.record.times)
-        if still is not None:
-            raise CLIError(f"{Path(path).name}: {still}: there is nothing to identify")
-    return lp
 
 
 def _cmd_start(args):

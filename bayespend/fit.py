@@ -28,12 +28,14 @@ import json
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
 
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
+from .start import still_reason
 
 __all__ = ["FitResult", "check_fittable", "fisher_information", "fit", "fit_warnings",
            "laplace_covariance", "residual_summary", "sensitivities"]
@@ -509,11 +511,12 @@ def check_fittable(log_posterior: LogPosterior) -> None:
     ------
     ValueError
         Every model parameter held fixed (only the noise free: its estimate
-        needs no search, sqrt(F / N) at the fixed values), a record whose
-        every angle is constant (no motion to fit: a fit of one under a drive
-        said "converged" with every parameter on a prior bound), or fewer
-        than :data:`MIN_RESIDUALS_PER_PARAMETER` angle samples per free
-        parameter.
+        needs no search, sqrt(F / N) at the fixed values), a record that
+        does not move beyond its noise (:func:`bayespend.start.still_reason`:
+        a fit of one under a drive said "converged" with every parameter on
+        a prior bound), named by its file (or ``record NAME`` when it was
+        not read from one), or fewer than
+        :data:`MIN_RESIDUALS_PER_PARAMETER` angle samples per free parameter.
     """
     lp = log_posterior
     if not set(lp.names) - set(lp.noise_names):
@@ -521,9 +524,10 @@ def check_fittable(log_posterior: LogPosterior) -> None:
                          "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
                          "free at least one parameter")
     for e in lp.experiments:
-        if np.all(np.ptp(e.record.angles, axis=0) == 0):
-            raise ValueError(f"record {e.name}: every angle is constant over the record: there "
-                             "is no motion to fit (and no noise to estimate)")
+        still = still_reason(e.record.angles, e.record.times)
+        if still is not None:
+            name = Path(e.record.source).name if e.record.source else f"record {e.name}"
+            raise ValueError(f"{name}: {still}: there is nothing to identify")
     needed = MIN_RESIDUALS_PER_PARAMETER * lp.n_dim
     if lp.n_observations < needed:
         raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "

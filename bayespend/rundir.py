@@ -49,7 +49,7 @@ import numpy as np
 from . import __version__
 from ._io import atomic_write, file_sha256, write_json
 from .data import escape_control, read_record
-from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult
+from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult, check_fittable
 from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
                       forcing_metadata)
 from .likelihood import Experiment, LogPosterior
@@ -366,9 +366,6 @@ def _check_posterior(lp, settings):
                          "estimates from a model fit; free at least one parameter")
     for path, e in zip(settings.data, lp.experiments):
         name = Path(path).name
-        if np.all(np.ptp(e.record.angles, axis=0) == 0):
-            raise ValueError(f"{name}: every angle is constant over the record: there is no motion "
-                             "to fit (and no noise to estimate)")
         if e.window is not None and e.window < MIN_WINDOW_SAMPLES * e.record.sample_interval:
             raise ValueError(f"--window {e.window:g}: a window spans "
                              f"{e.window / e.record.sample_interval:.3g} samples of {name} (one "
@@ -387,6 +384,9 @@ def _check_posterior(lp, settings):
         raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "
                          f"({samples} rows) for {lp.n_dim} free parameters; need at least "
                          f"{needed} ({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
+    # The fit's own checks (a record that does not move, said in the same words
+    # by bp.fit), here and not a minute into a fit that could only fail.
+    check_fittable(lp)
 
 
 #: Free swings up to this long (s) are fitted as one trajectory by ``--window
@@ -413,7 +413,11 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
         A record that cannot be read.
     ValueError
         Records of different chains, the same content twice, a forcing that
-        contradicts a record's metadata, or options the posterior rejects.
+        contradicts a record's metadata, options the posterior rejects, or a
+        posterior no fit could learn from (:func:`bayespend.fit.check_fittable`:
+        a record that does not move, records too short).  A record that does
+        not move raises :class:`bayespend.start.StillRecordError` first when
+        the start comes from the data.
     """
     by_hash = {}
     for path in settings.data:

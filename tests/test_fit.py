@@ -183,12 +183,19 @@ def test_estimated_initial_states_with_normal_priors_are_fitted():
     assert result.values["sigma"] == pytest.approx(NOISE, rel=0.1)
 
 
-def test_a_record_that_never_moved_is_refused_by_the_library_as_by_the_cli():
+def test_a_record_that_never_moved_is_refused_by_the_library_as_by_the_cli(tmp_path):
     # bp.fit said converged=True with every parameter on a prior bound.
     times = np.arange(201) * 0.01
     still = bp.Record(times=times, angles=np.zeros((times.size, 3)))
     lp = LogPosterior(Experiment(still, DRIVE))
-    with pytest.raises(ValueError, match="every angle is constant over the record"):
+    with pytest.raises(ValueError, match="^record record: every angle is constant over the record"):
+        fit(lp)
+    # Noise alone (3 s at 100 Hz, 0.1 deg) under a 2 N m drive: said converged, before.
+    noise = np.deg2rad(0.1) * np.random.default_rng(3).standard_normal((301, 3))
+    bp.write_record(tmp_path / "still.csv", bp.Record(times=np.arange(301) * 0.01, angles=noise))
+    lp = LogPosterior(Experiment(bp.read_record(tmp_path / "still.csv"), DRIVE))
+    with pytest.raises(ValueError, match=r"^still\.csv: the record does not move: no angle spans more "
+                                         r"than 10 times its noise sd .*: there is nothing to identify$"):
         fit(lp)
 
 

@@ -68,6 +68,7 @@ def place(tmp_path_factory):
     for name, params in [("M1", {"M1": -11}), ("c1", {"c1": -1}), ("B1", {"B1": 0}),
                          ("N12", {"N12": 5})]:
         (folder / f"{name}.json").write_text(json.dumps(params))
+    (folder / "reference.json").write_text(json.dumps(dict(zip(bp.PARAM_NAMES, bp.PAPER_PARAMS))))
     return folder
 
 
@@ -125,6 +126,11 @@ FIT = [
      ["--fix B1=0.2705,B2=0.1547,N12=0.3: no physical pendulum has these values, whatever the "
       "free parameters: mass matrix not positive definite", "the chain of links 1, 2 alone"]),
     ("noise.csv", DRIVE, ["noise.csv: the record does not move", "there is nothing to identify"]),
+    # With a start, no smoothing for one: the fit's own check (bp.fit says the same).
+    ("noise.csv", DRIVE + ["--start", "reference.json"],
+     ["noise.csv: the record does not move", "there is nothing to identify"]),
+    ("zeros.csv", DRIVE + ["--start", "reference.json"],
+     ["zeros.csv: every angle is constant", "there is nothing to identify"]),
 ]
 
 
