@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .data import RecordError, escape_control, read_record, write_record
+from .data import MAX_RECORD_BYTES, RecordError, escape_control, read_record, write_record
 from .forcing import NoForcing, SineWave, SquareWave
 from .model import (PAPER_PARAMS, check_fixed_realisable, check_realisable, param_names,
                     params_from_dict)
@@ -335,8 +335,22 @@ def _add_extension_args(p, *, confirm=False):
                         + check)
 
 
+def _add_max_record_arg(p):
+    """``--max-record-mb``, of every command that reads records."""
+    p.add_argument("--max-record-mb", type=_positive_float, default=MAX_RECORD_BYTES / 1e6,
+                   metavar="MB",
+                   help=f"largest record file read, MB (default: {MAX_RECORD_BYTES / 1e6:g}); a "
+                        "larger one is refused before it is read")
+
+
+def _max_record_bytes(args):
+    """``--max-record-mb`` in bytes, as read_record's ``max_bytes``."""
+    return max(1, int(args.max_record_mb * 1e6))
+
+
 def _add_record_args(p):
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="records of one rig, each once")
+    _add_max_record_arg(p)
     _add_forcing_args(p, records=True)
     p.add_argument("--start", metavar="FILE.json",
                    help="rough start and centre of the default priors: the JSON of simulate "
@@ -418,14 +432,15 @@ def _note(line):
     print(line, file=sys.stderr, flush=True)
 
 
-def _posterior(settings, *, note=None):
+def _posterior(settings, args, *, note=None):
     """The posterior of ``settings``; a record with no motion to identify is refused at once."""
     from .start import StillRecordError
 
     try:
         # With --start, posterior_from_settings refuses such a record itself
         # (bayespend.fit.check_fittable); without, the start from the data does.
-        return posterior_from_settings(settings, note=note)
+        return posterior_from_settings(settings, note=note,
+                                       max_record_bytes=_max_record_bytes(args))
     except StillRecordError as exc:
         name = Path(settings.data[exc.index or 0]).name  # index None: the only record
         raise CLIError(f"{name}: {exc}: there is nothing to identify") from None
@@ -439,7 +454,7 @@ def _cmd_start(args):
         # The start is what this command makes: no falling back to the reference values.
         warnings.simplefilter("error", StartWarning)
         try:
-            estimate = _posterior(settings).start_estimate
+            estimate = _posterior(settings, args).start_estimate
         except StartWarning as exc:
             raise CLIError(f"no start from the data: {exc.reason}; check the forcing "
                            "flags") from None
@@ -458,7 +473,7 @@ def _cmd_start(args):
 def _prepared_run(args, kind):
     """The posterior of the flags, its fit's start, and the run folder checked for ``kind``."""
     settings = _settings_from_args(args)
-    lp = _posterior(settings, note=_note)
+    lp = _posterior(settings, args, note=_note)
     folder = RunFolder(args.out)
     identity = run_identity(kind, lp, settings=settings, command=args.command_line)
     folder.prepare(identity, force=args.force)
@@ -491,7 +506,7 @@ def _cmd_sample(args):
     settings = _settings_from_args(args)
     if args.resume:
         RunFolder(args.out).check_resume_settings(settings)
-    lp = _posterior(settings, note=_note)
+    lp = _posterior(settings, args, note=_note)
     start = settings.fit_start(lp)
     check_sample_options(lp, n_walkers=args.walkers, n_steps=args.steps, max_steps=args.max_steps)
     folder = RunFolder(args.out)
@@ -564,13 +579,13 @@ def _cmd_report(args):
         if given and given != stored.get(key, [] if key == "free" else {}):
             raise CLIError(f"report: {flag} differs: the run has "
                            f"{json.dumps(stored.get(key))}, now {json.dumps(given)}")
-    for path in folder.write_report().values():
+    for path in folder.write_report(max_record_bytes=_max_record_bytes(args)).values():
         print(f"wrote {path}")
     return 0
 
 
 def _cmd_inspect(args):
-    record = read_record(args.data)
+    record = read_record(args.data, max_bytes=_max_record_bytes(args))
     print(record.describe())
     return 0
 
@@ -811,6 +826,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Estimate mu from the records by equation-error regression "
                                    "(docs/design.md §3.3); writes FILE.json for --start.")
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="records of one rig, each once")
+    _add_max_record_arg(p)
     _add_forcing_args(p, records=True)
     p.add_argument("--out", required=True, metavar="FILE.json")
     p.set_defaults(run=_cmd_start)
@@ -850,6 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Read a finished sample run from DIR and write "
                                    "DIR/identifiability.json, the plots and DIR/report.md.")
     p.add_argument("dir", metavar="DIR", help="the --out folder of bayespend sample")
+    _add_max_record_arg(p)
     _add_extension_args(p, confirm=True)
     p.set_defaults(run=_cmd_report)
 
@@ -884,6 +901,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("inspect", help="validate a record and describe it")
     p.add_argument("data", metavar="DATA.csv")
+    _add_max_record_arg(p)
     p.set_defaults(run=_cmd_inspect)
 
     p = sub.add_parser("sweep", help="bifurcation sweep: periodic or chaotic vs drive frequency",

@@ -48,7 +48,7 @@ import numpy as np
 
 from . import __version__
 from ._io import atomic_write, file_sha256, write_json
-from .data import escape_control, read_record
+from .data import MAX_RECORD_BYTES, escape_control, read_record
 from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult, check_fittable
 from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
                       forcing_metadata)
@@ -397,7 +397,8 @@ def _check_posterior(lp, settings):
 AUTO_WINDOW_SECONDS = 5.0
 
 
-def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPosterior:
+def posterior_from_settings(settings: PosteriorSettings, *, note=None,
+                            max_record_bytes=MAX_RECORD_BYTES) -> LogPosterior:
     """Read the records of ``settings`` and build their posterior.
 
     Parameters
@@ -406,6 +407,9 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
     note : callable, optional
         Called with one line for each choice made from the data (the
         window of ``window="auto"``).
+    max_record_bytes : int or None
+        Largest record file read (``read_record``'s ``max_bytes``): a limit
+        on reading, not a setting of the posterior.
 
     Raises
     ------
@@ -426,7 +430,7 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
             raise ValueError(f"{Path(by_hash[digest]).name} and {Path(path).name} are the same "
                              "record: its data would count twice")
         by_hash[digest] = path
-    records = [read_record(path) for path in settings.data]
+    records = [read_record(path, max_bytes=max_record_bytes) for path in settings.data]
     n_links = records[0].n_links
     for path, record in zip(settings.data, records):
         if record.turning_links and note is not None:
@@ -962,8 +966,10 @@ class RunFolder:
         """Read ``summary.json``."""
         return json.loads(self.summary_file.read_text())
 
-    def current_posterior(self, *, context="report") -> LogPosterior:
+    def current_posterior(self, *, context="report", max_record_bytes=MAX_RECORD_BYTES) -> LogPosterior:
         """Rebuild the posterior of the stored sample run, refusing any change since the run.
+
+        ``max_record_bytes`` is :func:`posterior_from_settings`'s.
 
         Raises
         ------
@@ -989,13 +995,15 @@ class RunFolder:
                 raise RunFolderError(f"{context}: the record {Path(path).name} has changed since "
                                      "the run (sha256 differs)")
         settings = PosteriorSettings.from_dict(stored["settings"])
-        lp = posterior_from_settings(settings)
+        lp = posterior_from_settings(settings, max_record_bytes=max_record_bytes)
         current = run_identity("sample", lp, settings=settings)
         check_identity(stored, current, context=context)
         return lp
 
-    def write_report(self, *, seed=0) -> dict:
+    def write_report(self, *, seed=0, max_record_bytes=MAX_RECORD_BYTES) -> dict:
         """Write the identifiability report of the stored sample run into the folder.
+
+        ``max_record_bytes`` is :func:`posterior_from_settings`'s.
 
         Returns
         -------
@@ -1004,7 +1012,7 @@ class RunFolder:
         """
         from .report import write_report
 
-        lp = self.current_posterior(context="report")
+        lp = self.current_posterior(context="report", max_record_bytes=max_record_bytes)
         samples = self.load_sample()
         if list(samples.names) != list(lp.names):
             raise RunFolderError(f"report: {self.chain_file} holds {samples.names}, the run's "

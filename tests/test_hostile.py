@@ -65,6 +65,11 @@ def place(tmp_path_factory):
     bp.write_record(folder / "zeros.csv", bp.Record(times=times, angles=np.zeros((301, 3))))
     noise = np.deg2rad(0.2) * np.random.default_rng(2).standard_normal((301, 3))
     bp.write_record(folder / "noise.csv", bp.Record(times=times, angles=noise))
+    # The issue's sed: a 1e300 in the psi1 field of line 250.
+    lines = (folder / "rec.csv").read_text().splitlines()
+    fields = lines[249].split(",")
+    lines[249] = ",".join([fields[0], "1e300", *fields[2:]])
+    (folder / "spike.csv").write_text("\n".join(lines) + "\n")
     for name, params in [("M1", {"M1": -11}), ("c1", {"c1": -1}), ("B1", {"B1": 0}),
                          ("N12", {"N12": 5})]:
         (folder / f"{name}.json").write_text(json.dumps(params))
@@ -105,6 +110,9 @@ DRIVE = ["--forcing", "square"]
 FIT = [
     ("rec.csv", ["--noise", "known", "--noise-deg", "nan"], ["--noise-deg must be positive, got nan"]),
     ("rec.csv", ["--fix", "M1=nan"], ["--fix M1=nan: must be a finite number"]),
+    ("spike.csv", [], ["spike.csv, line 250, column 'psi1': 1e+300 is", "faster than 10000 rad/s"]),
+    ("rec.csv", ["--max-record-mb", "0.001"],
+     ["rec.csv: the file (", "MB) is larger than the 0.001 MB", "--max-record-mb"]),
     ("rec.csv", ["--fix", "M1=-11"], ["--fix M1=-11: outside M1's prior"]),
     ("rec.csv", ["--fix", "B1=0"], ["--fix B1=0: an inertia B_i must be positive"]),
     ("rec.csv", ["--fix", "c2=-0.01"], ["--fix c2=-0.01: a damping c_i must not be negative"]),
@@ -141,6 +149,33 @@ def test_fit_refuses_at_once(place, tmp_path):
     for (_, _, said), done in zip(FIT, run_all(commands, cwd=place)):
         assert_refused(done, *said)
     assert files(tmp_path) == []  # nothing written, not even the folders
+
+
+def test_inspect_refuses_a_spike_and_a_file_over_the_limit_and_the_flag_lifts_it(place, tmp_path):
+    # Before: the spike was "accepted" (link 1 turning over) and crashed the fit's start;
+    # a 2 GB file was read whole (15.6 GB of memory).
+    assert_refused(cli("inspect", "spike.csv", cwd=place),
+                   "inspect: error: spike.csv, line 250, column 'psi1': 1e+300")
+    huge = tmp_path / "huge.csv"
+    huge.write_bytes((place / "rec.csv").read_bytes())
+    with open(huge, "r+b") as handle:
+        handle.truncate(2 * 10**9)  # sparse: no disk is written, and none must be read
+    assert_refused(cli("inspect", huge, cwd=place), "huge.csv: the file (2000 MB) is larger than "
+                   "the 200 MB", "--max-record-mb")
+    size_mb = (place / "rec.csv").stat().st_size / 1e6
+    assert_refused(cli("inspect", "rec.csv", "--max-record-mb", size_mb / 2, cwd=place),
+                   "--max-record-mb")
+    done = cli("inspect", "rec.csv", "--max-record-mb", size_mb * 2, cwd=place)
+    assert done.returncode == 0 and "samples:     301" in done.stdout, done.stderr
+
+
+def test_a_record_over_the_limit_is_refused_by_start_and_report(finished, tmp_path):
+    place = finished.parent
+    assert_refused(cli("start", "rec.csv", "--max-record-mb", "0.001", "--out", tmp_path / "s.json",
+                       cwd=place), "rec.csv: the file", "larger than the 0.001 MB")
+    assert_refused(cli("report", finished, "--max-record-mb", "0.001", cwd=place),
+                   "plain.csv: the file", "larger than the 0.001 MB")
+    assert files(tmp_path) == []
 
 
 def test_sample_refuses_a_negative_seed(place, tmp_path):

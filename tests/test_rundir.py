@@ -236,3 +236,12 @@ def test_check_identity_names_the_first_difference(tmp_path):
 def test_settings_are_checked_before_any_record_is_read(options, fragment):
     with pytest.raises(ValueError, match=fragment):
         PosteriorSettings(**{"data": ["missing.csv"], **options})
+
+
+def test_the_records_are_read_within_the_limit_given(tmp_path):
+    path = plain_record(tmp_path / "rec.csv")
+    settings = PosteriorSettings(data=[path], forcing="square", start={})
+    size = path.stat().st_size
+    with pytest.raises(bp.RecordError, match="rec.csv: the file .* is larger than"):
+        posterior_from_settings(settings, max_record_bytes=size - 1)
+    assert posterior_from_settings(settings, max_record_bytes=size).n_links == 3
