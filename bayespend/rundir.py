@@ -119,7 +119,7 @@ class PosteriorSettings:
         values); for 1 or 2 links also the scale of the default priors.
     noise : {"shared", "per_channel", "known"}
     noise_deg : float or None
-        Known noise sd in degrees, with ``noise="known"``.
+        Known noise sd in degrees, with ``noise="known"`` (and only then).
     ar1 : bool
     fix : dict
         Parameters held fixed, name -> value.
@@ -182,6 +182,10 @@ class PosteriorSettings:
                              "give one, or one per record")
         if self.noise == "known" and self.noise_deg is None:
             raise ValueError("--noise known needs --noise-deg")
+        if self.noise != "known" and self.noise_deg is not None:
+            # It would be stored in run.json and used nowhere.
+            raise ValueError(f"--noise-deg {self.noise_deg:g} gives a known noise sd, but --noise "
+                             f"{self.noise} estimates it: add --noise known, or drop --noise-deg")
         if self.noise_deg is not None and not (np.isfinite(self.noise_deg) and self.noise_deg > 0):
             raise ValueError(f"--noise-deg must be positive, got {self.noise_deg}")
         if self.window == "none":

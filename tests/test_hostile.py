@@ -110,6 +110,11 @@ DRIVE = ["--forcing", "square"]
 FIT = [
     ("rec.csv", ["--noise", "known", "--noise-deg", "nan"], ["--noise-deg must be positive, got nan"]),
     ("rec.csv", ["--fix", "M1=nan"], ["--fix M1=nan: must be a finite number"]),
+    # Before: accepted, the sd estimated all the same, and noise_deg stored in run.json.
+    ("rec.csv", ["--noise", "shared", "--noise-deg", "0.1"],
+     ["--noise-deg 0.1 gives a known noise sd, but --noise shared estimates it", "--noise known"]),
+    ("rec.csv", ["--noise-deg", "0.1"], ["--noise-deg 0.1", "but --noise shared estimates it"]),
+    ("rec.csv", ["--noise", "per_channel", "--noise-deg", "0.1"], ["but --noise per_channel"]),
     ("spike.csv", [], ["spike.csv, line 250, column 'psi1': 1e+300 is", "faster than 10000 rad/s"]),
     ("rec.csv", ["--max-record-mb", "0.001"],
      ["rec.csv: the file (", "MB) is larger than the 0.001 MB", "--max-record-mb"]),

@@ -230,6 +230,9 @@ def test_check_identity_names_the_first_difference(tmp_path):
     (dict(data=[]), "at least one record"),
     (dict(freq=(0.4, 0.6)), "2 frequencies for 1 records"),
     (dict(noise="known"), "--noise known needs --noise-deg"),
+    # Ignored before, and stored in run.json all the same.
+    (dict(noise_deg=0.1), "--noise-deg 0.1 gives a known noise sd, but --noise shared estimates it"),
+    (dict(noise="per_channel", noise_deg=0.1), "but --noise per_channel estimates it"),
     (dict(window=0.0), "--window must be a positive"),
     (dict(forcing="triangle"), "--forcing must be one of"),
 ])
