@@ -240,6 +240,9 @@ def _cmd_simulate(args):
     forcing = _forcing_from_args(args)
     if not (args.t_end > 0 and args.dt > 0 and np.isfinite(args.t_end) and np.isfinite(args.dt)):
         raise CLIError(f"--t-end and --dt must be positive, got {args.t_end} and {args.dt}")
+    if args.t_end < args.dt:
+        raise CLIError(f"--t-end {args.t_end:g} is shorter than --dt {args.dt:g}: a record needs "
+                       "at least 2 samples")
     try:
         check_budget(forcing, math.floor(args.t_end / args.dt) + 1, args.links, 0.0, args.t_end)
     except ValueError as exc:
@@ -301,12 +304,12 @@ def _parse_values(text, flag):
     for item in (text or "").split(","):
         if item.strip():
             name, sep, value = item.partition("=")
+            if not (sep and name.strip()):
+                raise CLIError(f"{flag}: expected NAME=VALUE, got {item!r}")
             try:
                 values[name.strip()] = float(value)
             except ValueError:
-                sep = ""
-            if not sep:
-                raise CLIError(f"{flag}: expected NAME=VALUE, got {item!r}")
+                raise CLIError(f"{flag} {item.strip()}: {value.strip()!r} is not a number") from None
     return values
 
 

@@ -90,6 +90,8 @@ SIMULATE = [
     (["--t-end", "4e5"], ["--t-end 400000", "1.2e+08 values", "at most 2e+07"]),
     (["--freq", "1e9"], ["--freq 1e9", "2e+09 integration steps", "jumps 2e+09 times"]),
     (["--freq", "1e9", "--forcing", "sine"], ["--freq 1e9", "beyond what a step of 0.01 s resolves"]),
+    # Before: "Record.times: need at least 2 samples, got 1".
+    (["--t-end", "0.005"], ["--t-end 0.005 is shorter than --dt 0.01"]),
 ]
 
 
@@ -110,6 +112,8 @@ DRIVE = ["--forcing", "square"]
 FIT = [
     ("rec.csv", ["--noise", "known", "--noise-deg", "nan"], ["--noise-deg must be positive, got nan"]),
     ("rec.csv", ["--fix", "M1=nan"], ["--fix M1=nan: must be a finite number"]),
+    # Before: "--fix: expected NAME=VALUE, got 'B1=abc'".
+    ("rec.csv", ["--fix", "B1=abc"], ["--fix B1=abc: 'abc' is not a number"]),
     # Before: accepted, the sd estimated all the same, and noise_deg stored in run.json.
     ("rec.csv", ["--noise", "shared", "--noise-deg", "0.1"],
      ["--noise-deg 0.1 gives a known noise sd, but --noise shared estimates it", "--noise known"]),
