@@ -48,8 +48,8 @@ import numpy as np
 
 from . import __version__
 from ._io import atomic_write, file_sha256, write_json
-from .data import escape_control, read_record
-from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult
+from .data import MAX_RECORD_BYTES, escape_control, read_record
+from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult, check_fittable
 from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
                       forcing_metadata)
 from .likelihood import Experiment, LogPosterior
@@ -119,7 +119,7 @@ class PosteriorSettings:
         values); for 1 or 2 links also the scale of the default priors.
     noise : {"shared", "per_channel", "known"}
     noise_deg : float or None
-        Known noise sd in degrees, with ``noise="known"``.
+        Known noise sd in degrees, with ``noise="known"`` (and only then).
     ar1 : bool
     fix : dict
         Parameters held fixed, name -> value.
@@ -182,6 +182,10 @@ class PosteriorSettings:
                              "give one, or one per record")
         if self.noise == "known" and self.noise_deg is None:
             raise ValueError("--noise known needs --noise-deg")
+        if self.noise != "known" and self.noise_deg is not None:
+            # It would be stored in run.json and used nowhere.
+            raise ValueError(f"--noise-deg {self.noise_deg:g} gives a known noise sd, but --noise "
+                             f"{self.noise} estimates it: add --noise known, or drop --noise-deg")
         if self.noise_deg is not None and not (np.isfinite(self.noise_deg) and self.noise_deg > 0):
             raise ValueError(f"--noise-deg must be positive, got {self.noise_deg}")
         if self.window == "none":
@@ -366,9 +370,6 @@ def _check_posterior(lp, settings):
                          "estimates from a model fit; free at least one parameter")
     for path, e in zip(settings.data, lp.experiments):
         name = Path(path).name
-        if np.all(np.ptp(e.record.angles, axis=0) == 0):
-            raise ValueError(f"{name}: every angle is constant over the record: there is no motion "
-                             "to fit (and no noise to estimate)")
         if e.window is not None and e.window < MIN_WINDOW_SAMPLES * e.record.sample_interval:
             raise ValueError(f"--window {e.window:g}: a window spans "
                              f"{e.window / e.record.sample_interval:.3g} samples of {name} (one "
@@ -387,6 +388,9 @@ def _check_posterior(lp, settings):
         raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "
                          f"({samples} rows) for {lp.n_dim} free parameters; need at least "
                          f"{needed} ({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
+    # The fit's own checks (a record that does not move, said in the same words
+    # by bp.fit), here and not a minute into a fit that could only fail.
+    check_fittable(lp)
 
 
 #: Free swings up to this long (s) are fitted as one trajectory by ``--window
@@ -397,7 +401,8 @@ def _check_posterior(lp, settings):
 AUTO_WINDOW_SECONDS = 5.0
 
 
-def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPosterior:
+def posterior_from_settings(settings: PosteriorSettings, *, note=None,
+                            max_record_bytes=MAX_RECORD_BYTES) -> LogPosterior:
     """Read the records of ``settings`` and build their posterior.
 
     Parameters
@@ -406,6 +411,9 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
     note : callable, optional
         Called with one line for each choice made from the data (the
         window of ``window="auto"``).
+    max_record_bytes : int or None
+        Largest record file read (``read_record``'s ``max_bytes``): a limit
+        on reading, not a setting of the posterior.
 
     Raises
     ------
@@ -413,7 +421,11 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
         A record that cannot be read.
     ValueError
         Records of different chains, the same content twice, a forcing that
-        contradicts a record's metadata, or options the posterior rejects.
+        contradicts a record's metadata, options the posterior rejects, or a
+        posterior no fit could learn from (:func:`bayespend.fit.check_fittable`:
+        a record that does not move, records too short).  A record that does
+        not move raises :class:`bayespend.start.StillRecordError` first when
+        the start comes from the data.
     """
     by_hash = {}
     for path in settings.data:
@@ -422,7 +434,7 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None) -> LogPos
             raise ValueError(f"{Path(by_hash[digest]).name} and {Path(path).name} are the same "
                              "record: its data would count twice")
         by_hash[digest] = path
-    records = [read_record(path) for path in settings.data]
+    records = [read_record(path, max_bytes=max_record_bytes) for path in settings.data]
     n_links = records[0].n_links
     for path, record in zip(settings.data, records):
         if record.turning_links and note is not None:
@@ -958,8 +970,10 @@ class RunFolder:
         """Read ``summary.json``."""
         return json.loads(self.summary_file.read_text())
 
-    def current_posterior(self, *, context="report") -> LogPosterior:
+    def current_posterior(self, *, context="report", max_record_bytes=MAX_RECORD_BYTES) -> LogPosterior:
         """Rebuild the posterior of the stored sample run, refusing any change since the run.
+
+        ``max_record_bytes`` is :func:`posterior_from_settings`'s.
 
         Raises
         ------
@@ -985,13 +999,15 @@ class RunFolder:
                 raise RunFolderError(f"{context}: the record {Path(path).name} has changed since "
                                      "the run (sha256 differs)")
         settings = PosteriorSettings.from_dict(stored["settings"])
-        lp = posterior_from_settings(settings)
+        lp = posterior_from_settings(settings, max_record_bytes=max_record_bytes)
         current = run_identity("sample", lp, settings=settings)
         check_identity(stored, current, context=context)
         return lp
 
-    def write_report(self, *, seed=0) -> dict:
+    def write_report(self, *, seed=0, max_record_bytes=MAX_RECORD_BYTES) -> dict:
         """Write the identifiability report of the stored sample run into the folder.
+
+        ``max_record_bytes`` is :func:`posterior_from_settings`'s.
 
         Returns
         -------
@@ -1000,7 +1016,7 @@ class RunFolder:
         """
         from .report import write_report
 
-        lp = self.current_posterior(context="report")
+        lp = self.current_posterior(context="report", max_record_bytes=max_record_bytes)
         samples = self.load_sample()
         if list(samples.names) != list(lp.names):
             raise RunFolderError(f"report: {self.chain_file} holds {samples.names}, the run's "

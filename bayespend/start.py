@@ -40,7 +40,7 @@ from scipy.signal import oaconvolve, savgol_coeffs
 
 from .data import Record
 from .extensions import get_effect, parse_extension_parameter
-from .forcing import Forcing, forcing_from_record
+from .forcing import Forcing, forcing_from_record, joint_torques_at
 from .model import Realisability, check_realisable, joint_to_generalized, param_names
 from .residuals import noise_floor
 
@@ -184,6 +184,12 @@ def _choose_window(y, sigma, dt):
     so every channel counts alike.  Candidates grow by :data:`WINDOW_GROWTH`
     from the smallest window of the degree, up to a third of the record; the
     search stops two candidates after the risk has started to rise.
+
+    Raises
+    ------
+    ValueError
+        No window has a finite risk: the record holds values far beyond any
+        motion (a spike of 1e300 overflows every sum of squares).
     """
     n = y.shape[0]
     scale = np.where(sigma > 0, sigma, 1.0) ** 2
@@ -201,6 +207,9 @@ def _choose_window(y, sigma, dt):
         else:
             rising += 1
         m = max(m + 2, _odd(round(m * WINDOW_GROWTH)))
+    if best is None:
+        raise ValueError(f"no smoothing window has a finite error: the record holds values far "
+                         f"beyond any motion (the largest |value| is {np.max(np.abs(y)):.3g})")
     return best
 
 
@@ -680,7 +689,7 @@ def _record_rows(record, forcing, ext_columns, smoothing):
     if centers.size == 0:
         raise ValueError(f"too few samples: {record.times.size} samples hold no full window "
                          f"of {2 * margin + 1} samples")
-    tau = np.asarray(forcing.joint_torques(grid, n), dtype=float)
+    tau = joint_torques_at(forcing, grid, n)
     drive_joint = getattr(forcing, "joint", 1) - 1
     A, b, inertial = _filtered_regressors(info["raw_angles"], states["angles"], states["rates"],
                                           grid, tau[:, drive_joint], tau, ext_columns,

@@ -230,9 +230,21 @@ def test_check_identity_names_the_first_difference(tmp_path):
     (dict(data=[]), "at least one record"),
     (dict(freq=(0.4, 0.6)), "2 frequencies for 1 records"),
     (dict(noise="known"), "--noise known needs --noise-deg"),
+    # Ignored before, and stored in run.json all the same.
+    (dict(noise_deg=0.1), "--noise-deg 0.1 gives a known noise sd, but --noise shared estimates it"),
+    (dict(noise="per_channel", noise_deg=0.1), "but --noise per_channel estimates it"),
     (dict(window=0.0), "--window must be a positive"),
     (dict(forcing="triangle"), "--forcing must be one of"),
 ])
 def test_settings_are_checked_before_any_record_is_read(options, fragment):
     with pytest.raises(ValueError, match=fragment):
         PosteriorSettings(**{"data": ["missing.csv"], **options})
+
+
+def test_the_records_are_read_within_the_limit_given(tmp_path):
+    path = plain_record(tmp_path / "rec.csv")
+    settings = PosteriorSettings(data=[path], forcing="square", start={})
+    size = path.stat().st_size
+    with pytest.raises(bp.RecordError, match="rec.csv: the file .* is larger than"):
+        posterior_from_settings(settings, max_record_bytes=size - 1)
+    assert posterior_from_settings(settings, max_record_bytes=size).n_links == 3
