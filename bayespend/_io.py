@@ -13,7 +13,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_write", "write_json", "file_sha256"]
+__all__ = ["atomic_write", "file_sha256", "remove_partial_files", "write_json"]
 
 
 def _umask() -> int:
@@ -47,8 +47,8 @@ def atomic_write(path):
         and ArviZ choose the format by it) and is removed if the block fails.
     """
     path = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
-                                         suffix=f".partial{path.suffix}")
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=_partial_prefix(path),
+                                         suffix=_partial_suffix(path))
     os.close(handle)
     temporary = Path(temporary)
     try:
@@ -57,6 +57,26 @@ def atomic_write(path):
         os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
+
+
+def _partial_prefix(path):
+    return f".{path.stem}."
+
+
+def _partial_suffix(path):
+    return f".partial{path.suffix}"
+
+
+def remove_partial_files(path):
+    """Remove the temporary files of :func:`atomic_write` that a killed writer of ``path`` left.
+
+    Call it only while no other process writes ``path`` (under its writer's lock).
+    """
+    path = Path(path)
+    prefix, suffix = _partial_prefix(path), _partial_suffix(path)
+    for name in os.listdir(path.parent):
+        if name.startswith(prefix) and name.endswith(suffix):
+            (path.parent / name).unlink(missing_ok=True)
 
 
 def write_json(path, data):

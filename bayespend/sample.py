@@ -70,7 +70,6 @@ import json
 import math
 import os
 import signal
-import tempfile
 import threading
 import time
 import warnings
@@ -78,6 +77,8 @@ from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 
 import numpy as np
+
+from ._io import atomic_write, remove_partial_files
 
 __all__ = [
     "ChainBackend",
@@ -752,34 +753,27 @@ class ChainBackend(_hdf_backend_base()):
         import emcee
         import h5py
 
-        directory, base = os.path.split(os.path.abspath(self.filename))
-        handle, temporary = tempfile.mkstemp(dir=directory, prefix=f".{base}.", suffix=".partial.h5")
-        os.close(handle)
         n = rows["chain"].shape[0]
-        try:
-            with self._write_block():
-                with h5py.File(temporary, "w") as f:
-                    g = f.create_group(self.name)
-                    g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
-                                    "has_blobs": False, "format": CHAIN_FORMAT,
-                                    "moves": json.dumps(moves)})
-                    shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
-                              "accepted_steps": (n_walkers,)}
-                    for name, shape in shapes.items():
-                        data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
-                        data[:n] = rows[name]
-                        data[capacity - 1] = 0  # allocates the whole (contiguous) room now
-                    g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
-                    g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
-                    g.create_dataset("random_state_gauss", data=np.zeros(2))
-                    if states is not None:
-                        for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
-                            g[name][...] = states[name]
-                    g.attrs["iteration"] = np.int64(n)
-                os.replace(temporary, self.filename)
-        finally:
-            if os.path.exists(temporary):
-                os.unlink(temporary)
+        # atomic_write: the file gets the umask's mode, as every file written does.
+        with self._write_block(), atomic_write(self.filename) as temporary:
+            with h5py.File(temporary, "w") as f:
+                g = f.create_group(self.name)
+                g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
+                                "has_blobs": False, "format": CHAIN_FORMAT,
+                                "moves": json.dumps(moves)})
+                shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
+                          "accepted_steps": (n_walkers,)}
+                for name, shape in shapes.items():
+                    data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
+                    data[:n] = rows[name]
+                    data[capacity - 1] = 0  # allocates the whole (contiguous) room now
+                g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
+                g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
+                g.create_dataset("random_state_gauss", data=np.zeros(2))
+                if states is not None:
+                    for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
+                        g[name][...] = states[name]
+                g.attrs["iteration"] = np.int64(n)
 
     def grow(self, ngrow, blobs):
         """Room is made step by step in :meth:`save_step`; blobs are not stored."""
@@ -851,14 +845,6 @@ class ChainBackend(_hdf_backend_base()):
             pos, has_gauss = (int(v) for v in g["random_state_pos"][slot])
             return ("MT19937", g["random_state_key"][slot], pos, has_gauss,
                     float(g["random_state_gauss"][slot]))
-
-
-def _remove_partial_files(path):
-    """Remove what a writer killed while replacing the chain file left beside it."""
-    directory, base = os.path.split(os.path.abspath(path))
-    for name in os.listdir(directory):
-        if name.startswith(f".{base}.") and name.endswith(".partial.h5"):
-            os.unlink(os.path.join(directory, name))
 
 
 def _stored_iterations(backend):
@@ -1102,7 +1088,7 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         if backend_path is not None:
             backend_path = os.fspath(backend_path)
             stack.enter_context(writer_lock(_lock_path(backend_path), what=f"the chain {backend_path}"))
-            _remove_partial_files(backend_path)
+            remove_partial_files(backend_path)
             backend, resuming = _open_backend(backend_path, resume, n_walkers, n_dim,
                                               _storable_moves(moves), interrupts)
             n_walkers = int(backend.shape[0])

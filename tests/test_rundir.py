@@ -212,6 +212,18 @@ def test_a_written_file_has_the_mode_open_would_give_it(tmp_path):
     assert stat.S_IMODE(os.stat(target).st_mode) == stat.S_IMODE(os.stat(plain).st_mode)
 
 
+def test_every_file_of_a_run_folder_has_the_mode_open_would_give_it(run, tmp_path):
+    # chain.h5 was 0600 whatever the umask (a temporary file renamed), so a lab's
+    # shared folder could not read the chain.
+    import os
+    import stat
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")  # 0666 less the umask
+    mode = stat.S_IMODE(os.stat(plain).st_mode)
+    modes = {p.name: stat.S_IMODE(os.stat(p).st_mode) for p in run.iterdir() if p.is_file()}
+    assert "chain.h5" in modes and modes == dict.fromkeys(modes, mode), modes
+
+
 def test_check_identity_names_the_first_difference(tmp_path):
     path = plain_record(tmp_path / "rec.csv")
     settings = PosteriorSettings(data=[path], forcing="square")
