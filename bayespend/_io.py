@@ -55,6 +55,11 @@ def atomic_write(path):
         yield temporary
         os.chmod(temporary, 0o666 & ~_UMASK)
         os.replace(temporary, path)
+    except OSError as exc:
+        # A full disk names no file, or the temporary one: name the file being written.
+        if exc.errno is None or exc.filename not in (None, str(temporary)):
+            raise
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
     finally:
         temporary.unlink(missing_ok=True)
 

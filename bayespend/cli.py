@@ -29,6 +29,7 @@ from .model import (PAPER_PARAMS, check_fixed_realisable, check_realisable, para
 from .report import write_fit_page, write_sample_page, write_sweep_page
 from ._io import atomic_write, write_json
 from .rundir import PosteriorSettings, RunFolder, posterior_from_settings, run_identity
+from .sample import ChainWriteError
 from .simulate import check_budget
 
 __all__ = ["build_parser", "main"]
@@ -508,12 +509,18 @@ def _cmd_sample(args):
     fit_result = (folder.load_fit() if resuming else
                   _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings))
     clock = time.perf_counter()
-    with _walker_pool(args.scheduler) as pool:
-        samples, table = folder.sample(
-            lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
-            n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess,
-            progress=not args.quiet, pool=pool,
-            attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
+    try:
+        with _walker_pool(args.scheduler) as pool:
+            samples, table = folder.sample(
+                lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
+                n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess,
+                progress=not args.quiet, pool=pool,
+                attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
+    except OSError as exc:  # a full disk, a folder made read-only: every finished step is kept
+        kept = "" if isinstance(exc, ChainWriteError) else \
+            f"; {folder.chain_file} keeps every finished step"
+        raise CLIError(f"{_error_words(exc)}{kept}: make room (or make the folder writable), "
+                       "then run the same command with --resume to continue") from None
     if table is None:
         print(f"interrupted after {samples.n_steps} steps, all kept in {folder.chain_file}; "
               "run the same command with --resume to continue", file=sys.stderr)
@@ -990,6 +997,13 @@ def _one_line_warnings():
         warnings.showwarning = saved
 
 
+def _error_words(exc):
+    """The message of ``exc``; of an OSError, ``FILE: reason`` (not ``[Errno 28] ...``)."""
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc)
+
+
 #: Commands that write a run folder (``--out DIR``): one process at a time.
 _FOLDER_COMMANDS = ("fit", "sample", "diagnose")
 
@@ -1010,7 +1024,7 @@ def main(argv=None) -> int:
             with _held_folder(args):
                 return args.run(args)
         except (CLIError, RecordError, OSError, ValueError) as exc:
-            message = escape_control(" ".join(str(exc).split()))
+            message = escape_control(" ".join(_error_words(exc).split()))
             print(f"bayespend {args.command}: error: {message}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:

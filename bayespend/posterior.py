@@ -37,11 +37,13 @@ that emcee's own ``get_chain(discard=burn, thin=thin)`` starts at
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import numbers
 import warnings
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 import xarray as xr
@@ -441,9 +443,23 @@ def save(idata, path):
     ValueError
         For an attribute that cannot be stored.
     """
+    import h5netcdf
+
     encoded = _encode_attrs(_decode_attrs(dict(idata.attrs)))  # decode: idempotent
-    shallow = az.InferenceData(attrs=encoded, **{g: idata[g] for g in idata.groups()})
-    return shallow.to_netcdf(str(path))
+    # What idata.to_netcdf writes (the attributes at the root, then each group,
+    # compressed), built in memory and written with one plain write: a full
+    # disk then fails here, in Python, and never inside HDF5, where a failed
+    # write left HDF5's state broken and the process crashed at exit.
+    buffer = io.BytesIO()
+    h5netcdf.File(buffer, "w").close()
+    xr.Dataset(attrs=encoded).to_netcdf(buffer, mode="a", engine="h5netcdf", group="/")
+    for group in idata.groups():
+        data = idata[group]
+        encoding = {name: {"zlib": True} for name, variable in data.variables.items()
+                    if variable.dtype.kind in "biufc"}
+        data.to_netcdf(buffer, mode="a", engine="h5netcdf", group=group, encoding=encoding)
+    Path(path).write_bytes(buffer.getbuffer())
+    return str(path)
 
 
 def load(path):

@@ -69,6 +69,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import threading
 import time
@@ -83,6 +84,7 @@ from ._io import atomic_write, remove_partial_files
 __all__ = [
     "ChainBackend",
     "ChainLockedError",
+    "ChainWriteError",
     "SampleResult",
     "ShortChainWarning",
     "default_moves",
@@ -582,6 +584,40 @@ class ChainLockedError(ValueError):
     """Another process is writing the chain (or the run folder) already."""
 
 
+class ChainWriteError(OSError):
+    """The chain file could not be written: a full disk, a read-only or unwritable folder.
+
+    Every step the file counted before the fault is kept in it, so a resume
+    continues the chain once the file can be written again.
+
+    Attributes
+    ----------
+    path : str
+        The chain file.
+    steps : int or None
+        Finished steps kept in it (None: not known, the file could not be read).
+    reason : str
+        What the system said, e.g. ``"No space left on device"``.
+    """
+
+    def __init__(self, path, steps, reason, errno=None):
+        kept = "its finished steps" if steps is None else f"its {steps} finished steps"
+        super().__init__(f"cannot write the chain {path}: {reason}; {kept} are kept")
+        self.path, self.steps, self.reason, self.errno = path, steps, reason, errno
+
+
+def _write_failure(path, steps, exc):
+    """:class:`ChainWriteError` from what a write of the chain raised (from h5py or the OS)."""
+    found = re.search(r"errno = (\d+), error message = '([^']*)'", str(exc))
+    if found:  # HDF5 puts the system's error in the middle of its message
+        code, reason = int(found[1]), found[2]
+    elif isinstance(exc, OSError) and exc.strerror:
+        code, reason = exc.errno, exc.strerror
+    else:
+        code, reason = None, (str(exc).splitlines() or [type(exc).__name__])[0]
+    return ChainWriteError(path, steps, reason, code)
+
+
 @contextmanager
 def writer_lock(path, *, what):
     """Hold an exclusive lock on ``path`` (created, and removed on exit), or refuse at once.
@@ -749,31 +785,49 @@ class ChainBackend(_hdf_backend_base()):
         self._replace_file(int(nwalkers), int(ndim), _FIRST_CAPACITY, empty, None, self.moves)
 
     def _replace_file(self, n_walkers, n_dim, capacity, rows, states, moves):
-        """Write a complete chain file beside the old one, then rename it over it."""
+        """Write a complete chain file beside the old one, then rename it over it.
+
+        The file is built in memory and written with plain writes: a full
+        disk then fails here, with the old file intact, and never inside
+        HDF5, where a failed write leaves the file's state broken (a later
+        open of it crashed the process) and its room sparse (the room's
+        blocks are all written now, so that no step needs a new one).
+
+        Raises
+        ------
+        ChainWriteError
+            The file cannot be written; the old one is kept.
+        """
         import emcee
         import h5py
 
         n = rows["chain"].shape[0]
-        # atomic_write: the file gets the umask's mode, as every file written does.
-        with self._write_block(), atomic_write(self.filename) as temporary:
-            with h5py.File(temporary, "w") as f:
-                g = f.create_group(self.name)
-                g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
-                                "has_blobs": False, "format": CHAIN_FORMAT,
-                                "moves": json.dumps(moves)})
-                shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
-                          "accepted_steps": (n_walkers,)}
-                for name, shape in shapes.items():
-                    data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
-                    data[:n] = rows[name]
-                    data[capacity - 1] = 0  # allocates the whole (contiguous) room now
-                g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
-                g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
-                g.create_dataset("random_state_gauss", data=np.zeros(2))
-                if states is not None:
-                    for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
-                        g[name][...] = states[name]
-                g.attrs["iteration"] = np.int64(n)
+        with h5py.File(self.filename, "w", driver="core", backing_store=False) as f:
+            g = f.create_group(self.name)
+            g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
+                            "has_blobs": False, "format": CHAIN_FORMAT,
+                            "moves": json.dumps(moves)})
+            shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
+                      "accepted_steps": (n_walkers,)}
+            for name, shape in shapes.items():
+                data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
+                data[:n] = rows[name]
+                data[capacity - 1] = 0  # allocates the whole (contiguous) room now
+            g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
+            g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
+            g.create_dataset("random_state_gauss", data=np.zeros(2))
+            if states is not None:
+                for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
+                    g[name][...] = states[name]
+            g.attrs["iteration"] = np.int64(n)
+            f.flush()
+            image = f.id.get_file_image()
+        try:
+            # atomic_write: the file gets the umask's mode, as every file written does.
+            with self._write_block(), atomic_write(self.filename) as temporary:
+                temporary.write_bytes(image)
+        except OSError as exc:
+            raise _write_failure(self.filename, n, exc) from None
 
     def grow(self, ngrow, blobs):
         """Room is made step by step in :meth:`save_step`; blobs are not stored."""
@@ -781,33 +835,51 @@ class ChainBackend(_hdf_backend_base()):
             raise ValueError("ChainBackend does not store blobs: the log posterior must return floats")
 
     def save_step(self, state, accepted):
-        """Store one step as one transaction (see the class docstring)."""
+        """Store one step as one transaction (see the class docstring).
+
+        Raises
+        ------
+        ChainWriteError
+            The step cannot be written (the disk is full, the folder read-only
+            or no longer writable); the steps counted before it are kept.
+        """
         if state.blobs is not None:
             raise ValueError("ChainBackend does not store blobs: the log posterior must return floats")
-        with self._write_block():
-            with self.open() as f:
-                g = f[self.name]
-                iteration, capacity = int(g.attrs["iteration"]), g["chain"].shape[0]
-                n_walkers, n_dim = int(g.attrs["nwalkers"]), int(g.attrs["ndim"])
-            if state.coords.shape != (n_walkers, n_dim) or np.shape(accepted) != (n_walkers,):
-                raise ValueError(f"save_step: a step of shape {state.coords.shape} for a chain of "
-                                 f"(n_walkers, n_dim) = {(n_walkers, n_dim)}")
-            if iteration >= capacity:
-                self._regrow(2 * capacity)
-            _, key, pos, has_gauss, cached = state.random_state
-            slot = (iteration + 1) % 2
-            with self.open("a") as f:
-                g = f[self.name]
-                g["chain"][iteration] = state.coords
-                g["log_prob"][iteration] = state.log_prob
-                g["accepted_steps"][iteration] = np.asarray(accepted, dtype=np.uint8)
-                g["random_state_key"][slot] = key
-                g["random_state_pos"][slot] = (pos, has_gauss)
-                g["random_state_gauss"][slot] = cached
-                # Everything the step holds reaches the file before the count
-                # that makes it part of the chain.
-                f.flush()
-                g.attrs.modify("iteration", np.int64(iteration + 1))
+        iteration = None
+        try:
+            with self._write_block():
+                with self.open() as f:
+                    g = f[self.name]
+                    iteration, capacity = int(g.attrs["iteration"]), g["chain"].shape[0]
+                    n_walkers, n_dim = int(g.attrs["nwalkers"]), int(g.attrs["ndim"])
+                if state.coords.shape != (n_walkers, n_dim) or np.shape(accepted) != (n_walkers,):
+                    raise ValueError(f"save_step: a step of shape {state.coords.shape} for a chain "
+                                     f"of (n_walkers, n_dim) = {(n_walkers, n_dim)}")
+                if iteration >= capacity:
+                    self._regrow(2 * capacity)
+                _, key, pos, has_gauss, cached = state.random_state
+                slot = (iteration + 1) % 2
+                with self.open("a") as f:
+                    g = f[self.name]
+                    # Held open until the flush, which then raises any failed write:
+                    # a dataset closed unflushed reports it where Python only prints it.
+                    data = {name: g[name] for name in ("chain", "log_prob", "accepted_steps",
+                                                       "random_state_key", "random_state_pos",
+                                                       "random_state_gauss")}
+                    data["chain"][iteration] = state.coords
+                    data["log_prob"][iteration] = state.log_prob
+                    data["accepted_steps"][iteration] = np.asarray(accepted, dtype=np.uint8)
+                    data["random_state_key"][slot] = key
+                    data["random_state_pos"][slot] = (pos, has_gauss)
+                    data["random_state_gauss"][slot] = cached
+                    # Everything the step holds reaches the file before the count
+                    # that makes it part of the chain.
+                    f.flush()
+                    g.attrs.modify("iteration", np.int64(iteration + 1))
+        except (BlockingIOError, ChainWriteError):
+            raise
+        except (OSError, RuntimeError) as exc:
+            raise _write_failure(self.filename, iteration, exc) from None
 
     def _regrow(self, capacity):
         with self.open() as f:

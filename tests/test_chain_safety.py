@@ -302,3 +302,99 @@ def test_two_sample_runs_into_one_folder_one_refuses_the_other_finishes(tmp_path
     chain, _, _ = read_chain(run / "chain.h5")
     assert chain.shape == (4, 28, 13)
     assert json.loads((run / "run.json").read_text())["command"][:3] == ["bayespend", "sample", "rec.csv"]
+
+
+# --------------------------------------------------------------------- a full disk
+
+
+def fail_chain_write_at(monkeypatch, step):
+    """Make the write of row ``step`` of the chain file on disk raise ENOSPC, as a full disk would."""
+    import errno
+
+    write = h5py.Dataset.__setitem__
+
+    def full_disk(self, key, value):
+        if self.name == "/mcmc/chain" and self.file.driver != "core" and key == step:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        write(self, key, value)
+
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", full_disk)
+
+
+def test_a_full_disk_at_step_k_stops_the_run_keeping_k_steps_and_resume_is_bit_for_bit(
+        tmp_path, monkeypatch, reference):
+    import errno
+
+    from bayespend.sample import ChainWriteError
+
+    path = tmp_path / "chain.h5"
+    fail_chain_write_at(monkeypatch, 37)
+    with pytest.raises(ChainWriteError) as caught:
+        quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=NS["N_STEPS"], seed=NS["SEED"],
+              moves=NS["moves"](), backend_path=path)
+    assert caught.value.errno == errno.ENOSPC and caught.value.steps == 37
+    assert str(caught.value) == (f"cannot write the chain {path}: No space left on device; its 37 "
+                                 "finished steps are kept")
+    stored, log_prob, _ = read_chain(path)
+    np.testing.assert_array_equal(stored, reference.chain[:37])
+    np.testing.assert_array_equal(log_prob, reference.log_prob[:37])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chain.h5"]  # the lock is gone
+    monkeypatch.undo()  # room again
+    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"] - 37, backend_path=path,
+                 resume=True)
+    np.testing.assert_array_equal(more.chain, reference.chain)
+    np.testing.assert_array_equal(more.log_prob, reference.log_prob)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 256 KiB tmpfs: room for the Gaussian's chain files, but only just."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a real full disk needs root and mount(8), for a small tmpfs")
+    where = tmp_path / "disk"
+    where.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(where)],
+                          capture_output=True, text=True)
+    if done.returncode:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+    yield where
+    subprocess.run(["umount", str(where)], check=True)
+
+
+def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(small_disk,
+                                                                              reference):
+    # In a child process, as a user runs it: a full disk once printed an h5py
+    # traceback per step, went on sampling and crashed (SIGSEGV) at the end.
+    # The Gaussian's chain files take 48 KiB (room for 64 steps), 80 KiB (128)
+    # and 140 KiB (256); a filler leaves 100 KiB: room for the first, not for
+    # the second written beside it.  Without the filler the last two fit together.
+    chain = small_disk / "chain.h5"
+    (small_disk / "filler").write_bytes(b"\0" * 156 * 1024)
+    script = small_disk.parent / "child.py"
+    script.write_text(POSTERIOR + textwrap.dedent("""
+        import sys, warnings
+        from bayespend.sample import ChainWriteError, sample
+
+        warnings.simplefilter("ignore")
+        try:
+            sample(Gaussian(), INITIAL, n_steps=N_STEPS, seed=SEED, moves=moves(),
+                   backend_path=sys.argv[1], progress=False)
+        except ChainWriteError as exc:
+            print(exc, file=sys.stderr)
+            sys.exit(2)
+    """))
+    child = subprocess.run([sys.executable, str(script), str(chain)], capture_output=True,
+                           text=True, timeout=300)
+    assert child.returncode == 2, child.stderr
+    assert child.stderr == (f"cannot write the chain {chain}: No space left on device; its 64 "
+                            "finished steps are kept\n")
+    stored, _, _ = read_chain(chain)
+    np.testing.assert_array_equal(stored, reference.chain[:64])
+    (small_disk / "filler").unlink()  # space freed
+    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"] - 64, backend_path=chain,
+                 resume=True)
+    np.testing.assert_array_equal(more.chain, reference.chain)
+    np.testing.assert_array_equal(more.log_prob, reference.log_prob)
+    assert sorted(p.name for p in small_disk.iterdir()) == ["chain.h5"]

@@ -16,6 +16,7 @@ import bayespend as bp
 from bayespend._io import atomic_write, file_sha256
 from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, check_identity,
                               posterior_from_settings, run_identity)
+from bayespend.sample import read_chain
 
 from cli_runner import run_bayespend as cli
 
@@ -222,6 +223,61 @@ def test_every_file_of_a_run_folder_has_the_mode_open_would_give_it(run, tmp_pat
     mode = stat.S_IMODE(os.stat(plain).st_mode)
     modes = {p.name: stat.S_IMODE(os.stat(p).st_mode) for p in run.iterdir() if p.is_file()}
     assert "chain.h5" in modes and modes == dict.fromkeys(modes, mode), modes
+
+
+def test_a_full_disk_stops_sample_in_one_line_and_resume_continues_bit_for_bit(run, tmp_path,
+                                                                              monkeypatch):
+    # Once: an h5py traceback per step, the run going on, and a crash at the end.
+    import errno
+
+    import h5py
+
+    write = h5py.Dataset.__setitem__
+
+    def full_disk(self, key, value):
+        if self.name == "/mcmc/chain" and self.file.driver != "core" and key == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        write(self, key, value)
+
+    plain_record(tmp_path / "rec.csv")
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", full_disk)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, cwd=tmp_path)
+    assert_refused(done, "cannot write the chain run/chain.h5: No space left on device; its 2 "
+                         "finished steps are kept: make room (or make the folder writable), then "
+                         "run the same command with --resume to continue")
+    assert not (tmp_path / "run" / "summary.json").exists()
+    monkeypatch.undo()
+    options = [f for f in SAMPLE if f not in ("--steps", "4")]
+    done = cli("sample", "rec.csv", "--out", "run", *options, "--steps", "2", "--resume",
+               cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    chain = read_chain(tmp_path / "run" / "chain.h5")[0]
+    np.testing.assert_array_equal(chain, read_chain(run / "chain.h5")[0])
+
+
+def test_a_full_disk_while_the_posterior_is_written_keeps_the_chain_for_a_resume(tmp_path,
+                                                                                 monkeypatch):
+    # Once a crash (SIGSEGV) at exit: HDF5 had failed inside its own write of posterior.nc.
+    import errno
+    from pathlib import Path
+
+    write_bytes = Path.write_bytes
+
+    def full_disk(self, data):
+        if self.name.startswith(".posterior."):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write_bytes(self, data)
+
+    plain_record(tmp_path / "rec.csv")
+    monkeypatch.setattr(Path, "write_bytes", full_disk)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, cwd=tmp_path)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    *warned, line = done.stderr.strip().splitlines()
+    assert all(w.startswith("warning: the chain has 4 steps") for w in warned), done.stderr
+    assert line.startswith("bayespend sample: error: run/posterior.nc: No space left on device; "
+                           "run/chain.h5 keeps every finished step: make room"), line
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["chain.h5", "fit.json",
+                                                                     "run.json"]
 
 
 def test_check_identity_names_the_first_difference(tmp_path):
