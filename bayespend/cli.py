@@ -843,7 +843,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--walkers", type=_positive_int,
                    help="walkers, at least twice the parameters (default: 4 per parameter)")
     p.add_argument("--steps", type=_positive_int,
-                   help="steps to run (default: until every parameter reaches --ess)")
+                   help="steps of the chain in all: a --resume runs the steps it lacks "
+                        "(default: until every parameter reaches --ess)")
     p.add_argument("--ess", type=_positive_float, default=1000.0,
                    help="effective sample size to stop at, checked with ArviZ's ess_bulk "
                         "(default 1000)")

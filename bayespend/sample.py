@@ -33,7 +33,7 @@ Facts about emcee 3.1.6 this module relies on (read from its source):
   it as attributes ``random_state_0..4``; :class:`ChainBackend` in datasets,
   two slots).  A resumed run restores it, so
   ``K`` steps, a stop (even a ``KeyboardInterrupt`` or a kill mid-step) and a
-  resume for ``M`` more steps give bit for bit the chain of one ``K + M`` step
+  resume to ``N`` steps in all give bit for bit the chain of one ``N`` step
   run with the same seed; ``seed`` is not used when resuming.
 - emcee wraps the log-probability function in ``_FunctionWrapper``, which
   prints the parameters and a traceback to stdout on any exception
@@ -1057,8 +1057,11 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         posterior and linearly independent.  Ignored (may be None) when
         resuming from a backend with stored steps.
     n_steps : int or None, keyword-only
-        Run exactly this many steps (more steps, when resuming).  None: run
-        until the stopping rule holds or the chain has ``max_steps`` steps.
+        Steps the chain is to hold in all: a resume runs only the steps the
+        stored chain lacks (none when it holds as many already), so the
+        command of an interrupted run, repeated with ``resume=True``, ends
+        where the uninterrupted run would have.  None: run until the
+        stopping rule holds or the chain has ``max_steps`` steps.
     max_steps : int, keyword-only
         Cap on the total chain length (stored steps included) when
         ``n_steps`` is None.
@@ -1219,10 +1222,7 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
     sampler.log_prob_fn = fn
 
     start_iteration = _stored_iterations(backend)
-    if n_steps is not None:
-        to_run = n_steps
-    else:
-        to_run = max(0, max_steps - start_iteration)
+    to_run = max(0, (max_steps if n_steps is None else n_steps) - start_iteration)
 
     tau_prev = None
     if resuming and n_steps is None and start_iteration >= 2:
@@ -1327,7 +1327,14 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
                  else "in memory only")
         stop_reason = f"interrupted by KeyboardInterrupt after {n_total} finished steps ({where})"
     elif n_steps is not None:
-        stop_reason = (f"ran the requested n_steps = {n_steps} ({n_total} in the chain); stopping rule "
+        if n_total == start_iteration:
+            ran = f"ran no step: the chain held {n_total} steps already, n_steps = {n_steps}"
+        elif start_iteration:
+            ran = (f"ran {n_total - start_iteration} steps after the {start_iteration} stored, to "
+                   f"the requested n_steps = {n_steps}")
+        else:
+            ran = f"ran the requested n_steps = {n_steps}"
+        stop_reason = (f"{ran} ({n_total} in the chain); stopping rule "
                        f"{'held' if converged else 'did not hold'}: {rule_text}")
     elif converged_in_loop:
         stop_reason = (f"reached the target ESS: {rule_text}" if target_ess is not None

@@ -63,7 +63,7 @@ def run_bayespend(path, start, target):
             ess, tau, burn = min_ess(samples.chain, samples.log_prob, lp.names, lp.log_scale)
             if ess >= target:
                 break
-            samples = sample(lp, None, n_steps=CHUNK, backend_path=backend, resume=True,
+            samples = sample(lp, None, n_steps=samples.n_steps + CHUNK, backend_path=backend, resume=True,
                              progress=False)
     return {"seconds": time.perf_counter() - t0, "fit_seconds": t_fit, "steps": samples.n_steps,
             "walkers": samples.chain.shape[1], "min_ess_bulk": ess, "max_tau": tau,

@@ -136,8 +136,8 @@ def interrupt_and_resume(script, folder, how, delay, reference):
     if how == signal.SIGINT and child.returncode == 130:
         assert k >= 1 or "seconds" in out
     # Resume with the moves stored in the file (moves=None), to the full length.
-    more = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=NS["N_STEPS"] - k if k else NS["N_STEPS"],
-                 seed=NS["SEED"], backend_path=chain, resume=True) if k < NS["N_STEPS"] else None
+    more = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=NS["N_STEPS"], seed=NS["SEED"],
+                 backend_path=chain, resume=True) if k < NS["N_STEPS"] else None
     chain_now, log_prob_now, acceptance = read_chain(chain)
     np.testing.assert_array_equal(chain_now, reference.chain)
     np.testing.assert_array_equal(log_prob_now, reference.log_prob)
@@ -209,7 +209,7 @@ def test_sigint_inside_the_log_posterior_ends_the_run_after_that_step(tmp_path, 
     assert "Traceback" not in capsys.readouterr().err
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
     whole = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=40, seed=3, moves=StretchMove())
-    more = quiet(NS["Gaussian"](), None, n_steps=30, backend_path=path, resume=True)
+    more = quiet(NS["Gaussian"](), None, n_steps=40, backend_path=path, resume=True)
     np.testing.assert_array_equal(more.chain, whole.chain)
 
 
@@ -219,7 +219,7 @@ def test_resumed_chain_keeps_its_moves(tmp_path):
     path = tmp_path / "chain.h5"
     quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=200, seed=NS["SEED"], moves=NS["moves"](),
           backend_path=path)
-    resumed = quiet(NS["Gaussian"](), None, n_steps=100, backend_path=path, resume=True)
+    resumed = quiet(NS["Gaussian"](), None, n_steps=300, backend_path=path, resume=True)
     np.testing.assert_array_equal(resumed.chain, straight.chain)
     np.testing.assert_array_equal(resumed.tau, straight.tau)
     assert resumed.moves == straight.moves and "LaplaceMove" in resumed.moves
@@ -231,8 +231,8 @@ def test_resumed_chain_keeps_its_moves(tmp_path):
     with h5py.File(other, "a") as f:  # as if the moves had not been stored
         f["mcmc"].attrs["moves"] = json.dumps(None)
     with pytest.raises(ValueError, match="moves of .* were not stored"):
-        quiet(NS["Gaussian"](), None, n_steps=100, backend_path=other, resume=True)
-    default = quiet(NS["Gaussian"](), None, n_steps=100, backend_path=other, resume=True,
+        quiet(NS["Gaussian"](), None, n_steps=300, backend_path=other, resume=True)
+    default = quiet(NS["Gaussian"](), None, n_steps=300, backend_path=other, resume=True,
                     moves=DEMove())
     assert not np.array_equal(default.chain, straight.chain)
 
@@ -242,7 +242,7 @@ def test_resume_with_other_moves_is_refused(tmp_path):
     quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=20, seed=1, moves=NS["moves"](), backend_path=path)
     with pytest.raises(ValueError, match="moves given .* differ from the chain's"):
         quiet(NS["Gaussian"](), None, n_steps=5, backend_path=path, resume=True, moves=DEMove())
-    same = quiet(NS["Gaussian"](), None, n_steps=5, backend_path=path, resume=True, moves=NS["moves"]())
+    same = quiet(NS["Gaussian"](), None, n_steps=25, backend_path=path, resume=True, moves=NS["moves"]())
     assert same.n_steps == 25
 
 
@@ -266,7 +266,7 @@ def test_a_chain_longer_than_the_first_room_grows_without_loss(tmp_path):
     first = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=150, seed=2, backend_path=path)
     chain, _, _ = read_chain(path)
     np.testing.assert_array_equal(chain, first.chain)
-    more = quiet(NS["Gaussian"](), None, n_steps=150, backend_path=path, resume=True)
+    more = quiet(NS["Gaussian"](), None, n_steps=300, backend_path=path, resume=True)
     whole = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=300, seed=2)
     np.testing.assert_array_equal(more.chain, whole.chain)
 
@@ -340,8 +340,7 @@ def test_a_full_disk_at_step_k_stops_the_run_keeping_k_steps_and_resume_is_bit_f
     np.testing.assert_array_equal(log_prob, reference.log_prob[:37])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["chain.h5"]  # the lock is gone
     monkeypatch.undo()  # room again
-    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"] - 37, backend_path=path,
-                 resume=True)
+    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"], backend_path=path, resume=True)
     np.testing.assert_array_equal(more.chain, reference.chain)
     np.testing.assert_array_equal(more.log_prob, reference.log_prob)
 
@@ -393,8 +392,7 @@ def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(sm
     stored, _, _ = read_chain(chain)
     np.testing.assert_array_equal(stored, reference.chain[:64])
     (small_disk / "filler").unlink()  # space freed
-    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"] - 64, backend_path=chain,
-                 resume=True)
+    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"], backend_path=chain, resume=True)
     np.testing.assert_array_equal(more.chain, reference.chain)
     np.testing.assert_array_equal(more.log_prob, reference.log_prob)
     assert sorted(p.name for p in small_disk.iterdir()) == ["chain.h5"]

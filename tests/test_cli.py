@@ -186,7 +186,7 @@ def test_sample_writes_chain_posterior_summary_and_resumes(short_record, tmp_pat
 
     first = emcee.backends.HDFBackend(str(out / "chain.h5"), read_only=True).get_chain()
     code, _, _ = run_cli(capsys, "sample", short_record, "--out", out, "--walkers", 28,
-                         "--steps", 20, "--seed", 3, "--resume", "--quiet")
+                         "--steps", 50, "--seed", 3, "--resume", "--quiet")
     assert code == 0
     both = emcee.backends.HDFBackend(str(out / "chain.h5"), read_only=True).get_chain()
     assert both.shape == (50, 28, 13)

@@ -247,10 +247,9 @@ def test_a_full_disk_stops_sample_in_one_line_and_resume_continues_bit_for_bit(r
                          "run the same command with --resume to continue")
     assert not (tmp_path / "run" / "summary.json").exists()
     monkeypatch.undo()
-    options = [f for f in SAMPLE if f not in ("--steps", "4")]
-    done = cli("sample", "rec.csv", "--out", "run", *options, "--steps", "2", "--resume",
-               cwd=tmp_path)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, "--resume", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
+    assert "4 steps of 28 walkers: ran 2 steps after the 2 stored" in done.stdout
     chain = read_chain(tmp_path / "run" / "chain.h5")[0]
     np.testing.assert_array_equal(chain, read_chain(run / "chain.h5")[0])
 
@@ -278,6 +277,22 @@ def test_a_full_disk_while_the_posterior_is_written_keeps_the_chain_for_a_resume
                            "run/chain.h5 keeps every finished step: make room"), line
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["chain.h5", "fit.json",
                                                                      "run.json"]
+
+
+def test_steps_count_the_whole_chain_so_a_resume_of_a_full_chain_runs_none(run, tmp_path):
+    # Once: --steps 400, interrupted at 61 steps and resumed as the message said,
+    # ran 400 more (461 in the chain).  The resume after a fault, above, runs
+    # the steps the chain lacks; a chain that holds --steps already gets none.
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    chain = read_chain(copy / "chain.h5")[0]
+    done = cli("sample", run.parent / "rec.csv", "--out", copy, *SAMPLE, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert ("4 steps of 28 walkers: ran no step: the chain held 4 steps already, n_steps = 4"
+            in done.stdout), done.stdout
+    np.testing.assert_array_equal(read_chain(copy / "chain.h5")[0], chain)
 
 
 def test_check_identity_names_the_first_difference(tmp_path):

@@ -162,8 +162,11 @@ def test_resume_keeps_stored_steps_and_continues_the_same_chain(tmp_path):
     stored = emcee.backends.HDFBackend(path, read_only=True).get_chain()
     assert stored.shape == (30, 12, 3) and np.array_equal(stored, first.chain)
 
-    resumed = quiet_sample(post, None, n_steps=20, backend_path=path, resume=True, seed=999)
+    # n_steps counts the whole chain: the resume runs the 20 steps it lacks.
+    resumed = quiet_sample(post, None, n_steps=50, backend_path=path, resume=True, seed=999)
     assert resumed.n_steps == 50 and resumed.chain.shape == (50, 12, 3)
+    assert resumed.stop_reason.startswith("ran 20 steps after the 30 stored, to the requested "
+                                          "n_steps = 50 (50 in the chain)")
     back = emcee.backends.HDFBackend(path, read_only=True)
     assert back.iteration == 50
     assert np.array_equal(back.get_chain()[:30], stored)             # first K untouched
@@ -173,6 +176,12 @@ def test_resume_keeps_stored_steps_and_continues_the_same_chain(tmp_path):
     assert np.array_equal(resumed.chain, whole.chain)
     assert np.array_equal(resumed.log_prob, whole.log_prob)
     np.testing.assert_allclose(resumed.acceptance_fraction, whole.acceptance_fraction)
+    # A resume of a chain that holds n_steps (or more) already runs none, and says so.
+    for n_steps in (50, 40):
+        again = quiet_sample(post, None, n_steps=n_steps, backend_path=path, resume=True)
+        assert again.n_steps == 50 and np.array_equal(again.chain, whole.chain)
+        assert again.stop_reason.startswith(f"ran no step: the chain held 50 steps already, "
+                                            f"n_steps = {n_steps}")
 
     # resume=False on the existing file starts over
     again = quiet_sample(post, p0, n_steps=10, seed=7, backend_path=path)
@@ -229,7 +238,7 @@ def test_keyboard_interrupt_keeps_finished_steps_and_resume_continues(tmp_path, 
     whole = quiet_sample(Gaussian(MEAN3, COV3), p0, n_steps=25, seed=8, moves=StretchMove())
     assert np.array_equal(res.chain, whole.chain[:9])
     # Resume: the half-done step 10 is redone from the stored generator state.
-    more = quiet_sample(Gaussian(MEAN3, COV3), None, n_steps=16, moves=StretchMove(), backend_path=path,
+    more = quiet_sample(Gaussian(MEAN3, COV3), None, n_steps=25, moves=StretchMove(), backend_path=path,
                         resume=True)
     assert not more.interrupted and more.n_steps == 25
     assert np.array_equal(more.chain, whole.chain)
@@ -267,7 +276,7 @@ def test_killed_process_keeps_finished_steps(tmp_path):
     chain = back.get_chain()
     assert np.all(np.isfinite(chain)) and np.all(np.isfinite(back.get_log_prob()))
     post = Gaussian(np.zeros(3), np.eye(3))
-    more = quiet_sample(post, None, n_steps=5, moves=StretchMove(), backend_path=path, resume=True)
+    more = quiet_sample(post, None, n_steps=14, moves=StretchMove(), backend_path=path, resume=True)
     assert more.n_steps == 14 and np.array_equal(more.chain[:9], chain)
 
 
@@ -286,7 +295,7 @@ def test_waits_for_a_reader_that_holds_the_file_open(tmp_path):
     """)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "open"
-        more = quiet_sample(post, None, n_steps=5, backend_path=path, resume=True)
+        more = quiet_sample(post, None, n_steps=10, backend_path=path, resume=True)
     finally:
         holder.wait(timeout=30)
     assert more.n_steps == 10
