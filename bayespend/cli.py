@@ -4,7 +4,8 @@ Every sub-command parses its flags, calls the public functions (the run
 folders are :mod:`bayespend.rundir`'s) and prints what they did.  All flags
 and inputs are checked before anything is computed or written.  Bad input
 ends with one line on stderr and exit code 2, never a traceback; warnings
-are one line each.
+are one line each.  A result written but not one the command calls good
+(a failed or poor fit, say) ends with its own code (:data:`EXIT_CODES`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,25 @@ __all__ = ["build_parser", "main"]
 
 class CLIError(Exception):
     """A user error reported as one line and exit code 2."""
+
+
+#: Exit codes, with what each means: the epilog of ``bayespend --help`` and
+#: the README's "Exit codes".  0 only for a result the command itself calls
+#: good; 3-6 for results written but not good, the worst one counting.
+EXIT_CODES = {
+    0: "done: a result the command calls good",
+    1: "a bug: an unexpected error, with its traceback",
+    2: "usage, input or file error: bad flags, a refused record or folder, a full disk",
+    3: "the fit failed (fit, sample; diagnose: its baseline fit)",
+    4: "converged to a poor fit (fit, sample; diagnose: a misfit it leaves unexplained)",
+    5: "converged, with a parameter on a bound of its prior (fit, sample)",
+    6: "sample without --steps: the chain stopped at --max-steps before reaching --ess",
+    130: "interrupted (Ctrl-C); sample keeps its chain for --resume",
+}
+#: The code of each verdict of :func:`bayespend.fit.fit_verdict`, and of a
+#: chain that stopped at its cap.
+FIT_EXIT = {"good": 0, "failed": 3, "poor": 4, "on_bound": 5}
+CAPPED_EXIT = 6
 
 
 class _Parser(argparse.ArgumentParser):
@@ -366,11 +386,13 @@ def _add_record_args(p):
 
 
 def _print_fit(lp, result, path):
-    from .fit import fit_warnings, residual_summary
+    """Print the fit and its problems; its :class:`bayespend.fit.FitVerdict`."""
+    from .fit import fit_verdict, residual_summary
 
     sd = result.sd
     summary = residual_summary(lp, result)
-    problems = fit_warnings(lp, result, summary=summary)
+    verdict = fit_verdict(lp, result, summary=summary)
+    problems = verdict.lines
     if lp.start_estimate is not None and lp.start_estimate.scale_convention:
         print(f"scale: {lp.start_estimate.scale_convention}")
     print(f"F = {result.F:.6g} rad^2 over {lp.n_observations} residuals, sigma = "
@@ -386,10 +408,17 @@ def _print_fit(lp, result, path):
     for line in problems:
         print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {path}")
+    return verdict
 
 
 def _fit_into(folder, lp, start, identity, *, progress=True, timings=None):
-    """Fit, write fit.json then run.json, print the result; its seconds go into ``timings``."""
+    """Fit, write fit.json then run.json, print the result; its seconds go into ``timings``.
+
+    Returns
+    -------
+    result : FitResult
+    verdict : FitVerdict
+    """
     from .fit import fit
 
     clock = time.perf_counter()
@@ -398,8 +427,7 @@ def _fit_into(folder, lp, start, identity, *, progress=True, timings=None):
         timings["fit"] = time.perf_counter() - clock
     folder.save_fit(result)
     folder.write_identity(identity)
-    _print_fit(lp, result, folder.fit_file)
-    return result
+    return result, _print_fit(lp, result, folder.fit_file)
 
 
 def _cmd_convert(args):
@@ -474,9 +502,10 @@ def _prepared_run(args, kind):
 def _cmd_fit(args):
     lp, start, folder, identity = _prepared_run(args, "fit")
     timings = {}
-    result = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
+    result, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
+                                timings=timings)
     print(f"wrote {write_fit_page(folder.path, lp, result, identity=identity, timings=timings)}")
-    return 0
+    return FIT_EXIT[verdict.verdict]
 
 
 @contextmanager
@@ -506,8 +535,14 @@ def _cmd_sample(args):
     if args.resume and not resuming:
         print(f"nothing to resume in {folder.chain_file}; starting a new run")
     timings = {}
-    fit_result = (folder.load_fit() if resuming else
-                  _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings))
+    if resuming:  # its problems were said when it was made; its exit code counts still
+        from .fit import fit_verdict
+
+        fit_result = folder.load_fit()
+        verdict = fit_verdict(lp, fit_result)
+    else:
+        fit_result, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
+                                        timings=timings)
     clock = time.perf_counter()
     try:
         with _walker_pool(args.scheduler) as pool:
@@ -534,7 +569,9 @@ def _cmd_sample(args):
     page = write_sample_page(folder.path, lp, fit_result, samples, table, identity=identity,
                              timings=timings)
     print(f"wrote {folder.chain_file}, {folder.posterior_file}, {folder.summary_file}, {page}")
-    return 0
+    # With --steps the length is the user's: only a chain that stopped on its own counts.
+    capped = args.steps is None and not samples.converged
+    return FIT_EXIT[verdict.verdict] or (CAPPED_EXIT if capped else 0)
 
 
 def _cmd_diagnose(args):
@@ -543,7 +580,8 @@ def _cmd_diagnose(args):
     lp, start, folder, identity = _prepared_run(args, "diagnose")
     timings = {}
     # The baseline is fitted here, so that its continuation stages show progress.
-    baseline = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
+    baseline, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
+                                  timings=timings)
     diagnosis = diagnose(lp, baseline, candidates=args.candidates, n_confirm=args.confirm,
                          seed=args.seed, progress=not args.quiet)
     timings.update((k, v) for k, v in diagnosis.timings.items() if k != "baseline_fit")
@@ -551,7 +589,11 @@ def _cmd_diagnose(args):
     folder.write_identity(identity)
     print("\n".join(diagnosis.verdict_lines()))
     print(f"wrote {written['diagnosis']}, {written['summary']} and {len(written) - 2} more files")
-    return 0
+    # A poor baseline is what a diagnosis is for: only a failed one, or a
+    # misfit left unexplained, is a result it does not call good.
+    if verdict.verdict == "failed":
+        return FIT_EXIT["failed"]
+    return FIT_EXIT["poor"] if diagnosis.unexplained else 0
 
 
 def _cmd_demo(args):
@@ -783,7 +825,10 @@ def _add_scheduler_args(p, *, workers=True):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="bayespend",
-        description="Bayesian parameter estimation of driven multi-link physical pendulums.")
+        description="Bayesian parameter estimation of driven multi-link physical pendulums.",
+        epilog="exit codes:\n" + "\n".join(f"  {code:<5d}{words}"
+                                            for code, words in EXIT_CODES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"bayespend {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

@@ -35,8 +35,9 @@ from scipy.optimize import least_squares, minimize, minimize_scalar
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
 
-__all__ = ["FitResult", "check_fittable", "fisher_information", "fit", "fit_warnings",
-           "laplace_covariance", "residual_summary", "sensitivities"]
+__all__ = ["FitResult", "FitVerdict", "check_fittable", "fisher_information", "fit",
+           "fit_verdict", "fit_warnings", "laplace_covariance", "residual_summary",
+           "sensitivities"]
 
 #: How the message of a failed fit begins (``FitResult.message``).
 FAILED = "the fit failed"
@@ -715,8 +716,33 @@ def residual_summary(log_posterior, result: FitResult) -> list[dict]:
     return out
 
 
-def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]:
-    """What a user must be told about a fit beyond its optimiser's word.
+@dataclass(frozen=True)
+class FitVerdict:
+    """What a fit is to be called (docs/design.md §3.6), and why.
+
+    Attributes
+    ----------
+    verdict : {"good", "failed", "poor", "on_bound"}
+        The worst of the problems: ``"failed"`` (the optimiser failed, or the
+        simulation at the optimum does not run through the records), then
+        ``"poor"`` (converged, to a residual rms more than
+        :data:`POOR_FIT_EXCESS` noise floors), then ``"on_bound"`` (a
+        parameter on a bound of its prior); ``"good"`` without a problem.
+    lines : list of str
+        One line per problem, with what to try.
+    """
+
+    verdict: str
+    lines: list
+
+    @property
+    def good(self) -> bool:
+        """bool : No problem: the fit may be called converged."""
+        return self.verdict == "good"
+
+
+def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict:
+    """What a fit is to be called beyond its optimiser's word, and the lines that say why.
 
     Parameters
     ----------
@@ -728,11 +754,11 @@ def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]
 
     Returns
     -------
-    list of str
-        One line per problem, none for a sane fit: a failed optimiser, a
-        residual rms far above the noise floor of the records (measured from
-        the records alone, :func:`bayespend.residuals.noise_floor`), and each
-        parameter on a bound of its prior (with the flag that widens it).
+    FitVerdict
+        The problems: a failed optimiser, a residual rms far above the noise
+        floor of the records (measured from the records alone,
+        :func:`bayespend.residuals.noise_floor`), and each parameter on a
+        bound of its prior (with the flag that widens it).
     """
     lp = log_posterior
     lines = []
@@ -740,6 +766,7 @@ def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]
     failed = result.message.startswith(FAILED)
     if not result.converged:
         lines.append(result.message if failed else f"{FAILED}: {result.message}")
+    verdict = "good" if result.converged else "failed"
     if summary is None:
         summary = residual_summary(lp, result)
     excess = np.concatenate([part["excess"] for part in summary])
@@ -748,15 +775,17 @@ def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]
             lines.append(f"{FAILED}: the simulation at its optimum does not run through the "
                          "records (try --window for a long or chaotic record, or a --start "
                          "nearer the rig)")
+        verdict = "failed"
     elif np.max(excess) > POOR_FIT_EXCESS:
         lines.append(f"{'a' if failed else 'converged to a'} poor fit: residual "
                      f"{np.max(excess):.0f}x the noise floor (try --window for a long or "
                      "chaotic record, a --start nearer the rig, or bayespend diagnose for a "
                      "missing effect)")
+        verdict = "poor" if verdict == "good" else verdict
     if failed:
         # Where a failed fit left its parameters (its noise put back inside
         # the prior by fit) says nothing a wider prior would fix.
-        return lines
+        return FitVerdict(verdict, lines)
     for i, name in enumerate(lp.names):
         low, high = lp.priors[name].sampled_bounds()
         if not (np.isfinite(low) and np.isfinite(high)):
@@ -766,4 +795,10 @@ def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]
             side = "lower" if share < 0.5 else "upper"
             lines.append(f"{name} = {result.values[name]:.4g} is on the {side} bound of its prior "
                          f"{lp.priors[name].to_dict()}: widen it with --prior {name}=LOW:HIGH")
-    return lines
+            verdict = "on_bound" if verdict == "good" else verdict
+    return FitVerdict(verdict, lines)
+
+
+def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]:
+    """The lines of :func:`fit_verdict`: what a user must be told about a fit, none for a sane one."""
+    return fit_verdict(log_posterior, result, summary=summary).lines

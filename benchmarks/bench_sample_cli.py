@@ -56,7 +56,8 @@ def run_cli(folder, path, start_path):
     t0 = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
-    if done.returncode != 0:
+    # 3-6: results written that the command does not call good; the ESS check judges them.
+    if done.returncode not in (0, 3, 4, 5, 6):
         raise RuntimeError(done.stderr)
     summary = json.loads((out / "summary.json").read_text())
     rows = summary.get("parameters", summary)

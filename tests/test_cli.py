@@ -277,3 +277,86 @@ def test_report_writes_identifiability_plots_and_summary(short_record, tmp_path,
 def test_report_on_an_unfinished_folder(tmp_path, capsys):
     code, _, err = run_cli(capsys, "report", tmp_path)
     assert_one_line_error(code, err, "is not a finished sample run")
+
+
+# --------------------------------------------------------------------- exit codes
+
+DRIVE = ["--forcing", "square", "--q", 2, "--freq", 0.4, "--phase", 0.163]
+SAMPLE = ["--walkers", 28, "--steps", 4, "--seed", 1, "--quiet"]
+
+
+@pytest.fixture
+def capped_fit(monkeypatch):
+    """Every fit stops at 60 simulations, short of its optimum: "the fit failed"."""
+    import importlib
+
+    module = importlib.import_module("bayespend.fit")  # bayespend.fit is the function
+    real = module.fit
+
+    def capped(lp, start, **options):
+        return real(lp, start, **{**options, "continuation": False, "final_nelder_mead": False,
+                                  "max_evaluations": 60})
+
+    monkeypatch.setattr(module, "fit", capped)
+
+
+@pytest.mark.parametrize("command, flags", [
+    ("fit", []), ("sample", SAMPLE),
+    ("diagnose", ["--candidates", "sensor_offset", "--confirm", 1])])
+def test_a_failed_fit_exits_3(short_record, tmp_path, capsys, capped_fit, command, flags):
+    # Once 0: a script that checks the exit code took "the fit failed" for a success.
+    code, out, err = run_cli(capsys, command, short_record, *DRIVE, "--quiet", *flags,
+                             "--out", tmp_path / "run")
+    assert code == 3, err
+    assert "warning: the fit failed" in err and "Traceback" not in err
+    assert (tmp_path / "run" / "fit.json").is_file()  # the result is written all the same
+
+
+def test_a_fit_on_a_prior_bound_exits_5_and_a_poor_one_4(short_record, tmp_path, capsys):
+    # c3 is 0.00274 in truth: a prior from 0.0028 holds the fit on its lower bound,
+    # 2 % from the truth, with residuals at the noise floor still.
+    code, _, err = run_cli(capsys, "fit", short_record, *DRIVE, "--prior", "c3=0.0028:0.01",
+                           "--quiet", "--out", tmp_path / "bound")
+    assert code == 5, err
+    assert "c3 = 0.0028 is on the lower bound" in err and "poor fit" not in err
+    # The joint-1 damping held at 2.5 times its value: converged, to a poor fit.
+    code, _, err = run_cli(capsys, "fit", short_record, *DRIVE, "--fix", "c1=0.3", "--quiet",
+                           "--out", tmp_path / "poor")
+    assert code == 4, err
+    assert "warning: converged to a poor fit" in err
+
+
+def test_a_chain_stopped_at_max_steps_exits_6_and_one_of_the_steps_asked_for_0(
+        short_record, tmp_path, capsys):
+    code, out, err = run_cli(capsys, "sample", short_record, *DRIVE, "--walkers", 28,
+                             "--max-steps", 4, "--seed", 1, "--quiet", "--out", tmp_path / "capped")
+    assert code == 6, err
+    assert "hit the step cap max_steps = 4 without converging" in out
+    code, out, err = run_cli(capsys, "sample", short_record, *DRIVE, *SAMPLE,
+                             "--out", tmp_path / "asked")
+    assert code == 0, err  # 4 steps asked for, 4 run: the length is the user's choice
+
+
+def test_a_misfit_diagnose_leaves_unexplained_exits_4(short_record, tmp_path, capsys,
+                                                      monkeypatch):
+    import dataclasses
+
+    import bayespend.discrepancy
+
+    real = bayespend.discrepancy.diagnose
+    monkeypatch.setattr(bayespend.discrepancy, "diagnose", lambda *args, **options: dataclasses.replace(
+        real(*args, **options), unexplained=True))
+    code, out, err = run_cli(capsys, "diagnose", short_record, *DRIVE, "--candidates",
+                             "sensor_offset", "--confirm", 1, "--quiet", "--out", tmp_path / "d")
+    assert code == 4, err
+    assert "The misfit remains unexplained" in out
+
+
+def test_help_lists_the_exit_codes(capsys):
+    from bayespend.cli import EXIT_CODES
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    for code, words in EXIT_CODES.items():
+        assert f"  {code:<5d}{words}\n" in text

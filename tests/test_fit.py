@@ -198,3 +198,32 @@ def test_held_values_no_pendulum_has_are_refused_by_the_posterior():
                                  seed=2)
     with pytest.raises(ValueError, match="no physical pendulum has these values"):
         LogPosterior(Experiment(record, DRIVE), fixed={"B1": 0.1, "B2": 0.1, "N12": 0.2})
+
+
+def test_fit_verdict_names_the_worst_problem_of_a_fit():
+    # The CLI's exit code is the verdict's: "the fit failed" and "converged to a
+    # poor fit" once both exited 0.
+    from bayespend.fit import fit_verdict
+    from bayespend.priors import LogUniform
+
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=2)
+    lp = LogPosterior(Experiment(record, DRIVE))
+    capped = fit(lp, bp.PAPER_PARAMS * 1.2, continuation=False, final_nelder_mead=False,
+                 max_evaluations=60)
+    verdict = fit_verdict(lp, capped)
+    assert verdict.verdict == "failed" and not verdict.good
+    assert verdict.lines[0].startswith("the fit failed")
+    good = fit(lp, bp.PAPER_PARAMS, continuation=False)
+    assert fit_verdict(lp, good).good and fit_verdict(lp, good).lines == []
+    # The same optimum against another drive: converged, to a poor fit.
+    wrong = LogPosterior(Experiment(record, bp.SquareWave(2.0, 0.5, 0.163)))
+    verdict = fit_verdict(wrong, good)
+    assert verdict.verdict == "poor" and verdict.lines[0].startswith("converged to a poor fit")
+    # A prior that ends at the optimum's c3: on its bound, and nothing worse.
+    c3 = good.values["c3"]
+    pinned = lp.derive(priors={"c3": LogUniform(c3, 10 * c3)})
+    verdict = fit_verdict(pinned, good)
+    assert verdict.verdict == "on_bound", verdict.lines
+    assert verdict.lines == [f"c3 = {c3:.4g} is on the lower bound of its prior "
+                             f"{pinned.priors['c3'].to_dict()}: widen it with --prior c3=LOW:HIGH"]

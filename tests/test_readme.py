@@ -1,4 +1,4 @@
-"""The README's two opening commands are the ones CI runs."""
+"""The README's two opening commands are the ones CI runs; its exit codes are the CLI's."""
 
 import re
 from pathlib import Path
@@ -21,3 +21,12 @@ def test_ci_runs_exactly_the_readme_commands():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     for command in readme_commands():
         assert command in ci, command
+
+
+def test_the_readme_lists_the_exit_codes_of_bayespend_help():
+    from bayespend.cli import EXIT_CODES
+
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("### Exit codes"):]
+    rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", section, flags=re.M))
+    assert rows == {str(code): words for code, words in EXIT_CODES.items()}

@@ -90,7 +90,8 @@ def test_a_fit_stuck_on_a_prior_bound_says_so_and_names_the_flag(torque_record, 
     # A prior on c2 that ends below its true value (0.01): the fit sits on the bound.
     done = cli("fit", torque_record, "--forcing", "column", "--prior", "c2=0.001:0.005",
                "--out", tmp_path / "f", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    # Held below its value, c2 leaves a poor fit too (18x the floor): the worse problem's code.
+    assert done.returncode == 4, done.stderr
     assert "see the warnings below" in done.stdout
     assert re.search(r"c2 = [0-9.e-]+ is on the upper bound of its prior", done.stderr)
     assert "--prior c2=LOW:HIGH" in done.stderr
@@ -105,7 +106,8 @@ def test_the_real_double_pendulum_fits_with_estimated_states(tmp_path):
     bp.write_record(path, bp.real_record(2).select(end=2.0, every=10))
     done = cli("fit", path, "--forcing", "none", "--initial-state", "estimate", "--window", "none",
                "--out", tmp_path / "f", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    # It runs; the viscous model misses the real rig (45x its floor) and says so.
+    assert done.returncode == 4, done.stderr
     assert "Traceback" not in done.stderr and "outside its prior" not in done.stderr
     assert "scale: B1 = 1" in done.stdout
 
@@ -150,7 +152,8 @@ def test_a_spinning_rig_gets_one_note_not_a_warning_per_channel(tmp_path):
     fitted, started = run_all([["fit", path, "--forcing", "none", "--out", tmp_path / "f"],
                                ["start", path, "--forcing", "none", "--out", tmp_path / "s.json"]],
                               cwd=tmp_path)
-    assert fitted.returncode == 0, fitted.stderr
+    # Two seconds of a spin fit poorly (22x the floor), and the exit code says so.
+    assert fitted.returncode == 4, fitted.stderr
     notes = [line for line in fitted.stderr.splitlines() if "turn over" in line]
     assert notes == ["spin.csv: link(s) 1, 2 turn over (angles unwrapped over more than a "
                      "turn): accepted"], fitted.stderr
@@ -167,7 +170,7 @@ def test_sample_on_4_s_of_the_real_triple_at_100_hz_runs(tmp_path):
     assert bp.read_record(path).rates is not None  # with the omega columns
     done = cli("sample", path, "--forcing", "none", "--steps", 10, "--seed", 1, "--quiet",
                "--out", tmp_path / "s", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 4, done.stderr  # the viscous model's fit is poor (463x), said
     assert "Traceback" not in done.stderr and "outside its prior" not in done.stderr
     assert "10 steps of" in done.stdout and "scale: B1 = 1" in done.stdout
     assert (tmp_path / "s" / "chain.h5").is_file() and (tmp_path / "s" / "summary.json").is_file()
@@ -181,7 +184,7 @@ def test_a_poor_fit_of_the_real_double_pendulum_says_so(tmp_path):
     path = tmp_path / "double.csv"
     bp.write_record(path, bp.real_record(2).select(end=6.0, every=10))
     done = cli("fit", path, "--forcing", "none", "--out", tmp_path / "f", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 4, done.stderr  # once 0: a script took it for a good fit
     assert "Traceback" not in done.stderr
     assert not re.search(r"outside its prior|sigma = nan", done.stdout + done.stderr)
     assert "window auto" in done.stderr and "scale: B1 = 1" in done.stdout
@@ -208,7 +211,8 @@ def test_a_failed_fit_says_it_failed_and_not_outside_its_prior(torque_record, tm
     start.write_text(json.dumps(dict(zip(bp.param_names(2), MU2))))
     done = cli("fit", torque_record, "--forcing", "square", "--q", "5", "--freq", "3.3",
                "--start", start, "--out", tmp_path / "f", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr  # a result, written, that says what it is
+    # A result, written, that says what it is, and an exit code that says it too.
+    assert done.returncode == 3, done.stderr
     assert "Traceback" not in done.stderr
     assert not re.search(r"outside its prior|sigma = nan", done.stdout + done.stderr)
     assert "see the warnings below" in done.stdout
@@ -232,7 +236,7 @@ def test_the_shipped_real_free_swings_fit_with_default_flags(n_links, tmp_path):
     path = tmp_path / "swing.csv"
     bp.write_record(path, bp.real_record(n_links))
     done = cli("fit", path, "--forcing", "none", "--out", tmp_path / "f", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    assert done.returncode in (0, 4), done.stderr  # checked against what it says below
     assert "Traceback" not in done.stderr
     # Once: "sigma = nan is outside its prior" after five minutes of the triple.
     assert not re.search(r"outside its prior|= nan", done.stdout + done.stderr), done.stderr
@@ -242,10 +246,11 @@ def test_the_shipped_real_free_swings_fit_with_default_flags(n_links, tmp_path):
     # "Converged" only for a sane fit: a channel beyond POOR_FIT_EXCESS noise
     # floors must be called a poor fit instead (once: "converged" at 51 deg rms).
     if np.max(rms / floor) > POOR_FIT_EXCESS:
-        assert "see the warnings below" in done.stdout
+        assert "see the warnings below" in done.stdout and done.returncode == 4
         assert re.search(r"converged to a poor fit: residual \d+x the noise floor", done.stderr)
     else:
         assert "converged" in done.stdout and "poor fit" not in done.stderr
+        assert done.returncode == 0
     print(f"{n_links} link(s): residual rms / noise floor (deg): "
           + ", ".join(f"psi{i + 1} {r:.3g} / {f:.3g}" for i, (r, f) in enumerate(zip(rms, floor))))
 
@@ -268,8 +273,9 @@ def test_the_report_of_a_free_swing_states_its_scale_convention(tmp_path, capsys
     path = tmp_path / "swing.csv"
     bp.write_record(path, record)
     run = tmp_path / "s"
+    # The wording is checked, not the fit: this one is poor (8x its floor), exit 4.
     assert main(["sample", str(path), "--forcing", "none", "--steps", "20", "--seed", "1",
-                 "--quiet", "--out", str(run)]) == 0
+                 "--quiet", "--out", str(run)]) == 4
     assert SCALE_SAID.search((run / "report.html").read_text())  # the page of sample
     assert main(["report", str(run)]) == 0
     capsys.readouterr()
@@ -288,7 +294,8 @@ def test_sample_and_report_run_on_5_s_of_each_real_record(n_links, tmp_path):
     run = tmp_path / "s"
     done = cli("sample", path, "--forcing", "none", "--seed", 1, "--quiet", "--out", run,
                cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    # 4: a poor fit of the real rig by the viscous model, said (as fit says it above).
+    assert done.returncode in (0, 4), done.stderr
     assert "Traceback" not in done.stderr and "outside its prior" not in done.stderr
     summary = json.loads((run / "summary.json").read_text())
     assert set(summary) == set(bp.param_names(n_links)[1:]) | {"sigma"}  # B1 = 1 fixed
