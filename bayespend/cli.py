@@ -29,7 +29,8 @@ from .model import (PAPER_PARAMS, check_fixed_realisable, check_realisable, para
                     params_from_dict)
 from .report import write_fit_page, write_sample_page, write_sweep_page
 from ._io import atomic_write, write_json
-from .rundir import PosteriorSettings, RunFolder, posterior_from_settings, run_identity
+from .rundir import (PosteriorSettings, RunFolder, check_output_folder, posterior_from_settings,
+                     run_identity)
 from .sample import ChainWriteError
 from .simulate import check_budget
 
@@ -382,7 +383,8 @@ def _add_record_args(p):
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true",
                    help="write over a folder that holds another kind of run (or, for sample, "
-                        "a stored chain)")
+                        "a stored chain), or into a folder that is not a run folder, beside "
+                        "its files (a file bayespend did not write is never replaced)")
 
 
 def _print_fit(lp, result, path):
@@ -650,6 +652,7 @@ def _cmd_sweep(args):
     mu = _read_params(args.params, 3) if args.params else np.array(PAPER_PARAMS)
     freqs = np.linspace(args.freq_min, args.freq_max, args.n)
     out = Path(args.out)
+    check_output_folder(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -716,6 +719,7 @@ def _parse_magnitudes(items):
 
 def _calibration_folder(path):
     out = Path(path)
+    check_output_folder(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -937,7 +941,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="seed of the start and the sampler")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.add_argument("--force", action="store_true",
-                   help="write over a folder that holds another kind of run")
+                   help="write over a folder that holds another kind of run, or into one that "
+                        "is not a run folder, beside its files (never over them)")
     p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("inspect", help="validate a record and describe it")

@@ -27,7 +27,7 @@ from .fit import FitResult, fit_warnings
 from .identifiability import analyse, fisher_information, run_length_warning
 from .likelihood import LogPosterior
 from .report_page import Bullets, Image, Section, Table, write_page
-from ._io import atomic_write, write_json
+from ._io import atomic_write, make_folder, write_json
 
 __all__ = ["diagnosis_sections", "display_unit", "fit_section", "posterior_sections",
            "scale_note", "write_diagnosis", "write_fit_page", "write_report",
@@ -709,7 +709,7 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
 
     clock = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)  # in a run folder, a subfolder bayespend writes (its manifest says so)
     draws = chain[burn::thin].reshape(-1, chain.shape[-1])
     fisher = fisher_information(lp, fit_result.theta)
     ident = analyse(draws, lp, fisher=fisher)
@@ -808,7 +808,7 @@ def write_diagnosis(out_dir, lp: LogPosterior, diagnosis, *, page=True, identity
     from . import plots
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     written = {"diagnosis": out / "diagnosis.json", "fit_baseline": out / "fit_baseline.json"}
     with atomic_write(written["diagnosis"]) as temporary:
         diagnosis.save(temporary)

@@ -24,6 +24,15 @@ reporting on it are refused when any of them differs
 (:func:`check_identity`), and a folder that holds one kind of run is not
 written over by another (:meth:`RunFolder.prepare`).
 
+A run is written only into a new (or empty) folder, a run folder of the same
+kind, or, with ``force``, beside files that are not bayespend's; never into
+the root of the file system, the home folder or the package's own source
+(:func:`check_output_folder`).  A run folder's manifest
+(:data:`bayespend._io.MANIFEST`, written before any result) lists every file
+bayespend wrote there, and no other file is ever replaced
+(:func:`bayespend._io.atomic_write`).  Folders written by a bayespend without
+manifests are taken over whole: what they hold is bayespend's.
+
 Every file is written under a temporary name in its folder and renamed when
 complete (:func:`atomic_write`), so a kill never leaves half a file under
 the final name.  ``chain.h5`` is the exception: it grows step by step, each
@@ -47,7 +56,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from ._io import atomic_write, file_sha256, write_json
+from ._io import (MANIFEST, atomic_write, file_sha256, is_transient, make_folder, read_manifest,
+                  write_json, write_manifest)
 from .data import escape_control, read_record
 from .fit import MIN_RESIDUALS_PER_PARAMETER, FitResult
 from .forcing import (NoForcing, SineWave, SquareWave, TabulatedTorque, forcing_from_record,
@@ -60,7 +70,8 @@ from .simulate import check_budget
 from .workflow import inference_data, sample_from_fit
 
 __all__ = ["DiagnosisRecord", "PosteriorSettings", "RunFolder", "RunFolderError",
-           "check_identity", "posterior_description", "posterior_from_settings", "run_identity"]
+           "check_identity", "check_output_folder", "posterior_description",
+           "posterior_from_settings", "run_identity"]
 
 #: The kinds of run a folder can hold.
 KINDS = ("fit", "sample", "diagnose", "demo")
@@ -71,8 +82,56 @@ NOISE_MODELS = ("shared", "per_channel", "known")
 INITIAL_STATES = ("auto", "rest", "record", "estimate")
 
 
+#: The names each kind of run writes whatever its results (figures come on top):
+#: a file of one of these names that is not bayespend's refuses the run at once.
+OUTPUTS = {
+    "fit": ("run.json", "fit.json", "report.html"),
+    "sample": ("run.json", "fit.json", "chain.h5", "sample.json", "posterior.nc", "summary.json",
+               "report.html"),
+    "diagnose": ("run.json", "fit.json", "diagnosis.json", "fit_baseline.json",
+                 "fit_extended.json", "diagnosis.md", "report.html"),
+    "demo": ("run.json", "fit.json", "chain.h5", "sample.json", "posterior.nc", "summary.json",
+             "posterior", "diagnosis", "extended", "response_0.6Hz.png", "summary.md",
+             "report.html"),
+}
+
+
 class RunFolderError(ValueError):
     """A folder that cannot take the run asked for, or does not hold the run expected."""
+
+
+def check_output_folder(path):
+    """Refuse a folder no run may be written into: the root, the home folder, bayespend's source.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``--out`` folder; it need not exist.
+
+    Raises
+    ------
+    RunFolderError
+        ``path`` is the root of the file system, the user's home folder, or
+        the installed package's own folder or a folder inside it.
+    """
+    where = Path(path).resolve()
+    package = Path(__file__).resolve().parent
+    try:
+        home = Path.home().resolve()
+    except (KeyError, RuntimeError):  # no home to tell
+        home = None
+    if where.parent == where:
+        reason = "is the root of the file system"
+    elif where == home:
+        reason = "is your home folder"
+    elif where == package:
+        reason = "is bayespend's own source folder"
+    elif package in where.parents:
+        reason = f"is inside bayespend's own source folder ({package})"
+    else:
+        return
+    raise RunFolderError(f"--out {path} {reason}: a run is written into a folder of its own; "
+                         "choose one")
 
 
 # --------------------------------------------------------------------------
@@ -661,6 +720,13 @@ def check_identity(stored: dict, current: dict, *, context: str):
 # --------------------------------------------------------------------------
 
 
+def _names(names, most=3):
+    """``a, b, c and 4 more`` of a set of names, sorted."""
+    names = sorted(names)
+    shown = ", ".join(names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
 @dataclass
 class DiagnosisRecord:
     """A diagnosis read back from a diagnose folder.
@@ -743,15 +809,17 @@ class RunFolder:
     def lock(self):
         """Hold the folder for this process: a second writer is refused at once.
 
-        Creates the folder, and removes it again if it is still empty on exit
-        (a refused command leaves no trace).  The lock (``.lock`` in the
+        Creates the folder, and removes it again if it still holds no result
+        on exit (a refused command leaves no trace).  The lock (``.lock`` in the
         folder, removed on exit) is dropped by the kernel if the process dies.
 
         Raises
         ------
         RunFolderError
-            The folder cannot be created, or another process holds it.
+            A folder no run may be written into (:func:`check_output_folder`),
+            a folder that cannot be created, or one another process holds.
         """
+        check_output_folder(self.path)
         if self.path.exists() and not self.path.is_dir():
             raise RunFolderError(f"{self.path} exists and is not a folder")
         created = not self.path.exists()
@@ -765,7 +833,8 @@ class RunFolder:
                     raise RunFolderError(f"cannot write to {self.path}: {exc.strerror}") from None
                 yield self
         finally:
-            if created and self.path.is_dir() and not any(self.path.iterdir()):
+            if created and self.path.is_dir() and set(os.listdir(self.path)) <= {MANIFEST}:
+                (self.path / MANIFEST).unlink(missing_ok=True)
                 self.path.rmdir()
 
     @property
@@ -796,7 +865,7 @@ class RunFolder:
             check_settings(stored, settings.to_dict(), context="--resume")
 
     def prepare(self, identity: dict, *, resume=False, force=False) -> bool:
-        """Check that the run may write here, then create the folder.
+        """Check that the run may write here, then create the folder and its manifest.
 
         Parameters
         ----------
@@ -805,8 +874,9 @@ class RunFolder:
         resume : bool
             Continue the stored chain (sample runs).
         force : bool
-            Write over a folder of another kind of run, or start a new chain
-            over a stored one.
+            Write over a folder of another kind of run, start a new chain
+            over a stored one, or write into a folder that is not a run
+            folder, beside its files (which are never replaced).
 
         Returns
         -------
@@ -816,17 +886,22 @@ class RunFolder:
         Raises
         ------
         RunFolderError
-            A folder of another kind, a fresh chain over a stored one, a
-            resume whose identity differs (:func:`check_identity`), or a
+            A folder no run may be written into (:func:`check_output_folder`);
+            a folder of another kind, or one that is not a run folder and not
+            empty; a fresh chain over a stored one; a resume whose identity
+            differs (:func:`check_identity`); a file that bayespend did not
+            write under a name the run writes (even with ``force``); or a
             folder that cannot be created or written.
         """
         kind = identity["kind"]
+        check_output_folder(self.path)
         if self.path.exists() and not self.path.is_dir():
             raise RunFolderError(f"{self.path} exists and is not a folder")
         stored_kind = self.kind
         if stored_kind is not None and stored_kind != kind and not force:
             raise RunFolderError(f"{self.path} holds a run of kind {stored_kind}; a {kind} run "
                                  "would write over it: choose another folder or use --force")
+        ours = self._bayespend_files(kind, stored_kind, force=force)
         damaged = False
         try:
             steps = self.stored_steps() if kind == "sample" else 0
@@ -847,15 +922,42 @@ class RunFolder:
             raise RunFolderError(f"{self.chain_file} holds a chain of {steps} steps: use --resume "
                                  "to continue it or --force to start over")
         try:
-            self.path.mkdir(parents=True, exist_ok=True)
+            make_folder(self.path)
             # Whether files can be written here, before any work is done.
             with tempfile.TemporaryFile(dir=self.path):
                 pass
+            # Before any result: from now on, what is not listed is never replaced.
+            write_manifest(self.path, ours)
         except OSError as exc:
-            raise RunFolderError(f"cannot write to {self.path}: {exc.strerror}") from None
+            raise RunFolderError(f"cannot write to {self.path}: {exc.strerror or exc}") from None
         if damaged:  # --force: the new chain starts over a file that cannot be read
             self.chain_file.unlink()
         return resuming
+
+    def _bayespend_files(self, kind, stored_kind, *, force):
+        """The names in the folder that bayespend wrote; refuse a folder whose other files are in the way."""
+        if not self.path.is_dir():
+            return set()
+        present = {name for name in os.listdir(self.path) if not is_transient(name)}
+        try:
+            listed = read_manifest(self.path)
+        except ValueError as exc:
+            raise RunFolderError(str(exc)) from None
+        if listed is None:
+            # A run folder of a bayespend before manifests is bayespend's whole;
+            # another folder's files are the user's.
+            listed = present if stored_kind is not None else set()
+            if present and stored_kind is None and not force:
+                raise RunFolderError(
+                    f"{self.path} is neither a new folder nor a run folder: it holds "
+                    f"{_names(present)}, which bayespend did not write; choose a new folder, or "
+                    "use --force to write beside them (they are never replaced)")
+        in_the_way = sorted((present - listed) & set(OUTPUTS[kind]))
+        if in_the_way:
+            raise RunFolderError(
+                f"{self.path / in_the_way[0]} was not written by bayespend, and a {kind} run "
+                "writes that name: it is never replaced; move it away, or choose another folder")
+        return listed & present
 
     def write_identity(self, identity: dict):
         """Write ``run.json``."""

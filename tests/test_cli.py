@@ -344,8 +344,11 @@ def test_a_misfit_diagnose_leaves_unexplained_exits_4(short_record, tmp_path, ca
     import bayespend.discrepancy
 
     real = bayespend.discrepancy.diagnose
-    monkeypatch.setattr(bayespend.discrepancy, "diagnose", lambda *args, **options: dataclasses.replace(
-        real(*args, **options), unexplained=True))
+
+    def unexplained(*args, **options):  # as if no candidate reached the noise floor
+        return dataclasses.replace(real(*args, **options), unexplained=True)
+
+    monkeypatch.setattr(bayespend.discrepancy, "diagnose", unexplained)
     code, out, err = run_cli(capsys, "diagnose", short_record, *DRIVE, "--candidates",
                              "sensor_offset", "--confirm", 1, "--quiet", "--out", tmp_path / "d")
     assert code == 4, err

@@ -8,12 +8,13 @@ mtime for mtime) what they were.
 
 import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend._io import atomic_write, file_sha256
+from bayespend._io import MANIFEST, ForeignFileError, atomic_write, file_sha256
 from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, check_identity,
                               posterior_from_settings, run_identity)
 from bayespend.sample import read_chain
@@ -275,8 +276,8 @@ def test_a_full_disk_while_the_posterior_is_written_keeps_the_chain_for_a_resume
     assert all(w.startswith("warning: the chain has 4 steps") for w in warned), done.stderr
     assert line.startswith("bayespend sample: error: run/posterior.nc: No space left on device; "
                            "run/chain.h5 keeps every finished step: make room"), line
-    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["chain.h5", "fit.json",
-                                                                     "run.json"]
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [MANIFEST, "chain.h5",
+                                                                     "fit.json", "run.json"]
 
 
 def test_steps_count_the_whole_chain_so_a_resume_of_a_full_chain_runs_none(run, tmp_path):
@@ -293,6 +294,96 @@ def test_steps_count_the_whole_chain_so_a_resume_of_a_full_chain_runs_none(run, 
     assert ("4 steps of 28 walkers: ran no step: the chain held 4 steps already, n_steps = 4"
             in done.stdout), done.stdout
     np.testing.assert_array_equal(read_chain(copy / "chain.h5")[0], chain)
+
+
+def test_a_folder_that_is_not_a_run_is_written_into_only_with_force_and_never_over_a_file(
+        tmp_path):
+    # Once: the first sample into it replaced the user's summary.json and
+    # report.html without a word, and exited 0.
+    plain_record(tmp_path / "rec.csv")
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "summary.json").write_text('{"mine":1}\n')
+    before = snapshot(tmp_path / "o")
+    done = cli("sample", "rec.csv", "--out", "o", *SAMPLE, cwd=tmp_path)
+    assert_refused(done, "o is neither a new folder nor a run folder: it holds summary.json, "
+                         "which bayespend did not write", "--force")
+    assert "F = " not in done.stdout  # refused before the fit
+    assert snapshot(tmp_path / "o") == before
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["summary.json"]
+    # --force writes beside it, never over it: a sample run writes summary.json.
+    done = cli("sample", "rec.csv", "--out", "o", *SAMPLE, "--force", cwd=tmp_path)
+    assert_refused(done, "o/summary.json was not written by bayespend, and a sample run writes "
+                         "that name: it is never replaced")
+    assert snapshot(tmp_path / "o") == before
+    done = cli("fit", "rec.csv", *DRIVE, "--out", "o", "--force", "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "o" / "summary.json").read_text() == '{"mine":1}\n'
+    assert json.loads((tmp_path / "o" / MANIFEST).read_text()) == ["fit.json", "report.html",
+                                                                   "run.json"]
+
+
+def test_a_file_bayespend_did_not_write_in_a_run_folder_is_never_replaced(run, tmp_path):
+    # A name no kind of run writes whatever happens (the report's, here) is
+    # checked as it is written: the report refuses it, whatever it computed.
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    (copy / "report.md").write_text("my notes\n")
+    before = snapshot(copy)
+    done = cli("report", copy, cwd=tmp_path)
+    assert_refused(done, f"{copy / 'report.md'} was not written by bayespend: it is not "
+                         "replaced; move it away")
+    after = snapshot(copy)  # the figures written before it are new files
+    assert {k: after[k] for k in before if k.name != MANIFEST} == \
+        {k: v for k, v in before.items() if k.name != MANIFEST}
+    # The same directly: a file the manifest lists is replaced, another is not.
+    with atomic_write(copy / "summary.json") as temporary:
+        temporary.write_text("{}\n")
+    with pytest.raises(ForeignFileError), atomic_write(copy / "report.md") as temporary:
+        temporary.write_text("replaced\n")
+    assert (copy / "report.md").read_text() == "my notes\n"
+
+
+def test_a_run_folder_of_a_bayespend_before_manifests_is_taken_over_whole(run, tmp_path):
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    (copy / MANIFEST).unlink()
+    done = cli("sample", run.parent / "rec.csv", "--out", copy, *SAMPLE, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert set(json.loads((copy / MANIFEST).read_text())) == {
+        p.name for p in copy.iterdir() if p.name != MANIFEST}
+
+
+@pytest.mark.parametrize("where", ["root", "home", "package", "inside the package"])
+def test_out_at_the_root_the_home_folder_or_the_package_is_refused(where, run, tmp_path,
+                                                                   monkeypatch):
+    # Once: fit --out / and --out into the source tree wrote there without a word.
+    from pathlib import Path
+
+    package = Path(bp.__file__).resolve().parent
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    out, reason = {"root": ("/", "is the root of the file system"),
+                   "home": ("~", "is your home folder"),
+                   "package": (package, "is bayespend's own source folder"),
+                   "inside the package": (package / "runs", "is inside bayespend's own source "
+                                                            f"folder ({package})")}[where]
+    if out == "~":
+        out = home
+    watched = [Path("/"), home, package]
+    before = {folder: sorted(os.listdir(folder)) for folder in watched}
+    record = run.parent / "rec.csv"
+    for command in (["fit", record, *DRIVE], ["sample", record, *SAMPLE],
+                    ["sweep", "--freq-min", "0.6", "--freq-max", "0.7", "--n", "1", "--quiet"],
+                    ["calibrate", "posterior", "--datasets", "1", "--quiet"]):
+        done = cli(*command, "--out", out, cwd=tmp_path)
+        assert_refused(done, f"--out {out} {reason}: a run is written into a folder of its own")
+        assert "F = " not in done.stdout
+    assert {folder: sorted(os.listdir(folder)) for folder in watched} == before
 
 
 def test_check_identity_names_the_first_difference(tmp_path):
