@@ -84,3 +84,37 @@ def no_new_torque_terms():
     for name in set(EXTENSION_NAMES) - before:
         if is_torque_term(name):
             unregister(name)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """``small_disk(size)``: a tmpfs of ``size`` (``"200k"``) mounted in ``tmp_path``, a real full disk.
+
+    ``small_disk.grow(size)`` remounts it larger (space freed).  Skipped
+    without root or mount(8).
+    """
+    import os
+    import shutil
+    import subprocess
+
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a real full disk needs root and mount(8), for a small tmpfs")
+    mounted = []
+
+    def mount(size):
+        where = tmp_path / f"disk{len(mounted)}"
+        where.mkdir()
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                              capture_output=True, text=True)
+        if done.returncode:
+            pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+        mounted.append(where)
+        return where
+
+    def grow(where, size):
+        subprocess.run(["mount", "-o", f"remount,size={size}", str(where)], check=True)
+
+    mount.grow = grow
+    yield mount
+    for where in mounted:
+        subprocess.run(["umount", str(where)], check=True)

@@ -345,33 +345,18 @@ def test_a_full_disk_at_step_k_stops_the_run_keeping_k_steps_and_resume_is_bit_f
     np.testing.assert_array_equal(more.log_prob, reference.log_prob)
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 256 KiB tmpfs: room for the Gaussian's chain files, but only just."""
-    import shutil
-
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("a real full disk needs root and mount(8), for a small tmpfs")
-    where = tmp_path / "disk"
-    where.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(where)],
-                          capture_output=True, text=True)
-    if done.returncode:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-    yield where
-    subprocess.run(["umount", str(where)], check=True)
-
-
 def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(small_disk,
                                                                               reference):
     # In a child process, as a user runs it: a full disk once printed an h5py
     # traceback per step, went on sampling and crashed (SIGSEGV) at the end.
     # The Gaussian's chain files take 48 KiB (room for 64 steps), 80 KiB (128)
-    # and 140 KiB (256); a filler leaves 100 KiB: room for the first, not for
-    # the second written beside it.  Without the filler the last two fit together.
-    chain = small_disk / "chain.h5"
-    (small_disk / "filler").write_bytes(b"\0" * 156 * 1024)
-    script = small_disk.parent / "child.py"
+    # and 140 KiB (256); in 256 KiB a filler leaves 100 KiB: room for the
+    # first, not for the second written beside it.  Without the filler the
+    # last two fit together.
+    disk = small_disk("256k")
+    chain = disk / "chain.h5"
+    (disk / "filler").write_bytes(b"\0" * 156 * 1024)
+    script = disk.parent / "child.py"
     script.write_text(POSTERIOR + textwrap.dedent("""
         import sys, warnings
         from bayespend.sample import ChainWriteError, sample
@@ -391,8 +376,8 @@ def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(sm
                             "finished steps are kept\n")
     stored, _, _ = read_chain(chain)
     np.testing.assert_array_equal(stored, reference.chain[:64])
-    (small_disk / "filler").unlink()  # space freed
+    (disk / "filler").unlink()  # space freed
     more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"], backend_path=chain, resume=True)
     np.testing.assert_array_equal(more.chain, reference.chain)
     np.testing.assert_array_equal(more.log_prob, reference.log_prob)
-    assert sorted(p.name for p in small_disk.iterdir()) == ["chain.h5"]
+    assert sorted(p.name for p in disk.iterdir()) == ["chain.h5"]

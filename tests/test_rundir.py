@@ -255,6 +255,32 @@ def test_a_full_disk_stops_sample_in_one_line_and_resume_continues_bit_for_bit(r
     np.testing.assert_array_equal(chain, read_chain(run / "chain.h5")[0])
 
 
+def test_sample_into_a_real_full_disk_exits_2_in_one_line_and_resumes_once_it_has_room(
+        run, tmp_path, small_disk):
+    # The case, in a process of its own: 200 KiB, too little for the
+    # first chain file (about 210 KiB for 28 walkers).  Once 55 h5py
+    # tracebacks, the run going on, and a crash (exit 139).
+    import subprocess
+    import sys
+
+    disk = small_disk("200k")
+    plain_record(tmp_path / "rec.csv")
+    command = [sys.executable, "-m", "bayespend", "sample", "rec.csv", "--out", disk / "run",
+               *SAMPLE]
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.splitlines() == [
+        f"bayespend sample: error: cannot write the chain {disk / 'run' / 'chain.h5'}: No space "
+        "left on device; its 0 finished steps are kept: make room (or make the folder "
+        "writable), then run the same command with --resume to continue"], done.stderr
+    small_disk.grow(disk, "4m")
+    done = subprocess.run([*command, "--resume"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    np.testing.assert_array_equal(read_chain(disk / "run" / "chain.h5")[0],
+                                  read_chain(run / "chain.h5")[0])
+
+
 def test_a_full_disk_while_the_posterior_is_written_keeps_the_chain_for_a_resume(tmp_path,
                                                                                  monkeypatch):
     # Once a crash (SIGSEGV) at exit: HDF5 had failed inside its own write of posterior.nc.
