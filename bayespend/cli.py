@@ -4,7 +4,8 @@ Every sub-command parses its flags, calls the public functions (the run
 folders are :mod:`bayespend.rundir`'s) and prints what they did.  All flags
 and inputs are checked before anything is computed or written.  Bad input
 ends with one line on stderr and exit code 2, never a traceback; warnings
-are one line each.
+are one line each.  A result written but not one the command calls good
+(a failed or poor fit, say) ends with its own code (:data:`EXIT_CODES`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ from .model import (PAPER_PARAMS, check_fixed_realisable, check_realisable, para
                     params_from_dict)
 from .report import write_fit_page, write_sample_page, write_sweep_page
 from ._io import atomic_write, write_json
-from .rundir import PosteriorSettings, RunFolder, posterior_from_settings, run_identity
+from .rundir import (PosteriorSettings, RunFolder, check_output_folder, posterior_from_settings,
+                     run_identity)
+from .sample import ChainWriteError
 from .simulate import check_budget
 
 __all__ = ["build_parser", "main"]
@@ -36,6 +39,25 @@ __all__ = ["build_parser", "main"]
 
 class CLIError(Exception):
     """A user error reported as one line and exit code 2."""
+
+
+#: Exit codes, with what each means: the epilog of ``bayespend --help`` and
+#: the README's "Exit codes".  0 only for a result the command itself calls
+#: good; 3-6 for results written but not good, the worst one counting.
+EXIT_CODES = {
+    0: "done: a result the command calls good",
+    1: "a bug: an unexpected error, with its traceback",
+    2: "usage, input or file error: bad flags, a refused record or folder, a full disk",
+    3: "the fit failed (fit, sample; diagnose: its baseline fit)",
+    4: "converged to a poor fit (fit, sample; diagnose: a misfit it leaves unexplained)",
+    5: "converged, with a parameter on a bound of its prior (fit, sample)",
+    6: "sample without --steps: the chain stopped at --max-steps before reaching --ess",
+    130: "interrupted (Ctrl-C); sample keeps its chain for --resume",
+}
+#: The code of each verdict of :func:`bayespend.fit.fit_verdict`, and of a
+#: chain that stopped at its cap.
+FIT_EXIT = {"good": 0, "failed": 3, "poor": 4, "on_bound": 5}
+CAPPED_EXIT = 6
 
 
 class _Parser(argparse.ArgumentParser):
@@ -378,15 +400,18 @@ def _add_record_args(p):
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true",
                    help="write over a folder that holds another kind of run (or, for sample, "
-                        "a stored chain)")
+                        "a stored chain), or into a folder that is not a run folder, beside "
+                        "its files (a file bayespend did not write is never replaced)")
 
 
 def _print_fit(lp, result, path):
-    from .fit import fit_warnings, residual_summary
+    """Print the fit and its problems; its :class:`bayespend.fit.FitVerdict`."""
+    from .fit import fit_verdict, residual_summary
 
     sd = result.sd
     summary = residual_summary(lp, result)
-    problems = fit_warnings(lp, result, summary=summary)
+    verdict = fit_verdict(lp, result, summary=summary)
+    problems = verdict.lines
     if lp.start_estimate is not None and lp.start_estimate.scale_convention:
         print(f"scale: {lp.start_estimate.scale_convention}")
     print(f"F = {result.F:.6g} rad^2 over {lp.n_observations} residuals, sigma = "
@@ -402,10 +427,17 @@ def _print_fit(lp, result, path):
     for line in problems:
         print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {path}")
+    return verdict
 
 
 def _fit_into(folder, lp, start, identity, *, progress=True, timings=None):
-    """Fit, write fit.json then run.json, print the result; its seconds go into ``timings``."""
+    """Fit, write fit.json then run.json, print the result; its seconds go into ``timings``.
+
+    Returns
+    -------
+    result : FitResult
+    verdict : FitVerdict
+    """
     from .fit import fit
 
     clock = time.perf_counter()
@@ -414,8 +446,7 @@ def _fit_into(folder, lp, start, identity, *, progress=True, timings=None):
         timings["fit"] = time.perf_counter() - clock
     folder.save_fit(result)
     folder.write_identity(identity)
-    _print_fit(lp, result, folder.fit_file)
-    return result
+    return result, _print_fit(lp, result, folder.fit_file)
 
 
 def _cmd_convert(args):
@@ -486,9 +517,10 @@ def _prepared_run(args, kind):
 def _cmd_fit(args):
     lp, start, folder, identity = _prepared_run(args, "fit")
     timings = {}
-    result = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
+    result, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
+                                timings=timings)
     print(f"wrote {write_fit_page(folder.path, lp, result, identity=identity, timings=timings)}")
-    return 0
+    return FIT_EXIT[verdict.verdict]
 
 
 @contextmanager
@@ -518,15 +550,27 @@ def _cmd_sample(args):
     if args.resume and not resuming:
         print(f"nothing to resume in {folder.chain_file}; starting a new run")
     timings = {}
-    fit_result = (folder.load_fit() if resuming else
-                  _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings))
+    if resuming:  # its problems were said when it was made; its exit code counts still
+        from .fit import fit_verdict
+
+        fit_result = folder.load_fit()
+        verdict = fit_verdict(lp, fit_result)
+    else:
+        fit_result, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
+                                        timings=timings)
     clock = time.perf_counter()
-    with _walker_pool(args.scheduler) as pool:
-        samples, table = folder.sample(
-            lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
-            n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess,
-            progress=not args.quiet, pool=pool,
-            attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
+    try:
+        with _walker_pool(args.scheduler) as pool:
+            samples, table = folder.sample(
+                lp, fit_result, resume=resuming, n_walkers=args.walkers, seed=args.seed,
+                n_steps=args.steps, max_steps=args.max_steps, target_ess=args.ess,
+                progress=not args.quiet, pool=pool,
+                attrs={"data": list(settings.data), "seed": -1 if args.seed is None else args.seed})
+    except OSError as exc:  # a full disk, a folder made read-only: every finished step is kept
+        kept = "" if isinstance(exc, ChainWriteError) else \
+            f"; {folder.chain_file} keeps every finished step"
+        raise CLIError(f"{_error_words(exc)}{kept}: make room (or make the folder writable), "
+                       "then run the same command with --resume to continue") from None
     if table is None:
         print(f"interrupted after {samples.n_steps} steps, all kept in {folder.chain_file}; "
               "run the same command with --resume to continue", file=sys.stderr)
@@ -540,7 +584,9 @@ def _cmd_sample(args):
     page = write_sample_page(folder.path, lp, fit_result, samples, table, identity=identity,
                              timings=timings)
     print(f"wrote {folder.chain_file}, {folder.posterior_file}, {folder.summary_file}, {page}")
-    return 0
+    # With --steps the length is the user's: only a chain that stopped on its own counts.
+    capped = args.steps is None and not samples.converged
+    return FIT_EXIT[verdict.verdict] or (CAPPED_EXIT if capped else 0)
 
 
 def _cmd_diagnose(args):
@@ -549,7 +595,8 @@ def _cmd_diagnose(args):
     lp, start, folder, identity = _prepared_run(args, "diagnose")
     timings = {}
     # The baseline is fitted here, so that its continuation stages show progress.
-    baseline = _fit_into(folder, lp, start, identity, progress=not args.quiet, timings=timings)
+    baseline, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
+                                  timings=timings)
     diagnosis = diagnose(lp, baseline, candidates=args.candidates, n_confirm=args.confirm,
                          seed=args.seed, progress=not args.quiet)
     timings.update((k, v) for k, v in diagnosis.timings.items() if k != "baseline_fit")
@@ -557,7 +604,11 @@ def _cmd_diagnose(args):
     folder.write_identity(identity)
     print("\n".join(diagnosis.verdict_lines()))
     print(f"wrote {written['diagnosis']}, {written['summary']} and {len(written) - 2} more files")
-    return 0
+    # A poor baseline is what a diagnosis is for: only a failed one, or a
+    # misfit left unexplained, is a result it does not call good.
+    if verdict.verdict == "failed":
+        return FIT_EXIT["failed"]
+    return FIT_EXIT["poor"] if diagnosis.unexplained else 0
 
 
 def _cmd_demo(args):
@@ -614,6 +665,7 @@ def _cmd_sweep(args):
     mu = _read_params(args.params, 3) if args.params else np.array(PAPER_PARAMS)
     freqs = np.linspace(args.freq_min, args.freq_max, args.n)
     out = Path(args.out)
+    check_output_folder(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -680,6 +732,7 @@ def _parse_magnitudes(items):
 
 def _calibration_folder(path):
     out = Path(path)
+    check_output_folder(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -789,7 +842,10 @@ def _add_scheduler_args(p, *, workers=True):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="bayespend",
-        description="Bayesian parameter estimation of driven multi-link physical pendulums.")
+        description="Bayesian parameter estimation of driven multi-link physical pendulums.",
+        epilog="exit codes:\n" + "\n".join(f"  {code:<5d}{words}"
+                                            for code, words in EXIT_CODES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"bayespend {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -850,7 +906,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--walkers", type=_positive_int,
                    help="walkers, at least twice the parameters (default: 4 per parameter)")
     p.add_argument("--steps", type=_positive_int,
-                   help="steps to run (default: until every parameter reaches --ess)")
+                   help="steps of the chain in all: a --resume runs the steps it lacks "
+                        "(default: until every parameter reaches --ess)")
     p.add_argument("--ess", type=_positive_float, default=1000.0,
                    help="effective sample size to stop at, checked with ArviZ's ess_bulk "
                         "(default 1000)")
@@ -899,7 +956,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="seed of the start and the sampler")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.add_argument("--force", action="store_true",
-                   help="write over a folder that holds another kind of run")
+                   help="write over a folder that holds another kind of run, or into one that "
+                        "is not a run folder, beside its files (never over them)")
     p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("inspect", help="validate a record and describe it")
@@ -1006,6 +1064,13 @@ def _one_line_warnings():
         warnings.showwarning = saved
 
 
+def _error_words(exc):
+    """The message of ``exc``; of an OSError, ``FILE: reason`` (not ``[Errno 28] ...``)."""
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc)
+
+
 #: Commands that write a run folder (``--out DIR``): one process at a time.
 _FOLDER_COMMANDS = ("fit", "sample", "diagnose")
 
@@ -1026,7 +1091,7 @@ def main(argv=None) -> int:
             with _held_folder(args):
                 return args.run(args)
         except (CLIError, RecordError, OSError, ValueError) as exc:
-            message = escape_control(" ".join(str(exc).split()))
+            message = escape_control(" ".join(_error_words(exc).split()))
             print(f"bayespend {args.command}: error: {message}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:

@@ -33,7 +33,7 @@ Facts about emcee 3.1.6 this module relies on (read from its source):
   it as attributes ``random_state_0..4``; :class:`ChainBackend` in datasets,
   two slots).  A resumed run restores it, so
   ``K`` steps, a stop (even a ``KeyboardInterrupt`` or a kill mid-step) and a
-  resume for ``M`` more steps give bit for bit the chain of one ``K + M`` step
+  resume to ``N`` steps in all give bit for bit the chain of one ``N`` step
   run with the same seed; ``seed`` is not used when resuming.
 - emcee wraps the log-probability function in ``_FunctionWrapper``, which
   prints the parameters and a traceback to stdout on any exception
@@ -69,8 +69,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
-import tempfile
 import threading
 import time
 import warnings
@@ -79,9 +79,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._io import atomic_write, remove_partial_files
+
 __all__ = [
     "ChainBackend",
     "ChainLockedError",
+    "ChainWriteError",
     "SampleResult",
     "ShortChainWarning",
     "default_moves",
@@ -581,6 +584,40 @@ class ChainLockedError(ValueError):
     """Another process is writing the chain (or the run folder) already."""
 
 
+class ChainWriteError(OSError):
+    """The chain file could not be written: a full disk, a read-only or unwritable folder.
+
+    Every step the file counted before the fault is kept in it, so a resume
+    continues the chain once the file can be written again.
+
+    Attributes
+    ----------
+    path : str
+        The chain file.
+    steps : int or None
+        Finished steps kept in it (None: not known, the file could not be read).
+    reason : str
+        What the system said, e.g. ``"No space left on device"``.
+    """
+
+    def __init__(self, path, steps, reason, errno=None):
+        kept = "its finished steps" if steps is None else f"its {steps} finished steps"
+        super().__init__(f"cannot write the chain {path}: {reason}; {kept} are kept")
+        self.path, self.steps, self.reason, self.errno = path, steps, reason, errno
+
+
+def _write_failure(path, steps, exc):
+    """:class:`ChainWriteError` from what a write of the chain raised (from h5py or the OS)."""
+    found = re.search(r"errno = (\d+), error message = '([^']*)'", str(exc))
+    if found:  # HDF5 puts the system's error in the middle of its message
+        code, reason = int(found[1]), found[2]
+    elif isinstance(exc, OSError) and exc.strerror:
+        code, reason = exc.errno, exc.strerror
+    else:
+        code, reason = None, (str(exc).splitlines() or [type(exc).__name__])[0]
+    return ChainWriteError(path, steps, reason, code)
+
+
 @contextmanager
 def writer_lock(path, *, what):
     """Hold an exclusive lock on ``path`` (created, and removed on exit), or refuse at once.
@@ -748,38 +785,49 @@ class ChainBackend(_hdf_backend_base()):
         self._replace_file(int(nwalkers), int(ndim), _FIRST_CAPACITY, empty, None, self.moves)
 
     def _replace_file(self, n_walkers, n_dim, capacity, rows, states, moves):
-        """Write a complete chain file beside the old one, then rename it over it."""
+        """Write a complete chain file beside the old one, then rename it over it.
+
+        The file is built in memory and written with plain writes: a full
+        disk then fails here, with the old file intact, and never inside
+        HDF5, where a failed write leaves the file's state broken (a later
+        open of it crashed the process) and its room sparse (the room's
+        blocks are all written now, so that no step needs a new one).
+
+        Raises
+        ------
+        ChainWriteError
+            The file cannot be written; the old one is kept.
+        """
         import emcee
         import h5py
 
-        directory, base = os.path.split(os.path.abspath(self.filename))
-        handle, temporary = tempfile.mkstemp(dir=directory, prefix=f".{base}.", suffix=".partial.h5")
-        os.close(handle)
         n = rows["chain"].shape[0]
+        with h5py.File(self.filename, "w", driver="core", backing_store=False) as f:
+            g = f.create_group(self.name)
+            g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
+                            "has_blobs": False, "format": CHAIN_FORMAT,
+                            "moves": json.dumps(moves)})
+            shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
+                      "accepted_steps": (n_walkers,)}
+            for name, shape in shapes.items():
+                data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
+                data[:n] = rows[name]
+                data[capacity - 1] = 0  # allocates the whole (contiguous) room now
+            g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
+            g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
+            g.create_dataset("random_state_gauss", data=np.zeros(2))
+            if states is not None:
+                for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
+                    g[name][...] = states[name]
+            g.attrs["iteration"] = np.int64(n)
+            f.flush()
+            image = f.id.get_file_image()
         try:
-            with self._write_block():
-                with h5py.File(temporary, "w") as f:
-                    g = f.create_group(self.name)
-                    g.attrs.update({"version": emcee.__version__, "nwalkers": n_walkers, "ndim": n_dim,
-                                    "has_blobs": False, "format": CHAIN_FORMAT,
-                                    "moves": json.dumps(moves)})
-                    shapes = {"chain": (n_walkers, n_dim), "log_prob": (n_walkers,),
-                              "accepted_steps": (n_walkers,)}
-                    for name, shape in shapes.items():
-                        data = g.create_dataset(name, (capacity, *shape), dtype=rows[name].dtype)
-                        data[:n] = rows[name]
-                        data[capacity - 1] = 0  # allocates the whole (contiguous) room now
-                    g.create_dataset("random_state_key", data=np.zeros((2, 624), dtype=np.uint32))
-                    g.create_dataset("random_state_pos", data=np.zeros((2, 2), dtype=np.int64))
-                    g.create_dataset("random_state_gauss", data=np.zeros(2))
-                    if states is not None:
-                        for name in ("random_state_key", "random_state_pos", "random_state_gauss"):
-                            g[name][...] = states[name]
-                    g.attrs["iteration"] = np.int64(n)
-                os.replace(temporary, self.filename)
-        finally:
-            if os.path.exists(temporary):
-                os.unlink(temporary)
+            # atomic_write: the file gets the umask's mode, as every file written does.
+            with self._write_block(), atomic_write(self.filename) as temporary:
+                temporary.write_bytes(image)
+        except OSError as exc:
+            raise _write_failure(self.filename, n, exc) from None
 
     def grow(self, ngrow, blobs):
         """Room is made step by step in :meth:`save_step`; blobs are not stored."""
@@ -787,33 +835,51 @@ class ChainBackend(_hdf_backend_base()):
             raise ValueError("ChainBackend does not store blobs: the log posterior must return floats")
 
     def save_step(self, state, accepted):
-        """Store one step as one transaction (see the class docstring)."""
+        """Store one step as one transaction (see the class docstring).
+
+        Raises
+        ------
+        ChainWriteError
+            The step cannot be written (the disk is full, the folder read-only
+            or no longer writable); the steps counted before it are kept.
+        """
         if state.blobs is not None:
             raise ValueError("ChainBackend does not store blobs: the log posterior must return floats")
-        with self._write_block():
-            with self.open() as f:
-                g = f[self.name]
-                iteration, capacity = int(g.attrs["iteration"]), g["chain"].shape[0]
-                n_walkers, n_dim = int(g.attrs["nwalkers"]), int(g.attrs["ndim"])
-            if state.coords.shape != (n_walkers, n_dim) or np.shape(accepted) != (n_walkers,):
-                raise ValueError(f"save_step: a step of shape {state.coords.shape} for a chain of "
-                                 f"(n_walkers, n_dim) = {(n_walkers, n_dim)}")
-            if iteration >= capacity:
-                self._regrow(2 * capacity)
-            _, key, pos, has_gauss, cached = state.random_state
-            slot = (iteration + 1) % 2
-            with self.open("a") as f:
-                g = f[self.name]
-                g["chain"][iteration] = state.coords
-                g["log_prob"][iteration] = state.log_prob
-                g["accepted_steps"][iteration] = np.asarray(accepted, dtype=np.uint8)
-                g["random_state_key"][slot] = key
-                g["random_state_pos"][slot] = (pos, has_gauss)
-                g["random_state_gauss"][slot] = cached
-                # Everything the step holds reaches the file before the count
-                # that makes it part of the chain.
-                f.flush()
-                g.attrs.modify("iteration", np.int64(iteration + 1))
+        iteration = None
+        try:
+            with self._write_block():
+                with self.open() as f:
+                    g = f[self.name]
+                    iteration, capacity = int(g.attrs["iteration"]), g["chain"].shape[0]
+                    n_walkers, n_dim = int(g.attrs["nwalkers"]), int(g.attrs["ndim"])
+                if state.coords.shape != (n_walkers, n_dim) or np.shape(accepted) != (n_walkers,):
+                    raise ValueError(f"save_step: a step of shape {state.coords.shape} for a chain "
+                                     f"of (n_walkers, n_dim) = {(n_walkers, n_dim)}")
+                if iteration >= capacity:
+                    self._regrow(2 * capacity)
+                _, key, pos, has_gauss, cached = state.random_state
+                slot = (iteration + 1) % 2
+                with self.open("a") as f:
+                    g = f[self.name]
+                    # Held open until the flush, which then raises any failed write:
+                    # a dataset closed unflushed reports it where Python only prints it.
+                    data = {name: g[name] for name in ("chain", "log_prob", "accepted_steps",
+                                                       "random_state_key", "random_state_pos",
+                                                       "random_state_gauss")}
+                    data["chain"][iteration] = state.coords
+                    data["log_prob"][iteration] = state.log_prob
+                    data["accepted_steps"][iteration] = np.asarray(accepted, dtype=np.uint8)
+                    data["random_state_key"][slot] = key
+                    data["random_state_pos"][slot] = (pos, has_gauss)
+                    data["random_state_gauss"][slot] = cached
+                    # Everything the step holds reaches the file before the count
+                    # that makes it part of the chain.
+                    f.flush()
+                    g.attrs.modify("iteration", np.int64(iteration + 1))
+        except (BlockingIOError, ChainWriteError):
+            raise
+        except (OSError, RuntimeError) as exc:
+            raise _write_failure(self.filename, iteration, exc) from None
 
     def _regrow(self, capacity):
         with self.open() as f:
@@ -851,14 +917,6 @@ class ChainBackend(_hdf_backend_base()):
             pos, has_gauss = (int(v) for v in g["random_state_pos"][slot])
             return ("MT19937", g["random_state_key"][slot], pos, has_gauss,
                     float(g["random_state_gauss"][slot]))
-
-
-def _remove_partial_files(path):
-    """Remove what a writer killed while replacing the chain file left beside it."""
-    directory, base = os.path.split(os.path.abspath(path))
-    for name in os.listdir(directory):
-        if name.startswith(f".{base}.") and name.endswith(".partial.h5"):
-            os.unlink(os.path.join(directory, name))
 
 
 def _stored_iterations(backend):
@@ -999,8 +1057,11 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         posterior and linearly independent.  Ignored (may be None) when
         resuming from a backend with stored steps.
     n_steps : int or None, keyword-only
-        Run exactly this many steps (more steps, when resuming).  None: run
-        until the stopping rule holds or the chain has ``max_steps`` steps.
+        Steps the chain is to hold in all: a resume runs only the steps the
+        stored chain lacks (none when it holds as many already), so the
+        command of an interrupted run, repeated with ``resume=True``, ends
+        where the uninterrupted run would have.  None: run until the
+        stopping rule holds or the chain has ``max_steps`` steps.
     max_steps : int, keyword-only
         Cap on the total chain length (stored steps included) when
         ``n_steps`` is None.
@@ -1102,7 +1163,7 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         if backend_path is not None:
             backend_path = os.fspath(backend_path)
             stack.enter_context(writer_lock(_lock_path(backend_path), what=f"the chain {backend_path}"))
-            _remove_partial_files(backend_path)
+            remove_partial_files(backend_path)
             backend, resuming = _open_backend(backend_path, resume, n_walkers, n_dim,
                                               _storable_moves(moves), interrupts)
             n_walkers = int(backend.shape[0])
@@ -1161,10 +1222,7 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
     sampler.log_prob_fn = fn
 
     start_iteration = _stored_iterations(backend)
-    if n_steps is not None:
-        to_run = n_steps
-    else:
-        to_run = max(0, max_steps - start_iteration)
+    to_run = max(0, (max_steps if n_steps is None else n_steps) - start_iteration)
 
     tau_prev = None
     if resuming and n_steps is None and start_iteration >= 2:
@@ -1269,7 +1327,14 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
                  else "in memory only")
         stop_reason = f"interrupted by KeyboardInterrupt after {n_total} finished steps ({where})"
     elif n_steps is not None:
-        stop_reason = (f"ran the requested n_steps = {n_steps} ({n_total} in the chain); stopping rule "
+        if n_total == start_iteration:
+            ran = f"ran no step: the chain held {n_total} steps already, n_steps = {n_steps}"
+        elif start_iteration:
+            ran = (f"ran {n_total - start_iteration} steps after the {start_iteration} stored, to "
+                   f"the requested n_steps = {n_steps}")
+        else:
+            ran = f"ran the requested n_steps = {n_steps}"
+        stop_reason = (f"{ran} ({n_total} in the chain); stopping rule "
                        f"{'held' if converged else 'did not hold'}: {rule_text}")
     elif converged_in_loop:
         stop_reason = (f"reached the target ESS: {rule_text}" if target_ess is not None

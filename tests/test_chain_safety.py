@@ -136,8 +136,8 @@ def interrupt_and_resume(script, folder, how, delay, reference):
     if how == signal.SIGINT and child.returncode == 130:
         assert k >= 1 or "seconds" in out
     # Resume with the moves stored in the file (moves=None), to the full length.
-    more = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=NS["N_STEPS"] - k if k else NS["N_STEPS"],
-                 seed=NS["SEED"], backend_path=chain, resume=True) if k < NS["N_STEPS"] else None
+    more = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=NS["N_STEPS"], seed=NS["SEED"],
+                 backend_path=chain, resume=True) if k < NS["N_STEPS"] else None
     chain_now, log_prob_now, acceptance = read_chain(chain)
     np.testing.assert_array_equal(chain_now, reference.chain)
     np.testing.assert_array_equal(log_prob_now, reference.log_prob)
@@ -209,7 +209,7 @@ def test_sigint_inside_the_log_posterior_ends_the_run_after_that_step(tmp_path, 
     assert "Traceback" not in capsys.readouterr().err
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
     whole = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=40, seed=3, moves=StretchMove())
-    more = quiet(NS["Gaussian"](), None, n_steps=30, backend_path=path, resume=True)
+    more = quiet(NS["Gaussian"](), None, n_steps=40, backend_path=path, resume=True)
     np.testing.assert_array_equal(more.chain, whole.chain)
 
 
@@ -219,7 +219,7 @@ def test_resumed_chain_keeps_its_moves(tmp_path):
     path = tmp_path / "chain.h5"
     quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=200, seed=NS["SEED"], moves=NS["moves"](),
           backend_path=path)
-    resumed = quiet(NS["Gaussian"](), None, n_steps=100, backend_path=path, resume=True)
+    resumed = quiet(NS["Gaussian"](), None, n_steps=300, backend_path=path, resume=True)
     np.testing.assert_array_equal(resumed.chain, straight.chain)
     np.testing.assert_array_equal(resumed.tau, straight.tau)
     assert resumed.moves == straight.moves and "LaplaceMove" in resumed.moves
@@ -231,8 +231,8 @@ def test_resumed_chain_keeps_its_moves(tmp_path):
     with h5py.File(other, "a") as f:  # as if the moves had not been stored
         f["mcmc"].attrs["moves"] = json.dumps(None)
     with pytest.raises(ValueError, match="moves of .* were not stored"):
-        quiet(NS["Gaussian"](), None, n_steps=100, backend_path=other, resume=True)
-    default = quiet(NS["Gaussian"](), None, n_steps=100, backend_path=other, resume=True,
+        quiet(NS["Gaussian"](), None, n_steps=300, backend_path=other, resume=True)
+    default = quiet(NS["Gaussian"](), None, n_steps=300, backend_path=other, resume=True,
                     moves=DEMove())
     assert not np.array_equal(default.chain, straight.chain)
 
@@ -242,7 +242,7 @@ def test_resume_with_other_moves_is_refused(tmp_path):
     quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=20, seed=1, moves=NS["moves"](), backend_path=path)
     with pytest.raises(ValueError, match="moves given .* differ from the chain's"):
         quiet(NS["Gaussian"](), None, n_steps=5, backend_path=path, resume=True, moves=DEMove())
-    same = quiet(NS["Gaussian"](), None, n_steps=5, backend_path=path, resume=True, moves=NS["moves"]())
+    same = quiet(NS["Gaussian"](), None, n_steps=25, backend_path=path, resume=True, moves=NS["moves"]())
     assert same.n_steps == 25
 
 
@@ -266,7 +266,7 @@ def test_a_chain_longer_than_the_first_room_grows_without_loss(tmp_path):
     first = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=150, seed=2, backend_path=path)
     chain, _, _ = read_chain(path)
     np.testing.assert_array_equal(chain, first.chain)
-    more = quiet(NS["Gaussian"](), None, n_steps=150, backend_path=path, resume=True)
+    more = quiet(NS["Gaussian"](), None, n_steps=300, backend_path=path, resume=True)
     whole = quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=300, seed=2)
     np.testing.assert_array_equal(more.chain, whole.chain)
 
@@ -302,3 +302,82 @@ def test_two_sample_runs_into_one_folder_one_refuses_the_other_finishes(tmp_path
     chain, _, _ = read_chain(run / "chain.h5")
     assert chain.shape == (4, 28, 13)
     assert json.loads((run / "run.json").read_text())["command"][:3] == ["bayespend", "sample", "rec.csv"]
+
+
+# --------------------------------------------------------------------- a full disk
+
+
+def fail_chain_write_at(monkeypatch, step):
+    """Make the write of row ``step`` of the chain file on disk raise ENOSPC, as a full disk would."""
+    import errno
+
+    write = h5py.Dataset.__setitem__
+
+    def full_disk(self, key, value):
+        if self.name == "/mcmc/chain" and self.file.driver != "core" and key == step:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        write(self, key, value)
+
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", full_disk)
+
+
+def test_a_full_disk_at_step_k_stops_the_run_keeping_k_steps_and_resume_is_bit_for_bit(
+        tmp_path, monkeypatch, reference):
+    import errno
+
+    from bayespend.sample import ChainWriteError
+
+    path = tmp_path / "chain.h5"
+    fail_chain_write_at(monkeypatch, 37)
+    with pytest.raises(ChainWriteError) as caught:
+        quiet(NS["Gaussian"](), NS["INITIAL"], n_steps=NS["N_STEPS"], seed=NS["SEED"],
+              moves=NS["moves"](), backend_path=path)
+    assert caught.value.errno == errno.ENOSPC and caught.value.steps == 37
+    assert str(caught.value) == (f"cannot write the chain {path}: No space left on device; its 37 "
+                                 "finished steps are kept")
+    stored, log_prob, _ = read_chain(path)
+    np.testing.assert_array_equal(stored, reference.chain[:37])
+    np.testing.assert_array_equal(log_prob, reference.log_prob[:37])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chain.h5"]  # the lock is gone
+    monkeypatch.undo()  # room again
+    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"], backend_path=path, resume=True)
+    np.testing.assert_array_equal(more.chain, reference.chain)
+    np.testing.assert_array_equal(more.log_prob, reference.log_prob)
+
+
+def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(small_disk,
+                                                                              reference):
+    # In a child process, as a user runs it: a full disk once printed an h5py
+    # traceback per step, went on sampling and crashed (SIGSEGV) at the end.
+    # The Gaussian's chain files take 48 KiB (room for 64 steps), 80 KiB (128)
+    # and 140 KiB (256); in 256 KiB a filler leaves 100 KiB: room for the
+    # first, not for the second written beside it.  Without the filler the
+    # last two fit together.
+    disk = small_disk("256k")
+    chain = disk / "chain.h5"
+    (disk / "filler").write_bytes(b"\0" * 156 * 1024)
+    script = disk.parent / "child.py"
+    script.write_text(POSTERIOR + textwrap.dedent("""
+        import sys, warnings
+        from bayespend.sample import ChainWriteError, sample
+
+        warnings.simplefilter("ignore")
+        try:
+            sample(Gaussian(), INITIAL, n_steps=N_STEPS, seed=SEED, moves=moves(),
+                   backend_path=sys.argv[1], progress=False)
+        except ChainWriteError as exc:
+            print(exc, file=sys.stderr)
+            sys.exit(2)
+    """))
+    child = subprocess.run([sys.executable, str(script), str(chain)], capture_output=True,
+                           text=True, timeout=300)
+    assert child.returncode == 2, child.stderr
+    assert child.stderr == (f"cannot write the chain {chain}: No space left on device; its 64 "
+                            "finished steps are kept\n")
+    stored, _, _ = read_chain(chain)
+    np.testing.assert_array_equal(stored, reference.chain[:64])
+    (disk / "filler").unlink()  # space freed
+    more = quiet(NS["Gaussian"](), None, n_steps=NS["N_STEPS"], backend_path=chain, resume=True)
+    np.testing.assert_array_equal(more.chain, reference.chain)
+    np.testing.assert_array_equal(more.log_prob, reference.log_prob)
+    assert sorted(p.name for p in disk.iterdir()) == ["chain.h5"]

@@ -8,14 +8,16 @@ mtime for mtime) what they were.
 
 import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend._io import atomic_write, file_sha256
+from bayespend._io import MANIFEST, ForeignFileError, atomic_write, file_sha256
 from bayespend.rundir import (PosteriorSettings, RunFolder, RunFolderError, check_identity,
                               posterior_from_settings, run_identity)
+from bayespend.sample import read_chain
 
 from cli_runner import run_bayespend as cli
 
@@ -210,6 +212,204 @@ def test_a_written_file_has_the_mode_open_would_give_it(tmp_path):
     with atomic_write(target) as temporary:
         temporary.write_text("x")
     assert stat.S_IMODE(os.stat(target).st_mode) == stat.S_IMODE(os.stat(plain).st_mode)
+
+
+def test_every_file_of_a_run_folder_has_the_mode_open_would_give_it(run, tmp_path):
+    # chain.h5 was 0600 whatever the umask (a temporary file renamed), so a lab's
+    # shared folder could not read the chain.
+    import os
+    import stat
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")  # 0666 less the umask
+    mode = stat.S_IMODE(os.stat(plain).st_mode)
+    modes = {p.name: stat.S_IMODE(os.stat(p).st_mode) for p in run.iterdir() if p.is_file()}
+    assert "chain.h5" in modes and modes == dict.fromkeys(modes, mode), modes
+
+
+def test_a_full_disk_stops_sample_in_one_line_and_resume_continues_bit_for_bit(run, tmp_path,
+                                                                              monkeypatch):
+    # Once: an h5py traceback per step, the run going on, and a crash at the end.
+    import errno
+
+    import h5py
+
+    write = h5py.Dataset.__setitem__
+
+    def full_disk(self, key, value):
+        if self.name == "/mcmc/chain" and self.file.driver != "core" and key == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        write(self, key, value)
+
+    plain_record(tmp_path / "rec.csv")
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", full_disk)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, cwd=tmp_path)
+    assert_refused(done, "cannot write the chain run/chain.h5: No space left on device; its 2 "
+                         "finished steps are kept: make room (or make the folder writable), then "
+                         "run the same command with --resume to continue")
+    assert not (tmp_path / "run" / "summary.json").exists()
+    monkeypatch.undo()
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "4 steps of 28 walkers: ran 2 steps after the 2 stored" in done.stdout
+    chain = read_chain(tmp_path / "run" / "chain.h5")[0]
+    np.testing.assert_array_equal(chain, read_chain(run / "chain.h5")[0])
+
+
+def test_sample_into_a_real_full_disk_exits_2_in_one_line_and_resumes_once_it_has_room(
+        run, tmp_path, small_disk):
+    # The case, in a process of its own: 200 KiB, too little for the
+    # first chain file (about 210 KiB for 28 walkers).  Once 55 h5py
+    # tracebacks, the run going on, and a crash (exit 139).
+    import subprocess
+    import sys
+
+    disk = small_disk("200k")
+    plain_record(tmp_path / "rec.csv")
+    command = [sys.executable, "-m", "bayespend", "sample", "rec.csv", "--out", disk / "run",
+               *SAMPLE]
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.splitlines() == [
+        f"bayespend sample: error: cannot write the chain {disk / 'run' / 'chain.h5'}: No space "
+        "left on device; its 0 finished steps are kept: make room (or make the folder "
+        "writable), then run the same command with --resume to continue"], done.stderr
+    small_disk.grow(disk, "4m")
+    done = subprocess.run([*command, "--resume"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    np.testing.assert_array_equal(read_chain(disk / "run" / "chain.h5")[0],
+                                  read_chain(run / "chain.h5")[0])
+
+
+def test_a_full_disk_while_the_posterior_is_written_keeps_the_chain_for_a_resume(tmp_path,
+                                                                                 monkeypatch):
+    # Once a crash (SIGSEGV) at exit: HDF5 had failed inside its own write of posterior.nc.
+    import errno
+    from pathlib import Path
+
+    write_bytes = Path.write_bytes
+
+    def full_disk(self, data):
+        if self.name.startswith(".posterior."):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write_bytes(self, data)
+
+    plain_record(tmp_path / "rec.csv")
+    monkeypatch.setattr(Path, "write_bytes", full_disk)
+    done = cli("sample", "rec.csv", "--out", "run", *SAMPLE, cwd=tmp_path)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    *warned, line = done.stderr.strip().splitlines()
+    assert all(w.startswith("warning: the chain has 4 steps") for w in warned), done.stderr
+    assert line.startswith("bayespend sample: error: run/posterior.nc: No space left on device; "
+                           "run/chain.h5 keeps every finished step: make room"), line
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [MANIFEST, "chain.h5",
+                                                                     "fit.json", "run.json"]
+
+
+def test_steps_count_the_whole_chain_so_a_resume_of_a_full_chain_runs_none(run, tmp_path):
+    # Once: --steps 400, interrupted at 61 steps and resumed as the message said,
+    # ran 400 more (461 in the chain).  The resume after a fault, above, runs
+    # the steps the chain lacks; a chain that holds --steps already gets none.
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    chain = read_chain(copy / "chain.h5")[0]
+    done = cli("sample", run.parent / "rec.csv", "--out", copy, *SAMPLE, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert ("4 steps of 28 walkers: ran no step: the chain held 4 steps already, n_steps = 4"
+            in done.stdout), done.stdout
+    np.testing.assert_array_equal(read_chain(copy / "chain.h5")[0], chain)
+
+
+def test_a_folder_that_is_not_a_run_is_written_into_only_with_force_and_never_over_a_file(
+        tmp_path):
+    # Once: the first sample into it replaced the user's summary.json and
+    # report.html without a word, and exited 0.
+    plain_record(tmp_path / "rec.csv")
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "summary.json").write_text('{"mine":1}\n')
+    before = snapshot(tmp_path / "o")
+    done = cli("sample", "rec.csv", "--out", "o", *SAMPLE, cwd=tmp_path)
+    assert_refused(done, "o is neither a new folder nor a run folder: it holds summary.json, "
+                         "which bayespend did not write", "--force")
+    assert "F = " not in done.stdout  # refused before the fit
+    assert snapshot(tmp_path / "o") == before
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["summary.json"]
+    # --force writes beside it, never over it: a sample run writes summary.json.
+    done = cli("sample", "rec.csv", "--out", "o", *SAMPLE, "--force", cwd=tmp_path)
+    assert_refused(done, "o/summary.json was not written by bayespend, and a sample run writes "
+                         "that name: it is never replaced")
+    assert snapshot(tmp_path / "o") == before
+    done = cli("fit", "rec.csv", *DRIVE, "--out", "o", "--force", "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "o" / "summary.json").read_text() == '{"mine":1}\n'
+    assert json.loads((tmp_path / "o" / MANIFEST).read_text()) == ["fit.json", "report.html",
+                                                                   "run.json"]
+
+
+def test_a_file_bayespend_did_not_write_in_a_run_folder_is_never_replaced(run, tmp_path):
+    # A name no kind of run writes whatever happens (the report's, here) is
+    # checked as it is written: the report refuses it, whatever it computed.
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    (copy / "report.md").write_text("my notes\n")
+    before = snapshot(copy)
+    done = cli("report", copy, cwd=tmp_path)
+    assert_refused(done, f"{copy / 'report.md'} was not written by bayespend: it is not "
+                         "replaced; move it away")
+    after = snapshot(copy)  # the figures written before it are new files
+    assert {k: after[k] for k in before if k.name != MANIFEST} == \
+        {k: v for k, v in before.items() if k.name != MANIFEST}
+    # The same directly: a file the manifest lists is replaced, another is not.
+    with atomic_write(copy / "summary.json") as temporary:
+        temporary.write_text("{}\n")
+    with pytest.raises(ForeignFileError), atomic_write(copy / "report.md") as temporary:
+        temporary.write_text("replaced\n")
+    assert (copy / "report.md").read_text() == "my notes\n"
+
+
+def test_a_run_folder_of_a_bayespend_before_manifests_is_taken_over_whole(run, tmp_path):
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    (copy / MANIFEST).unlink()
+    done = cli("sample", run.parent / "rec.csv", "--out", copy, *SAMPLE, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert set(json.loads((copy / MANIFEST).read_text())) == {
+        p.name for p in copy.iterdir() if p.name != MANIFEST}
+
+
+@pytest.mark.parametrize("where", ["root", "home", "package", "inside the package"])
+def test_out_at_the_root_the_home_folder_or_the_package_is_refused(where, run, tmp_path,
+                                                                   monkeypatch):
+    # Once: fit --out / and --out into the source tree wrote there without a word.
+    from pathlib import Path
+
+    package = Path(bp.__file__).resolve().parent
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    out, reason = {"root": ("/", "is the root of the file system"),
+                   "home": ("~", "is your home folder"),
+                   "package": (package, "is bayespend's own source folder"),
+                   "inside the package": (package / "runs", "is inside bayespend's own source "
+                                                            f"folder ({package})")}[where]
+    if out == "~":
+        out = home
+    watched = [Path("/"), home, package]
+    before = {folder: sorted(os.listdir(folder)) for folder in watched}
+    record = run.parent / "rec.csv"
+    for command in (["fit", record, *DRIVE], ["sample", record, *SAMPLE],
+                    ["sweep", "--freq-min", "0.6", "--freq-max", "0.7", "--n", "1", "--quiet"],
+                    ["calibrate", "posterior", "--datasets", "1", "--quiet"]):
+        done = cli(*command, "--out", out, cwd=tmp_path)
+        assert_refused(done, f"--out {out} {reason}: a run is written into a folder of its own")
+        assert "F = " not in done.stdout
+    assert {folder: sorted(os.listdir(folder)) for folder in watched} == before
 
 
 def test_check_identity_names_the_first_difference(tmp_path):
