@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
 
+from .forcing import NoForcing
 from .likelihood import LogPosterior
 from .model import n_links_from_params, params_to_dict
 from .start import still_reason
@@ -833,6 +834,10 @@ def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict
     """
     lp = log_posterior
     lines = []
+    # A driven record read as a free swing (its "# forcing: none" wrong, or no
+    # drive given) fits poorly too, and nothing but the forcing mends it.
+    undriven = all(isinstance(e.forcing, NoForcing) for e in lp.experiments)
+    drive_hint = ", --forcing if the rig was driven (this fit has no drive)" if undriven else ""
     # fit's own word that it failed (and why), as against stopping at its cap.
     failed = result.message.startswith(FAILED)
     if not result.converged:
@@ -845,13 +850,13 @@ def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict
         if not failed:
             lines.append(f"{FAILED}: the simulation at its optimum does not run through the "
                          "records (try --window for a long or chaotic record, or a --start "
-                         "nearer the rig)")
+                         f"nearer the rig{drive_hint.replace(', ', '; or ', 1)})")
         verdict = "failed"
     elif np.max(excess) > POOR_FIT_EXCESS:
         lines.append(f"{'a' if failed else 'converged to a'} poor fit: residual "
                      f"{np.max(excess):.0f}x the noise floor (try --window for a long or "
-                     "chaotic record, a --start nearer the rig, or bayespend diagnose for a "
-                     "missing effect)")
+                     f"chaotic record, a --start nearer the rig{drive_hint}, or bayespend "
+                     "diagnose for a missing effect)")
         verdict = "poor" if verdict == "good" else verdict
     if failed:
         # Where a failed fit left its parameters (its noise put back inside

@@ -279,3 +279,22 @@ def test_fit_verdict_names_the_worst_problem_of_a_fit():
     assert verdict.verdict == "on_bound", verdict.lines
     assert verdict.lines == [f"c3 = {c3:.4g} is on the lower bound of its prior "
                              f"{pinned.priors['c3'].to_dict()}: widen it with --prior c3=LOW:HIGH"]
+
+
+def test_a_poor_fit_without_a_drive_points_to_the_forcing():
+    # A driven record read as a free swing ("# forcing: none" where the rig was
+    # driven): once, the hints named --window, --start and diagnose, never the
+    # forcing, which alone mends it.
+    from bayespend.fit import fit_verdict
+
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=5)
+    free = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="rest"))
+    result = fit(free, bp.PAPER_PARAMS)
+    verdict = fit_verdict(free, result)
+    assert verdict.verdict in ("poor", "failed"), verdict.lines
+    assert any("--forcing if the rig was driven" in line for line in verdict.lines), verdict.lines
+    # With the drive given the same record fits, and no hint names the forcing.
+    driven = LogPosterior(Experiment(record, DRIVE))
+    lines = fit_verdict(driven, fit(driven, bp.PAPER_PARAMS)).lines
+    assert not any("--forcing" in line for line in lines), lines
