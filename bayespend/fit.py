@@ -836,8 +836,8 @@ def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict
     lines = []
     # A driven record read as a free swing (its "# forcing: none" wrong, or no
     # drive given) fits poorly too, and nothing but the forcing mends it.
-    undriven = all(isinstance(e.forcing, NoForcing) for e in lp.experiments)
-    drive_hint = ", --forcing if the rig was driven (this fit has no drive)" if undriven else ""
+    forcing_hint = ("--forcing if the rig was driven (this fit has no drive)"
+                    if all(isinstance(e.forcing, NoForcing) for e in lp.experiments) else None)
     # fit's own word that it failed (and why), as against stopping at its cap.
     failed = result.message.startswith(FAILED)
     if not result.converged:
@@ -850,13 +850,14 @@ def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict
         if not failed:
             lines.append(f"{FAILED}: the simulation at its optimum does not run through the "
                          "records (try --window for a long or chaotic record, or a --start "
-                         f"nearer the rig{drive_hint.replace(', ', '; or ', 1)})")
+                         f"nearer the rig{'; or ' + forcing_hint if forcing_hint else ''})")
         verdict = "failed"
     elif np.max(excess) > POOR_FIT_EXCESS:
         lines.append(f"{'a' if failed else 'converged to a'} poor fit: residual "
                      f"{np.max(excess):.0f}x the noise floor (try --window for a long or "
-                     f"chaotic record, a --start nearer the rig{drive_hint}, or bayespend "
-                     "diagnose for a missing effect)")
+                     f"chaotic record, a --start nearer the rig"
+                     f"{', ' + forcing_hint if forcing_hint else ''}, or bayespend diagnose for "
+                     "a missing effect)")
         verdict = "poor" if verdict == "good" else verdict
     if failed:
         # Where a failed fit left its parameters (its noise put back inside

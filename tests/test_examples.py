@@ -17,6 +17,7 @@ import json
 import runpy
 import sys
 import warnings
+from unittest import mock
 from pathlib import Path
 
 import numpy as np
@@ -51,22 +52,13 @@ def run_example(script, tmp_path, *args):
     argv = [str(EXAMPLES / script), "--out", str(out), *map(str, args)]
     with contextlib.chdir(tmp_path), contextlib.redirect_stdout(stdout), \
             contextlib.redirect_stderr(stderr), warnings.catch_warnings(), \
-            _argv(argv):
+            mock.patch.object(sys, "argv", argv):
         try:
             runpy.run_path(argv[0], run_name="__main__")
         except SystemExit as exc:
-            assert exc.code in (None, 0), f"{script} exited {exc.code}:\n{stderr.getvalue()[-4000:]}"
+            assert exc.code in (None, 0), \
+                f"{script} exited {exc.code}:\n{stderr.getvalue()[-4000:]}"
     return out, stdout.getvalue()
-
-
-@contextlib.contextmanager
-def _argv(argv):
-    saved = sys.argv
-    sys.argv = argv
-    try:
-        yield
-    finally:
-        sys.argv = saved
 
 
 def assert_files(folder, names):
