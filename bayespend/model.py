@@ -23,6 +23,7 @@ reference integrator and for checks.  The compiled fast path lives in
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -240,24 +241,6 @@ def _torus_grid(n, points):
     return _configurations(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n - 1))
 
 
-def _ldl_pivots(a):
-    """Pivots of the LDL^T factorisation of symmetric matrices (..., n, n), shape (..., n).
-
-    All are positive exactly when the matrix is positive definite (Sylvester:
-    the j-th pivot is the ratio of the j-th and (j-1)-th leading minors).
-    Array operations on the whole batch: far cheaper than its eigenvalues.
-    """
-    a = np.array(a, dtype=float)
-    n = a.shape[-1]
-    pivots = np.empty(a.shape[:-1])
-    with np.errstate(divide="ignore", invalid="ignore"):  # past a zero pivot: NaN, not definite
-        for j in range(n):
-            pivots[..., j] = a[..., j, j]
-            factor = a[..., j + 1:, j] / a[..., j, j, None]
-            a[..., j + 1:, j + 1:] -= factor[..., :, None] * a[..., j, None, j + 1:]
-    return pivots
-
-
 def _grid_points(n, points):
     if points is None:
         return 32 if n <= 3 else 8
@@ -287,11 +270,37 @@ def mass_matrix_definite(mus, *, points=None) -> np.ndarray:
     """
     mus = np.atleast_2d(np.asarray(mus, dtype=float))
     n = n_links_from_params(mus)
-    points = _grid_points(n, points)
+    cosines = _grid_cosines(n, _grid_points(n, points))  # (n, n, m)
     B, N, _, _ = unpack_params(mus)
-    mass = _mass_matrix(B[:, None], N[:, None], _torus_grid(n, points))  # (k, m, n, n)
-    smallest = _ldl_pivots(mass).reshape(mus.shape[0], -1).min(axis=1)
-    return smallest > 0  # NaN (a zero pivot) is not definite
+    # The LDL^T pivots of every configuration of every row at once: all are
+    # positive exactly when the matrix is definite (Sylvester: the j-th pivot
+    # is the ratio of the j-th and (j-1)-th leading minors), far cheaper than
+    # eigenvalues.  They are held as planes a[i][j] of shape (k, m) (lower
+    # triangle): each update is one array operation on contiguous memory,
+    # where a (k, m, n, n) stack of matrices would be strided n x n slices.
+    a = [[N[:, i, j, None] * cosines[i, j] for j in range(i)] + [B[:, i, None] + 0.0 * cosines[i, i]]
+         for i in range(n)]
+    smallest = None
+    with np.errstate(divide="ignore", invalid="ignore"):  # past a zero pivot: NaN, not definite
+        for j in range(n):
+            pivot = a[j][j]
+            smallest = pivot if smallest is None else np.minimum(smallest, pivot)
+            factors = [a[i][j] / pivot for i in range(j + 1, n)]
+            for i in range(j + 1, n):
+                for col in range(j + 1, i + 1):
+                    a[i][col] = a[i][col] - factors[i - j - 1] * a[col][j]
+    # NaN (a zero pivot) is not definite, nor is a matrix with an entry that is not finite.
+    finite = np.isfinite(B).all(axis=1) & np.isfinite(N).all(axis=(1, 2))
+    return (smallest.min(axis=1) > 0) & finite
+
+
+@functools.lru_cache(maxsize=None)
+def _grid_cosines(n, points):
+    """``cos(psi_i - psi_j)`` on :func:`_torus_grid` (n, points), shape (n, n, m), read-only."""
+    psi = _torus_grid(n, points)
+    cosines = np.ascontiguousarray(np.cos(psi[:, :, None] - psi[:, None, :]).transpose(1, 2, 0))
+    cosines.setflags(write=False)
+    return cosines
 
 
 def damping_matrix(c) -> np.ndarray:
@@ -657,10 +666,12 @@ def unphysical_entries(mus, *, allow_negative_damping=False) -> np.ndarray:
     ndarray of bool, shape (..., n_params)
     """
     mus = np.asarray(mus, dtype=float)
-    names = param_names(n_links_from_params(mus))
-    bad = np.zeros(mus.shape, dtype=bool)
-    for j, name in enumerate(names):
-        bad[..., j] = _unphysical(name[0], mus[..., j], allow_negative_damping)
+    n = n_links_from_params(mus)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(mus)
+        bad[..., :n] |= ~(mus[..., :n] > 0)  # B, in the order of param_names
+        if not allow_negative_damping:
+            bad[..., -n:] |= mus[..., -n:] < 0  # c
     return bad
 
 

@@ -337,3 +337,7 @@ def test_the_likelihood_refuses_a_mass_matrix_that_is_not_definite_somewhere():
     # Two links: exact (the minimum is at a difference of 0 or pi).
     two = np.array([[1.0, 1.0, 0.999, 1.0, 1.0, 0.1, 0.1], [1.0, 1.0, 1.001, 1.0, 1.0, 0.1, 0.1]])
     np.testing.assert_array_equal(bp.mass_matrix_definite(two), [True, False])
+    # An entry of B or N that is not finite gives no definite matrix, whatever the rest.
+    bad = np.tile(bp.PAPER_PARAMS, (4, 1))
+    bad[0, 0], bad[1, 3], bad[2, 5] = np.inf, np.nan, -np.inf
+    np.testing.assert_array_equal(bp.mass_matrix_definite(bad), [False, False, False, True])
