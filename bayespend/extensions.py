@@ -414,24 +414,8 @@ class Extensions:
         values = dict(values or {})
         for name in values:
             get_effect(name)
-        coefficients = {}
-        for name, effect in _REGISTRY.items():
-            raw = values.get(name, 0.0)
-            if effect.per_placement:
-                value = (np.full(n_links, float(raw)) if np.ndim(raw) == 0
-                         else np.asarray(raw, dtype=float))
-                if value.shape != (n_links,):
-                    raise ValueError(f"{name} needs {n_links} entries (one per "
-                                     f"{effect.placed_on}), got shape {value.shape}")
-            else:
-                if np.ndim(raw) != 0:
-                    raise ValueError(f"{name} is a single number, got {raw!r}")
-                value = float(raw)
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"{name} must be finite, got {raw!r}")
-            if effect.non_negative and np.any(np.asarray(value) < 0):
-                raise ValueError(f"{name} must be non-negative, got {raw!r}")
-            coefficients[name] = value
+        coefficients = {name: _checked_coefficient(effect, values.get(name, 0.0), n_links)
+                        for name, effect in _REGISTRY.items()}
         all_settings = {name: tuple(map(float, e.settings)) for name, e in _REGISTRY.items()}
         for name, value in (settings or {}).items():
             default = get_effect(name).settings
@@ -450,13 +434,23 @@ class Extensions:
 
     def replace(self, values: dict) -> "Extensions":
         """The same extensions with some coefficients replaced (name -> value)."""
-        # Only the settings that differ from their effect's defaults are given
-        # (and checked): a torque term's defaults hold zeros (the constant's
-        # kind, the frame as link 0), which are no user's settings.
-        settings = {name: value for name, value in self.settings.items()
-                    if value != tuple(map(float, get_effect(name).settings))}
-        return Extensions.from_dict({**self.coefficients, **values}, self.n_links,
-                                    settings=settings)
+        # Only the replaced values are checked: the others were when this
+        # record was built.  A likelihood replaces its free coefficients at
+        # every point it evaluates, so this is on the path of every simulation.
+        for name in self.coefficients.keys() - _REGISTRY.keys():
+            get_effect(name)  # unregistered since: refused, as a new record would be
+        coefficients, settings = {}, {}
+        for name, effect in _REGISTRY.items():
+            if name in values:
+                coefficients[name] = _checked_coefficient(effect, values[name], self.n_links)
+            elif name in self.coefficients:
+                coefficients[name] = self.coefficients[name]
+            else:  # registered after this record was built: zero
+                coefficients[name] = _checked_coefficient(effect, 0.0, self.n_links)
+            settings[name] = self.settings.get(name, tuple(map(float, effect.settings)))
+        for name in values.keys() - _REGISTRY.keys():
+            get_effect(name)
+        return Extensions(n_links=self.n_links, coefficients=coefficients, settings=settings)
 
     def to_dict(self) -> dict:
         """Non-zero coefficients, name -> value (lists for per-placement ones)."""
@@ -485,7 +479,7 @@ class Extensions:
         # An effect registered after these coefficients were set (a torque term
         # a diagnosis found) is zero here.
         return [e for name, e in _REGISTRY.items()
-                if e.placed_on in ("joint", "link") and np.any(self.coefficients.get(name, 0.0))]
+                if e.placed_on in ("joint", "link") and _nonzero(self.coefficients.get(name, 0.0))]
 
     def forces(self, t, psi, omega, drive=0.0):
         """Joint torques and link forces of the active terms at one state.
@@ -533,6 +527,32 @@ class Extensions:
         return out
 
 
+def _checked_coefficient(effect: Effect, raw, n_links: int):
+    """``raw`` as the coefficient of ``effect``: an array of ``n_links`` or a float, checked."""
+    name = effect.name
+    if effect.per_placement:
+        value = (np.full(n_links, float(raw)) if np.ndim(raw) == 0
+                 else np.asarray(raw, dtype=float))
+        if value.shape != (n_links,):
+            raise ValueError(f"{name} needs {n_links} entries (one per "
+                             f"{effect.placed_on}), got shape {value.shape}")
+    else:
+        if np.ndim(raw) != 0:
+            raise ValueError(f"{name} is a single number, got {raw!r}")
+        value = float(raw)
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"{name} must be finite, got {raw!r}")
+    if effect.non_negative and np.any(np.asarray(value) < 0):
+        raise ValueError(f"{name} must be non-negative, got {raw!r}")
+    return value
+
+
+def _nonzero(coefficient) -> bool:
+    """Whether a coefficient (a float, or an array per placement) has a non-zero entry."""
+    # The ndarray method, not np.any: this runs per effect per simulation.
+    return bool(coefficient.any()) if isinstance(coefficient, np.ndarray) else coefficient != 0
+
+
 def kernel_layout(extensions: Sequence[Extensions]):
     """Terms, coefficients and settings of a batch in the layout of the kernels.
 
@@ -556,7 +576,9 @@ def kernel_layout(extensions: Sequence[Extensions]):
     acts : ndarray of int64, shape (n_terms,)
     """
     n = extensions[0].n_links
-    active = {e.name for ext in extensions for e in ext.active_terms()}
+    # A batch often shares one record (no free coefficient): each distinct record once.
+    distinct = {id(ext): ext for ext in extensions}.values()
+    active = {e.name for ext in distinct for e in ext.active_terms()}
     effects = [e for name, e in _REGISTRY.items() if name in active]
     n_terms = max(1, len(effects))  # numba wants no zero-sized layouts
     user_terms = []

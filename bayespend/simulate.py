@@ -444,13 +444,16 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     else:
         exts = [Extensions.from_dict(extensions, n)] * k
     forcing = _check_forcing(forcing, exts[0])
-    for e in exts:
+    distinct = {id(e): e for e in exts}  # a batch often shares one record: each checked once
+    shift_of, offset_of = {}, {}
+    for key, e in distinct.items():
         _check_forcing(forcing, e)
-    shifts = np.array([_phase_shift(forcing, e) for e in exts])
+        shift_of[key], offset_of[key] = _phase_shift(forcing, e), e.start_offset()
+    shifts = np.array([shift_of[id(e)] for e in exts])
     if np.any(shifts != shifts[0]):
         return _batch_by_phase(mus, forcing, times, y0, t0, exts, max_step, shifts)
     state0 = np.ascontiguousarray(_check_state(y0, n, (k,)))
-    state0[:, :2 * n] += np.array([e.start_offset() for e in exts])
+    state0[:, :2 * n] += np.array([offset_of[id(e)] for e in exts])
     max_step = _check_max_step(max_step)
     check_budget(forcing, times.size, n, t0, times[-1], n_sims=k, max_step=max_step)
     kind, fpar, tab_t, tab_u, breaks = _kernel_inputs(forcing, exts[0], n, t0, times[-1], max_step)

@@ -74,6 +74,38 @@ def test_a_toy_extension_is_fitted_as_a_free_coefficient(toy):
     assert sd < 0.05 * truth
 
 
+def test_replace_checks_what_it_replaces_and_keeps_the_rest(toy):
+    # replace() skips rebuilding the record (it runs at every likelihood
+    # point): it must still give what a new record of the same values gives.
+    from bayespend.extensions import Extensions
+
+    unregister(TOY.name)  # a record built before the toy was registered
+    base = Extensions.from_dict({"coulomb_friction": [0.0, 0.01, 0.0]}, 3,
+                                settings={"coulomb_friction": (2e-4,)})
+    register(TOY)
+    new = base.replace({"quadratic_drag": [0.1, 0.0, 0.0]})
+    rebuilt = Extensions.from_dict({"coulomb_friction": [0.0, 0.01, 0.0],
+                                    "quadratic_drag": [0.1, 0.0, 0.0]}, 3,
+                                   settings={"coulomb_friction": (2e-4,)})
+    assert new.coefficients.keys() == rebuilt.coefficients.keys() == set(EXTENSION_NAMES)
+    for name in EXTENSION_NAMES:
+        np.testing.assert_array_equal(new.coefficients[name], rebuilt.coefficients[name])
+    assert new.settings == rebuilt.settings
+    assert new.settings["coulomb_friction"] == (2e-4,)
+    assert [e.name for e in new.active_terms()] == ["coulomb_friction", "quadratic_drag"]
+    np.testing.assert_array_equal(base.quadratic_drag, 0.0)  # the original is unchanged
+    with pytest.raises(ValueError, match="non-negative"):
+        base.replace({"quadratic_drag": [-0.1, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="needs 3 entries"):
+        base.replace({"quadratic_drag": [0.1, 0.0]})
+    with pytest.raises(ValueError, match="finite"):
+        base.replace({"sensor_offset": [np.nan, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="single number"):
+        base.replace({"forcing_lag": [0.1, 0.2]})
+    with pytest.raises(ValueError, match="unknown"):
+        base.replace({"no_such_effect": 1.0})
+
+
 def test_the_registry_refuses_bad_records():
     with pytest.raises(ValueError, match="already registered"):
         register(get_effect("coulomb_friction"))
