@@ -337,14 +337,20 @@ def test_plot_traces_one_line_per_walker(chain):
     fig = plots.plot_traces(chain, NAMES)
     assert len(fig.axes) == n_dim
     for d, ax in enumerate(fig.axes):
-        assert len(ax.lines) == n_walkers
-        for w, line in enumerate(ax.lines):
-            np.testing.assert_array_equal(line.get_xdata(), np.arange(n_steps))
-            np.testing.assert_array_equal(line.get_ydata(), chain[:, w, d])
+        (walkers,) = ax.collections
+        segments = walkers.get_segments()
+        assert len(segments) == n_walkers
+        for w, segment in enumerate(segments):
+            np.testing.assert_array_equal(segment[:, 0], np.arange(n_steps))
+            np.testing.assert_array_equal(segment[:, 1], chain[:, w, d])
         assert ax.get_ylabel() == NAMES[d]
+        # The axes are scaled to the walkers (a collection is not autoscaled by itself).
+        lo, hi = ax.get_ylim()
+        assert lo <= chain[:, :, d].min() and hi >= chain[:, :, d].max()
+        assert hi - lo < 2 * np.ptp(chain[:, :, d])
     fig = plots.plot_traces(chain, NAMES, burn=40)
     for ax in fig.axes:
-        assert len(ax.lines) == n_walkers + 1
+        assert len(ax.lines) == 1
         (burn,) = lines_labelled(ax, "burn-in")
         np.testing.assert_array_equal(burn.get_xdata(), [40, 40])
     with pytest.raises(ValueError, match="chain"):
