@@ -83,6 +83,27 @@ def _figure(fig, n_rows, *, height=1.8, width=8.0, sharex=True):
     return fig, list(axes)
 
 
+def _align_ylabels(fig, axes):
+    """Put the y labels of stacked ``axes`` at one distance from their left edges.
+
+    What ``fig.align_ylabels(axes)`` gives, at a fraction of its cost: that
+    makes every axes measure the tick labels of all the others at every
+    draw (constrained layout draws several times), quadratic in the panels,
+    half the saving time of a 13-panel figure.  Here the widest tick label
+    is measured once, when the plot is made.
+    """
+    from matplotlib.transforms import ScaledTranslation
+
+    widths = [label.get_window_extent().width / fig.dpi  # inches
+              for ax in axes for label in ax.get_yticklabels() if label.get_text()]
+    for ax in axes:
+        ticks = ax.yaxis.get_major_ticks()
+        pad = (ticks[0].get_pad() if ticks else 0.0) + ax.yaxis.labelpad  # points
+        offset = max(widths, default=0.0) + pad / 72.0
+        ax.yaxis.set_label_coords(0.0, 0.5, transform=ax.transAxes + ScaledTranslation(
+            -offset, 0.0, fig.dpi_scale_trans))
+
+
 def _single_axes(fig, figsize, *, n_axes=1):
     """The one axes of a single-panel plot (which may add `n_axes - 1` colorbars)."""
     if fig is None:
@@ -354,7 +375,7 @@ def plot_bifurcation(sweep, *, fig=None):
     ax.set_xlabel("drive frequency (Hz)")
     if not ax.get_legend():
         ax.legend(loc="best", frameon=False, fontsize=8)
-    fig.align_ylabels(axes)
+    _align_ylabels(fig, axes)
     return fig
 
 
@@ -490,7 +511,7 @@ def plot_traces(chain, names, *, burn=None, fig=None):
         ax.set_ylabel(names[d])
         ax.margins(x=0)
     axes[-1].set_xlabel("step")
-    fig.align_ylabels(axes)
+    _align_ylabels(fig, axes)
     return fig
 
 
@@ -582,7 +603,7 @@ def plot_autocorrelation(chain, names, *, max_lag=None, log_lag=False, fig=None)
     else:
         axes[-1].set_xlim(0, max_lag)
     axes[-1].set_xlabel("lag (steps)")
-    fig.align_ylabels(axes)
+    _align_ylabels(fig, axes)
     return fig
 
 
@@ -780,7 +801,7 @@ def plot_residual_autocorrelation(residuals, *, max_lag=None, fig=None):
         ax.set_ylim(min(-2.0 * band, low - 0.05), 1.05)
     axes[-1].set_xlim(0, max_lag)
     axes[-1].set_xlabel("lag (samples)")
-    fig.align_ylabels(axes)
+    _align_ylabels(fig, axes)
     if not fig.legends:
         handles = [line for label in ("autocorrelation", "+1.96/sqrt(n)")
                    for line in axes[0].lines if line.get_label() == label]
@@ -882,7 +903,7 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
         ax.set_ylabel(rf"PSD {_channel_label(i)}" "\n" r"(deg$^2$/Hz)")
     axes[-1].set_xlim(0.0, freqs[-1])
     axes[-1].set_xlabel("f (Hz)")
-    fig.align_ylabels(axes)
+    _align_ylabels(fig, axes)
     _unique_legend(fig, axes)
     return fig
 

@@ -357,6 +357,26 @@ def test_plot_traces_one_line_per_walker(chain):
         plots.plot_traces(chain[:, :, 0], NAMES)
 
 
+def test_stacked_y_labels_line_up_clear_of_every_tick_label(chain):
+    # Tick labels of very different widths (0.0000 against 0): the labels
+    # still share one x, left of the widest tick label of all the panels,
+    # after constrained layout has placed the axes.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    scaled = chain * np.logspace(-5, 1, chain.shape[2])
+    fig = plots.plot_traces(scaled, NAMES)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    labels = [ax.yaxis.label.get_window_extent(renderer) for ax in fig.axes]
+    ticks = [min(t.get_window_extent(renderer).x0 for t in ax.get_yticklabels() if t.get_text())
+             for ax in fig.axes]
+    assert max(ticks) - min(ticks) > 10  # widths differ: a test of the alignment
+    right_edges = [box.x1 for box in labels]
+    assert max(right_edges) - min(right_edges) < 0.5  # pixels
+    assert max(right_edges) <= min(ticks)
+
+
 def test_plot_autocorrelation_walker_mean_function_and_tau(chain):
     n_steps, n_walkers, n_dim = chain.shape
     taus = integrated_time(chain, tol=0)
