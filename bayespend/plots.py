@@ -92,9 +92,14 @@ def _align_ylabels(fig, axes):
     half the saving time of a 13-panel figure.  Here the widest tick label
     is measured once, when the plot is made.
     """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.transforms import ScaledTranslation
 
-    widths = [label.get_window_extent().width / fig.dpi  # inches
+    # One renderer for all the labels (without one, each label makes its own).
+    root = fig.figure
+    canvas = root.canvas if isinstance(root.canvas, FigureCanvasAgg) else FigureCanvasAgg(root)
+    renderer = canvas.get_renderer()
+    widths = [label.get_window_extent(renderer).width / fig.dpi  # inches
               for ax in axes for label in ax.get_yticklabels() if label.get_text()]
     for ax in axes:
         ticks = ax.yaxis.get_major_ticks()
