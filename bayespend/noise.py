@@ -195,7 +195,10 @@ class NoiseModel:
             density given the sample before: they sum to the joint density.
         """
         z, log_scale = self.whiten(residual, times, ar1)
-        s = sigma[:, None, :]
-        u = z / s
-        per_channel = -0.5 * u * u - np.log(s) - 0.5 * _LOG_2PI
-        return per_channel.sum(axis=-1) - self.n_links * log_scale
+        # The squares summed over channels first, the constants added once
+        # per point: one pass over the (k, n_samples, n_links) residuals
+        # fewer, which every posterior evaluation pays.
+        squares = z / sigma[:, None, :]
+        squares *= squares
+        norm = np.log(sigma).sum(axis=-1) + 0.5 * sigma.shape[-1] * _LOG_2PI  # (k,)
+        return -0.5 * squares.sum(axis=-1) - norm[:, None] - self.n_links * log_scale
