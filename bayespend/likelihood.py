@@ -48,7 +48,7 @@ from .model import (PAPER_PARAMS, check_fixed_realisable, mass_matrix_definite, 
                     n_params, param_names, unphysical_entries)
 from .noise import NoiseModel
 from .priors import LogUniform, Normal, Prior
-from .simulate import simulate_batch
+from .simulate import MAX_SAMPLES, simulate_batch
 
 __all__ = ["Experiment", "LogPosterior", "StartWarning", "default_priors", "record_states", "state_from_record"]
 
@@ -673,16 +673,21 @@ class LogPosterior:
                 y0 = (np.stack([values[name] for name in names], axis=-1) if names
                       else np.broadcast_to(value, (k, value.size)))
                 window_extensions = extensions if w == 0 and not names else unstarted
-                for rows in groups:
-                    # A window ends where the next begins; simulate up to and including hi - 1.
-                    run = simulate_batch(mus[rows], e.forcing, times[lo:hi], y0=y0[rows],
-                                         t0=times[lo], max_step=self.max_step,
-                                         extensions=[window_extensions[i] for i in rows])
-                    predicted[rows, lo:hi] = run.measured_angles
-                    ok[rows] &= run.success
-                    if with_states:
-                        angles[rows, lo:hi] = run.angles
-                        rates[rows, lo:hi] = run.rates
+                # Batches within simulate_batch's cap on output values: many
+                # points of a long record (the draws of a posterior) run in turn.
+                most = max(1, MAX_SAMPLES // ((hi - lo) * self.n_links))
+                for group in groups:
+                    for first in range(0, len(group), most):
+                        rows = group[first:first + most]
+                        # A window ends where the next begins; simulate up to and including hi - 1.
+                        run = simulate_batch(mus[rows], e.forcing, times[lo:hi], y0=y0[rows],
+                                             t0=times[lo], max_step=self.max_step,
+                                             extensions=[window_extensions[i] for i in rows])
+                        predicted[rows, lo:hi] = run.measured_angles
+                        ok[rows] &= run.success
+                        if with_states:
+                            angles[rows, lo:hi] = run.angles
+                            rates[rows, lo:hi] = run.rates
             predictions.append(predicted)
             states.append((angles, rates))
         return predictions, states, ok

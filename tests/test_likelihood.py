@@ -341,3 +341,34 @@ def test_the_likelihood_refuses_a_mass_matrix_that_is_not_definite_somewhere():
     bad = np.tile(bp.PAPER_PARAMS, (4, 1))
     bad[0, 0], bad[1, 3], bad[2, 5] = np.inf, np.nan, -np.inf
     np.testing.assert_array_equal(bp.mass_matrix_definite(bad), [False, False, False, True])
+
+
+def test_points_beyond_the_simulation_cap_run_in_batches_under_it(record, monkeypatch):
+    # Once the end of the README's loop: a posterior's 224 draws of a 300-s
+    # record asked one simulate_batch for 2.02e7 values, over its cap of 2e7.
+    import importlib
+
+    # The modules, not the functions bayespend exports under the same names.
+    likelihood_module = importlib.import_module("bayespend.likelihood")
+    simulate_module = importlib.import_module("bayespend.simulate")
+
+    lp = LogPosterior(Experiment(record, DRIVE))
+    rng = np.random.default_rng(3)
+    thetas = true_theta(lp, sigma=NOISE) + 0.001 * rng.standard_normal((5, lp.n_dim))
+    # Each batch run alone, before the cap is lowered: what the chunks must give, bit for bit.
+    expected = np.concatenate([lp(thetas[0:2]), lp(thetas[2:4]), lp(thetas[4:5])])
+    cap = 2 * TIMES.size * 3  # two simulations of the record
+    monkeypatch.setattr(simulate_module, "MAX_SAMPLES", cap)
+    monkeypatch.setattr(likelihood_module, "MAX_SAMPLES", cap)
+    with pytest.raises(ValueError, match="at most"):
+        bp.simulate_batch(lp.mu(thetas), DRIVE, TIMES)
+    sizes = []
+    real = likelihood_module.simulate_batch
+
+    def counted(mus, *args, **kwargs):
+        sizes.append(len(mus))
+        return real(mus, *args, **kwargs)
+
+    monkeypatch.setattr(likelihood_module, "simulate_batch", counted)
+    np.testing.assert_array_equal(lp(thetas), expected)
+    assert sizes == [2, 2, 1]
