@@ -11,6 +11,7 @@ are one line each.  A result written but not one the command calls good
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import re
@@ -397,7 +398,9 @@ def _add_record_args(p):
                         "(default): for a free swing over 5 s, from how long a first fit "
                         "predicts it; one trajectory for a driven record")
     _add_extension_args(p)
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="the run folder: created, or an earlier run of the same command "
+                        "replaced (see --force; sample continues its own with --resume)")
     p.add_argument("--force", action="store_true",
                    help="write over a folder that holds another kind of run (or, for sample, "
                         "a stored chain), or into a folder that is not a run folder, beside "
@@ -535,11 +538,30 @@ def _walker_pool(scheduler):
         yield client.get_executor()
 
 
+def _with_the_stored_drive(args, settings):
+    """``settings`` with the stored run's drive flags, for a resume given none of its own.
+
+    Once such a resume was refused ("forcing differs: run has square, now
+    record") though the record's own forcing line was the same drive: a
+    resume continues the run it finds, so it takes that run's drive.
+    """
+    given = args.forcing is not None or any(getattr(args, n) is not None for n in DRIVE_DEFAULTS)
+    stored = RunFolder(args.out).identity()
+    if given or not stored or not isinstance(stored.get("settings"), dict):
+        return settings
+    try:
+        drive = {name: stored["settings"][name] for name in ("forcing", *DRIVE_DEFAULTS)}
+    except KeyError:  # not made from PosteriorSettings: check_resume_settings says what differs
+        return settings
+    return dataclasses.replace(settings, **{**drive, "freq": tuple(drive["freq"])})
+
+
 def _cmd_sample(args):
     from .workflow import check_sample_options
 
     settings = _settings_from_args(args)
     if args.resume:
+        settings = _with_the_stored_drive(args, settings)
         RunFolder(args.out).check_resume_settings(settings)
     lp = _posterior(settings, args, note=_note)
     start = settings.fit_start(lp)
@@ -865,7 +887,7 @@ def build_parser() -> argparse.ArgumentParser:
     _number_option(p, "--noise-deg", type=float, default=0.0,
                    help="sd of white angle noise, degrees (default: 0)")
     p.add_argument("--seed", type=_seed, default=None, help="seed of the noise")
-    p.add_argument("--out", required=True, metavar="FILE.csv")
+    p.add_argument("--out", required=True, metavar="FILE.csv", help="the record to write")
     p.add_argument("--plot", metavar="FILE.png", help="also plot the angles")
     p.set_defaults(run=_cmd_simulate)
 
@@ -878,7 +900,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y-axis", choices=["down", "up"], default="down",
                    help="direction of the image's +y axis (default: down, as image rows)")
     _number_option(p, "--fps", type=_positive_float, help="frame rate, with a frame column")
-    p.add_argument("--out", required=True, metavar="FILE.csv")
+    p.add_argument("--out", required=True, metavar="FILE.csv", help="the record to write")
     p.set_defaults(run=_cmd_convert)
 
     p = sub.add_parser("start", help="a start for mu from the data alone (equation error)",
@@ -887,7 +909,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="records of one rig, each once")
     _add_max_record_arg(p)
     _add_forcing_args(p, records=True)
-    p.add_argument("--out", required=True, metavar="FILE.json")
+    p.add_argument("--out", required=True, metavar="FILE.json",
+                   help="the start to write, for --start of fit, sample and diagnose")
     p.set_defaults(run=_cmd_start)
 
     p = sub.add_parser("fit", help="least-squares optimum of F and its Laplace approximation",
@@ -961,7 +984,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("inspect", help="validate a record and describe it")
-    p.add_argument("data", metavar="DATA.csv")
+    p.add_argument("data", metavar="DATA.csv", help="the record (CSV) to check")
     _add_max_record_arg(p)
     p.set_defaults(run=_cmd_inspect)
 
@@ -985,7 +1008,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="FILE.json",
                    help="parameters as for simulate --params (default: the reference values)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="the folder of the results (created)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the frequencies on this Dask scheduler's cluster")
     p.set_defaults(run=_cmd_sweep)
@@ -1019,7 +1042,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="base seed (default: 0)")
     _add_scheduler_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="the folder of the results (created)")
     p.set_defaults(run=_cmd_calibrate_posterior)
 
     p = calibrate.add_parser("diagnosis", help="power of the diagnosis, false alarms",
@@ -1044,7 +1067,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="base seed (default: 0)")
     _add_scheduler_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="the folder of the results (created)")
     p.set_defaults(run=_cmd_calibrate_diagnosis)
     return parser
 

@@ -1083,10 +1083,13 @@ class RunFolder:
             No sample run, a run not made from :class:`PosteriorSettings`, a
             record file changed or missing, or another identity.
         """
+        if not self.path.is_dir():
+            raise RunFolderError(f"{self.path}: no such folder (give the --out of a "
+                                 "bayespend sample run)")
         stored = self.identity()
         if stored is None or stored.get("kind") != "sample":
             raise RunFolderError(f"{self.path} is not a finished sample run: "
-                                 + ("missing run.json" if stored is None
+                                 + ("it holds no run of bayespend (no run.json)" if stored is None
                                     else f"it holds a {stored.get('kind')} run"))
         if not isinstance(stored.get("settings"), dict) or "data" not in stored["settings"]:
             raise RunFolderError(f"{context}: {self.run_file} does not say how to rebuild the "

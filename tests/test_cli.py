@@ -276,7 +276,10 @@ def test_report_writes_identifiability_plots_and_summary(short_record, tmp_path,
 
 def test_report_on_an_unfinished_folder(tmp_path, capsys):
     code, _, err = run_cli(capsys, "report", tmp_path)
-    assert_one_line_error(code, err, "is not a finished sample run")
+    assert_one_line_error(code, err, "is not a finished sample run: it holds no run of bayespend")
+    # Once "missing run.json" for a folder that is not there at all.
+    code, _, err = run_cli(capsys, "report", tmp_path / "typo")
+    assert_one_line_error(code, err, "typo: no such folder")
 
 
 # --------------------------------------------------------------------- exit codes
@@ -363,3 +366,25 @@ def test_help_lists_the_exit_codes(capsys):
     text = capsys.readouterr().out
     for code, words in EXIT_CODES.items():
         assert f"  {code:<5d}{words}\n" in text
+
+
+def test_every_option_of_every_command_says_what_it_is():
+    # Once --out DIR of fit, sample and diagnose had no description in --help.
+    import argparse
+
+    from bayespend.cli import build_parser
+
+    def commands(parser, prefix):
+        for action in parser._actions:  # argparse keeps no public list of them
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from commands(sub, f"{prefix} {name}")
+        yield prefix, parser
+
+    missing = [f"{name}: {'/'.join(action.option_strings) or action.dest}"
+               for name, parser in commands(build_parser(), "bayespend")
+               for action in parser._actions
+               if not isinstance(action, (argparse._HelpAction, argparse._SubParsersAction,
+                                          argparse._VersionAction))
+               and not action.help]
+    assert missing == []

@@ -322,6 +322,22 @@ def test_steps_count_the_whole_chain_so_a_resume_of_a_full_chain_runs_none(run, 
     np.testing.assert_array_equal(read_chain(copy / "chain.h5")[0], chain)
 
 
+def test_a_resume_without_the_drive_flags_continues_the_stored_drive(run, tmp_path):
+    # Once refused: "--resume: forcing differs: run has square, now record".
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    flags = [f for f in SAMPLE if f not in DRIVE]
+    done = cli("sample", run.parent / "rec.csv", "--out", copy, *flags, "--resume", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "ran no step: the chain held 4 steps already" in done.stdout, done.stdout
+    # A drive flag that differs from the run's is still refused, before any work.
+    done = cli("sample", run.parent / "rec.csv", "--out", copy, *flags, "--forcing", "sine",
+               "--resume", cwd=tmp_path)
+    assert_refused(done, "--resume: forcing differs: run has square, now sine")
+
+
 def test_a_folder_that_is_not_a_run_is_written_into_only_with_force_and_never_over_a_file(
         tmp_path):
     # Once: the first sample into it replaced the user's summary.json and
