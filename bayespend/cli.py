@@ -1103,6 +1103,20 @@ def _held_folder(args):
     return RunFolder(args.out).lock() if args.command in _FOLDER_COMMANDS else nullcontext()
 
 
+def _interrupt_hint(args):
+    """What an interrupted command keeps, and how to go on.
+
+    (An interrupt of sample's chain itself is said where it is caught, with its steps.)
+    """
+    if args.command == "sample":
+        if RunFolder(args.out).chain_file.exists():
+            return "the chain keeps every finished step: run the same command with --resume"
+        return "no step of the chain was run: run the command again"
+    if args.command == "calibrate":
+        return "its finished tasks are kept in --out: the same command continues from them"
+    return "nothing of it is kept to resume: run the command again"
+
+
 def main(argv=None) -> int:
     """Entry point of the ``bayespend`` command."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -1118,7 +1132,8 @@ def main(argv=None) -> int:
             print(f"bayespend {args.command}: error: {message}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
-            print(f"bayespend {args.command}: interrupted", file=sys.stderr)
+            print(f"bayespend {args.command}: interrupted; {_interrupt_hint(args)}",
+                  file=sys.stderr)
             return 130
 
 

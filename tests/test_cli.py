@@ -388,3 +388,23 @@ def test_every_option_of_every_command_says_what_it_is():
                                           argparse._VersionAction))
                and not action.help]
     assert missing == []
+
+
+@pytest.mark.parametrize("command, hint", [
+    ("fit", "interrupted; nothing of it is kept to resume: run the command again"),
+    ("sample", "interrupted; no step of the chain was run: run the command again")])
+def test_an_interrupt_before_any_result_says_what_is_kept(short_record, tmp_path, capsys,
+                                                          monkeypatch, command, hint):
+    # Once a bare "interrupted", with no word of what was kept or how to go on.
+    import importlib
+
+    module = importlib.import_module("bayespend.fit")  # bayespend.fit is the function
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(module, "fit", interrupted)
+    code, _, err = run_cli(capsys, command, short_record, *DRIVE, "--quiet",
+                           "--out", tmp_path / "run")
+    assert code == 130
+    assert err.strip().splitlines()[-1] == f"bayespend {command}: {hint}"
