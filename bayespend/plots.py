@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .residuals import autocorrelation, residual_spectrum, spectrum_nperseg, white_noise_psd
+from .residuals import (autocorrelation, residual_spectrum, running_mean_sd, spectrum_nperseg,
+                        white_noise_psd)
 
 __all__ = [
     "plot_autocorrelation",
@@ -285,6 +286,34 @@ def plot_predictive(record, *, best=None, bands=None, t_window=None, levels=(0.5
     return fig
 
 
+#: Residual series longer than this are drawn light, under their running mean
+#: and sd: a line through tens of thousands of noisy samples is a solid block
+#: that hides a drift or a repeating shape.
+LONG_SERIES = 2000
+
+
+def _draw_residual_series(ax, times, residuals_deg, *, lw=0.6):
+    """The residual of one channel over time: the samples, and for a long series its trend.
+
+    Up to :data:`LONG_SERIES` samples: one black line (``"residual"``).
+    Longer: that line light grey, under the running mean (black,
+    ``"running mean"``) and a band of plus and minus one running sd (blue,
+    ``"running sd"``) over windows of 1/200 of the series, at least 25
+    samples: a slow drift well under the noise shows in the mean.
+    """
+    if residuals_deg.size <= LONG_SERIES:
+        ax.plot(times, residuals_deg, color=SIMULATION_COLOR, lw=lw, label="residual")
+        return
+    ax.plot(times, residuals_deg, color="0.75", lw=0.4, label="residual", zorder=1)
+    window = max(25, residuals_deg.size // 200)
+    centre, mean, sd = running_mean_sd(residuals_deg, window)
+    keep = slice(None, None, max(1, window // 5))  # a few points per window are enough to draw
+    t = times[centre][keep]
+    ax.fill_between(t, (mean - sd)[keep], (mean + sd)[keep], color=BAND_COLOR, alpha=0.3, lw=0,
+                    label="running sd", zorder=2)
+    ax.plot(t, mean[keep], color=SIMULATION_COLOR, lw=1.0, label="running mean", zorder=3)
+
+
 def plot_residuals(record, residuals, *, noise_floor=None, t_window=None, fig=None):
     """Residuals of each channel over time, in degrees.
 
@@ -307,7 +336,9 @@ def plot_residuals(record, residuals, *, noise_floor=None, t_window=None, fig=No
     -------
     matplotlib.figure.Figure
         One panel per channel; the residual line is labelled ``"residual"``,
-        the floor lines ``"+2 sd"`` and ``"-2 sd"``.
+        the floor lines ``"+2 sd"`` and ``"-2 sd"``.  Over
+        :data:`LONG_SERIES` samples shown, the residual is drawn light under
+        its running mean (``"running mean"``) and sd band (``"running sd"``).
     """
     n = record.n_links
     residuals = _on_record_grid("residuals", residuals, record)
@@ -319,19 +350,21 @@ def plot_residuals(record, residuals, *, noise_floor=None, t_window=None, fig=No
     fig, axes = _figure(fig, n)
     for i, ax in enumerate(axes):
         ax.axhline(0.0, color="0.8", lw=0.8, zorder=0)
-        ax.plot(record.times[shown], np.rad2deg(residuals[shown, i]), color=SIMULATION_COLOR,
-                lw=0.6, label="residual")
+        _draw_residual_series(ax, record.times[shown], np.rad2deg(residuals[shown, i]))
         if noise_floor is not None:
             floor = 2 * np.rad2deg(noise_floor[i])
             ax.axhline(floor, color="tab:red", ls="--", lw=0.9, label="+2 sd")
             ax.axhline(-floor, color="tab:red", ls="--", lw=0.9, label="-2 sd")
         ax.set_ylabel(rf"$\Delta\psi_{i + 1}$ (deg)")
     axes[-1].set_xlabel("t (s)")
-    if noise_floor is not None and not fig.legends:
-        handles = [line for label in ("residual", "+2 sd")
-                   for line in axes[0].lines if line.get_label() == label]
-        fig.legend(handles, ["residual", r"$\pm$2 noise sd"], loc="outside upper center",
-                   frameon=False, ncols=2)
+    if not fig.legends:
+        named = {"residual": "residual", "running mean": "running mean",
+                 "running sd": r"$\pm$1 running sd", "+2 sd": r"$\pm$2 noise sd"}
+        handles, labels = axes[0].get_legend_handles_labels()
+        shown_labels = [(h, named[label]) for h, label in zip(handles, labels) if label in named]
+        if len(shown_labels) > 1:
+            fig.legend(*zip(*shown_labels), loc="outside upper center", frameon=False,
+                       ncols=len(shown_labels))
     return fig
 
 
@@ -1249,8 +1282,7 @@ def plot_fit(record, fitted, residuals, *, noise_sd=None, title=None, fig=None):
         left.plot(t, np.rad2deg(fitted[:, i]), color=SIMULATION_COLOR, lw=0.7, label="fit")
         left.set_ylabel(_link_label(i))
         right.axhline(0.0, color="0.8", lw=0.8, zorder=0)
-        right.plot(t, np.rad2deg(residuals[:, i]), color=SIMULATION_COLOR, lw=0.5,
-                   label="residual")
+        _draw_residual_series(right, t, np.rad2deg(residuals[:, i]), lw=0.5)
         if noise_sd is not None:
             for sign in (1, -1):
                 right.axhline(sign * 2 * np.rad2deg(noise_sd[i]), color="tab:red", ls="--",

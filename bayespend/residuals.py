@@ -57,6 +57,7 @@ __all__ = [
     "noise_floor",
     "regressor_hint",
     "residual_spectrum",
+    "running_mean_sd",
     "spectrum_nperseg",
     "white_noise_psd",
 ]
@@ -1006,3 +1007,33 @@ def analyse_residuals(times, residuals, *, record_angles, rates=None, angles_sim
         excess=excess, misfit_beyond_noise=beyond, ljung_box=lb, ljung_box_lags=h, white=white,
         harmonics=harmonics, cross=cross, discrepancy_detected=bool(detected),
         detected_channels=detected, rule=rule, thresholds=th, findings=findings)
+
+
+def running_mean_sd(values, window):
+    """Mean and sd of ``values`` over a centred moving window of ``window`` samples.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_samples,)
+    window : int
+        At least 2 and at most n_samples.
+
+    Returns
+    -------
+    centre : ndarray of int, shape (n_samples - window + 1,)
+        Index of each window's middle sample.
+    mean, sd : ndarray, shape (n_samples - window + 1,)
+    """
+    values = np.asarray(values, dtype=float)
+    window = int(window)
+    if not 2 <= window <= values.size:
+        raise ValueError(f"window must be 2 to {values.size} samples, got {window}")
+    # Sums by differences of cumulative sums, about the overall mean so that
+    # the squares keep their digits.
+    shifted = values - values.mean()
+    sums = np.concatenate([[0.0], np.cumsum(shifted)])
+    squares = np.concatenate([[0.0], np.cumsum(shifted * shifted)])
+    mean = (sums[window:] - sums[:-window]) / window
+    variance = (squares[window:] - squares[:-window]) / window - mean**2
+    sd = np.sqrt(np.clip(variance * window / (window - 1), 0.0, None))
+    return np.arange(mean.size) + (window - 1) // 2, mean + values.mean(), sd

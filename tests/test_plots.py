@@ -745,3 +745,48 @@ def test_plot_causes_bars_in_the_order_given():
         plots.plot_causes([dict(CAUSES[0], score="high")])
     with pytest.raises(ValueError, match="dict"):
         plots.plot_causes([("coulomb_friction", "joint 2")])
+
+
+def test_a_slow_drift_under_the_noise_shows_in_the_residual_figure():
+    # A 300-s record at 100 Hz, noise 0.1 deg, and a drift of 0.05 deg (a
+    # slow sine) that a line through 30,001 samples hides in a solid block.
+    # The figure's running mean must follow the drift: its window of 150
+    # samples leaves 0.1 / sqrt(150) = 0.008 deg of noise.  Its rms error is
+    # then 0.008 (bound 0.012, 1.5x); its largest error, over the 200
+    # independent windows of the record, stays under 4 such sd (0.033 deg,
+    # exceeded with probability 200 * 6e-5 = 1 %).
+    rng = np.random.default_rng(11)
+    times = np.arange(30001) * 0.01
+    drift = 0.05 * np.sin(2 * np.pi * times / 100.0)  # deg
+    residuals = np.deg2rad(drift[:, None] + rng.normal(0.0, 0.1, (times.size, N_LINKS)))
+    record = bp.Record(times=times, angles=np.zeros((times.size, N_LINKS)))
+    fig = plots.plot_residuals(record, residuals, noise_floor=np.deg2rad(0.1))
+    for i, ax in enumerate(fig.axes):
+        (raw,) = lines_labelled(ax, "residual")
+        np.testing.assert_allclose(raw.get_ydata(), np.rad2deg(residuals[:, i]))
+        (mean,) = lines_labelled(ax, "running mean")
+        t, m = mean.get_xdata(), mean.get_ydata()
+        assert 500 < t.size < 2000  # a light line, not the 30,001 samples again
+        expected = 0.05 * np.sin(2 * np.pi * t / 100.0)
+        assert np.sqrt(np.mean((m - expected) ** 2)) < 0.012
+        assert np.max(np.abs(m - expected)) < 0.033
+        assert np.ptp(m) > 0.08  # the drift's 0.1 deg swing is resolved
+        # The band: one running sd, about the noise's 0.1 deg.
+        (band,) = [c for c in ax.collections if c.get_label() == "running sd"]
+        lower, upper = band.get_paths()[0].vertices[:, 1].min(), band.get_paths()[0].vertices[:, 1].max()
+        assert lower < np.min(m) - 0.08 and upper > np.max(m) + 0.08
+    # A short series is one plain line, as before.
+    short = bp.Record(times=times[:500], angles=np.zeros((500, N_LINKS)))
+    fig = plots.plot_residuals(short, residuals[:500])
+    assert all(not lines_labelled(ax, "running mean") for ax in fig.axes)
+
+
+def test_running_mean_and_sd_equal_the_windows_computed_directly():
+    values = np.random.default_rng(5).normal(3.0, 0.2, 400)  # an offset the sums must not lose
+    centre, mean, sd = rd.running_mean_sd(values, 25)
+    windows = np.lib.stride_tricks.sliding_window_view(values, 25)
+    np.testing.assert_array_equal(centre, np.arange(windows.shape[0]) + 12)
+    np.testing.assert_allclose(mean, windows.mean(axis=1), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(sd, windows.std(axis=1, ddof=1), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="window"):
+        rd.running_mean_sd(values, 1)
