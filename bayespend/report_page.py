@@ -72,12 +72,33 @@ class Image:
     alt: str | None = None
 
     def png(self) -> bytes:
-        """The PNG bytes of the figure."""
+        """The PNG bytes of the figure, in at most 256 colours (:func:`compact_png`)."""
         if isinstance(self.figure, (bytes, bytearray)):
-            return bytes(self.figure)
+            return compact_png(bytes(self.figure))
         buffer = io.BytesIO()
         self.figure.savefig(buffer, format="png", dpi=DPI)
-        return buffer.getvalue()
+        return compact_png(buffer.getvalue())
+
+
+def compact_png(data: bytes) -> bytes:
+    """``data``, a PNG, in a palette of at most 256 colours, if that is smaller.
+
+    A plot has few colours but antialiasing, and a full-colour PNG of a
+    corner plot or of many walkers' traces is a megabyte: the demo's page
+    was 8 MB.  The palette (octree, not dithered) keeps lines and text as
+    they were to within a few levels of 255 and makes the page a third.
+    """
+    from PIL import Image as PILImage  # matplotlib's own dependency
+
+    with PILImage.open(io.BytesIO(data)) as image:
+        rgba = image.convert("RGBA")
+    # Onto white, so that a transparent background stays what a page shows.
+    flat = PILImage.alpha_composite(PILImage.new("RGBA", rgba.size, "white"), rgba).convert("RGB")
+    palette = flat.quantize(colors=256, method=PILImage.Quantize.FASTOCTREE,
+                            dither=PILImage.Dither.NONE)
+    buffer = io.BytesIO()
+    palette.save(buffer, format="PNG")
+    return buffer.getvalue() if buffer.tell() < len(data) else data
 
 
 @dataclass

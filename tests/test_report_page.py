@@ -292,3 +292,35 @@ def test_a_chain_that_fails_the_usual_checks_is_said_to_on_the_page():
     short = {**good, "c3": {"r_hat": 1.0, "ess_bulk": ESS_BULK_LIMIT - 1.0}}
     assert f"ess_bulk down to {ESS_BULK_LIMIT - 1:.0f}" in convergence_caveat(short)
     assert R_HAT_LIMIT == 1.01
+
+
+def test_embedded_figures_are_palette_pngs_that_look_as_drawn():
+    # The demo's page was 8 MB of full-colour PNGs; a palette keeps a plot
+    # as drawn.  The bound: antialiased grey levels move to the nearest of
+    # 256 palette colours, a few levels of 255 at most on average.
+    import io
+
+    from PIL import Image as PILImage
+
+    rng = np.random.default_rng(4)
+    fig = Figure(figsize=(6, 3))
+    ax = fig.add_subplot()
+    for k in range(40):  # many translucent lines: thousands of distinct colours
+        ax.plot(np.cumsum(rng.normal(size=300)), lw=0.5, alpha=0.3, color=f"C{k % 10}")
+    full = io.BytesIO()
+    fig.savefig(full, format="png", dpi=110)
+    compact = Image(fig, "Lines.").png()
+    assert len(compact) < 0.6 * len(full.getvalue())
+    with PILImage.open(io.BytesIO(compact)) as image:
+        assert image.mode == "P"
+        drawn = np.asarray(image.convert("RGB"), dtype=float)
+    with PILImage.open(full) as image:
+        original = np.asarray(image.convert("RGB"), dtype=float)
+    assert drawn.shape == original.shape
+    assert np.mean(np.abs(drawn - original)) < 3.0
+    # Bytes given already: compacted alike; bytes that would grow are kept.
+    assert Image(full.getvalue(), "Lines.").png() == compact
+    tiny = Figure(figsize=(0.2, 0.2))
+    small = io.BytesIO()
+    tiny.savefig(small, format="png", dpi=10)
+    assert len(Image(small.getvalue(), "Tiny.").png()) <= len(small.getvalue())
