@@ -489,6 +489,8 @@ def plot_corner(draws, names, *, truths=None, fig=None):
     names = _names(names, n_dim, "dimensions of draws")
     if truths is not None and len(truths) != n_dim:
         raise ValueError(f"truths: {len(truths)} given for {n_dim} dimensions")
+    from matplotlib.ticker import ScalarFormatter
+
     new = fig is None
     if new:
         # corner's own size is 2 in per panel; large posteriors get smaller panels.
@@ -502,6 +504,13 @@ def plot_corner(draws, names, *, truths=None, fig=None):
     if crowded:
         for ax in fig.axes:
             ax.tick_params(labelsize=8)
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            formatter = axis.get_major_formatter()
+            if isinstance(formatter, ScalarFormatter):
+                # A posterior narrow against its value got an offset
+                # ("1e-5+1.176e-1") printed over the next panel's label.
+                formatter.set_useOffset(False)
     if new:
         # corner sets its margins for its own figure size: fix them in inches here.
         side = fig.get_figwidth()

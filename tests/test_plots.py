@@ -332,6 +332,24 @@ def test_plot_corner_labels_truths_and_ranges(chain):
         plots.plot_corner(draws, NAMES[:2])
 
 
+def test_a_narrow_posterior_gets_no_tick_offset_over_its_neighbours():
+    # The demo's N12 (sd 9e-6 about 0.1176) printed "1e-5+1.176e-1" over the
+    # label of the panel below.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    draws = np.random.default_rng(8).normal([0.11764, 3.0, -2.0], [9e-6, 0.1, 0.2], (2000, 3))
+    fig = plots.plot_corner(draws, NAMES)
+    FigureCanvasAgg(fig).draw()
+    offsets = [axis.get_offset_text().get_text() for ax in fig.axes
+               for axis in (ax.xaxis, ax.yaxis)]
+    assert offsets == [""] * len(offsets)
+    axes = np.array(fig.axes).reshape(3, 3)
+    labels = [t.get_text() for t in axes[-1, 0].get_xticklabels() if t.get_text()]
+    # The labels are the values themselves, not their distance from an offset.
+    values = [float(label.replace("\N{MINUS SIGN}", "-")) for label in labels]
+    assert labels and all(abs(v - 0.11764) < 1e-4 for v in values), labels
+
+
 def test_plot_traces_one_line_per_walker(chain):
     n_steps, n_walkers, n_dim = chain.shape
     fig = plots.plot_traces(chain, NAMES)
