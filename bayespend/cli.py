@@ -33,7 +33,7 @@ from ._io import atomic_write, write_json
 from .rundir import (PosteriorSettings, RunFolder, check_output_folder, posterior_from_settings,
                      run_identity)
 from .sample import ChainWriteError
-from .simulate import check_budget
+from .simulate import check_budget, prepare_kernels
 
 __all__ = ["build_parser", "main"]
 
@@ -464,6 +464,10 @@ def _cmd_convert(args):
     return 0
 
 
+#: Said when the first simulation of an installation is still compiling after 10 s.
+COMPILING = "compiling the simulator (once per installation: about a minute on two cores) ..."
+
+
 def _note(line):
     """A choice the package made from the data, said on stderr."""
     print(line, file=sys.stderr, flush=True)
@@ -473,6 +477,7 @@ def _posterior(settings, args, *, note=None):
     """The posterior of ``settings``; a record with no motion to identify is refused at once."""
     from .start import StillRecordError
 
+    prepare_kernels(notice=lambda: _note(COMPILING))
     try:
         # With --start, posterior_from_settings refuses such a record itself
         # (bayespend.fit.check_fittable); without, the start from the data does.

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -24,10 +25,10 @@ from . import _kernels
 from .extensions import Extensions, kernel_layout
 from .forcing import (Forcing, NoForcing, PeriodicDrive, SquareWave, breakpoints_at,
                       joint_torques_at)
-from .model import check_physical, equations_of_motion, n_links_from_params
+from .model import PAPER_PARAMS, check_physical, equations_of_motion, n_links_from_params
 
 __all__ = ["SimulationResult", "BatchSimulationResult", "simulate", "simulate_batch",
-           "DEFAULT_MAX_STEP", "MAX_SAMPLES", "MAX_STEPS", "check_budget"]
+           "DEFAULT_MAX_STEP", "MAX_SAMPLES", "MAX_STEPS", "check_budget", "prepare_kernels"]
 
 #: Default largest step of the fast path (s); see benchmarks/bench_simulate.py
 #: for the accuracy it buys on the reference experiment.
@@ -478,6 +479,42 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     else:
         _integrate_each(args, k, terms)
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
+
+
+def prepare_kernels(*, notice=None, after=10.0) -> float:
+    """Compile the fast path's kernels, or load them from numba's cache, before any real work.
+
+    The first simulation after an installation compiles them (about a
+    minute on two cores, silent), the first in each later process loads
+    them (a fraction of a second).  A long command does this first, so
+    that what it says about its stages is about the stages.
+
+    Parameters
+    ----------
+    notice : callable, optional
+        Called once, with no argument, if this is still running after
+        ``after`` seconds: it is compiling.  (Loading takes well under a
+        second, a compilation tens of seconds.)
+    after : float
+
+    Returns
+    -------
+    float
+        Seconds taken.
+    """
+    timer = threading.Timer(after, notice) if notice is not None else None
+    if timer is not None:
+        timer.daemon = True
+        timer.start()
+    start = time.perf_counter()
+    try:
+        drive, times = SquareWave(2.0, 0.4, 0.0), np.arange(3) * 0.01
+        simulate(PAPER_PARAMS, drive, times)  # the scalar kernel
+        simulate_batch(np.tile(PAPER_PARAMS, (2, 1)), drive, times)  # the lanes
+    finally:
+        if timer is not None:
+            timer.cancel()
+    return time.perf_counter() - start
 
 
 # Threads for the batch kernels (they release the GIL): process id -> (size, pool).

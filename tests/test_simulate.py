@@ -371,3 +371,27 @@ def test_bad_input_is_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         bp.simulate(args.pop("mu"), args.pop("forcing"), args.pop("times"), **args)
 
+
+
+def test_prepare_kernels_says_so_only_when_it_takes_long(monkeypatch):
+    # The demo's first 95 s were silent compilation: prepare_kernels calls
+    # its notice once the kernels take longer than `after`.  A first
+    # simulation slowed to 0.3 s stands for a compilation (after = 0.05 s:
+    # the margin covers a loaded machine's thread start), and the kernels
+    # already loaded (about a millisecond) for none.
+    import importlib
+    import time
+
+    module = importlib.import_module("bayespend.simulate")
+    real = module.simulate
+    said = []
+    assert module.prepare_kernels(notice=lambda: said.append(1), after=2.0) < 2.0
+    assert said == []
+
+    def compiling(*args, **kwargs):
+        time.sleep(0.3)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "simulate", compiling)
+    assert module.prepare_kernels(notice=lambda: said.append(1), after=0.05) >= 0.3
+    assert said == [1]
