@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-from .data import DegreesWarning, Record, RecordError, read_record, write_record
+from .data import DegreesWarning, Record, RecordError, TimeUnitWarning, read_record, write_record
 from .extensions import EXTENSION_NAMES, Effect, Extensions
 from .forcing import (
     Forcing,
@@ -77,6 +77,7 @@ __all__ = [
     "SquareWave",
     "StartEstimate",
     "TabulatedTorque",
+    "TimeUnitWarning",
     "analyse",
     "analyse_residuals",
     "bifurcation_sweep",

@@ -44,7 +44,7 @@ import numpy as np
 
 from ._io import atomic_write
 
-__all__ = ["DegreesWarning", "MAX_RECORD_BYTES", "MAX_RECORD_RATE", "Record", "RecordError",
+__all__ = ["DegreesWarning", "TimeUnitWarning", "MAX_RECORD_BYTES", "MAX_RECORD_RATE", "Record", "RecordError",
            "escape_control", "read_record", "write_record"]
 
 # Relative tolerance on the sampling intervals for a record to count as uniform.
@@ -66,6 +66,22 @@ class RecordError(ValueError):
 
 class DegreesWarning(UserWarning):
     """A radian angle column holds values that look like degrees."""
+
+
+class TimeUnitWarning(UserWarning):
+    """A record's time column looks like milliseconds (or another unit than seconds)."""
+
+
+#: Median sample interval (s) from which a record that moves smoothly from
+#: sample to sample is taken to have a time column in another unit: at 2 Hz
+#: or less no swing of a laboratory pendulum (0.3 to 3 Hz) is resolved, so
+#: such a record was sampled far faster than its times say (milliseconds
+#: read as seconds make a 100 Hz record look like 0.1 Hz).
+SLOW_SAMPLE_INTERVAL = 0.5
+#: A link moves smoothly when its median step between samples is under this
+#: fraction of its range (10 samples or more across it; a swing sampled at
+#: 2 Hz or less takes a few).
+SMOOTH_STEP_FRACTION = 0.1
 
 
 #: Angular rate (rad/s, about 16 turns per second) beyond which a pendulum
@@ -100,6 +116,28 @@ def _quoted(value):
     if len(value) <= QUOTE_LENGTH:
         return repr(value)
     return f"{value[:QUOTE_LENGTH]!r}… ({len(value)} characters)"
+
+
+def _check_time_unit(where, times, angles):
+    """Warn (:class:`TimeUnitWarning`) of a time column that is likely not in seconds."""
+    if times.size < 3:
+        return
+    interval = float(np.median(np.diff(times)))
+    if interval < SLOW_SAMPLE_INTERVAL:
+        return
+    span = np.ptp(angles, axis=0)
+    step = np.median(np.abs(np.diff(angles, axis=0)), axis=0)
+    smooth = (span > 1e-2) & (step < SMOOTH_STEP_FRACTION * span)  # 1e-2 rad: more than noise
+    if smooth.any():
+        k = int(np.argmax(smooth)) + 1
+        warnings.warn(
+            f"{where}: the samples are {interval:.3g} s apart, yet psi{k} moves smoothly from "
+            f"one to the next ({span[k - 1] / step[k - 1]:.0f} samples across its range): a "
+            "pendulum swings within seconds, so the time column is likely in milliseconds; "
+            "if so, divide it by 1000",
+            TimeUnitWarning,
+            stacklevel=3,
+        )
 
 
 def _typical_peak_rate(times, angle):
@@ -697,6 +735,7 @@ def read_record(path, *, n_links=None, max_bytes=MAX_RECORD_BYTES):
                 DegreesWarning,
                 stacklevel=2,
             )
+    _check_time_unit(where, times, angles)
     torques = None
     if layout["tau"]:
         torques = np.zeros_like(angles)

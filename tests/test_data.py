@@ -1,5 +1,6 @@
 """Tests for bayespend.data: reading, validating and writing records."""
 
+import dataclasses
 import json
 import re
 import warnings
@@ -197,6 +198,47 @@ def test_degrees_warning(tmp_path):
         record = read_record(path)
     # The warning does not stop the read; values stay as given.
     np.testing.assert_array_equal(record.angles[:, 0], [10, -90])
+
+
+def test_a_time_column_in_milliseconds_is_said_across_rates_and_drives(tmp_path):
+    # Once accepted as it was: a 100 Hz record in ms read as 0.1 Hz over 5000 s.
+    # A family: rates 50-1000 Hz, square or sine drives at 0.2-1.2 Hz, or a
+    # free swing from 5-60 deg, written in ms: each is said.  The same
+    # records in seconds, and true slow rates of 0.5-2 Hz (a swing is
+    # then a few samples: not smooth), are read quietly.
+    from bayespend.data import TimeUnitWarning
+
+    rng = np.random.default_rng(17)
+    said = quiet = 0
+    for case in range(12):
+        rate = float(rng.choice([50.0, 100.0, 250.0, 1000.0]))
+        kind = case % 3
+        if kind == 2:
+            forcing, y0 = None, np.r_[np.deg2rad(rng.uniform(5, 60, 3)), np.zeros(3)]
+        else:
+            wave = bp.SquareWave if kind == 0 else bp.SineWave
+            forcing, y0 = wave(2.0, float(rng.uniform(0.2, 1.2)), 0.163), None
+        times = np.arange(int(4 * rate) + 1) / rate
+        record = bp.synthetic_record(bp.PAPER_PARAMS, forcing, times, y0=y0,
+                                     noise_sd=np.deg2rad(0.1), seed=case)
+        bp.write_record(tmp_path / "s.csv", record)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", TimeUnitWarning)
+            read_record(tmp_path / "s.csv")
+        bp.write_record(tmp_path / "ms.csv", dataclasses.replace(record, times=record.times * 1000))
+        with pytest.warns(TimeUnitWarning, match=r"s apart, yet psi\d moves smoothly.*milliseconds"):
+            read_record(tmp_path / "ms.csv")
+        said += 1
+        slow = float(rng.uniform(0.5, 2.0))  # a true slow rate, Hz
+        coarse = np.arange(int(20 * slow) + 1) / slow
+        record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), coarse,
+                                     noise_sd=np.deg2rad(0.1), seed=case)
+        bp.write_record(tmp_path / "slow.csv", record)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", TimeUnitWarning)
+            read_record(tmp_path / "slow.csv")
+        quiet += 1
+    assert said == quiet == 12
 
 
 def test_a_link_that_turns_over_is_read_quietly(tmp_path):
