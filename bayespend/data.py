@@ -44,8 +44,8 @@ import numpy as np
 
 from ._io import atomic_write
 
-__all__ = ["DegreesWarning", "TimeUnitWarning", "MAX_RECORD_BYTES", "MAX_RECORD_RATE", "Record", "RecordError",
-           "escape_control", "read_record", "write_record"]
+__all__ = ["DegreesWarning", "MAX_RECORD_BYTES", "MAX_RECORD_RATE", "MAX_RECORD_TORQUE", "Record",
+           "RecordError", "TimeUnitWarning", "escape_control", "read_record", "write_record"]
 
 # Relative tolerance on the sampling intervals for a record to count as uniform.
 _UNIFORM_RTOL = 1e-6
@@ -97,6 +97,12 @@ MAX_PLAUSIBLE_RATE = 100.0
 #: times :data:`MAX_PLAUSIBLE_RATE`, so that degrees read as radians (57x too
 #: fast) are still only warned about.
 MAX_RECORD_RATE = 1.0e4
+
+#: Largest drive torque (N m) a record may hold: a laboratory pendulum is
+#: driven with a few N m, a large rig with hundreds; beyond a million is a
+#: damaged value (once 1e300 was read, and the fit failed with a hint
+#: about chaos).
+MAX_RECORD_TORQUE = 1.0e6
 
 #: Largest file :func:`read_record` reads by default (bytes): 200 MB, a
 #: 3-link record of some 2.5 million rows (7 hours at 100 Hz), and some 4 GB
@@ -268,6 +274,7 @@ class Record:
                     f"angles shape {angles.shape}"
                 )
             object.__setattr__(self, name, array)
+        _check_in_code(self)
 
         metadata = {}
         for key, value in dict(self.metadata).items():
@@ -541,6 +548,34 @@ def _too_large(where, size, max_bytes):
             "read to (max_bytes; bayespend --max-record-mb): if it is a record, raise the limit")
 
 
+def _check_in_code(record):
+    """:func:`read_record`'s limits on a record made in code: jumps, rates, torques.
+
+    The same physics as for a file (:func:`_check_plausible`), with the
+    array index in the message instead of the line.
+    """
+    steps = np.diff(record.times)[:, None]
+    jumps = np.abs(np.diff(record.angles, axis=0))
+    bad = np.argwhere(~(jumps <= MAX_RECORD_RATE * steps + 2 * np.pi))
+    if bad.size:
+        pair, k = (int(i) for i in bad[0])
+        raise RecordError(
+            f"Record.angles[{pair + 1}, {k}] is {float(jumps[pair, k]):.3g} rad from "
+            f"angles[{pair}, {k}], {float(steps[pair, 0]):.3g} s away: faster than "
+            f"{MAX_RECORD_RATE:g} rad/s, which no pendulum reaches (a spike or a damaged value)")
+    for name, limit, unit in (("rates", MAX_RECORD_RATE, "rad/s"),
+                              ("torques", MAX_RECORD_TORQUE, "N m")):
+        value = getattr(record, name)
+        if value is None:
+            continue
+        bad = np.argwhere(~(np.abs(value) <= limit))
+        if bad.size:
+            index = tuple(int(i) for i in bad[0])
+            raise RecordError(
+                f"Record.{name}[{index[0]}, {index[1]}] = {float(value[index])!r} {unit} is beyond "
+                f"{limit:g} {unit}, which no pendulum reaches (a spike or a damaged value)")
+
+
 def _check_plausible(where, line_numbers, values, layout, times, angles, rates):
     """Refuse angles that jump, or rates that reach, beyond :data:`MAX_RECORD_RATE`.
 
@@ -741,6 +776,13 @@ def read_record(path, *, n_links=None, max_bytes=MAX_RECORD_BYTES):
         torques = np.zeros_like(angles)
         for k, position in layout["tau"].items():
             torques[:, k - 1] = values[:, position]
+        bad = np.argwhere(~(np.abs(torques) <= MAX_RECORD_TORQUE))
+        if bad.size:
+            row, k = (int(i) for i in bad[0])
+            raise RecordError(
+                f"{where}, line {line_numbers[row]}, column 'tau{k + 1}': "
+                f"{float(torques[row, k])!r} N m is beyond {MAX_RECORD_TORQUE:g} N m, which no "
+                "pendulum's drive reaches (a spike or a damaged value)")
 
     return Record(
         times=times,

@@ -434,3 +434,46 @@ def test_forcing_from_record_reads_columns_then_metadata():
         with pytest.raises(ValueError, match=message):
             bp.forcing_from_record(bp.Record(times=times, angles=angles,
                                              metadata={"forcing": said}))
+
+
+def test_a_damaged_torque_is_refused_in_a_file_and_in_code(tmp_path):
+    # Once read as it was: a tau column with 1e300 in one row, then a fit
+    # that failed with a hint about chaos.
+    times = np.arange(301) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+                                 noise_sd=1e-3, seed=0)
+    torques = np.zeros((times.size, 3))
+    torques[:, 0] = 2.0 * np.sign(np.sin(2 * np.pi * 0.4 * times + 0.163))
+    good = dataclasses.replace(record, torques=torques, metadata={})
+    bp.write_record(tmp_path / "tau.csv", good)
+    np.testing.assert_array_equal(read_record(tmp_path / "tau.csv").torques, torques)
+    lines = (tmp_path / "tau.csv").read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line[:1].isdigit())
+    row = lines[first + 100].split(",")
+    row[4] = "1e300"
+    lines[first + 100] = ",".join(row)
+    (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordError, match=rf"line {first + 101}, column 'tau1': 1e\+300 N m is "
+                                          r"beyond 1e\+06 N m"):
+        read_record(tmp_path / "bad.csv")
+    damaged = torques.copy()
+    damaged[100, 0] = 1e300
+    with pytest.raises(RecordError, match=r"Record.torques\[100, 0\] = 1e\+300 N m is beyond"):
+        dataclasses.replace(good, torques=damaged)
+
+
+def test_a_spike_in_a_record_made_in_code_is_refused_as_in_a_file():
+    # Once checked in files only: Record(...) in code took a 1e6-rad spike.
+    times = np.arange(200) * 0.01
+    angles = np.zeros((200, 2))
+    angles[50, 1] = 1e6
+    with pytest.raises(RecordError, match=r"Record.angles\[50, 1\] is 1e\+06 rad from "
+                                          r"angles\[49, 1\].*faster than 10000 rad/s"):
+        Record(times=times, angles=angles)
+    rates = np.zeros((200, 2))
+    rates[7, 0] = -2e4
+    with pytest.raises(RecordError, match=r"Record.rates\[7, 0\] = -20000.0 rad/s is beyond"):
+        Record(times=times, angles=np.zeros((200, 2)), rates=rates)
+    # A link that turns over fast, as a tracked record's does, is a record.
+    turning = np.cumsum(np.full((200, 2), 0.3), axis=0)
+    assert Record(times=times, angles=turning).n_samples == 200

@@ -172,15 +172,14 @@ def test_a_record_without_motion_is_refused(kind, match):
 
 
 def test_a_record_with_an_absurd_spike_is_refused_not_crashed_on():
-    # A Record built in code is not read_record's to check: a 1e300 overflows
-    # every risk of the window search, which found no window (a TypeError in
-    # the smoother, before).
+    # Once a TypeError in the smoother (a 1e300 overflowed every risk of the
+    # window search); then refused there.  Now a Record built in code is
+    # checked as read_record checks a file, before any start is looked for.
     t = np.arange(0, 10, 0.01)
     angles = np.column_stack([np.sin(t), 0.5 * np.cos(t)])
     angles[250, 0] = 1e300
-    with np.errstate(over="ignore", invalid="ignore"):
-        with pytest.raises(ValueError, match=r"no smoothing window has a finite error: .*1e\+300"):
-            start_from_data(bp.Record(times=t, angles=angles), bp.NoForcing())
+    with pytest.raises(bp.RecordError, match=r"Record.angles\[250, 0\] is 1e\+300 rad"):
+        start_from_data(bp.Record(times=t, angles=angles), bp.NoForcing())
 
 
 def test_too_few_samples_are_refused():
