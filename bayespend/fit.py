@@ -470,21 +470,38 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
         p[index] = z
         return p
 
-    def residual_vector(z):
-        # Levenberg-Marquardt has no bounds and may pass through the prior's
-        # edge on its way (a barrier there traps it); only where exp
-        # overflows or the simulation fails is the misfit made large, so the
-        # solver backs off.
+    def residual_vectors(zs):
+        """Residual vectors at the rows of ``zs`` (shape (k, p)): shape (k, n_res), one batch.
+
+        Levenberg-Marquardt has no bounds and may pass through the prior's
+        edge on its way (a barrier there traps it); only where exp
+        overflows or the simulation fails is the misfit made large, so the
+        solver backs off.
+        """
+        thetas = np.repeat(theta[None, :], len(zs), axis=0)
+        thetas[:, index] = zs
+        out = np.tile(failure, (len(zs), 1))
         with np.errstate(over="ignore"):
-            finite = np.all(np.isfinite(lp.mu(point(z))))
-        if not finite:
-            return failure
-        count[0] += 1
-        predictions, ok = lp.predict(point(z)[None, :])
-        if not ok[0]:
-            return failure
-        return np.concatenate([(e.record.angles - p[0]).ravel()
-                               for e, p in zip(lp.experiments, predictions)])
+            finite = np.all(np.isfinite(lp.mu(thetas)), axis=1)
+        rows = np.flatnonzero(finite)
+        if rows.size:
+            count[0] += rows.size
+            predictions, ok = lp.predict(thetas[rows])
+            good = rows[ok]
+            if good.size:
+                out[good] = np.concatenate([(e.record.angles - p[ok]).reshape(good.size, -1)
+                                            for e, p in zip(lp.experiments, predictions)], axis=1)
+        return out
+
+    def residual_vector(z):
+        return residual_vectors(np.asarray(z, dtype=float)[None, :])[0]
+
+    def jacobian_points(func, points):
+        # SciPy takes the finite-difference Jacobian's shifted points through
+        # this map (its ``workers``; ``func`` wraps residual_vector): they run
+        # as one batch, side by side in the kernel's lanes, instead of one
+        # simulation after another.  SciPy still chooses the steps.
+        return list(residual_vectors(np.array(list(points), dtype=float)))
 
     # SciPy's max_nfev leaves out the simulations of the finite-difference
     # Jacobian, (n + 1) per iteration: the cap is on simulations.
@@ -495,7 +512,7 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
         # trust-region solver needed 3 000-14 000.  The result is put back
         # inside the prior bounds.
         res = least_squares(residual_vector, z0, method="lm", diff_step=1e-5,
-                            max_nfev=solver_evaluations)
+                            max_nfev=solver_evaluations, workers=jacobian_points)
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
@@ -504,7 +521,7 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
         # The trust-region reflective solver keeps every step inside the
         # prior bounds: for a start next to a bound that LM would step past.
         res = least_squares(residual_vector, z0, method="trf", bounds=(lo, hi), diff_step=1e-5,
-                            max_nfev=solver_evaluations)
+                            max_nfev=solver_evaluations, workers=jacobian_points)
         r = residual_vector(res.x)
         z, F, converged = res.x, float(np.sum(r * r)), res.status > 0
         whitening = least_squares_whitening(res) if converged else None
