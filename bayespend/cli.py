@@ -639,9 +639,9 @@ def _cmd_diagnose(args):
 
 
 def _cmd_demo(args):
-    from .demo import run_demo
+    from .demo import QUICK, run_demo
 
-    options = dict(duration=20.0, n_steps=40, extended_steps=0) if args.quick else {}
+    options = QUICK if args.quick else {}
     start = time.perf_counter()
     written = run_demo(args.out, seed=args.seed, progress=not args.quiet, force=args.force,
                        command=args.command_line, **options)
@@ -980,7 +980,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="bayespend-demo", metavar="DIR",
                    help="output folder (default: bayespend-demo)")
     p.add_argument("--quick", action="store_true",
-                   help="20 s of each record and a short chain (about a minute)")
+                   help="every stage on 20 s of each record, with short chains (about a minute)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the start and the sampler")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.add_argument("--force", action="store_true",

@@ -44,13 +44,17 @@ from .rundir import RunFolder, run_identity
 from .sample import ShortChainWarning
 from .simulate import prepare_kernels, simulate
 
-__all__ = ["PLANTED", "run_demo"]
+__all__ = ["PLANTED", "QUICK", "run_demo"]
 
 #: The stand-in's drive: square, q = 2 N m in joint 1, phase 0.163 rad.
 Q, PHASE = 2.0, 0.163
 #: What data/reference was made with (scripts/make_reference_data.py), for
 #: comparing the estimates with the truth.
 PLANTED = {"coulomb_friction[2]": 0.01}
+#: ``bayespend demo --quick``: every stage, on 20 s of each record with short
+#: chains (about a minute after the compilation).  CI runs the demo so before
+#: its tests (.ci/run), and tests/test_demo.py runs it so when CI has not.
+QUICK = {"duration": 20.0, "n_steps": 40, "extended_steps": 20}
 #: Spread of the rough start: each entry of mu off by a factor up to 1.25.
 START_SPREAD = 0.25
 

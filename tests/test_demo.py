@@ -9,21 +9,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bayespend.demo import run_demo
+from bayespend.demo import QUICK, run_demo
 
 
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    # CI runs the full demo as its main job just before the tests (.ci/run)
+@pytest.fixture(scope="module", params=["quick", pytest.param("full", marks=pytest.mark.slow)])
+def demo(request, tmp_path_factory):
+    """A finished demo: ``--quick`` in the fast tier, the README's full one in the slow tier."""
+    # CI runs the quick demo as its main job just before the tests (.ci/run)
     # and names its folder here: check that run instead of a second one.
     finished = os.environ.get("BAYESPEND_DEMO_DIR")
-    if finished:
+    if finished and request.param == "quick":
         out = Path(finished)
         assert (out / "summary.md").is_file(), f"BAYESPEND_DEMO_DIR={finished} holds no finished demo"
         return out, None
     out = tmp_path_factory.mktemp("demo")
-    # The CLI's --quick settings: 20 s of each record, a 40-step chain.
-    written = run_demo(out, duration=20.0, n_steps=40, extended_steps=20, progress=False)
+    written = run_demo(out, progress=False, **(QUICK if request.param == "quick" else {}))
     return out, written
 
 

@@ -18,9 +18,12 @@ def test_readme_opens_with_install_and_test_commands():
 
 
 def test_ci_runs_exactly_the_readme_commands():
+    # The main job with --quick (every stage, short records): the full demo
+    # is three of CI's ten minutes, and the slow tier runs it.
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
-    for command in readme_commands():
-        assert command in ci, command
+    run, test = readme_commands()
+    assert run.replace("bayespend demo ", "bayespend demo --quick ") in ci, run
+    assert test in ci, test
 
 
 def test_the_readme_lists_the_exit_codes_of_bayespend_help():
