@@ -446,6 +446,13 @@ def least_squares_whitening(res):
     return factor if np.all(np.isfinite(factor)) else None
 
 
+#: Relative step of the least-squares stages' finite-difference Jacobian
+#: (SciPy's ``diff_step``): the misfit's curvature over it is far below its
+#: slope, and the simulations' rounding (1e-10 rad over 10 s) far below the
+#: change of the angles it makes.
+JACOBIAN_STEP = 1e-5
+
+
 def _stage(lp, values, method, max_evaluations, *, whitening=None):
     """One local optimisation of F on ``lp``.
 
@@ -496,12 +503,23 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
     def residual_vector(z):
         return residual_vectors(np.asarray(z, dtype=float)[None, :])[0]
 
-    def jacobian_points(func, points):
-        # SciPy takes the finite-difference Jacobian's shifted points through
-        # this map (its ``workers``; ``func`` wraps residual_vector): they run
-        # as one batch, side by side in the kernel's lanes, instead of one
-        # simulation after another.  SciPy still chooses the steps.
-        return list(residual_vectors(np.array(list(points), dtype=float)))
+    def jacobian(z, bounded=False):
+        # Forward differences with SciPy's steps for diff_step (relative to
+        # |z|; backward where a bounded step would leave the box).  The point
+        # and its shifted copies run as one batch, side by side in the
+        # kernel's lanes: one path for all of them.  (SciPy's own loop would
+        # take f(z) from a batch of one, the scalar kernel, whose rounding
+        # differs from the lanes': over a chaotic record, divided by the
+        # step, that is noise in J.)
+        sign = np.where(z >= 0, 1.0, -1.0)
+        h = JACOBIAN_STEP * sign * np.abs(z)
+        h = np.where((z + h) - z == 0, np.sqrt(np.finfo(float).eps) * sign
+                     * np.maximum(1.0, np.abs(z)), h)
+        if bounded:
+            h = np.where((z + h > hi) & (z - h >= lo), -h, h)
+        shifted = z + np.diag(h)
+        r = residual_vectors(np.vstack([z, shifted]))
+        return ((r[1:] - r[0]) / (np.diag(shifted) - z)[:, None]).T
 
     # SciPy's max_nfev leaves out the simulations of the finite-difference
     # Jacobian, (n + 1) per iteration: the cap is on simulations.
@@ -511,8 +529,8 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
         # simulations for the whole continuation where the bounded
         # trust-region solver needed 3 000-14 000.  The result is put back
         # inside the prior bounds.
-        res = least_squares(residual_vector, z0, method="lm", diff_step=1e-5,
-                            max_nfev=solver_evaluations, workers=jacobian_points)
+        res = least_squares(residual_vector, z0, jac=jacobian, method="lm",
+                            max_nfev=solver_evaluations)
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
@@ -520,8 +538,8 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
     elif method == "bounded-least-squares":
         # The trust-region reflective solver keeps every step inside the
         # prior bounds: for a start next to a bound that LM would step past.
-        res = least_squares(residual_vector, z0, method="trf", bounds=(lo, hi), diff_step=1e-5,
-                            max_nfev=solver_evaluations, workers=jacobian_points)
+        res = least_squares(residual_vector, z0, jac=lambda z: jacobian(z, bounded=True),
+                            method="trf", bounds=(lo, hi), max_nfev=solver_evaluations)
         r = residual_vector(res.x)
         z, F, converged = res.x, float(np.sum(r * r)), res.status > 0
         whitening = least_squares_whitening(res) if converged else None

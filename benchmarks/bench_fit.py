@@ -7,8 +7,8 @@ every entry of mu off by a factor up to 1.1 (seeded).  Measured, in one
 process, median of ``--repeats`` after a warm-up:
 
 - :func:`bayespend.fit` with Levenberg-Marquardt on the whole record (no
-  continuation, no final Nelder-Mead): the Jacobian's shifted points run as
-  one batch of simulations, in the kernel's lanes;
+  continuation, no final Nelder-Mead): the Jacobian's point and its shifted
+  copies run as one batch of simulations, in the kernel's lanes;
 - the baseline a competent user would write: :func:`scipy.optimize.least_squares`
   (``method="lm"``, the same ``diff_step`` and the same log coordinates) on
   residuals from :func:`bayespend.simulate`, one simulation per call.

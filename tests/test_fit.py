@@ -106,6 +106,31 @@ def test_multi_start_and_nelder_mead_on_a_small_problem():
     np.testing.assert_allclose(laplace_covariance(lp, result.theta), result.covariance, rtol=1e-8)
 
 
+def test_the_batched_jacobian_reaches_the_optimum_of_scipys_own_loop():
+    # fit's least-squares stage builds its finite-difference Jacobian from one
+    # batch of simulations (the lanes); least_squares over bp.simulate, with
+    # SciPy's own 2-point differences at the same step, is what a user would
+    # write.  Both stop at ftol = 1e-8 of F, so F agrees to about that and
+    # mu to a small part of its standard error (a wrong column, a wrong step
+    # or sign, costs whole standard errors).
+    from scipy.optimize import least_squares
+
+    times = np.arange(1001) * 0.01
+    record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=5)
+    start = bp.PAPER_PARAMS * np.exp(np.random.default_rng(5).uniform(-0.1, 0.1, 12))
+    lp = LogPosterior(Experiment(record, DRIVE))
+    ours = fit(lp, dict(zip(bp.PARAM_NAMES, start)), continuation=False, final_nelder_mead=False)
+
+    def residuals(z):
+        return (record.angles - bp.simulate(np.exp(z), DRIVE, times).angles).ravel()
+
+    theirs = least_squares(residuals, np.log(start), method="lm", diff_step=1e-5)
+    assert ours.converged and theirs.status > 0
+    assert abs(ours.F - np.sum(theirs.fun ** 2)) < 1e-6 * ours.F
+    sd = np.sqrt(np.diag(ours.covariance))[:12]
+    assert np.all(np.abs(np.log(ours.mu) - theirs.x) < 0.05 * sd)
+
+
 @pytest.mark.parametrize("method", ["least-squares", "bounded-least-squares"])
 def test_max_evaluations_caps_simulations_jacobians_included(method):
     # SciPy's max_nfev leaves out the (n + 1) simulations of each
