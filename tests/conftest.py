@@ -4,10 +4,60 @@ The drives are immutable and the records are made read-only, so the costly
 ones are built once per session; a test that needs to change one copies it.
 """
 
+import hashlib
+import os
+import pickle
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import bayespend as bp
+from bayespend.simulate import set_batch_threads
+
+# One core per test worker: pytest-xdist runs a worker per core already, and
+# a batch kernel's second thread would only contend with the other worker.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    set_batch_threads(1)
+
+
+# The SciPy reference path, remembered across test runs when
+# BAYESPEND_REFERENCE_CACHE names a folder (.ci/run: the plain pass stores, the
+# rounding-probe pass reads; docs/design.md, "Rounding").  The probe moves
+# only the fast path, so the probe pass would compute the same references
+# again: a sixth of its time.  A result is keyed by the exact bytes of its
+# inputs and of the package's source, so it is never stale; a call that
+# raises, or whose inputs cannot be pickled, is not remembered.
+REFERENCE_CACHE_VARIABLE = "BAYESPEND_REFERENCE_CACHE"
+
+
+def _remember_references(folder):
+    module = sys.modules["bayespend.simulate"]  # the package's name `simulate` is the function
+    compute = module._simulate_scipy
+    package = Path(module.__file__).parent
+    source = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(package.rglob("*.py"))))
+
+    def remembered(*args):
+        try:
+            key = hashlib.sha256(source.digest() + pickle.dumps(args)).hexdigest()
+        except (pickle.PicklingError, AttributeError, TypeError):
+            return compute(*args)
+        path = folder / f"{key}.pickle"
+        if path.exists():
+            return pickle.loads(path.read_bytes())
+        result = compute(*args)
+        partial = path.with_suffix(f".{os.getpid()}.partial")
+        partial.write_bytes(pickle.dumps(result))
+        os.replace(partial, path)  # whole or absent for the other worker
+        return result
+
+    folder.mkdir(parents=True, exist_ok=True)
+    module._simulate_scipy = remembered
+
+
+if os.environ.get(REFERENCE_CACHE_VARIABLE):
+    _remember_references(Path(os.environ[REFERENCE_CACHE_VARIABLE]))
 
 #: The reference study's square drive: q = 2 N m on joint 1, initial phase 0.163 rad.
 REFERENCE_Q = 2.0
