@@ -13,6 +13,8 @@ to the reference.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -481,20 +483,38 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     return BatchSimulationResult(times, angles, rates, status, n_rhs, exts)
 
 
+#: Seconds after which prepare_kernels takes the scalar kernel's first call
+#: for a compilation (a load from numba's cache takes well under one).
+COMPILING_AFTER = 2.0
+#: What a helper process runs to compile (or load) the lanes kernel.
+_LANES_COMMAND = "from bayespend.simulate import _prepare_lanes; _prepare_lanes()"
+
+
+def _prepare_scalar():
+    simulate(PAPER_PARAMS, SquareWave(2.0, 0.4, 0.0), np.arange(3) * 0.01)
+
+
+def _prepare_lanes():
+    simulate_batch(np.tile(PAPER_PARAMS, (2, 1)), SquareWave(2.0, 0.4, 0.0), np.arange(3) * 0.01)
+
+
 def prepare_kernels(*, notice=None, after=10.0) -> float:
     """Compile the fast path's kernels, or load them from numba's cache, before any real work.
 
-    The first simulation after an installation compiles them (about a
-    minute on two cores, silent), the first in each later process loads
-    them (a fraction of a second).  A long command does this first, so
-    that what it says about its stages is about the stages.
+    The first simulation after an installation compiles them (half a
+    minute to a minute on two cores, silent), the first in each later
+    process loads them (a fraction of a second).  A long command does this
+    first, so that what it says about its stages is about the stages.
+    When the first kernel is still compiling after :data:`COMPILING_AFTER`
+    seconds, the second compiles meanwhile in a helper process, on another
+    core, and this process then loads it from numba's cache: 33 -> 20 s
+    on two cores.
 
     Parameters
     ----------
     notice : callable, optional
         Called once, with no argument, if this is still running after
-        ``after`` seconds: it is compiling.  (Loading takes well under a
-        second, a compilation tens of seconds.)
+        ``after`` seconds: it is compiling.
     after : float
 
     Returns
@@ -503,17 +523,37 @@ def prepare_kernels(*, notice=None, after=10.0) -> float:
         Seconds taken.
     """
     timer = threading.Timer(after, notice) if notice is not None else None
-    if timer is not None:
-        timer.daemon = True
-        timer.start()
+    helper = []
+
+    def compile_lanes_beside():
+        # A plain interpreter, not multiprocessing: a spawned child would
+        # import the caller's main script again.
+        helper.append(subprocess.Popen([sys.executable, "-c", _LANES_COMMAND],
+                                       stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL))
+
+    beside = threading.Timer(COMPILING_AFTER, compile_lanes_beside) \
+        if (os.cpu_count() or 1) > 1 else None
+    for t in (timer, beside):
+        if t is not None:
+            t.daemon = True
+            t.start()
     start = time.perf_counter()
     try:
-        drive, times = SquareWave(2.0, 0.4, 0.0), np.arange(3) * 0.01
-        simulate(PAPER_PARAMS, drive, times)  # the scalar kernel
-        simulate_batch(np.tile(PAPER_PARAMS, (2, 1)), drive, times)  # the lanes
+        _prepare_scalar()
+        if beside is not None:
+            beside.cancel()
+            beside.join()
+        for process in helper:
+            process.wait()  # its failure costs nothing: the lanes then compile here
+        _prepare_lanes()
     finally:
         if timer is not None:
             timer.cancel()
+        for process in helper:
+            if process.poll() is None:  # interrupted: no orphan compiling on
+                process.kill()
+                process.wait()
     return time.perf_counter() - start
 
 

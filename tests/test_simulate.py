@@ -395,3 +395,27 @@ def test_prepare_kernels_says_so_only_when_it_takes_long(monkeypatch):
     monkeypatch.setattr(module, "simulate", compiling)
     assert module.prepare_kernels(notice=lambda: said.append(1), after=0.05) >= 0.3
     assert said == [1]
+
+
+def test_prepare_kernels_compiles_the_lanes_beside_a_slow_first_kernel(monkeypatch, tmp_path):
+    # A first kernel still running after COMPILING_AFTER is compiling: the
+    # lanes kernel then compiles in a helper process meanwhile (33 -> 20 s
+    # after an installation, on two cores).  Here the first call is slowed
+    # to 0.5 s past a threshold of 0.05 s, and the helper's command is
+    # replaced by one that leaves a file; a fast first call starts none.
+    import importlib
+    import time
+
+    module = importlib.import_module("bayespend.simulate")
+    real = module.simulate
+    mark = tmp_path / "helper-ran"
+    monkeypatch.setattr(module, "_LANES_COMMAND", f"open({str(mark)!r}, 'w').close()")
+    monkeypatch.setattr(module, "COMPILING_AFTER", 0.05)
+    monkeypatch.setattr(module, "simulate", lambda *a, **k: (time.sleep(0.5), real(*a, **k))[1])
+    module.prepare_kernels()
+    assert mark.exists()
+    mark.unlink()
+    monkeypatch.setattr(module, "simulate", real)
+    monkeypatch.setattr(module, "COMPILING_AFTER", 2.0)
+    module.prepare_kernels()
+    assert not mark.exists()
