@@ -33,7 +33,7 @@ from ._io import atomic_write, write_json
 from .rundir import (PosteriorSettings, RunFolder, check_output_folder, posterior_from_settings,
                      run_identity)
 from .sample import ChainWriteError
-from .simulate import check_budget, prepare_kernels
+from .simulate import COMPILING_NOTICE, check_budget, prepare_kernels
 
 __all__ = ["build_parser", "main"]
 
@@ -464,8 +464,6 @@ def _cmd_convert(args):
     return 0
 
 
-#: Said when the first simulation of an installation is still compiling after 10 s.
-COMPILING = "compiling the simulator (once per installation: about a minute on two cores) ..."
 
 
 def _note(line):
@@ -477,7 +475,7 @@ def _posterior(settings, args, *, note=None):
     """The posterior of ``settings``; a record with no motion to identify is refused at once."""
     from .start import StillRecordError
 
-    prepare_kernels(notice=lambda: _note(COMPILING))
+    prepare_kernels(notice=lambda: _note(COMPILING_NOTICE))
     try:
         # With --start, posterior_from_settings refuses such a record itself
         # (bayespend.fit.check_fittable); without, the start from the data does.

@@ -42,7 +42,7 @@ from .report_page import Bullets, Image, Section, write_page
 from ._io import atomic_write
 from .rundir import RunFolder, run_identity
 from .sample import ShortChainWarning
-from .simulate import prepare_kernels, simulate
+from .simulate import COMPILING_NOTICE, prepare_kernels, simulate
 
 __all__ = ["PLANTED", "QUICK", "run_demo"]
 
@@ -130,8 +130,7 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
         "extended_steps": int(extended_steps), "seed": seed}, command=command)
     folder.prepare(identity, force=force)
     folder.write_identity(identity)
-    prepare_kernels(notice=lambda: _say(progress, "compiling the simulator (once per "
-                                                  "installation: about a minute on two cores) ..."))
+    prepare_kernels(notice=lambda: _say(progress, COMPILING_NOTICE))
     rng = np.random.default_rng(seed)
     start = PAPER_PARAMS * np.exp(rng.uniform(-1, 1, PAPER_PARAMS.size) * np.log1p(START_SPREAD))
     _say(progress, f"[1/5] fitting 12 parameters to {len(records)} records of {duration:g} s "

@@ -486,6 +486,8 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
 #: Seconds after which prepare_kernels takes the scalar kernel's first call
 #: for a compilation (a load from numba's cache takes well under one).
 COMPILING_AFTER = 2.0
+#: What the long commands say when the kernels are still compiling after 10 s.
+COMPILING_NOTICE = "compiling the simulator (once per installation: about half a minute on two cores) ..."
 #: What a helper process runs to compile (or load) the lanes kernel.
 _LANES_COMMAND = "from bayespend.simulate import _prepare_lanes; _prepare_lanes()"
 
