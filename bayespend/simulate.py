@@ -509,8 +509,8 @@ def prepare_kernels(*, notice=None, after=10.0) -> float:
     first, so that what it says about its stages is about the stages.
     When the first kernel is still compiling after :data:`COMPILING_AFTER`
     seconds, the second compiles meanwhile in a helper process, on another
-    core, and this process then loads it from numba's cache: 33 -> 20 s
-    on two cores.
+    core, and this process then loads it from numba's cache: 33 -> 18 s
+    here, on two cores.
 
     Parameters
     ----------
@@ -530,9 +530,12 @@ def prepare_kernels(*, notice=None, after=10.0) -> float:
     def compile_lanes_beside():
         # A plain interpreter, not multiprocessing: a spawned child would
         # import the caller's main script again.
-        helper.append(subprocess.Popen([sys.executable, "-c", _LANES_COMMAND],
-                                       stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                       stderr=subprocess.DEVNULL))
+        try:
+            helper.append(subprocess.Popen([sys.executable, "-c", _LANES_COMMAND],
+                                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                           stderr=subprocess.DEVNULL))
+        except OSError:  # no interpreter to start (an embedded one): the lanes compile here
+            pass
 
     beside = threading.Timer(COMPILING_AFTER, compile_lanes_beside) \
         if (os.cpu_count() or 1) > 1 else None
@@ -545,13 +548,16 @@ def prepare_kernels(*, notice=None, after=10.0) -> float:
         _prepare_scalar()
         if beside is not None:
             beside.cancel()
-            beside.join()
+            beside.join()  # started or not, settled
         for process in helper:
             process.wait()  # its failure costs nothing: the lanes then compile here
         _prepare_lanes()
     finally:
-        if timer is not None:
-            timer.cancel()
+        for t in (timer, beside):
+            if t is not None:
+                t.cancel()
+        if beside is not None:
+            beside.join()  # no helper started after this
         for process in helper:
             if process.poll() is None:  # interrupted: no orphan compiling on
                 process.kill()
