@@ -27,16 +27,17 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 # rounding-probe pass reads; docs/design.md, "Rounding").  The probe moves
 # only the fast path, so the probe pass would compute the same references
 # again: a sixth of its time.  A result is keyed by the exact bytes of its
-# inputs and of the package's source, so it is never stale; a call that
-# raises, or whose inputs cannot be pickled, is not remembered.
+# inputs and of the package's and the tests' source, so it is never stale; a
+# call that raises, or whose inputs cannot be pickled, is not remembered.
 REFERENCE_CACHE_VARIABLE = "BAYESPEND_REFERENCE_CACHE"
 
 
 def _remember_references(folder):
     module = sys.modules["bayespend.simulate"]  # the package's name `simulate` is the function
     compute = module._simulate_scipy
-    package = Path(module.__file__).parent
-    source = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(package.rglob("*.py"))))
+    # The tests' own files too: a term or forcing a test defines is pickled by name.
+    files = [*Path(module.__file__).parent.rglob("*.py"), *Path(__file__).parent.rglob("*.py")]
+    source = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(files)))
 
     def remembered(*args):
         try:
