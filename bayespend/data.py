@@ -548,6 +548,12 @@ def _too_large(where, size, max_bytes):
             "read to (max_bytes; bayespend --max-record-mb): if it is a record, raise the limit")
 
 
+def _first_beyond(values, limit):
+    """Index (row, column) of the first entry of ``values`` not within ``limit`` (NaN included), or None."""
+    bad = np.argwhere(~(np.abs(values) <= limit))
+    return tuple(int(i) for i in bad[0]) if bad.size else None
+
+
 def _check_in_code(record):
     """:func:`read_record`'s limits on a record made in code: jumps, rates, torques.
 
@@ -568,9 +574,8 @@ def _check_in_code(record):
         value = getattr(record, name)
         if value is None:
             continue
-        bad = np.argwhere(~(np.abs(value) <= limit))
-        if bad.size:
-            index = tuple(int(i) for i in bad[0])
+        index = _first_beyond(value, limit)
+        if index is not None:
             raise RecordError(
                 f"Record.{name}[{index[0]}, {index[1]}] = {float(value[index])!r} {unit} is beyond "
                 f"{limit:g} {unit}, which no pendulum reaches (a spike or a damaged value)")
@@ -604,9 +609,9 @@ def _check_plausible(where, line_numbers, values, layout, times, angles, rates):
             f"{float(steps[pair, 0]):.3g} s away: faster than {MAX_RECORD_RATE:g} rad/s, which no "
             "pendulum reaches (a spike or a damaged value)")
     if rates is not None:
-        bad = np.argwhere(~(np.abs(rates) <= MAX_RECORD_RATE))
-        if bad.size:
-            row, k = (int(i) for i in bad[0])
+        index = _first_beyond(rates, MAX_RECORD_RATE)
+        if index is not None:
+            row, k = index
             raise RecordError(
                 f"{where}, line {line_numbers[row]}, column 'omega{k + 1}': "
                 f"{float(rates[row, k])!r} rad/s is beyond {MAX_RECORD_RATE:g} rad/s, which no "
@@ -776,9 +781,9 @@ def read_record(path, *, n_links=None, max_bytes=MAX_RECORD_BYTES):
         torques = np.zeros_like(angles)
         for k, position in layout["tau"].items():
             torques[:, k - 1] = values[:, position]
-        bad = np.argwhere(~(np.abs(torques) <= MAX_RECORD_TORQUE))
-        if bad.size:
-            row, k = (int(i) for i in bad[0])
+        index = _first_beyond(torques, MAX_RECORD_TORQUE)
+        if index is not None:
+            row, k = index
             raise RecordError(
                 f"{where}, line {line_numbers[row]}, column 'tau{k + 1}': "
                 f"{float(torques[row, k])!r} N m is beyond {MAX_RECORD_TORQUE:g} N m, which no "
