@@ -2,9 +2,16 @@
 
 __version__ = "0.1.0"
 
-from .data import DegreesWarning, Record, RecordError, TimeUnitWarning, read_record, write_record
-from .extensions import EXTENSION_NAMES, Effect, Extensions
-from .forcing import (
+from .data.record import (
+    DegreesWarning,
+    Record,
+    RecordError,
+    TimeUnitWarning,
+    read_record,
+    write_record,
+)
+from .model.extensions import EXTENSION_NAMES, Effect, Extensions
+from .model.forcing import (
     Forcing,
     NoForcing,
     PeriodicDrive,
@@ -14,7 +21,7 @@ from .forcing import (
     forcing_from_dict,
     forcing_from_record,
 )
-from .model import (
+from .model.parameters import (
     GRAVITY,
     PAPER_PARAMS,
     PARAM_NAMES,
@@ -30,20 +37,20 @@ from .model import (
     physical_to_params,
     recoverable_combinations,
 )
-from .simulate import BatchSimulationResult, SimulationResult, simulate, simulate_batch
-from .synthetic import synthetic_record
-from .noise import NoiseModel
-from .start import StartEstimate, start_from_data
-from .likelihood import Experiment, LogPosterior
-from .fit import FitResult, fit
-from .sample import SampleResult, sample
-from .workflow import inference_data, sample_from_fit
-from .rundir import PosteriorSettings, RunFolder, RunFolderError, posterior_from_settings
-from .identifiability import Identifiability, analyse
-from .residuals import ResidualAnalysis, analyse_residuals
-from .discrepancy import Cause, Diagnosis, diagnose
-from .chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
-from .datasets import real_record, reference_record
+from .simulation.simulate import BatchSimulationResult, SimulationResult, simulate, simulate_batch
+from .simulation.synthetic import synthetic_record
+from .inference.noise import NoiseModel
+from .inference.start import StartEstimate, start_from_data
+from .inference.likelihood import Experiment, LogPosterior
+from .inference.fit import FitResult, fit
+from .sampling.sample import SampleResult, sample
+from .sampling.workflow import inference_data, sample_from_fit
+from .app.rundir import PosteriorSettings, RunFolder, RunFolderError, posterior_from_settings
+from .analysis.identifiability import Identifiability, analyse
+from .analysis.residuals import ResidualAnalysis, analyse_residuals
+from .analysis.discrepancy import Cause, Diagnosis, diagnose
+from .simulation.chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
+from .data.datasets import real_record, reference_record
 
 __all__ = [
     "BatchSimulationResult",

@@ -3,7 +3,7 @@
 Every file the package writes goes through :func:`atomic_write`, so that an
 interrupted run leaves the old file or the new one, never half of one.
 
-A folder bayespend writes results into (a run folder, :mod:`bayespend.rundir`)
+A folder bayespend writes results into (a run folder, :mod:`bayespend.app.rundir`)
 holds a manifest, :data:`MANIFEST`: the names of the files and folders
 bayespend wrote there.  :func:`atomic_write` adds a name to it before the
 file is written, and refuses to replace a file the manifest of its folder

@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 import bayespend as bp
-from bayespend.discrepancy import diagnose
-from bayespend.fit import fit
-from bayespend.likelihood import Experiment, LogPosterior
+from bayespend.analysis.discrepancy import diagnose
+from bayespend.inference.fit import fit
+from bayespend.inference.likelihood import Experiment, LogPosterior
 
 PLANTED = {"coulomb_friction": [0.0, 0.015, 0.0], "sensor_offset": [0.0, 0.0, 0.004],
            "forcing_lag": 0.02}

@@ -69,7 +69,7 @@ def column_record():
 
 
 def column_case():
-    from bayespend.fit import fit
+    from bayespend.inference.fit import fit
 
     record = column_record()
     drive = bp.forcing_from_record(record)

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 import bayespend as bp
-from bayespend.fit import fit
-from bayespend.likelihood import record_states
-from bayespend.windows import choose_window
+from bayespend.inference.fit import fit
+from bayespend.inference.likelihood import record_states
+from bayespend.inference.windows import choose_window
 
 TRAIN_FRACTION = 0.75
 STRETCH = 1.0

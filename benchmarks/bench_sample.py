@@ -28,11 +28,11 @@ import warnings
 import numpy as np
 
 import bayespend as bp
-from bayespend.fit import fit
-from bayespend.likelihood import Experiment, LogPosterior
-from bayespend.posterior import summary, to_inference_data
-from bayespend.sample import ShortChainWarning, sample
-from bayespend.workflow import sample_from_fit
+from bayespend.inference.fit import fit
+from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.sampling.posterior import summary, to_inference_data
+from bayespend.sampling.sample import ShortChainWarning, sample
+from bayespend.sampling.workflow import sample_from_fit
 
 CHUNK = 200
 

@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 import bayespend as bp
-from bayespend.posterior import ess_bulk
-from bayespend.sample import ShortChainWarning
-from bayespend.workflow import sample_from_fit
+from bayespend.sampling.posterior import ess_bulk
+from bayespend.sampling.sample import ShortChainWarning
+from bayespend.sampling.workflow import sample_from_fit
 
 TARGET_SECONDS = 60.0
 ESS_RANGE = (1000.0, 3000.0)

@@ -25,7 +25,7 @@ every 0.01 s (10 001 samples).  Measured, in one process:
   batch's time per simulation per core (column "vs batch"; "vs fast" is the
   ratio to one call of the fast path);
 - the same through the package's own NumPy model functions
-  (:func:`bayespend.model.mass_matrix`, :func:`~bayespend.model.generalized_forces`,
+  (:func:`bayespend.model.parameters.mass_matrix`, :func:`~bayespend.model.parameters.generalized_forces`,
   which unpack ``mu`` at every call): slower, shown for comparison only;
 - the tight reference, ``simulate(..., backend="scipy")``: DOP853 at
   rtol = atol = 1e-12, piecewise between the switches; timed once.
@@ -60,10 +60,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import bayespend as bp
-from bayespend import _kernels
+from bayespend.simulation import _kernels
 from timing import machine, median_time
-from bayespend.model import generalized_forces, mass_matrix
-from bayespend.simulate import DEFAULT_MAX_STEP
+from bayespend.model.parameters import generalized_forces, mass_matrix
+from bayespend.simulation.simulate import DEFAULT_MAX_STEP
 
 Q, FREQ, PHASE = 2.0, 0.4, 0.163
 DURATION, DT = 100.0, 0.01
@@ -82,8 +82,8 @@ def _deviation_deg(angles, reference):
 
 def user_solve_ivp(mu, t, method, rtol, atol):
     """What a user writes: matrices unpacked once, ``np.linalg.solve`` in the RHS."""
-    B, N, M, c = bp.model.unpack_params(mu)
-    C = bp.model.damping_matrix(c)
+    B, N, M, c = bp.model.parameters.unpack_params(mu)
+    C = bp.model.parameters.damping_matrix(c)
     diag = np.diag(B)
 
     def rhs(time_, y):
@@ -175,7 +175,7 @@ def run(repeats, batch):
         _log(f"user-style solve_ivp {method} ...")
         seconds, cpu, (angles, nfev) = timed(lambda: user_solve_ivp(mu, t, method, rtol, atol), 1)
         add(key, f"user solve_ivp {method} {rtol:g}", seconds, angles, nfev, cpu=cpu)
-    _log("solve_ivp RK45 through bayespend.model ...")
+    _log("solve_ivp RK45 through bayespend.model.parameters ...")
     seconds, cpu, (angles, nfev) = timed(lambda: naive_solve_ivp(mu, t, "RK45", 1e-6, 1e-9), 1)
     add("rk45_model", "model-fn solve_ivp RK45 1e-6", seconds, angles, nfev, cpu=cpu)
 

@@ -1,11 +1,11 @@
-"""Speed and accuracy of the start for mu from the data alone (bayespend.start).
+"""Speed and accuracy of the start for mu from the data alone (bayespend.inference.start).
 
 The record: the triple pendulum with :data:`bayespend.PAPER_PARAMS`, driven
 from rest by the square torque ``2 sign(sin(2 pi 0.4 t + 0.163))`` N m in
 joint 1, sampled for 100 s every 1 ms (100 000 samples) with 0.1 deg of
 white angle noise.  Measured, in one process:
 
-- :func:`bayespend.start.start_from_data` on it: median of ``--repeats``
+- :func:`bayespend.inference.start.start_from_data` on it: median of ``--repeats``
   calls after a warm-up call;
 - the baseline a competent user would write instead: rates and
   accelerations by :func:`numpy.gradient` twice, the pointwise equations of
@@ -34,8 +34,8 @@ import numpy as np
 
 import bayespend as bp
 from timing import machine, median_time
-from bayespend.model import joint_to_generalized
-from bayespend.start import start_from_data
+from bayespend.model.parameters import joint_to_generalized
+from bayespend.inference.start import start_from_data
 
 Q, FREQ, PHASE = 2.0, 0.4, 0.163
 DURATION, DT = 100.0, 0.001

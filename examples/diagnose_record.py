@@ -13,7 +13,7 @@ import argparse
 import time
 
 import bayespend as bp
-from bayespend.report import write_diagnosis
+from bayespend.report.pages import write_diagnosis
 
 
 def stand_in(duration):

@@ -1,7 +1,7 @@
 """Fit one record of the driven triple pendulum: optimum, Laplace sd, a short emcee run.
 
 By default the shipped synthetic stand-in of the reference experiment at 0.6 Hz
-(``bayespend.datasets.reference_record(0.6)``: square drive q = 2 N m, phase
+(``bayespend.data.datasets.reference_record(0.6)``: square drive q = 2 N m, phase
 0.163 rad, 300 s at 100 Hz, angle noise 0.1 deg).  Any record in the bayespend
 CSV format can be given instead::
 
@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 
 import bayespend as bp
-from bayespend import datasets
-from bayespend.identifiability import run_length_warning
-from bayespend.posterior import save, summary
-from bayespend.residuals import analyse_residuals
-from bayespend.sample import ShortChainWarning
+from bayespend.data import datasets
+from bayespend.analysis.identifiability import run_length_warning
+from bayespend.sampling.posterior import save, summary
+from bayespend.analysis.residuals import analyse_residuals
+from bayespend.sampling.sample import ShortChainWarning
 
 
 def drive_of(record, q, freq, phase):
@@ -139,7 +139,7 @@ def main(argv=None):
         print(f"  {line}")
 
     # -- plots -----------------------------------------------------------------------------------
-    from bayespend import plots
+    from bayespend.report import plots
 
     draws = samples.flat_samples()
     natural = np.where(lp.log_scale, np.exp(draws), draws)

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 import bayespend as bp
-from bayespend import datasets
-from bayespend.residuals import noise_floor
+from bayespend.data import datasets
+from bayespend.data.noise_floor import noise_floor
 
 
 def drive_of(record, q, freq, phase):
@@ -125,8 +125,8 @@ def main(argv=None):
 
     # -- optional: emcee on the joint posterior --------------------------------------------------
     if args.steps > 0:
-        from bayespend.posterior import summary
-        from bayespend.sample import ShortChainWarning
+        from bayespend.sampling.posterior import summary
+        from bayespend.sampling.sample import ShortChainWarning
 
         chain_path = args.out / "chain.h5"
         with warnings.catch_warnings():

@@ -1,6 +1,6 @@
 """Fit the real triple pendulum's free swing and ask what the recording determines.
 
-The recording (``bayespend.datasets.real_record(3)``, MultiArm-Pendulum
+The recording (``bayespend.data.datasets.real_record(3)``, MultiArm-Pendulum
 benchmark, MIT licence) is a real three-link pendulum released and left to
 swing, angles logged at 1 kHz by optical encoders.  No torque acts on it::
 
@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 import bayespend as bp
-from bayespend import datasets
-from bayespend.fit import fisher_information
-from bayespend.identifiability import analyse, laplace_draws
-from bayespend.residuals import analyse_residuals
+from bayespend.data import datasets
+from bayespend.inference.fit import fisher_information
+from bayespend.analysis.identifiability import analyse, laplace_draws
+from bayespend.analysis.residuals import analyse_residuals
 
 
 def main(argv=None):
@@ -80,7 +80,7 @@ def main(argv=None):
 
     # -- the scale degeneracy, shown by simulation --------------------------------------------
     experiment = bp.Experiment(record, bp.NoForcing(), initial_state="record")
-    y0 = bp.likelihood.state_from_record(record)
+    y0 = bp.inference.likelihood.state_from_record(record)
     base = bp.simulate(bp.PAPER_PARAMS, None, record.times, y0=y0)
     scaled = bp.simulate(3.0 * bp.PAPER_PARAMS, None, record.times, y0=y0)
     gap = np.rad2deg(np.max(np.abs(base.angles - scaled.angles)))
@@ -112,7 +112,7 @@ def main(argv=None):
     (args.out / "identifiability.json").write_text(json.dumps(ident.to_dict(), indent=2))
     (args.out / "identifiability.md").write_text("\n".join(ident.summary_lines()) + "\n")
     print("\nidentifiability (draws from the Laplace approximation):")
-    for kind in bp.identifiability.CLASSES:
+    for kind in bp.analysis.identifiability.CLASSES:
         members = [n for n in ident.names if ident.classes[n] == kind]
         print(f"  {kind.replace('_', ' '):>16}: {', '.join(members) or '-'}")
     print(f"  stiffest combination: {ident.directions[0].label} (sd {ident.directions[0].rel_sd:.2g})")
@@ -172,7 +172,7 @@ def main(argv=None):
               "the spread between stretches, not the sd, measures what is known")
 
     # -- plots -------------------------------------------------------------------------------------
-    from bayespend import plots
+    from bayespend.report import plots
 
     fitted = bp.simulate(result.mu, None, record.times, y0=y0)
     plots.plot_record(record, simulation=fitted).savefig(args.out / "fit.png", dpi=100)

@@ -19,8 +19,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import bayespend as bp
-from bayespend import chaos, plots
-from bayespend.datasets import REFERENCE_FREQUENCIES, reference_record
+from bayespend.simulation import chaos
+from bayespend.report import plots
+from bayespend.data.datasets import REFERENCE_FREQUENCIES, reference_record
 
 Q, PHASE = 2.0, 0.163
 #: The window of the reference figures, also the one the diagnostics look at.

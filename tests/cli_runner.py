@@ -3,7 +3,7 @@
 A subprocess costs about two seconds of start-up (imports, loading the
 compiled kernels) before the command does anything; most CLI tests check a
 refusal or a folder that takes far less.  :func:`run_bayespend` calls
-``bayespend.cli.main`` with the working folder, stdout and stderr of a
+``bayespend.app.cli.main`` with the working folder, stdout and stderr of a
 subprocess, and gives back what ``subprocess.run`` would: the exit code
 (argparse's ``SystemExit`` included) and the text of both streams, with the
 traceback of an uncaught exception on stderr and exit code 1, as the
@@ -20,7 +20,7 @@ import subprocess
 import traceback
 import warnings
 
-from bayespend.cli import main
+from bayespend.app.cli import main
 
 
 def run_bayespend(*argv, cwd):

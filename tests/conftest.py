@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.simulate import set_batch_threads
+from bayespend.simulation.simulate import set_batch_threads
 
 # One core per test worker: pytest-xdist runs a worker per core already, and
 # a batch kernel's second thread would only contend with the other worker.
@@ -33,10 +33,11 @@ REFERENCE_CACHE_VARIABLE = "BAYESPEND_REFERENCE_CACHE"
 
 
 def _remember_references(folder):
-    module = sys.modules["bayespend.simulate"]  # the package's name `simulate` is the function
+    module = sys.modules["bayespend.simulation.simulate"]
     compute = module._simulate_scipy
     # The tests' own files too: a term or forcing a test defines is pickled by name.
-    files = [*Path(module.__file__).parent.rglob("*.py"), *Path(__file__).parent.rglob("*.py")]
+    package = Path(module.__file__).parents[1]
+    files = [*package.rglob("*.py"), *Path(__file__).parent.rglob("*.py")]
     source = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(files)))
 
     def remembered(*args):
@@ -128,7 +129,7 @@ def reference_run_06hz(reference_mu, drive_06hz, noise_sd):
 @pytest.fixture
 def no_new_torque_terms():
     """Torque terms a test registers are removed after it: the registry is global."""
-    from bayespend.extensions import EXTENSION_NAMES, is_torque_term, unregister
+    from bayespend.model.extensions import EXTENSION_NAMES, is_torque_term, unregister
 
     before = set(EXTENSION_NAMES)
     yield

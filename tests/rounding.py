@@ -34,7 +34,7 @@ Summed over the steps, ``|d psi(T)| <= A da T^2 / 2`` and
 import numpy as np
 
 import bayespend as bp
-from bayespend.model import mass_matrix, unpack_params
+from bayespend.model.parameters import mass_matrix, unpack_params
 
 #: Unit roundoff of float64.
 UNIT_ROUNDOFF = 2.0 ** -53

@@ -1,4 +1,4 @@
-"""The batch kernel (``bayespend._kernels.integrate_lanes``): its sin and cos, and its lanes
+"""The batch kernel (``bayespend.simulation._kernels.integrate_lanes``): its sin and cos, and its lanes
 against the scalar kernel that :func:`bayespend.simulate` runs.
 
 Each lane takes the scalar kernel's steps and only sin and cos differ (by an
@@ -17,8 +17,8 @@ from hypothesis import given, settings, strategies as st
 from numba import njit
 
 import bayespend as bp
-from bayespend._kernels import LANES, SINCOS_LIMIT, lane_sincos
-from bayespend.extensions import BasisFactor, register_torque_term, unregister
+from bayespend.simulation._kernels import LANES, SINCOS_LIMIT, lane_sincos
+from bayespend.model.extensions import BasisFactor, register_torque_term, unregister
 
 from rounding import FLOW_GROWTH, flow_growth, lane_bounds
 
@@ -210,7 +210,7 @@ def torque_terms():
                "drive_x_cos1_psi1": [BasisFactor("drive"), BasisFactor("cos", 1, 0, 1)],
                "rate_psi1": BasisFactor("rate", 1, 0),
                "rate_abs_psi2_psi1": BasisFactor("rate_abs", 2, 1), "const": BasisFactor("const")}
-    known = set(bp.extensions.EXTENSION_NAMES)
+    known = set(bp.model.extensions.EXTENSION_NAMES)
     names = {key: register_torque_term(f).name for key, f in factors.items()}
     yield names
     for name in names.values():
@@ -324,7 +324,7 @@ def test_what_the_lanes_do_not_take_runs_as_simulate_runs_it(case):
     if case == "one simulation":
         k = 1
     elif case == "sign torque term":
-        known = set(bp.extensions.EXTENSION_NAMES)
+        known = set(bp.model.extensions.EXTENSION_NAMES)
         sign = register_torque_term(BasisFactor("sign", 2, 1)).name
         ext = {sign: [0.0, 0.01, 0.0]}
     else:
@@ -345,7 +345,7 @@ def test_one_batch_thread_runs_the_batch_in_the_caller_alone_with_the_same_resul
     import threading
 
     # The module, not bp.simulate, the function that shadows its name in the package.
-    simulate_module = importlib.import_module("bayespend.simulate")
+    simulate_module = importlib.import_module("bayespend.simulation.simulate")
 
     ext = None if case == "lanes" else {case: [0.01, 0.005, 0.0]}
     mus = np.tile(bp.PAPER_PARAMS, (2 * LANES + 1, 1)) * np.linspace(0.99, 1.01, 2 * LANES + 1)[:, None]

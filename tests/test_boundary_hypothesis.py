@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bayespend as bp
-from bayespend.likelihood import Experiment, LogPosterior
+from bayespend.inference.likelihood import Experiment, LogPosterior
 
 #: Values a parameter can take here: near the reference, every sign and
 #: size, and the values no parameter has.

@@ -17,8 +17,8 @@ import warnings
 import numpy as np
 import pytest
 
-from bayespend import cli
-from bayespend.calibrate import (
+from bayespend.app import cli
+from bayespend.analysis.calibrate import (
     PowerResult,
     SBCResult,
     TaskStore,
@@ -151,8 +151,8 @@ def test_a_dataset_whose_fit_once_underflowed_a_log_normal_parameter_is_ranked()
     # stretch does not pin, off until exp underflowed ("c2 = 0.0 is outside
     # its prior").  The search is now boxed at 40 prior sds (SEARCH_SDS).
     # The sampling settings are TINY's: they do not change the data drawn.
-    from bayespend.calibrate import DEFAULT_DRIVE, narrow_priors, sbc_task
-    from bayespend.sample import ShortChainWarning
+    from bayespend.analysis.calibrate import DEFAULT_DRIVE, narrow_priors, sbc_task
+    from bayespend.sampling.sample import ShortChainWarning
 
     priors = narrow_priors()
     payload = {"priors": {name: prior.to_dict() for name, prior in priors.items()},
@@ -173,8 +173,8 @@ def test_a_dataset_whose_fit_once_ended_in_a_wrong_basin_fits_its_noise():
     # their chains could not leave it, and sigma's 90 % interval covered 81 %.
     # At the optimum the noise estimate is the truth's within its sampling
     # error (1/sqrt(2 x 3000 residuals) = 1.3 %; 5 % is 4 sd).
-    from bayespend.calibrate import DEFAULT_DRIVE, SBC_TASK_VERSION, narrow_priors, sbc_task
-    from bayespend.sample import ShortChainWarning
+    from bayespend.analysis.calibrate import DEFAULT_DRIVE, SBC_TASK_VERSION, narrow_priors, sbc_task
+    from bayespend.sampling.sample import ShortChainWarning
 
     priors = narrow_priors()
     payload = {"priors": {name: prior.to_dict() for name, prior in priors.items()},
@@ -281,7 +281,7 @@ def test_calibrate_refuses_bad_magnitudes_on_one_line(tmp_path, capsys):
 
 
 def test_the_figures(tmp_path):
-    from bayespend.plots import plot_power_curves, plot_rank_histograms
+    from bayespend.report.plots import plot_power_curves, plot_rank_histograms
 
     fig = plot_rank_histograms(_uniform_sbc(100))
     assert len(fig.axes) == 13

@@ -21,14 +21,14 @@ import numpy as np
 import pytest
 from emcee.moves import DEMove, StretchMove
 
-from bayespend.sample import ChainLockedError, read_chain, sample, writer_lock
+from bayespend.sampling.sample import ChainLockedError, read_chain, sample, writer_lock
 
 # The posterior and the run, shared by the child and the test (same code, so
 # the same floating-point results).
 POSTERIOR = textwrap.dedent("""
     import numpy as np
     from emcee.moves import DEMove
-    from bayespend.moves import LaplaceMove
+    from bayespend.sampling.moves import LaplaceMove
 
     class Gaussian:
         n_dim = 4
@@ -53,7 +53,7 @@ POSTERIOR = textwrap.dedent("""
 
 CHILD = POSTERIOR + textwrap.dedent("""
     import signal, sys, time, warnings
-    from bayespend.sample import sample
+    from bayespend.sampling.sample import sample
 
     # Ctrl-C as an interactive run gets it: a test run started in the
     # background (bash without job control) hands its children SIGINT ignored.
@@ -325,7 +325,7 @@ def test_a_full_disk_at_step_k_stops_the_run_keeping_k_steps_and_resume_is_bit_f
         tmp_path, monkeypatch, reference):
     import errno
 
-    from bayespend.sample import ChainWriteError
+    from bayespend.sampling.sample import ChainWriteError
 
     path = tmp_path / "chain.h5"
     fail_chain_write_at(monkeypatch, 37)
@@ -359,7 +359,7 @@ def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(sm
     script = disk.parent / "child.py"
     script.write_text(POSTERIOR + textwrap.dedent("""
         import sys, warnings
-        from bayespend.sample import ChainWriteError, sample
+        from bayespend.sampling.sample import ChainWriteError, sample
 
         warnings.simplefilter("ignore")
         try:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend import chaos
-from bayespend.cli import main
-from bayespend.datasets import REFERENCE_FREQUENCIES, data_path, reference_record
-from bayespend.model import _mass_matrix, damping_matrix, unpack_params
+from bayespend.simulation import chaos
+from bayespend.app.cli import main
+from bayespend.data.datasets import REFERENCE_FREQUENCIES, data_path, reference_record
+from bayespend.model.parameters import _mass_matrix, damping_matrix, unpack_params
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.cli import main
+from bayespend.app.cli import main
 
 
 def run_cli(capsys, *argv):
@@ -169,7 +169,7 @@ def test_fit_writes_fit_json(short_record, tmp_path, capsys):
 
 
 def test_sample_writes_chain_posterior_summary_and_resumes(short_record, tmp_path, capsys):
-    from bayespend.posterior import load
+    from bayespend.sampling.posterior import load
 
     out = tmp_path / "run"
     code, _, _ = run_cli(capsys, "sample", short_record, "--out", out, "--walkers", 28,
@@ -214,7 +214,7 @@ def test_fit_rejects_inconsistent_flags(short_record, tmp_path, capsys, flags, f
 def test_record_commands_take_each_records_own_forcing(tmp_path, capsys):
     # Without --forcing, the drive is the record's own: its '# forcing:' line,
     # else its tau columns; a record that says neither is refused with the flags to give.
-    from bayespend.rundir import PosteriorSettings, posterior_from_settings
+    from bayespend.app.rundir import PosteriorSettings, posterior_from_settings
 
     times = np.arange(0.0, 3.0, 0.01)
     drive = bp.SineWave(1.0, 0.7, 0.3)
@@ -293,7 +293,7 @@ def capped_fit(monkeypatch):
     """Every fit stops at 60 simulations, short of its optimum: "the fit failed"."""
     import importlib
 
-    module = importlib.import_module("bayespend.fit")  # bayespend.fit is the function
+    module = importlib.import_module("bayespend.inference.fit")
     real = module.fit
 
     def capped(lp, start, **options):
@@ -344,14 +344,14 @@ def test_a_misfit_diagnose_leaves_unexplained_exits_4(short_record, tmp_path, ca
                                                       monkeypatch):
     import dataclasses
 
-    import bayespend.discrepancy
+    import bayespend.analysis.discrepancy
 
-    real = bayespend.discrepancy.diagnose
+    real = bayespend.analysis.discrepancy.diagnose
 
     def unexplained(*args, **options):  # as if no candidate reached the noise floor
         return dataclasses.replace(real(*args, **options), unexplained=True)
 
-    monkeypatch.setattr(bayespend.discrepancy, "diagnose", unexplained)
+    monkeypatch.setattr(bayespend.analysis.discrepancy, "diagnose", unexplained)
     code, out, err = run_cli(capsys, "diagnose", short_record, *DRIVE, "--candidates",
                              "sensor_offset", "--confirm", 1, "--quiet", "--out", tmp_path / "d")
     assert code == 4, err
@@ -359,7 +359,7 @@ def test_a_misfit_diagnose_leaves_unexplained_exits_4(short_record, tmp_path, ca
 
 
 def test_help_lists_the_exit_codes(capsys):
-    from bayespend.cli import EXIT_CODES
+    from bayespend.app.cli import EXIT_CODES
 
     with pytest.raises(SystemExit):
         main(["--help"])
@@ -372,7 +372,7 @@ def test_every_option_of_every_command_says_what_it_is():
     # Once --out DIR of fit, sample and diagnose had no description in --help.
     import argparse
 
-    from bayespend.cli import build_parser
+    from bayespend.app.cli import build_parser
 
     def commands(parser, prefix):
         for action in parser._actions:  # argparse keeps no public list of them
@@ -398,7 +398,7 @@ def test_an_interrupt_before_any_result_says_what_is_kept(short_record, tmp_path
     # Once a bare "interrupted", with no word of what was kept or how to go on.
     import importlib
 
-    module = importlib.import_module("bayespend.fit")  # bayespend.fit is the function
+    module = importlib.import_module("bayespend.inference.fit")
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -1,4 +1,4 @@
-"""Tests for bayespend.data: reading, validating and writing records."""
+"""Tests for bayespend.data.record: reading, validating and writing records."""
 
 import dataclasses
 import json
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.data import DegreesWarning, Record, RecordError, read_record, write_record
+from bayespend.data.record import DegreesWarning, Record, RecordError, read_record, write_record
 
 # The real recordings ship with the package's data folder.
 REAL_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "multiarm"
@@ -206,7 +206,7 @@ def test_a_time_column_in_milliseconds_is_said_across_rates_and_drives(tmp_path)
     # free swing from 5-60 deg, written in ms: each is said.  The same
     # records in seconds, and true slow rates of 0.5-2 Hz (a swing is
     # then a few samples: not smooth), are read quietly.
-    from bayespend.data import TimeUnitWarning
+    from bayespend.data.record import TimeUnitWarning
 
     rng = np.random.default_rng(17)
     said = quiet = 0
@@ -288,7 +288,7 @@ def test_a_degrees_spike_is_refused_and_fast_true_motion_is_not(tmp_path):
     with pytest.raises(RecordError, match=r"line 22, column 'psi1_deg': 1e\+300 is"):
         read_record(write_text(tmp_path, ["t,psi1_deg"] + rows))
     # A jump of a whole turn plus what 1e4 rad/s gives in 1 ms passes; a little more does not.
-    limit = bp.data.MAX_RECORD_RATE * 1e-3 + 2 * np.pi
+    limit = bp.data.record.MAX_RECORD_RATE * 1e-3 + 2 * np.pi
     for jump, refused in ((0.999 * limit, False), (1.001 * limit, True)):
         path = write_text(tmp_path, ["t,psi1", "0,0", f"0.001,{jump!r}", "0.002,0"])
         if refused:
@@ -301,9 +301,9 @@ def test_a_degrees_spike_is_refused_and_fast_true_motion_is_not(tmp_path):
 
 
 def test_the_rate_a_record_may_reach_is_the_simulator_s():
-    from bayespend import _kernels
+    from bayespend.simulation import _kernels
 
-    assert bp.data.MAX_RECORD_RATE == _kernels.RATE_LIMIT
+    assert bp.data.record.MAX_RECORD_RATE == _kernels.RATE_LIMIT
 
 
 def test_a_file_over_max_bytes_is_refused_before_it_is_read(tmp_path, monkeypatch):
@@ -315,7 +315,7 @@ def test_a_file_over_max_bytes_is_refused_before_it_is_read(tmp_path, monkeypatc
     def no_open(*args, **kwargs):
         raise AssertionError("the file was opened")
 
-    monkeypatch.setattr(bp.data, "open", no_open, raising=False)
+    monkeypatch.setattr(bp.data.record, "open", no_open, raising=False)
     with pytest.raises(RecordError, match=rf"{re.escape(str(path))}: the file \({size / 1e6:.4g} MB\) "
                                           rf"is larger than the {(size - 1) / 1e6:.4g} MB .*max_bytes"
                                           r".*--max-record-mb"):
@@ -328,7 +328,7 @@ def test_a_file_over_max_bytes_is_refused_before_it_is_read(tmp_path, monkeypatc
 def test_the_default_limit_refuses_a_huge_file_at_once(tmp_path):
     path = write_text(tmp_path, [HEADER] + GOOD_ROWS)
     with open(path, "r+b") as handle:
-        handle.truncate(bp.data.MAX_RECORD_BYTES + 1)  # sparse: nothing is written
+        handle.truncate(bp.data.record.MAX_RECORD_BYTES + 1)  # sparse: nothing is written
     with pytest.raises(RecordError, match=r"\(200 MB\) is larger than the 200 MB"):
         read_record(path)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bayespend.demo import QUICK, run_demo
+from bayespend.app.demo import QUICK, run_demo
 
 
 @pytest.fixture(scope="module", params=["quick", pytest.param("full", marks=pytest.mark.slow)])
@@ -69,7 +69,7 @@ def test_run_demo_checks_its_options(tmp_path):
 
 
 def test_run_demo_refuses_a_folder_of_another_run(tmp_path):
-    from bayespend.rundir import RunFolderError
+    from bayespend.app.rundir import RunFolderError
 
     (tmp_path / "run.json").write_text('{"kind": "sample", "bayespend_version": "0.1.0", '
                                        '"settings": null, "records": [], "posterior": null}')

@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.discrepancy import candidate_parameters, diagnose, diagnosis_candidates
-from bayespend.extensions import EXTENSION_NAMES, extension_parameters, is_torque_term
-from bayespend.likelihood import Experiment, LogPosterior
+from bayespend.analysis.discrepancy import candidate_parameters, diagnose, diagnosis_candidates
+from bayespend.model.extensions import EXTENSION_NAMES, extension_parameters, is_torque_term
+from bayespend.inference.likelihood import Experiment, LogPosterior
 
 from cli_runner import run_bayespend
 
@@ -417,7 +417,7 @@ def test_window_starts_read_off_a_noisy_record_are_named_as_the_cause():
     # The model is exact, but the windows after the first start where the
     # smoothed noisy record puts them: on a swing from 1.2 rad the misfit
     # that leaves (1.5-3.2x the floor) is the starts', one candidate for all.
-    from bayespend.discrepancy import WINDOW_STARTS
+    from bayespend.analysis.discrepancy import WINDOW_STARTS
 
     times = np.arange(0, 6.0001, 0.01)
     y0 = np.array([1.2, 0.8, -0.6, 0.0, 0.0, 0.0])

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.fit import fit
-from bayespend.likelihood import Experiment, LogPosterior
-from bayespend.posterior import loo, summary
-from bayespend.sample import ShortChainWarning
-from bayespend.workflow import inference_data, sample_from_fit
+from bayespend.inference.fit import fit
+from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.sampling.posterior import loo, summary
+from bayespend.sampling.sample import ShortChainWarning
+from bayespend.sampling.workflow import inference_data, sample_from_fit
 
 DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
 NOISE = np.deg2rad(0.2)
@@ -100,7 +100,7 @@ def test_coverage_over_repeated_datasets():
 def test_real_process_pool_gives_the_vectorised_chain():
     import multiprocessing
 
-    from bayespend.sample import sample
+    from bayespend.sampling.sample import sample
 
     times = np.arange(201) * 0.01
     record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=9)

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend._kernels import BUILTIN_TERMS, LANE_TERMS, _builtin_term
-from bayespend.extensions import EXTENSION_NAMES, BasisFactor, get_effect, register_torque_term
+from bayespend.model._compiled import BUILTIN_TERMS
+from bayespend.simulation._kernels import LANE_TERMS, _builtin_term
+from bayespend.model.extensions import EXTENSION_NAMES, BasisFactor, get_effect, register_torque_term
 
 from rounding import lane_bounds
 
@@ -45,7 +46,7 @@ def out_of_tree():
     yield names
     for name in names.values():
         if name not in known:
-            bp.extensions.unregister(name)
+            bp.model.extensions.unregister(name)
 
 
 def check_three_ways(name):

@@ -83,7 +83,7 @@ def check_fit_one_record(out, stdout, *, steps, tolerance):
     assert abs(np.rad2deg(result["sigma"]) - 0.1) < 0.02
     for name, row in params.items():
         assert row["laplace_sd"] > 0 and 0.5 < row["emcee_sd"] / row["laplace_sd"] < 2.0, name
-    from bayespend.posterior import load
+    from bayespend.sampling.posterior import load
 
     idata = load(out / "posterior.nc")
     assert sorted(idata.posterior.data_vars) == sorted(params)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.fit import fit, laplace_covariance, sensitivities
-from bayespend.likelihood import Experiment, LogPosterior
+from bayespend.inference.fit import fit, laplace_covariance, sensitivities
+from bayespend.inference.likelihood import Experiment, LogPosterior
 
 DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
 NOISE = np.deg2rad(0.2)
@@ -237,7 +237,7 @@ def test_the_least_squares_whitening_is_the_gauss_newton_covariance():
     # exactly, so L L^T must be inv(A^T A) RSS / (N - p) to rounding.
     from scipy.optimize import least_squares
 
-    from bayespend.fit import least_squares_whitening
+    from bayespend.inference.fit import least_squares_whitening
 
     rng = np.random.default_rng(3)
     A = rng.standard_normal((200, 4)) * [1.0, 10.0, 0.1, 3.0]
@@ -280,8 +280,8 @@ def test_the_whitened_polish_reaches_the_optimum_of_a_nelder_mead_fit():
 def test_fit_verdict_names_the_worst_problem_of_a_fit():
     # The CLI's exit code is the verdict's: "the fit failed" and "converged to a
     # poor fit" once both exited 0.
-    from bayespend.fit import fit_verdict
-    from bayespend.priors import LogUniform
+    from bayespend.inference.fit import fit_verdict
+    from bayespend.model.priors import LogUniform
 
     times = np.arange(301) * 0.01
     record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=2)
@@ -310,7 +310,7 @@ def test_a_poor_fit_without_a_drive_points_to_the_forcing():
     # A driven record read as a free swing ("# forcing: none" where the rig was
     # driven): once, the hints named --window, --start and diagnose, never the
     # forcing, which alone mends it.
-    from bayespend.fit import fit_verdict
+    from bayespend.inference.fit import fit_verdict
 
     times = np.arange(301) * 0.01
     record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=5)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.forcing import FORCING_TYPES, forcing_from_dict, forcing_from_record
+from bayespend.model.forcing import FORCING_TYPES, forcing_from_dict, forcing_from_record
 
 TIMES = np.arange(1001) * 0.01
 
@@ -145,7 +145,7 @@ def test_an_unregistered_forcing_names_nothing_rather_than_another_forcing(drive
 
 
 def test_type_names_are_checked_when_the_class_is_made(registry_kept):
-    with pytest.raises(ValueError, match="is taken by bayespend.forcing.SquareWave"):
+    with pytest.raises(ValueError, match="is taken by bayespend.model.forcing.SquareWave"):
         type("MySquare", (bp.PeriodicDrive,), {"type_name": "square",
                                                "_drive": lambda self, t, s: 0.0 * t})
     with pytest.raises(ValueError, match="lower-case letters"):

@@ -1,6 +1,6 @@
 """Hostile input: each bad value is refused with one line naming the flag or the line, exit 2.
 
-Every case runs the command as a user would, through ``bayespend.cli.main``
+Every case runs the command as a user would, through ``bayespend.app.cli.main``
 in this process (``tests/cli_runner.py``: a subprocess would add seconds of
 start-up to refusals that take milliseconds), and checks its exit code, its
 error line, that no traceback was printed, and what the folder holds
@@ -214,7 +214,7 @@ def test_diagnose_refuses_a_record_with_nothing_to_identify_in_seconds(place, tm
 def test_fixed_values_a_free_parameter_can_repair_are_not_refused():
     # N12 = 0.3 with B1 fixed and B2 free: a large B2 makes the mass matrix
     # definite, so the values are refused only by a fit that finds them wrong.
-    from bayespend.cli import CLIError, _check_fix_realisable
+    from bayespend.app.cli import CLIError, _check_fix_realisable
 
     _check_fix_realisable({"B1": 0.2705, "N12": 0.3})
     _check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.1176, "N13": 5.0})

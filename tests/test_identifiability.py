@@ -24,11 +24,11 @@ import pytest
 from scipy.stats import norm
 
 import bayespend as bp
-from bayespend import identifiability as bi
-from bayespend.fit import fit
-from bayespend.likelihood import Experiment, LogPosterior
-from bayespend.posterior import hdi
-from bayespend.priors import LogNormal, LogUniform, Normal
+from bayespend.analysis import identifiability as bi
+from bayespend.inference.fit import fit
+from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.sampling.posterior import hdi
+from bayespend.model.priors import LogNormal, LogUniform, Normal
 
 DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
 NOISE = np.deg2rad(0.2)

@@ -1,15 +1,16 @@
-"""The package's import graph has no cycle, function-local imports included; heavy imports stay lazy.
+"""The package's layers (docs/design.md §5.1): imports go only down them, with no cycle.
 
-A cycle hidden behind a function-local import still ties the layers into
-one: before, ten modules (data, rundir, likelihood, start, fit, windows,
-workflow, report, report_page, identifiability) formed one, most of it
-through rundir's file-writing helpers, now the leaf ``bayespend._io``.
+Function-local imports count: a cycle hidden behind one still ties the
+layers into one (before, ten flat modules formed one, most of it through the
+run folders' file-writing helpers, now the leaf ``bayespend._io``).  Heavy
+imports stay lazy.
 """
 
 import ast
 import graphlib
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -60,9 +61,51 @@ def import_graph():
     return graph
 
 
+#: The layers, in the order a record flows through them (docs/design.md §5.1).
+LAYERS = ("_io", "model", "data", "simulation", "inference", "sampling", "analysis", "report", "app")
+
+
+def layer_of(module):
+    """Index in LAYERS of a package module; None for the package's own __init__ and __main__."""
+    parts = module.split(".")
+    if len(parts) == 1 or parts[1] == "__main__":
+        return None
+    return LAYERS.index(parts[1])
+
+
+def upward_imports(graph):
+    return [f"{a} -> {b}" for a, targets in graph.items() for b in targets
+            if layer_of(a) is not None and layer_of(b) is not None and layer_of(b) > layer_of(a)]
+
+
+def test_every_module_sits_in_a_layer():
+    for module in import_graph():
+        if module not in ("bayespend", "bayespend.__main__"):
+            assert module.split(".")[1] in LAYERS, f"{module} is in no layer of docs/design.md §5.1"
+    packages = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
+    assert packages == set(LAYERS) - {"_io"}
+
+
+def test_imports_go_only_down_the_layers():
+    assert upward_imports(import_graph()) == []
+
+
+def test_an_upward_import_would_be_found():
+    graph = import_graph()
+    graph["bayespend.model.forcing"] = graph["bayespend.model.forcing"] | {"bayespend.inference.fit"}
+    assert upward_imports(graph) == ["bayespend.model.forcing -> bayespend.inference.fit"]
+
+
+def test_every_subpackage_is_installed():
+    # An editable or a plain install takes only the packages pyproject lists.
+    pyproject = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())
+    listed = set(pyproject["tool"]["setuptools"]["packages"])
+    assert {f"bayespend.{name}" for name in LAYERS if name != "_io"} <= listed
+
+
 def test_the_import_graph_has_no_cycle():
     graph = import_graph()
-    assert "bayespend.discrepancy" in graph and "bayespend._io" in graph  # it read the package
+    assert "bayespend.analysis.discrepancy" in graph and "bayespend._io" in graph  # it read the package
     assert graph["bayespend._io"] == set()  # the leaf
     try:
         graphlib.TopologicalSorter(graph).prepare()
@@ -73,7 +116,7 @@ def test_the_import_graph_has_no_cycle():
 def test_a_cycle_would_be_found():
     # The check itself can fail: a local import back up the layers is a cycle.
     graph = import_graph()
-    graph["bayespend.data"] = graph["bayespend.data"] | {"bayespend.rundir"}
+    graph["bayespend.data.record"] = graph["bayespend.data.record"] | {"bayespend.app.rundir"}
     with pytest.raises(graphlib.CycleError):
         graphlib.TopologicalSorter(graph).prepare()
 

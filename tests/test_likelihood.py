@@ -5,8 +5,8 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import bayespend as bp
-from bayespend.likelihood import Experiment, LogPosterior, state_from_record
-from bayespend.priors import LogUniform, Normal, Uniform
+from bayespend.inference.likelihood import Experiment, LogPosterior, state_from_record
+from bayespend.model.priors import LogUniform, Normal, Uniform
 
 from rounding import lane_bounds, log_likelihood_bound
 
@@ -328,7 +328,7 @@ def test_the_likelihood_refuses_a_mass_matrix_that_is_not_definite_somewhere():
     d = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     psi = np.stack(np.meshgrid([0.0], d, d, indexing="ij"), -1).reshape(-1, 3)
     psi[:, 2] += psi[:, 1]
-    smallest = np.array([np.linalg.eigvalsh(bp.model.mass_matrix(mu, psi))[:, 0].min()
+    smallest = np.array([np.linalg.eigvalsh(bp.model.parameters.mass_matrix(mu, psi))[:, 0].min()
                          for mu in mus])
     definite = bp.mass_matrix_definite(mus)
     assert 0.2 < definite.mean() < 0.8  # both kinds are tried
@@ -349,8 +349,8 @@ def test_points_beyond_the_simulation_cap_run_in_batches_under_it(record, monkey
     import importlib
 
     # The modules, not the functions bayespend exports under the same names.
-    likelihood_module = importlib.import_module("bayespend.likelihood")
-    simulate_module = importlib.import_module("bayespend.simulate")
+    likelihood_module = importlib.import_module("bayespend.inference.likelihood")
+    simulate_module = importlib.import_module("bayespend.simulation.simulate")
 
     lp = LogPosterior(Experiment(record, DRIVE))
     rng = np.random.default_rng(3)

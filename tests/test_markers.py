@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.data import RecordError
-from bayespend.markers import marker_angles, read_marker_track
+from bayespend.data.record import RecordError
+from bayespend.data.markers import marker_angles, read_marker_track
 
 from cli_runner import run_bayespend
 

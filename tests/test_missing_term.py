@@ -33,16 +33,16 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-import bayespend.missing_term as missing_term
-from bayespend._kernels import term
-from bayespend.discrepancy import PathSearch, _analyse, candidate_parameters, diagnose
-from bayespend.extensions import (EXTENSION_NAMES, BasisFactor, Effect, is_torque_term,
+import bayespend.analysis.missing_term as missing_term
+from bayespend.model.extensions import term
+from bayespend.analysis.discrepancy import PathSearch, _analyse, candidate_parameters, diagnose
+from bayespend.model.extensions import (EXTENSION_NAMES, BasisFactor, Effect, is_torque_term,
                                   parse_extension_parameter, register, register_torque_term,
                                   torque_term_factors, unregister)
-from bayespend.fit import fit
-from bayespend.likelihood import Experiment, LogPosterior
-from bayespend.missing_term import basis_library, candidate_torque_terms, search_torque_terms
-from bayespend.priors import Uniform
+from bayespend.inference.fit import fit
+from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.analysis.missing_term import basis_library, candidate_torque_terms, search_torque_terms
+from bayespend.model.priors import Uniform
 from test_discrepancy import GENERATOR_STEP, TIMES, disturbed_record
 
 #: The fast tier's records: the first 10 s of the reference experiment.

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.model import (
+from bayespend.model.parameters import (
     damping_matrix,
     generalized_forces,
     joint_to_generalized,

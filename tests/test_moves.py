@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_t
 
-from bayespend.moves import LaplaceMove
-from bayespend.sample import sample
+from bayespend.sampling.moves import LaplaceMove
+from bayespend.sampling.sample import sample
 
 
 class Gaussian:

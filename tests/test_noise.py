@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import multivariate_normal, norm
 
 import bayespend as bp
-from bayespend.noise import AR1_PRIOR, SIGMA_PRIOR, NoiseModel
+from bayespend.inference.noise import AR1_PRIOR, SIGMA_PRIOR, NoiseModel
 
 
 def irregular_times(n, seed):
@@ -34,8 +34,8 @@ def test_parameters_priors_and_defaults():
     assert shared.names == ["sigma", "ar1"]
     assert shared.priors == {"sigma": SIGMA_PRIOR, "ar1": AR1_PRIOR}
     assert shared.defaults == {"sigma": 0.01, "ar1": 0.5}
-    assert SIGMA_PRIOR == bp.priors.LogUniform(1e-5, 1.0)
-    assert AR1_PRIOR == bp.priors.Uniform(0.0, 0.999)
+    assert SIGMA_PRIOR == bp.model.priors.LogUniform(1e-5, 1.0)
+    assert AR1_PRIOR == bp.model.priors.Uniform(0.0, 0.999)
     assert NoiseModel("per_channel", n_links=2).names == ["sigma1", "sigma2"]
     known = NoiseModel("known", n_links=3, sd=0.002)
     assert known.names == [] and known.priors == {} and not known.ar1

@@ -9,9 +9,9 @@ from emcee.autocorr import function_1d, integrated_time
 from matplotlib.figure import Figure
 
 import bayespend as bp
-from bayespend import plots
-from bayespend import residuals as rd
-from bayespend.chaos import SweepPoint
+from bayespend.report import plots
+from bayespend.analysis import residuals as rd
+from bayespend.simulation.chaos import SweepPoint
 
 PNG_HEADER = b"\x89PNG\r\n\x1a\n"
 N_LINKS = 3
@@ -161,7 +161,7 @@ def test_no_pyplot_state_is_left(builders):
 
 
 def test_importing_bayespend_plots_does_not_import_matplotlib():
-    code = "import sys, bayespend, bayespend.plots; print('matplotlib' in sys.modules)"
+    code = "import sys, bayespend, bayespend.report.plots; print('matplotlib' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "False"

@@ -10,7 +10,7 @@ import xarray as xr
 from scipy.special import logsumexp
 from scipy.stats import norm
 
-from bayespend import posterior as bpp
+from bayespend.sampling import posterior as bpp
 
 NAMES = ["B1", "N12", "log_sigma"]
 LOG_SCALE = [True, True, False]

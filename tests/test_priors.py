@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from bayespend.priors import LogNormal, LogUniform, Normal, Uniform, prior_from_dict
+from bayespend.model.priors import LogNormal, LogUniform, Normal, Uniform, prior_from_dict
 
 PRIORS = [Uniform(-1.0, 3.0), LogUniform(0.01, 10.0), Normal(0.5, 0.2), LogNormal(2.0, 0.3)]
 

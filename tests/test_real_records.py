@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.fit import POOR_FIT_EXCESS
-from bayespend.model import physical_to_params
+from bayespend.inference.fit import POOR_FIT_EXCESS
+from bayespend.model.parameters import physical_to_params
 
 from cli_runner import run_bayespend as cli
 
@@ -255,7 +255,7 @@ def test_the_shipped_real_free_swings_fit_with_default_flags(n_links, tmp_path):
           + ", ".join(f"psi{i + 1} {r:.3g} / {f:.3g}" for i, (r, f) in enumerate(zip(rms, floor))))
 
 
-#: What every report of a free swing says of its scale (bayespend.report.scale_note).
+#: What every report of a free swing says of its scale (bayespend.report.pages.scale_note).
 SCALE_SAID = re.compile(r"Scale fixed by convention: B1 = 1 \(free swing: mu is known up to a "
                         r"common factor\)\.\s+A free swing cannot tell the scale")
 
@@ -264,7 +264,7 @@ def test_the_report_of_a_free_swing_states_its_scale_convention(tmp_path, capsys
     # A small synthetic swing and a short chain: the wording, not the posterior
     # (in this process: the commands' start-up would be most of the time).
     # 5 s at 100 Hz: 3 s hold no averaging window of the start's regression.
-    from bayespend.cli import main
+    from bayespend.app.cli import main
 
     times = np.arange(0, 5.0005, 0.01)
     mu1 = physical_to_params([1.0], [0.2], [0.4], [0.01], [0.02])

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend._kernels import term
-from bayespend.extensions import (EXTENSION_NAMES, Effect, extension_parameters, get_effect,
+from bayespend.model.extensions import term
+from bayespend.model.extensions import (EXTENSION_NAMES, Effect, extension_parameters, get_effect,
                                   register, unregister)
-from bayespend.priors import Uniform
+from bayespend.model.priors import Uniform
 
 
 # A toy extension defined here, not in the package: a joint torque
@@ -77,7 +77,7 @@ def test_a_toy_extension_is_fitted_as_a_free_coefficient(toy):
 def test_replace_checks_what_it_replaces_and_keeps_the_rest(toy):
     # replace() skips rebuilding the record (it runs at every likelihood
     # point): it must still give what a new record of the same values gives.
-    from bayespend.extensions import Extensions
+    from bayespend.model.extensions import Extensions
 
     unregister(TOY.name)  # a record built before the toy was registered
     base = Extensions.from_dict({"coulomb_friction": [0.0, 0.01, 0.0]}, 3,
@@ -144,7 +144,7 @@ def test_a_start_error_is_the_start_it_adds_to(backend):
 
 def test_a_likelihood_applies_a_start_error_to_the_record_start_alone():
     # Windows after the first start from the record; the error is the given start's.
-    from bayespend.likelihood import Experiment, LogPosterior
+    from bayespend.inference.likelihood import Experiment, LogPosterior
 
     times = np.arange(0, 2.0001, 0.01)
     record = bp.synthetic_record(bp.PAPER_PARAMS, None, times, y0=[0.3, 0.1, 0, 0, 0, 0], seed=2)

@@ -8,10 +8,10 @@ import pytest
 from matplotlib.figure import Figure
 
 import bayespend as bp
-from bayespend import plots
-from bayespend.cli import main
-from bayespend.report import display_unit
-from bayespend.report_page import Bullets, Code, Image, Section, Table, render_page, write_page
+from bayespend.report import plots
+from bayespend.app.cli import main
+from bayespend.report.pages import display_unit
+from bayespend.report.html import Bullets, Code, Image, Section, Table, render_page, write_page
 
 from cli_runner import run_bayespend
 
@@ -282,7 +282,7 @@ def test_fit_reports_progress_unless_quiet(tmp_path):
 def test_a_chain_that_fails_the_usual_checks_is_said_to_on_the_page():
     # The demo's extended posterior had converged: false (r_hat up to 1.086,
     # ess_bulk 507-699) and its page showed no caveat.
-    from bayespend.report import ESS_BULK_LIMIT, R_HAT_LIMIT, convergence_caveat
+    from bayespend.report.pages import ESS_BULK_LIMIT, R_HAT_LIMIT, convergence_caveat
 
     good = {"B1": {"r_hat": 1.004, "ess_bulk": 1200.0}, "c1": {"r_hat": 1.0, "ess_bulk": 900.0}}
     assert convergence_caveat(good) is None

@@ -14,7 +14,9 @@ import pytest
 from scipy.special import comb
 
 import bayespend
-from bayespend import residuals as R
+from bayespend.analysis import residuals as R
+import bayespend.data.noise_floor as noise_floor_module
+from bayespend.data.noise_floor import noise_floor
 
 DRIVE_FREQ = 0.4
 DT = 0.01
@@ -39,7 +41,7 @@ def _analyse(ref, residuals, record_angles, **kw):
 # -- noise floor --------------------------------------------------------------------------------
 
 def test_divided_difference_weights_reduce_to_binomial_on_a_uniform_grid():
-    w = R._difference_weights(np.linspace(0.0, 1.3, 20), 4)
+    w = noise_floor_module._difference_weights(np.linspace(0.0, 1.3, 20), 4)
     expected = np.array([1, -4, 6, -4, 1]) / math.sqrt(comb(8, 4))
     assert np.allclose(np.abs(w), np.abs(expected), atol=1e-12)
     assert np.allclose(w * np.sign(w[:, :1]), expected * np.sign(expected[0]), atol=1e-12)
@@ -47,7 +49,7 @@ def test_divided_difference_weights_reduce_to_binomial_on_a_uniform_grid():
     rng = np.random.default_rng(0)
     y = rng.standard_normal((20, 2))
     general = np.einsum("ilj,ij->il", np.lib.stride_tricks.sliding_window_view(y, 5, axis=0), w)
-    assert np.allclose(np.abs(general), np.abs(R._normalised_differences(y, np.linspace(0, 1.3, 20), 4)))
+    assert np.allclose(np.abs(general), np.abs(noise_floor_module._normalised_differences(y, np.linspace(0, 1.3, 20), 4)))
 
 
 @pytest.mark.parametrize("noise_deg,seed", [(0.2, 11), (0.05, 12)])
@@ -61,11 +63,11 @@ def test_noise_floor_recovers_the_noise_sd_of_a_simulated_record(reference, refe
     # Relative sd of the estimate over 40 seeds: 0.8-1.3 % ("difference"),
     # 0.9-1.2 % ("rms"), 1.2-1.8 % ("mad") -> tolerances of >= 3 sd.
     for method, tol in (("difference", 0.04), ("rms", 0.04), ("mad", 0.06)):
-        ratio = R.noise_floor(angles, reference["times"], method=method) / sd
+        ratio = noise_floor(angles, reference["times"], method=method) / sd
         assert np.all(np.abs(ratio - 1) < tol), (method, ratio)
     # The first difference sees the swing itself (2-16x too large here): the
     # test above is not passing by accident.
-    assert np.all(R.noise_floor(angles, reference["times"], order=1) / sd > 1.5)
+    assert np.all(noise_floor(angles, reference["times"], order=1) / sd > 1.5)
 
 
 def test_noise_floor_on_a_non_uniform_grid(reference, reference_mu):
@@ -75,7 +77,7 @@ def test_noise_floor_on_a_non_uniform_grid(reference, reference_mu):
     sd = np.deg2rad(0.05)
     rec = bayespend.synthetic_record(reference_mu, reference["forcing"], times, noise_sd=sd, seed=6)
     angles = np.array(rec.angles)
-    ratio = R.noise_floor(angles, times) / sd
+    ratio = noise_floor(angles, times) / sd
     assert np.all(np.abs(ratio - 1) < 0.04), ratio
     # Treating the jittered grid as uniform is badly wrong (jitter x rate >> noise).
     naive = np.sqrt(np.mean((np.diff(angles, n=4, axis=0) / math.sqrt(70)) ** 2, axis=0)) / sd
@@ -88,8 +90,8 @@ def test_noise_floor_is_robust_to_sparse_glitches(reference):
     angles = reference["clean"] + sd * rng.standard_normal(reference["clean"].shape)
     spikes = rng.choice(angles.shape[0], size=20, replace=False)
     angles[spikes] += 50 * sd
-    robust = R.noise_floor(angles, reference["times"]) / sd
-    plain = R.noise_floor(angles, reference["times"], method="rms") / sd
+    robust = noise_floor(angles, reference["times"]) / sd
+    plain = noise_floor(angles, reference["times"], method="rms") / sd
     assert np.all(np.abs(robust - 1) < 0.04), robust
     assert np.all(plain > 1.2), plain  # 20 spikes of 50 sd: rms inflated ~1.7x
 
@@ -97,13 +99,13 @@ def test_noise_floor_is_robust_to_sparse_glitches(reference):
 def test_noise_floor_rejects_bad_input():
     t = np.arange(10.0)
     with pytest.raises(ValueError):
-        R.noise_floor(np.zeros((5, 2)), t[:5])                     # fewer than order + 2
+        noise_floor(np.zeros((5, 2)), t[:5])                     # fewer than order + 2
     with pytest.raises(ValueError):
-        R.noise_floor(np.zeros((10, 2)), t, method="wavelet")
+        noise_floor(np.zeros((10, 2)), t, method="wavelet")
     with pytest.raises(ValueError):
-        R.noise_floor(np.zeros((10, 2)), t[::-1])
+        noise_floor(np.zeros((10, 2)), t[::-1])
     with pytest.raises(ValueError):
-        R.noise_floor(np.zeros((10, 2)), t, order=0)
+        noise_floor(np.zeros((10, 2)), t, order=0)
 
 
 # -- whiteness ----------------------------------------------------------------------------------

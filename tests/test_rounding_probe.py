@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.simulate import ROUNDING_PROBE_VARIABLE, probed
+from bayespend.simulation.simulate import ROUNDING_PROBE_VARIABLE, probed
 
 from rounding import lane_bounds
 

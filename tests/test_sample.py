@@ -14,8 +14,8 @@ import pytest
 from emcee.autocorr import integrated_time
 from emcee.moves import DEMove, StretchMove
 
-from bayespend.posterior import ess_bulk
-from bayespend.sample import (
+from bayespend.sampling.posterior import ess_bulk
+from bayespend.sampling.sample import (
     SampleResult,
     ShortChainWarning,
     default_moves,
@@ -256,7 +256,7 @@ def test_killed_process_keeps_finished_steps(tmp_path):
         import os, signal
         import numpy as np
         from emcee.moves import DEMove, StretchMove
-        from bayespend.sample import sample
+        from bayespend.sampling.sample import sample
         class Post:
             n_dim = 3
             names = ["a", "b", "c"]

@@ -273,7 +273,7 @@ def test_batch_equals_one_by_one():
     batch = bp.simulate_batch(mus, REFERENCE_FORCING, times)
     assert batch.angles.shape == (6, 1001, 3)
     assert batch.n_failed == 0 and batch.success.all()
-    # The batch kernel's own sin and cos (bayespend._kernels.lane_sincos, within
+    # The batch kernel's own sin and cos (bayespend.simulation._kernels.lane_sincos, within
     # 1 ulp of libm's) leave rounding differences alone: about 1e-15 rad after
     # 10 s; 1e-12 rad (1e-11 rad/s for rates) still catches any change of step.
     for k, mu in enumerate(mus):
@@ -382,7 +382,7 @@ def test_prepare_kernels_says_so_only_when_it_takes_long(monkeypatch):
     import importlib
     import time
 
-    module = importlib.import_module("bayespend.simulate")
+    module = importlib.import_module("bayespend.simulation.simulate")
     real = module.simulate
     said = []
     assert module.prepare_kernels(notice=lambda: said.append(1), after=2.0) < 2.0
@@ -406,7 +406,7 @@ def test_prepare_kernels_compiles_the_lanes_beside_a_slow_first_kernel(monkeypat
     import importlib
     import time
 
-    module = importlib.import_module("bayespend.simulate")
+    module = importlib.import_module("bayespend.simulation.simulate")
     real = module.simulate
     mark = tmp_path / "helper-ran"
     monkeypatch.setattr(module, "_LANES_COMMAND", f"open({str(mark)!r}, 'w').close()")

@@ -1,4 +1,4 @@
-"""The start for mu from the data alone (bayespend.start)."""
+"""The start for mu from the data alone (bayespend.inference.start)."""
 
 import json
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.model import physical_to_params
-from bayespend.rundir import PosteriorSettings, posterior_from_settings
-from bayespend.start import StillRecordError, smoothed_states, start_from_data
+from bayespend.model.parameters import physical_to_params
+from bayespend.app.rundir import PosteriorSettings, posterior_from_settings
+from bayespend.inference.start import StillRecordError, smoothed_states, start_from_data
 
 NOISE = np.radians(0.1)
 
@@ -241,7 +241,7 @@ def _forced_settings(n_links, kind, folder):
 def test_a_forced_record_fits_from_the_data_to_the_optimum_of_the_truth(n_links, kind, tmp_path):
     # Issue "Real records": a rig with no hand-made mu, default flags (the
     # settings of `bayespend fit` without options), no --start.
-    from bayespend.fit import fit_warnings
+    from bayespend.inference.fit import fit_warnings
 
     mu = RIGS[n_links]
     settings = _forced_settings(n_links, kind, tmp_path)

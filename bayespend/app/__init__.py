@@ -1,0 +1,1 @@
+"""The application: run folders, the command line and the demo, thin over the library."""

@@ -1,0 +1,916 @@
+"""The optimum of F(mu) and the Laplace approximation there.
+
+The reference identification minimised ``F(mu)`` with Nelder-Mead over the
+whole record.  From a rough start that fails more often than not: over
+100 s the simulated and measured swings drift out of phase and ``F`` is a
+rugged landscape (measured on the synthetic reference record, 25 % off in
+every parameter: Nelder-Mead ended at F/(N sigma^2) of 270-650 in 2 of 3
+starts even with the continuation below, at 30 000-50 000 evaluations).
+:func:`fit` therefore works by continuation in time: it fits the first
+second, then 2, 5, 10, 20, 50, ... seconds, each stage started from the
+last, with a local least-squares solver (``scipy.optimize.least_squares``,
+Levenberg-Marquardt, the result held inside the prior bounds) at every stage, and ends
+with the reference procedure, Nelder-Mead on ``F`` over the full records
+(``scipy.optimize.minimize(method="Nelder-Mead")``), from that optimum.
+``method="nelder-mead"`` uses Nelder-Mead at every stage instead.
+
+At the optimum the noise parameters are estimated from the residuals and the
+Laplace approximation of the posterior is formed in the sampling space:
+Gauss-Newton curvature ``J^T Sigma^-1 J`` from finite-difference simulator
+sensitivities (whitened for AR(1) noise), the exact curvature of the noise
+parameters, and the curvature of a Gaussian with each prior's variance (which
+keeps directions the data do not determine at their prior width).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares, minimize, minimize_scalar
+
+from ..model.forcing import NoForcing
+from .likelihood import LogPosterior
+from ..model.parameters import n_links_from_params, params_to_dict
+from .start import still_reason
+
+__all__ = ["FitResult", "FitVerdict", "check_fittable", "fisher_information", "fit",
+           "fit_verdict", "fit_warnings", "laplace_covariance", "residual_summary",
+           "sensitivities"]
+
+#: How the message of a failed fit begins (``FitResult.message``).
+FAILED = "the fit failed"
+#: Horizons (s) of the continuation; the last stage is always the whole record.
+HORIZONS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
+
+
+@dataclass
+class FitResult:
+    """The optimum of F and the Laplace approximation there.
+
+    Attributes
+    ----------
+    mu : ndarray, shape (n_params,)
+    values : dict
+        Every parameter (``mu``, noise, estimated states, fixed ones) by name.
+    theta : ndarray, shape (n_dim,)
+        The optimum in the sampling space of ``log_posterior``.
+    F : float
+        Sum of squared deviations over all channels, samples and records (rad^2).
+    sigma : ndarray, shape (n_links,)
+        Noise sd per channel at the optimum (all equal for shared noise).
+    covariance : ndarray, shape (n_dim, n_dim)
+        Laplace covariance in the sampling space (log for log-scale parameters).
+    names : list of str
+    log_scale : ndarray of bool, shape (n_dim,)
+    n_evaluations : int
+        Simulations run, all stages and starts together.
+    converged : bool
+        The final Nelder-Mead stage met its tolerances.
+    message : str
+    stages : list of dict
+        Per stage: ``horizon`` (s), ``F``, ``n_evaluations``, ``method``.
+    starts : list of dict
+        Per start (multi-start): ``F`` and ``mu``.
+    """
+
+    mu: np.ndarray
+    values: dict
+    theta: np.ndarray
+    F: float
+    sigma: np.ndarray
+    covariance: np.ndarray
+    names: list
+    log_scale: np.ndarray
+    n_evaluations: int
+    converged: bool
+    message: str
+    stages: list = field(default_factory=list)
+    starts: list = field(default_factory=list)
+
+    @property
+    def sd(self) -> dict:
+        """Laplace posterior sd of each free parameter in natural units (delta method)."""
+        sd = np.sqrt(np.diag(self.covariance))
+        return {name: float(self.values[name] * s if log else s)
+                for name, s, log in zip(self.names, sd, self.log_scale)}
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable form, the content of ``fit.json``."""
+        return {
+            "mu": params_to_dict(self.mu),
+            "F": float(self.F),
+            "sigma": float(self.sigma[0]) if np.all(self.sigma == self.sigma[0])
+            else [float(s) for s in self.sigma],
+            "n_evaluations": int(self.n_evaluations),
+            "converged": bool(self.converged),
+            "message": self.message,
+            "values": {k: float(v) for k, v in self.values.items()},
+            "sd": self.sd,
+            "names": list(self.names),
+            "theta": [float(v) for v in self.theta],
+            "log_scale": [bool(v) for v in self.log_scale],
+            "covariance": np.asarray(self.covariance).tolist(),
+            "stages": self.stages,
+            "starts": self.starts,
+        }
+
+    def save(self, path):
+        """Write :meth:`to_dict` as JSON."""
+        with open(path, "w") as handle:
+            json.dump(self.to_dict(), handle, indent=2)
+
+    @classmethod
+    def load(cls, path) -> "FitResult":
+        """Read a result written by :meth:`save`."""
+        with open(path) as handle:
+            data = json.load(handle)
+        sigma = np.atleast_1d(np.asarray(data["sigma"], dtype=float))
+        n_links = n_links_from_params(np.zeros(len(data["mu"])))
+        return cls(mu=np.array(list(data["mu"].values())), values=data["values"],
+                   theta=np.array(data["theta"]), F=data["F"],
+                   sigma=np.broadcast_to(sigma, (n_links,)).copy(),
+                   covariance=np.array(data["covariance"]), names=data["names"],
+                   log_scale=np.array(data["log_scale"], dtype=bool),
+                   n_evaluations=data["n_evaluations"], converged=data["converged"],
+                   message=data["message"], stages=data["stages"], starts=data["starts"])
+
+
+def _structural(log_posterior):
+    """Indices of the free parameters that change the simulation (not the noise)."""
+    return np.array([i for i, name in enumerate(log_posterior.names)
+                     if name not in log_posterior.noise_names], dtype=int)
+
+
+#: How far the optimiser may go on an unbounded side of a prior: this many of
+#: the prior's sds in the sampling space from its mean.  Far beyond any
+#: posterior mass, but finite: on the short first stretches of a fit a
+#: parameter they do not pin ran off until exp(z) underflowed (a log-normal
+#: c2 reached 0.0 in 3 of 100 SBC fits, which then failed).
+SEARCH_SDS = 40.0
+
+
+def _bounds(log_posterior, index):
+    """Where the optimiser searches the entries ``index`` of theta, in the sampling space.
+
+    Returns ``(lo, hi)``, each of shape (len(index),): the prior's support,
+    with an unbounded side cut at :data:`SEARCH_SDS` sds from the prior's mean.
+    """
+    lo, hi = np.empty(len(index)), np.empty(len(index))
+    for k, i in enumerate(index):
+        prior = log_posterior.priors[log_posterior.names[i]]
+        lo[k], hi[k] = prior.sampled_bounds()
+        if np.isfinite(lo[k]) and np.isfinite(hi[k]):
+            continue
+        centre = float(prior.to_sampled(prior.mean))
+        reach = SEARCH_SDS * float(np.sqrt(prior.sampled_variance()))
+        if np.isfinite(centre) and np.isfinite(reach):
+            lo[k] = max(lo[k], centre - reach)
+            hi[k] = min(hi[k], centre + reach)
+    return lo, hi
+
+
+def inside_bounds(z, lo, hi, margin=1e-9):
+    """``z`` moved inside ``[lo, hi]`` by ``margin`` of the width, elementwise.
+
+    A solver started exactly on a bound of the prior would leave the support
+    with its first step.  An unbounded side stays unbounded (its margin is
+    not a fraction of an infinite width, which would be NaN); a finite side
+    opposite an infinite one gets the margin in absolute terms.
+    """
+    width = hi - lo
+    pad = margin * np.where(np.isfinite(width), width, 1.0)
+    return np.clip(z, lo + pad, hi - pad)
+
+
+def sensitivities(log_posterior, theta, *, step=1e-5):
+    """Derivatives of the simulated angles with respect to the structural parameters.
+
+    Central differences in the sampling space, all ``2 d`` simulations in one batch.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    theta : array_like, shape (n_dim,)
+    step : float
+        Difference step in the sampling space (relative for log-scale entries).
+
+    Returns
+    -------
+    index : ndarray of int, shape (d,)
+        Which entries of ``theta`` the columns belong to.
+    jacobians : list of ndarray, shape (n_samples, n_links, d)
+        One per experiment.
+    """
+    theta = np.asarray(theta, dtype=float)
+    index = _structural(log_posterior)
+    plus = np.full(index.size, float(step))
+    minus = np.full(index.size, float(step))
+    points = np.repeat(theta[None, :], 2 * index.size, axis=0)
+    for k, i in enumerate(index):
+        points[2 * k, i] += step
+        points[2 * k + 1, i] -= step
+    predictions, ok = log_posterior.predict(points)
+    failed = ~ok.reshape(-1, 2)
+    if failed.any():
+        # A coefficient at the edge of what the model allows (a friction
+        # fitted to zero): a one-sided difference there.  Only there -- a
+        # central difference keeps the exact symmetries of the equations
+        # (a free swing's invariance to the scale of mu) to second order.
+        for k in np.flatnonzero(failed.any(axis=1)):
+            side = 0 if failed[k, 0] else 1
+            points[2 * k + side] = theta
+            (plus if side == 0 else minus)[k] = 0.0
+        redo = np.flatnonzero(failed.any(axis=1))
+        rows = np.concatenate([2 * redo, 2 * redo + 1])
+        again, ok_again = log_posterior.predict(points[rows])
+        if not ok_again.all():
+            raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
+        for p, q in zip(predictions, again):
+            p[rows] = q
+    width = (plus + minus)[:, None, None]
+    jacobians = [np.moveaxis((p[0::2] - p[1::2]) / width, 0, -1) for p in predictions]
+    return index, jacobians
+
+
+def fisher_information(log_posterior, theta, *, step=1e-5) -> np.ndarray:
+    """Gauss-Newton information of the data alone (no prior) at ``theta``.
+
+    ``J^T Sigma^-1 J`` over all records from the finite-difference simulator
+    sensitivities (:func:`sensitivities`; time-whitened for
+    AR(1) noise), plus the exact curvature of the log-likelihood in the
+    noise parameters; the structural-noise cross terms are zero (their
+    expectation vanishes), as in the Laplace approximation.
+
+    :func:`laplace_covariance` adds the prior's curvature to it and inverts.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    theta : array_like, shape (n_dim,)
+        Sampling-space point, normally the optimum.
+    step : float
+        Finite-difference step in the sampling space.
+
+    Returns
+    -------
+    ndarray, shape (n_dim, n_dim)
+        Symmetric positive semi-definite, in the sampling space.
+    """
+    lp = log_posterior
+    theta = np.asarray(theta, dtype=float)
+    if theta.shape != (lp.n_dim,):
+        raise ValueError(f"theta must have shape ({lp.n_dim},), got {theta.shape}")
+    info = np.zeros((lp.n_dim, lp.n_dim))
+    index, jacobians = sensitivities(lp, theta, step=step)
+    noise = lp.noise_model
+    sigma, ar1 = noise.sigma_and_ar1(lp.to_natural(theta[None, :]), 1)
+    sigma = sigma[0]
+    for e, J in zip(lp.experiments, jacobians):
+        # Whitened along time: the AR(1) innovations are independent (white noise: as is).
+        white, _ = noise.whiten(J[None], e.record.times, ar1)
+        flat = (white[0] / sigma[None, :, None]).reshape(-1, index.size)
+        info[np.ix_(index, index)] += flat.T @ flat
+    noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
+    if noise_index:
+        info[np.ix_(noise_index, noise_index)] += _noise_curvature(lp, theta, noise_index)
+    return 0.5 * (info + info.T)
+
+
+def laplace_covariance(log_posterior, theta, *, step=1e-5):
+    """Laplace (inverse curvature) covariance of the posterior at ``theta``.
+
+    The data's information (:func:`fisher_information`) plus, on the
+    diagonal, the curvature of a Gaussian with each prior's variance in the
+    sampling space (:meth:`bayespend.model.priors.Prior.sampled_variance`).
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    theta : array_like, shape (n_dim,)
+        Near the optimum.
+
+    Returns
+    -------
+    ndarray, shape (n_dim, n_dim)
+    """
+    lp = log_posterior
+    precision = fisher_information(lp, theta, step=step)
+    precision[np.diag_indices(lp.n_dim)] += [1.0 / lp.priors[n].sampled_variance()
+                                             for n in lp.names]
+    covariance = np.linalg.inv(precision)
+    return 0.5 * (covariance + covariance.T)
+
+
+def _noise_curvature(lp, theta, noise_index, h=1e-3):
+    """Minus the Hessian of the log-likelihood in the noise parameters (central differences).
+
+    The residuals do not depend on the noise parameters, so one simulation
+    serves every point.
+    """
+    residuals = lp.residuals(theta)
+    noise = lp.noise_model
+
+    def loglik(point):
+        sigma, ar1 = noise.sigma_and_ar1(lp.to_natural(point[None, :]), 1)
+        return sum(noise.log_likelihood_pointwise(r[None], e.record.times, sigma, ar1).sum()
+                   for r, e in zip(residuals, lp.experiments))
+
+    m = len(noise_index)
+    # The diagonal terms step 2 h: an ar1 near 1 gets a step that keeps it below 1.
+    steps = [min(h, 0.25 * (1.0 - theta[i])) if lp.names[i] == "ar1" else h for i in noise_index]
+    hess = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a, m):
+            total = 0.0
+            for sa, sb, sign in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+                point = theta.copy()
+                point[noise_index[a]] += sa * steps[a]
+                point[noise_index[b]] += sb * steps[b]
+                total += sign * loglik(point)
+            hess[a, b] = hess[b, a] = total / (4 * steps[a] * steps[b])
+    return -hess
+
+
+def _noise_estimate(lp, theta):
+    """Noise parameters at their conditional optimum given the residuals at ``theta``.
+
+    The sd is the rms of the residuals (whitened by the AR(1) correlation, if
+    any), per channel or shared; ``ar1`` maximises the likelihood with the sd
+    profiled out, within its prior's bounds.
+    """
+    residuals = lp.residuals(theta)
+    times = [e.record.times for e in lp.experiments]
+    noise = lp.noise_model
+
+    def whitened(rho):
+        """Innovations scaled to the marginal sd, and the log of their scales summed."""
+        ar1 = None if rho is None else np.array([rho])
+        parts, log_scale = [], 0.0
+        for r, t in zip(residuals, times):
+            z, log_s = noise.whiten(r[None], t, ar1)
+            parts.append(z[0])
+            log_scale += r.shape[1] * float(np.sum(log_s))
+        return np.concatenate(parts), log_scale
+
+    def sds(z):
+        if noise.kind == "known":
+            return noise.known_sd
+        s = (np.full(z.shape[1], np.sqrt(np.mean(z**2))) if noise.kind == "shared"
+             else np.sqrt(np.mean(z**2, axis=0)))
+        for i, name in enumerate(noise.names[:len(s)] if noise.kind == "per_channel" else []):
+            s[i] = lp.fixed.get(name, s[i])
+        return np.full(z.shape[1], lp.fixed["sigma"]) if "sigma" in lp.fixed else s
+
+    def minus_loglik(rho):
+        z, log_scale = whitened(rho)
+        s = sds(z)
+        return 0.5 * np.sum((z / s) ** 2) + z.shape[0] * np.sum(np.log(s)) + log_scale
+
+    values = {}
+    rho = None
+    if noise.ar1:
+        if "ar1" in lp.fixed:
+            rho = lp.fixed["ar1"]
+        else:
+            # The search stays within the prior and below 1 (no stationary process there).
+            low, high = lp.priors["ar1"].bounds()
+            low, high = max(0.0, low), min(high, 1.0 - 1e-9)
+            rho = float(minimize_scalar(minus_loglik, bounds=(low, high), method="bounded",
+                                        options={"xatol": 1e-7}).x)
+            values["ar1"] = rho
+    s = sds(whitened(rho)[0])
+    if noise.kind == "shared":
+        values["sigma"] = float(s[0])
+    elif noise.kind == "per_channel":
+        values.update({f"sigma{i + 1}": float(v) for i, v in enumerate(s)})
+    return {k: v for k, v in values.items() if k not in lp.fixed}
+
+
+#: Nelder-Mead stops when its simplex's misfits agree within this many units
+#: of the profile log-likelihood -(N / 2) log F (F * 2e-3 / N in F; a fixed
+#: 1e-12 asked for 5e-8 units on the reference record) ...
+NM_LOG_LIKELIHOOD_TOLERANCE = 1e-3
+#: ... and its points within this in the sampled coordinates (0.001 % for a
+#: log-scale parameter).  On the 100-s reference record the optimum is that
+#: of 1e-7 within 0.002 sd in every parameter, after 1 690 simulations, not
+#: 2 076; at 1e-4 the simplex stopped 0.2 sd short in a flat valley.
+NM_XATOL = 1e-5
+#: A Nelder-Mead stage that follows a converged least-squares one works in
+#: coordinates whitened by the least-squares covariance, u = L^-1 (z - z0)
+#: with L L^T = inv(J^T J) F / (N - p): there F is nearly isotropic, however
+#: correlated the parameters (0.99 and more on a record of seconds), and the
+#: simplex starts at NM_STEP_SDS standard errors along each axis and stops
+#: within NM_XATOL_SD of one.  From steps of 5 % in z (hundreds of standard
+#: errors) the simplex spent thousands of simulations shrinking back to where
+#: it started, and in a flat correlated valley a small simplex is not a
+#: converged one.
+NM_STEP_SDS = 10.0
+NM_XATOL_SD = 0.01
+#: The simplex's steps without that covariance (sampled coordinates: 5 % of a
+#: log-scale parameter), and the largest step along any axis with it.
+#: SciPy's default 5 % of log(x) is no step at all where log(x) is near 0.
+NM_MAX_STEP = 0.05
+
+
+def least_squares_whitening(res):
+    """Cholesky factor L (p, p) of the Gauss-Newton covariance of a ``least_squares`` solution.
+
+    ``L L^T = inv(J^T J) F / (N - p)``, from the solver's Jacobian at its
+    solution; None where that covariance does not exist (a singular or
+    non-finite Jacobian, no more residuals than parameters).
+
+    Parameters
+    ----------
+    res : scipy.optimize.OptimizeResult
+        Of ``scipy.optimize.least_squares``: its ``jac`` (N, p) and ``cost``.
+
+    Returns
+    -------
+    ndarray, shape (p, p), lower triangular, or None
+    """
+    jac = np.asarray(res.jac, dtype=float)
+    n_res, n_free = jac.shape
+    if n_res <= n_free or not np.all(np.isfinite(jac)):
+        return None
+    try:
+        with np.errstate(all="ignore"):
+            cov = np.linalg.inv(jac.T @ jac) * (2.0 * res.cost / (n_res - n_free))
+        factor = np.linalg.cholesky(0.5 * (cov + cov.T))
+    except np.linalg.LinAlgError:
+        return None
+    return factor if np.all(np.isfinite(factor)) else None
+
+
+#: Relative step of the least-squares stages' finite-difference Jacobian
+#: (SciPy's ``diff_step``): the misfit's curvature over it is far below its
+#: slope, and the simulations' rounding (1e-10 rad over 10 s) far below the
+#: change of the angles it makes.
+JACOBIAN_STEP = 1e-5
+
+
+def _stage(lp, values, method, max_evaluations, *, whitening=None):
+    """One local optimisation of F on ``lp``.
+
+    ``whitening`` (shape (p, p) over the sampled coordinates, or None): the
+    factor L of a least-squares covariance, for a Nelder-Mead stage to work in
+    ``u = L^-1 (z - z0)`` (NM_STEP_SDS).
+
+    Returns
+    -------
+    values, F, evaluations, converged, whitening
+        ``whitening``: that factor from a converged least-squares stage, else None.
+    """
+    theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names_all})
+    index = _structural(lp)
+    lo, hi = _bounds(lp, index)
+    z0 = inside_bounds(theta[index], lo, hi)
+    count = [0]
+    failure = np.concatenate([np.full(e.record.angles.size, 10.0) for e in lp.experiments])
+
+    def point(z):
+        p = theta.copy()
+        p[index] = z
+        return p
+
+    def residual_vectors(zs):
+        """Residual vectors at the rows of ``zs`` (shape (k, p)): shape (k, n_res), one batch.
+
+        Levenberg-Marquardt has no bounds and may pass through the prior's
+        edge on its way (a barrier there traps it); only where exp
+        overflows or the simulation fails is the misfit made large, so the
+        solver backs off.
+        """
+        thetas = np.repeat(theta[None, :], len(zs), axis=0)
+        thetas[:, index] = zs
+        out = np.tile(failure, (len(zs), 1))
+        with np.errstate(over="ignore"):
+            finite = np.all(np.isfinite(lp.mu(thetas)), axis=1)
+        rows = np.flatnonzero(finite)
+        if rows.size:
+            count[0] += rows.size
+            predictions, ok = lp.predict(thetas[rows])
+            good = rows[ok]
+            if good.size:
+                out[good] = np.concatenate([(e.record.angles - p[ok]).reshape(good.size, -1)
+                                            for e, p in zip(lp.experiments, predictions)], axis=1)
+        return out
+
+    def residual_vector(z):
+        return residual_vectors(np.asarray(z, dtype=float)[None, :])[0]
+
+    def jacobian(z, bounded=False):
+        # Forward differences with SciPy's steps for diff_step (relative to
+        # |z|; backward where a bounded step would leave the box).  The point
+        # and its shifted copies run as one batch, side by side in the
+        # kernel's lanes: one path for all of them.  (SciPy's own loop would
+        # take f(z) from a batch of one, the scalar kernel, whose rounding
+        # differs from the lanes': over a chaotic record, divided by the
+        # step, that is noise in J.)
+        sign = np.where(z >= 0, 1.0, -1.0)
+        h = JACOBIAN_STEP * sign * np.abs(z)
+        h = np.where((z + h) - z == 0, np.sqrt(np.finfo(float).eps) * sign
+                     * np.maximum(1.0, np.abs(z)), h)
+        if bounded:
+            h = np.where((z + h > hi) & (z - h >= lo), -h, h)
+        shifted = z + np.diag(h)
+        r = residual_vectors(np.vstack([z, shifted]))
+        return ((r[1:] - r[0]) / (np.diag(shifted) - z)[:, None]).T
+
+    # SciPy's max_nfev leaves out the simulations of the finite-difference
+    # Jacobian, (n + 1) per iteration: the cap is on simulations.
+    solver_evaluations = max(1, int(max_evaluations) // (z0.size + 1))
+    if method == "least-squares":
+        # Levenberg-Marquardt: on the reference record it needed about 60
+        # simulations for the whole continuation where the bounded
+        # trust-region solver needed 3 000-14 000.  The result is put back
+        # inside the prior bounds.
+        res = least_squares(residual_vector, z0, jac=jacobian, method="lm",
+                            max_nfev=solver_evaluations)
+        z = np.clip(res.x, lo, hi)
+        r = residual_vector(z)
+        F, converged = float(np.sum(r * r)), res.status > 0
+        whitening = least_squares_whitening(res) if converged else None
+    elif method == "bounded-least-squares":
+        # The trust-region reflective solver keeps every step inside the
+        # prior bounds: for a start next to a bound that LM would step past.
+        res = least_squares(residual_vector, z0, jac=lambda z: jacobian(z, bounded=True),
+                            method="trf", bounds=(lo, hi), max_nfev=solver_evaluations)
+        r = residual_vector(res.x)
+        z, F, converged = res.x, float(np.sum(r * r)), res.status > 0
+        whitening = least_squares_whitening(res) if converged else None
+    else:
+        def objective(z):
+            if np.any(z < lo) or np.any(z > hi):
+                return np.inf
+            r = residual_vector(z)
+            return float(np.sum(r * r))
+
+        if whitening is None:
+            scale, steps, xatol = np.eye(z0.size), np.full(z0.size, NM_MAX_STEP), NM_XATOL
+        else:
+            # Column i of L is one standard error along axis i of u; no step
+            # of the first simplex beyond NM_MAX_STEP in any coordinate.
+            scale, xatol = whitening, NM_XATOL_SD
+            steps = np.minimum(NM_STEP_SDS, NM_MAX_STEP / np.max(np.abs(whitening), axis=0))
+
+        def objective_u(u):
+            return objective(z0 + scale @ u)
+
+        simplex = np.vstack([np.zeros(z0.size), np.diag(steps)])
+        F0 = objective(z0)
+        fatol = 2.0 * NM_LOG_LIKELIHOOD_TOLERANCE * F0 / failure.size if np.isfinite(F0) else 0.0
+        res = minimize(objective_u, np.zeros(z0.size), method="Nelder-Mead",
+                       options={"maxfev": max_evaluations, "xatol": xatol, "fatol": fatol,
+                                "adaptive": True, "initial_simplex": simplex})
+        z, F, converged, whitening = z0 + scale @ res.x, float(res.fun), bool(res.success), None
+    out = dict(values)
+    out.update({k: float(v) for k, v in lp.to_natural(point(z)).items()})
+    return out, float(F), count[0], converged, whitening
+
+
+class _Progress:
+    """The stage lines of :func:`fit` on stderr (nothing when off)."""
+
+    def __init__(self, on, n_stages, n_starts):
+        self.on, self.n_stages, self.n_starts = bool(on), n_stages, n_starts
+        self.count = 0
+        self.clock = self.start = time.perf_counter()
+
+    def stage(self, start_index, stage, *, final):
+        if not self.on:
+            return
+        self.count += 1
+        now = time.perf_counter()
+        where = "the whole records" if final else f"the first {stage['horizon']:g} s"
+        which = (f" (start {start_index + 1}/{self.n_starts})"
+                 if self.n_starts > 1 and start_index is not None else "")
+        step = (self.count - 1) % self.n_stages + 1
+        print(f"fit: stage {step}/{self.n_stages}{which}, {where}, {stage['method']}: "
+              f"F = {stage['F']:.4g} rad^2, {stage['n_evaluations']} simulations, "
+              f"{now - self.clock:.1f} s", file=sys.stderr, flush=True)
+        self.clock = now
+
+    def done(self, n_simulations):
+        if self.on:
+            print(f"fit: Laplace covariance ({n_simulations} simulations); "
+                  f"{time.perf_counter() - self.start:.1f} s in all", file=sys.stderr, flush=True)
+
+
+#: Residuals a fit needs per free parameter: fewer, and least squares either
+#: cannot start (fewer residuals than parameters) or ends on the priors' bounds.
+MIN_RESIDUALS_PER_PARAMETER = 5
+
+
+def check_fittable(log_posterior: LogPosterior) -> None:
+    """Refuse a posterior that no fit could learn from; the checks :func:`fit` makes first.
+
+    Raises
+    ------
+    ValueError
+        Every model parameter held fixed (only the noise free: its estimate
+        needs no search, sqrt(F / N) at the fixed values), a record that
+        does not move beyond its noise (:func:`bayespend.inference.start.still_reason`:
+        a fit of one under a drive said "converged" with every parameter on
+        a prior bound), named by its file (or ``record NAME`` when it was
+        not read from one), or fewer than
+        :data:`MIN_RESIDUALS_PER_PARAMETER` angle samples per free parameter.
+    """
+    lp = log_posterior
+    if not set(lp.names) - set(lp.noise_names):
+        raise ValueError("every model parameter is fixed, so there is nothing to fit: the noise "
+                         "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
+                         "free at least one parameter")
+    for e in lp.experiments:
+        still = still_reason(e.record.angles, e.record.times)
+        if still is not None:
+            name = Path(e.record.source).name if e.record.source else f"record {e.name}"
+            raise ValueError(f"{name}: {still}: there is nothing to identify")
+    needed = MIN_RESIDUALS_PER_PARAMETER * lp.n_dim
+    if lp.n_observations < needed:
+        raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "
+                         f"for {lp.n_dim} free parameters; need at least {needed} "
+                         f"({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
+
+
+def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
+        spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True,
+        continuation=True, progress=False) -> FitResult:
+    """Minimise F from a rough start; estimate the noise; Laplace covariance at the optimum.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+        The records, noise model, priors and fixed parameters.
+    start : dict or array_like, optional
+        Rough ``mu`` (array of ``n_params``) or natural values by name;
+        ``log_posterior``'s defaults otherwise.  Must lie inside the prior.
+    method : {"least-squares", "bounded-least-squares", "nelder-mead"}
+        Local solver of the continuation stages: Levenberg-Marquardt (its
+        end put back inside the prior bounds), the trust-region reflective
+        solver within the bounds, or the reference procedure.
+    n_starts : int
+        Further starts are drawn log-uniformly within ``spread`` of ``start``;
+        the lowest F wins.
+    spread : float
+        Relative spread of the extra starts.
+    seed : int or numpy.random.Generator, optional
+    max_evaluations : int
+        Cap on simulations per stage, those of finite-difference Jacobians
+        included.
+    final_nelder_mead : bool
+        End with the reference procedure on the full records.
+    continuation : bool
+        Fit growing stretches of the records first; off, only the full
+        records (for a start already near the optimum, such as a refit).
+    progress : bool
+        One line on stderr per stage (its stretch of the records, F, the
+        simulations and seconds it took), so that a long fit shows it is moving.
+
+    Returns
+    -------
+    FitResult
+    """
+    lp = log_posterior
+    if method not in ("least-squares", "bounded-least-squares", "nelder-mead"):
+        raise ValueError("method must be 'least-squares', 'bounded-least-squares' or "
+                         f"'nelder-mead', got {method!r}")
+    if int(n_starts) != n_starts or n_starts < 1:
+        raise ValueError(f"n_starts must be a positive integer, got {n_starts!r}")
+    check_fittable(lp)
+    if start is None:
+        start = {}
+    elif not isinstance(start, dict):
+        start = params_to_dict(np.asarray(start, dtype=float))
+    lp.to_theta(start)  # rejects a start outside the prior, naming the parameter
+    base = {name: lp.defaults[name] for name in lp.names_all if name not in lp.fixed}
+    base.update(start)
+    rng = np.random.default_rng(seed)
+    starts = [base]
+    for _ in range(int(n_starts) - 1):
+        other = dict(base)
+        for name in lp.mu_names:
+            if name in other:
+                other[name] = base[name] * np.exp(rng.uniform(-1, 1) * np.log1p(spread))
+        starts.append(other)
+
+    duration = min(e.record.duration for e in lp.experiments)
+    horizons = [h for h in HORIZONS if continuation and h < 0.8 * duration] + [np.inf]
+    best = None
+    total = 0
+    summaries = []
+    say = _Progress(progress, len(horizons) + bool(final_nelder_mead and method != "nelder-mead"),
+                    len(starts))
+    for k, values in enumerate(starts):
+        stages = []
+        for horizon in horizons:
+            stage_lp = lp if horizon == np.inf else lp.restricted(horizon)
+            values, F, n_eval, converged, whitening = _stage(stage_lp, values, method,
+                                                             max_evaluations)
+            total += n_eval
+            stages.append({"horizon": float(min(horizon, duration)), "F": F,
+                           "n_evaluations": n_eval, "method": method})
+            say.stage(k, stages[-1], final=horizon == np.inf)
+        summaries.append({"F": F, "mu": {k: values[k] for k in lp.mu_names if k in values}})
+        if best is None or F < best[1]:
+            best = (values, F, stages, converged, whitening)
+    values, F, stages, converged, whitening = best
+    if final_nelder_mead and method != "nelder-mead":
+        values, F, n_eval, converged, _ = _stage(lp, values, "nelder-mead", max_evaluations,
+                                                 whitening=whitening)
+        total += n_eval
+        stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
+                       "method": "nelder-mead"})
+        say.stage(None, stages[-1], final=True)
+    # Put back inside the prior, a point LM left past a bound can fit worse
+    # than the start (on 5 s of the real triple pendulum, c2 and c3 on their
+    # lower bounds: a refit that dropped a term of 5e-6 N m lost 240 BIC
+    # units).  A fit never ends worse than its start.  (Checked on the whole
+    # records only: within the continuation a worse stage may still lead on
+    # to a better basin.)
+    theta_start = lp.to_theta({k: v for k, v in starts[0].items() if k in lp.names})
+    predictions, ok = lp.predict(theta_start[None, :])
+    F_start = (float(sum(np.sum((e.record.angles - p[0]) ** 2)
+                         for e, p in zip(lp.experiments, predictions))) if ok[0] else np.inf)
+    if F_start < F:
+        values, F = dict(starts[0]), F_start
+    theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
+    noise = _noise_estimate(lp, theta)
+    failure = None
+    for name, value in noise.items():
+        low, high = lp.priors[name].bounds()
+        if not low <= value <= high:
+            # Residuals beyond any plausible noise: the fit failed, and the
+            # noise is put back inside its prior so that the result exists.
+            # Said without "outside its prior": that is kept for a value the user gave.
+            found = (f"its residuals give a noise {name} of {value:.3g}, beyond the "
+                     f"{low:.3g} to {high:.3g} its prior allows: the simulation does not "
+                     "follow the record" if np.isfinite(value) else
+                     "the simulation fails at its optimum, so its residuals give no noise "
+                     "estimate")
+            failure = f"{FAILED}: {found} (a wrong forcing, or a chaotic record: try --window)"
+            prior = lp.priors[name]
+            z_low, z_high = prior.sampled_bounds()
+            z = prior.to_sampled(value) if np.isfinite(value) else 0.5 * (z_low + z_high)
+            noise[name] = float(prior.to_natural(inside_bounds(z, z_low, z_high, margin=1e-3)))
+    values.update(noise)
+    theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
+    try:
+        covariance = laplace_covariance(lp, theta)
+    except RuntimeError as exc:
+        # The simulation fails next to the optimum (it sits where the model
+        # breaks down): no curvature there, so the priors' alone, and the
+        # fit is said to have failed -- a result, not a traceback.
+        covariance = np.diag([lp.priors[name].sampled_variance() for name in lp.names])
+        failure = failure or (f"{FAILED}: {exc}, so it has no Laplace covariance (a wrong "
+                              "forcing, a chaotic record: try --window, or a --start nearer "
+                              "the rig)")
+    say.done(2 * _structural(lp).size + 1)
+    total += 2 * _structural(lp).size + 1
+    natural = lp.to_natural(theta)
+    sigma, _ = lp.noise_model.sigma_and_ar1({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
+    message = "converged" if converged else "the final stage stopped at its evaluation cap"
+    if failure is not None:
+        converged, message = False, failure
+    return FitResult(mu=lp.mu(theta), values={k: float(v) for k, v in natural.items()},
+                     theta=theta, F=F, sigma=np.asarray(sigma[0], dtype=float),
+                     covariance=covariance, names=list(lp.names), log_scale=lp.log_scale.copy(),
+                     n_evaluations=total, converged=converged, message=message, stages=stages,
+                     starts=summaries)
+
+
+#: A fit whose residual rms exceeds this many noise floors is called poor: a
+#: right model leaves residuals at the floor (excess 1.0-1.02 on the
+#: discrepancy tests), a missing effect leaves 1.02-5, a fit that went wrong
+#: (a wrong basin, a chaotic record fitted in one piece) tens to hundreds.
+POOR_FIT_EXCESS = 5.0
+#: A parameter within this share of its prior's width (in the sampled
+#: space) from a bound is said to sit on it.
+ON_BOUND_SHARE = 0.01
+
+
+def residual_summary(log_posterior, result: FitResult) -> list[dict]:
+    """Residual rms of a fit against the records' own noise floor, per record and channel.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    result : FitResult
+
+    Returns
+    -------
+    list of dict
+        One per experiment: ``name``; ``rms`` and ``floor``, ndarray of shape
+        (n_links,), rad: the residual rms of each channel at the optimum and
+        the noise floor of the record's channel, measured from the record
+        alone (:func:`bayespend.data.noise_floor.noise_floor`); ``excess``, their
+        ratio (``inf`` where the floor is zero, NaN where the simulation
+        failed).
+    """
+    from ..data.noise_floor import noise_floor
+
+    out = []
+    for e, r in zip(log_posterior.experiments, log_posterior.residuals(result.theta)):
+        floor = noise_floor(e.record.angles, e.record.times)
+        rms = np.sqrt(np.mean(r ** 2, axis=0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            excess = rms / floor
+        out.append({"name": e.name, "rms": rms, "floor": floor, "excess": excess})
+    return out
+
+
+@dataclass(frozen=True)
+class FitVerdict:
+    """What a fit is to be called (docs/design.md §3.6), and why.
+
+    Attributes
+    ----------
+    verdict : {"good", "failed", "poor", "on_bound"}
+        The worst of the problems: ``"failed"`` (the optimiser failed, or the
+        simulation at the optimum does not run through the records), then
+        ``"poor"`` (converged, to a residual rms more than
+        :data:`POOR_FIT_EXCESS` noise floors), then ``"on_bound"`` (a
+        parameter on a bound of its prior); ``"good"`` without a problem.
+    lines : list of str
+        One line per problem, with what to try.
+    """
+
+    verdict: str
+    lines: list
+
+    @property
+    def good(self) -> bool:
+        """bool : No problem: the fit may be called converged."""
+        return self.verdict == "good"
+
+
+def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict:
+    """What a fit is to be called beyond its optimiser's word, and the lines that say why.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    result : FitResult
+    summary : list of dict, optional
+        :func:`residual_summary` of the fit, if already computed (it costs
+        one simulation).
+
+    Returns
+    -------
+    FitVerdict
+        The problems: a failed optimiser, a residual rms far above the noise
+        floor of the records (measured from the records alone,
+        :func:`bayespend.data.noise_floor.noise_floor`), and each parameter on a
+        bound of its prior (with the flag that widens it).
+    """
+    lp = log_posterior
+    lines = []
+    # A driven record read as a free swing (its "# forcing: none" wrong, or no
+    # drive given) fits poorly too, and nothing but the forcing mends it.
+    forcing_hint = ("--forcing if the rig was driven (this fit has no drive)"
+                    if all(isinstance(e.forcing, NoForcing) for e in lp.experiments) else None)
+    # fit's own word that it failed (and why), as against stopping at its cap.
+    failed = result.message.startswith(FAILED)
+    if not result.converged:
+        lines.append(result.message if failed else f"{FAILED}: {result.message}")
+    verdict = "good" if result.converged else "failed"
+    if summary is None:
+        summary = residual_summary(lp, result)
+    excess = np.concatenate([part["excess"] for part in summary])
+    if np.any(np.isnan(excess)):
+        if not failed:
+            lines.append(f"{FAILED}: the simulation at its optimum does not run through the "
+                         "records (try --window for a long or chaotic record, or a --start "
+                         f"nearer the rig{'; or ' + forcing_hint if forcing_hint else ''})")
+        verdict = "failed"
+    elif np.max(excess) > POOR_FIT_EXCESS:
+        lines.append(f"{'a' if failed else 'converged to a'} poor fit: residual "
+                     f"{np.max(excess):.0f}x the noise floor (try --window for a long or "
+                     f"chaotic record, a --start nearer the rig"
+                     f"{', ' + forcing_hint if forcing_hint else ''}, or bayespend diagnose for "
+                     "a missing effect)")
+        verdict = "poor" if verdict == "good" else verdict
+    if failed:
+        # Where a failed fit left its parameters (its noise put back inside
+        # the prior by fit) says nothing a wider prior would fix.
+        return FitVerdict(verdict, lines)
+    for i, name in enumerate(lp.names):
+        low, high = lp.priors[name].sampled_bounds()
+        if not (np.isfinite(low) and np.isfinite(high)):
+            continue
+        share = (result.theta[i] - low) / (high - low)
+        if share < ON_BOUND_SHARE or share > 1 - ON_BOUND_SHARE:
+            side = "lower" if share < 0.5 else "upper"
+            lines.append(f"{name} = {result.values[name]:.4g} is on the {side} bound of its prior "
+                         f"{lp.priors[name].to_dict()}: widen it with --prior {name}=LOW:HIGH")
+            verdict = "on_bound" if verdict == "good" else verdict
+    return FitVerdict(verdict, lines)
+
+
+def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]:
+    """The lines of :func:`fit_verdict`: what a user must be told about a fit, none for a sane one."""
+    return fit_verdict(log_posterior, result, summary=summary).lines

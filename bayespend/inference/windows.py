@@ -1,0 +1,128 @@
+"""One trajectory or windows: how long a record stays predictable (docs/design.md §3.4).
+
+A simulation started from a state known to within ``e0`` drifts from the
+rig by about ``e0 exp(lambda t)``, lambda the largest Lyapunov exponent.  On
+a chaotic record the squared-deviation criterion over the whole record is
+then a rugged landscape without a useful optimum, and the windowed
+(multiple-shooting) likelihood restarts the simulation at window boundaries
+from states read off the record.  :func:`choose_window` decides between the
+two from the data: a first fit of the record's start, the exponent of that
+model along the record (Benettin's method, :func:`bayespend.simulation.chaos.lyapunov_exponent`),
+and windows short enough that an error in a window's start state grows by
+at most :data:`ALLOWED_GROWTH`, read off how long the first fit predicts the
+record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.forcing import PeriodicDrive
+
+__all__ = ["ALLOWED_GROWTH", "WindowChoice", "choose_window"]
+
+#: Largest growth of a start-state error allowed within one window: the
+#: error stays within a decade, so a window's misfit is not dominated by the
+#: amplified error of its start.
+ALLOWED_GROWTH = 10.0
+#: Length of the record's start fitted first (s): long enough to hold a few
+#: swings of a laboratory pendulum, short enough to stay predictable at the
+#: exponents of the chaotic rigs seen (up to about 2 1/s: a growth of 50).
+FIRST_FIT_SECONDS = 2.0
+#: Windows of the first fit (s): short enough for a chaotic record.
+FIRST_WINDOW = 0.5
+#: Renormalisation interval of the exponent along a free swing (s).
+RENORMALISATION = 0.25
+#: Shortest window: this many samples, so each window still constrains mu.
+MIN_WINDOW_SAMPLES = 20
+
+
+@dataclass
+class WindowChoice:
+    """What :func:`choose_window` chose and why.
+
+    Attributes
+    ----------
+    window : float or None
+        Window length (s); None for one trajectory over the whole record.
+    lyapunov : float
+        Largest Lyapunov exponent of the first fit along the record (1/s).
+    reason : str
+        One sentence, for the user.
+    """
+
+    window: float | None
+    lyapunov: float
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"window": self.window, "lyapunov": float(self.lyapunov), "reason": self.reason}
+
+
+def choose_window(log_posterior) -> WindowChoice:
+    """Choose between one trajectory and windows for the records of ``log_posterior``.
+
+    1. Fit the first :data:`FIRST_FIT_SECONDS` of the records in windows of
+       :data:`FIRST_WINDOW` s (predictable even on a chaotic record).
+    2. Predict the whole first record with that fit as one trajectory from
+       its start; the *horizon* is the first time the prediction error (rms
+       over channels) exceeds :data:`ALLOWED_GROWTH` times the first fit's
+       residual rms.  No horizon within the record: one trajectory.
+       Otherwise windows of the horizon's length.
+    3. Say the largest Lyapunov exponent of the fitted model along the
+       record, ``ln(ALLOWED_GROWTH) / horizon`` being what the data show.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+        Built without windows; its first record decides (records of one rig
+        share the dynamics).
+
+    Returns
+    -------
+    WindowChoice
+    """
+    from ..simulation.chaos import lyapunov_exponent
+    from .fit import fit
+
+    lp = log_posterior
+    experiment = lp.experiments[0]
+    record = experiment.record
+    duration = float(record.times[-1] - record.times[0])
+    first = lp.restricted(min(FIRST_FIT_SECONDS, duration))
+    first = first.derive(experiments=[dataclasses.replace(e, window=FIRST_WINDOW)
+                                      for e in first.experiments])
+    result = fit(first, final_nelder_mead=False)
+    base = float(np.sqrt(np.mean(np.concatenate([r.ravel() for r in first.residuals(result.theta)])
+                                 ** 2)))
+    values = {k: v for k, v in result.values.items() if k in lp.names}
+    theta = lp.to_theta(values)
+    error = np.sqrt(np.mean(lp.residuals(theta)[0] ** 2, axis=1))
+    beyond = np.flatnonzero(~(error <= ALLOWED_GROWTH * base))  # NaN (a failed run) counts
+    forcing = experiment.forcing
+    periodic = isinstance(forcing, PeriodicDrive)
+    period = 1.0 / forcing.freq if periodic else RENORMALISATION
+    angles, rates = lp.trajectories(theta)[0]
+    try:
+        exponent = lyapunov_exponent(first.mu(result.theta), forcing if periodic else None,
+                                     t_transient=0.0, n_periods=max(1, int(duration / period)),
+                                     y0=np.concatenate([angles[0], rates[0]]),
+                                     period=None if periodic else period,
+                                     max_step=lp.max_step).exponent
+    except (RuntimeError, ValueError):
+        exponent = math.nan
+    said = f"largest Lyapunov exponent of the first fit {exponent:.3g} 1/s"
+    if beyond.size == 0:
+        return WindowChoice(None, exponent,
+                            f"the first fit predicts the whole {duration:g} s record within "
+                            f"{ALLOWED_GROWTH:g}x its residual ({said}): one trajectory")
+    dt = float(np.median(np.diff(record.times)))
+    horizon = float(record.times[beyond[0]] - record.times[0])
+    window = min(duration, max(MIN_WINDOW_SAMPLES * dt, horizon))
+    return WindowChoice(window, exponent,
+                        f"the first fit's prediction leaves the record by {ALLOWED_GROWTH:g}x its "
+                        f"residual after {horizon:.3g} s ({said}): windows of {window:.3g} s")

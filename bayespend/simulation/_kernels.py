@@ -1,0 +1,1305 @@
+"""Compiled kernels of the fast simulator (private).
+
+Classical fourth-order Runge-Kutta with a fixed step, aligned to the output
+times and split at every breakpoint of the forcing.  A fixed step grid that
+does not depend on ``mu`` makes the simulated angles a smooth function of
+``mu``, which Nelder-Mead, finite-difference Hessians and the sampler all rely
+on; an adaptive step would add step-selection noise to ``F(mu)``.
+
+State vector ``y`` of length ``2 n + 1``: angles, rates, and the lagged drive
+torque ``u`` of the ``forcing_lag`` extension (constant when there is no lag).
+
+Model extensions that add torques or forces (docs/design.md §4) enter as
+*terms*: compiled functions of signature
+:data:`bayespend.model._compiled.TERM_SIGNATURE`, defined with the model.
+The terms of the built-in library are listed in
+:data:`bayespend.model._compiled.BUILTIN_TERMS` and called directly (inlined);
+a term defined outside the package (a test's toy extension) is passed in a
+tuple of first-class functions, so it runs on the fast path without touching
+this module.  That tuple is None when there are none: typing a tuple of
+functions at each call costs about 45 us per entry, and each tuple length
+is a compilation of its own.  ``slots`` lists the (term, placement) pairs to
+evaluate.
+
+:func:`integrate` runs one simulation (threads of :mod:`bayespend.simulation.simulate` run one per core);
+:func:`integrate_lanes` takes the same steps for :data:`LANES` simulations
+side by side in vector instructions (structure of arrays, its own branch-free
+sin and cos), for a batch of built-in terms that do not switch with the sign
+of a rate.
+"""
+
+import math
+import warnings
+
+import numpy as np
+from numba import njit, types
+from numba.extending import overload
+from numba.core.errors import NumbaExperimentalFeatureWarning
+
+from ..model._compiled import (
+    KIND_SQUARE,
+    KIND_SINE,
+    KIND_TABLE,
+    KIND_SAMPLED,
+    ACTS_ON_JOINT,
+    ACTS_ON_LINK,
+    BASIS_CONST,
+    BASIS_DRIVE,
+    BASIS_RATE,
+    BASIS_RATE_ABS,
+    BASIS_SIGN,
+    BASIS_SIN,
+    BASIS_STRIBECK,
+    BASIS_COS,
+    BUILTIN_TERMS,
+    coulomb_friction_term,
+    joint_rel,
+    joint_stiffness_term,
+    quadratic_drag_term,
+    stribeck_friction_term,
+    torque_basis_term,
+    torque_bias_term,
+)
+
+# The terms are passed as first-class functions, which numba still calls experimental.
+warnings.filterwarnings("ignore", message="First-class function type feature is experimental",
+                        category=NumbaExperimentalFeatureWarning)
+
+STATUS_OK = 0
+STATUS_NOT_POSITIVE_DEFINITE = 1
+STATUS_DIVERGED = 2
+
+# Rates beyond this (rad/s) are taken as a blown-up integration.
+RATE_LIMIT = 1.0e4
+
+#: The built-in terms :func:`_lane_term` computes lane-wise.
+LANE_TERMS = (quadratic_drag_term, joint_stiffness_term, torque_bias_term, torque_basis_term)
+#: Their codes.
+LANE_CODES = frozenset(BUILTIN_TERMS.index(t) for t in LANE_TERMS)
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _builtin_term(code, t, y, n, j, coef, par, drive):
+    """Call ``BUILTIN_TERMS[code]`` (a static call the compiler can inline)."""
+    if code == 0:
+        return coulomb_friction_term(t, y, n, j, coef, par, drive)
+    if code == 1:
+        return quadratic_drag_term(t, y, n, j, coef, par, drive)
+    if code == 2:
+        return joint_stiffness_term(t, y, n, j, coef, par, drive)
+    if code == 3:
+        return stribeck_friction_term(t, y, n, j, coef, par, drive)
+    if code == 4:
+        return torque_bias_term(t, y, n, j, coef, par, drive)
+    if code == 5:
+        return torque_basis_term(t, y, n, j, coef, par, drive)
+    return math.nan
+
+
+def _user_term(terms, index, t, y, n, j, coef, par, drive):
+    """``terms[index](...)``; typed by :func:`_overload_user_term`."""
+
+
+@overload(_user_term, inline="always")
+def _overload_user_term(terms, index, t, y, n, j, coef, par, drive):
+    # Without out-of-tree terms the branch compiles to nothing.
+    if isinstance(terms, types.NoneType):
+        return lambda terms, index, t, y, n, j, coef, par, drive: 0.0
+    return lambda terms, index, t, y, n, j, coef, par, drive: terms[index](t, y, n, j, coef,
+                                                                          par, drive)
+
+
+#: Sub-steps of a step near a reversal of a term's switching rate.
+REVERSAL_SUBSTEPS = 8
+#: A step whose switching rate, at either end, is within NEAR steps of zero at
+#: that end's rate of change is taken in sub-steps; beyond FAR steps it is
+#: not; in between, the two results are blended smoothly.
+REVERSAL_NEAR, REVERSAL_FAR = 0.5, 1.0
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _switching_rate(code, y, n, j, par):
+    """The rate whose sign switches built-in term ``code`` in placement j; nan if none does.
+
+    Coulomb and Stribeck friction switch with the joint's relative rate, a
+    torque basis term with a sign or Stribeck factor with that factor's rate.
+    """
+    if code == 0 or code == 3:
+        return joint_rel(y, n, j)[1]
+    if code == 5:
+        for k in range(0, min(par.shape[0], 10), 5):
+            kind = int(par[k])
+            if kind == BASIS_SIGN or kind == BASIS_STRIBECK:
+                a, b = int(par[k + 1]), int(par[k + 2])
+                return (y[n + a - 1] if a > 0 else 0.0) - (y[n + b - 1] if b > 0 else 0.0)
+    return math.nan
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _steps_to_reversal(y, dy, h, n, codes, slots, coefs, pars):
+    """The fewest steps h in which a switching rate of an active built-in term reaches zero.
+
+    ``dy`` is the derivative at ``y``, so :func:`_switching_rate` of it is
+    the rate's own rate of change; inf without such terms.
+    """
+    fewest = math.inf
+    for s in range(slots.shape[0]):
+        r, j = slots[s, 0], slots[s, 1]
+        code = codes[r]
+        if code < 0 or coefs[r, j] == 0.0:
+            continue
+        w = abs(_switching_rate(code, y, n, j, pars[r]))
+        a = abs(_switching_rate(code, dy, n, j, pars[r])) * h
+        if w < fewest * a:
+            fewest = w / a
+    return fewest
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def has_switches(codes, slots, pars, n, y):
+    """Whether any evaluated built-in term switches with the sign of a rate."""
+    for s in range(slots.shape[0]):
+        r = slots[s, 0]
+        if codes[r] >= 0 and not math.isnan(_switching_rate(codes[r], y, n, slots[s, 1], pars[r])):
+            return True
+    return False
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _substep_weight(steps):
+    """1 within REVERSAL_NEAR steps of a reversal, 0 beyond REVERSAL_FAR, a C1 blend between.
+
+    A smooth weight keeps F(mu) continuous: a hard choice between one step
+    and sub-steps jumps (by about one log-likelihood unit, measured) when a
+    reversal moves across the threshold.
+    """
+    if steps <= REVERSAL_NEAR:
+        return 1.0
+    if steps >= REVERSAL_FAR:
+        return 0.0
+    x = (REVERSAL_FAR - steps) / (REVERSAL_FAR - REVERSAL_NEAR)
+    return x * x * (3.0 - 2.0 * x)
+
+
+# -- the integrator -------------------------------------------------------------------------
+
+@njit(cache=True, _nrt=False)
+def _unpack(mu, n, B, Nm, Mg, c):
+    k = n
+    for i in range(n):
+        B[i] = mu[i]
+    for i in range(n):
+        Nm[i, i] = 0.0
+        for j in range(i + 1, n):
+            Nm[i, j] = mu[k]
+            Nm[j, i] = mu[k]
+            k += 1
+    for i in range(n):
+        Mg[i] = mu[k + i]
+        c[i] = mu[k + n + i]
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _drive(t, u, kind, fpar, level, lag):
+    """(applied torque, du/dt) of a square or sine drive; zeros for other kinds."""
+    if kind == KIND_SQUARE:
+        command = level
+    elif kind == KIND_SINE:
+        command = fpar[0] * math.sin(2.0 * math.pi * fpar[1] * t + fpar[2])
+    else:
+        return 0.0, 0.0
+    if lag > 0.0:
+        return u, (command - u) / lag
+    return command, 0.0
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _lag_particular(t, kind, fpar, level, lag):
+    """A solution of ``lag u' = command(t) - u`` on a smooth piece of a square or sine drive."""
+    if kind == KIND_SQUARE:
+        return level
+    w = 2.0 * math.pi * fpar[1]
+    theta = w * t + fpar[2]
+    return fpar[0] * (math.sin(theta) - w * lag * math.cos(theta)) / (1.0 + (w * lag) ** 2)
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _table_torque(kind, tab_t, tab_u, tab_i, t, j):
+    """Linearly interpolated torque of joint j from a table.
+
+    ``KIND_TABLE``: measured nodes, which are breakpoints, so ``tab_i`` (the
+    interval holding the segment) is known.  ``KIND_SAMPLED``: a smooth drive
+    sampled on the uniform grid ``tab_t[0] + k tab_t[1]``, located here.
+    """
+    m = tab_u.shape[0]
+    if kind == KIND_SAMPLED:
+        x = (t - tab_t[0]) / tab_t[1]
+        i = min(max(int(math.floor(x)), 0), m - 2)
+        w = x - i
+        return tab_u[i, j] + w * (tab_u[i + 1, j] - tab_u[i, j])
+    if tab_i < 0:
+        return tab_u[0, j]
+    if tab_i >= m - 1:
+        return tab_u[m - 1, j]
+    w = (t - tab_t[tab_i]) / (tab_t[tab_i + 1] - tab_t[tab_i])
+    return tab_u[tab_i, j] + w * (tab_u[tab_i + 1, j] - tab_u[tab_i, j])
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _forces(t, y, n, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag, tab_t, tab_u,
+            tab_i, tau, link):
+    """Joint torques ``tau`` and extra link forces ``link`` at (t, y); returns du/dt of the lag."""
+    applied, du = _drive(t, y[2 * n], kind, fpar, level, lag)
+    drive_joint = int(fpar[3])
+    tabulated = kind == KIND_TABLE or kind == KIND_SAMPLED
+    for j in range(n):
+        w = y[n] if j == 0 else y[n + j] - y[n + j - 1]
+        tau[j] = -c[j] * w
+        if tabulated:
+            tau[j] += _table_torque(kind, tab_t, tab_u, tab_i, t, j)
+        elif j == drive_joint:
+            tau[j] += applied
+        link[j] = 0.0
+    if tabulated:
+        applied = tau[0] + c[0] * y[n]
+    for s in range(slots.shape[0]):
+        r, j = slots[s, 0], slots[s, 1]
+        coef = coefs[r, j]
+        if coef == 0.0:
+            continue
+        code = codes[r]
+        if code >= 0:
+            value = _builtin_term(code, t, y, n, j, coef, pars[r], applied)
+        else:
+            value = _user_term(terms, -code - 1, t, y, n, j, coef, pars[r], applied)
+        if acts[r] == ACTS_ON_JOINT:
+            tau[j] += value
+        else:
+            link[j] += value
+    return du
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _derivative(t, y, dy, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag,
+                tab_t, tab_u, tab_i, A, Q, tau, link):
+    """dy = f(t, y) for any n.  Returns False if M(psi) is not positive definite."""
+    dy[2 * n] = _forces(t, y, n, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag,
+                        tab_t, tab_u, tab_i, tau, link)
+    if n == 3:
+        return _accelerations3(y, dy, B, Nm, Mg, tau, link)
+    # The generalised force: a joint torque acts on both links it joins.
+    for i in range(n):
+        Q[i] = tau[i] + link[i] - Mg[i] * math.sin(y[i])
+        if i + 1 < n:
+            Q[i] -= tau[i + 1]
+        dy[i] = y[n + i]
+        A[i, i] = B[i]
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = y[i] - y[j]
+            s = Nm[i, j] * math.sin(d)
+            A[i, j] = Nm[i, j] * math.cos(d)
+            A[j, i] = A[i, j]
+            Q[i] -= s * y[n + j] * y[n + j]
+            Q[j] += s * y[n + i] * y[n + i]
+    # Cholesky in place in the lower triangle of A, then two triangular solves.
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        if not s > 0.0:
+            return False
+        A[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
+    for i in range(n):
+        s = Q[i]
+        for k in range(i):
+            s -= A[i, k] * Q[k]
+        Q[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):
+        s = Q[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * Q[k]
+        Q[i] = s / A[i, i]
+        dy[n + i] = Q[i]
+    return True
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _accelerations3(y, dy, B, Nm, Mg, tau, link):
+    """The accelerations of :func:`_derivative` written out in scalars for three links.
+
+    Same equations; about three times faster, because the compiler keeps
+    everything in registers and the 3x3 solve (adjugate over determinant)
+    has no serial chain of square roots and divisions.
+    """
+    p1, p2, p3 = y[0], y[1], y[2]
+    o1, o2, o3 = y[3], y[4], y[5]
+    s1, c1 = math.sin(p1), math.cos(p1)
+    s2, c2 = math.sin(p2), math.cos(p2)
+    s3, c3 = math.sin(p3), math.cos(p3)
+    q1 = tau[0] - tau[1] + link[0] - Mg[0] * s1
+    q2 = tau[1] - tau[2] + link[1] - Mg[1] * s2
+    q3 = tau[2] + link[2] - Mg[2] * s3
+    # cos and sin of the angle differences from those of the angles.
+    a12 = Nm[0, 1] * (c1 * c2 + s1 * s2)
+    a13 = Nm[0, 2] * (c1 * c3 + s1 * s3)
+    a23 = Nm[1, 2] * (c2 * c3 + s2 * s3)
+    b12 = Nm[0, 1] * (s1 * c2 - c1 * s2)
+    b13 = Nm[0, 2] * (s1 * c3 - c1 * s3)
+    b23 = Nm[1, 2] * (s2 * c3 - c2 * s3)
+    q1 -= b12 * o2 * o2 + b13 * o3 * o3
+    q2 += b12 * o1 * o1 - b23 * o3 * o3
+    q3 += b13 * o1 * o1 + b23 * o2 * o2
+    # Sylvester's criterion, then x = adj(A) q / det(A).
+    a11, a22, a33 = B[0], B[1], B[2]
+    k11 = a22 * a33 - a23 * a23
+    k12 = a13 * a23 - a12 * a33
+    k13 = a12 * a23 - a13 * a22
+    k22 = a11 * a33 - a13 * a13
+    k23 = a12 * a13 - a11 * a23
+    k33 = a11 * a22 - a12 * a12
+    det = a11 * k11 + a12 * k12 + a13 * k13
+    if not (a11 > 0.0 and k33 > 0.0 and det > 0.0):
+        return False
+    inv = 1.0 / det
+    dy[0] = o1
+    dy[1] = o2
+    dy[2] = o3
+    dy[3] = (k11 * q1 + k12 * q2 + k13 * q3) * inv
+    dy[4] = (k12 * q1 + k22 * q2 + k23 * q3) * inv
+    dy[5] = (k13 * q1 + k23 * q2 + k33 * q3) * inv
+    return True
+
+
+@njit(cache=True, _nrt=False)
+def _table_index(tab_t, t):
+    """Index i with tab_t[i] <= t < tab_t[i + 1]; -1 before the table."""
+    return np.searchsorted(tab_t, t, side="right") - 1
+
+
+@njit(cache=True, _nrt=False)
+def _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
+              kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link, exact_lag, k1_ready):
+    """One RK4 step of size h from (ts, y), in place; False if M(psi) was not positive definite.
+
+    ``k1`` to ``k4`` receive the stages' derivatives; ``k1_ready``: ``k1``
+    already holds the derivative at (ts, y).
+
+    The four stages run through one call of :func:`_derivative` in a loop:
+    numba inlines that function whole at each call site: six sites (four
+    here, two in :func:`integrate`) compiled in 61 s, the two now in 20 s,
+    in every process that meets a new term tuple, for 3-8 % of speed
+    (docs/design.md, section 5.2).
+
+    The lagged torque solves T u' = f - u exactly, u = p + (u0 - p0)
+    exp(-s / T) with p a particular solution (the level of a square drive; a
+    phase-shifted, damped copy of a sine), and is written into the stages
+    instead of integrated: a lag far shorter than the step stays stable
+    (explicit RK4 would need h < 2.8 T).  The mid-step stages get the decay
+    that makes RK4's Simpson weights integrate it exactly over the step (it
+    tends to exp(-h / 2T) as T grows), so the impulse of a short lag at each
+    switch is right too.
+    """
+    size = 2 * n + 1
+    p_mid = p1 = u0 = decay = mid_weight = 0.0
+    if exact_lag:
+        x = h / lag
+        decay = math.exp(-x)
+        mid_weight = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
+        p_mid = _lag_particular(ts + 0.5 * h, kind, fpar, level, lag)
+        p1 = _lag_particular(ts + h, kind, fpar, level, lag)
+        u0 = y[2 * n] - _lag_particular(ts, kind, fpar, level, lag)
+    ok = True
+    for q in range(1 if k1_ready else 0, 4):
+        # Stage q: (ts, y), then (ts + h/2, y + h/2 k1), (ts + h/2, y + h/2 k2), (ts + h, y + h k3).
+        step = 0.0 if q == 0 else (h if q == 3 else 0.5 * h)
+        # Rows, not a 2-D slice: numba would type a slice's rows as strided.
+        k = k1 if q == 0 else (k2 if q == 1 else (k3 if q == 2 else k4))
+        if q == 0:
+            for i in range(size):
+                tmp[i] = y[i]
+        else:
+            before = k1 if q == 1 else (k2 if q == 2 else k3)
+            for i in range(size):
+                tmp[i] = y[i] + step * before[i]
+            if exact_lag:
+                tmp[2 * n] = p1 + u0 * decay if q == 3 else p_mid + u0 * mid_weight
+        ok &= _derivative(ts + step, tmp, k, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                          acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+    for i in range(size):
+        y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    if exact_lag:
+        y[2 * n] = p1 + u0 * decay
+    return ok
+
+
+@njit(cache=True, _nrt=False)
+def _derivative_at(t, y, dy, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind, fpar, level,
+                   lag, tab_t, tab_u, tab_i, A, Q, tau, link):
+    """:func:`_derivative`, compiled once for :func:`integrate`'s calls outside a step."""
+    return _derivative(t, y, dy, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts, kind, fpar,
+                       level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, tab_t, tab_u, breaks, times, t0,
+              y0, max_step, angles, rates, mats, vecs):
+    """Integrate one trajectory, writing ``angles`` and ``rates`` (n_times, n).
+
+    Term r of the active extensions is ``BUILTIN_TERMS[codes[r]]`` for
+    ``codes[r] >= 0``, else ``terms[-codes[r] - 1]`` (``terms`` a tuple of
+    out-of-tree terms, or None); ``slots`` (m, 2) are the (term, placement)
+    pairs to evaluate, ``coefs`` (n_terms, n) the coefficients per
+    placement, ``pars`` (n_terms, n_settings) the settings, ``acts``
+    (n_terms,) how each acts (:data:`ACTS_ON_JOINT`, :data:`ACTS_ON_LINK`);
+    ``lag`` is the ``forcing_lag`` time constant.
+    ``mats`` (2, n, n) and ``vecs`` (14, 2 n + 1) are scratch space from
+    :func:`scratch`: the kernel allocates nothing, so numba compiles it
+    without reference counting, which would otherwise cost half its time.
+
+    A built-in term that switches with the sign of a rate (friction's
+    tanh(w / eps), a kink at the default step) costs RK4 its order in the
+    step where that rate reverses: the steps near a reversal
+    (:func:`_steps_to_reversal`) are taken in :data:`REVERSAL_SUBSTEPS`
+    sub-steps, blended with the plain step by :func:`_substep_weight`, so the
+    kink is resolved where it is instead of by a smaller step everywhere,
+    and F(mu) stays continuous (docs/design.md §5.2).
+
+    Returns
+    -------
+    status : int
+    n_rhs : int
+        Right-hand-side evaluations.
+    t_fail : float
+        Time of failure (nan on success).
+    """
+    size = 2 * n + 1
+    Nm, A = mats[0], mats[1]
+    B, Mg, c, Q = vecs[0, :n], vecs[1, :n], vecs[2, :n], vecs[3, :n]
+    y, k1, k2, k3, k4, tmp = vecs[4], vecs[5], vecs[6], vecs[7], vecs[8], vecs[9]
+    tau, link = vecs[10, :n], vecs[11, :n]
+    before, coarse = vecs[12], vecs[13]
+    _unpack(mu, n, B, Nm, Mg, c)
+    for i in range(size):
+        y[i] = y0[i]
+    n_rhs = 0
+    n_breaks = breaks.shape[0]
+    b = 0
+    t = t0
+    exact_lag = (kind == KIND_SQUARE or kind == KIND_SINE) and lag > 0.0
+    switches = has_switches(codes, slots, pars, n, y)
+    for out in range(times.shape[0]):
+        target = times[out]
+        while t < target:
+            while b < n_breaks and breaks[b] <= t:
+                b += 1
+            seg_end = target
+            if b < n_breaks and breaks[b] < target:
+                seg_end = breaks[b]
+            length = seg_end - t
+            n_sub = max(1, int(math.ceil(length / max_step - 1e-9)))
+            h = length / n_sub
+            # The forcing is smooth inside a segment: read its level at the middle.
+            mid = t + 0.5 * length
+            level = 0.0
+            tab_i = 0
+            if kind == KIND_SQUARE:
+                s = math.sin(2.0 * math.pi * fpar[1] * mid + fpar[2])
+                level = fpar[0] if s > 0.0 else (-fpar[0] if s < 0.0 else 0.0)
+            elif kind == KIND_TABLE:
+                tab_i = _table_index(tab_t, mid)
+            k1_ready = False  # k1 at the step's start, left by the step before in this segment
+            for step in range(n_sub):
+                ts = t + step * h
+                ok = True
+                if switches and not k1_ready:
+                    ok = _derivative_at(ts, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars, acts,
+                                        kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+                    n_rhs += 1
+                    k1_ready = True
+                near = math.inf
+                if switches:
+                    near = _steps_to_reversal(y, k1, h, n, codes, slots, coefs, pars)
+                    for i in range(size):
+                        before[i] = y[i]
+                ok &= _rk4_step(ts, h, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c, terms, codes, slots, coefs,
+                                pars, acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link,
+                                exact_lag, k1_ready)
+                n_rhs += 3 if k1_ready else 4
+                k1_ready = False
+                if switches and ok:
+                    # The end's derivative: the next step's k1, and the end's distance to a reversal.
+                    ok &= _derivative_at(ts + h, y, k1, n, B, Nm, Mg, c, terms, codes, slots, coefs, pars,
+                                         acts, kind, fpar, level, lag, tab_t, tab_u, tab_i, A, Q, tau, link)
+                    n_rhs += 1
+                    k1_ready = True
+                    weight = _substep_weight(min(near, _steps_to_reversal(y, k1, h, n, codes, slots, coefs,
+                                                                          pars)))
+                    if weight > 0.0:
+                        for i in range(size):
+                            coarse[i] = y[i]
+                            y[i] = before[i]
+                        hr = h / REVERSAL_SUBSTEPS
+                        for q in range(REVERSAL_SUBSTEPS):
+                            ok &= _rk4_step(ts + q * hr, hr, y, k1, k2, k3, k4, tmp, n, B, Nm, Mg, c,
+                                            terms, codes, slots, coefs, pars, acts, kind, fpar, level, lag,
+                                            tab_t, tab_u, tab_i, A, Q, tau, link, exact_lag, False)
+                        n_rhs += 4 * REVERSAL_SUBSTEPS
+                        for i in range(size):
+                            y[i] = weight * y[i] + (1.0 - weight) * coarse[i]
+                        k1_ready = False
+                if not ok:
+                    _fill_nan(angles, rates, out)
+                    return STATUS_NOT_POSITIVE_DEFINITE, n_rhs, ts
+            t = seg_end
+            for i in range(n):
+                if not (abs(y[n + i]) < RATE_LIMIT and math.isfinite(y[i])):
+                    _fill_nan(angles, rates, out)
+                    return STATUS_DIVERGED, n_rhs, t
+        for i in range(n):
+            angles[out, i] = y[i]
+            rates[out, i] = y[n + i]
+    return STATUS_OK, n_rhs, math.nan
+
+
+@njit(cache=True, _nrt=False)
+def _fill_nan(angles, rates, start):
+    for k in range(start, angles.shape[0]):
+        for i in range(angles.shape[1]):
+            angles[k, i] = math.nan
+            rates[k, i] = math.nan
+
+
+def scratch(n):
+    """Scratch arrays ``(mats, vecs)`` for :func:`integrate`."""
+    return np.empty((2, n, n)), np.empty((14, 2 * n + 1))
+
+
+# -- the batch kernel: simulations side by side ----------------------------------------------
+#
+# integrate_lanes takes the same steps as integrate for LANES simulations at
+# once, one per lane of a scratch array W (rows, LANES).  Every loop over the
+# lanes is innermost and has no branch or call, so numba's loop vectoriser
+# (numba leaves LLVM's SLP vectoriser off) makes packed instructions of it:
+# the loops for three links, the costly case, index the flattened W at fixed
+# offsets; the general ones take rows of W and run to W.shape[1], which the
+# compiler does not know, so that it does not unroll them into scalar code.
+# The lanes' sin and cos cannot come from libm (numba has no SVML here, and a
+# call does not vectorise): _sincos is fdlibm's, without its branches.
+
+#: Simulations the batch kernel advances together, one per lane of its arrays.
+LANES = 8
+
+# Fused multiply-adds only: a rounding fewer, never a NaN or an infinity lost.
+_CONTRACT = {"contract"}
+
+#: Largest |x| _sincos reduces exactly: the quadrant count stays below 2**20,
+#: so its products with the 33-bit parts of pi/2 are exact.  Beyond it (or for
+#: a non-finite x) the lane takes math.sin and math.cos.
+SINCOS_LIMIT = 1.0e6
+
+# fdlibm's reduction by pi/2 (FreeBSD e_rem_pio2.c): pi/2 in three 33-bit parts and a tail.
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1 = 1.57079632673412561417e+00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_PIO2_3T = 8.47842766036889956997e-32
+# Adding and subtracting 1.5 * 2**52 rounds a double below 2**51 to the nearest integer.
+_TO_INT = 6755399441055744.0
+# Below this sin x rounds to x (and -0.0 keeps its sign).
+_SIN_TINY = 2.0 ** -27
+# fdlibm's minimax polynomials on [-pi/4, pi/4] (FreeBSD k_sin.c, k_cos.c).
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _sincos(x):
+    """(sin x, cos x) within about an ulp, for ``|x| <= SINCOS_LIMIT``; no branches.
+
+    fdlibm's medium-range reduction, all three rounds always taken, carries
+    ``x - k pi/2`` as a double-double ``y + yt`` to about 150 bits of pi/2;
+    its kernels take both parts, and the quadrant ``k mod 4`` picks and signs
+    them.
+    """
+    fn = (x * _INV_PIO2 + _TO_INT) - _TO_INT
+    # r1 is exact; each later part's product is exact and its subtraction's
+    # rounding error (Fast2Sum, or none when the subtraction is exact) is kept.
+    r1 = x - fn * _PIO2_1
+    w = fn * _PIO2_2
+    r2 = r1 - w
+    e2 = (r1 - r2) - w
+    w = fn * _PIO2_3
+    r3 = r2 - w
+    e3 = (r2 - r3) - w
+    tail = (e2 + e3) - fn * _PIO2_3T
+    y = r3 + tail
+    yt = (r3 - y) + tail
+    z = y * y
+    zz = z * z
+    v = z * y
+    rs = _S2 + z * (_S3 + z * _S4) + z * zz * (_S5 + z * _S6)
+    ks = y - ((z * (0.5 * yt - v * rs) - yt) - v * _S1)
+    rc = z * (_C1 + z * (_C2 + z * _C3)) + zz * zz * (_C4 + z * (_C5 + z * _C6))
+    hz = 0.5 * z
+    wc = 1.0 - hz
+    kc = wc + (((1.0 - wc) - hz) + (z * rc - y * yt))
+    quadrant = int(fn) & 3
+    odd = (quadrant & 1) != 0
+    a = kc if odd else ks
+    b = ks if odd else kc
+    s = -a if (quadrant & 2) != 0 else a
+    c = -b if ((quadrant + 1) & 2) != 0 else b
+    s = x if abs(x) < _SIN_TINY else s
+    return s, c
+
+
+@njit(cache=True, _nrt=False)
+def _sincos_outside(x, s, c, alive):
+    """math.sin and math.cos for the live lanes whose x is beyond SINCOS_LIMIT or not finite."""
+    for l in range(x.shape[0]):
+        if alive[l] != 0.0 and not abs(x[l]) <= SINCOS_LIMIT:
+            s[l] = math.sin(x[l])
+            c[l] = math.cos(x[l])
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def lane_sincos(x, s, c, alive):
+    """Sine and cosine of each ``x[l]``, as the batch kernel computes them.
+
+    Parameters
+    ----------
+    x : ndarray, shape (m,)
+    s, c : ndarray, shape (m,)
+        Written in place.
+    alive : ndarray, shape (m,)
+        Non-zero where the value is wanted: only there does an ``x`` beyond
+        :data:`SINCOS_LIMIT` (or not finite) fall back to math.sin and math.cos.
+    """
+    bad = False
+    for l in range(x.shape[0]):
+        xl = x[l]
+        inside = abs(xl) <= SINCOS_LIMIT
+        # A lane out of range gets a harmless argument; the fallback overwrites it.
+        sl, cl = _sincos(xl if inside else 0.0)
+        s[l] = sl
+        c[l] = cl
+        bad |= (not inside) & (alive[l] != 0.0)
+    if bad:
+        _sincos_outside(x, s, c, alive)
+
+
+# Rows of the lane scratch whose place does not depend on n: the drive torque
+# the terms see, the lag, its decay and mid-step weight over a step, its
+# offset from the particular solution at the step's start, the lagged torque
+# of the next stage, the positive-definiteness flag of the step (1 or 0), the
+# live lanes (1 or 0), zeros (the frame's angle and rate), and two rows of
+# intermediate values.
+(_R_DRIVE, _R_LAG, _R_DECAY, _R_MID_WEIGHT, _R_U0, _R_U_NEXT, _R_OK, _R_ALIVE, _R_ZERO, _R_F1,
+ _R_F2) = range(11)
+# What the bookkeeping after a stage of RK4 does (_lane_tail3).
+_FIRST_STAGE, _INNER_STAGE, _LAST_STAGE = 0, 1, 2
+
+
+@njit(cache=True, _nrt=False)
+def _lane_rows(n):
+    """First rows of the blocks of the lane scratch that depend on n.
+
+    Returns ``(y, stage, deriv, acc, sin, cos, tau, link, par, q, a, coef,
+    total)``: the state, the stage's input and its derivative (2 n + 1 rows
+    each), the running sum ``k1 + 2 k2 + 2 k3`` of RK4, sin and cos of the
+    stage's angles, the joint torques and link forces, mu in its order (B, N
+    by rows of the upper triangle, Mg, c), the general-n solve's
+    right-hand side and matrix, and the first row of the term coefficients
+    (n rows per term).
+    """
+    size = 2 * n + 1
+    y = _R_F2 + 1
+    stage = y + size
+    deriv = stage + size
+    acc = deriv + size
+    sin = acc + size
+    cos = sin + n
+    tau = cos + n
+    link = tau + n
+    par = link + n
+    q = par + (n * n + 5 * n) // 2
+    a = q + n
+    coef = a + n * n
+    return y, stage, deriv, acc, sin, cos, tau, link, par, q, a, coef
+
+
+def lane_scratch(n, n_terms):
+    """Scratch array (rows, :data:`LANES`) of :func:`integrate_lanes`."""
+    return np.empty((_lane_rows(n)[11] + n_terms * n, LANES))
+
+
+@njit(cache=True, _nrt=False)
+def _pair_row(n, i, j):
+    """Row of N_ij (i < j) within mu."""
+    return n + i * n - i * (i + 1) // 2 + j - i - 1
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_forces(W, n, kind, command, drive_joint, tt):
+    """:func:`_forces` without the terms for every lane: torques, link forces, drive, du/dt.
+
+    ``command`` is the drive's command and ``tt`` the tabulated torques at
+    the stage's time, the same in every lane.
+    """
+    lanes = W.shape[1]
+    _, stage, deriv, _, _, _, tau, link, par, _, _, _ = _lane_rows(n)
+    damping = par + (n * n + 3 * n) // 2
+    u, lag, drive, du = W[stage + 2 * n], W[_R_LAG], W[_R_DRIVE], W[deriv + 2 * n]
+    for l in range(lanes):
+        lagged = lag[l] > 0.0
+        drive[l] = u[l] if lagged else command
+        du[l] = (command - u[l]) / lag[l] if lagged else 0.0
+    tabulated = kind == KIND_TABLE or kind == KIND_SAMPLED
+    for j in range(n):
+        tj, cj, lj = W[tau + j], W[damping + j], W[link + j]
+        # The joint's relative rate; joint 1's is against the frame (the zero row).
+        outer, inner = W[stage + n + j], W[stage + n + j - 1 if j > 0 else _R_ZERO]
+        for l in range(lanes):
+            tj[l] = -cj[l] * (outer[l] - inner[l])
+            lj[l] = 0.0
+        if tabulated:
+            torque = tt[j]
+            for l in range(lanes):
+                tj[l] += torque
+        elif j == drive_joint:
+            for l in range(lanes):
+                tj[l] += drive[l]
+    if tabulated:
+        t0, c0, rate0 = W[tau], W[damping], W[stage + n]
+        for l in range(lanes):
+            drive[l] = t0[l] + c0[l] * rate0[l]
+
+
+@njit(cache=True, _nrt=False)
+def _link_row(base, a):
+    """Row of 1-based link ``a`` in the block starting at ``base``; the zero row for the frame."""
+    return base + a - 1 if a > 0 else _R_ZERO
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_basis_factor(W, stage, n, par, k, out):
+    """:func:`_basis_factor` for every lane, into the row ``out`` (not a sign or Stribeck factor)."""
+    lanes = W.shape[1]
+    kind = int(par[k])
+    a, b = int(par[k + 1]), int(par[k + 2])
+    xa, xb = W[_link_row(stage, a)], W[_link_row(stage, b)]
+    va, vb = W[_link_row(stage + n, a)], W[_link_row(stage + n, b)]
+    if kind == BASIS_CONST:
+        for l in range(lanes):
+            out[l] = 1.0
+    elif kind == BASIS_DRIVE:
+        drive = W[_R_DRIVE]
+        for l in range(lanes):
+            out[l] = drive[l]
+    elif kind == BASIS_RATE:
+        for l in range(lanes):
+            out[l] = va[l] - vb[l]
+    elif kind == BASIS_RATE_ABS:
+        for l in range(lanes):
+            v = va[l] - vb[l]
+            out[l] = v * abs(v)
+    elif kind == BASIS_SIN:
+        harmonic = par[k + 3]
+        for l in range(lanes):
+            out[l] = math.sin(harmonic * (xa[l] - xb[l]))
+    elif kind == BASIS_COS:
+        harmonic = par[k + 3]
+        for l in range(lanes):
+            out[l] = math.cos(harmonic * (xa[l] - xb[l]))
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_term(W, n, code, j, coef, par, target):
+    """Add ``BUILTIN_TERMS[code]`` at placement j to the row ``target`` of every lane.
+
+    Not the terms that switch with the sign of a rate (:func:`_switching_rate`).
+    A lane whose coefficient is zero keeps its value, as :func:`_forces` skips it.
+    """
+    lanes = W.shape[1]
+    stage = _lane_rows(n)[1]
+    value = W[_R_F1]
+    # The joint's relative angle (joint 1's against the frame); the link's rate.
+    x_out, x_in = W[stage + j], W[stage + j - 1 if j > 0 else _R_ZERO]
+    v_out = W[stage + n + j]
+    if code == 1:
+        for l in range(lanes):
+            value[l] = -coef[l] * v_out[l] * abs(v_out[l])
+    elif code == 2:
+        for l in range(lanes):
+            value[l] = -coef[l] * (x_out[l] - x_in[l])
+    elif code == 4:
+        for l in range(lanes):
+            value[l] = coef[l]
+    elif code == 5:
+        _lane_basis_factor(W, stage, n, par, 0, value)
+        for l in range(lanes):
+            value[l] = coef[l] * value[l]
+        if par.shape[0] >= 10:
+            second = W[_R_F2]
+            _lane_basis_factor(W, stage, n, par, 5, second)
+            for l in range(lanes):
+                value[l] *= second[l]
+    else:
+        # Not in LANE_CODES, which simulate_batch routes elsewhere: a failure, never another term.
+        for l in range(lanes):
+            value[l] = math.nan
+    for l in range(lanes):
+        target[l] = target[l] + value[l] if coef[l] != 0.0 else target[l]
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_head3(w, kind, command, drive_joint, tt):
+    """First half of a stage of three links, in one loop at fixed offsets.
+
+    sin and cos of the angles, then :func:`_lane_forces`'s torques, link
+    forces, drive and du/dt.  Returns whether a live lane has an angle
+    beyond :data:`SINCOS_LIMIT` (whose sin and cos the caller then mends).
+    ``w`` is the lane scratch flattened.
+    """
+    _, stage, deriv, _, sin, cos, tau, link, par, _, _, _ = _lane_rows(3)
+    tabulated = kind == KIND_TABLE or kind == KIND_SAMPLED
+    # What each joint adds to its damping torque: its tabulated torque, or the drive.
+    drive1 = not tabulated and drive_joint == 0
+    drive2 = not tabulated and drive_joint == 1
+    drive3 = not tabulated and drive_joint == 2
+    add1, add2, add3 = (tt[0], tt[1], tt[2]) if tabulated else (0.0, 0.0, 0.0)
+    bad = False
+    for l in range(LANES):
+        live = w[_R_ALIVE * LANES + l] != 0.0
+        for i in range(3):
+            x = w[(stage + i) * LANES + l]
+            inside = abs(x) <= SINCOS_LIMIT
+            # An angle out of range gets a harmless argument; the caller mends it.
+            si, ci = _sincos(x if inside else 0.0)
+            w[(sin + i) * LANES + l] = si
+            w[(cos + i) * LANES + l] = ci
+            bad |= (not inside) & live
+        u = w[(stage + 6) * LANES + l]
+        lag = w[_R_LAG * LANES + l]
+        lagged = lag > 0.0
+        applied = u if lagged else command
+        w[(deriv + 6) * LANES + l] = (command - u) / lag if lagged else 0.0
+        o1 = w[(stage + 3) * LANES + l]
+        o2 = w[(stage + 4) * LANES + l]
+        o3 = w[(stage + 5) * LANES + l]
+        c1 = w[(par + 9) * LANES + l]
+        t1 = -c1 * o1
+        t2 = -w[(par + 10) * LANES + l] * (o2 - o1)
+        t3 = -w[(par + 11) * LANES + l] * (o3 - o2)
+        t1 = t1 + add1 if tabulated else (t1 + applied if drive1 else t1)
+        t2 = t2 + add2 if tabulated else (t2 + applied if drive2 else t2)
+        t3 = t3 + add3 if tabulated else (t3 + applied if drive3 else t3)
+        w[tau * LANES + l] = t1
+        w[(tau + 1) * LANES + l] = t2
+        w[(tau + 2) * LANES + l] = t3
+        w[link * LANES + l] = 0.0
+        w[(link + 1) * LANES + l] = 0.0
+        w[(link + 2) * LANES + l] = 0.0
+        w[_R_DRIVE * LANES + l] = t1 + c1 * o1 if tabulated else applied
+    return bad
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _lane_accelerations3(w, l):
+    """:func:`_accelerations3` for lane l of the flat scratch: (accelerations, positive definite)."""
+    _, stage, _, _, sin, cos, tau, link, par, _, _, _ = _lane_rows(3)
+    s1, c1 = w[sin * LANES + l], w[cos * LANES + l]
+    s2, c2 = w[(sin + 1) * LANES + l], w[(cos + 1) * LANES + l]
+    s3, c3 = w[(sin + 2) * LANES + l], w[(cos + 2) * LANES + l]
+    o1 = w[(stage + 3) * LANES + l]
+    o2 = w[(stage + 4) * LANES + l]
+    o3 = w[(stage + 5) * LANES + l]
+    t1, t2, t3 = w[tau * LANES + l], w[(tau + 1) * LANES + l], w[(tau + 2) * LANES + l]
+    q1 = t1 - t2 + w[link * LANES + l] - w[(par + 6) * LANES + l] * s1
+    q2 = t2 - t3 + w[(link + 1) * LANES + l] - w[(par + 7) * LANES + l] * s2
+    q3 = t3 + w[(link + 2) * LANES + l] - w[(par + 8) * LANES + l] * s3
+    n12, n13, n23 = w[(par + 3) * LANES + l], w[(par + 4) * LANES + l], w[(par + 5) * LANES + l]
+    a12 = n12 * (c1 * c2 + s1 * s2)
+    a13 = n13 * (c1 * c3 + s1 * s3)
+    a23 = n23 * (c2 * c3 + s2 * s3)
+    b12 = n12 * (s1 * c2 - c1 * s2)
+    b13 = n13 * (s1 * c3 - c1 * s3)
+    b23 = n23 * (s2 * c3 - c2 * s3)
+    q1 -= b12 * o2 * o2 + b13 * o3 * o3
+    q2 += b12 * o1 * o1 - b23 * o3 * o3
+    q3 += b13 * o1 * o1 + b23 * o2 * o2
+    a11, a22, a33 = w[par * LANES + l], w[(par + 1) * LANES + l], w[(par + 2) * LANES + l]
+    k11 = a22 * a33 - a23 * a23
+    k12 = a13 * a23 - a12 * a33
+    k13 = a12 * a23 - a13 * a22
+    k22 = a11 * a33 - a13 * a13
+    k23 = a12 * a13 - a11 * a23
+    k33 = a11 * a22 - a12 * a12
+    det = a11 * k11 + a12 * k12 + a13 * k13
+    positive = (a11 > 0.0) & (k33 > 0.0) & (det > 0.0)
+    inv = 1.0 / det
+    return ((k11 * q1 + k12 * q2 + k13 * q3) * inv, (k12 * q1 + k22 * q2 + k23 * q3) * inv,
+            (k13 * q1 + k23 * q2 + k33 * q3) * inv, positive)
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_tail3(w, mode, h):
+    """Second half of a stage of three links: the accelerations, then RK4's bookkeeping.
+
+    One loop at fixed offsets per ``mode``: after the first stage
+    (:data:`_FIRST_STAGE`) the running sum is k1, after the second and
+    third (:data:`_INNER_STAGE`) it gains 2 k, and the next stage's input is
+    y + h k (``h`` being the weight); after the last (:data:`_LAST_STAGE`)
+    y += h / 6 (sum + k4) and the next step starts from it.  The lagged
+    torque of a lane with a lag comes from its row instead.  ``w`` is the
+    lane scratch flattened.
+    """
+    y, stage, deriv, acc, _, _, _, _, _, _, _, _ = _lane_rows(3)
+    if mode == _LAST_STAGE:
+        h6 = h / 6.0
+        for l in range(LANES):
+            d3, d4, d5, positive = _lane_accelerations3(w, l)
+            w[_R_OK * LANES + l] = w[_R_OK * LANES + l] if positive else 0.0
+            d = (w[(stage + 3) * LANES + l], w[(stage + 4) * LANES + l], w[(stage + 5) * LANES + l],
+                 d3, d4, d5, w[(deriv + 6) * LANES + l])
+            for i in range(7):
+                yi = w[(y + i) * LANES + l] + h6 * (w[(acc + i) * LANES + l] + d[i])
+                if i == 6:
+                    yi = w[_R_U_NEXT * LANES + l] if w[_R_LAG * LANES + l] > 0.0 else yi
+                w[(y + i) * LANES + l] = yi
+                w[(stage + i) * LANES + l] = yi
+        return
+    first = mode == _FIRST_STAGE
+    for l in range(LANES):
+        d3, d4, d5, positive = _lane_accelerations3(w, l)
+        w[_R_OK * LANES + l] = w[_R_OK * LANES + l] if positive else 0.0
+        d = (w[(stage + 3) * LANES + l], w[(stage + 4) * LANES + l], w[(stage + 5) * LANES + l],
+             d3, d4, d5, w[(deriv + 6) * LANES + l])
+        for i in range(7):
+            w[(acc + i) * LANES + l] = d[i] if first else w[(acc + i) * LANES + l] + 2.0 * d[i]
+            si = w[(y + i) * LANES + l] + h * d[i]
+            if i == 6:
+                si = w[_R_U_NEXT * LANES + l] if w[_R_LAG * LANES + l] > 0.0 else si
+            w[(stage + i) * LANES + l] = si
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_accelerations(W, n):
+    """The general-n accelerations of :func:`_derivative` for every lane (lane-wise Cholesky).
+
+    The same operations in the same order, except that sin and cos of an
+    angle difference come from those of the angles.  A lane that is not
+    positive definite gets NaN where the scalar kernel would stop.
+    """
+    lanes = W.shape[1]
+    _, stage, deriv, _, sin, cos, tau, link, par, q, a, _ = _lane_rows(n)
+    ok, tmp = W[_R_OK], W[_R_F1]
+    mg = par + (n * n + n) // 2
+    for i in range(n):
+        qi, ti, li, mi, si = W[q + i], W[tau + i], W[link + i], W[mg + i], W[sin + i]
+        for l in range(lanes):
+            qi[l] = ti[l] + li[l] - mi[l] * si[l]
+        if i + 1 < n:
+            tn = W[tau + i + 1]
+            for l in range(lanes):
+                qi[l] -= tn[l]
+        rate, dyi, bi, aii = W[stage + n + i], W[deriv + i], W[par + i], W[a + i * n + i]
+        for l in range(lanes):
+            dyi[l] = rate[l]
+            aii[l] = bi[l]
+    for i in range(n):
+        for j in range(i + 1, n):
+            si, ci, sj, cj = W[sin + i], W[cos + i], W[sin + j], W[cos + j]
+            nij = W[par + _pair_row(n, i, j)]
+            # The lower triangle, which the factorisation reads.
+            aji = W[a + j * n + i]
+            for l in range(lanes):
+                aji[l] = nij[l] * (ci[l] * cj[l] + si[l] * sj[l])
+            for l in range(lanes):
+                tmp[l] = nij[l] * (si[l] * cj[l] - ci[l] * sj[l])
+            qi, qj, wi, wj = W[q + i], W[q + j], W[stage + n + i], W[stage + n + j]
+            for l in range(lanes):
+                qi[l] -= tmp[l] * wj[l] * wj[l]
+            for l in range(lanes):
+                qj[l] += tmp[l] * wi[l] * wi[l]
+    for j in range(n):
+        ajj = W[a + j * n + j]
+        for l in range(lanes):
+            tmp[l] = ajj[l]
+        for k in range(j):
+            ajk = W[a + j * n + k]
+            for l in range(lanes):
+                tmp[l] -= ajk[l] * ajk[l]
+        for l in range(lanes):
+            ok[l] = ok[l] if tmp[l] > 0.0 else 0.0
+            ajj[l] = math.sqrt(tmp[l])
+        for i in range(j + 1, n):
+            aij = W[a + i * n + j]
+            for k in range(j):
+                aik, ajk = W[a + i * n + k], W[a + j * n + k]
+                for l in range(lanes):
+                    aij[l] -= aik[l] * ajk[l]
+            for l in range(lanes):
+                aij[l] = aij[l] / ajj[l]
+    for i in range(n):
+        qi = W[q + i]
+        for k in range(i):
+            aik, qk = W[a + i * n + k], W[q + k]
+            for l in range(lanes):
+                qi[l] -= aik[l] * qk[l]
+        aii = W[a + i * n + i]
+        for l in range(lanes):
+            qi[l] = qi[l] / aii[l]
+    for i in range(n - 1, -1, -1):
+        qi = W[q + i]
+        for k in range(i + 1, n):
+            aki, qk = W[a + k * n + i], W[q + k]
+            for l in range(lanes):
+                qi[l] -= aki[l] * qk[l]
+        aii, dyi = W[a + i * n + i], W[deriv + n + i]
+        for l in range(lanes):
+            qi[l] = qi[l] / aii[l]
+            dyi[l] = qi[l]
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_tail(W, n, mode, h):
+    """RK4's bookkeeping after a stage, for any n: :func:`_lane_tail3` without the accelerations."""
+    size = 2 * n + 1
+    y, stage, deriv, acc, _, _, _, _, _, _, _, _ = _lane_rows(n)
+    lanes = W.shape[1]
+    yv, sv = W[y:y + size].reshape(size * lanes), W[stage:stage + size].reshape(size * lanes)
+    dv, av = W[deriv:deriv + size].reshape(size * lanes), W[acc:acc + size].reshape(size * lanes)
+    uy, us, lag, u_next = W[y + 2 * n], W[stage + 2 * n], W[_R_LAG], W[_R_U_NEXT]
+    if mode == _LAST_STAGE:
+        h6 = h / 6.0
+        for e in range(size * lanes):
+            yv[e] += h6 * (av[e] + dv[e])
+        for l in range(lanes):
+            uy[l] = u_next[l] if lag[l] > 0.0 else uy[l]
+        for e in range(size * lanes):
+            sv[e] = yv[e]
+        return
+    if mode == _FIRST_STAGE:
+        for e in range(size * lanes):
+            av[e] = dv[e]
+    else:
+        for e in range(size * lanes):
+            av[e] += 2.0 * dv[e]
+    for e in range(size * lanes):
+        sv[e] = yv[e] + h * dv[e]
+    for l in range(lanes):
+        us[l] = u_next[l] if lag[l] > 0.0 else us[l]
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_stage(W, w, n, t, mode, h, codes, slots, pars, acts, kind, fpar, level, tab_t, tab_u, tab_i, tt):
+    """One stage of RK4 for every lane: :func:`_derivative` at time t, then the bookkeeping.
+
+    ``w`` is ``W`` flattened; ``mode`` and ``h`` as in :func:`_lane_tail3`
+    (inlined: it is called once, in a loop).  A lane whose mass matrix
+    is not positive definite gets a zero in the ``_R_OK`` row.  ``tt`` (n,)
+    is scratch for the tabulated torques.
+    """
+    _, stage, _, _, sin, cos, tau, link, _, _, _, coef = _lane_rows(n)
+    # The drive's command and the tabulated torques are the same in every lane.
+    command = 0.0
+    if kind == KIND_SQUARE:
+        command = level
+    elif kind == KIND_SINE:
+        command = fpar[0] * math.sin(2.0 * math.pi * fpar[1] * t + fpar[2])
+    elif kind == KIND_TABLE or kind == KIND_SAMPLED:
+        for j in range(n):
+            tt[j] = _table_torque(kind, tab_t, tab_u, tab_i, t, j)
+    if n == 3:
+        if _lane_head3(w, kind, command, int(fpar[3]), tt):
+            for i in range(3):
+                _sincos_outside(W[stage + i], W[sin + i], W[cos + i], W[_R_ALIVE])
+    else:
+        for i in range(n):
+            lane_sincos(W[stage + i], W[sin + i], W[cos + i], W[_R_ALIVE])
+        _lane_forces(W, n, kind, command, int(fpar[3]), tt)
+    for s in range(slots.shape[0]):
+        r, j = slots[s, 0], slots[s, 1]
+        target = W[(tau if acts[r] == ACTS_ON_JOINT else link) + j]
+        _lane_term(W, n, codes[r], j, W[coef + r * n + j], pars[r], target)
+    if n == 3:
+        _lane_tail3(w, mode, h)
+    else:
+        _lane_accelerations(W, n)
+        _lane_tail(W, n, mode, h)
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_lag_next(W, t, kind, fpar, level, weight_row):
+    """The lagged torque at the next stage, time t: ``p(t) + u0 weight`` (:func:`_lag_particular`)."""
+    lanes = W.shape[1]
+    u_next, lag, u0, weight = W[_R_U_NEXT], W[_R_LAG], W[_R_U0], W[weight_row]
+    if kind == KIND_SQUARE:
+        for l in range(lanes):
+            u_next[l] = level + u0[l] * weight[l]
+        return
+    omega = 2.0 * math.pi * fpar[1]
+    theta = omega * t + fpar[2]
+    sin_theta, cos_theta = math.sin(theta), math.cos(theta)
+    for l in range(lanes):
+        p = fpar[0] * (sin_theta - omega * lag[l] * cos_theta) / (1.0 + (omega * lag[l]) ** 2)
+        u_next[l] = p + u0[l] * weight[l]
+
+
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def _lane_lag_start(W, n, t, kind, fpar, level):
+    """``u0 = u - p(t)`` at the start of a step (:func:`_lag_particular`)."""
+    lanes = W.shape[1]
+    u0, lag, u = W[_R_U0], W[_R_LAG], W[_lane_rows(n)[0] + 2 * n]
+    if kind == KIND_SQUARE:
+        for l in range(lanes):
+            u0[l] = u[l] - level
+        return
+    omega = 2.0 * math.pi * fpar[1]
+    theta = omega * t + fpar[2]
+    sin_theta, cos_theta = math.sin(theta), math.cos(theta)
+    for l in range(lanes):
+        p = fpar[0] * (sin_theta - omega * lag[l] * cos_theta) / (1.0 + (omega * lag[l]) ** 2)
+        u0[l] = u[l] - p
+
+
+@njit(cache=True, _nrt=False)
+def _lane_fail(W, n, l, code, lane, n_done, status, n_rhs):
+    """Stop lane l: record its status and evaluations; its state is NaN from now on."""
+    status[lane] = code
+    n_rhs[lane] = n_done
+    W[_R_ALIVE, l] = 0.0
+    y, stage = _lane_rows(n)[:2]
+    for i in range(2 * n + 1):
+        W[y + i, l] = math.nan
+        W[stage + i, l] = math.nan
+
+
+@njit(cache=True, nogil=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+def integrate_lanes(lo, hi, mus, n, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks,
+                    times, t0, y0s, max_step, angles, rates, status, n_rhs, W, tt):
+    """Integrate simulations ``lo`` to ``hi - 1``, :data:`LANES` at a time side by side.
+
+    The arguments from ``mus`` to ``n_rhs`` are those of :func:`integrate`
+    for a batch: ``mus`` (k, n_params), ``coefs`` (k, n_terms, n), ``lags``
+    (k,), ``y0s`` (k, 2 n + 1); ``angles`` and ``rates`` (k, n_times, n),
+    ``status`` and ``n_rhs`` (k,) are written in place.  No ``terms``:
+    built-in terms only (every ``codes[r] >= 0``), and none that switches with the sign of a rate
+    (:func:`has_switches`): :func:`integrate` takes sub-steps where such a
+    rate reverses, a step grid of each simulation's own, which lanes that
+    share their steps cannot follow.  Each lane takes :func:`integrate`'s
+    steps with :func:`_sincos` for sin and cos, so the results agree with it
+    to rounding.  A lane that fails stops as :func:`integrate` does: its status
+    and evaluations are recorded and its angles and rates are NaN from the
+    output time it was heading for; the other lanes go on.  ``W``
+    (:func:`lane_scratch`) and ``tt`` (n,) are scratch space.  The GIL is
+    released, so threads may run disjoint ranges of one batch.
+    """
+    size = 2 * n + 1
+    y, stage, _, _, _, _, _, _, par, _, _, coef = _lane_rows(n)
+    w = W.reshape(W.size)
+    for first in range(lo, hi, LANES):
+        last = min(hi, first + LANES)
+        count = last - first
+        W[:] = 0.0
+        # Spare lanes (a chunk of fewer than LANES simulations) are dead from the
+        # start: NaN states, the parameters of the chunk's first simulation.
+        exact_lag = False
+        for l in range(LANES):
+            live = l < count
+            m = first + l if live else first
+            for p in range((n * n + 5 * n) // 2):
+                W[par + p, l] = mus[m, p]
+            for i in range(size):
+                W[y + i, l] = y0s[m, i] if live else math.nan
+                W[stage + i, l] = W[y + i, l]
+            for r in range(coefs.shape[1]):
+                for j in range(n):
+                    W[coef + r * n + j, l] = coefs[m, r, j]
+            W[_R_LAG, l] = lags[m]
+            W[_R_ALIVE, l] = 1.0 if live else 0.0
+            exact_lag |= live and lags[m] > 0.0
+        # As in integrate: the lagged torque of a square or sine drive is written
+        # into the stages, not integrated.
+        exact_lag &= kind == KIND_SQUARE or kind == KIND_SINE
+        lag, ok, alive = W[_R_LAG], W[_R_OK], W[_R_ALIVE]
+        n_done = 0
+        n_breaks = breaks.shape[0]
+        b = 0
+        t = t0
+        h_lag = math.nan
+        for out in range(times.shape[0]):
+            target = times[out]
+            while t < target:
+                while b < n_breaks and breaks[b] <= t:
+                    b += 1
+                seg_end = target
+                if b < n_breaks and breaks[b] < target:
+                    seg_end = breaks[b]
+                length = seg_end - t
+                n_sub = max(1, int(math.ceil(length / max_step - 1e-9)))
+                h = length / n_sub
+                mid = t + 0.5 * length
+                level = 0.0
+                tab_i = 0
+                if kind == KIND_SQUARE:
+                    s = math.sin(2.0 * math.pi * fpar[1] * mid + fpar[2])
+                    level = fpar[0] if s > 0.0 else (-fpar[0] if s < 0.0 else 0.0)
+                elif kind == KIND_TABLE:
+                    tab_i = _table_index(tab_t, mid)
+                t_seg = t
+                # The lag's decay over a step depends on the step alone.
+                if exact_lag and h != h_lag:
+                    h_lag = h
+                    for l in range(LANES):
+                        if lag[l] > 0.0:
+                            x = h / lag[l]
+                            decay = math.exp(-x)
+                            W[_R_DECAY, l] = decay
+                            W[_R_MID_WEIGHT, l] = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
+                for step in range(n_sub):
+                    ts = t_seg + step * h
+                    if exact_lag:
+                        _lane_lag_start(W, n, ts, kind, fpar, level)
+                        _lane_lag_next(W, ts + 0.5 * h, kind, fpar, level, _R_MID_WEIGHT)
+                    ok[:] = 1.0
+                    for q in range(4):
+                        if q == 2 and exact_lag:
+                            _lane_lag_next(W, ts + h, kind, fpar, level, _R_DECAY)
+                        # The stages' times and weights of integrate; the mode a variable, not a
+                        # constant, so that one compilation serves all four.
+                        t_q = ts if q == 0 else (ts + h if q == 3 else ts + 0.5 * h)
+                        mode = _FIRST_STAGE if q == 0 else (_LAST_STAGE if q == 3 else _INNER_STAGE)
+                        _lane_stage(W, w, n, t_q, mode, 0.5 * h if q < 2 else h, codes, slots, pars, acts,
+                                    kind, fpar, level, tab_t, tab_u, tab_i, tt)
+                    n_done += 4
+                    # integrate stops before moving y; here a failed lane's y is discarded.
+                    for l in range(LANES):
+                        if alive[l] != 0.0 and ok[l] == 0.0:
+                            _lane_fail(W, n, l, STATUS_NOT_POSITIVE_DEFINITE, first + l, n_done, status,
+                                       n_rhs)
+                t = seg_end
+                for l in range(LANES):
+                    if alive[l] != 0.0:
+                        for i in range(n):
+                            if not (abs(W[y + n + i, l]) < RATE_LIMIT and math.isfinite(W[y + i, l])):
+                                _lane_fail(W, n, l, STATUS_DIVERGED, first + l, n_done, status, n_rhs)
+                                break
+            # A failed lane's state is NaN, and so are its outputs from here on.
+            for l in range(count):
+                for i in range(n):
+                    angles[first + l, out, i] = W[y + i, l]
+                    rates[first + l, out, i] = W[y + n + i, l]
+        for l in range(count):
+            if alive[l] != 0.0:
+                status[first + l] = STATUS_OK
+                n_rhs[first + l] = n_done
