@@ -23,6 +23,9 @@ from emcee.moves import DEMove, StretchMove
 
 from bayespend.sampling.sample import ChainLockedError, read_chain, sample, writer_lock
 
+# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+pytestmark = pytest.mark.files
+
 # The posterior and the run, shared by the child and the test (same code, so
 # the same floating-point results).
 POSTERIOR = textwrap.dedent("""

@@ -13,6 +13,9 @@ from bayespend.report import plots
 from bayespend.analysis import residuals as rd
 from bayespend.simulation.chaos import SweepPoint
 
+# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+pytestmark = pytest.mark.files
+
 PNG_HEADER = b"\x89PNG\r\n\x1a\n"
 N_LINKS = 3
 

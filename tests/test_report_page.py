@@ -15,6 +15,9 @@ from bayespend.report.html import Bullets, Code, Image, Section, Table, render_p
 
 from cli_runner import run_bayespend
 
+# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+pytestmark = pytest.mark.files
+
 
 #: B, N and M held at the reference values: the tests of the pages and of the
 #: flags need a posterior, not the 12-parameter fit (which tests/test_cli.py covers).

@@ -21,6 +21,9 @@ from bayespend.sampling.sample import read_chain
 
 from cli_runner import run_bayespend as cli
 
+# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+pytestmark = pytest.mark.files
+
 #: The records here say nothing of their drive (as measured records): the flags give it.
 DRIVE = ["--forcing", "square"]
 SAMPLE = [*DRIVE, "--walkers", "28", "--steps", "4", "--seed", "1", "--quiet"]
