@@ -2,14 +2,8 @@
 
 __version__ = "0.1.0"
 
-from .data.record import (
-    DegreesWarning,
-    Record,
-    RecordError,
-    TimeUnitWarning,
-    read_record,
-    write_record,
-)
+from .data.record import Record, RecordError, write_record
+from .data.record_reader import DegreesWarning, TimeUnitWarning, read_record
 from .model.extensions import EXTENSION_NAMES, Effect, Extensions
 from .model.forcing import (
     Forcing,
@@ -45,10 +39,12 @@ from .inference.likelihood import Experiment, LogPosterior
 from .inference.fit import FitResult, fit
 from .sampling.sample import SampleResult, sample
 from .sampling.workflow import inference_data, sample_from_fit
-from .app.rundir import PosteriorSettings, RunFolder, RunFolderError, posterior_from_settings
+from .app.posterior_settings import PosteriorSettings, posterior_from_settings
+from .app.rundir import RunFolder, RunFolderError
 from .analysis.identifiability import Identifiability, analyse
 from .analysis.residuals import ResidualAnalysis, analyse_residuals
-from .analysis.discrepancy import Cause, Diagnosis, diagnose
+from .analysis.diagnosis import Cause, Diagnosis
+from .analysis.discrepancy import diagnose
 from .simulation.chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
 from .data.datasets import real_record, reference_record
 

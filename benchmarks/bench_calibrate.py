@@ -17,7 +17,7 @@ reference square drive at 0.6 Hz, each fitted and sampled to an ESS of 200,
 truths ranked among 99 draws one autocorrelation time apart.
 
 Power (the default study): one placement per effect (joint, link or
-channel 2; the drive), 4 magnitudes (``bayespend.analysis.calibrate.DEFAULT_MAGNITUDES``,
+channel 2; the drive), 4 magnitudes (``bayespend.analysis.diagnosis_power.DEFAULT_MAGNITUDES``,
 set for 20 s at 0.1 deg and scaled to each length and noise), 4 records per
 magnitude, 40 clean records, for 20 s and 100 s at 0.1 and 0.2 deg: 800
 diagnoses, ~5 s each for 20 s and ~15 s for 100 s on one core.  ``--first``
@@ -35,9 +35,10 @@ import json
 import time
 from pathlib import Path
 
-from bayespend.analysis.calibrate import calibrate_diagnosis, calibrate_posterior
+from bayespend.analysis.diagnosis_power import calibrate_diagnosis
+from bayespend.analysis.sbc import calibrate_posterior
 from bayespend.model.extensions import EXTENSION_NAMES, get_effect
-from bayespend.report.plots import plot_power_curves, plot_rank_histograms
+from bayespend.report.calibration_plots import plot_power_curves, plot_rank_histograms
 
 
 def first_pass_placements():

@@ -10,7 +10,7 @@ every 0.01 s (10 001 samples).  Measured, in one process:
   ``--repeats`` calls after a warm-up call that compiles the kernel;
 - the fast path batched: :func:`bayespend.simulate_batch` of ``--batch``
   parameter vectors (the reference and perturbations of it by 1 %), which
-  runs them in the lanes of the batch kernel (``_kernels.integrate_lanes``,
+  runs them in the lanes of the batch kernel (``_lanes.integrate_lanes``,
   LANES simulations to a vector, the vectors spread over the cores): wall
   time per simulation and per simulation per core (wall time * cores / batch
   size), the cost that matters when a sampler keeps every core busy, and the
@@ -60,7 +60,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import bayespend as bp
-from bayespend.simulation import _kernels
+from bayespend.simulation import _lanes
 from timing import machine, median_time
 from bayespend.model.parameters import generalized_forces, mass_matrix
 from bayespend.simulation.simulate import DEFAULT_MAX_STEP
@@ -212,7 +212,7 @@ def run(repeats, batch):
     machine_info = machine()
     settings = {"repeats": repeats, "batch": batch, "duration_s": DURATION, "dt_s": DT,
                 "n_samples": t.size, "forcing": forcing.to_dict(),
-                "perturbation": PERTURBATION, "seed": SEED, "lanes": _kernels.LANES}
+                "perturbation": PERTURBATION, "seed": SEED, "lanes": _lanes.LANES}
     return {"machine": machine_info, "settings": settings, "results": rows, "targets": targets}
 
 

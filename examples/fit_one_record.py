@@ -139,21 +139,23 @@ def main(argv=None):
         print(f"  {line}")
 
     # -- plots -----------------------------------------------------------------------------------
-    from bayespend.report import plots
+    from bayespend.report.posterior_plots import plot_corner
+    from bayespend.report.record_plots import plot_predictive
+    from bayespend.report.residual_plots import plot_residuals
 
     draws = samples.flat_samples()
     natural = np.where(lp.log_scale, np.exp(draws), draws)
     truths = None
     if truth is not None:
         truths = [truth[lp.mu_names.index(n)] if n in lp.mu_names else None for n in lp.names]
-    plots.plot_corner(natural, lp.names, truths=truths).savefig(args.out / "corner.png", dpi=80)
+    plot_corner(natural, lp.names, truths=truths).savefig(args.out / "corner.png", dpi=80)
     rng = np.random.default_rng(args.seed)
     pick = draws[rng.choice(draws.shape[0], size=min(40, draws.shape[0]), replace=False)]
     bands, ok = lp.predict(pick)
     window = (max(record.times[0], record.times[-1] - 20.0), record.times[-1])
-    plots.plot_predictive(record, best=predicted[0][0], bands=bands[0][ok],
-                          t_window=window).savefig(args.out / "predictive.png", dpi=100)
-    plots.plot_residuals(record, residual, noise_floor=res.noise_floor).savefig(
+    plot_predictive(record, best=predicted[0][0], bands=bands[0][ok],
+                    t_window=window).savefig(args.out / "predictive.png", dpi=100)
+    plot_residuals(record, residual, noise_floor=res.noise_floor).savefig(
         args.out / "residuals.png", dpi=100)
 
     out = {"record": str(record.source), "duration": record.duration, "drive": drive.to_dict(),

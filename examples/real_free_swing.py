@@ -40,7 +40,7 @@ import numpy as np
 
 import bayespend as bp
 from bayespend.data import datasets
-from bayespend.inference.fit import fisher_information
+from bayespend.inference.laplace import fisher_information
 from bayespend.analysis.identifiability import analyse, laplace_draws
 from bayespend.analysis.residuals import analyse_residuals
 
@@ -172,11 +172,12 @@ def main(argv=None):
               "the spread between stretches, not the sd, measures what is known")
 
     # -- plots -------------------------------------------------------------------------------------
-    from bayespend.report import plots
+    from bayespend.report.record_plots import plot_record
+    from bayespend.report.residual_plots import plot_residuals
 
     fitted = bp.simulate(result.mu, None, record.times, y0=y0)
-    plots.plot_record(record, simulation=fitted).savefig(args.out / "fit.png", dpi=100)
-    plots.plot_residuals(record, residual, noise_floor=res.noise_floor).savefig(
+    plot_record(record, simulation=fitted).savefig(args.out / "fit.png", dpi=100)
+    plot_residuals(record, residual, noise_floor=res.noise_floor).savefig(
         args.out / "residuals.png", dpi=100)
 
     out = {"duration": record.duration, "n_samples": record.n_samples, "fixed": {fix_name: fix_value},

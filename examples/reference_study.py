@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 
 import bayespend as bp
 from bayespend.simulation import chaos
-from bayespend.report import plots
+from bayespend.report.chaos_plots import plot_bifurcation, plot_reference_response
 from bayespend.data.datasets import REFERENCE_FREQUENCIES, reference_record
 
 Q, PHASE = 2.0, 0.163
@@ -55,8 +55,8 @@ def main():
         rms = np.rad2deg(np.sqrt(np.mean((record.angles[late] - simulated.angles[late]) ** 2,
                                          axis=0)))
         path = args.out / f"response_{freq:.1f}Hz.png"
-        plots.plot_reference_response(record, simulated.angles, t_window=(T_START, T_END),
-                                      title=f"{freq:.1f} Hz").savefig(path, dpi=120)
+        plot_reference_response(record, simulated.angles, t_window=(T_START, T_END),
+                                title=f"{freq:.1f} Hz").savefig(path, dpi=120)
         print(f"  {freq:.1f} Hz: record - simulation RMS {np.round(rms, 3)} deg per link "
               f"(noise sd 0.1 deg; the rest is the planted joint friction); wrote {path}")
 
@@ -81,7 +81,7 @@ def main():
     n_periods = 40 if args.quick else 70
     sweep = chaos.bifurcation_sweep(bp.PAPER_PARAMS, q=Q, freqs=freqs, phase=PHASE,
                                     t_transient=T_START, n_periods=n_periods)
-    plots.plot_bifurcation(sweep).savefig(args.out / "bifurcation.png", dpi=120)
+    plot_bifurcation(sweep).savefig(args.out / "bifurcation.png", dpi=120)
     (args.out / "sweep.json").write_text(json.dumps([p.to_dict() for p in sweep], indent=2))
     chaotic = [p.freq for p in sweep if p.lyapunov > 0 and not p.periodic]
     if chaotic:

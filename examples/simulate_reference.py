@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 import bayespend as bp
-from bayespend.report.plots import plot_record
+from bayespend.report.record_plots import plot_record
 
 
 def main():

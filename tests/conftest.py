@@ -129,7 +129,8 @@ def reference_run_06hz(reference_mu, drive_06hz, noise_sd):
 @pytest.fixture
 def no_new_torque_terms():
     """Torque terms a test registers are removed after it: the registry is global."""
-    from bayespend.model.extensions import EXTENSION_NAMES, is_torque_term, unregister
+    from bayespend.model.extensions import EXTENSION_NAMES, unregister
+    from bayespend.model.torque_terms import is_torque_term
 
     before = set(EXTENSION_NAMES)
     yield

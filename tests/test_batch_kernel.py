@@ -1,4 +1,4 @@
-"""The batch kernel (``bayespend.simulation._kernels.integrate_lanes``): its sin and cos, and its lanes
+"""The batch kernel (``bayespend.simulation._lanes.integrate_lanes``): its sin and cos, and its lanes
 against the scalar kernel that :func:`bayespend.simulate` runs.
 
 Each lane takes the scalar kernel's steps and only sin and cos differ (by an
@@ -17,8 +17,9 @@ from hypothesis import given, settings, strategies as st
 from numba import njit
 
 import bayespend as bp
-from bayespend.simulation._kernels import LANES, SINCOS_LIMIT, lane_sincos
-from bayespend.model.extensions import BasisFactor, register_torque_term, unregister
+from bayespend.simulation._lanes import LANES, SINCOS_LIMIT, lane_sincos
+from bayespend.model.extensions import unregister
+from bayespend.model.torque_terms import BasisFactor, register_torque_term
 
 from rounding import FLOW_GROWTH, flow_growth, lane_bounds
 

@@ -18,16 +18,9 @@ import numpy as np
 import pytest
 
 from bayespend.app import cli
-from bayespend.analysis.calibrate import (
-    PowerResult,
-    SBCResult,
-    TaskStore,
-    calibrate_diagnosis,
-    calibrate_posterior,
-    magnitude_grid,
-    map_tasks,
-    task_seed,
-)
+from bayespend.analysis.dask_tasks import TaskStore, map_tasks, task_seed
+from bayespend.analysis.diagnosis_power import PowerResult, calibrate_diagnosis, magnitude_grid
+from bayespend.analysis.sbc import SBCResult, calibrate_posterior
 
 #: A calibration small enough for the fast tier: about 2 s a dataset on one core.
 TINY = dict(duration=2.0, max_steps=40, target_ess=50.0, n_draws=9)
@@ -151,7 +144,8 @@ def test_a_dataset_whose_fit_once_underflowed_a_log_normal_parameter_is_ranked()
     # stretch does not pin, off until exp underflowed ("c2 = 0.0 is outside
     # its prior").  The search is now boxed at 40 prior sds (SEARCH_SDS).
     # The sampling settings are TINY's: they do not change the data drawn.
-    from bayespend.analysis.calibrate import DEFAULT_DRIVE, narrow_priors, sbc_task
+    from bayespend.analysis.calibration_records import DEFAULT_DRIVE
+    from bayespend.analysis.sbc import narrow_priors, sbc_task
     from bayespend.sampling.sample import ShortChainWarning
 
     priors = narrow_priors()
@@ -173,7 +167,8 @@ def test_a_dataset_whose_fit_once_ended_in_a_wrong_basin_fits_its_noise():
     # their chains could not leave it, and sigma's 90 % interval covered 81 %.
     # At the optimum the noise estimate is the truth's within its sampling
     # error (1/sqrt(2 x 3000 residuals) = 1.3 %; 5 % is 4 sd).
-    from bayespend.analysis.calibrate import DEFAULT_DRIVE, SBC_TASK_VERSION, narrow_priors, sbc_task
+    from bayespend.analysis.calibration_records import DEFAULT_DRIVE
+    from bayespend.analysis.sbc import SBC_TASK_VERSION, narrow_priors, sbc_task
     from bayespend.sampling.sample import ShortChainWarning
 
     priors = narrow_priors()
@@ -281,7 +276,7 @@ def test_calibrate_refuses_bad_magnitudes_on_one_line(tmp_path, capsys):
 
 
 def test_the_figures(tmp_path):
-    from bayespend.report.plots import plot_power_curves, plot_rank_histograms
+    from bayespend.report.calibration_plots import plot_power_curves, plot_rank_histograms
 
     fig = plot_rank_histograms(_uniform_sbc(100))
     assert len(fig.axes) == 13

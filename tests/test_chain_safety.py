@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from emcee.moves import DEMove, StretchMove
 
-from bayespend.sampling.sample import ChainLockedError, read_chain, sample, writer_lock
+from bayespend.sampling.chain_file import ChainLockedError, read_chain, writer_lock
+from bayespend.sampling.sample import sample
 
 # What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
 pytestmark = pytest.mark.files
@@ -328,7 +329,7 @@ def test_a_full_disk_at_step_k_stops_the_run_keeping_k_steps_and_resume_is_bit_f
         tmp_path, monkeypatch, reference):
     import errno
 
-    from bayespend.sampling.sample import ChainWriteError
+    from bayespend.sampling.chain_file import ChainWriteError
 
     path = tmp_path / "chain.h5"
     fail_chain_write_at(monkeypatch, 37)
@@ -362,7 +363,8 @@ def test_a_real_full_disk_stops_the_run_in_one_line_and_resume_is_bit_for_bit(sm
     script = disk.parent / "child.py"
     script.write_text(POSTERIOR + textwrap.dedent("""
         import sys, warnings
-        from bayespend.sampling.sample import ChainWriteError, sample
+        from bayespend.sampling.chain_file import ChainWriteError
+        from bayespend.sampling.sample import sample
 
         warnings.simplefilter("ignore")
         try:

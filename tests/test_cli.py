@@ -214,7 +214,7 @@ def test_fit_rejects_inconsistent_flags(short_record, tmp_path, capsys, flags, f
 def test_record_commands_take_each_records_own_forcing(tmp_path, capsys):
     # Without --forcing, the drive is the record's own: its '# forcing:' line,
     # else its tau columns; a record that says neither is refused with the flags to give.
-    from bayespend.app.rundir import PosteriorSettings, posterior_from_settings
+    from bayespend.app.posterior_settings import PosteriorSettings, posterior_from_settings
 
     times = np.arange(0.0, 3.0, 0.01)
     drive = bp.SineWave(1.0, 0.7, 0.3)
@@ -359,7 +359,7 @@ def test_a_misfit_diagnose_leaves_unexplained_exits_4(short_record, tmp_path, ca
 
 
 def test_help_lists_the_exit_codes(capsys):
-    from bayespend.app.cli import EXIT_CODES
+    from bayespend.app.exit_codes import EXIT_CODES
 
     with pytest.raises(SystemExit):
         main(["--help"])

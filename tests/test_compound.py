@@ -17,7 +17,8 @@ import pytest
 
 import bayespend as bp
 from bayespend.analysis.discrepancy import diagnose
-from bayespend.model.extensions import BasisFactor, extension_parameters, register_torque_term
+from bayespend.model.extensions import extension_parameters
+from bayespend.model.torque_terms import BasisFactor, register_torque_term
 from bayespend.inference.likelihood import Experiment, LogPosterior
 
 from rounding import lane_bounds
@@ -196,7 +197,7 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
     # recorded as rejected.
     from types import SimpleNamespace
 
-    from bayespend.analysis.discrepancy import PathSearch
+    from bayespend.analysis.path_search import PathSearch
 
     heldout = {None: [1.0, 1.0], "a[1]": [0.8, 1.2], "b[1]": [0.9, 1.0]}
 

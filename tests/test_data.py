@@ -1,4 +1,4 @@
-"""Tests for bayespend.data.record: reading, validating and writing records."""
+"""Tests for bayespend.data.record and record_reader: reading, validating and writing records."""
 
 import dataclasses
 import json
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.data.record import DegreesWarning, Record, RecordError, read_record, write_record
+from bayespend.data.record import Record, RecordError, write_record
+from bayespend.data.record_reader import DegreesWarning, read_record
 
 # The real recordings ship with the package's data folder.
 REAL_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "multiarm"
@@ -206,7 +207,7 @@ def test_a_time_column_in_milliseconds_is_said_across_rates_and_drives(tmp_path)
     # free swing from 5-60 deg, written in ms: each is said.  The same
     # records in seconds, and true slow rates of 0.5-2 Hz (a swing is
     # then a few samples: not smooth), are read quietly.
-    from bayespend.data.record import TimeUnitWarning
+    from bayespend.data.record_reader import TimeUnitWarning
 
     rng = np.random.default_rng(17)
     said = quiet = 0
@@ -301,9 +302,9 @@ def test_a_degrees_spike_is_refused_and_fast_true_motion_is_not(tmp_path):
 
 
 def test_the_rate_a_record_may_reach_is_the_simulator_s():
-    from bayespend.simulation import _kernels
+    from bayespend.simulation import _grid
 
-    assert bp.data.record.MAX_RECORD_RATE == _kernels.RATE_LIMIT
+    assert bp.data.record.MAX_RECORD_RATE == _grid.RATE_LIMIT
 
 
 def test_a_file_over_max_bytes_is_refused_before_it_is_read(tmp_path, monkeypatch):
@@ -315,7 +316,7 @@ def test_a_file_over_max_bytes_is_refused_before_it_is_read(tmp_path, monkeypatc
     def no_open(*args, **kwargs):
         raise AssertionError("the file was opened")
 
-    monkeypatch.setattr(bp.data.record, "open", no_open, raising=False)
+    monkeypatch.setattr(bp.data.record_reader, "open", no_open, raising=False)
     with pytest.raises(RecordError, match=rf"{re.escape(str(path))}: the file \({size / 1e6:.4g} MB\) "
                                           rf"is larger than the {(size - 1) / 1e6:.4g} MB .*max_bytes"
                                           r".*--max-record-mb"):

@@ -25,8 +25,10 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.analysis.discrepancy import candidate_parameters, diagnose, diagnosis_candidates
-from bayespend.model.extensions import EXTENSION_NAMES, extension_parameters, is_torque_term
+from bayespend.analysis.candidates import candidate_parameters, diagnosis_candidates
+from bayespend.analysis.discrepancy import diagnose
+from bayespend.model.extensions import EXTENSION_NAMES, extension_parameters
+from bayespend.model.torque_terms import is_torque_term
 from bayespend.inference.likelihood import Experiment, LogPosterior
 
 from cli_runner import run_bayespend
@@ -187,7 +189,7 @@ def test_a_friction_that_makes_a_joint_stick_is_ranked_first(effect, seed, recor
     # At the default step (0.01 s) the fast path simulates the sticking joint
     # 0.018 deg rms off, enough to keep even the true model above the floor
     # (channel 2 at 1.04x): the refit halves the step until its simulation
-    # error is a tenth of the floor (discrepancy.STEP_ERROR_SHARE).
+    # error is a tenth of the floor (refit.STEP_ERROR_SHARE).
     assert d.final.model.max_step < 0.01
     # Within 2 %, not within its interval: the Laplace interval of a sticking
     # friction is narrower than its error (Stribeck: 0.1592, 99.9 % interval
@@ -417,7 +419,7 @@ def test_window_starts_read_off_a_noisy_record_are_named_as_the_cause():
     # The model is exact, but the windows after the first start where the
     # smoothed noisy record puts them: on a swing from 1.2 rad the misfit
     # that leaves (1.5-3.2x the floor) is the starts', one candidate for all.
-    from bayespend.analysis.discrepancy import WINDOW_STARTS
+    from bayespend.analysis.candidates import WINDOW_STARTS
 
     times = np.arange(0, 6.0001, 0.01)
     y0 = np.array([1.2, 0.8, -0.6, 0.0, 0.0, 0.0])

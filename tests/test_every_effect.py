@@ -12,8 +12,10 @@ import pytest
 
 import bayespend as bp
 from bayespend.model._compiled import BUILTIN_TERMS
-from bayespend.simulation._kernels import LANE_TERMS, _builtin_term
-from bayespend.model.extensions import EXTENSION_NAMES, BasisFactor, get_effect, register_torque_term
+from bayespend.simulation._lanes import LANE_TERMS
+from bayespend.simulation._terms import builtin_term
+from bayespend.model.extensions import EXTENSION_NAMES, get_effect
+from bayespend.model.torque_terms import BasisFactor, register_torque_term
 
 from rounding import lane_bounds
 
@@ -80,7 +82,7 @@ def test_an_out_of_tree_torque_term_runs_alike_on_every_path(key, out_of_tree):
 
 
 def test_every_built_in_code_is_dispatched_to_its_own_term(out_of_tree):
-    # _builtin_term(code, ...) is BUILTIN_TERMS[code](...): a term appended to
+    # builtin_term(code, ...) is BUILTIN_TERMS[code](...): a term appended to
     # the table without its branch gives NaN here, not another term's value.
     rng = np.random.default_rng(0)
     # Each term with the settings of an effect that uses it (the torque-basis
@@ -96,7 +98,7 @@ def test_every_built_in_code_is_dispatched_to_its_own_term(out_of_tree):
         for _ in range(5):
             y = rng.normal(0.0, 1.0, 6)
             j, coef, t, drive = int(rng.integers(3)), float(rng.uniform(0.1, 1.0)), 1.3, 0.7
-            got = _builtin_term(code, t, y, 3, j, coef, par, drive)
+            got = builtin_term(code, t, y, 3, j, coef, par, drive)
             assert got == term(t, y, 3, j, coef, par, drive), (code, term.__name__)
-    assert np.isnan(_builtin_term(len(BUILTIN_TERMS), 1.3, y, 3, 0, 0.5, np.zeros(1), 0.7))
+    assert np.isnan(builtin_term(len(BUILTIN_TERMS), 1.3, y, 3, 0, 0.5, np.zeros(1), 0.7))
     assert set(LANE_TERMS) <= set(BUILTIN_TERMS)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.inference.fit import fit, laplace_covariance, sensitivities
+from bayespend.inference.fit import fit
+from bayespend.inference.laplace import laplace_covariance, sensitivities
 from bayespend.inference.likelihood import Experiment, LogPosterior
 
 DRIVE = bp.SquareWave(2.0, 0.4, 0.163)

@@ -214,12 +214,13 @@ def test_diagnose_refuses_a_record_with_nothing_to_identify_in_seconds(place, tm
 def test_fixed_values_a_free_parameter_can_repair_are_not_refused():
     # N12 = 0.3 with B1 fixed and B2 free: a large B2 makes the mass matrix
     # definite, so the values are refused only by a fit that finds them wrong.
-    from bayespend.app.cli import CLIError, _check_fix_realisable
+    from bayespend.app.cli_flags import check_fix_realisable
+    from bayespend.app.exit_codes import CLIError
 
-    _check_fix_realisable({"B1": 0.2705, "N12": 0.3})
-    _check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.1176, "N13": 5.0})
+    check_fix_realisable({"B1": 0.2705, "N12": 0.3})
+    check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.1176, "N13": 5.0})
     with pytest.raises(CLIError, match="links 1, 2"):
-        _check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.3, "M1": 11.0})
+        check_fix_realisable({"B1": 0.2705, "B2": 0.1547, "N12": 0.3, "M1": 11.0})
 
 
 def test_control_characters_of_a_record_are_escaped(place, tmp_path):

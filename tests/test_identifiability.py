@@ -26,6 +26,7 @@ from scipy.stats import norm
 import bayespend as bp
 from bayespend.analysis import identifiability as bi
 from bayespend.inference.fit import fit
+from bayespend.inference.laplace import fisher_information
 from bayespend.inference.likelihood import Experiment, LogPosterior
 from bayespend.sampling.posterior import hdi
 from bayespend.model.priors import LogNormal, LogUniform, Normal
@@ -336,7 +337,7 @@ def test_run_length_warning():
 def laplace_analysis(lp, start, *, seed=0, n_draws=20_000):
     result = fit(lp, start, final_nelder_mead=False)  # LM optimum; NM only re-polishes it
     assert result.converged, result.message
-    fisher = bi.fisher_information(lp, result.theta)
+    fisher = fisher_information(lp, result.theta)
     draws = bi.laplace_draws(result, n_draws, seed=seed)
     return result, fisher, bi.analyse(draws, lp, fisher=fisher)
 

@@ -103,6 +103,54 @@ def test_every_subpackage_is_installed():
     assert {f"bayespend.{name}" for name in LAYERS if name != "_io"} <= listed
 
 
+#: Limits a module and a function stay within (issue 21): past them a module
+#: holds more than one concept and a function more than one step.
+MAX_MODULE_LINES = 800
+MAX_FUNCTION_CODE_LINES = 100
+
+
+def code_lines(source_lines, node):
+    """Lines of ``node`` that hold code: not blank, not a comment, not a docstring."""
+    docstrings = set()
+    for inner in ast.walk(node):
+        body = getattr(inner, "body", None)
+        if isinstance(inner, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and body:
+            first = body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
+                    and isinstance(first.value.value, str):
+                docstrings |= set(range(first.lineno, first.end_lineno + 1))
+    return sum(1 for k in range(node.lineno, node.end_lineno + 1)
+               if k not in docstrings and source_lines[k - 1].strip()
+               and not source_lines[k - 1].strip().startswith("#"))
+
+
+def oversized(paths):
+    """(what, size) of every module over MAX_MODULE_LINES and function over MAX_FUNCTION_CODE_LINES."""
+    found = []
+    for path in paths:
+        source = path.read_text()
+        lines = source.splitlines()
+        if len(lines) > MAX_MODULE_LINES:
+            found.append((str(path.relative_to(PACKAGE.parent)), len(lines)))
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                size = code_lines(lines, node)
+                if size > MAX_FUNCTION_CODE_LINES:
+                    found.append((f"{path.relative_to(PACKAGE.parent)}:{node.lineno} {node.name}", size))
+    return found
+
+
+def test_no_module_over_800_lines_and_no_function_over_100_lines_of_code():
+    assert oversized(sorted(PACKAGE.rglob("*.py"))) == []
+
+
+def test_code_lines_count_code_alone():
+    # Blank lines, comments and the docstring are not counted; everything else is.
+    body = "".join(f"    x{k} = {k}  # a comment\n\n    # a comment line\n" for k in range(7))
+    source = f'def f():\n    """Doc\n\n    string."""\n{body}    return x0\n'
+    assert code_lines(source.splitlines(), ast.parse(source).body[0]) == 9  # def, 7 assignments, return
+
+
 def test_the_import_graph_has_no_cycle():
     graph = import_graph()
     assert "bayespend.analysis.discrepancy" in graph and "bayespend._io" in graph  # it read the package

@@ -35,10 +35,14 @@ import pytest
 import bayespend as bp
 import bayespend.analysis.missing_term as missing_term
 from bayespend.model.extensions import term
-from bayespend.analysis.discrepancy import PathSearch, _analyse, candidate_parameters, diagnose
-from bayespend.model.extensions import (EXTENSION_NAMES, BasisFactor, Effect, is_torque_term,
-                                  parse_extension_parameter, register, register_torque_term,
-                                  torque_term_factors, unregister)
+from bayespend.analysis.candidates import candidate_parameters
+from bayespend.analysis.discrepancy import diagnose
+from bayespend.analysis.path_search import PathSearch
+from bayespend.analysis.refit import analyse_records
+from bayespend.model.extensions import (EXTENSION_NAMES, Effect, parse_extension_parameter,
+                                        register, unregister)
+from bayespend.model.torque_terms import (BasisFactor, is_torque_term, register_torque_term,
+                                          torque_term_factors)
 from bayespend.inference.fit import fit
 from bayespend.inference.likelihood import Experiment, LogPosterior
 from bayespend.analysis.missing_term import basis_library, candidate_torque_terms, search_torque_terms
@@ -67,7 +71,7 @@ def planted_record(times, extensions, seed, drive):
 def quick_start(lp, truth):
     """The search's starting point without the library path: the model fitted from ``truth``."""
     result = fit(lp, dict(zip(lp.mu_names, truth)), continuation=False, final_nelder_mead=False)
-    analyses, _ = _analyse(lp, result.theta)
+    analyses, _ = analyse_records(lp, result.theta)
     search = PathSearch.start(lp, analyses)
     return search, search.state(lp, result, [], analyses, step=0, cause=None)
 

@@ -117,7 +117,7 @@ def test_white_noise_is_left_as_is_and_its_density_is_independent_gaussians():
 
 
 def test_whitening_acts_alike_on_every_trailing_column():
-    # fit.py whitens simulator sensitivities (n_samples, n_links, d): linear, column by column.
+    # laplace.py whitens simulator sensitivities (n_samples, n_links, d): linear, column by column.
     times = irregular_times(30, seed=8)
     J = np.random.default_rng(9).standard_normal((1, 30, 3, 4))
     z, _ = NoiseModel.whiten(J, times, np.array([0.8]))

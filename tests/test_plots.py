@@ -9,7 +9,19 @@ from emcee.autocorr import function_1d, integrated_time
 from matplotlib.figure import Figure
 
 import bayespend as bp
-from bayespend.report import plots
+from bayespend.report.chaos_plots import plot_bifurcation, plot_reference_response
+from bayespend.report.diagnosis_plots import plot_causes
+from bayespend.report.identifiability_plots import plot_correlation, plot_eigenspectrum
+from bayespend.report.posterior_plots import plot_autocorrelation, plot_corner, plot_traces
+from bayespend.report.record_plots import plot_predictive, plot_record
+from bayespend.report.residual_plots import (
+    plot_cross_correlations,
+    plot_residual_analysis,
+    plot_residual_autocorrelation,
+    plot_residual_spectrum,
+    plot_residuals,
+)
+from bayespend.analysis import regressors, whiteness
 from bayespend.analysis import residuals as rd
 from bayespend.simulation.chaos import SweepPoint
 
@@ -17,6 +29,9 @@ from bayespend.simulation.chaos import SweepPoint
 pytestmark = pytest.mark.files
 
 PNG_HEADER = b"\x89PNG\r\n\x1a\n"
+#: The modules of the report layer that hold the figures (docs/design.md §5.2).
+PLOT_MODULES = ("figure", "record_plots", "residual_plots", "posterior_plots",
+                "identifiability_plots", "diagnosis_plots", "chaos_plots", "calibration_plots")
 N_LINKS = 3
 
 
@@ -81,22 +96,22 @@ def builders(record, best, bands, chain, corr, sweep, rng):
     draws = chain.reshape(-1, chain.shape[2])
     residuals = record.angles - best
     return {
-        "record": (lambda fig: plots.plot_record(record, fig=fig), N_LINKS),
-        "predictive": (lambda fig: plots.plot_predictive(record, best=best, bands=bands, fig=fig),
+        "record": (lambda fig: plot_record(record, fig=fig), N_LINKS),
+        "predictive": (lambda fig: plot_predictive(record, best=best, bands=bands, fig=fig),
                        N_LINKS),
-        "residuals": (lambda fig: plots.plot_residuals(record, residuals, noise_floor=0.005,
-                                                       fig=fig), N_LINKS),
-        "corner": (lambda fig: plots.plot_corner(draws, NAMES, truths=[1.0, -2.0, 5.0], fig=fig),
+        "residuals": (lambda fig: plot_residuals(record, residuals, noise_floor=0.005,
+                                                 fig=fig), N_LINKS),
+        "corner": (lambda fig: plot_corner(draws, NAMES, truths=[1.0, -2.0, 5.0], fig=fig),
                    len(NAMES) ** 2),
-        "traces": (lambda fig: plots.plot_traces(chain, NAMES, burn=50, fig=fig), len(NAMES)),
-        "autocorrelation": (lambda fig: plots.plot_autocorrelation(chain, NAMES, fig=fig),
+        "traces": (lambda fig: plot_traces(chain, NAMES, burn=50, fig=fig), len(NAMES)),
+        "autocorrelation": (lambda fig: plot_autocorrelation(chain, NAMES, fig=fig),
                             len(NAMES)),
-        "correlation": (lambda fig: plots.plot_correlation(corr, ["a", "b", "c", "d"], fig=fig),
+        "correlation": (lambda fig: plot_correlation(corr, ["a", "b", "c", "d"], fig=fig),
                         2),  # the matrix and its colorbar
-        "eigenspectrum": (lambda fig: plots.plot_eigenspectrum(REL_SDS, EIGEN_LABELS, fig=fig),
+        "eigenspectrum": (lambda fig: plot_eigenspectrum(REL_SDS, EIGEN_LABELS, fig=fig),
                           1),
-        "bifurcation": (lambda fig: plots.plot_bifurcation(sweep, fig=fig), N_LINKS + 1),
-        "reference_response": (lambda fig: plots.plot_reference_response(
+        "bifurcation": (lambda fig: plot_bifurcation(sweep, fig=fig), N_LINKS + 1),
+        "reference_response": (lambda fig: plot_reference_response(
             record, best, t_window=(0.0, 3.0), fig=fig), N_LINKS),
     }
 
@@ -164,7 +179,8 @@ def test_no_pyplot_state_is_left(builders):
 
 
 def test_importing_bayespend_plots_does_not_import_matplotlib():
-    code = "import sys, bayespend, bayespend.report.plots; print('matplotlib' in sys.modules)"
+    modules = ", ".join(f"bayespend.report.{name}" for name in PLOT_MODULES)
+    code = f"import sys, bayespend, {modules}; print('matplotlib' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "False"
@@ -182,7 +198,7 @@ def test_plot_record_draws_measurement_and_simulation_in_degrees(record, fine_si
     # the simulation on a finer grid than the record: only its points in the window are drawn
     simulation = fine_simulation
     fine = simulation.times
-    fig = plots.plot_record(record, simulation=simulation)
+    fig = plot_record(record, simulation=simulation)
     assert len(fig.axes) == N_LINKS
     in_record = fine <= record.times[-1]
     for i, ax in enumerate(fig.axes):
@@ -197,19 +213,19 @@ def test_plot_record_draws_measurement_and_simulation_in_degrees(record, fine_si
 
 
 def test_plot_record_t_window(record):
-    fig = plots.plot_record(record, t_window=(1.0, 2.0))
+    fig = plot_record(record, t_window=(1.0, 2.0))
     for i, ax in enumerate(fig.axes):
         (measured,) = lines_labelled(ax, "measurement")
         shown = (record.times >= 1.0) & (record.times <= 2.0)
         np.testing.assert_allclose(measured.get_xdata(), record.times[shown])
         np.testing.assert_allclose(measured.get_ydata(), np.rad2deg(record.angles[shown, i]))
     with pytest.raises(ValueError, match="t_window"):
-        plots.plot_record(record, t_window=(50.0, 60.0))
+        plot_record(record, t_window=(50.0, 60.0))
 
 
 def test_plot_predictive_draws_measurement_best_and_quantile_bands(record, best, bands):
     levels = (0.5, 0.9)
-    fig = plots.plot_predictive(record, best=best, bands=bands, levels=levels)
+    fig = plot_predictive(record, best=best, bands=bands, levels=levels)
     assert len(fig.axes) == N_LINKS
     for i, ax in enumerate(fig.axes):
         (measured,) = lines_labelled(ax, "measurement")
@@ -233,7 +249,7 @@ def test_plot_predictive_draws_measurement_best_and_quantile_bands(record, best,
 
 
 def test_plot_predictive_t_window_and_shapes(record, best, bands, fine_simulation):
-    fig = plots.plot_predictive(record, best=best, bands=bands, t_window=(0.5, 1.5))
+    fig = plot_predictive(record, best=best, bands=bands, t_window=(0.5, 1.5))
     shown = (record.times >= 0.5) & (record.times <= 1.5)
     for i, ax in enumerate(fig.axes):
         (fitted,) = lines_labelled(ax, "best fit")
@@ -244,7 +260,7 @@ def test_plot_predictive_t_window_and_shapes(record, best, bands, fine_simulatio
     # a failed simulation (NaN) among the draws is left out of the quantiles
     failed = bands.copy()
     failed[0] = np.nan
-    fig = plots.plot_predictive(record, bands=failed, levels=(0.9,))
+    fig = plot_predictive(record, bands=failed, levels=(0.9,))
     low, high = band_edges(fig.axes[1].collections[0], record.times)
     expected = np.quantile(np.rad2deg(bands[1:, :, 1]), [0.05, 0.95], axis=0)
     np.testing.assert_allclose(low, expected[0])
@@ -252,25 +268,25 @@ def test_plot_predictive_t_window_and_shapes(record, best, bands, fine_simulatio
     # a SimulationResult as the best fit, on its own grid
     simulation = fine_simulation
     fine = simulation.times
-    fig = plots.plot_predictive(record, best=simulation, t_window=(0.5, 1.5))
+    fig = plot_predictive(record, best=simulation, t_window=(0.5, 1.5))
     (fitted,) = lines_labelled(fig.axes[2], "best fit")
     in_window = (fine >= 0.5) & (fine <= 1.5)
     np.testing.assert_allclose(fitted.get_xdata(), fine[in_window])
     np.testing.assert_allclose(fitted.get_ydata(), np.rad2deg(simulation.angles[in_window, 2]))
-    fig = plots.plot_predictive(record)  # measurement only
+    fig = plot_predictive(record)  # measurement only
     assert [len(ax.lines) for ax in fig.axes] == [1] * N_LINKS
     with pytest.raises(ValueError, match="bands"):
-        plots.plot_predictive(record, bands=bands[:, :-1])
+        plot_predictive(record, bands=bands[:, :-1])
     with pytest.raises(ValueError, match="best"):
-        plots.plot_predictive(record, best=best[:, :2])
+        plot_predictive(record, best=best[:, :2])
     with pytest.raises(ValueError, match="levels"):
-        plots.plot_predictive(record, bands=bands, levels=(0.5, 1.5))
+        plot_predictive(record, bands=bands, levels=(0.5, 1.5))
 
 
 def test_plot_residuals_in_degrees_with_noise_floor_per_channel(record, best):
     residuals = record.angles - best
     floor = np.array([0.001, 0.002, 0.004])
-    fig = plots.plot_residuals(record, residuals, noise_floor=floor)
+    fig = plot_residuals(record, residuals, noise_floor=floor)
     for i, ax in enumerate(fig.axes):
         (drawn,) = lines_labelled(ax, "residual")
         np.testing.assert_allclose(drawn.get_ydata(), np.rad2deg(residuals[:, i]))
@@ -278,16 +294,16 @@ def test_plot_residuals_in_degrees_with_noise_floor_per_channel(record, best):
         (lower,) = lines_labelled(ax, "-2 sd")
         np.testing.assert_allclose(upper.get_ydata(), 2 * np.rad2deg(floor[i]))
         np.testing.assert_allclose(lower.get_ydata(), -2 * np.rad2deg(floor[i]))
-    fig = plots.plot_residuals(record, residuals)
+    fig = plot_residuals(record, residuals)
     assert all(not lines_labelled(ax, "+2 sd") for ax in fig.axes)
     with pytest.raises(ValueError, match="residuals"):
-        plots.plot_residuals(record, residuals[:-1])
+        plot_residuals(record, residuals[:-1])
 
 
 # --------------------------------------------------------------------------- chaos
 
 def test_plot_bifurcation_section_points_and_exponents(sweep):
-    fig = plots.plot_bifurcation(sweep)
+    fig = plot_bifurcation(sweep)
     assert len(fig.axes) == N_LINKS + 1
     for i, ax in enumerate(fig.axes[:-1]):
         section_y = np.concatenate([line.get_ydata() for line in ax.lines])
@@ -299,12 +315,12 @@ def test_plot_bifurcation_section_points_and_exponents(sweep):
     np.testing.assert_array_equal(periodic.get_ydata(), [sweep[0].lyapunov])
     np.testing.assert_array_equal(cloud.get_ydata(), [sweep[1].lyapunov])
     with pytest.raises(ValueError, match="empty"):
-        plots.plot_bifurcation([])
+        plot_bifurcation([])
 
 
 def test_plot_reference_response_draws_simulation_over_measurement(reference_run_06hz):
     record, simulated = reference_run_06hz
-    fig = plots.plot_reference_response(record, simulated, title="0.6 Hz")
+    fig = plot_reference_response(record, simulated, title="0.6 Hz")
     assert len(fig.axes) == 3
     for i, ax in enumerate(fig.axes):
         measured, model = ax.lines
@@ -315,7 +331,7 @@ def test_plot_reference_response_draws_simulation_over_measurement(reference_run
         np.testing.assert_allclose(model.get_ydata(), np.rad2deg(simulated[20000:, i]))
     assert fig.axes[0].get_title(loc="left") == "0.6 Hz"
     with pytest.raises(ValueError, match="simulated_angles"):
-        plots.plot_reference_response(record, simulated[:, :2])
+        plot_reference_response(record, simulated[:, :2])
 
 
 # --------------------------------------------------------------------------- samples
@@ -323,7 +339,7 @@ def test_plot_reference_response_draws_simulation_over_measurement(reference_run
 def test_plot_corner_labels_truths_and_ranges(chain):
     draws = chain.reshape(-1, 3)
     truths = [1.0, -2.0, 5.0]
-    fig = plots.plot_corner(draws, NAMES, truths=truths)
+    fig = plot_corner(draws, NAMES, truths=truths)
     axes = np.array(fig.axes).reshape(3, 3)
     assert [axes[-1, j].get_xlabel() for j in range(3)] == NAMES
     assert [axes[i, 0].get_ylabel() for i in range(1, 3)] == NAMES[1:]
@@ -332,7 +348,7 @@ def test_plot_corner_labels_truths_and_ranges(chain):
         np.testing.assert_allclose(axes[j, j].get_xlim(), [draws[:, j].min(), draws[:, j].max()])
         assert any(np.allclose(line.get_xdata(), truths[j]) for line in axes[j, j].lines)
     with pytest.raises(ValueError, match="names"):
-        plots.plot_corner(draws, NAMES[:2])
+        plot_corner(draws, NAMES[:2])
 
 
 def test_a_narrow_posterior_gets_no_tick_offset_over_its_neighbours():
@@ -341,7 +357,7 @@ def test_a_narrow_posterior_gets_no_tick_offset_over_its_neighbours():
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     draws = np.random.default_rng(8).normal([0.11764, 3.0, -2.0], [9e-6, 0.1, 0.2], (2000, 3))
-    fig = plots.plot_corner(draws, NAMES)
+    fig = plot_corner(draws, NAMES)
     FigureCanvasAgg(fig).draw()
     offsets = [axis.get_offset_text().get_text() for ax in fig.axes
                for axis in (ax.xaxis, ax.yaxis)]
@@ -355,7 +371,7 @@ def test_a_narrow_posterior_gets_no_tick_offset_over_its_neighbours():
 
 def test_plot_traces_one_line_per_walker(chain):
     n_steps, n_walkers, n_dim = chain.shape
-    fig = plots.plot_traces(chain, NAMES)
+    fig = plot_traces(chain, NAMES)
     assert len(fig.axes) == n_dim
     for d, ax in enumerate(fig.axes):
         (walkers,) = ax.collections
@@ -369,13 +385,13 @@ def test_plot_traces_one_line_per_walker(chain):
         lo, hi = ax.get_ylim()
         assert lo <= chain[:, :, d].min() and hi >= chain[:, :, d].max()
         assert hi - lo < 2 * np.ptp(chain[:, :, d])
-    fig = plots.plot_traces(chain, NAMES, burn=40)
+    fig = plot_traces(chain, NAMES, burn=40)
     for ax in fig.axes:
         assert len(ax.lines) == 1
         (burn,) = lines_labelled(ax, "burn-in")
         np.testing.assert_array_equal(burn.get_xdata(), [40, 40])
     with pytest.raises(ValueError, match="chain"):
-        plots.plot_traces(chain[:, :, 0], NAMES)
+        plot_traces(chain[:, :, 0], NAMES)
 
 
 def test_stacked_y_labels_line_up_clear_of_every_tick_label(chain):
@@ -385,7 +401,7 @@ def test_stacked_y_labels_line_up_clear_of_every_tick_label(chain):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     scaled = chain * np.logspace(-5, 1, chain.shape[2])
-    fig = plots.plot_traces(scaled, NAMES)
+    fig = plot_traces(scaled, NAMES)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
     renderer = canvas.get_renderer()
@@ -401,7 +417,7 @@ def test_stacked_y_labels_line_up_clear_of_every_tick_label(chain):
 def test_plot_autocorrelation_walker_mean_function_and_tau(chain):
     n_steps, n_walkers, n_dim = chain.shape
     taus = integrated_time(chain, tol=0)
-    fig = plots.plot_autocorrelation(chain, NAMES, max_lag=40)
+    fig = plot_autocorrelation(chain, NAMES, max_lag=40)
     assert len(fig.axes) == n_dim
     for d, ax in enumerate(fig.axes):
         expected = np.mean([function_1d(chain[:, w, d]) for w in range(n_walkers)], axis=0)
@@ -412,21 +428,21 @@ def test_plot_autocorrelation_walker_mean_function_and_tau(chain):
         np.testing.assert_allclose(tau.get_xdata(), [taus[d], taus[d]])
         assert ax.get_xscale() == "linear"
     assert all(ax.get_xscale() == "log"
-               for ax in plots.plot_autocorrelation(chain, NAMES, log_lag=True).axes)
-    default = plots.plot_autocorrelation(chain, NAMES)
+               for ax in plot_autocorrelation(chain, NAMES, log_lag=True).axes)
+    default = plot_autocorrelation(chain, NAMES)
     assert len(default.axes[0].lines[0].get_xdata()) - 1 == min(
         n_steps - 1, max(50, int(np.ceil(10 * taus.max()))))
     with pytest.raises(ValueError, match="max_lag"):
-        plots.plot_autocorrelation(chain, NAMES, max_lag=n_steps)
+        plot_autocorrelation(chain, NAMES, max_lag=n_steps)
     # A parameter that never moved has no tau (NaN): the others still set the lags.
     stuck = chain.copy()
     stuck[:, :, 0] = 1.0
-    fig = plots.plot_autocorrelation(stuck, NAMES)
+    fig = plot_autocorrelation(stuck, NAMES)
     assert len(fig.axes[1].lines[0].get_xdata()) - 1 == min(
         n_steps - 1, max(50, int(np.ceil(10 * np.nanmax(taus[1:])))))
     # None moved: the shortest default, not a crash (it once raised "cannot
     # convert float NaN to integer").
-    fig = plots.plot_autocorrelation(np.ones_like(chain), NAMES)
+    fig = plot_autocorrelation(np.ones_like(chain), NAMES)
     assert len(fig.axes[0].lines[0].get_xdata()) - 1 == min(n_steps - 1, 50)
 
 
@@ -434,7 +450,7 @@ def test_plot_autocorrelation_walker_mean_function_and_tau(chain):
 
 def test_plot_correlation_image_is_the_matrix_on_a_fixed_scale(corr):
     names = ["a", "b", "c", "d"]
-    fig = plots.plot_correlation(corr, names)
+    fig = plot_correlation(corr, names)
     ax = fig.axes[0]
     (image,) = ax.images
     np.testing.assert_array_equal(image.get_array(), corr)
@@ -449,14 +465,14 @@ def test_plot_correlation_image_is_the_matrix_on_a_fixed_scale(corr):
 
 def test_plot_correlation_values_written_only_up_to_14(rng):
     for n, n_texts in ((14, 14 * 14), (15, 0)):
-        fig = plots.plot_correlation(np.eye(n), [f"p{i}" for i in range(n)])
+        fig = plot_correlation(np.eye(n), [f"p{i}" for i in range(n)])
         assert len(fig.axes[0].texts) == n_texts
     with pytest.raises(ValueError, match="square"):
-        plots.plot_correlation(np.ones((2, 3)), ["a", "b"])
+        plot_correlation(np.ones((2, 3)), ["a", "b"])
 
 
 def test_plot_eigenspectrum_log_points_stiffest_first():
-    fig = plots.plot_eigenspectrum(REL_SDS, EIGEN_LABELS)
+    fig = plot_eigenspectrum(REL_SDS, EIGEN_LABELS)
     (ax,) = fig.axes
     assert ax.get_yscale() == "log"
     points = ax.lines[0]
@@ -465,11 +481,11 @@ def test_plot_eigenspectrum_log_points_stiffest_first():
     np.testing.assert_array_equal(points.get_ydata(), REL_SDS[order])
     # each label stays with its own value
     assert [t.get_text() for t in ax.get_xticklabels()] == [EIGEN_LABELS[k] for k in order]
-    unlabelled = plots.plot_eigenspectrum(np.sort(REL_SDS)).axes[0]
+    unlabelled = plot_eigenspectrum(np.sort(REL_SDS)).axes[0]
     np.testing.assert_array_equal(unlabelled.lines[0].get_ydata(), np.sort(REL_SDS))
     assert [t.get_text() for t in unlabelled.get_xticklabels()] == ["1", "2", "3", "4"]
     with pytest.raises(ValueError, match="positive"):
-        plots.plot_eigenspectrum([1.0, 0.0])
+        plot_eigenspectrum([1.0, 0.0])
 
 
 # --------------------------------------------------------------------------- residual diagnostics
@@ -521,16 +537,16 @@ def diagnostic_builders(diagnostics, analysis):
     times, residuals = diagnostics[:2]
     return {
         "residual_autocorrelation": (
-            lambda fig: plots.plot_residual_autocorrelation(residuals, fig=fig), N_LINKS),
+            lambda fig: plot_residual_autocorrelation(residuals, fig=fig), N_LINKS),
         "residual_spectrum": (
-            lambda fig: plots.plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ,
-                                                     noise_floor=FLOOR_SD, fig=fig), N_LINKS),
+            lambda fig: plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ,
+                                               noise_floor=FLOOR_SD, fig=fig), N_LINKS),
         "cross_correlations": (
-            lambda fig: plots.plot_cross_correlations(analysis.cross, fig=fig), N_LINKS),
+            lambda fig: plot_cross_correlations(analysis.cross, fig=fig), N_LINKS),
         "residual_analysis": (
-            lambda fig: plots.plot_residual_analysis(times, residuals, analysis, fig=fig),
+            lambda fig: plot_residual_analysis(times, residuals, analysis, fig=fig),
             3 * N_LINKS),
-        "causes": (lambda fig: plots.plot_causes(CAUSES, fig=fig), 2),
+        "causes": (lambda fig: plot_causes(CAUSES, fig=fig), 2),
     }
 
 
@@ -564,13 +580,13 @@ def test_diagnostic_plots_new_and_given_figures(diagnostic_builders, name, tmp_p
 def test_plot_residual_autocorrelation_curve_and_white_band(diagnostics):
     residuals = diagnostics[1]
     n = residuals.shape[0]
-    fig = plots.plot_residual_autocorrelation(residuals, max_lag=30)
+    fig = plot_residual_autocorrelation(residuals, max_lag=30)
     assert len(fig.axes) == N_LINKS
     for i, ax in enumerate(fig.axes):
         (curve,) = lines_labelled(ax, "autocorrelation")
         np.testing.assert_array_equal(curve.get_xdata(), np.arange(31))
         np.testing.assert_allclose(curve.get_ydata(),
-                                   rd.autocorrelation(residuals[:, i], max_lag=30))
+                                   whiteness.autocorrelation(residuals[:, i], max_lag=30))
         (upper,) = lines_labelled(ax, "+1.96/sqrt(n)")
         (lower,) = lines_labelled(ax, "-1.96/sqrt(n)")
         np.testing.assert_allclose(upper.get_ydata(), 1.96 / np.sqrt(n))
@@ -579,17 +595,17 @@ def test_plot_residual_autocorrelation_curve_and_white_band(diagnostics):
     acf = [lines_labelled(ax, "autocorrelation")[0].get_ydata() for ax in fig.axes]
     assert acf[0][1] > 1.96 / np.sqrt(n) and abs(acf[1][1]) < 1.96 / np.sqrt(n)
     # default lags, a single channel, bad input
-    assert len(plots.plot_residual_autocorrelation(residuals).axes[0].lines[-1].get_xdata()) == 51
-    assert len(plots.plot_residual_autocorrelation(residuals[:20, 0]).axes) == 1
-    short = plots.plot_residual_autocorrelation(residuals[:20])
+    assert len(plot_residual_autocorrelation(residuals).axes[0].lines[-1].get_xdata()) == 51
+    assert len(plot_residual_autocorrelation(residuals[:20, 0]).axes) == 1
+    short = plot_residual_autocorrelation(residuals[:20])
     assert len(lines_labelled(short.axes[0], "autocorrelation")[0].get_xdata()) == 20
     for bad in (0, n, 2.5, True):
         with pytest.raises(ValueError, match="max_lag"):
-            plots.plot_residual_autocorrelation(residuals, max_lag=bad)
+            plot_residual_autocorrelation(residuals, max_lag=bad)
     with pytest.raises(ValueError, match="residuals"):
-        plots.plot_residual_autocorrelation(residuals[None])
+        plot_residual_autocorrelation(residuals[None])
     with pytest.raises(ValueError, match="finite"):
-        plots.plot_residual_autocorrelation(np.full((10, 2), np.nan))
+        plot_residual_autocorrelation(np.full((10, 2), np.nan))
 
 
 def test_white_noise_psd_level_matches_the_spectrum_of_white_noise():
@@ -601,10 +617,10 @@ def test_white_noise_psd_level_matches_the_spectrum_of_white_noise():
     n, dt, sd = 4096, 0.01, np.array([0.01, 0.003])
     times = np.arange(n) * dt
     noise = np.random.default_rng(1).normal(0.0, sd, (n, 2))
-    np.testing.assert_allclose(rd.white_noise_psd(sd, dt), 2 * sd ** 2 * dt)
-    _, power = rd.residual_spectrum(noise, times)
-    np.testing.assert_allclose(power[1:-1].mean(axis=0), rd.white_noise_psd(sd, dt), rtol=0.1)
-    fig = plots.plot_residual_spectrum(times, noise, noise_floor=sd)
+    np.testing.assert_allclose(whiteness.white_noise_psd(sd, dt), 2 * sd ** 2 * dt)
+    _, power = whiteness.residual_spectrum(noise, times)
+    np.testing.assert_allclose(power[1:-1].mean(axis=0), whiteness.white_noise_psd(sd, dt), rtol=0.1)
+    fig = plot_residual_spectrum(times, noise, noise_floor=sd)
     for i, ax in enumerate(fig.axes):
         (level,) = lines_labelled(ax, "white noise at floor")
         (spectrum,) = lines_labelled(ax, "spectrum")
@@ -612,17 +628,17 @@ def test_white_noise_psd_level_matches_the_spectrum_of_white_noise():
         np.testing.assert_allclose(np.mean(spectrum.get_ydata()[:-1]), level.get_ydata()[0],
                                    rtol=0.1)
     with pytest.raises(ValueError, match="dt"):
-        rd.white_noise_psd(0.01, 0.0)
+        whiteness.white_noise_psd(0.01, 0.0)
 
 
 def test_plot_residual_spectrum_draws_welch_power_harmonics_and_floor(diagnostics):
     times, residuals = diagnostics[:2]
     floor = np.array([0.001, 0.002, 0.003])
-    fig = plots.plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ, noise_floor=floor)
+    fig = plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ, noise_floor=floor)
     # the segments of analyse_residuals: 8 drive periods at the median spacing
     dt = float(np.median(np.diff(times)))
     nperseg = min(DIAG_N, max(256, DIAG_N // 4, int(np.ceil(8 / (DRIVE_FREQ * dt)))))
-    freqs, power = rd.residual_spectrum(residuals, times, nperseg=nperseg)
+    freqs, power = whiteness.residual_spectrum(residuals, times, nperseg=nperseg)
     nyquist = 0.5 / DIAG_DT
     expected_harmonics = [h * DRIVE_FREQ for h in range(1, 11) if h * DRIVE_FREQ <= nyquist]
     for i, ax in enumerate(fig.axes):
@@ -635,35 +651,35 @@ def test_plot_residual_spectrum_draws_welch_power_harmonics_and_floor(diagnostic
         (level,) = lines_labelled(ax, "white noise at floor")
         np.testing.assert_allclose(level.get_ydata(), 2 * np.rad2deg(floor[i]) ** 2 * dt)
     # harmonics beyond Nyquist are not drawn, nor anything without drive_freq / floor
-    fig = plots.plot_residual_spectrum(times, residuals, drive_freq=20.0)
+    fig = plot_residual_spectrum(times, residuals, drive_freq=20.0)
     assert [m.get_xdata()[0] for m in lines_labelled(fig.axes[0], "drive harmonic")] == [20.0,
                                                                                          40.0]
-    bare = plots.plot_residual_spectrum(times, residuals)
+    bare = plot_residual_spectrum(times, residuals)
     assert [line.get_label() for line in bare.axes[0].lines] == ["spectrum"]
     flagged = np.zeros((10, N_LINKS), bool)
     flagged[1, 2] = True
-    fig = plots.plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ, flagged=flagged)
+    fig = plot_residual_spectrum(times, residuals, drive_freq=DRIVE_FREQ, flagged=flagged)
     (mark,) = lines_labelled(fig.axes[2], "flagged harmonic")
     assert mark.get_xdata()[0] == 2 * DRIVE_FREQ and not lines_labelled(fig.axes[0],
                                                                         "flagged harmonic")
     with pytest.raises(ValueError, match="residuals"):
-        plots.plot_residual_spectrum(times[:-1], residuals)
+        plot_residual_spectrum(times[:-1], residuals)
     with pytest.raises(ValueError, match="noise_floor"):
-        plots.plot_residual_spectrum(times, residuals, noise_floor=[0.1, 0.2])
+        plot_residual_spectrum(times, residuals, noise_floor=[0.1, 0.2])
     with pytest.raises(ValueError, match="noise_floor"):
-        plots.plot_residual_spectrum(times, residuals, noise_floor=-0.1)
+        plot_residual_spectrum(times, residuals, noise_floor=-0.1)
     with pytest.raises(ValueError, match="drive_freq"):
-        plots.plot_residual_spectrum(times, residuals, drive_freq=0.0)
+        plot_residual_spectrum(times, residuals, drive_freq=0.0)
     with pytest.raises(ValueError, match="flagged"):
-        plots.plot_residual_spectrum(times, residuals, flagged=flagged)
+        plot_residual_spectrum(times, residuals, flagged=flagged)
     with pytest.raises(ValueError, match="times"):
-        plots.plot_residual_spectrum(times[::-1], residuals)
+        plot_residual_spectrum(times[::-1], residuals)
 
 
 def _cross(max_abs, value, lag, names, n_samples=400):
-    return rd.CrossCorrelations(names=names, max_abs=np.array(max_abs, float),
-                                value=np.array(value, float), lag=np.array(lag),
-                                max_lag=5, n_samples=n_samples)
+    return regressors.CrossCorrelations(names=names, max_abs=np.array(max_abs, float),
+                                        value=np.array(value, float), lag=np.array(lag),
+                                        max_lag=5, n_samples=n_samples)
 
 
 def test_plot_cross_correlations_top_regressors_by_max_abs():
@@ -671,7 +687,7 @@ def test_plot_cross_correlations_top_regressors_by_max_abs():
     cross = _cross(max_abs=[[0.1, 0.5, 0.3, np.nan, 0.05], [0.02, 0.01, 0.03, np.nan, 0.9]],
                    value=[[0.1, -0.5, 0.3, np.nan, -0.05], [0.02, -0.01, 0.03, np.nan, 0.9]],
                    lag=[[0, 2, 0, 0, 0], [0, 0, -1, 0, 0]], names=names)
-    fig = plots.plot_cross_correlations(cross, top=3)
+    fig = plot_cross_correlations(cross, top=3)
     assert len(fig.axes) == 2
     expected = [(["omega1 (lag +2)", "psi1", "drive"], [-0.5, 0.3, 0.1]),
                 (["sign(omega1)", "psi1 (lag -1)", "drive"], [0.9, 0.03, 0.02])]
@@ -693,20 +709,20 @@ def test_plot_cross_correlations_top_regressors_by_max_abs():
     colors = [p.get_facecolor() for p in fig.axes[1].containers[0].patches]
     assert colors[0] != colors[1] == colors[2]
     # fewer non-constant regressors than top; lags in seconds
-    fig = plots.plot_cross_correlations(cross, top=10, dt=0.01)
+    fig = plot_cross_correlations(cross, top=10, dt=0.01)
     assert len(fig.axes[0].containers[0].patches) == 4
     assert "psi1 (lag -0.01 s)" in [t.get_text() for t in fig.axes[1].get_yticklabels()]
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="top"):
-            plots.plot_cross_correlations(cross, top=bad)
+            plot_cross_correlations(cross, top=bad)
     with pytest.raises(ValueError, match="CrossCorrelations"):
-        plots.plot_cross_correlations({"names": names})
+        plot_cross_correlations({"names": names})
 
 
 def test_plot_residual_analysis_combines_the_three_diagnostics(diagnostics, analysis):
     times, residuals, angles = diagnostics[:3]
     assert analysis.discrepancy_detected and analysis.harmonics.flagged[0, 0]
-    fig = plots.plot_residual_analysis(times, residuals, analysis)
+    fig = plot_residual_analysis(times, residuals, analysis)
     assert len(fig.subfigs) == 3 and [len(s.axes) for s in fig.subfigs] == [N_LINKS] * 3
     acf_axes, spectrum_axes, cross_axes = (s.axes for s in fig.subfigs)
     assert all(lines_labelled(ax, "autocorrelation") for ax in acf_axes)
@@ -725,19 +741,19 @@ def test_plot_residual_analysis_combines_the_three_diagnostics(diagnostics, anal
     assert "discrepancy detected in channel(s) 1" in fig.get_suptitle()
     # without regressors or drive frequency: two columns, no harmonic marks
     plain = rd.analyse_residuals(times, residuals, record_angles=angles)
-    fig = plots.plot_residual_analysis(times, residuals, plain)
+    fig = plot_residual_analysis(times, residuals, plain)
     assert len(fig.subfigs) == 2 and len(fig.axes) == 2 * N_LINKS
     assert not lines_labelled(fig.subfigs[1].axes[0], "drive harmonic")
     with pytest.raises(ValueError, match="subfigures"):  # a figure of the other layout
-        plots.plot_residual_analysis(times, residuals, analysis, fig=fig)
+        plot_residual_analysis(times, residuals, analysis, fig=fig)
     with pytest.raises(ValueError, match="shape"):
-        plots.plot_residual_analysis(times, residuals[:, :2], analysis)
+        plot_residual_analysis(times, residuals[:, :2], analysis)
     with pytest.raises(ValueError, match="ResidualAnalysis"):
-        plots.plot_residual_analysis(times, residuals, analysis.cross)
+        plot_residual_analysis(times, residuals, analysis.cross)
 
 
 def test_plot_causes_bars_in_the_order_given():
-    fig = plots.plot_causes(CAUSES)
+    fig = plot_causes(CAUSES)
     ax_fraction, ax_score = fig.axes
     labels = [f"{c['effect']} @ {c['where']}" for c in CAUSES]
     ticks = dict(zip(ax_fraction.get_yticks(), (t.get_text() for t in
@@ -759,13 +775,13 @@ def test_plot_causes_bars_in_the_order_given():
     colors = [p.get_facecolor() for p in ax_fraction.containers[0].patches]
     assert colors[0] == colors[2] != colors[1]
     with pytest.raises(ValueError, match="empty"):
-        plots.plot_causes([])
+        plot_causes([])
     with pytest.raises(ValueError, match="delta_bic"):
-        plots.plot_causes([{k: v for k, v in CAUSES[0].items() if k != "delta_bic"}])
+        plot_causes([{k: v for k, v in CAUSES[0].items() if k != "delta_bic"}])
     with pytest.raises(ValueError, match="score"):
-        plots.plot_causes([dict(CAUSES[0], score="high")])
+        plot_causes([dict(CAUSES[0], score="high")])
     with pytest.raises(ValueError, match="dict"):
-        plots.plot_causes([("coulomb_friction", "joint 2")])
+        plot_causes([("coulomb_friction", "joint 2")])
 
 
 def test_a_slow_drift_under_the_noise_shows_in_the_residual_figure():
@@ -781,7 +797,7 @@ def test_a_slow_drift_under_the_noise_shows_in_the_residual_figure():
     drift = 0.05 * np.sin(2 * np.pi * times / 100.0)  # deg
     residuals = np.deg2rad(drift[:, None] + rng.normal(0.0, 0.1, (times.size, N_LINKS)))
     record = bp.Record(times=times, angles=np.zeros((times.size, N_LINKS)))
-    fig = plots.plot_residuals(record, residuals, noise_floor=np.deg2rad(0.1))
+    fig = plot_residuals(record, residuals, noise_floor=np.deg2rad(0.1))
     for i, ax in enumerate(fig.axes):
         (raw,) = lines_labelled(ax, "residual")
         np.testing.assert_allclose(raw.get_ydata(), np.rad2deg(residuals[:, i]))
@@ -798,16 +814,16 @@ def test_a_slow_drift_under_the_noise_shows_in_the_residual_figure():
         assert lower < np.min(m) - 0.08 and upper > np.max(m) + 0.08
     # A short series is one plain line, as before.
     short = bp.Record(times=times[:500], angles=np.zeros((500, N_LINKS)))
-    fig = plots.plot_residuals(short, residuals[:500])
+    fig = plot_residuals(short, residuals[:500])
     assert all(not lines_labelled(ax, "running mean") for ax in fig.axes)
 
 
 def test_running_mean_and_sd_equal_the_windows_computed_directly():
     values = np.random.default_rng(5).normal(3.0, 0.2, 400)  # an offset the sums must not lose
-    centre, mean, sd = rd.running_mean_sd(values, 25)
+    centre, mean, sd = whiteness.running_mean_sd(values, 25)
     windows = np.lib.stride_tricks.sliding_window_view(values, 25)
     np.testing.assert_array_equal(centre, np.arange(windows.shape[0]) + 12)
     np.testing.assert_allclose(mean, windows.mean(axis=1), rtol=0, atol=1e-13)
     np.testing.assert_allclose(sd, windows.std(axis=1, ddof=1), rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="window"):
-        rd.running_mean_sd(values, 1)
+        whiteness.running_mean_sd(values, 1)

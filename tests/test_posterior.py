@@ -11,6 +11,7 @@ from scipy.special import logsumexp
 from scipy.stats import norm
 
 from bayespend.sampling import posterior as bpp
+from bayespend.sampling.rhat import rhat_independent
 
 NAMES = ["B1", "N12", "log_sigma"]
 LOG_SCALE = [True, True, False]
@@ -355,7 +356,7 @@ def ensembles(seed=9, n=3, n_draws=400, n_walkers=16, n_dim=2):
 
 def test_rhat_independent_is_near_one_for_agreeing_ensembles():
     # 6 half-ensembles of 3200 draws: E[nR - 1] ~ 1/(2 * 3200), far below 0.01.
-    r = bpp.rhat_independent(ensembles(), names=["a", "b"])
+    r = rhat_independent(ensembles(), names=["a", "b"])
     assert set(r) == {"a", "b"} and all(1.0 <= v < 1.01 for v in r.values())
     json.dumps(r, allow_nan=False)
 
@@ -363,11 +364,11 @@ def test_rhat_independent_is_near_one_for_agreeing_ensembles():
 def test_rhat_independent_flags_a_shifted_ensemble_that_its_walkers_miss():
     ens = ensembles()
     ens[2][..., 0] += 2.0  # third run sits 2 sd away, its walkers agreeing
-    r = bpp.rhat_independent(ens)
+    r = rhat_independent(ens)
     assert r.shape == (2,)
     # Superchain means 0,0,0,0,~1.5,~1.5 in normal scores: nR ~ 1.4.
     assert r[0] > 1.2 and r[1] < 1.01
-    assert bpp.rhat_independent(ens, method="split")[0] > 1.2
+    assert rhat_independent(ens, method="split")[0] > 1.2
     # Walker R-hat inside the shifted run alone sees nothing.
     alone = bpp.to_inference_data(ens[2], np.zeros(ens[2].shape[:2]), names=["a", "b"],
                                   burn=0, thin=1)
@@ -378,7 +379,7 @@ def test_rhat_independent_splits_runs_to_catch_a_common_drift():
     # Every run drifts the same way: the runs agree, only the split sees it.
     drift = np.linspace(-1.5, 1.5, 400)[:, None]
     ens = [e + np.stack([drift, 0 * drift], axis=-1) for e in ensembles()]
-    r = bpp.rhat_independent(ens)
+    r = rhat_independent(ens)
     assert r[0] > 1.1 and r[1] < 1.01
 
 
@@ -392,7 +393,7 @@ def test_rhat_independent_accepts_short_stationary_runs_that_walker_rhat_rejects
     x[:, 0] = rng.standard_normal((4, 64, 1))
     for t in range(1, 40):
         x[:, t] = rho * x[:, t - 1] + np.sqrt(1 - rho ** 2) * rng.standard_normal((4, 64, 1))
-    assert bpp.rhat_independent(list(x))[0] < 1.03
+    assert rhat_independent(list(x))[0] < 1.03
     pooled = np.concatenate(list(x), axis=1)
     idata = bpp.to_inference_data(pooled, np.zeros(pooled.shape[:2]), names=["a"], burn=0,
                                   thin=1)
@@ -405,7 +406,7 @@ def test_rhat_independent_reduces_to_arviz_rank_rhat_with_one_walker_per_run():
     rng = np.random.default_rng(10)
     x = rng.standard_normal((300, 4, 2))
     x[:, 1, 0] += 0.3
-    nested = bpp.rhat_independent([x[:, [k], :] for k in range(4)])
+    nested = rhat_independent([x[:, [k], :] for k in range(4)])
     idata = bpp.to_inference_data(x, np.zeros((300, 4)), names=["a", "b"], burn=0, thin=1)
     s = bpp.summary(idata)
     for j, name in enumerate(["a", "b"]):
@@ -423,4 +424,4 @@ def test_rhat_independent_reduces_to_arviz_rank_rhat_with_one_walker_per_run():
 ])
 def test_rhat_independent_rejects_bad_input(chains, kwargs, message):
     with pytest.raises(ValueError, match=message):
-        bpp.rhat_independent(chains, **kwargs)
+        rhat_independent(chains, **kwargs)

@@ -6,7 +6,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bayespend.data.record import DegreesWarning, Record, RecordError, read_record
+from bayespend.data.record import Record, RecordError
+from bayespend.data.record_reader import DegreesWarning, read_record
 
 COLUMNS = ["t", "psi1", "psi2", "psi3", "psi1_deg", "psi2_deg", "omega1", "omega2", "tau1", "tau3",
            "theta", ""]

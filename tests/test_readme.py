@@ -27,7 +27,7 @@ def test_ci_runs_exactly_the_readme_commands():
 
 
 def test_the_readme_lists_the_exit_codes_of_bayespend_help():
-    from bayespend.app.cli import EXIT_CODES
+    from bayespend.app.exit_codes import EXIT_CODES
 
     text = (ROOT / "README.md").read_text()
     section = text[text.index("### Exit codes"):]

@@ -255,7 +255,7 @@ def test_the_shipped_real_free_swings_fit_with_default_flags(n_links, tmp_path):
           + ", ".join(f"psi{i + 1} {r:.3g} / {f:.3g}" for i, (r, f) in enumerate(zip(rms, floor))))
 
 
-#: What every report of a free swing says of its scale (bayespend.report.pages.scale_note).
+#: What every report of a free swing says of its scale (bayespend.report.run_sections.scale_note).
 SCALE_SAID = re.compile(r"Scale fixed by convention: B1 = 1 \(free swing: mu is known up to a "
                         r"common factor\)\.\s+A free swing cannot tell the scale")
 

@@ -8,9 +8,11 @@ import pytest
 from matplotlib.figure import Figure
 
 import bayespend as bp
-from bayespend.report import plots
+from bayespend.report.diagnosis_plots import plot_heldout, plot_path
+from bayespend.report.identifiability_plots import plot_identifiability
+from bayespend.report.record_plots import plot_fit
 from bayespend.app.cli import main
-from bayespend.report.pages import display_unit
+from bayespend.report.run_sections import display_unit
 from bayespend.report.html import Bullets, Code, Image, Section, Table, render_page, write_page
 
 from cli_runner import run_bayespend
@@ -96,17 +98,17 @@ def test_display_units():
 def test_new_plots_return_figures_and_label_their_axes():
     times = np.arange(200) * 0.01
     record = bp.Record(times=times, angles=np.zeros((200, 3)) + 0.01)
-    fig = plots.plot_fit(record, np.zeros((200, 3)), np.full((200, 3), 0.01), noise_sd=0.002,
-                         title="r")
-    assert len(fig.axes) == 6 and plots.plot_fit(record, np.zeros((200, 3)), np.zeros((200, 3)),
-                                                 fig=fig) is fig
-    fig = plots.plot_identifiability(["a", "b"], {"a": "well_determined", "b": "not_determined"},
-                                     {"a": 0.01, "b": 2.0}, {"a": 0.005, "b": 0.05})
-    fig2 = plots.plot_heldout([0.003, 0.002], [0.0018, 0.0017], noise_floor=[0.0017, 0.0017])
-    fig3 = plots.plot_path([{"parameter": None, "misfit": 1.3, "heldout_rms": [0.002, 0.002]},
-                            {"parameter": "x[1]", "misfit": 1.0, "heldout_rms": [0.0017, 0.0017]}],
-                           noise_floor=0.0017)
-    fit_fig = plots.plot_fit(record, np.zeros((200, 3)), np.zeros((200, 3)))
+    fig = plot_fit(record, np.zeros((200, 3)), np.full((200, 3), 0.01), noise_sd=0.002,
+                   title="r")
+    assert len(fig.axes) == 6 and plot_fit(record, np.zeros((200, 3)), np.zeros((200, 3)),
+                                           fig=fig) is fig
+    fig = plot_identifiability(["a", "b"], {"a": "well_determined", "b": "not_determined"},
+                               {"a": 0.01, "b": 2.0}, {"a": 0.005, "b": 0.05})
+    fig2 = plot_heldout([0.003, 0.002], [0.0018, 0.0017], noise_floor=[0.0017, 0.0017])
+    fig3 = plot_path([{"parameter": None, "misfit": 1.3, "heldout_rms": [0.002, 0.002]},
+                      {"parameter": "x[1]", "misfit": 1.0, "heldout_rms": [0.0017, 0.0017]}],
+                     noise_floor=0.0017)
+    fit_fig = plot_fit(record, np.zeros((200, 3)), np.zeros((200, 3)))
     assert all("(deg)" in ax.get_ylabel() for ax in fit_fig.axes)
     assert [ax.get_xlabel() for ax in fit_fig.axes[-2:]] == ["t (s)", "t (s)"]
     assert "relative posterior sd" in fig.axes[0].get_xlabel()
@@ -285,7 +287,7 @@ def test_fit_reports_progress_unless_quiet(tmp_path):
 def test_a_chain_that_fails_the_usual_checks_is_said_to_on_the_page():
     # The demo's extended posterior had converged: false (r_hat up to 1.086,
     # ess_bulk 507-699) and its page showed no caveat.
-    from bayespend.report.pages import ESS_BULK_LIMIT, R_HAT_LIMIT, convergence_caveat
+    from bayespend.report.run_sections import ESS_BULK_LIMIT, R_HAT_LIMIT, convergence_caveat
 
     good = {"B1": {"r_hat": 1.004, "ess_bulk": 1200.0}, "c1": {"r_hat": 1.0, "ess_bulk": 900.0}}
     assert convergence_caveat(good) is None

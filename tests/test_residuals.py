@@ -14,6 +14,7 @@ import pytest
 from scipy.special import comb
 
 import bayespend
+from bayespend.analysis import regressors, whiteness
 from bayespend.analysis import residuals as R
 import bayespend.data.noise_floor as noise_floor_module
 from bayespend.data.noise_floor import noise_floor
@@ -122,14 +123,14 @@ def _ar1(phi, n, rng):
 def test_autocorrelation():
     rng = np.random.default_rng(1)
     x = _ar1(0.5, 5000, rng)
-    rho = R.autocorrelation(x, max_lag=100)       # FFT path
-    direct = R.autocorrelation(x, max_lag=10)     # direct path
+    rho = whiteness.autocorrelation(x, max_lag=100)       # FFT path
+    direct = whiteness.autocorrelation(x, max_lag=10)     # direct path
     assert rho[0] == pytest.approx(1.0)
     assert np.allclose(rho[:11], direct, atol=1e-10)
     # sd of rho_1 for AR(1): sqrt((1 - phi^2) / n) = 0.012; of rho_2 about 0.017.
     assert rho[1] == pytest.approx(0.5, abs=0.04)
     assert rho[2] == pytest.approx(0.25, abs=0.06)
-    assert np.all(np.isnan(R.autocorrelation(np.ones(10), max_lag=3)))
+    assert np.all(np.isnan(whiteness.autocorrelation(np.ones(10), max_lag=3)))
 
 
 def test_ljung_box_statistic_by_hand():
@@ -138,7 +139,7 @@ def test_ljung_box_statistic_by_hand():
     n = x.size
     rho = [np.sum(y[:-k] * y[k:]) / np.sum(y * y) for k in (1, 2, 3)]
     q_hand = n * (n + 2) * sum(r ** 2 / (n - k) for k, r in zip((1, 2, 3), rho))
-    q, p = R.ljung_box(x, lags=3)
+    q, p = whiteness.ljung_box(x, lags=3)
     assert q == pytest.approx(q_hand)
     from scipy.stats import chi2
     assert p == pytest.approx(chi2.sf(q_hand, 3))
@@ -146,20 +147,20 @@ def test_ljung_box_statistic_by_hand():
 
 def test_ljung_box_calibrated_under_white_noise_and_powerful_against_ar1():
     rng = np.random.default_rng(2024)
-    p = np.array([R.ljung_box(rng.standard_normal(500), lags=20)[1] for _ in range(200)])
+    p = np.array([whiteness.ljung_box(rng.standard_normal(500), lags=20)[1] for _ in range(200)])
     # Binomial(200, 0.05): 10 +- 3.1 rejections; [4, 18] is about -2 .. +2.6 sd.
     assert 0.02 <= np.mean(p < 0.05) <= 0.09
     # and not piled up anywhere: each half of [0, 1] holds a binomial(200, 0.5) share
     assert 0.38 <= np.mean(p < 0.5) <= 0.62
     # AR(1) with phi = 0.5: Q ~ n sum rho_k^2 ~ 500/3, p ~ 1e-25
-    q, p_ar = R.ljung_box(_ar1(0.5, 500, rng), lags=20)
+    q, p_ar = whiteness.ljung_box(_ar1(0.5, 500, rng), lags=20)
     assert p_ar < 1e-10
 
 
 def test_ljung_box_lags():
-    assert R.ljung_box_lags(10001) == 20
-    assert R.ljung_box_lags(50) == 10
-    assert R.ljung_box_lags(3) == 1
+    assert whiteness.ljung_box_lags(10001) == 20
+    assert whiteness.ljung_box_lags(50) == 10
+    assert whiteness.ljung_box_lags(3) == 1
 
 
 # -- spectrum -----------------------------------------------------------------------------------
@@ -168,13 +169,13 @@ def test_white_noise_spectrum_level_and_no_harmonics(reference):
     rng = np.random.default_rng(3)
     sd = 1e-3
     r = sd * rng.standard_normal((reference["times"].size, 2))
-    freqs, power = R.residual_spectrum(r, reference["times"])
+    freqs, power = whiteness.residual_spectrum(r, reference["times"])
     assert power.shape == (freqs.size, 2)
     assert freqs[-1] == pytest.approx(0.5 / DT)
     # one-sided PSD of white noise: 2 sd^2 dt; the mean over ~1250 bins is within ~1 %
-    assert np.allclose(power[1:-1].mean(axis=0), R.white_noise_psd(sd, DT), rtol=0.05)
-    assert R.white_noise_psd(sd, DT) == pytest.approx(2 * sd ** 2 * DT)
-    peaks = R.harmonic_peaks(freqs, power, DRIVE_FREQ)
+    assert np.allclose(power[1:-1].mean(axis=0), whiteness.white_noise_psd(sd, DT), rtol=0.05)
+    assert whiteness.white_noise_psd(sd, DT) == pytest.approx(2 * sd ** 2 * DT)
+    peaks = whiteness.harmonic_peaks(freqs, power, DRIVE_FREQ)
     assert not peaks.flagged.any()
     assert np.nanmax(peaks.ratio) < 4     # measured maximum over 10 harmonics x 3 channels: 2.2
 
@@ -185,12 +186,12 @@ def test_harmonic_peaks_flags_a_line_at_twice_the_drive(reference):
     t = reference["times"]
     r = sd * rng.standard_normal((t.size, 3))
     r[:, 0] += 0.5 * sd * np.sin(2 * np.pi * 2 * DRIVE_FREQ * t + 0.3)
-    peaks = R.harmonic_peaks(*R.residual_spectrum(r, t), DRIVE_FREQ)
+    peaks = whiteness.harmonic_peaks(*whiteness.residual_spectrum(r, t), DRIVE_FREQ)
     assert peaks.flagged_harmonics(0) == [2]
     assert peaks.flagged_harmonics(1) == [] and peaks.flagged_harmonics(2) == []
     assert peaks.ratio[1, 0] > 30  # expected ~ A^2 fs / (6 df sd^2) ~ 100
     # harmonics above Nyquist are NaN, not flagged
-    far = R.harmonic_peaks(*R.residual_spectrum(r, t), 20.0, n_harmonics=4)
+    far = whiteness.harmonic_peaks(*whiteness.residual_spectrum(r, t), 20.0, n_harmonics=4)
     assert np.isnan(far.ratio[3]).all() and not far.flagged[3].any()
 
 
@@ -198,22 +199,22 @@ def test_spectrum_on_a_non_uniform_grid_still_finds_the_line():
     rng = np.random.default_rng(8)
     t = np.cumsum(rng.uniform(0.5, 1.5, 8000)) * DT
     r = 1e-3 * rng.standard_normal(t.size) + 1e-3 * np.sin(2 * np.pi * 1.2 * t)
-    peaks = R.harmonic_peaks(*R.residual_spectrum(r, t), 0.6, n_harmonics=4)
+    peaks = whiteness.harmonic_peaks(*whiteness.residual_spectrum(r, t), 0.6, n_harmonics=4)
     assert peaks.flagged_harmonics(0) == [2]
 
 
 # -- cross-correlations -------------------------------------------------------------------------
 
 def test_spectrum_segments_hold_eight_drive_periods():
-    assert R.spectrum_nperseg(10001, 0.01) == 2500                 # n // 4
-    assert R.spectrum_nperseg(500, 0.01) == 256                    # at least 256
-    assert R.spectrum_nperseg(100, 0.01) == 100                    # at most n
-    assert R.spectrum_nperseg(10001, 0.01, 0.1) == 8000            # 8 periods of 10 s
-    assert R.spectrum_nperseg(10001, 0.01, 0.4) == 2500            # 8 periods fit in n // 4
+    assert whiteness.spectrum_nperseg(10001, 0.01) == 2500                 # n // 4
+    assert whiteness.spectrum_nperseg(500, 0.01) == 256                    # at least 256
+    assert whiteness.spectrum_nperseg(100, 0.01) == 100                    # at most n
+    assert whiteness.spectrum_nperseg(10001, 0.01, 0.1) == 8000            # 8 periods of 10 s
+    assert whiteness.spectrum_nperseg(10001, 0.01, 0.4) == 2500            # 8 periods fit in n // 4
 
 
 def test_ranked_regressors_by_correlation_constant_ones_left_out():
-    cc = R.CrossCorrelations(names=["a", "b", "c", "d"],
+    cc = regressors.CrossCorrelations(names=["a", "b", "c", "d"],
                              max_abs=np.array([[0.2, np.nan, 0.5, 0.2]]),
                              value=np.array([[-0.2, np.nan, 0.5, 0.2]]),
                              lag=np.zeros((1, 4), dtype=int), max_lag=0, n_samples=100)
@@ -228,7 +229,7 @@ def test_cross_correlation_lag_convention_and_sign():
     r = np.zeros((4000, 2))
     r[3:, 0] = x[:-3]            # residual follows the regressor 3 samples later
     r[:, 1] = -x + 0.5 * rng.standard_normal(4000)
-    cc = R.cross_correlations(r, {"x": x, "const": np.ones(4000)}, max_lag=10)
+    cc = regressors.cross_correlations(r, {"x": x, "const": np.ones(4000)}, max_lag=10)
     assert cc.lag[0, 0] == 3 and cc.value[0, 0] == pytest.approx(1.0, abs=0.01)
     assert cc.lag[1, 0] == 0 and cc.value[1, 0] == pytest.approx(-1 / math.sqrt(1.25), abs=0.02)
     assert np.isnan(cc.max_abs[:, 1]).all()
@@ -237,7 +238,7 @@ def test_cross_correlation_lag_convention_and_sign():
 
 
 def test_rates_are_differentiated_from_the_simulated_angles_when_missing(reference):
-    regs = R.build_regressors(angles_sim=reference["clean"], times=reference["times"])
+    regs = regressors.build_regressors(angles_sim=reference["clean"], times=reference["times"])
     for i in range(3):
         c = np.corrcoef(regs[f"omega{i + 1}"], reference["rates"][:, i])[0, 1]
         assert c > 0.999
@@ -246,16 +247,16 @@ def test_rates_are_differentiated_from_the_simulated_angles_when_missing(referen
 
 def test_regressor_hints():
     # Derived from the registry: every effect whose signature the regressor is.
-    assert R.regressor_hint("sign(omega2 - omega1)") == (
+    assert regressors.regressor_hint("sign(omega2 - omega1)") == (
         "coulomb_friction in joint 2 or stribeck_friction in joint 2")
-    assert R.regressor_hint("sign(omega1)").startswith("coulomb_friction in joint 1")
-    assert R.regressor_hint("omega3|omega3|") == "quadratic_drag in link 3"
-    assert R.regressor_hint("psi3 - psi2") == "joint_stiffness in joint 3"
-    assert R.regressor_hint("psi2") == "sensor_gain in channel 2"
-    assert R.regressor_hint("psi1") == "joint_stiffness in joint 1 or sensor_gain in channel 1"
-    assert R.regressor_hint("omega2 - omega1") == "a wrong viscous damping c2"
-    assert "forcing_lag" in R.regressor_hint("drive")
-    assert R.regressor_hint("something else") is None
+    assert regressors.regressor_hint("sign(omega1)").startswith("coulomb_friction in joint 1")
+    assert regressors.regressor_hint("omega3|omega3|") == "quadratic_drag in link 3"
+    assert regressors.regressor_hint("psi3 - psi2") == "joint_stiffness in joint 3"
+    assert regressors.regressor_hint("psi2") == "sensor_gain in channel 2"
+    assert regressors.regressor_hint("psi1") == "joint_stiffness in joint 1 or sensor_gain in channel 1"
+    assert regressors.regressor_hint("omega2 - omega1") == "a wrong viscous damping c2"
+    assert "forcing_lag" in regressors.regressor_hint("drive")
+    assert regressors.regressor_hint("something else") is None
 
 
 # -- the analysis -------------------------------------------------------------------------------

@@ -15,9 +15,10 @@ import pytest
 
 import bayespend as bp
 from bayespend._io import MANIFEST, ForeignFileError, atomic_write, file_sha256
-from bayespend.app.rundir import (PosteriorSettings, RunFolder, RunFolderError, check_identity,
-                              posterior_from_settings, run_identity)
-from bayespend.sampling.sample import read_chain
+from bayespend.app.identity import run_identity
+from bayespend.app.posterior_settings import PosteriorSettings, posterior_from_settings
+from bayespend.app.rundir import RunFolder, RunFolderError, check_identity
+from bayespend.sampling.chain_file import read_chain
 
 from cli_runner import run_bayespend as cli
 

@@ -15,11 +15,10 @@ from emcee.autocorr import integrated_time
 from emcee.moves import DEMove, StretchMove
 
 from bayespend.sampling.posterior import ess_bulk
+from bayespend.sampling.moves import default_moves, describe_moves
 from bayespend.sampling.sample import (
     SampleResult,
     ShortChainWarning,
-    default_moves,
-    describe_moves,
     initial_walkers,
     sample,
 )

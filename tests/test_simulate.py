@@ -273,7 +273,7 @@ def test_batch_equals_one_by_one():
     batch = bp.simulate_batch(mus, REFERENCE_FORCING, times)
     assert batch.angles.shape == (6, 1001, 3)
     assert batch.n_failed == 0 and batch.success.all()
-    # The batch kernel's own sin and cos (bayespend.simulation._kernels.lane_sincos, within
+    # The batch kernel's own sin and cos (bayespend.simulation._lanes.lane_sincos, within
     # 1 ulp of libm's) leave rounding differences alone: about 1e-15 rad after
     # 10 s; 1e-12 rad (1e-11 rad/s for rates) still catches any change of step.
     for k, mu in enumerate(mus):

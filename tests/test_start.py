@@ -1,4 +1,4 @@
-"""The start for mu from the data alone (bayespend.inference.start)."""
+"""The start for mu from the data alone (bayespend.inference.start) and its smoother."""
 
 import json
 
@@ -7,8 +7,9 @@ import pytest
 
 import bayespend as bp
 from bayespend.model.parameters import physical_to_params
-from bayespend.app.rundir import PosteriorSettings, posterior_from_settings
-from bayespend.inference.start import StillRecordError, smoothed_states, start_from_data
+from bayespend.app.posterior_settings import PosteriorSettings, posterior_from_settings
+from bayespend.inference.smoothing import StillRecordError, smoothed_states
+from bayespend.inference.start import start_from_data
 
 NOISE = np.radians(0.1)
 

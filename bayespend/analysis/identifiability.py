@@ -63,7 +63,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..inference.fit import fisher_information
 from ..model.forcing import NoForcing
 from ..model.parameters import constraint_residuals, recoverable_combinations
 
@@ -76,7 +75,6 @@ __all__ = [
     "TAU_MULTIPLE",
     "THRESHOLDS",
     "analyse",
-    "fisher_information",
     "laplace_draws",
     "prior_variance",
     "run_length_warning",
@@ -475,7 +473,7 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
         Gives the names, priors, sampling space, fixed values and the
         experiments' forcings.
     fisher : array_like, shape (n_dim, n_dim), optional
-        Data information (:func:`fisher_information`) to compare with: its
+        Data information (:func:`bayespend.inference.laplace.fisher_information`) to compare with: its
         sd ``sqrt(diag(inv(fisher + diag(1 / prior_variance))))`` (the
         pseudo-inverse where singular) against the sd of the draws.
     thresholds : dict, optional
@@ -489,6 +487,31 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
     t = _thresholds(thresholds)
     draws = np.asarray(draws, dtype=float)
     names = list(lp.names)
+    _check_draws(draws, names)
+    spread = _spread(draws, lp, t)
+    natural = lp.to_natural(draws)
+    mean_natural = {name: float(np.mean(natural[name])) for name in names}
+    mu_free, directions, angle, ratio = _log_mu_directions(draws, lp, names, t)
+    scale_degenerate, reason = _scale_degeneracy(lp, angle, ratio, t)
+    fisher_rows = None if fisher is None else _fisher_rows(fisher, spread, names)
+    physical, constraint, covers = _physical_reading(lp, draws)
+    cannot = _cannot_determine(lp, names, spread, scale_degenerate)
+
+    return Identifiability(
+        names=names, classes=spread.classes,
+        contraction={name: float(spread.contraction[i]) for i, name in enumerate(names)},
+        rel_sd={name: float(spread.rel_sd[i]) for i, name in enumerate(names)},
+        conditional_rel_sd={name: float(spread.cond_rel[i]) for i, name in enumerate(names)},
+        mean=mean_natural, sd=spread.sd, correlation=spread.correlation, mu_names=mu_free,
+        directions=directions, scale_degenerate=scale_degenerate, scale_reason=reason,
+        scale_angle=float(angle), scale_ratio=float(ratio),
+        remedy=SCALE_REMEDY if scale_degenerate else None,
+        constraint=constraint, constraint_covers_zero=covers, physical=physical,
+        cannot_determine=cannot, fisher=fisher_rows, thresholds=t, n_draws=int(draws.shape[0]))
+
+
+def _check_draws(draws, names):
+    """Raise ValueError unless ``draws`` is finite, (n_draws, len(names)), n_draws > n_dim + 1."""
     n_dim = len(names)
     if draws.ndim != 2 or draws.shape[1] != n_dim:
         raise ValueError(f"draws must have shape (n_draws, {n_dim}) for {', '.join(names)}; "
@@ -498,9 +521,25 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
                          f"covariance, got {draws.shape[0]}")
     if not np.all(np.isfinite(draws)):
         raise ValueError("draws must be finite")
-    log_scale = np.asarray(lp.log_scale, dtype=bool)
 
-    # -- marginal and conditional spread ---------------------------------------------------
+
+@dataclass
+class _Spread:
+    """Marginal and conditional spread of the draws, per parameter, and the classes it gives."""
+
+    sd: np.ndarray
+    prior_var: np.ndarray
+    contraction: np.ndarray
+    rel_sd: np.ndarray
+    correlation: np.ndarray
+    cond_rel: np.ndarray
+    classes: dict
+
+
+def _spread(draws, lp, t) -> _Spread:
+    """The spread of the draws against the prior, and each parameter's class of :data:`CLASSES`."""
+    names = list(lp.names)
+    log_scale = np.asarray(lp.log_scale, dtype=bool)
     mean_s = draws.mean(axis=0)
     cov = np.atleast_2d(np.cov(draws, rowvar=False))
     var = np.diag(cov).copy()
@@ -523,10 +562,17 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
             classes[name] = "combination_only"
         else:
             classes[name] = "not_determined"
-    natural = lp.to_natural(draws)
-    mean_natural = {name: float(np.mean(natural[name])) for name in names}
+    return _Spread(sd=sd, prior_var=prior_var, contraction=contraction, rel_sd=rel_sd,
+                   correlation=correlation, cond_rel=cond_rel, classes=classes)
 
-    # -- directions of log mu ----------------------------------------------------------------
+
+def _log_mu_directions(draws, lp, names, t):
+    """The eigen-directions of ``log mu`` over its free entries, stiffest first.
+
+    Returns ``(mu_free, directions, angle, ratio)``: the free entries, the
+    directions, the sloppiest direction's angle (degrees) to the all-equal
+    direction and its sd over the next sloppiest's (NaN where there is none).
+    """
     mu_free = [name for name in lp.mu_names if name in names]
     directions, angle, ratio = [], math.nan, math.nan
     if mu_free:
@@ -538,8 +584,11 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
         angle = math.degrees(math.acos(min(1.0, abs(float(eigvec[:, -1] @ ones)))))
         if len(mu_free) > 1 and eigval[-2] > 0:
             ratio = math.sqrt(max(eigval[-1], 0.0) / eigval[-2])
+    return mu_free, directions, angle, ratio
 
-    # -- scale degeneracy --------------------------------------------------------------------
+
+def _scale_degeneracy(lp, angle, ratio, t):
+    """Whether the posterior is scale degenerate, and why (or why not)."""
     free_swing = all(isinstance(e.forcing, NoForcing) for e in lp.experiments)
     mu_fixed = [name for name in lp.mu_names if name in lp.fixed]
     analytic = free_swing and not mu_fixed
@@ -555,25 +604,29 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
         why = ("" if not free_swing else
                f" (free swing, but {', '.join(mu_fixed)} fixed sets the scale)")
         reason = measured + why
-    scale_degenerate = bool(analytic or empirical)
+    return bool(analytic or empirical), reason
 
-    # -- Fisher comparison ---------------------------------------------------------------------
-    fisher_rows = None
-    if fisher is not None:
-        fisher = np.asarray(fisher, dtype=float)
-        if fisher.shape != (n_dim, n_dim) or not np.all(np.isfinite(fisher)):
-            raise ValueError(f"fisher must be a finite ({n_dim}, {n_dim}) matrix, "
-                             f"got shape {fisher.shape}")
-        with np.errstate(divide="ignore"):
-            prior_precision = np.where(np.isfinite(prior_var), 1.0 / prior_var, 0.0)
-        fisher_cov, _ = _inverse(0.5 * (fisher + fisher.T) + np.diag(prior_precision))
-        fisher_sd = np.sqrt(np.clip(np.diag(fisher_cov), 0.0, None))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratios = sd / fisher_sd
-        fisher_rows = {name: {"posterior_sd": float(sd[i]), "fisher_sd": float(fisher_sd[i]),
-                              "ratio": float(ratios[i])} for i, name in enumerate(names)}
 
-    # -- physical reading ----------------------------------------------------------------------
+def _fisher_rows(fisher, spread, names):
+    """Name -> ``{posterior_sd, fisher_sd, ratio}``: the draws' sd against the Fisher sd."""
+    n_dim = len(names)
+    fisher = np.asarray(fisher, dtype=float)
+    if fisher.shape != (n_dim, n_dim) or not np.all(np.isfinite(fisher)):
+        raise ValueError(f"fisher must be a finite ({n_dim}, {n_dim}) matrix, "
+                         f"got shape {fisher.shape}")
+    sd, prior_var = spread.sd, spread.prior_var
+    with np.errstate(divide="ignore"):
+        prior_precision = np.where(np.isfinite(prior_var), 1.0 / prior_var, 0.0)
+    fisher_cov, _ = _inverse(0.5 * (fisher + fisher.T) + np.diag(prior_precision))
+    fisher_sd = np.sqrt(np.clip(np.diag(fisher_cov), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = sd / fisher_sd
+    return {name: {"posterior_sd": float(sd[i]), "fisher_sd": float(fisher_sd[i]),
+                   "ratio": float(ratios[i])} for i, name in enumerate(names)}
+
+
+def _physical_reading(lp, draws):
+    """The recoverable physical combinations, the first constraint, and whether it covers zero."""
     mus = lp.mu(draws)
     physical = {name: _interval(values) for name, values in recoverable_combinations(mus).items()}
     residuals = {k: v for k, v in constraint_residuals(mus).items() if k != "relative"}
@@ -583,8 +636,13 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
         constraint = {"expression": expression, **_interval(residuals[expression])}
         covers = bool(constraint["hdi_3%"] <= 0.0 <= constraint["hdi_97%"])
         constraint["covers_zero"] = covers
+    return physical, constraint, covers
 
-    # -- what cannot be determined --------------------------------------------------------------
+
+def _cannot_determine(lp, names, spread, scale_degenerate) -> list:
+    """What the data cannot determine, one sentence each."""
+    classes, contraction, rel_sd = spread.classes, spread.contraction, spread.rel_sd
+    correlation = spread.correlation
     n = lp.n_links
     links = ", ".join(str(i + 1) for i in range(n))
     cannot = [f"the masses, centre-of-mass positions and inertias of links {links} one by one: "
@@ -606,18 +664,7 @@ def analyse(draws, log_posterior, *, fisher=None, thresholds=None) -> Identifiab
                                                if len(partners) > 3 else "")
             cannot.append(f"{name} on its own (relative sd {rel_sd[i]:.3g}): only in "
                           f"combination with {shown or 'the other parameters'}")
-
-    return Identifiability(
-        names=names, classes=classes,
-        contraction={name: float(contraction[i]) for i, name in enumerate(names)},
-        rel_sd={name: float(rel_sd[i]) for i, name in enumerate(names)},
-        conditional_rel_sd={name: float(cond_rel[i]) for i, name in enumerate(names)},
-        mean=mean_natural, sd=sd, correlation=correlation, mu_names=mu_free,
-        directions=directions, scale_degenerate=scale_degenerate, scale_reason=reason,
-        scale_angle=float(angle), scale_ratio=float(ratio),
-        remedy=SCALE_REMEDY if scale_degenerate else None,
-        constraint=constraint, constraint_covers_zero=covers, physical=physical,
-        cannot_determine=cannot, fisher=fisher_rows, thresholds=t, n_draws=int(draws.shape[0]))
+    return cannot
 
 
 def run_length_warning(tau, n_steps, *, names=None, multiple=TAU_MULTIPLE) -> str | None:

@@ -4,7 +4,7 @@ When the discrepancy path (:func:`bayespend.analysis.discrepancy.diagnose`) ends
 the noise floor, :func:`search_torque_terms` looks for the torque the model
 still misses among functions of the state and the drive.  Every function of
 the library (:func:`basis_library`), placed in every joint, is a candidate
-``torque_term`` extension (:func:`bayespend.model.extensions.register_torque_term`)
+``torque_term`` extension (:func:`bayespend.model.torque_terms.register_torque_term`)
 with coefficient 0, and the candidates go through the path's own forward
 steps:
 
@@ -65,13 +65,8 @@ import time
 from dataclasses import dataclass, field
 from itertools import combinations
 
-from ..model.extensions import (
-    EXTENSION_NAMES,
-    BasisFactor,
-    parse_extension_parameter,
-    register_torque_term,
-    unregister,
-)
+from ..model.extensions import EXTENSION_NAMES, parse_extension_parameter, unregister
+from ..model.torque_terms import BasisFactor, register_torque_term
 from ..model.forcing import NoForcing
 
 __all__ = ["MAX_HARMONIC", "MAX_TERMS", "TorqueSearch", "basis_library",
@@ -212,9 +207,9 @@ def search_torque_terms(search, state, path, *, max_terms=MAX_TERMS):
 
     Parameters
     ----------
-    search : bayespend.analysis.discrepancy.PathSearch
+    search : bayespend.analysis.path_search.PathSearch
         The path's forward and backward steps (weights, misfit, refits).
-    state : bayespend.analysis.discrepancy.PathStep
+    state : bayespend.analysis.diagnosis.PathStep
         Where the library path ended (above the noise floor).
     path : list of PathStep
         The path so far; the steps the search keeps are appended.

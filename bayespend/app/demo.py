@@ -35,18 +35,14 @@ from ..inference.fit import fit
 from ..model.forcing import SquareWave
 from ..inference.likelihood import Experiment, LogPosterior
 from ..model.parameters import PAPER_PARAMS, PARAM_NAMES, params_to_dict
-from ..report.plots import plot_reference_response
-from ..report.pages import (
-    diagnosis_sections,
-    display_unit,
-    fit_section,
-    posterior_sections,
-    write_diagnosis,
-    write_report,
-)
+from ..report.chaos_plots import plot_reference_response
+from ..report.discrepancy_sections import diagnosis_sections
+from ..report.pages import write_diagnosis, write_report
+from ..report.run_sections import display_unit, fit_section, posterior_sections
 from ..report.html import Bullets, Image, Section, write_page
 from .._io import atomic_write
-from .rundir import RunFolder, run_identity
+from .identity import run_identity
+from .rundir import RunFolder
 from ..sampling.sample import ShortChainWarning
 from ..simulation.simulate import COMPILING_NOTICE, prepare_kernels, simulate
 

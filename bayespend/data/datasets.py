@@ -10,7 +10,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from .record import Record, read_record
+from .record import Record
+from .record_reader import read_record
 
 __all__ = ["REAL_RECORDS", "REFERENCE_FREQUENCIES", "data_path", "real_record", "reference_record"]
 

@@ -1,59 +1,38 @@
-"""Measured pendulum records: reading, validating and writing CSV files.
+"""Measured pendulum records: the validated :class:`Record`, and writing it as a CSV file.
 
-A record file is plain text::
+A :class:`Record` holds the samples of one experiment (times, angles, and
+optionally rates and measured joint torques) with the metadata and free
+comments of its file.  It is validated when it is made, in code or from a
+file: shapes, finite values, strictly increasing times, and values no
+pendulum gives are refused (an angle that jumps between two samples faster
+than :data:`MAX_RECORD_RATE`, a rate beyond it, a torque beyond
+:data:`MAX_RECORD_TORQUE`).  :func:`write_record` writes it in the CSV format
+that :func:`bayespend.data.record_reader.read_record` reads back exactly (the
+format is described there); the limits on what a record may hold are here,
+the size of a file read (:data:`MAX_RECORD_BYTES`) with them.
 
-    # forcing: none
-    # a free comment
-    t,psi1,psi2,omega1,omega2
-    0,-0.5258,0.3998,7.834,-1.410
-    0.001,-0.5180,0.3982,7.866,-1.482
-    ...
-
-Comment lines (starting with ``#``) come first; a line ``# key: value``
-becomes ``metadata[key] = value`` and any other comment line is kept as a
-free comment. Then comes one header row and one row of comma-separated
-numbers per sample. Columns, in any order:
-
-``t``
-    Time in seconds, strictly increasing, not necessarily uniform.
-``psi1..psiN`` or ``psi1_deg..psiN_deg``
-    Link angles in radians (or degrees, converted on reading); one of the
-    two per link, links numbered contiguously from 1.
-``omega1..omegaN`` (optional)
-    Angular rates in rad/s, for all links or none.
-``tau1..tauN`` (optional)
-    Measured joint torques in N m, for any subset of the joints; missing
-    joints are read as zero torque.
-
-Every problem found is reported as a `RecordError` naming the file, the
-line (1-based, counted in the file) and/or the column, and the offending
-value, quoted to at most :data:`QUOTE_LENGTH` characters.  Values no
-pendulum gives are refused too: an angle that jumps between two samples
-faster than :data:`MAX_RECORD_RATE`, or a rate beyond it.  A file larger
-than ``max_bytes`` (:data:`MAX_RECORD_BYTES` by default) is refused before
-it is read.  Nothing in a file is ever evaluated or unpickled.
+The helpers that quote a file's content in a message (:func:`quoted`,
+:func:`escape_control`), split a comment into metadata
+(:func:`parse_comment`) and find a value beyond a limit
+(:func:`first_beyond`) are here, shared by the class and the reader.
 """
 
 import dataclasses
 import os
 import re
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .._io import atomic_write
 
-__all__ = ["DegreesWarning", "MAX_RECORD_BYTES", "MAX_RECORD_RATE", "MAX_RECORD_TORQUE", "Record",
-           "RecordError", "TimeUnitWarning", "escape_control", "read_record", "write_record"]
+__all__ = ["MAX_RECORD_BYTES", "MAX_RECORD_RATE", "MAX_RECORD_TORQUE", "QUOTE_LENGTH", "Record",
+           "RecordError", "escape_control", "first_beyond", "parse_comment", "quoted",
+           "write_record"]
 
 # Relative tolerance on the sampling intervals for a record to count as uniform.
 _UNIFORM_RTOL = 1e-6
 
-_COLUMN_RE = re.compile(r"(?P<kind>t|psi|omega|tau)(?P<index>[1-9][0-9]*)?(?P<deg>_deg)?")
-_ACCEPTED_COLUMNS = (
-    "t, psi1..psiN (or psi1_deg..psiN_deg), omega1..omegaN, tau1..tauN"
-)
 # '# key: value'; the space after the colon keeps '# see http://...' or
 # '# started 10:30' free comments.
 _KEY_PATTERN = r"[A-Za-z_][\w.-]*"
@@ -64,38 +43,11 @@ class RecordError(ValueError):
     """A pendulum record (file or in-memory) is malformed."""
 
 
-class DegreesWarning(UserWarning):
-    """A radian angle column holds values that look like degrees."""
-
-
-class TimeUnitWarning(UserWarning):
-    """A record's time column looks like milliseconds (or another unit than seconds)."""
-
-
-#: Median sample interval (s) from which a record that moves smoothly from
-#: sample to sample is taken to have a time column in another unit: at 2 Hz
-#: or less no swing of a laboratory pendulum (0.3 to 3 Hz) is resolved, so
-#: such a record was sampled far faster than its times say (milliseconds
-#: read as seconds make a 100 Hz record look like 0.1 Hz).
-SLOW_SAMPLE_INTERVAL = 0.5
-#: A link moves smoothly when its median step between samples is under this
-#: fraction of its range (10 samples or more across it; a swing sampled at
-#: 2 Hz or less takes a few).
-SMOOTH_STEP_FRACTION = 0.1
-
-
-#: Angular rate (rad/s, about 16 turns per second) beyond which a pendulum
-#: record's radian column is taken for degrees: the fastest laboratory links
-#: turn over at a few tens of rad/s, while degrees read as radians are 57x
-#: their true rate.
-MAX_PLAUSIBLE_RATE = 100.0
-
-
 #: Angular rate (rad/s) beyond which a record is refused, not warned about:
-#: the simulator's own limit (``bayespend.simulation._kernels.RATE_LIMIT``, where a
+#: the simulator's own limit (``bayespend.simulation._grid.RATE_LIMIT``, where a
 #: solution is said to diverge), so no fit could follow such a motion; 100
-#: times :data:`MAX_PLAUSIBLE_RATE`, so that degrees read as radians (57x too
-#: fast) are still only warned about.
+#: times :data:`bayespend.data.record_reader.MAX_PLAUSIBLE_RATE`, so that
+#: degrees read as radians (57x too fast) are still only warned about.
 MAX_RECORD_RATE = 1.0e4
 
 #: Largest drive torque (N m) a record may hold: a laboratory pendulum is
@@ -104,9 +56,10 @@ MAX_RECORD_RATE = 1.0e4
 #: about chaos).
 MAX_RECORD_TORQUE = 1.0e6
 
-#: Largest file :func:`read_record` reads by default (bytes): 200 MB, a
-#: 3-link record of some 2.5 million rows (7 hours at 100 Hz), and some 4 GB
-#: of memory while it is parsed.  ``max_bytes`` lifts it.
+#: Largest file :func:`bayespend.data.record_reader.read_record` reads by
+#: default (bytes): 200 MB, a 3-link record of some 2.5 million rows (7 hours
+#: at 100 Hz), and some 4 GB of memory while it is parsed.  ``max_bytes``
+#: lifts it.
 MAX_RECORD_BYTES = 200_000_000
 
 #: Characters of a file's line or field that an error message quotes: a
@@ -114,7 +67,7 @@ MAX_RECORD_BYTES = 200_000_000
 QUOTE_LENGTH = 80
 
 
-def _quoted(value):
+def quoted(value):
     """``repr(value)`` cut to :data:`QUOTE_LENGTH` characters of a str (or of the repr), with an ellipsis."""
     if not isinstance(value, str):
         shown = repr(value)
@@ -122,35 +75,6 @@ def _quoted(value):
     if len(value) <= QUOTE_LENGTH:
         return repr(value)
     return f"{value[:QUOTE_LENGTH]!r}… ({len(value)} characters)"
-
-
-def _check_time_unit(where, times, angles):
-    """Warn (:class:`TimeUnitWarning`) of a time column that is likely not in seconds."""
-    if times.size < 3:
-        return
-    interval = float(np.median(np.diff(times)))
-    if interval < SLOW_SAMPLE_INTERVAL:
-        return
-    span = np.ptp(angles, axis=0)
-    step = np.median(np.abs(np.diff(angles, axis=0)), axis=0)
-    smooth = (span > 1e-2) & (step < SMOOTH_STEP_FRACTION * span)  # 1e-2 rad: more than noise
-    if smooth.any():
-        k = int(np.argmax(smooth)) + 1
-        warnings.warn(
-            f"{where}: the samples are {interval:.3g} s apart, yet psi{k} moves smoothly from "
-            f"one to the next ({span[k - 1] / step[k - 1]:.0f} samples across its range): a "
-            "pendulum swings within seconds, so the time column is likely in milliseconds; "
-            "if so, divide it by 1000",
-            TimeUnitWarning,
-            stacklevel=3,
-        )
-
-
-def _typical_peak_rate(times, angle):
-    """The 99th percentile of ``|d angle / dt|`` between samples (robust to a few glitches)."""
-    if angle.size < 2:
-        return 0.0
-    return float(np.percentile(np.abs(np.diff(angle) / np.diff(times)), 99))
 
 
 # C0 and C1 control characters and DEL, but not tab: a terminal acts on them
@@ -167,7 +91,7 @@ def escape_control(text):
     return _CONTROL_RE.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
 
 
-def _parse_comment(body):
+def parse_comment(body):
     """Split a comment body into ``(key, value)``, or ``None`` if free text."""
     match = _METADATA_RE.fullmatch(body)
     if match is None:
@@ -280,12 +204,12 @@ class Record:
         for key, value in dict(self.metadata).items():
             if not isinstance(key, str) or not isinstance(value, str):
                 raise RecordError(
-                    f"Record.metadata: keys and values must be str, got {_quoted(key)}: "
-                    f"{_quoted(value)}"
+                    f"Record.metadata: keys and values must be str, got {quoted(key)}: "
+                    f"{quoted(value)}"
                 )
             if not re.fullmatch(_KEY_PATTERN, key) or not _is_single_line(value):
                 raise RecordError(
-                    f"Record.metadata: {_quoted(key)}: {_quoted(value)} cannot be written as a "
+                    f"Record.metadata: {quoted(key)}: {quoted(value)} cannot be written as a "
                     "'# key: value' line (key must be one word, value one line)"
                 )
             metadata[key] = value.strip()
@@ -294,11 +218,11 @@ class Record:
         comments = tuple(self.comments)
         for comment in comments:
             if not isinstance(comment, str) or not _is_single_line(comment):
-                raise RecordError(f"Record.comments: {_quoted(comment)} is not a single-line str")
-            if _parse_comment(comment.strip()) is not None:
+                raise RecordError(f"Record.comments: {quoted(comment)} is not a single-line str")
+            if parse_comment(comment.strip()) is not None:
                 # It would come back as metadata after a write/read round trip.
                 raise RecordError(
-                    f"Record.comments: {_quoted(comment)} reads as a '# key: value' "
+                    f"Record.comments: {quoted(comment)} reads as a '# key: value' "
                     "metadata line; put it in metadata instead"
                 )
         object.__setattr__(self, "comments", tuple(c.strip() for c in comments))
@@ -426,139 +350,18 @@ class Record:
         )
 
 
-def _span(prefix, n):
-    """'psi1' for one link, 'psi1..psiN' for more."""
-    return f"{prefix}1" if n == 1 else f"{prefix}1..{prefix}{n}"
-
-
-def _parse_header(where, line_number, header):
-    """Map the header row to column positions.
-
-    Returns
-    -------
-    names : list of str
-        The column names as written.
-    layout : dict
-        ``'t'``: position; ``'psi'``, ``'omega'``, ``'tau'``: dict of link
-        index to position; ``'deg'``: set of link indices given in degrees.
-    """
-    names = [name.strip() for name in header.split(",")]
-    at = f"{where}, line {line_number}"
-    layout = {"t": None, "psi": {}, "omega": {}, "tau": {}, "deg": set()}
-    seen = set()
-    for position, name in enumerate(names):
-        if name in seen:
-            raise RecordError(f"{at}: column {_quoted(name)} appears more than once")
-        seen.add(name)
-        match = _COLUMN_RE.fullmatch(name)
-        kind = match and match["kind"]
-        # 't' takes no index, 'omega'/'tau' no '_deg' suffix.
-        if match is None or (kind == "t") != (match["index"] is None) or (
-            match["deg"] and kind != "psi"
-        ):
-            shown = _quoted(name) if name else f"(empty, field {position + 1})"
-            raise RecordError(
-                f"{at}: unknown column {shown}; accepted columns are {_ACCEPTED_COLUMNS}"
-            )
-        if kind == "t":
-            layout["t"] = position
-            continue
-        index = int(match["index"])
-        if kind == "psi":
-            if index in layout["psi"]:
-                raise RecordError(
-                    f"{at}: both psi{index} and psi{index}_deg given; use one of them"
-                )
-            if match["deg"]:
-                layout["deg"].add(index)
-        layout[kind][index] = position
-
-    if layout["t"] is None:
-        raise RecordError(f"{at}: no time column 't' in header {_quoted(header.strip())}")
-    if not layout["psi"]:
-        raise RecordError(
-            f"{at}: no angle column (psi1 or psi1_deg) in header {_quoted(header.strip())}"
-        )
-    n_links = max(layout["psi"])
-    missing = sorted(set(range(1, n_links + 1)) - set(layout["psi"]))
-    if missing:
-        raise RecordError(
-            f"{at}: angle columns must be {_span('psi', n_links)} without gaps; "
-            f"psi{missing[0]} is missing"
-        )
-    omegas = sorted(layout["omega"])
-    if omegas and omegas != list(range(1, n_links + 1)):
-        raise RecordError(
-            f"{at}: rate columns {', '.join(f'omega{k}' for k in omegas)} do not match "
-            f"the {n_links} angle column(s); give {_span('omega', n_links)} or none"
-        )
-    beyond = sorted(k for k in layout["tau"] if k > n_links)
-    if beyond:
-        raise RecordError(
-            f"{at}: column 'tau{beyond[0]}' names joint {beyond[0]}, but the record "
-            f"has only {n_links} link(s) ({_span('psi', n_links)})"
-        )
-    return names, layout
-
-
-def _to_float(text):
-    """``float(text)``, or ``None`` if `text` is not a number."""
-    # float() accepts '1_0' but numpy (the fast path) does not; agree with numpy.
-    if "_" in text:
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        return None
-
-
-def _scan_rows(where, line_numbers, rows, names):
-    """Parse data rows one by one, naming the first bad line.
-
-    The slow path, used only when `numpy.loadtxt` rejects the rows.
-    """
-    values = np.empty((len(rows), len(names)))
-    for i, (line_number, row) in enumerate(zip(line_numbers, rows)):
-        at = f"{where}, line {line_number}"
-        if row.lstrip().startswith("#"):
-            raise RecordError(
-                f"{at}: comment line after the header; comments and metadata "
-                "must come before the header row"
-            )
-        fields = row.split(",")
-        if len(fields) != len(names):
-            raise RecordError(
-                f"{at}: expected {len(names)} fields ({','.join(names)}), "
-                f"found {len(fields)}: {_quoted(row.strip())}"
-            )
-        for j, text in enumerate(fields):
-            value = _to_float(text)
-            if value is None:
-                raise RecordError(
-                    f"{at}, column {names[j]!r}: {_quoted(text.strip())} is not a number"
-                )
-            values[i, j] = value
-    return values
-
-
-def _too_large(where, size, max_bytes):
-    """The message refusing a file beyond ``max_bytes`` (``size`` None: known only from reading it)."""
-    found = "" if size is None else f" ({size / 1e6:.4g} MB)"
-    return (f"{where}: the file{found} is larger than the {max_bytes / 1e6:.4g} MB a record is "
-            "read to (max_bytes; bayespend --max-record-mb): if it is a record, raise the limit")
-
-
-def _first_beyond(values, limit):
+def first_beyond(values, limit):
     """Index (row, column) of the first entry of ``values`` not within ``limit`` (NaN included), or None."""
     bad = np.argwhere(~(np.abs(values) <= limit))
     return tuple(int(i) for i in bad[0]) if bad.size else None
 
 
 def _check_in_code(record):
-    """:func:`read_record`'s limits on a record made in code: jumps, rates, torques.
+    """The reader's limits on a record made in code: jumps, rates, torques.
 
-    The same physics as for a file (:func:`_check_plausible`), with the
-    array index in the message instead of the line.
+    The same physics as for a file
+    (:func:`bayespend.data.record_reader.read_record`), with the array index
+    in the message instead of the line.
     """
     steps = np.diff(record.times)[:, None]
     jumps = np.abs(np.diff(record.angles, axis=0))
@@ -574,234 +377,17 @@ def _check_in_code(record):
         value = getattr(record, name)
         if value is None:
             continue
-        index = _first_beyond(value, limit)
+        index = first_beyond(value, limit)
         if index is not None:
             raise RecordError(
                 f"Record.{name}[{index[0]}, {index[1]}] = {float(value[index])!r} {unit} is beyond "
                 f"{limit:g} {unit}, which no pendulum reaches (a spike or a damaged value)")
 
 
-def _check_plausible(where, line_numbers, values, layout, times, angles, rates):
-    """Refuse angles that jump, or rates that reach, beyond :data:`MAX_RECORD_RATE`.
-
-    A jump may also add a turn (``2 pi``), as a tracker's wrap does, and is
-    refused only beyond that: this spares fast-sampled noise.  The sample
-    named is the one of the pair farther from its column's median (the
-    spike, not its neighbour).
-    """
-    steps = np.diff(times)[:, None]
-    limit = MAX_RECORD_RATE * steps + 2 * np.pi
-    with np.errstate(over="ignore", invalid="ignore"):
-        jumps = np.abs(np.diff(angles, axis=0))
-    bad = np.argwhere(~(jumps <= limit))
-    if bad.size:
-        pair, k = (int(i) for i in bad[0])
-        median = np.median(angles[:, k])
-        with np.errstate(over="ignore"):
-            row = pair + 1 if abs(angles[pair + 1, k] - median) >= abs(angles[pair, k] - median) \
-                else pair
-        other = pair if row == pair + 1 else pair + 1
-        column = layout["psi"][k + 1]
-        name = f"psi{k + 1}_deg" if k + 1 in layout["deg"] else f"psi{k + 1}"
-        raise RecordError(
-            f"{where}, line {line_numbers[row]}, column {name!r}: {float(values[row, column])!r} "
-            f"is {float(jumps[pair, k]):.3g} rad from the angle of line {line_numbers[other]}, "
-            f"{float(steps[pair, 0]):.3g} s away: faster than {MAX_RECORD_RATE:g} rad/s, which no "
-            "pendulum reaches (a spike or a damaged value)")
-    if rates is not None:
-        index = _first_beyond(rates, MAX_RECORD_RATE)
-        if index is not None:
-            row, k = index
-            raise RecordError(
-                f"{where}, line {line_numbers[row]}, column 'omega{k + 1}': "
-                f"{float(rates[row, k])!r} rad/s is beyond {MAX_RECORD_RATE:g} rad/s, which no "
-                "pendulum reaches (a spike or a damaged value)")
-
-
-def read_record(path, *, n_links=None, max_bytes=MAX_RECORD_BYTES):
-    """Read and validate a pendulum record CSV file.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The CSV file (format described in the module docstring).
-    n_links : int, optional
-        Expected number of links; if given, a file with a different number
-        of angle columns is rejected.
-    max_bytes : int or None
-        Largest file read (bytes), :data:`MAX_RECORD_BYTES` by default; a
-        larger file is refused before it is read.  None: no limit.
-
-    Returns
-    -------
-    Record
-        With ``angles`` in radians (``psiK_deg`` columns converted) and
-        ``torques`` of shape (n_samples, n_links), zero for joints without
-        a ``tauK`` column, or ``None`` if the file has no torque columns.
-
-    Raises
-    ------
-    RecordError
-        If the file is missing, larger than ``max_bytes`` or malformed, or
-        holds values no pendulum gives (an angle that jumps between two
-        samples faster than :data:`MAX_RECORD_RATE`, a rate beyond it); the
-        message names the file, the line and/or the column, and the
-        offending value.
-    TypeError
-        If ``path`` is not a str or os.PathLike (the file's contents, say).
-
-    Warns
-    -----
-    DegreesWarning
-        If a radian angle column ``psiK`` exceeds 2 pi in magnitude, which
-        suggests degrees mislabelled as radians.
-    """
-    if not isinstance(path, (str, os.PathLike)):
-        # Not os.fspath's bytes either: a bytes object is more often a file's
-        # contents than its name, and a message quoting it would be as long.
-        raise TypeError(f"read_record: path must be a str or os.PathLike naming the file, "
-                        f"got {type(path).__name__}")
-    if max_bytes is not None and (isinstance(max_bytes, bool) or int(max_bytes) != max_bytes
-                                  or max_bytes < 1):
-        raise ValueError(f"read_record: max_bytes must be a positive integer or None, got "
-                         f"{max_bytes!r}")
-    where = os.fspath(path)
-    try:
-        size = os.stat(path).st_size
-        if max_bytes is not None and size > max_bytes:
-            raise RecordError(_too_large(where, size, max_bytes))
-        # 'utf-8-sig' drops the byte-order mark some spreadsheet exports add.
-        with open(path, encoding="utf-8-sig") as handle:
-            # Bounded again: a pipe or a device has no size to check first.
-            text = handle.read(-1 if max_bytes is None else max_bytes + 1)
-    except FileNotFoundError:
-        raise RecordError(f"{where}: no such file") from None
-    except OSError as exc:
-        raise RecordError(f"{where}: cannot read as a text file ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise RecordError(f"{where}: cannot read as a text file ({exc})") from None
-    if max_bytes is not None and len(text) > max_bytes:
-        raise RecordError(_too_large(where, None, max_bytes))
-    lines = text.splitlines()
-    del text  # the lines are all that is parsed: free the text's memory now
-
-    metadata, comments = {}, []
-    header_index = None
-    for index, line in enumerate(lines):
-        stripped = line.strip()
-        if not stripped:
-            continue
-        if not stripped.startswith("#"):
-            header_index = index
-            break
-        body = stripped[1:].strip()
-        parsed = _parse_comment(body)
-        if parsed is None:
-            comments.append(body)
-        elif parsed[0] in metadata:
-            raise RecordError(
-                f"{where}, line {index + 1}: metadata key {_quoted(parsed[0])} given twice"
-            )
-        else:
-            metadata[parsed[0]] = parsed[1]
-    if header_index is None:
-        what = "is empty" if not any(line.strip() for line in lines) else "has only comment lines"
-        raise RecordError(f"{where}: file {what}; expected a header row and data rows")
-
-    names, layout = _parse_header(where, header_index + 1, lines[header_index])
-    n_found = len(layout["psi"])
-    if n_links is not None and n_links != n_found:
-        raise RecordError(
-            f"{where}: expected {n_links} link(s) (n_links={n_links}), but the file "
-            f"has {n_found} angle column(s): {_span('psi', n_found)}"
-        )
-
-    # Keep the 1-based file line of every data row for error messages.
-    line_numbers = [i + 1 for i in range(header_index + 1, len(lines)) if lines[i].strip()]
-    rows = [lines[i - 1] for i in line_numbers]
-    if len(rows) < 2:
-        raise RecordError(
-            f"{where}: need at least 2 data rows after the header (line "
-            f"{header_index + 1}), found {len(rows)}"
-        )
-    # Fast path: numpy's C parser. Only if it fails (or every row has the
-    # wrong field count) rescan in Python to name the bad line.
-    try:
-        values = np.loadtxt(rows, delimiter=",", comments=None, ndmin=2)
-    except ValueError:
-        values = None
-    if values is None or values.shape[1] != len(names):
-        values = _scan_rows(where, line_numbers, rows, names)
-
-    bad = np.argwhere(~np.isfinite(values))
-    if bad.size:
-        row, column = (int(i) for i in bad[0])
-        raise RecordError(
-            f"{where}, line {line_numbers[row]}, column {names[column]!r}: "
-            f"{float(values[row, column])!r} is not finite (NaN and infinity are not allowed)"
-        )
-    times = values[:, layout["t"]]
-    steps = np.diff(times)
-    if np.any(steps <= 0):
-        row = int(np.argmax(steps <= 0)) + 1
-        previous, current = float(times[row - 1]), float(times[row])
-        problem = "repeats" if current == previous else "is less than"
-        raise RecordError(
-            f"{where}, line {line_numbers[row]}: time {current!r} {problem} the previous "
-            f"time {previous!r} (line {line_numbers[row - 1]}); times must be strictly increasing"
-        )
-
-    links = range(1, n_found + 1)
-    angles = values[:, [layout["psi"][k] for k in links]]
-    for k in layout["deg"]:
-        angles[:, k - 1] = np.deg2rad(angles[:, k - 1])
-    rates = None
-    if layout["omega"]:
-        rates = values[:, [layout["omega"][k] for k in links]]
-    _check_plausible(where, line_numbers, values, layout, times, angles, rates)
-    for k in links:
-        if k in layout["deg"]:
-            continue
-        peak = float(np.max(np.abs(angles[:, k - 1])))
-        rate = _typical_peak_rate(times, angles[:, k - 1])
-        if peak > 2 * np.pi and rate > MAX_PLAUSIBLE_RATE:
-            # Beyond 2 pi a link may simply turn over (quietly accepted, see
-            # Record.turning_links); degrees read as radians also swing 57x
-            # too fast, and that is what gives them away.
-            warnings.warn(
-                f"{where}, column 'psi{k}': max |psi{k}| = {peak:.6g} and rates near "
-                f"{rate:.3g} rad/s: these look like degrees; if so, name the column "
-                f"psi{k}_deg",
-                DegreesWarning,
-                stacklevel=2,
-            )
-    _check_time_unit(where, times, angles)
-    torques = None
-    if layout["tau"]:
-        torques = np.zeros_like(angles)
-        for k, position in layout["tau"].items():
-            torques[:, k - 1] = values[:, position]
-        index = _first_beyond(torques, MAX_RECORD_TORQUE)
-        if index is not None:
-            row, k = index
-            raise RecordError(
-                f"{where}, line {line_numbers[row]}, column 'tau{k + 1}': "
-                f"{float(torques[row, k])!r} N m is beyond {MAX_RECORD_TORQUE:g} N m, which no "
-                "pendulum's drive reaches (a spike or a damaged value)")
-
-    return Record(
-        times=times,
-        angles=angles,
-        rates=rates,
-        torques=torques,
-        metadata=metadata,
-        source=where,
-        comments=tuple(comments),
-    )
-
-
 def write_record(path, record, *, comments=None):
     """Write a record as CSV so that `read_record` returns it exactly.
+
+    ``read_record`` is :func:`bayespend.data.record_reader.read_record`.
 
     Parameters
     ----------

@@ -15,11 +15,9 @@ with the reference procedure, Nelder-Mead on ``F`` over the full records
 ``method="nelder-mead"`` uses Nelder-Mead at every stage instead.
 
 At the optimum the noise parameters are estimated from the residuals and the
-Laplace approximation of the posterior is formed in the sampling space:
-Gauss-Newton curvature ``J^T Sigma^-1 J`` from finite-difference simulator
-sensitivities (whitened for AR(1) noise), the exact curvature of the noise
-parameters, and the curvature of a Gaussian with each prior's variance (which
-keeps directions the data do not determine at their prior width).
+Laplace approximation of the posterior is formed in the sampling space
+(:mod:`bayespend.inference.laplace`: Gauss-Newton curvature from simulator
+sensitivities, the noise parameters' exact curvature, the priors' variance).
 """
 
 from __future__ import annotations
@@ -34,13 +32,13 @@ import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
 
 from ..model.forcing import NoForcing
+from .laplace import laplace_covariance, structural_index
 from .likelihood import LogPosterior
 from ..model.parameters import n_links_from_params, params_to_dict
-from .start import still_reason
+from .smoothing import still_reason
 
-__all__ = ["FitResult", "FitVerdict", "check_fittable", "fisher_information", "fit",
-           "fit_verdict", "fit_warnings", "laplace_covariance", "residual_summary",
-           "sensitivities"]
+__all__ = ["FitResult", "FitVerdict", "check_fittable", "fit", "fit_verdict", "fit_warnings",
+           "residual_summary"]
 
 #: How the message of a failed fit begins (``FitResult.message``).
 FAILED = "the fit failed"
@@ -140,12 +138,6 @@ class FitResult:
                    message=data["message"], stages=data["stages"], starts=data["starts"])
 
 
-def _structural(log_posterior):
-    """Indices of the free parameters that change the simulation (not the noise)."""
-    return np.array([i for i, name in enumerate(log_posterior.names)
-                     if name not in log_posterior.noise_names], dtype=int)
-
-
 #: How far the optimiser may go on an unbounded side of a prior: this many of
 #: the prior's sds in the sampling space from its mean.  Far beyond any
 #: posterior mass, but finite: on the short first stretches of a fit a
@@ -185,155 +177,6 @@ def inside_bounds(z, lo, hi, margin=1e-9):
     width = hi - lo
     pad = margin * np.where(np.isfinite(width), width, 1.0)
     return np.clip(z, lo + pad, hi - pad)
-
-
-def sensitivities(log_posterior, theta, *, step=1e-5):
-    """Derivatives of the simulated angles with respect to the structural parameters.
-
-    Central differences in the sampling space, all ``2 d`` simulations in one batch.
-
-    Parameters
-    ----------
-    log_posterior : LogPosterior
-    theta : array_like, shape (n_dim,)
-    step : float
-        Difference step in the sampling space (relative for log-scale entries).
-
-    Returns
-    -------
-    index : ndarray of int, shape (d,)
-        Which entries of ``theta`` the columns belong to.
-    jacobians : list of ndarray, shape (n_samples, n_links, d)
-        One per experiment.
-    """
-    theta = np.asarray(theta, dtype=float)
-    index = _structural(log_posterior)
-    plus = np.full(index.size, float(step))
-    minus = np.full(index.size, float(step))
-    points = np.repeat(theta[None, :], 2 * index.size, axis=0)
-    for k, i in enumerate(index):
-        points[2 * k, i] += step
-        points[2 * k + 1, i] -= step
-    predictions, ok = log_posterior.predict(points)
-    failed = ~ok.reshape(-1, 2)
-    if failed.any():
-        # A coefficient at the edge of what the model allows (a friction
-        # fitted to zero): a one-sided difference there.  Only there -- a
-        # central difference keeps the exact symmetries of the equations
-        # (a free swing's invariance to the scale of mu) to second order.
-        for k in np.flatnonzero(failed.any(axis=1)):
-            side = 0 if failed[k, 0] else 1
-            points[2 * k + side] = theta
-            (plus if side == 0 else minus)[k] = 0.0
-        redo = np.flatnonzero(failed.any(axis=1))
-        rows = np.concatenate([2 * redo, 2 * redo + 1])
-        again, ok_again = log_posterior.predict(points[rows])
-        if not ok_again.all():
-            raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
-        for p, q in zip(predictions, again):
-            p[rows] = q
-    width = (plus + minus)[:, None, None]
-    jacobians = [np.moveaxis((p[0::2] - p[1::2]) / width, 0, -1) for p in predictions]
-    return index, jacobians
-
-
-def fisher_information(log_posterior, theta, *, step=1e-5) -> np.ndarray:
-    """Gauss-Newton information of the data alone (no prior) at ``theta``.
-
-    ``J^T Sigma^-1 J`` over all records from the finite-difference simulator
-    sensitivities (:func:`sensitivities`; time-whitened for
-    AR(1) noise), plus the exact curvature of the log-likelihood in the
-    noise parameters; the structural-noise cross terms are zero (their
-    expectation vanishes), as in the Laplace approximation.
-
-    :func:`laplace_covariance` adds the prior's curvature to it and inverts.
-
-    Parameters
-    ----------
-    log_posterior : LogPosterior
-    theta : array_like, shape (n_dim,)
-        Sampling-space point, normally the optimum.
-    step : float
-        Finite-difference step in the sampling space.
-
-    Returns
-    -------
-    ndarray, shape (n_dim, n_dim)
-        Symmetric positive semi-definite, in the sampling space.
-    """
-    lp = log_posterior
-    theta = np.asarray(theta, dtype=float)
-    if theta.shape != (lp.n_dim,):
-        raise ValueError(f"theta must have shape ({lp.n_dim},), got {theta.shape}")
-    info = np.zeros((lp.n_dim, lp.n_dim))
-    index, jacobians = sensitivities(lp, theta, step=step)
-    noise = lp.noise_model
-    sigma, ar1 = noise.sigma_and_ar1(lp.to_natural(theta[None, :]), 1)
-    sigma = sigma[0]
-    for e, J in zip(lp.experiments, jacobians):
-        # Whitened along time: the AR(1) innovations are independent (white noise: as is).
-        white, _ = noise.whiten(J[None], e.record.times, ar1)
-        flat = (white[0] / sigma[None, :, None]).reshape(-1, index.size)
-        info[np.ix_(index, index)] += flat.T @ flat
-    noise_index = [i for i, name in enumerate(lp.names) if name in lp.noise_names]
-    if noise_index:
-        info[np.ix_(noise_index, noise_index)] += _noise_curvature(lp, theta, noise_index)
-    return 0.5 * (info + info.T)
-
-
-def laplace_covariance(log_posterior, theta, *, step=1e-5):
-    """Laplace (inverse curvature) covariance of the posterior at ``theta``.
-
-    The data's information (:func:`fisher_information`) plus, on the
-    diagonal, the curvature of a Gaussian with each prior's variance in the
-    sampling space (:meth:`bayespend.model.priors.Prior.sampled_variance`).
-
-    Parameters
-    ----------
-    log_posterior : LogPosterior
-    theta : array_like, shape (n_dim,)
-        Near the optimum.
-
-    Returns
-    -------
-    ndarray, shape (n_dim, n_dim)
-    """
-    lp = log_posterior
-    precision = fisher_information(lp, theta, step=step)
-    precision[np.diag_indices(lp.n_dim)] += [1.0 / lp.priors[n].sampled_variance()
-                                             for n in lp.names]
-    covariance = np.linalg.inv(precision)
-    return 0.5 * (covariance + covariance.T)
-
-
-def _noise_curvature(lp, theta, noise_index, h=1e-3):
-    """Minus the Hessian of the log-likelihood in the noise parameters (central differences).
-
-    The residuals do not depend on the noise parameters, so one simulation
-    serves every point.
-    """
-    residuals = lp.residuals(theta)
-    noise = lp.noise_model
-
-    def loglik(point):
-        sigma, ar1 = noise.sigma_and_ar1(lp.to_natural(point[None, :]), 1)
-        return sum(noise.log_likelihood_pointwise(r[None], e.record.times, sigma, ar1).sum()
-                   for r, e in zip(residuals, lp.experiments))
-
-    m = len(noise_index)
-    # The diagonal terms step 2 h: an ar1 near 1 gets a step that keeps it below 1.
-    steps = [min(h, 0.25 * (1.0 - theta[i])) if lp.names[i] == "ar1" else h for i in noise_index]
-    hess = np.zeros((m, m))
-    for a in range(m):
-        for b in range(a, m):
-            total = 0.0
-            for sa, sb, sign in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
-                point = theta.copy()
-                point[noise_index[a]] += sa * steps[a]
-                point[noise_index[b]] += sb * steps[b]
-                total += sign * loglik(point)
-            hess[a, b] = hess[b, a] = total / (4 * steps[a] * steps[b])
-    return -hess
 
 
 def _noise_estimate(lp, theta):
@@ -466,7 +309,7 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
         ``whitening``: that factor from a converged least-squares stage, else None.
     """
     theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names_all})
-    index = _structural(lp)
+    index = structural_index(lp)
     lo, hi = _bounds(lp, index)
     z0 = inside_bounds(theta[index], lo, hi)
     count = [0]
@@ -614,9 +457,10 @@ def check_fittable(log_posterior: LogPosterior) -> None:
     ValueError
         Every model parameter held fixed (only the noise free: its estimate
         needs no search, sqrt(F / N) at the fixed values), a record that
-        does not move beyond its noise (:func:`bayespend.inference.start.still_reason`:
-        a fit of one under a drive said "converged" with every parameter on
-        a prior bound), named by its file (or ``record NAME`` when it was
+        does not move beyond its noise
+        (:func:`bayespend.inference.smoothing.still_reason`: a fit of one
+        under a drive said "converged" with every parameter on a prior
+        bound), named by its file (or ``record NAME`` when it was
         not read from one), or fewer than
         :data:`MIN_RESIDUALS_PER_PARAMETER` angle samples per free parameter.
     """
@@ -769,8 +613,8 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         failure = failure or (f"{FAILED}: {exc}, so it has no Laplace covariance (a wrong "
                               "forcing, a chaotic record: try --window, or a --start nearer "
                               "the rig)")
-    say.done(2 * _structural(lp).size + 1)
-    total += 2 * _structural(lp).size + 1
+    say.done(2 * structural_index(lp).size + 1)
+    total += 2 * structural_index(lp).size + 1
     natural = lp.to_natural(theta)
     sigma, _ = lp.noise_model.sigma_and_ar1({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
     message = "converged" if converged else "the final stage stopped at its evaluation cap"

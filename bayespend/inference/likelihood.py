@@ -81,12 +81,12 @@ PRIOR_FACTOR = 10.0
 #: wrong while the state stays anchored to the data.
 STATE_PRIOR_ERRORS = 10.0
 #: Prior sds of estimated states when the record is too short or too still to
-#: be smoothed (:func:`bayespend.inference.start.smoothed_states` refuses it).
+#: be smoothed (:func:`bayespend.inference.smoothing.smoothed_states` refuses it).
 STATE_PRIOR_SD = {"psi": 0.1, "omega": 1.0}
 def record_states(record: Record, indices) -> tuple[np.ndarray, np.ndarray]:
     """States (angles then rates) at samples ``indices`` read off a record, with their errors.
 
-    From the smoothed record (:func:`bayespend.inference.start.smoothed_states`: a
+    From the smoothed record (:func:`bayespend.inference.smoothing.smoothed_states`: a
     Savitzky-Golay filter whose window follows from the sampling rate and
     the noise floor, so the rates do not depend on the sampling rate), the
     rates from the ``omega`` columns where present.  A record too short or
@@ -103,7 +103,7 @@ def record_states(record: Record, indices) -> tuple[np.ndarray, np.ndarray]:
     states, errors : ndarray, shape (k, 2 n)
         Values (rad, rad/s) and the estimated sd of their errors.
     """
-    from .start import smoothed_states
+    from .smoothing import smoothed_states
 
     indices = np.atleast_1d(np.asarray(indices, dtype=int))
     n = record.n_links
@@ -307,7 +307,7 @@ class LogPosterior:
         of mu by its convention (``B1 = 1``) unless ``fixed`` holds some
         entry of mu.  By default the reference values for three links and
         ``"data"`` for any other chain.  A record that does not move raises
-        :class:`bayespend.inference.start.StillRecordError` here: there is nothing to
+        :class:`bayespend.inference.smoothing.StillRecordError` here: there is nothing to
         identify from it.
     priors : dict, optional
         Name -> :class:`~bayespend.model.priors.Prior`, overriding the defaults.
@@ -388,7 +388,8 @@ class LogPosterior:
         if isinstance(start, str):
             if start != "data":
                 raise ValueError(f"start must be a rough mu or 'data', got {start!r}")
-            from .start import StillRecordError, start_from_data
+            from .smoothing import StillRecordError
+            from .start import start_from_data
 
             try:
                 with np.errstate(divide="ignore", invalid="ignore"):

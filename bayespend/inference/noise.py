@@ -14,7 +14,7 @@ With ``ar1=True`` each channel is a sampled Ornstein-Uhlenbeck process,
 correlation at the median sampling interval), exact on non-uniform grids.
 :meth:`NoiseModel.whiten` turns such residuals (or their derivatives) into
 independent innovations; the log-likelihood and the Gauss-Newton curvature of
-:mod:`bayespend.inference.fit` are both written on them.
+:mod:`bayespend.inference.laplace` are both written on them.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ public name of both is :mod:`bayespend.model.extensions`.  The built-in
 library's terms are here, with the codes of the drive kinds and of how a
 term acts, which :mod:`bayespend.model.forcing` and
 :mod:`bayespend.model.extensions` hand to the kernels
-(:mod:`bayespend.simulation._kernels`).
+(:mod:`bayespend.simulation._scalar`, :mod:`bayespend.simulation._lanes`).
 """
 
 import math
@@ -124,10 +124,10 @@ def torque_basis_term(t, y, n, j, coef, par, drive):
 
 
 #: The built-in terms; code k of the kernels is BUILTIN_TERMS[k].  Each is
-#: dispatched by :func:`_builtin_term`; those in LANE_TERMS also by
-#: :func:`_lane_term`, and the batch runs the others (and a batch holding
+#: dispatched by :func:`bayespend.simulation._terms.builtin_term`; those in its LANE_TERMS also by
+#: :func:`bayespend.simulation._lanes._lane_term`, and the batch runs the others (and a batch holding
 #: any of them) through the per-simulation kernel.  An entry added here and
-#: not to _builtin_term makes every simulation with it fail (NaN torques,
+#: not to builtin_term makes every simulation with it fail (NaN torques,
 #: status "diverged"), never run as another term.
 BUILTIN_TERMS = (coulomb_friction_term, quadratic_drag_term, joint_stiffness_term,
                  stribeck_friction_term, torque_bias_term, torque_basis_term)

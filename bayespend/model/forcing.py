@@ -71,7 +71,7 @@ class KernelForcing(NamedTuple):
     Attributes
     ----------
     kind : int
-        One of the kind codes of :mod:`bayespend.simulation._kernels`.
+        One of the drive kind codes of :mod:`bayespend.model._compiled`.
     params : ndarray, shape (4,)
         ``q, freq, phase, joint - 1`` of a periodic drive.
     table_times : ndarray

@@ -18,7 +18,7 @@ and three links) and the number of links can be read off its length.
 
 The functions here are plain NumPy; they define the model once for the SciPy
 reference integrator and for checks.  The compiled fast path lives in
-:mod:`bayespend.simulation._kernels` and is held to this reference by the tests.
+:mod:`bayespend.simulation._scalar` and :mod:`bayespend.simulation._lanes` and is held to this reference by the tests.
 """
 
 from __future__ import annotations

@@ -322,7 +322,7 @@ def run_section(identity: dict | None) -> Section:
     Parameters
     ----------
     identity : dict or None
-        The content of ``run.json`` (:func:`bayespend.app.rundir.run_identity`),
+        The content of ``run.json`` (:func:`bayespend.app.identity.run_identity`),
         or a dict of the same keys for a run without one (``sweep``).
 
     Returns

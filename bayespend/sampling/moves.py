@@ -1,4 +1,12 @@
-"""An emcee move that proposes from the Laplace approximation.
+"""The emcee moves: the default schedule, a move proposing from the Laplace approximation, storage.
+
+A move schedule is a list of (move, weight) pairs.  :func:`default_moves` is
+the schedule :func:`bayespend.sampling.sample.sample` uses when given none,
+chosen by measurement (``benchmarks/bench_moves.py``): differential
+evolution.  :func:`normalise_moves` turns what emcee accepts as moves into a
+schedule and :func:`describe_moves` says it in one line; the sampler and the
+chain file's resume (:mod:`bayespend.sampling.chain_file`) both need them,
+so they live here with the moves rather than in either.
 
 The optimum and the Laplace covariance are known before sampling starts.
 Where the posterior is close to that Gaussian (every forced record tried
@@ -21,7 +29,165 @@ from __future__ import annotations
 import numpy as np
 from emcee.moves import MHMove
 
-__all__ = ["LaplaceMove", "MoveStorageError", "moves_from_dict", "moves_to_dict"]
+__all__ = ["LaplaceMove", "MoveStorageError", "default_moves", "describe_moves", "moves_from_dict",
+           "moves_to_dict", "normalise_moves"]
+
+
+# --------------------------------------------------------------------------
+# The move schedule
+# --------------------------------------------------------------------------
+
+
+def default_moves():
+    """The emcee moves :func:`bayespend.sampling.sample.sample` uses by default, chosen by measurement.
+
+    Returns
+    -------
+    list of (emcee.moves.Move, float)
+        ``[(DEMove(), 1.0)]``: differential evolution (ter Braak 2006,
+        Nelson et al. 2013) with emcee's defaults (``gamma0 = 2.38 /
+        sqrt(2 n_dim)``, ``sigma = 1e-5``); a fresh instance on every call.
+
+    Notes
+    -----
+    Measured by ``benchmarks/bench_moves.py`` on a 2-core machine (emcee
+    3.1.6, mean of 2 seeds, chains started from exact draws of the target,
+    first 10 % dropped; tau = integrated autocorrelation time in steps, max
+    and mean over parameters, range of max tau over the seeds in brackets;
+    ESS = walkers * kept steps / max tau, per 1000 log-posterior evaluations
+    and per second of wall time).
+
+    12-D correlated Gaussian, covariance condition number 1e4, coordinate
+    scales 1e-3..1e3, 48 walkers, 10 000 steps:
+
+    ==============================  ======  ===============  ========  ==========  =====
+    moves                           accept  max tau          mean tau  ESS/1e3 ev  ESS/s
+    ==============================  ======  ===============  ========  ==========  =====
+    StretchMove (emcee default)     0.383   143.4 [138-148]  133.4      7.0        1364
+    DEMove                          0.256    40.6 [40-41]     38.9     24.6        4268
+    DEMove 0.8 + DESnookerMove 0.2  0.206    51.5 [51-52]     48.3     19.4        1936
+    StretchMove 0.5 + DEMove 0.5    0.320    61.0 [61-61]     58.1     16.4        2789
+    WalkMove                        0.122    51.5 [51-52]     49.0     19.4         147
+    KDEMove                         0.033    94.5 [93-96]     82.8     10.6         490
+    ==============================  ======  ===============  ========  ==========  =====
+
+    The same with 24 walkers (``--walkers 24``; KDEMove cannot run): max tau
+    160.6 (stretch), 44.5 (DE), 59.1 (DE + snooker), 64.6 (stretch + DE).
+
+    2-D banana ``x1 ~ N(0, 10**2)``, ``x2 + 0.03 (x1**2 - 100) ~ N(0, 1)``,
+    32 walkers, 40 000 steps:
+
+    ==============================  ======  ===============  ========  ==========  =====
+    moves                           accept  max tau          mean tau  ESS/1e3 ev  ESS/s
+    ==============================  ======  ===============  ========  ==========  =====
+    StretchMove (emcee default)     0.530   212.6 [193-232]  201.5      4.7         674
+    DEMove                          0.171   135.5 [115-156]  105.0      7.6         924
+    DEMove 0.8 + DESnookerMove 0.2  0.143   139.5 [127-152]  109.9      7.2         610
+    StretchMove 0.5 + DEMove 0.5    0.350   134.7 [124-146]  113.2      7.5        1000
+    WalkMove                        0.213   157.3 [148-167]  132.0      6.4          58
+    KDEMove                         0.296    35.7 [31-40]     26.4     28.4         851
+    ==============================  ======  ===============  ========  ==========  =====
+
+    The pendulum posterior (12 log-parameters, strongly correlated, close to
+    Gaussian near the mode) is like the first target, and one evaluation is
+    a 100 s simulation (milliseconds), so what counts is ESS per evaluation,
+    not the moves' own overhead (which ESS/s on these microsecond targets
+    shows).  DEMove needs 3.5 times fewer evaluations than the stretch move
+    for the same ESS there, and 1.3 times fewer than DE + 20 % snooker (the
+    mix emcee's documentation suggests); on the banana DE, DE + snooker and
+    stretch + DE tie within the seed-to-seed spread, all 1.6 times better
+    than stretch.  KDEMove wins the 2-D banana but is second worst in 12-D
+    with 48 walkers and fails with 24.  Not measured: multimodal targets,
+    where snooker updates are reported to help.
+    """
+    from emcee.moves import DEMove
+
+    return [(DEMove(), 1.0)]
+
+
+_MOVE_PARAMS = {
+    "StretchMove": ("a",),
+    "WalkMove": ("s",),
+    "DEMove": ("sigma", "gamma0"),
+    "DESnookerMove": ("gammas",),
+    "KDEMove": ("bw_method",),
+    "LaplaceMove": ("df",),
+}
+
+
+def normalise_moves(moves):
+    """``moves`` as emcee accepts them, to a list of (move, weight) pairs.
+
+    Parameters
+    ----------
+    moves : emcee Move, list of Move, list of (Move, weight), or None
+        As :class:`emcee.EnsembleSampler` accepts them; None means
+        :func:`default_moves`.
+
+    Returns
+    -------
+    list of (emcee.moves.Move, float)
+
+    Raises
+    ------
+    ValueError
+        An entry that is not a Move or a (Move, weight) pair, a weight that
+        is not positive, or an empty list.
+    """
+    from emcee.moves import Move
+
+    if moves is None:
+        return default_moves()
+    if isinstance(moves, Move):
+        return [(moves, 1.0)]
+    pairs = []
+    for item in moves:
+        if isinstance(item, Move):
+            pairs.append((item, 1.0))
+        else:
+            try:
+                move, weight = item
+            except (TypeError, ValueError):
+                raise ValueError(f"moves: each entry must be an emcee Move or (Move, weight), got {item!r}") from None
+            if not isinstance(move, Move):
+                raise ValueError(f"moves: {move!r} is not an emcee Move")
+            weight = float(weight)
+            if not (np.isfinite(weight) and weight > 0):
+                raise ValueError(f"moves: weight of {type(move).__name__} must be positive, got {weight}")
+            pairs.append((move, weight))
+    if not pairs:
+        raise ValueError("moves: empty list of moves")
+    return pairs
+
+
+def describe_moves(moves) -> str:
+    """One line describing a move schedule.
+
+    Parameters
+    ----------
+    moves : emcee Move, list of Move, list of (Move, weight), or None
+        As :class:`emcee.EnsembleSampler` accepts them; None means
+        :func:`default_moves`.
+
+    Returns
+    -------
+    str
+        For example ``"DEMove(sigma=1e-05, gamma0=None) x0.8 + DESnookerMove(gammas=1.7) x0.2"``
+        (weights normalised to sum 1).
+    """
+    pairs = normalise_moves(moves)
+    total = sum(w for _, w in pairs)
+    parts = []
+    for move, weight in pairs:
+        name = type(move).__name__
+        params = ", ".join(f"{p}={getattr(move, p, None)!r}" for p in _MOVE_PARAMS.get(name, ()))
+        parts.append(f"{name}({params}) x{weight / total:.3g}")
+    return " + ".join(parts)
+
+
+# --------------------------------------------------------------------------
+# Proposals from the Laplace approximation, and storing a schedule
+# --------------------------------------------------------------------------
 
 
 class MoveStorageError(ValueError):

@@ -1,7 +1,7 @@
-"""Posterior output: emcee chains as ArviZ ``InferenceData``, summaries, LOO, R-hat.
+"""Posterior output: emcee chains as ArviZ ``InferenceData``, summaries, LOO, saving.
 
 This is the only module of the package that imports ArviZ. Everything the
-rest of the package needs from a run goes through the functions here:
+rest of the package needs from ArviZ goes through the functions here:
 
 - :func:`to_inference_data` turns an emcee chain (plain numpy arrays) into an
   :class:`arviz.InferenceData` with the groups ``posterior``,
@@ -9,8 +9,13 @@ rest of the package needs from a run goes through the functions here:
 - :func:`save` / :func:`load` write and read it as netCDF (HDF5);
 - :func:`summary` gives per-parameter statistics as plain Python floats;
 - :func:`loo` gives PSIS-LOO as plain Python numbers;
-- :func:`rhat_independent` compares several independent emcee ensembles
-  (nested R-hat).
+- :func:`ess_bulk` and :func:`hdi` give ArviZ's bulk ESS and HDI of plain
+  arrays.
+
+Comparing independent ensembles (nested R-hat) needs no ArviZ:
+:func:`bayespend.sampling.rhat.rhat_independent`.  Numbers are made plain
+(floats, None for NaN) and run attributes JSON-encoded by
+:mod:`bayespend.sampling.json_values`.
 
 Walkers are chains
 ------------------
@@ -22,9 +27,9 @@ ensemble can sit in one region (or one mode) together while the walkers
 agree perfectly. Split R-hat across the walkers
 of one ensemble therefore mainly detects a stuck or drifting *walker*; it is
 not the independent-chain R-hat of Gelman & Rubin and is no proof of
-convergence. Compare independent ensembles with :func:`rhat_independent`
-for that, and use emcee's integrated autocorrelation time ``tau`` (in
-steps) alongside ArviZ's ESS.
+convergence. Compare independent ensembles with
+:func:`bayespend.sampling.rhat.rhat_independent` for that, and use emcee's
+integrated autocorrelation time ``tau`` (in steps) alongside ArviZ's ESS.
 
 Kept draws
 ----------
@@ -39,7 +44,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import numbers
 import warnings
 from collections.abc import Mapping
@@ -53,6 +57,8 @@ with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing", category=FutureWarning)
     import arviz as az
 
+from .json_values import decode_attrs, encode_attrs, plain_float
+
 __all__ = [
     "HDI_PROB",
     "HIGH_PARETO_K",
@@ -61,7 +67,6 @@ __all__ = [
     "load",
     "loo",
     "loo_draws",
-    "rhat_independent",
     "save",
     "summary",
     "to_inference_data",
@@ -72,8 +77,6 @@ __all__ = [
 HDI_PROB = 0.94
 #: Pareto-k above which a PSIS-LOO importance-sampling estimate is unreliable.
 HIGH_PARETO_K = 0.7
-#: Top-level attribute listing the attributes stored JSON-encoded.
-JSON_ATTRS_KEY = "bayespend_json_attrs"
 
 SUMMARY_KEYS = ("mean", "sd", "hdi_3%", "hdi_97%", "ess_bulk", "ess_tail", "r_hat",
                 "mcse_mean", "tau")
@@ -101,12 +104,6 @@ def ess_bulk(chain) -> np.ndarray:
     data = {"x": np.swapaxes(chain, 0, 1)}
     dataset = az.convert_to_dataset(data, dims={"x": ["parameter"]})
     return np.asarray(az.ess(dataset, method="bulk")["x"].values, dtype=float)
-
-
-def _plain(x):
-    """A Python float (or None for NaN / infinity) from a number."""
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _check_name(name, what):
@@ -151,45 +148,6 @@ def kept_steps(n_steps, *, burn, thin):
     if burn >= n_steps:
         raise ValueError(f"burn = {burn} must be smaller than the number of steps {n_steps}")
     return np.arange(burn, n_steps, thin)
-
-
-def _encode_attrs(attrs):
-    """Attributes netCDF can store: str, int and float as they are, the rest as JSON."""
-    out, encoded = {}, []
-    for key, value in (attrs or {}).items():
-        if not isinstance(key, str) or not key:
-            raise ValueError(f"attrs: key {key!r} must be a non-empty str")
-        if key == JSON_ATTRS_KEY:
-            raise ValueError(f"attrs: key {JSON_ATTRS_KEY!r} is reserved")
-        if isinstance(value, np.generic):
-            value = value.item()
-        if isinstance(value, str) or (isinstance(value, (int, float))
-                                      and not isinstance(value, bool)):
-            out[key] = value
-            continue
-        try:
-            out[key] = json.dumps(value, allow_nan=False, sort_keys=True,
-                                  default=lambda o: o.tolist() if isinstance(
-                                      o, (np.ndarray, np.generic)) else _unencodable(o))
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"attrs[{key!r}] cannot be stored: {err}") from None
-        encoded.append(key)
-    if encoded:
-        out[JSON_ATTRS_KEY] = json.dumps(encoded)
-    return out
-
-
-def _unencodable(obj):
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
-
-
-def _decode_attrs(attrs):
-    attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in attrs.items()}
-    encoded = json.loads(attrs.pop(JSON_ATTRS_KEY, "[]"))
-    for key in encoded:
-        if key in attrs:
-            attrs[key] = json.loads(attrs[key])
-    return attrs
 
 
 def _per_record(value, records, what):
@@ -282,6 +240,33 @@ def to_inference_data(chain, log_prob, *, names, burn, thin, acceptance_fraction
         Naming the offending argument, for shapes that do not fit, bad
         names, ``burn``/``thin`` out of range and unstorable attributes.
     """
+    chain, log_prob, names = _checked_chain(chain, log_prob, names)
+    n_steps, n_walkers, n_dim = chain.shape
+    steps = kept_steps(n_steps, burn=burn, thin=thin)
+    log_scale = _checked_log_scale(log_scale, n_dim)
+    posterior, sample_stats = _posterior_and_stats(chain, log_prob, steps, names, log_scale,
+                                                   acceptance_fraction)
+    loglik, dims, coords = _log_likelihood_vars(log_likelihood, log_likelihood_thin, n_walkers, steps.size)
+    observed_ds = _observed_dataset(observed, observed_times, loglik,
+                                    has_log_likelihood=log_likelihood is not None)
+
+    attrs = dict(attrs or {})
+    attrs.setdefault("bayespend_version", _version("bayespend"))
+    attrs = decode_attrs(encode_attrs(attrs))  # checked, and as load() will return them
+
+    run_attrs = {
+        "inference_library": "emcee",
+        "inference_library_version": _version("emcee"),
+        "burn": int(burn), "thin": int(thin), "n_steps": int(n_steps),
+        "chains_are_walkers": "each ArviZ chain is one walker of one emcee ensemble",
+        "log_scale_params": json.dumps([n for n, ls in zip(names, log_scale) if ls]),
+    }
+    groups = _groups(posterior, sample_stats, loglik, dims, coords, observed_ds, run_attrs)
+    return az.InferenceData(attrs=attrs, **groups)
+
+
+def _checked_chain(chain, log_prob, names):
+    """``chain``, ``log_prob`` as float arrays and ``names`` as a list, checked to fit each other."""
     chain = np.asarray(chain, dtype=float)
     if chain.ndim != 3:
         raise ValueError(f"chain must have shape (n_steps, n_walkers, n_dim), got {chain.shape}")
@@ -297,19 +282,24 @@ def to_inference_data(chain, log_prob, *, names, burn, thin, acceptance_fraction
     if log_prob.shape != (n_steps, n_walkers):
         raise ValueError(f"log_prob has shape {log_prob.shape}, expected (n_steps, n_walkers) "
                          f"= {(n_steps, n_walkers)}")
-    steps = kept_steps(n_steps, burn=burn, thin=thin)
-    n_draws = steps.size
+    return chain, log_prob, names
 
+
+def _checked_log_scale(log_scale, n_dim):
+    """``log_scale`` as a bool array of shape (n_dim,); all False for None."""
     if log_scale is None:
-        log_scale = np.zeros(n_dim, dtype=bool)
-    else:
-        raw = np.asarray(log_scale)
-        if raw.shape != (n_dim,):
-            raise ValueError(f"log_scale has shape {raw.shape}, expected (n_dim,) = ({n_dim},)")
-        if raw.dtype != bool and not np.isin(raw, (0, 1)).all():
-            raise ValueError("log_scale must hold booleans")
-        log_scale = raw.astype(bool)
+        return np.zeros(n_dim, dtype=bool)
+    raw = np.asarray(log_scale)
+    if raw.shape != (n_dim,):
+        raise ValueError(f"log_scale has shape {raw.shape}, expected (n_dim,) = ({n_dim},)")
+    if raw.dtype != bool and not np.isin(raw, (0, 1)).all():
+        raise ValueError("log_scale must hold booleans")
+    return raw.astype(bool)
 
+
+def _posterior_and_stats(chain, log_prob, steps, names, log_scale, acceptance_fraction):
+    """The variables of the ``posterior`` and ``sample_stats`` groups on the kept ``steps``."""
+    n_walkers = chain.shape[1]
     kept = chain[steps].transpose(1, 0, 2)  # (n_walkers, n_draws, n_dim)
     posterior = {}
     with np.errstate(over="ignore"):
@@ -321,8 +311,12 @@ def to_inference_data(chain, log_prob, *, names, burn, thin, acceptance_fraction
         if acc.shape != (n_walkers,):
             raise ValueError(f"acceptance_fraction has shape {acc.shape}, expected "
                              f"(n_walkers,) = ({n_walkers},)")
-        sample_stats["acceptance_rate"] = np.repeat(acc[:, None], n_draws, axis=1)
+        sample_stats["acceptance_rate"] = np.repeat(acc[:, None], steps.size, axis=1)
+    return posterior, sample_stats
 
+
+def _log_likelihood_vars(log_likelihood, log_likelihood_thin, n_walkers, n_draws):
+    """(variables, dims, coords) of the ``log_likelihood`` group, channels summed; empty without one."""
     loglik_draws = np.arange(n_draws)[::_check_int(log_likelihood_thin, "log_likelihood_thin", 1)]
     loglik, dims, coords = {}, {}, {"draw": loglik_draws}
     for record, values in (log_likelihood or {}).items():
@@ -341,57 +335,52 @@ def to_inference_data(chain, log_prob, *, names, burn, thin, acceptance_fraction
         loglik[record] = values
         dims[record] = [f"{record}_obs"]
         coords[f"{record}_obs"] = np.arange(values.shape[2])
+    return loglik, dims, coords
 
-    observed_ds = None
-    if observed is not None:
-        observed = dict(observed)
-        if log_likelihood is not None and set(observed) != set(loglik):
-            raise ValueError(f"observed has records {sorted(observed)} but log_likelihood has "
-                             f"{sorted(loglik)}")
-        times = {} if observed_times is None else _per_record(
-            observed_times, list(observed), "observed_times")
-        unknown = sorted(set(times) - set(observed))
-        if unknown:
-            raise ValueError(f"observed_times has records {unknown} not in observed")
-        data_vars, obs_coords = {}, {}
-        for record, values in observed.items():
-            _check_name(record, "observed")
-            values = np.asarray(values, dtype=float)
-            if values.ndim == 1:
-                values = values[:, None]
-            if values.ndim != 2:
-                raise ValueError(f"observed[{record!r}] has shape {values.shape}, expected "
-                                 "(n_obs, n_channels)")
-            n_obs = values.shape[0]
-            if record in loglik and loglik[record].shape[2] != n_obs:
-                raise ValueError(f"observed[{record!r}] has {n_obs} observations but "
-                                 f"log_likelihood[{record!r}] has {loglik[record].shape[2]}")
-            obs, channel = f"{record}_obs", f"{record}_channel"
-            data_vars[record] = ((obs, channel), values)
-            obs_coords[obs] = np.arange(n_obs)
-            obs_coords[channel] = np.arange(values.shape[1])
-            if record in times:
-                t = np.asarray(times[record], dtype=float)
-                if t.shape != (n_obs,):
-                    raise ValueError(f"observed_times[{record!r}] has shape {t.shape}, "
-                                     f"expected (n_obs,) = ({n_obs},)")
-                obs_coords[f"{record}_time"] = (obs, t)
-        observed_ds = xr.Dataset(data_vars, coords=obs_coords,
-                                 attrs={"created_by": "bayespend"})
-    elif observed_times is not None:
-        raise ValueError("observed_times given without observed")
 
-    attrs = dict(attrs or {})
-    attrs.setdefault("bayespend_version", _version("bayespend"))
-    attrs = _decode_attrs(_encode_attrs(attrs))  # checked, and as load() will return them
+def _observed_dataset(observed, observed_times, loglik, *, has_log_likelihood):
+    """The ``observed_data`` group, checked against the log-likelihood ``loglik``; None without data."""
+    if observed is None:
+        if observed_times is not None:
+            raise ValueError("observed_times given without observed")
+        return None
+    observed = dict(observed)
+    if has_log_likelihood and set(observed) != set(loglik):
+        raise ValueError(f"observed has records {sorted(observed)} but log_likelihood has "
+                         f"{sorted(loglik)}")
+    times = {} if observed_times is None else _per_record(
+        observed_times, list(observed), "observed_times")
+    unknown = sorted(set(times) - set(observed))
+    if unknown:
+        raise ValueError(f"observed_times has records {unknown} not in observed")
+    data_vars, obs_coords = {}, {}
+    for record, values in observed.items():
+        _check_name(record, "observed")
+        values = np.asarray(values, dtype=float)
+        if values.ndim == 1:
+            values = values[:, None]
+        if values.ndim != 2:
+            raise ValueError(f"observed[{record!r}] has shape {values.shape}, expected "
+                             "(n_obs, n_channels)")
+        n_obs = values.shape[0]
+        if record in loglik and loglik[record].shape[2] != n_obs:
+            raise ValueError(f"observed[{record!r}] has {n_obs} observations but "
+                             f"log_likelihood[{record!r}] has {loglik[record].shape[2]}")
+        obs, channel = f"{record}_obs", f"{record}_channel"
+        data_vars[record] = ((obs, channel), values)
+        obs_coords[obs] = np.arange(n_obs)
+        obs_coords[channel] = np.arange(values.shape[1])
+        if record in times:
+            t = np.asarray(times[record], dtype=float)
+            if t.shape != (n_obs,):
+                raise ValueError(f"observed_times[{record!r}] has shape {t.shape}, "
+                                 f"expected (n_obs,) = ({n_obs},)")
+            obs_coords[f"{record}_time"] = (obs, t)
+    return xr.Dataset(data_vars, coords=obs_coords, attrs={"created_by": "bayespend"})
 
-    run_attrs = {
-        "inference_library": "emcee",
-        "inference_library_version": _version("emcee"),
-        "burn": int(burn), "thin": int(thin), "n_steps": int(n_steps),
-        "chains_are_walkers": "each ArviZ chain is one walker of one emcee ensemble",
-        "log_scale_params": json.dumps([n for n, ls in zip(names, log_scale) if ls]),
-    }
+
+def _groups(posterior, sample_stats, loglik, dims, coords, observed_ds, run_attrs):
+    """The groups of the ``InferenceData``, by name."""
     with warnings.catch_warnings():
         # Fewer kept draws than walkers is legitimate here; the orientation is known.
         warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
@@ -407,7 +396,7 @@ def to_inference_data(chain, log_prob, *, names, burn, thin, acceptance_fraction
             groups["log_likelihood"] = ds
     if observed_ds is not None:
         groups["observed_data"] = observed_ds
-    return az.InferenceData(attrs=attrs, **groups)
+    return groups
 
 
 def _version(dist):
@@ -445,7 +434,7 @@ def save(idata, path):
     """
     import h5netcdf
 
-    encoded = _encode_attrs(_decode_attrs(dict(idata.attrs)))  # decode: idempotent
+    encoded = encode_attrs(decode_attrs(dict(idata.attrs)))  # decode: idempotent
     # What idata.to_netcdf writes (the attributes at the root, then each group,
     # compressed), built in memory and written with one plain write: a full
     # disk then fails here, in Python, and never inside HDF5, where a failed
@@ -479,7 +468,7 @@ def load(path):
     """
     with az.rc_context({"data.load": "eager"}):
         idata = az.from_netcdf(str(path))
-    idata.attrs = _decode_attrs(dict(idata.attrs))
+    idata.attrs = decode_attrs(dict(idata.attrs))
     return idata
 
 
@@ -544,9 +533,9 @@ def summary(idata, *, tau=None, names=None):
                            round_to="none")
     out = {}
     for name in names:
-        row = {key: _plain(table[name].sel(metric=key)) for key in SUMMARY_KEYS[:-1]}
+        row = {key: plain_float(table[name].sel(metric=key)) for key in SUMMARY_KEYS[:-1]}
         t = taus.get(name)
-        row["tau"] = None if t is None else _plain(t)
+        row["tau"] = None if t is None else plain_float(t)
         out[name] = row
     return out
 
@@ -656,142 +645,17 @@ def _loo_numbers(data, name, reff, var_name):
     result = az.loo(data, var_name=name, pointwise=True, reff=reff)
     k = np.asarray(result.pareto_k)
     return {
-        "elpd_loo": _plain(result.elpd_loo),
-        "se": _plain(result.se),
-        "p_loo": _plain(result.p_loo),
+        "elpd_loo": plain_float(result.elpd_loo),
+        "se": plain_float(result.se),
+        "p_loo": plain_float(result.p_loo),
         "n_samples": int(result.n_samples),
         "n_data_points": int(result.n_data_points),
         "n_high_pareto_k": int(np.sum(k > HIGH_PARETO_K)),
-        "max_pareto_k": _plain(np.max(k)),
-        "good_k": _plain(result.good_k),
+        "max_pareto_k": plain_float(np.max(k)),
+        "good_k": plain_float(result.good_k),
         "warning": bool(result.warning),
         "var_name": var_name,
     }
-
-
-# -- R-hat across independent ensembles ----------------------------------------------------
-
-def _z_scale(x):
-    """Rank-normalise all of ``x`` jointly (Vehtari et al. 2021, Blom offset 3/8)."""
-    from scipy.special import ndtri
-    from scipy.stats import rankdata
-    r = rankdata(x, method="average").reshape(x.shape)
-    return ndtri((r - 0.375) / (x.size + 0.25))
-
-
-def _nested_rhat(x):
-    """Nested R-hat of x, shape (n_superchains, n_subchains, n_draws)."""
-    sub_mean = x.mean(axis=2)                         # (K, M)
-    super_mean = sub_mean.mean(axis=1)                # (K,)
-    between_super = np.var(super_mean, ddof=1)
-    within_sub = np.var(x, axis=2, ddof=1).mean(axis=1)   # (K,)
-    if x.shape[1] > 1:
-        between_sub = np.var(sub_mean, axis=1, ddof=1)    # (K,)
-    else:
-        between_sub = np.zeros(x.shape[0])
-    within_super = np.mean(between_sub + within_sub)
-    if within_super == 0:
-        return math.nan
-    return math.sqrt(1.0 + between_super / within_super)
-
-
-def rhat_independent(chains_list, *, names=None, method="rank"):
-    """R-hat across independent emcee ensembles (split nested R-hat).
-
-    Each ensemble is one Markov chain on the joint space of its walkers, so
-    independent runs (independent initial balls and seeds) are the
-    independent chains R-hat needs, and the walkers of one run are *not*.
-    Pooling all walkers of all runs as separate chains would count the
-    walkers as independent; concatenating a run's walkers into one long
-    chain would splice unrelated trajectories. This uses the nested R-hat
-    of Margossian et al. (2023), "Nested R-hat: assessing the convergence of
-    Markov chain Monte Carlo when running many short chains"
-    (arXiv:2110.13017), with each ensemble a superchain (chains started from
-    one point) and its walkers the subchains::
-
-        nR = sqrt(1 + B / W),
-        B  = variance (ddof 1) across superchains of the superchain means,
-        W  = mean over superchains of [variance across its walkers of the
-             walker means + mean within-walker variance],
-
-    i.e. between-ensemble variance of the mean against the total variance
-    seen inside one ensemble. As in split R-hat each ensemble is first cut
-    into its first and second half (two superchains; the middle draw is
-    dropped for odd n_draws), which also flags a drift within a run. With
-    ``method="rank"`` (default) the values are rank-normalised over all
-    ensembles and the result is the larger of the nested R-hat of the
-    normal scores and of the folded scores ``|x - median|`` (bulk and tail,
-    as ArviZ's rank R-hat); the bulk part is invariant to monotone
-    transforms such as the log. ``method="split"`` uses the raw values.
-    With one walker per ensemble this is ArviZ's R-hat except that
-    ``nR**2 = R**2 + 1/n_half`` (no ``(n - 1)/n`` factor on W). Unlike
-    R-hat over walkers it does not need each walker to be long compared
-    with its autocorrelation time, only the ensemble means to be steady:
-    for agreeing ensembles ``nR - 1`` is about ``var(half-run mean) /
-    (2 var)``, roughly ``1 / (2 ESS of a half-run)``, so 1.01 is a sensible
-    threshold once each half-run has well over 50 effective draws.
-
-    Parameters
-    ----------
-    chains_list : sequence of array_like, each shape (n_draws, n_walkers, n_dim)
-        At least two independent ensembles after burn-in and thinning, all
-        of one shape.
-    names : sequence of str, optional
-        Parameter names; if given a dict is returned.
-    method : {"rank", "split"}
-
-    Returns
-    -------
-    ndarray, shape (n_dim,), or dict of str -> float
-        NaN (None in the dict) for a parameter that is constant in every
-        ensemble.
-
-    Raises
-    ------
-    ValueError
-        For fewer than two ensembles, mismatched shapes, fewer than 4 draws,
-        non-finite values, a wrong number of names or an unknown method.
-    """
-    if method not in ("rank", "split"):
-        raise ValueError(f"method must be 'rank' or 'split', got {method!r}")
-    arrays = [np.asarray(c, dtype=float) for c in chains_list]
-    if len(arrays) < 2:
-        raise ValueError(f"chains_list needs at least two independent ensembles, "
-                         f"got {len(arrays)}")
-    shape = arrays[0].shape
-    if len(shape) != 3:
-        raise ValueError(f"chains_list[0] has shape {shape}, expected "
-                         "(n_draws, n_walkers, n_dim)")
-    for i, a in enumerate(arrays):
-        if a.shape != shape:
-            raise ValueError(f"chains_list[{i}] has shape {a.shape}, chains_list[0] {shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"chains_list[{i}] has non-finite values")
-    n_draws, n_walkers, n_dim = shape
-    if n_draws < 4:
-        raise ValueError(f"chains_list: need at least 4 draws per ensemble, got {n_draws}")
-    if names is not None:
-        names = list(names)
-        if len(names) != n_dim:
-            raise ValueError(f"names has {len(names)} entries but n_dim = {n_dim}")
-    half = n_draws // 2
-    # (n_ensembles, n_walkers, n_draws, n_dim) -> split -> (2 n_ensembles, n_walkers, half, n_dim)
-    x = np.stack(arrays).transpose(0, 2, 1, 3)
-    x = np.concatenate([x[:, :, :half], x[:, :, n_draws - half:]], axis=0)
-    out = np.empty(n_dim)
-    for j in range(n_dim):
-        xj = x[..., j]
-        if np.ptp(xj) == 0:
-            out[j] = math.nan
-        elif method == "split":
-            out[j] = _nested_rhat(xj)
-        else:
-            bulk = _nested_rhat(_z_scale(xj))
-            tail = _nested_rhat(_z_scale(np.abs(xj - np.median(xj))))
-            out[j] = max(bulk, tail)
-    if names is None:
-        return out
-    return {name: _plain(v) for name, v in zip(names, out)}
 
 
 def hdi(values, *, prob=HDI_PROB):

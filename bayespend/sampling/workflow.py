@@ -58,7 +58,7 @@ def laplace_moves(fit_result: FitResult):
 
     Measured on the synthetic reference record (benchmarks/bench_sample.py):
     see the closing numbers there; DEMove alone is the default without an
-    optimum (:func:`bayespend.sampling.sample.default_moves`).
+    optimum (:func:`bayespend.sampling.moves.default_moves`).
     """
     from emcee.moves import DEMove
 

@@ -12,9 +12,10 @@ apart on the fast simulator (:func:`bayespend.simulate`):
   positive on a chaotic one.
 - :func:`bifurcation_sweep` runs both over a range of drive frequencies.
 
-The figures are in :mod:`bayespend.report.plots`: :func:`~bayespend.report.plots.plot_bifurcation`
-draws the diagram of a sweep, :func:`~bayespend.report.plots.plot_reference_response`
-a simulation over a measurement in the style of the reference study's figures.
+The figures are in :mod:`bayespend.report.chaos_plots`:
+:func:`~bayespend.report.chaos_plots.plot_bifurcation` draws the diagram of a sweep,
+:func:`~bayespend.report.chaos_plots.plot_reference_response` a simulation over a
+measurement in the style of the reference study's figures.
 
 States are compared on the full state, angles (rad) and rates (rad/s) alike,
 with angle differences wrapped to (-pi, pi]: a link that went once around is

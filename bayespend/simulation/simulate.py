@@ -1,7 +1,7 @@
 """Simulate the driven pendulum: a compiled fast path and a SciPy reference.
 
 ``backend="fast"`` integrates with fixed-step classical Runge-Kutta in compiled
-code (:mod:`bayespend.simulation._kernels`), the step aligned to the output times, no
+code (:mod:`bayespend.simulation._scalar`), the step aligned to the output times, no
 longer than ``max_step`` and split at every discontinuity of the forcing.
 ``backend="scipy"`` integrates with :func:`scipy.integrate.solve_ivp`
 (DOP853, ``rtol=1e-12``), piece by piece between the same discontinuities,
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from . import _kernels
+from . import _grid, _lanes, _scalar, _terms
 from ..model.extensions import Extensions, kernel_layout
 from ..model.forcing import (
     Forcing,
@@ -113,10 +113,10 @@ def probed(x, ulps=None):
 
 
 _MESSAGES = {
-    _kernels.STATUS_OK: "The integration finished.",
-    _kernels.STATUS_NOT_POSITIVE_DEFINITE: "The mass matrix is not positive definite",
-    _kernels.STATUS_DIVERGED: "The solution diverged (non-finite angle or rate beyond "
-                              f"{_kernels.RATE_LIMIT:g} rad/s)",
+    _grid.STATUS_OK: "The integration finished.",
+    _grid.STATUS_NOT_POSITIVE_DEFINITE: "The mass matrix is not positive definite",
+    _grid.STATUS_DIVERGED: "The solution diverged (non-finite angle or rate beyond "
+                              f"{_grid.RATE_LIMIT:g} rad/s)",
 }
 
 
@@ -387,9 +387,9 @@ def simulate(mu, forcing=None, times=None, *, y0=None, t0=None, extensions=None,
         terms, codes, slots, coefs, pars, acts = kernel_layout([ext])
         angles = np.empty((times.size, n))
         rates = np.empty((times.size, n))
-        status, n_rhs, t_fail = _kernels.integrate(
+        status, n_rhs, t_fail = _scalar.integrate(
             probed(mu), n, terms, codes, slots, coefs[0], pars, acts, ext.forcing_lag, kind, fpar, tab_t, tab_u, breaks,
-            times, t0, state0, max_step, angles, rates, *_kernels.scratch(n))
+            times, t0, state0, max_step, angles, rates, *_scalar.scratch(n))
         message = _MESSAGES[status] + ("" if status == 0 else f" at t = {t_fail:.6g} s.")
         return SimulationResult(times, angles, rates, int(status), message, int(n_rhs),
                                 "fast", ext)
@@ -403,8 +403,8 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     """Simulate many parameter vectors at once, side by side in vectors and over the cores.
 
     The simulations take the steps of :func:`simulate`'s fast path.  With
-    two or more of them they run :data:`~bayespend.simulation._kernels.LANES` at a time
-    in the lanes of the batch kernel (:func:`bayespend.simulation._kernels.integrate_lanes`),
+    two or more of them they run :data:`~bayespend.simulation._lanes.LANES` at a time
+    in the lanes of the batch kernel (:func:`bayespend.simulation._lanes.integrate_lanes`),
     in parallel over the cores, and differ from :func:`simulate`'s results
     by rounding alone (their sin and cos are computed apart from libm's):
     about 1e-15 rad after 100 s of the reference experiment.  They run one
@@ -414,7 +414,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     switches with the sign of a rate (Coulomb and Stribeck friction, a
     torque term with a sign or Stribeck factor), since the fast path
     sub-steps each simulation where that rate reverses, or has no lane form
-    (not in :data:`bayespend.simulation._kernels.LANE_TERMS`).
+    (not in :data:`bayespend.simulation._lanes.LANE_TERMS`).
 
     Parameters
     ----------
@@ -483,11 +483,11 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     if k == 1:
         # One simulation gains nothing from the thread pool, and waking it
         # leaves OpenMP threads spinning against the caller's next NumPy call.
-        status[0], n_rhs[0], _ = _kernels.integrate(
+        status[0], n_rhs[0], _ = _scalar.integrate(
             mus[0], n, terms, codes, slots, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
-            times, t0, state0[0], max_step, angles[0], rates[0], *_kernels.scratch(n))
-    elif (terms is None and {int(codes[r]) for r in slots[:, 0]} <= _kernels.LANE_CODES
-          and not _kernels.has_switches(codes, slots, pars, n, state0[0])):
+            times, t0, state0[0], max_step, angles[0], rates[0], *_scalar.scratch(n))
+    elif (terms is None and {int(codes[r]) for r in slots[:, 0]} <= _lanes.LANE_CODES
+          and not _terms.has_switches(codes, slots, pars, n, state0[0])):
         _integrate_lanes(args, k, n, coefs.shape[1])
     else:
         _integrate_each(args, k, terms)
@@ -585,7 +585,7 @@ def set_batch_threads(count):
     """Let this thread's :func:`simulate_batch` calls use at most ``count`` cores.
 
     The default is numba's thread count (the cores).  A worker that shares
-    the cores with others (a Dask task of :mod:`bayespend.analysis.calibrate`) sets 1.
+    the cores with others (a Dask task of :mod:`bayespend.analysis.dask_tasks`) sets 1.
     """
     if int(count) != count or count < 1:
         raise ValueError(f"count must be a positive integer, got {count!r}")
@@ -618,18 +618,18 @@ def _split_over_cores(k, unit, run):
 
 
 def _integrate_lanes(args, k, n, n_terms):
-    """:func:`bayespend.simulation._kernels.integrate_lanes` on ``args``, whole chunks of lanes to a core.
+    """:func:`bayespend.simulation._lanes.integrate_lanes` on ``args``, whole chunks of lanes to a core.
 
     ``args`` are the kernel's arguments after ``lo, hi`` and before its scratch.
     """
     def run(lo, hi):
-        _kernels.integrate_lanes(lo, hi, *args, _kernels.lane_scratch(n, n_terms), np.empty(n))
+        _lanes.integrate_lanes(lo, hi, *args, _lanes.lane_scratch(n, n_terms), np.empty(n))
 
-    _split_over_cores(k, _kernels.LANES, run)
+    _split_over_cores(k, _lanes.LANES, run)
 
 
 def _integrate_each(args, k, terms):
-    """:func:`bayespend.simulation._kernels.integrate` on each simulation of ``args`` (those of the lanes).
+    """:func:`bayespend.simulation._scalar.integrate` on each simulation of ``args`` (those of the lanes).
 
     One compiled kernel serves one simulation and a batch: a parallel
     kernel around it would be a second compilation of the whole right-hand
@@ -640,9 +640,9 @@ def _integrate_each(args, k, terms):
      max_step, angles, rates, status, n_rhs) = args
 
     def run(lo, hi):
-        mats, vecs = _kernels.scratch(n)
+        mats, vecs = _scalar.scratch(n)
         for i in range(lo, hi):
-            status[i], n_rhs[i], _ = _kernels.integrate(
+            status[i], n_rhs[i], _ = _scalar.integrate(
                 mus[i], n, terms, codes, slots, coefs[i], pars, acts, lags[i], kind, fpar, tab_t, tab_u,
                 breaks, times, t0, state0[i], max_step, angles[i], rates[i], mats, vecs)
 
