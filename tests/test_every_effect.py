@@ -11,9 +11,15 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.model._compiled import BUILTIN_TERMS
-from bayespend.simulation._lanes import LANE_TERMS
-from bayespend.simulation._terms import builtin_term
+from bayespend.model._compiled import joint_rel
+from bayespend.simulation._terms import (
+    LANE_CODES,
+    TERM_TABLE,
+    BuiltinTerm,
+    builtin_term,
+    check_table,
+    switching_rate,
+)
 from bayespend.model.extensions import EXTENSION_NAMES, get_effect
 from bayespend.model.torque_terms import BasisFactor, register_torque_term
 
@@ -82,23 +88,40 @@ def test_an_out_of_tree_torque_term_runs_alike_on_every_path(key, out_of_tree):
 
 
 def test_every_built_in_code_is_dispatched_to_its_own_term(out_of_tree):
-    # builtin_term(code, ...) is BUILTIN_TERMS[code](...): a term appended to
-    # the table without its branch gives NaN here, not another term's value.
+    # builtin_term and switching_rate are written from TERM_TABLE: code k is
+    # row k's term and row k's switching rule; a code past the table is NaN
+    # (a failed simulation), not another term's value.
     rng = np.random.default_rng(0)
     # Each term with the settings of an effect that uses it (the torque-basis
-    # term with an out-of-tree factor's).
+    # term with an out-of-tree factor's: a sign factor, which switches).
     settings = {}
     for name in EXTENSION_NAMES:
         effect = get_effect(name)
         if effect.kernel_term is not None:
             settings.setdefault(effect.kernel_term, np.array(effect.settings or [0.0], dtype=float))
-    assert set(settings) >= set(BUILTIN_TERMS), "a built-in term no effect uses"
-    for code, term in enumerate(BUILTIN_TERMS):
-        par = settings[term]
+    scalars = [row.scalar for row in TERM_TABLE]
+    assert set(settings) >= set(scalars), "a built-in term no effect uses"
+    for code, row in enumerate(TERM_TABLE):
+        par = settings[row.scalar]
         for _ in range(5):
-            y = rng.normal(0.0, 1.0, 6)
+            y = rng.normal(0.0, 1.0, 7)
             j, coef, t, drive = int(rng.integers(3)), float(rng.uniform(0.1, 1.0)), 1.3, 0.7
             got = builtin_term(code, t, y, 3, j, coef, par, drive)
-            assert got == term(t, y, 3, j, coef, par, drive), (code, term.__name__)
-    assert np.isnan(builtin_term(len(BUILTIN_TERMS), 1.3, y, 3, 0, 0.5, np.zeros(1), 0.7))
-    assert set(LANE_TERMS) <= set(BUILTIN_TERMS)
+            assert got == row.scalar(t, y, 3, j, coef, par, drive), (code, row.scalar.__name__)
+            rate = switching_rate(code, y, 3, j, par)
+            if row.switches_with == "joint_rate":
+                assert rate == joint_rel(y, 3, j)[1]
+            elif row.switches_with is None:
+                assert np.isnan(rate)
+    assert np.isnan(builtin_term(len(TERM_TABLE), 1.3, y, 3, 0, 0.5, np.zeros(1), 0.7))
+    assert np.isnan(switching_rate(len(TERM_TABLE), y, 3, 0, np.zeros(1)))
+    assert LANE_CODES == {k for k, row in enumerate(TERM_TABLE) if row.lane is not None}
+
+
+def test_a_table_row_the_dispatch_could_not_take_is_refused():
+    first = TERM_TABLE[0]
+    with pytest.raises(ValueError, match="switches_with must be one of"):
+        check_table(TERM_TABLE + (BuiltinTerm(lambda *args: 0.0, None, "sign_of_the_weather"),))
+    with pytest.raises(ValueError, match="has two rows"):
+        check_table(TERM_TABLE + (first,))
+    assert check_table(TERM_TABLE) is TERM_TABLE

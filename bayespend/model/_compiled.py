@@ -6,8 +6,9 @@ An extension term is a compiled function of signature :data:`TERM_SIGNATURE`,
 ``par`` and applied drive torque ``drive``, on the state ``y`` (angles, rates,
 lagged drive torque; ``2 n + 1`` entries).  :func:`term` compiles one; the
 public name of both is :mod:`bayespend.model.extensions`.  The built-in
-library's terms are here, with the codes of the drive kinds and of how a
-term acts, which :mod:`bayespend.model.forcing` and
+library's terms are here (the kernels' table of them is
+:data:`bayespend.simulation._terms.TERM_TABLE`), with the codes of the drive
+kinds and of how a term acts, which :mod:`bayespend.model.forcing` and
 :mod:`bayespend.model.extensions` hand to the kernels
 (:mod:`bayespend.simulation._scalar`, :mod:`bayespend.simulation._lanes`).
 """
@@ -122,12 +123,3 @@ def torque_basis_term(t, y, n, j, coef, par, drive):
         value *= _basis_factor(par, 5, y, n, drive)
     return value
 
-
-#: The built-in terms; code k of the kernels is BUILTIN_TERMS[k].  Each is
-#: dispatched by :func:`bayespend.simulation._terms.builtin_term`; those in its LANE_TERMS also by
-#: :func:`bayespend.simulation._lanes._lane_term`, and the batch runs the others (and a batch holding
-#: any of them) through the per-simulation kernel.  An entry added here and
-#: not to builtin_term makes every simulation with it fail (NaN torques,
-#: status "diverged"), never run as another term.
-BUILTIN_TERMS = (coulomb_friction_term, quadratic_drag_term, joint_stiffness_term,
-                 stribeck_friction_term, torque_bias_term, torque_basis_term)

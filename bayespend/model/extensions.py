@@ -560,57 +560,6 @@ def _nonzero(coefficient) -> bool:
     return bool(coefficient.any()) if isinstance(coefficient, np.ndarray) else coefficient != 0
 
 
-def kernel_layout(extensions: Sequence[Extensions]):
-    """Terms, coefficients and settings of a batch in the layout of the kernels.
-
-    Parameters
-    ----------
-    extensions : sequence of Extensions, length k
-        One per simulation; the batch shares its terms, the union of the
-        active ones.
-
-    Returns
-    -------
-    user_terms : tuple of compiled terms, or None
-        The active terms that are not built into the kernels.
-    codes : ndarray of int64, shape (n_terms,)
-        Per active term: its index in ``_compiled.BUILTIN_TERMS``, or
-        ``-1 - i`` for ``user_terms[i]``.
-    slots : ndarray of int64, shape (m, 2)
-        (term, placement) pairs with a non-zero coefficient in some simulation.
-    coefs : ndarray, shape (k, n_terms, n)
-    pars : ndarray, shape (n_terms, n_settings)
-    acts : ndarray of int64, shape (n_terms,)
-    """
-    n = extensions[0].n_links
-    # A batch often shares one record (no free coefficient): each distinct record once.
-    distinct = {id(ext): ext for ext in extensions}.values()
-    active = {e.name for ext in distinct for e in ext.active_terms()}
-    effects = [e for name, e in _REGISTRY.items() if name in active]
-    n_terms = max(1, len(effects))  # numba wants no zero-sized layouts
-    user_terms = []
-    codes = np.zeros(n_terms, dtype=np.int64)
-    coefs = np.zeros((len(extensions), n_terms, n))
-    pars = np.zeros((n_terms, max([1] + [len(e.settings) for e in effects])))
-    acts = np.zeros(n_terms, dtype=np.int64)
-    for r, e in enumerate(effects):
-        if e.kernel_term in _compiled.BUILTIN_TERMS:
-            codes[r] = _compiled.BUILTIN_TERMS.index(e.kernel_term)
-        else:
-            user_terms.append(e.kernel_term)
-            codes[r] = -len(user_terms)
-        # Extensions built before e was registered hold no entry for it: zero, defaults.
-        default = tuple(map(float, e.settings))
-        coefs[:, r] = [ext.coefficients.get(e.name, 0.0) for ext in extensions]
-        s = extensions[0].settings.get(e.name, default)
-        if any(ext.settings.get(e.name, default) != s for ext in extensions):
-            raise ValueError(f"settings of {e.name} must be the same for every simulation of a batch")
-        pars[r, :len(s)] = s
-        acts[r] = _compiled.ACTS_ON_JOINT if e.placed_on == "joint" else _compiled.ACTS_ON_LINK
-    slots = np.ascontiguousarray(np.argwhere(np.any(coefs != 0.0, axis=0)), dtype=np.int64)
-    return tuple(user_terms) or None, codes, slots, coefs, pars, acts
-
-
 def extension_parameters(n_links: int, effects=None) -> list[str]:
     """Names of the extension coefficients as parameters: ``"coulomb_friction[2]"``.
 

@@ -3,13 +3,14 @@
 numba keys a cached function on its own source file only (numba PRs 8396
 and 9563, to track other files, were not merged).  The kernels
 (:mod:`bayespend.simulation._scalar`, ``_lanes``) inline functions of each
-other's files, of ``_grid`` and ``_terms``, and the terms, drive kinds and
-codes of :mod:`bayespend.model._compiled`: an edit of one of those alone
-would leave the kernels' cached machine code running the old code,
-silently.  So the kernels' cache locator is numba's own (the one numba would
-pick: in-tree, ``NUMBA_CACHE_DIR`` or user-wide), with a source stamp that
-covers all those files.  :func:`register` installs it before the kernels are decorated.  The
-locator classes are numba's internals (numba 0.58 to 0.68 have them, as ``_CacheImpl`` or ``CacheImpl``): where a
+other's files, of ``_grid``, ``_terms`` and ``_lane_forms``, and the terms,
+drive kinds and codes of :mod:`bayespend.model._compiled`: an edit of one
+of those alone would leave the kernels' cached machine code running the old
+code, silently.  So the kernels' cache locator is numba's own (the one
+numba would pick: in-tree, ``NUMBA_CACHE_DIR`` or user-wide), with a source
+stamp that covers all those files.  :func:`register` installs it before
+the kernels are decorated.  The locator classes are numba's internals
+(numba 0.58 to 0.68 have them, as ``_CacheImpl`` or ``CacheImpl``): where a
 numba lacks them, :func:`register` says False and the kernels keep numba's
 own stamp.
 """
@@ -25,7 +26,8 @@ from ..model import _compiled
 
 _HERE = Path(__file__).resolve().parent
 #: The kernels' files: their compiled functions take the locator.
-KERNEL_FILES = tuple(_HERE / name for name in ("_grid.py", "_terms.py", "_scalar.py", "_lanes.py"))
+KERNEL_FILES = tuple(_HERE / name for name in
+                     ("_grid.py", "_lane_forms.py", "_terms.py", "_scalar.py", "_lanes.py"))
 #: The files the kernels inline from, their own and the model's terms: the stamp covers them all.
 STAMPED_FILES = KERNEL_FILES + (Path(_compiled.__file__).resolve(),)
 

@@ -17,47 +17,27 @@ import numpy as np
 from numba import njit
 
 from . import _cache
-from ._grid import (
-    RATE_LIMIT,
-    STATUS_DIVERGED,
-    STATUS_NOT_POSITIVE_DEFINITE,
-    STATUS_OK,
-    segment,
-    table_torque,
+from ._grid import RATE_LIMIT, STATUS_DIVERGED, STATUS_NOT_POSITIVE_DEFINITE, STATUS_OK, segment, table_torque
+from ._lane_forms import (
+    _CONTRACT,
+    LANES,
+    R_ALIVE,
+    R_DECAY,
+    R_DRIVE,
+    R_F1,
+    R_LAG,
+    R_MID_WEIGHT,
+    R_OK,
+    R_U0,
+    R_U_NEXT,
+    R_ZERO,
+    lane_rows,
 )
-from ..model._compiled import (
-    ACTS_ON_JOINT,
-    BASIS_CONST,
-    BASIS_COS,
-    BASIS_DRIVE,
-    BASIS_RATE,
-    BASIS_RATE_ABS,
-    BASIS_SIN,
-    BUILTIN_TERMS,
-    KIND_SAMPLED,
-    KIND_SINE,
-    KIND_SQUARE,
-    KIND_TABLE,
-    joint_stiffness_term,
-    quadratic_drag_term,
-    torque_basis_term,
-    torque_bias_term,
-)
+from ._terms import lane_term
+from ..model._compiled import ACTS_ON_JOINT, KIND_SAMPLED, KIND_SINE, KIND_SQUARE, KIND_TABLE
 
 # Before any kernel is decorated: their cache is keyed on the files they inline too.
 _cache.register()
-
-#: The built-in terms :func:`_lane_term` computes lane-wise; a batch holding
-#: any other runs through the per-simulation kernel.
-LANE_TERMS = (quadratic_drag_term, joint_stiffness_term, torque_bias_term, torque_basis_term)
-#: Their codes.
-LANE_CODES = frozenset(BUILTIN_TERMS.index(t) for t in LANE_TERMS)
-
-#: Simulations the batch kernel advances together, one per lane of its arrays.
-LANES = 8
-
-# Fused multiply-adds only: a rounding fewer, never a NaN or an infinity lost.
-_CONTRACT = {"contract"}
 
 #: Largest |x| _sincos reduces exactly: the quadrant count stays below 2**20,
 #: so its products with the 33-bit parts of pi/2 are exact.  Beyond it (or for
@@ -157,49 +137,13 @@ def lane_sincos(x, s, c, alive):
         _sincos_outside(x, s, c, alive)
 
 
-# Rows of the lane scratch whose place does not depend on n: the drive torque
-# the terms see, the lag, its decay and mid-step weight over a step, its
-# offset from the particular solution at the step's start, the lagged torque
-# of the next stage, the positive-definiteness flag of the step (1 or 0), the
-# live lanes (1 or 0), zeros (the frame's angle and rate), and two rows of
-# intermediate values.
-(_R_DRIVE, _R_LAG, _R_DECAY, _R_MID_WEIGHT, _R_U0, _R_U_NEXT, _R_OK, _R_ALIVE, _R_ZERO, _R_F1,
- _R_F2) = range(11)
 # What the bookkeeping after a stage of RK4 does (_lane_tail3).
 _FIRST_STAGE, _INNER_STAGE, _LAST_STAGE = 0, 1, 2
 
 
-@njit(cache=True, _nrt=False)
-def _lane_rows(n):
-    """First rows of the blocks of the lane scratch that depend on n.
-
-    Returns ``(y, stage, deriv, acc, sin, cos, tau, link, par, q, a, coef,
-    total)``: the state, the stage's input and its derivative (2 n + 1 rows
-    each), the running sum ``k1 + 2 k2 + 2 k3`` of RK4, sin and cos of the
-    stage's angles, the joint torques and link forces, mu in its order (B, N
-    by rows of the upper triangle, Mg, c), the general-n solve's
-    right-hand side and matrix, and the first row of the term coefficients
-    (n rows per term).
-    """
-    size = 2 * n + 1
-    y = _R_F2 + 1
-    stage = y + size
-    deriv = stage + size
-    acc = deriv + size
-    sin = acc + size
-    cos = sin + n
-    tau = cos + n
-    link = tau + n
-    par = link + n
-    q = par + (n * n + 5 * n) // 2
-    a = q + n
-    coef = a + n * n
-    return y, stage, deriv, acc, sin, cos, tau, link, par, q, a, coef
-
-
 def lane_scratch(n, n_terms):
     """Scratch array (rows, :data:`LANES`) of :func:`integrate_lanes`."""
-    return np.empty((_lane_rows(n)[11] + n_terms * n, LANES))
+    return np.empty((lane_rows(n)[11] + n_terms * n, LANES))
 
 
 @njit(cache=True, _nrt=False)
@@ -216,9 +160,9 @@ def _lane_forces(W, n, kind, command, drive_joint, tt):
     the stage's time, the same in every lane.
     """
     lanes = W.shape[1]
-    _, stage, deriv, _, _, _, tau, link, par, _, _, _ = _lane_rows(n)
+    _, stage, deriv, _, _, _, tau, link, par, _, _, _ = lane_rows(n)
     damping = par + (n * n + 3 * n) // 2
-    u, lag, drive, du = W[stage + 2 * n], W[_R_LAG], W[_R_DRIVE], W[deriv + 2 * n]
+    u, lag, drive, du = W[stage + 2 * n], W[R_LAG], W[R_DRIVE], W[deriv + 2 * n]
     for l in range(lanes):
         lagged = lag[l] > 0.0
         drive[l] = u[l] if lagged else command
@@ -227,7 +171,7 @@ def _lane_forces(W, n, kind, command, drive_joint, tt):
     for j in range(n):
         tj, cj, lj = W[tau + j], W[damping + j], W[link + j]
         # The joint's relative rate; joint 1's is against the frame (the zero row).
-        outer, inner = W[stage + n + j], W[stage + n + j - 1 if j > 0 else _R_ZERO]
+        outer, inner = W[stage + n + j], W[stage + n + j - 1 if j > 0 else R_ZERO]
         for l in range(lanes):
             tj[l] = -cj[l] * (outer[l] - inner[l])
             lj[l] = 0.0
@@ -244,83 +188,6 @@ def _lane_forces(W, n, kind, command, drive_joint, tt):
             drive[l] = t0[l] + c0[l] * rate0[l]
 
 
-@njit(cache=True, _nrt=False)
-def _link_row(base, a):
-    """Row of 1-based link ``a`` in the block starting at ``base``; the zero row for the frame."""
-    return base + a - 1 if a > 0 else _R_ZERO
-
-
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
-def _lane_basis_factor(W, stage, n, par, k, out):
-    """:func:`_basis_factor` for every lane, into the row ``out`` (not a sign or Stribeck factor)."""
-    lanes = W.shape[1]
-    kind = int(par[k])
-    a, b = int(par[k + 1]), int(par[k + 2])
-    xa, xb = W[_link_row(stage, a)], W[_link_row(stage, b)]
-    va, vb = W[_link_row(stage + n, a)], W[_link_row(stage + n, b)]
-    if kind == BASIS_CONST:
-        for l in range(lanes):
-            out[l] = 1.0
-    elif kind == BASIS_DRIVE:
-        drive = W[_R_DRIVE]
-        for l in range(lanes):
-            out[l] = drive[l]
-    elif kind == BASIS_RATE:
-        for l in range(lanes):
-            out[l] = va[l] - vb[l]
-    elif kind == BASIS_RATE_ABS:
-        for l in range(lanes):
-            v = va[l] - vb[l]
-            out[l] = v * abs(v)
-    elif kind == BASIS_SIN:
-        harmonic = par[k + 3]
-        for l in range(lanes):
-            out[l] = math.sin(harmonic * (xa[l] - xb[l]))
-    elif kind == BASIS_COS:
-        harmonic = par[k + 3]
-        for l in range(lanes):
-            out[l] = math.cos(harmonic * (xa[l] - xb[l]))
-
-
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
-def _lane_term(W, n, code, j, coef, par, target):
-    """Add ``BUILTIN_TERMS[code]`` at placement j to the row ``target`` of every lane.
-
-    Not the terms that switch with the sign of a rate (:func:`switching_rate`).
-    A lane whose coefficient is zero keeps its value, as :func:`bayespend.simulation._scalar._forces` skips it.
-    """
-    lanes = W.shape[1]
-    stage = _lane_rows(n)[1]
-    value = W[_R_F1]
-    # The joint's relative angle (joint 1's against the frame); the link's rate.
-    x_out, x_in = W[stage + j], W[stage + j - 1 if j > 0 else _R_ZERO]
-    v_out = W[stage + n + j]
-    if code == 1:
-        for l in range(lanes):
-            value[l] = -coef[l] * v_out[l] * abs(v_out[l])
-    elif code == 2:
-        for l in range(lanes):
-            value[l] = -coef[l] * (x_out[l] - x_in[l])
-    elif code == 4:
-        for l in range(lanes):
-            value[l] = coef[l]
-    elif code == 5:
-        _lane_basis_factor(W, stage, n, par, 0, value)
-        for l in range(lanes):
-            value[l] = coef[l] * value[l]
-        if par.shape[0] >= 10:
-            second = W[_R_F2]
-            _lane_basis_factor(W, stage, n, par, 5, second)
-            for l in range(lanes):
-                value[l] *= second[l]
-    else:
-        # Not in LANE_CODES, which simulate_batch routes elsewhere: a failure, never another term.
-        for l in range(lanes):
-            value[l] = math.nan
-    for l in range(lanes):
-        target[l] = target[l] + value[l] if coef[l] != 0.0 else target[l]
-
-
 @njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
 def _lane_head3(w, kind, command, drive_joint, tt):
     """First half of a stage of three links, in one loop at fixed offsets.
@@ -330,7 +197,7 @@ def _lane_head3(w, kind, command, drive_joint, tt):
     beyond :data:`SINCOS_LIMIT` (whose sin and cos the caller then mends).
     ``w`` is the lane scratch flattened.
     """
-    _, stage, deriv, _, sin, cos, tau, link, par, _, _, _ = _lane_rows(3)
+    _, stage, deriv, _, sin, cos, tau, link, par, _, _, _ = lane_rows(3)
     tabulated = kind == KIND_TABLE or kind == KIND_SAMPLED
     # What each joint adds to its damping torque: its tabulated torque, or the drive.
     drive1 = not tabulated and drive_joint == 0
@@ -339,7 +206,7 @@ def _lane_head3(w, kind, command, drive_joint, tt):
     add1, add2, add3 = (tt[0], tt[1], tt[2]) if tabulated else (0.0, 0.0, 0.0)
     bad = False
     for l in range(LANES):
-        live = w[_R_ALIVE * LANES + l] != 0.0
+        live = w[R_ALIVE * LANES + l] != 0.0
         for i in range(3):
             x = w[(stage + i) * LANES + l]
             inside = abs(x) <= SINCOS_LIMIT
@@ -349,7 +216,7 @@ def _lane_head3(w, kind, command, drive_joint, tt):
             w[(cos + i) * LANES + l] = ci
             bad |= (not inside) & live
         u = w[(stage + 6) * LANES + l]
-        lag = w[_R_LAG * LANES + l]
+        lag = w[R_LAG * LANES + l]
         lagged = lag > 0.0
         applied = u if lagged else command
         w[(deriv + 6) * LANES + l] = (command - u) / lag if lagged else 0.0
@@ -369,14 +236,14 @@ def _lane_head3(w, kind, command, drive_joint, tt):
         w[link * LANES + l] = 0.0
         w[(link + 1) * LANES + l] = 0.0
         w[(link + 2) * LANES + l] = 0.0
-        w[_R_DRIVE * LANES + l] = t1 + c1 * o1 if tabulated else applied
+        w[R_DRIVE * LANES + l] = t1 + c1 * o1 if tabulated else applied
     return bad
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _lane_accelerations3(w, l):
     """:func:`bayespend.simulation._scalar._accelerations3` for lane l of the flat scratch: (accelerations, positive definite)."""
-    _, stage, _, _, sin, cos, tau, link, par, _, _, _ = _lane_rows(3)
+    _, stage, _, _, sin, cos, tau, link, par, _, _, _ = lane_rows(3)
     s1, c1 = w[sin * LANES + l], w[cos * LANES + l]
     s2, c2 = w[(sin + 1) * LANES + l], w[(cos + 1) * LANES + l]
     s3, c3 = w[(sin + 2) * LANES + l], w[(cos + 2) * LANES + l]
@@ -423,32 +290,32 @@ def _lane_tail3(w, mode, h):
     torque of a lane with a lag comes from its row instead.  ``w`` is the
     lane scratch flattened.
     """
-    y, stage, deriv, acc, _, _, _, _, _, _, _, _ = _lane_rows(3)
+    y, stage, deriv, acc, _, _, _, _, _, _, _, _ = lane_rows(3)
     if mode == _LAST_STAGE:
         h6 = h / 6.0
         for l in range(LANES):
             d3, d4, d5, positive = _lane_accelerations3(w, l)
-            w[_R_OK * LANES + l] = w[_R_OK * LANES + l] if positive else 0.0
+            w[R_OK * LANES + l] = w[R_OK * LANES + l] if positive else 0.0
             d = (w[(stage + 3) * LANES + l], w[(stage + 4) * LANES + l], w[(stage + 5) * LANES + l],
                  d3, d4, d5, w[(deriv + 6) * LANES + l])
             for i in range(7):
                 yi = w[(y + i) * LANES + l] + h6 * (w[(acc + i) * LANES + l] + d[i])
                 if i == 6:
-                    yi = w[_R_U_NEXT * LANES + l] if w[_R_LAG * LANES + l] > 0.0 else yi
+                    yi = w[R_U_NEXT * LANES + l] if w[R_LAG * LANES + l] > 0.0 else yi
                 w[(y + i) * LANES + l] = yi
                 w[(stage + i) * LANES + l] = yi
         return
     first = mode == _FIRST_STAGE
     for l in range(LANES):
         d3, d4, d5, positive = _lane_accelerations3(w, l)
-        w[_R_OK * LANES + l] = w[_R_OK * LANES + l] if positive else 0.0
+        w[R_OK * LANES + l] = w[R_OK * LANES + l] if positive else 0.0
         d = (w[(stage + 3) * LANES + l], w[(stage + 4) * LANES + l], w[(stage + 5) * LANES + l],
              d3, d4, d5, w[(deriv + 6) * LANES + l])
         for i in range(7):
             w[(acc + i) * LANES + l] = d[i] if first else w[(acc + i) * LANES + l] + 2.0 * d[i]
             si = w[(y + i) * LANES + l] + h * d[i]
             if i == 6:
-                si = w[_R_U_NEXT * LANES + l] if w[_R_LAG * LANES + l] > 0.0 else si
+                si = w[R_U_NEXT * LANES + l] if w[R_LAG * LANES + l] > 0.0 else si
             w[(stage + i) * LANES + l] = si
 
 
@@ -461,8 +328,8 @@ def _lane_accelerations(W, n):
     positive definite gets NaN where the scalar kernel would stop.
     """
     lanes = W.shape[1]
-    _, stage, deriv, _, sin, cos, tau, link, par, q, a, _ = _lane_rows(n)
-    ok, tmp = W[_R_OK], W[_R_F1]
+    _, stage, deriv, _, sin, cos, tau, link, par, q, a, _ = lane_rows(n)
+    ok, tmp = W[R_OK], W[R_F1]
     mg = par + (n * n + n) // 2
     for i in range(n):
         qi, ti, li, mi, si = W[q + i], W[tau + i], W[link + i], W[mg + i], W[sin + i]
@@ -535,11 +402,11 @@ def _lane_accelerations(W, n):
 def _lane_tail(W, n, mode, h):
     """RK4's bookkeeping after a stage, for any n: :func:`_lane_tail3` without the accelerations."""
     size = 2 * n + 1
-    y, stage, deriv, acc, _, _, _, _, _, _, _, _ = _lane_rows(n)
+    y, stage, deriv, acc, _, _, _, _, _, _, _, _ = lane_rows(n)
     lanes = W.shape[1]
     yv, sv = W[y:y + size].reshape(size * lanes), W[stage:stage + size].reshape(size * lanes)
     dv, av = W[deriv:deriv + size].reshape(size * lanes), W[acc:acc + size].reshape(size * lanes)
-    uy, us, lag, u_next = W[y + 2 * n], W[stage + 2 * n], W[_R_LAG], W[_R_U_NEXT]
+    uy, us, lag, u_next = W[y + 2 * n], W[stage + 2 * n], W[R_LAG], W[R_U_NEXT]
     if mode == _LAST_STAGE:
         h6 = h / 6.0
         for e in range(size * lanes):
@@ -567,10 +434,10 @@ def _lane_stage(W, w, n, t, mode, h, codes, slots, pars, acts, kind, fpar, level
 
     ``w`` is ``W`` flattened; ``mode`` and ``h`` as in :func:`_lane_tail3`
     (inlined: it is called once, in a loop).  A lane whose mass matrix
-    is not positive definite gets a zero in the ``_R_OK`` row.  ``tt`` (n,)
+    is not positive definite gets a zero in the ``R_OK`` row.  ``tt`` (n,)
     is scratch for the tabulated torques.
     """
-    _, stage, _, _, sin, cos, tau, link, _, _, _, coef = _lane_rows(n)
+    _, stage, _, _, sin, cos, tau, link, _, _, _, coef = lane_rows(n)
     # The drive's command and the tabulated torques are the same in every lane.
     command = 0.0
     if kind == KIND_SQUARE:
@@ -583,15 +450,15 @@ def _lane_stage(W, w, n, t, mode, h, codes, slots, pars, acts, kind, fpar, level
     if n == 3:
         if _lane_head3(w, kind, command, int(fpar[3]), tt):
             for i in range(3):
-                _sincos_outside(W[stage + i], W[sin + i], W[cos + i], W[_R_ALIVE])
+                _sincos_outside(W[stage + i], W[sin + i], W[cos + i], W[R_ALIVE])
     else:
         for i in range(n):
-            lane_sincos(W[stage + i], W[sin + i], W[cos + i], W[_R_ALIVE])
+            lane_sincos(W[stage + i], W[sin + i], W[cos + i], W[R_ALIVE])
         _lane_forces(W, n, kind, command, int(fpar[3]), tt)
     for s in range(slots.shape[0]):
         r, j = slots[s, 0], slots[s, 1]
         target = W[(tau if acts[r] == ACTS_ON_JOINT else link) + j]
-        _lane_term(W, n, codes[r], j, W[coef + r * n + j], pars[r], target)
+        lane_term(W, n, codes[r], j, W[coef + r * n + j], pars[r], target)
     if n == 3:
         _lane_tail3(w, mode, h)
     else:
@@ -603,7 +470,7 @@ def _lane_stage(W, w, n, t, mode, h, codes, slots, pars, acts, kind, fpar, level
 def _lane_lag_next(W, t, kind, fpar, level, weight_row):
     """The lagged torque at the next stage, time t: ``p(t) + u0 weight`` (:func:`bayespend.simulation._grid.lag_particular`)."""
     lanes = W.shape[1]
-    u_next, lag, u0, weight = W[_R_U_NEXT], W[_R_LAG], W[_R_U0], W[weight_row]
+    u_next, lag, u0, weight = W[R_U_NEXT], W[R_LAG], W[R_U0], W[weight_row]
     if kind == KIND_SQUARE:
         for l in range(lanes):
             u_next[l] = level + u0[l] * weight[l]
@@ -620,7 +487,7 @@ def _lane_lag_next(W, t, kind, fpar, level, weight_row):
 def _lane_lag_start(W, n, t, kind, fpar, level):
     """``u0 = u - p(t)`` at the start of a step (:func:`bayespend.simulation._grid.lag_particular`)."""
     lanes = W.shape[1]
-    u0, lag, u = W[_R_U0], W[_R_LAG], W[_lane_rows(n)[0] + 2 * n]
+    u0, lag, u = W[R_U0], W[R_LAG], W[lane_rows(n)[0] + 2 * n]
     if kind == KIND_SQUARE:
         for l in range(lanes):
             u0[l] = u[l] - level
@@ -638,8 +505,8 @@ def _lane_fail(W, n, l, code, lane, n_done, status, n_rhs):
     """Stop lane l: record its status and evaluations; its state is NaN from now on."""
     status[lane] = code
     n_rhs[lane] = n_done
-    W[_R_ALIVE, l] = 0.0
-    y, stage = _lane_rows(n)[:2]
+    W[R_ALIVE, l] = 0.0
+    y, stage = lane_rows(n)[:2]
     for i in range(2 * n + 1):
         W[y + i, l] = math.nan
         W[stage + i, l] = math.nan
@@ -666,7 +533,7 @@ def integrate_lanes(lo, hi, mus, n, codes, slots, coefs, pars, acts, lags, kind,
     released, so threads may run disjoint ranges of one batch.
     """
     size = 2 * n + 1
-    y, stage, _, _, _, _, _, _, par, _, _, coef = _lane_rows(n)
+    y, stage, _, _, _, _, _, _, par, _, _, coef = lane_rows(n)
     w = W.reshape(W.size)
     for first in range(lo, hi, LANES):
         last = min(hi, first + LANES)
@@ -686,13 +553,13 @@ def integrate_lanes(lo, hi, mus, n, codes, slots, coefs, pars, acts, lags, kind,
             for r in range(coefs.shape[1]):
                 for j in range(n):
                     W[coef + r * n + j, l] = coefs[m, r, j]
-            W[_R_LAG, l] = lags[m]
-            W[_R_ALIVE, l] = 1.0 if live else 0.0
+            W[R_LAG, l] = lags[m]
+            W[R_ALIVE, l] = 1.0 if live else 0.0
             exact_lag |= live and lags[m] > 0.0
         # As in integrate: the lagged torque of a square or sine drive is written
         # into the stages, not integrated.
         exact_lag &= kind == KIND_SQUARE or kind == KIND_SINE
-        lag, ok, alive = W[_R_LAG], W[_R_OK], W[_R_ALIVE]
+        lag, ok, alive = W[R_LAG], W[R_OK], W[R_ALIVE]
         n_done = 0
         b = 0
         t = t0
@@ -710,17 +577,17 @@ def integrate_lanes(lo, hi, mus, n, codes, slots, coefs, pars, acts, lags, kind,
                         if lag[l] > 0.0:
                             x = h / lag[l]
                             decay = math.exp(-x)
-                            W[_R_DECAY, l] = decay
-                            W[_R_MID_WEIGHT, l] = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
+                            W[R_DECAY, l] = decay
+                            W[R_MID_WEIGHT, l] = (-6.0 * math.expm1(-x) / x - 1.0 - decay) / 4.0
                 for step in range(n_sub):
                     ts = t_seg + step * h
                     if exact_lag:
                         _lane_lag_start(W, n, ts, kind, fpar, level)
-                        _lane_lag_next(W, ts + 0.5 * h, kind, fpar, level, _R_MID_WEIGHT)
+                        _lane_lag_next(W, ts + 0.5 * h, kind, fpar, level, R_MID_WEIGHT)
                     ok[:] = 1.0
                     for q in range(4):
                         if q == 2 and exact_lag:
-                            _lane_lag_next(W, ts + h, kind, fpar, level, _R_DECAY)
+                            _lane_lag_next(W, ts + h, kind, fpar, level, R_DECAY)
                         # The stages' times and weights of integrate; the mode a variable, not a
                         # constant, so that one compilation serves all four.
                         t_q = ts if q == 0 else (ts + h if q == 3 else ts + 0.5 * h)

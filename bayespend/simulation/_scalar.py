@@ -13,7 +13,7 @@ Model extensions that add torques or forces (docs/design.md §4) enter as
 *terms*: compiled functions of signature
 :data:`bayespend.model._compiled.TERM_SIGNATURE`, defined with the model.
 The terms of the built-in library are listed in
-:data:`bayespend.model._compiled.BUILTIN_TERMS` and called directly (inlined);
+:data:`bayespend.simulation._terms.TERM_TABLE` and called directly (inlined);
 a term defined outside the package (a test's toy extension) is passed in a
 tuple of first-class functions, so it runs on the fast path without touching
 this module.  That tuple is None when there are none: typing a tuple of
@@ -289,7 +289,7 @@ def integrate(mu, n, terms, codes, slots, coefs, pars, acts, lag, kind, fpar, ta
               y0, max_step, angles, rates, mats, vecs):
     """Integrate one trajectory, writing ``angles`` and ``rates`` (n_times, n).
 
-    Term r of the active extensions is ``BUILTIN_TERMS[codes[r]]`` for
+    Term r of the active extensions is row ``codes[r]`` of ``TERM_TABLE`` for
     ``codes[r] >= 0``, else ``terms[-codes[r] - 1]`` (``terms`` a tuple of
     out-of-tree terms, or None); ``slots`` (m, 2) are the (term, placement)
     pairs to evaluate, ``coefs`` (n_terms, n) the coefficients per

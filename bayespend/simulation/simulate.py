@@ -24,7 +24,8 @@ import numba
 import numpy as np
 
 from . import _grid, _lanes, _scalar, _terms
-from ..model.extensions import Extensions, kernel_layout
+from ._terms import kernel_layout
+from ..model.extensions import Extensions
 from ..model.forcing import (
     Forcing,
     NoForcing,
@@ -414,7 +415,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
     switches with the sign of a rate (Coulomb and Stribeck friction, a
     torque term with a sign or Stribeck factor), since the fast path
     sub-steps each simulation where that rate reverses, or has no lane form
-    (not in :data:`bayespend.simulation._lanes.LANE_TERMS`).
+    (no lane form in :data:`bayespend.simulation._terms.TERM_TABLE`).
 
     Parameters
     ----------
@@ -486,7 +487,7 @@ def simulate_batch(mus, forcing=None, times=None, *, y0=None, t0=None, extension
         status[0], n_rhs[0], _ = _scalar.integrate(
             mus[0], n, terms, codes, slots, coefs[0], pars, acts, lags[0], kind, fpar, tab_t, tab_u, breaks,
             times, t0, state0[0], max_step, angles[0], rates[0], *_scalar.scratch(n))
-    elif (terms is None and {int(codes[r]) for r in slots[:, 0]} <= _lanes.LANE_CODES
+    elif (terms is None and {int(codes[r]) for r in slots[:, 0]} <= _terms.LANE_CODES
           and not _terms.has_switches(codes, slots, pars, n, state0[0])):
         _integrate_lanes(args, k, n, coefs.shape[1])
     else:
