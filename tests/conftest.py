@@ -16,6 +16,8 @@ import pytest
 import bayespend as bp
 from bayespend.simulation.simulate import set_batch_threads
 
+import reference
+
 # One core per test worker: pytest-xdist runs a worker per core already, and
 # a batch kernel's second thread would only contend with the other worker.
 if os.environ.get("PYTEST_XDIST_WORKER"):
@@ -61,9 +63,6 @@ def _remember_references(folder):
 if os.environ.get(REFERENCE_CACHE_VARIABLE):
     _remember_references(Path(os.environ[REFERENCE_CACHE_VARIABLE]))
 
-#: The reference study's square drive: q = 2 N m on joint 1, initial phase 0.163 rad.
-REFERENCE_Q = 2.0
-REFERENCE_PHASE = 0.163
 
 
 def _read_only(record):
@@ -85,9 +84,7 @@ def reference_mu():
 @pytest.fixture(scope="session")
 def reference_drive():
     """``reference_drive(freq)``: the reference study's SquareWave at ``freq`` (Hz)."""
-    def drive(freq):
-        return bp.SquareWave(REFERENCE_Q, freq, REFERENCE_PHASE)
-    return drive
+    return reference.reference_drive
 
 
 @pytest.fixture(scope="session")

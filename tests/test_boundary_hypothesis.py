@@ -24,6 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.inference.likelihood import Experiment, LogPosterior
 
 #: Values a parameter can take here: near the reference, every sign and
@@ -130,7 +131,7 @@ def test_simulate_refuses_or_reports_what_it_did(mu, forcing, times, y0):
 @pytest.fixture(scope="module")
 def short_record():
     times = np.arange(101) * 0.01
-    return bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+    return bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.4), times,
                                noise_sd=np.deg2rad(0.2), seed=1)
 
 
@@ -157,7 +158,7 @@ def test_the_log_posterior_is_a_number_or_minus_infinity(short_record, forcing, 
 @settings(max_examples=25, deadline=20000,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(start=st.one_of(PHYSICAL, one_bad()),
-       forcing=st.one_of(st.just(bp.SquareWave(2.0, 0.4, 0.163)), forcings()))
+       forcing=st.one_of(st.just(reference_drive(0.4)), forcings()))
 def test_a_fit_refuses_or_says_how_it_ended(short_record, start, forcing):
     # The record's own drive in about half the cases, so that some fits
     # converge (about 10 in 25 here) and their F is checked too.

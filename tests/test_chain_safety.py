@@ -279,9 +279,10 @@ def test_two_sample_runs_into_one_folder_one_refuses_the_other_finishes(tmp_path
     import dataclasses
 
     import bayespend as bp
+    from reference import reference_drive
 
     times = np.arange(301) * 0.01
-    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+    record = bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.4), times,
                                  noise_sd=np.deg2rad(0.2), seed=0)
     bp.write_record(tmp_path / "rec.csv", dataclasses.replace(record, metadata={}))
     command = [sys.executable, "-m", "bayespend", "sample", "rec.csv", "--forcing", "square",

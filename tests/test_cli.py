@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.app.cli import main
 
 
@@ -33,7 +34,7 @@ def test_simulate_writes_the_reference_experiment(tmp_path, capsys):
     code, stdout, _ = run_cli(capsys, "simulate", "--t-end", 20, "--out", out, "--plot", plot)
     assert code == 0 and "10001" not in stdout and "2001 samples" in stdout
     record = bp.read_record(out)
-    expected = bp.simulate(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), record.times)
+    expected = bp.simulate(bp.PAPER_PARAMS, reference_drive(0.4), record.times)
     np.testing.assert_array_equal(record.angles, expected.angles)
     np.testing.assert_array_equal(record.rates, expected.rates)  # noise-free: rates written
     assert json.loads(record.metadata["forcing"]) == {

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.analysis.discrepancy import diagnose
 from bayespend.model.extensions import extension_parameters
 from bayespend.model.torque_terms import BasisFactor, register_torque_term
@@ -143,7 +144,7 @@ def test_a_torque_basis_term_simulates_alike_on_both_paths():
     assert product.name == "torque_term_drive_x_cos1_psi1"
     assert register_torque_term(BasisFactor("sin", 3, 2, 6)) is detent  # idempotent
     times = np.arange(0, 10.001, 0.01)
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     ext = {detent.name: [0, 0, -0.05], product.name: [0, 0.05, 0], rate.name: [0.01, 0, 0]}
     fast = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, max_step=GENERATOR_STEP)
     scipy = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, backend="scipy")
@@ -158,7 +159,7 @@ def test_a_torque_basis_term_simulates_alike_on_both_paths():
 def test_a_stribeck_basis_term_is_the_stribeck_friction():
     term = register_torque_term(BasisFactor("stribeck", 2, 1))
     times = np.arange(0, 5.001, 0.01)
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     basis = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={term.name: [0, -0.03, 0]})
     library = bp.simulate(bp.PAPER_PARAMS, drive, times,
                           extensions={"stribeck_friction": [0, 0.03, 0]})
@@ -169,7 +170,7 @@ def test_a_stribeck_basis_term_is_the_stribeck_friction():
 
 def test_a_clock_offset_of_the_drive_is_its_phase_shift():
     times = np.arange(0, 10.001, 0.01)
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     dt = 0.05
     delayed = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={"forcing_delay": dt})
     shifted = bp.simulate(bp.PAPER_PARAMS, drive, times,

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.data.record import Record, RecordError, write_record
 from bayespend.data.record_reader import DegreesWarning, read_record
 
@@ -232,7 +233,7 @@ def test_a_time_column_in_milliseconds_is_said_across_rates_and_drives(tmp_path)
         said += 1
         slow = float(rng.uniform(0.5, 2.0))  # a true slow rate, Hz
         coarse = np.arange(int(20 * slow) + 1) / slow
-        record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), coarse,
+        record = bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.4), coarse,
                                      noise_sd=np.deg2rad(0.1), seed=case)
         bp.write_record(tmp_path / "slow.csv", record)
         with warnings.catch_warnings():
@@ -413,7 +414,7 @@ def test_select_keeps_a_stretch_of_every_column():
 def test_forcing_from_record_reads_columns_then_metadata():
     times = np.arange(11) * 0.1
     angles = np.zeros((11, 3))
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     said = bp.Record(times=times, angles=angles, metadata={"forcing": json.dumps(drive.to_dict())})
     assert bp.forcing_from_record(said).to_dict() == drive.to_dict()
     assert isinstance(bp.forcing_from_record(
@@ -441,7 +442,7 @@ def test_a_damaged_torque_is_refused_in_a_file_and_in_code(tmp_path):
     # Once read as it was: a tau column with 1e300 in one row, then a fit
     # that failed with a hint about chaos.
     times = np.arange(301) * 0.01
-    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+    record = bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.4), times,
                                  noise_sd=1e-3, seed=0)
     torques = np.zeros((times.size, 3))
     torques[:, 0] = 2.0 * np.sign(np.sin(2 * np.pi * 0.4 * times + 0.163))

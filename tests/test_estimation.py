@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.inference.fit import fit
 from bayespend.inference.likelihood import Experiment, LogPosterior
 from bayespend.sampling.posterior import loo, summary
 from bayespend.sampling.sample import ShortChainWarning
 from bayespend.sampling.workflow import inference_data, sample_from_fit
 
-DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+DRIVE = reference_drive(0.4)
 NOISE = np.deg2rad(0.2)
 
 

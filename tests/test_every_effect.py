@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.model._compiled import joint_rel
 from bayespend.simulation._terms import (
     LANE_CODES,
@@ -26,7 +27,7 @@ from bayespend.model.torque_terms import BasisFactor, register_torque_term
 from rounding import lane_bounds
 
 TIMES = np.arange(301) * 0.01
-DRIVE = bp.SquareWave(2.0, 0.6, 0.163)
+DRIVE = reference_drive(0.6)
 Y0 = np.array([0.1, -0.1, 0.2, 0.0, 0.0, 0.0])
 #: Coefficients of each case, in secant steps (the score test's unit of the
 #: effect): large enough to move the angles 0.2-15 deg in 3 s, far above

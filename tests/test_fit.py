@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.inference.fit import fit
 from bayespend.inference.laplace import laplace_covariance, sensitivities
 from bayespend.inference.likelihood import Experiment, LogPosterior
 
-DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+DRIVE = reference_drive(0.4)
 NOISE = np.deg2rad(0.2)
 
 
@@ -155,7 +156,7 @@ def test_strongly_correlated_noise_gets_its_ar1_within_the_prior():
     # correlation time at 0.01 s): the estimate must be the likelihood's, not
     # a clipped moment estimate, and the Laplace sds finite.
     times = np.arange(2001) * 0.01
-    drive = bp.SquareWave(2.0, 0.4, 0.163)
+    drive = reference_drive(0.4)
     clean = bp.simulate(bp.PAPER_PARAMS, drive, times).angles
     rng = np.random.default_rng(5)
     rho, sd = 0.998, np.deg2rad(0.2)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 
 from cli_runner import run_bayespend as cli
 
@@ -50,7 +51,7 @@ def place(tmp_path_factory):
     """A folder with a 3 s record (forcing metadata in JSON) and variants of it."""
     folder = tmp_path_factory.mktemp("hostile")
     times = np.arange(301) * 0.01
-    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+    record = bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.4), times,
                                  noise_sd=np.deg2rad(0.2), seed=1)
     bp.write_record(folder / "rec.csv", record)
     plain = dataclasses.replace(record, metadata={})

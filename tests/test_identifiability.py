@@ -24,6 +24,7 @@ import pytest
 from scipy.stats import norm
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.analysis import identifiability as bi
 from bayespend.inference.fit import fit
 from bayespend.inference.laplace import fisher_information
@@ -31,7 +32,7 @@ from bayespend.inference.likelihood import Experiment, LogPosterior
 from bayespend.sampling.posterior import hdi
 from bayespend.model.priors import LogNormal, LogUniform, Normal
 
-DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+DRIVE = reference_drive(0.4)
 NOISE = np.deg2rad(0.2)
 MU_NAMES = list(bp.PARAM_NAMES)
 #: Prior variance of log x under the default log-uniform prior (a factor 10 either side).

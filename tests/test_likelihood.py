@@ -5,13 +5,14 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.inference.likelihood import Experiment, LogPosterior, state_from_record
 from bayespend.model.priors import LogUniform, Normal, Uniform
 
 from rounding import lane_bounds, log_likelihood_bound
 
 TIMES = np.arange(1001) * 0.01
-DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+DRIVE = reference_drive(0.4)
 NOISE = np.deg2rad(0.2)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.model.extensions import term
 from bayespend.model.extensions import (EXTENSION_NAMES, Effect, extension_parameters, get_effect,
                                   register, unregister)
@@ -41,7 +42,7 @@ def test_a_toy_extension_simulates_on_both_paths_and_changes_the_motion(toy):
     assert "toy_detent" in EXTENSION_NAMES
     assert "toy_detent[2]" in extension_parameters(3)
     times = np.arange(0, 10.001, 0.01)
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     ext = {"toy_detent": [0.0, 0.3, 0.0]}
     fast = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, max_step=0.0025)
     scipy = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, backend="scipy")
@@ -55,7 +56,7 @@ def test_a_toy_extension_simulates_on_both_paths_and_changes_the_motion(toy):
 
 def test_a_toy_extension_is_fitted_as_a_free_coefficient(toy):
     times = np.arange(0, 8.001, 0.01)
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     truth = 0.2
     run = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions={"toy_detent": [0, truth, 0]})
     rng = np.random.default_rng(7)

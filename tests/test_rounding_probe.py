@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.simulation.simulate import ROUNDING_PROBE_VARIABLE, probed
 
 from rounding import lane_bounds
@@ -51,7 +52,7 @@ def _angles_in_child(setting):
 
 def test_a_probed_simulation_differs_from_the_plain_one_by_rounding_alone():
     # Both in children, whose setting is theirs whatever this process runs with.
-    plain = bp.simulate(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.6, 0.163), np.arange(1001) * 0.01)
+    plain = bp.simulate(bp.PAPER_PARAMS, reference_drive(0.6), np.arange(1001) * 0.01)
     difference = np.abs(_angles_in_child("1") - _angles_in_child("0")).max()
     # It moves the results (or it would probe nothing) by no more than
     # rounding could (an ulp of mu is a relative 1.1e-16, as an ulp of sin is).

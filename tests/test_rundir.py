@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend._io import MANIFEST, ForeignFileError, atomic_write, file_sha256
 from bayespend.app.identity import run_identity
 from bayespend.app.posterior_settings import PosteriorSettings, posterior_from_settings
@@ -48,7 +49,7 @@ def snapshot(folder):
 def plain_record(path, *, seed=0):
     """3 s at 100 Hz of the reference drive, without forcing metadata (as a measured record)."""
     times = np.arange(301) * 0.01
-    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.4, 0.163), times,
+    record = bp.synthetic_record(bp.PAPER_PARAMS, reference_drive(0.4), times,
                                  noise_sd=np.deg2rad(0.2), seed=seed)
     bp.write_record(path, dataclasses.replace(record, metadata={}))
     return path

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 
 REFERENCE_TIMES = np.arange(10001) * 0.01  # the reference experiment: 100 s at 0.01 s
-REFERENCE_FORCING = bp.SquareWave(2.0, 0.4, 0.163)
+REFERENCE_FORCING = reference_drive(0.4)
 # Tests of the equations (not of the default accuracy) run the fast path at a
 # quarter of the default step: its error then drops 256-fold, to about 2e-5
 # deg, so a bound of 1e-3 deg leaves room only for a wrong equation.
@@ -171,7 +172,7 @@ def test_the_misfit_stays_continuous_in_mu_across_reversals():
     # B1 here; about one log-likelihood unit at 0.1 deg noise).  The blended
     # choice leaves none over 10x.
     times = np.arange(2001) * 0.01
-    drive = bp.SquareWave(2.0, 0.6, 0.163)
+    drive = reference_drive(0.6)
     ext = {"coulomb_friction": [0.0, 0.01, 0.0]}
     data = bp.simulate(bp.PAPER_PARAMS, drive, times, extensions=ext, max_step=0.0025).angles
     data = data + np.random.default_rng(1).normal(0.0, np.deg2rad(0.1), data.shape)

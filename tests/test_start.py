@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 from bayespend.model.parameters import physical_to_params
 from bayespend.app.posterior_settings import PosteriorSettings, posterior_from_settings
 from bayespend.inference.smoothing import StillRecordError, smoothed_states
@@ -22,7 +23,7 @@ RIGS = {
                           [0.012, 0.007, 0.004], [0.05, 0.02, 0.01]),
 }
 DRIVE = {1: bp.SquareWave(1.0, 0.6, 0.163), 2: bp.SquareWave(1.5, 0.6, 0.163),
-         3: bp.SquareWave(2.0, 0.6, 0.163)}
+         3: reference_drive(0.6)}
 # From non-zero angles, so that the free swings move.
 SWING = {2: [0.9, -0.6, 0.0, 0.0], 3: [0.9, -0.6, 0.4, 0.0, 0.0, 0.0]}
 

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from reference import reference_drive
 
 TIMES = np.arange(2001) * 0.01
-DRIVE = bp.SquareWave(2.0, 0.4, 0.163)
+DRIVE = reference_drive(0.4)
 
 
 def test_noise_is_seeded_and_has_the_requested_sd():
