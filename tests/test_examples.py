@@ -198,7 +198,8 @@ def test_notebook_runs_fast(path, monkeypatch):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_with_default_settings(path, monkeypatch):
-    execute_notebook(path, monkeypatch, fast=False)
+    # A cell's time limit (nbclient): with default settings a cell runs for minutes.
+    execute_notebook(path, monkeypatch, fast=False, timeout=3600)
 
 
 @pytest.mark.slow

@@ -217,11 +217,15 @@ def test_a_failed_fit_says_it_failed_and_not_outside_its_prior(torque_record, tm
     assert not re.search(r"outside its prior|sigma = nan", done.stdout + done.stderr)
     assert "see the warnings below" in done.stdout
     # Once a traceback as well ("a simulation failed within a finite-difference
-    # step of the optimum"): this optimum sits where the simulation fails.
+    # step of the optimum").  Where the fit gives up depends on its path (the
+    # batched Jacobian of 2026-12-22 ends it where the simulation runs but
+    # does not follow; before, where it failed): either is said as the fit's
+    # failure, once, with the wrong forcing named.
     failed = [line for line in done.stderr.splitlines() if "the fit failed" in line]
-    assert failed == ["warning: the fit failed: the simulation fails at its optimum, so its "
-                      "residuals give no noise estimate (a wrong forcing, or a chaotic record: "
-                      "try --window)"], done.stderr
+    reasons = ("the simulation fails at its optimum, so its residuals give no noise estimate",
+               "its residuals give a noise sigma of ")
+    assert len(failed) == 1 and any(reason in failed[0] for reason in reasons), done.stderr
+    assert failed[0].endswith("(a wrong forcing, or a chaotic record: try --window)"), failed
     # Where a failed fit left its parameters is no advice to widen their priors.
     assert "--prior" not in done.stderr
     assert json.loads((tmp_path / "f" / "fit.json").read_text())["converged"] is False
