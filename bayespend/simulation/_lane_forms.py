@@ -18,7 +18,7 @@ from ..model._compiled import BASIS_CONST, BASIS_COS, BASIS_DRIVE, BASIS_RATE, B
 LANES = 8
 
 # Multiply-adds fused where the hardware has them; nothing else of fastmath.
-_CONTRACT = {"contract"}
+CONTRACT = {"contract"}
 
 # Rows of the lane scratch whose place does not depend on n: the drive torque
 # the terms see, the lag, its decay and mid-step weight over a step, its
@@ -63,7 +63,7 @@ def link_row(base, a):
     return base + a - 1 if a > 0 else R_ZERO
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def lane_basis_factor(W, stage, n, par, k, out):
     """:func:`bayespend.model._compiled._basis_factor` for every lane, into the row ``out`` (not a sign or Stribeck factor)."""
     lanes = W.shape[1]
@@ -102,7 +102,7 @@ def lane_basis_factor(W, stage, n, par, k, out):
 # table's dispatch (simulation._terms.lane_term) adds it to its target.  They
 # are inlined there, so they compile under its flags.
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def lane_quadratic_drag(W, stage, n, j, coef, par, value):
     """``-d w |w|`` on link j, w its absolute rate (:func:`bayespend.model._compiled.quadratic_drag_term`)."""
     v_out = W[stage + n + j]
@@ -110,7 +110,7 @@ def lane_quadratic_drag(W, stage, n, j, coef, par, value):
         value[l] = -coef[l] * v_out[l] * abs(v_out[l])
 
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def lane_joint_stiffness(W, stage, n, j, coef, par, value):
     """``-k x``, x the joint's relative angle (:func:`bayespend.model._compiled.joint_stiffness_term`)."""
     # Joint 1's angle is against the frame (the zero row).
@@ -119,14 +119,14 @@ def lane_joint_stiffness(W, stage, n, j, coef, par, value):
         value[l] = -coef[l] * (x_out[l] - x_in[l])
 
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def lane_torque_bias(W, stage, n, j, coef, par, value):
     """A constant torque (:func:`bayespend.model._compiled.torque_bias_term`)."""
     for l in range(W.shape[1]):
         value[l] = coef[l]
 
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def lane_torque_basis(W, stage, n, j, coef, par, value):
     """A basis function or a product of two (:func:`bayespend.model._compiled.torque_basis_term`).
 

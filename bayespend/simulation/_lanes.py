@@ -19,7 +19,7 @@ from numba import njit
 from . import _cache
 from ._grid import RATE_LIMIT, STATUS_DIVERGED, STATUS_NOT_POSITIVE_DEFINITE, STATUS_OK, segment, table_torque
 from ._lane_forms import (
-    _CONTRACT,
+    CONTRACT,
     LANES,
     R_ALIVE,
     R_DECAY,
@@ -111,7 +111,7 @@ def _sincos_outside(x, s, c, alive):
             c[l] = math.cos(x[l])
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def lane_sincos(x, s, c, alive):
     """Sine and cosine of each ``x[l]``, as the batch kernel computes them.
 
@@ -152,7 +152,7 @@ def _pair_row(n, i, j):
     return n + i * n - i * (i + 1) // 2 + j - i - 1
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_forces(W, n, kind, command, drive_joint, tt):
     """:func:`bayespend.simulation._scalar._forces` without the terms for every lane: torques, link forces, drive, du/dt.
 
@@ -188,7 +188,7 @@ def _lane_forces(W, n, kind, command, drive_joint, tt):
             drive[l] = t0[l] + c0[l] * rate0[l]
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_head3(w, kind, command, drive_joint, tt):
     """First half of a stage of three links, in one loop at fixed offsets.
 
@@ -278,7 +278,7 @@ def _lane_accelerations3(w, l):
             (k13 * q1 + k23 * q2 + k33 * q3) * inv, positive)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_tail3(w, mode, h):
     """Second half of a stage of three links: the accelerations, then RK4's bookkeeping.
 
@@ -319,7 +319,7 @@ def _lane_tail3(w, mode, h):
             w[(stage + i) * LANES + l] = si
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_accelerations(W, n):
     """The general-n accelerations of :func:`bayespend.simulation._scalar._derivative` for every lane (lane-wise Cholesky).
 
@@ -398,7 +398,7 @@ def _lane_accelerations(W, n):
             dyi[l] = qi[l]
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_tail(W, n, mode, h):
     """RK4's bookkeeping after a stage, for any n: :func:`_lane_tail3` without the accelerations."""
     size = 2 * n + 1
@@ -428,7 +428,7 @@ def _lane_tail(W, n, mode, h):
         us[l] = u_next[l] if lag[l] > 0.0 else us[l]
 
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_stage(W, w, n, t, mode, h, codes, slots, pars, acts, kind, fpar, level, tab_t, tab_u, tab_i, tt):
     """One stage of RK4 for every lane: :func:`bayespend.simulation._scalar._derivative` at time t, then the bookkeeping.
 
@@ -466,7 +466,7 @@ def _lane_stage(W, w, n, t, mode, h, codes, slots, pars, acts, kind, fpar, level
         _lane_tail(W, n, mode, h)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_lag_next(W, t, kind, fpar, level, weight_row):
     """The lagged torque at the next stage, time t: ``p(t) + u0 weight`` (:func:`bayespend.simulation._grid.lag_particular`)."""
     lanes = W.shape[1]
@@ -483,7 +483,7 @@ def _lane_lag_next(W, t, kind, fpar, level, weight_row):
         u_next[l] = p + u0[l] * weight[l]
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def _lane_lag_start(W, n, t, kind, fpar, level):
     """``u0 = u - p(t)`` at the start of a step (:func:`bayespend.simulation._grid.lag_particular`)."""
     lanes = W.shape[1]
@@ -512,7 +512,7 @@ def _lane_fail(W, n, l, code, lane, n_done, status, n_rhs):
         W[stage + i, l] = math.nan
 
 
-@njit(cache=True, nogil=True, _nrt=False, error_model="numpy", fastmath=_CONTRACT)
+@njit(cache=True, nogil=True, _nrt=False, error_model="numpy", fastmath=CONTRACT)
 def integrate_lanes(lo, hi, mus, n, codes, slots, coefs, pars, acts, lags, kind, fpar, tab_t, tab_u, breaks,
                     times, t0, y0s, max_step, angles, rates, status, n_rhs, W, tt):
     """Integrate simulations ``lo`` to ``hi - 1``, :data:`LANES` at a time side by side.

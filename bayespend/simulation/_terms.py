@@ -25,7 +25,7 @@ from numba import njit, types
 from numba.extending import overload
 
 from ._lane_forms import (
-    _CONTRACT,
+    CONTRACT,
     R_F1,
     lane_joint_stiffness,
     lane_quadratic_drag,
@@ -162,7 +162,7 @@ globals().update(_TERM_NAMES)  # _scalar_k, _lane_k: row k's compiled term and l
 builtin_term = _written("builtin_term", _SOURCES[0], cache=True, inline="always", _nrt=False)
 switching_rate = _written("switching_rate", _SOURCES[1], cache=True, inline="always", _nrt=False)
 lane_term = _written("lane_term", _SOURCES[2], cache=True, _nrt=False, error_model="numpy",
-                     fastmath=_CONTRACT)
+                     fastmath=CONTRACT)
 
 
 def user_term(terms, index, t, y, n, j, coef, par, drive):
