@@ -373,3 +373,17 @@ def test_points_beyond_the_simulation_cap_run_in_batches_under_it(record, monkey
     monkeypatch.setattr(likelihood_module, "simulate_batch", counted)
     np.testing.assert_array_equal(lp(thetas), expected)
     assert sizes == [2, 2, 1]
+
+
+def test_a_value_fixed_outside_its_prior_is_refused_by_the_posterior_itself(record):
+    # The CLI refused --fix M1=-11 ("outside M1's prior"); the library took
+    # B1 = 1e6 and a fit of it said "converged".  Now both refuse, in one place.
+    from bayespend.inference.likelihood import FixedOutsidePriorError
+
+    experiment = Experiment(record, DRIVE)
+    with pytest.raises(FixedOutsidePriorError, match=r"B1=1e\+06: outside B1's prior, which allows"):
+        LogPosterior([experiment], fixed={"B1": 1e6})
+    # Inside its prior, or inside a prior the caller widened, it is taken.
+    assert LogPosterior([experiment], fixed={"B1": bp.PAPER_PARAMS[0]}).fixed["B1"] == bp.PAPER_PARAMS[0]
+    wide = LogPosterior([experiment], fixed={"B1": 1e6}, priors={"B1": LogUniform(1.0, 1e7)})
+    assert wide.fixed["B1"] == 1e6

@@ -24,7 +24,10 @@ MIN_WINDOW_SAMPLES = 10
 
 
 def check_posterior(lp, settings):
-    """Refuse, before any fit, a posterior that nothing could be learnt from or that excludes its fixed values.
+    """Refuse, before any fit, a posterior that nothing could be learnt from.
+
+    A fixed value outside its prior is refused by the posterior itself
+    (:class:`bayespend.inference.likelihood.FixedOutsidePriorError`).
 
     Parameters
     ----------
@@ -36,17 +39,11 @@ def check_posterior(lp, settings):
     Raises
     ------
     ValueError
-        A fixed value outside its prior, nothing left to fit, a window shorter
+        Nothing left to fit, a window shorter
         than :data:`MIN_WINDOW_SAMPLES` samples, a record the simulator's
         budget refuses, records too short for the free parameters, or a
         posterior :func:`bayespend.inference.fit.check_fittable` refuses.
     """
-    for name, value in settings.fix.items():
-        prior = lp.priors.get(name)
-        if prior is not None and not prior.contains(value):
-            low, high = prior.bounds()
-            raise ValueError(f"--fix {name}={value:g}: outside {name}'s prior, which allows "
-                             f"{low:g} to {high:g}")
     if lp.n_dim == 0:
         raise ValueError(f"--fix holds all {len(lp.names_all)} parameters fixed: nothing is left "
                          "to fit")

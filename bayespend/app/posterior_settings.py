@@ -22,7 +22,7 @@ import numpy as np
 from .._io import file_sha256
 from ..data.record import MAX_RECORD_BYTES, escape_control
 from ..data.record_reader import read_record
-from ..inference.likelihood import Experiment, LogPosterior
+from ..inference.likelihood import Experiment, FixedOutsidePriorError, LogPosterior
 from ..model.forcing import (
     NoForcing,
     SineWave,
@@ -378,14 +378,18 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
                    ar1=settings.ar1, start=start, fixed=settings.fix,
                    **_extension_options(settings, n_links))
     if settings.priors:
-        defaults = LogPosterior(experiments, **options).priors
+        # The default priors do not depend on what is fixed, and a fixed value may be in a --prior only.
+        defaults = LogPosterior(experiments, **{**options, "fixed": None}).priors
         unknown = sorted(set(settings.priors) - set(defaults))
         if unknown:
             raise ValueError(f"--prior: unknown parameter(s) {', '.join(unknown)}")
         options["priors"] = {
             name: (LogUniform if defaults[name].log_scale else Uniform)(low, high)
             for name, (low, high) in settings.priors.items()}
-    lp = LogPosterior(experiments, **options)
+    try:
+        lp = LogPosterior(experiments, **options)
+    except FixedOutsidePriorError as exc:
+        raise ValueError(f"--fix {exc}") from None
     check_posterior(lp, settings)
     if (settings.window == "auto" and min(r.duration for r in records) > AUTO_WINDOW_SECONDS
             and all(isinstance(e.forcing, NoForcing) for e in experiments)):

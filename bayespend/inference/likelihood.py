@@ -57,7 +57,13 @@ from .noise import NoiseModel
 from ..model.priors import LogUniform, Normal, Prior
 from ..simulation.simulate import MAX_SAMPLES, simulate_batch
 
-__all__ = ["Experiment", "LogPosterior", "StartWarning", "default_priors", "record_states", "state_from_record"]
+__all__ = ["Experiment", "FixedOutsidePriorError", "LogPosterior", "StartWarning", "default_priors", "record_states",
+           "state_from_record"]
+
+
+class FixedOutsidePriorError(ValueError):
+    """A value held fixed where the posterior's prior of it gives no probability."""
+
 
 class StartWarning(UserWarning):
     """The start from the data could not be used; the fit starts elsewhere.
@@ -343,6 +349,7 @@ class LogPosterior:
 
     def __init__(self, experiments, *, noise="shared", noise_sd=None, ar1=False, start=None,
                  priors=None, fixed=None, max_step=None, extensions=None, free_extensions=()):
+        given_fixed = dict(fixed or {})  # the caller's, not a start's scale convention
         self._options = dict(noise=noise, noise_sd=noise_sd, ar1=ar1, start=start,
                              priors=priors, fixed=fixed, max_step=max_step,
                              extensions=extensions, free_extensions=free_extensions)
@@ -372,6 +379,12 @@ class LogPosterior:
             # A derived posterior keeps this start and scale, not a new estimate.
             self._options.update(start=_positive_start(self.start_estimate.mu, n), fixed=fixed)
         self.fixed = self._fixed_values(fixed)
+        for name, value in given_fixed.items():
+            prior = self.priors[name]
+            if not prior.contains(float(value)):
+                low, high = prior.bounds()
+                raise FixedOutsidePriorError(f"{name}={float(value):g}: outside {name}'s prior, which "
+                                             f"allows {low:g} to {high:g}")
         self.defaults = defaults
         self.names = [name for name in self.names_all if name not in self.fixed]
         self.n_dim = len(self.names)
