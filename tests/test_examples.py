@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
+from bayespend.sampling.sample import DEFAULT_TARGET_ESS
 
 pytestmark = pytest.mark.example
 
@@ -207,8 +208,22 @@ def test_fit_one_record_default_settings(tmp_path):
     out, stdout = run_example("fit_one_record.py", tmp_path)
     check_fit_one_record(out, stdout, steps=500, tolerance=0.005)
     summary = json.loads((out / "summary.json").read_text())
-    # 500 steps are more than 50 autocorrelation times here.
-    assert all(row["tau"] is not None and 50 * row["tau"] < 500 for row in summary.values())
+    # The walkers mixed: every bulk ESS (ArviZ's rank-normalised ESS, the 52
+    # walkers as chains) reaches the target a sample run stops at, and the walkers
+    # agree with each other (split R-hat); walkers that had not mixed fail both.
+    # (It replaces "500 steps > 50 tau", tau the chain's own estimate, which is
+    # unreliable for chains shorter than about 50 tau: it held by luck.)  R-hat's
+    # limit is 1.05, not Vehtari et al.'s 1.01: noise alone puts it near
+    # 1 + 1 / (2 n), n about 45 effective draws per half walker (1.007-1.010 seen).
+    for name, row in summary.items():
+        assert row["ess_bulk"] is not None and row["ess_bulk"] >= DEFAULT_TARGET_ESS, name
+        assert row["r_hat"] is not None and row["r_hat"] < 1.05, name
+    # Mixed walkers measure the posterior sd to 1 / sqrt(2 ESS), 2.2 % at most, so
+    # the Laplace sd agrees within 10 % (4.5 of those; 2.2 % seen) unless the
+    # curvature at the optimum is wrong.  The walkers start from the Laplace
+    # covariance: this tells only once they have mixed, as checked above.
+    for name, row in json.loads((out / "result.json").read_text())["parameters"].items():
+        assert abs(row["emcee_sd"] / row["laplace_sd"] - 1) < 0.1, name
 
 
 @pytest.mark.slow

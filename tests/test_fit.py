@@ -282,7 +282,7 @@ def test_the_whitened_polish_reaches_the_optimum_of_a_nelder_mead_fit():
 def test_fit_verdict_names_the_worst_problem_of_a_fit():
     # The CLI's exit code is the verdict's: "the fit failed" and "converged to a
     # poor fit" once both exited 0.
-    from bayespend.inference.fit import fit_verdict
+    from bayespend.inference.verdict import fit_verdict
     from bayespend.model.priors import LogUniform
 
     times = np.arange(301) * 0.01
@@ -312,7 +312,7 @@ def test_a_poor_fit_without_a_drive_points_to_the_forcing():
     # A driven record read as a free swing ("# forcing: none" where the rig was
     # driven): once, the hints named --window, --start and diagnose, never the
     # forcing, which alone mends it.
-    from bayespend.inference.fit import fit_verdict
+    from bayespend.inference.verdict import fit_verdict
 
     times = np.arange(301) * 0.01
     record = bp.synthetic_record(bp.PAPER_PARAMS, DRIVE, times, noise_sd=NOISE, seed=5)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.inference.fit import POOR_FIT_EXCESS
+from bayespend.inference.verdict import POOR_FIT_EXCESS
 from bayespend.model.parameters import physical_to_params
 
 from cli_runner import run_bayespend as cli

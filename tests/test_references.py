@@ -59,7 +59,7 @@ def test_every_cited_name_exists():
 
 
 def test_a_moved_name_would_be_found():
-    assert resolves("bayespend.inference.fit.fit_verdict")
+    assert resolves("bayespend.inference.verdict.fit_verdict")
     assert resolves("bayespend.analysis.path_search.PathSearch.rejected")  # set in __init__
     assert not resolves("bayespend.fit.fit_verdict")  # bayespend.fit is the function
     assert not resolves("bayespend.simulation._kernels")  # split into _scalar, _lanes, _terms, _grid

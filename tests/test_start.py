@@ -243,7 +243,7 @@ def _forced_settings(n_links, kind, folder):
 def test_a_forced_record_fits_from_the_data_to_the_optimum_of_the_truth(n_links, kind, tmp_path):
     # Issue "Real records": a rig with no hand-made mu, default flags (the
     # settings of `bayespend fit` without options), no --start.
-    from bayespend.inference.fit import fit_warnings
+    from bayespend.inference.verdict import fit_warnings
 
     mu = RIGS[n_links]
     settings = _forced_settings(n_links, kind, tmp_path)

@@ -176,8 +176,8 @@ def cmd_start(args):
 
 
 def _print_fit(lp, result, path):
-    """Print the fit and its problems; its :class:`bayespend.inference.fit.FitVerdict`."""
-    from ..inference.fit import fit_verdict, residual_summary
+    """Print the fit and its problems; its :class:`bayespend.inference.verdict.FitVerdict`."""
+    from ..inference.verdict import fit_verdict, residual_summary
 
     sd = result.sd
     summary = residual_summary(lp, result)
@@ -288,7 +288,7 @@ def cmd_sample(args):
         print(f"nothing to resume in {folder.chain_file}; starting a new run")
     timings = {}
     if resuming:  # its problems were said when it was made; its exit code counts still
-        from ..inference.fit import fit_verdict
+        from ..inference.verdict import fit_verdict
 
         fit_result = folder.load_fit()
         verdict = fit_verdict(lp, fit_result)

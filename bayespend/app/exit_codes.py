@@ -30,7 +30,7 @@ EXIT_CODES = {
     6: "sample without --steps: the chain stopped at --max-steps before reaching --ess",
     130: "interrupted (Ctrl-C); sample keeps its chain for --resume",
 }
-#: The code of each verdict of :func:`bayespend.inference.fit.fit_verdict`, and of a
+#: The code of each verdict of :func:`bayespend.inference.verdict.fit_verdict`, and of a
 #: chain that stopped at its cap.
 FIT_EXIT = {"good": 0, "failed": 3, "poor": 4, "on_bound": 5}
 CAPPED_EXIT = 6

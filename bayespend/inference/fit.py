@@ -31,14 +31,13 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
 
-from ..model.forcing import NoForcing
 from .laplace import laplace_covariance, structural_index
 from .likelihood import LogPosterior
 from ..model.parameters import n_links_from_params, params_to_dict
+from ..simulation.simulate import check_budget
 from .smoothing import still_reason
 
-__all__ = ["FitResult", "FitVerdict", "check_fittable", "fit", "fit_verdict", "fit_warnings",
-           "residual_summary"]
+__all__ = ["FAILED", "FitResult", "UnfittableError", "check_fittable", "fit"]
 
 #: How the message of a failed fit begins (``FitResult.message``).
 FAILED = "the fit failed"
@@ -447,6 +446,24 @@ class _Progress:
 #: Residuals a fit needs per free parameter: fewer, and least squares either
 #: cannot start (fewer residuals than parameters) or ends on the priors' bounds.
 MIN_RESIDUALS_PER_PARAMETER = 5
+#: Samples a multiple-shooting window must span: shorter windows are each
+#: simulated afresh at every evaluation, so a fit of them would run for hours.
+MIN_WINDOW_SAMPLES = 10
+
+
+class UnfittableError(ValueError):
+    """A posterior :func:`check_fittable` refuses.
+
+    Attributes
+    ----------
+    rule : {"fixed", "short", "window", "budget", "still"}
+    experiment : int or None
+        Which experiment (0-based), for the rules of one record.
+    """
+
+    def __init__(self, message, *, rule, experiment=None):
+        super().__init__(message)
+        self.rule, self.experiment = rule, experiment
 
 
 def check_fittable(log_posterior: LogPosterior) -> None:
@@ -454,31 +471,45 @@ def check_fittable(log_posterior: LogPosterior) -> None:
 
     Raises
     ------
-    ValueError
-        Every model parameter held fixed (only the noise free: its estimate
-        needs no search, sqrt(F / N) at the fixed values), a record that
-        does not move beyond its noise
-        (:func:`bayespend.inference.smoothing.still_reason`: a fit of one
-        under a drive said "converged" with every parameter on a prior
-        bound), named by its file (or ``record NAME`` when it was
-        not read from one), or fewer than
-        :data:`MIN_RESIDUALS_PER_PARAMETER` angle samples per free parameter.
+    UnfittableError
+        Its ``rule`` in brackets: every model parameter held fixed ("fixed";
+        only the noise free: its estimate needs no search, sqrt(F / N) at the
+        fixed values); fewer than :data:`MIN_RESIDUALS_PER_PARAMETER` angle
+        samples per free parameter ("short"); a window shorter than
+        :data:`MIN_WINDOW_SAMPLES` samples ("window"); a record the budget of
+        :func:`bayespend.simulation.simulate.check_budget` refuses ("budget");
+        a record that does not move beyond its noise ("still",
+        :func:`bayespend.inference.smoothing.still_reason`: a fit of one under
+        a drive said "converged" with every parameter on a prior bound).  A
+        record is named by its file (``record NAME`` when not read from one).
     """
     lp = log_posterior
     if not set(lp.names) - set(lp.noise_names):
-        raise ValueError("every model parameter is fixed, so there is nothing to fit: the noise "
-                         "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
-                         "free at least one parameter")
-    for e in lp.experiments:
-        still = still_reason(e.record.angles, e.record.times)
-        if still is not None:
-            name = Path(e.record.source).name if e.record.source else f"record {e.name}"
-            raise ValueError(f"{name}: {still}: there is nothing to identify")
+        raise UnfittableError("every model parameter is fixed, so there is nothing to fit: the noise "
+                              "sd is then sqrt(F / N) at the fixed values (LogPosterior.sum_of_squares); "
+                              "free at least one parameter", rule="fixed")
+    names = [Path(e.record.source).name if e.record.source else f"record {e.name}" for e in lp.experiments]
     needed = MIN_RESIDUALS_PER_PARAMETER * lp.n_dim
     if lp.n_observations < needed:
-        raise ValueError(f"the records are too short to fit: {lp.n_observations} angle samples "
-                         f"for {lp.n_dim} free parameters; need at least {needed} "
-                         f"({MIN_RESIDUALS_PER_PARAMETER} per parameter)")
+        rows = ", ".join(f"{name}: {e.record.n_samples}" for e, name in zip(lp.experiments, names))
+        raise UnfittableError(f"the records are too short to fit: {lp.n_observations} angle "
+                              f"samples ({rows} rows) for {lp.n_dim} free parameters; need at "
+                              f"least {needed} ({MIN_RESIDUALS_PER_PARAMETER} per parameter)", rule="short")
+    for k, (e, name) in enumerate(zip(lp.experiments, names)):
+        dt = e.record.sample_interval
+        # Within rounding: 0.1 s spans 10 samples at 100 Hz, where dt is 0.01 + 9e-18.
+        if e.window is not None and e.window * (1 + 1e-9) < MIN_WINDOW_SAMPLES * dt:
+            raise UnfittableError(f"a window of {e.window:g} s spans {e.window / dt:.3g} samples of {name} "
+                                  f"(one every {dt:g} s); it must span at least {MIN_WINDOW_SAMPLES} "
+                                  f"({MIN_WINDOW_SAMPLES * dt:g} s)", rule="window", experiment=k)
+        try:
+            check_budget(e.forcing, e.record.n_samples, lp.n_links, e.record.times[0],
+                         e.record.times[-1], max_step=lp.max_step)
+        except ValueError as exc:
+            raise UnfittableError(f"{name}: {exc}", rule="budget", experiment=k) from None
+        if (still := still_reason(e.record.angles, e.record.times)) is not None:
+            raise UnfittableError(f"{name}: {still}: there is nothing to identify", rule="still",
+                                  experiment=k)
 
 
 def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
@@ -625,136 +656,3 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
                      covariance=covariance, names=list(lp.names), log_scale=lp.log_scale.copy(),
                      n_evaluations=total, converged=converged, message=message, stages=stages,
                      starts=summaries)
-
-
-#: A fit whose residual rms exceeds this many noise floors is called poor: a
-#: right model leaves residuals at the floor (excess 1.0-1.02 on the
-#: discrepancy tests), a missing effect leaves 1.02-5, a fit that went wrong
-#: (a wrong basin, a chaotic record fitted in one piece) tens to hundreds.
-POOR_FIT_EXCESS = 5.0
-#: A parameter within this share of its prior's width (in the sampled
-#: space) from a bound is said to sit on it.
-ON_BOUND_SHARE = 0.01
-
-
-def residual_summary(log_posterior, result: FitResult) -> list[dict]:
-    """Residual rms of a fit against the records' own noise floor, per record and channel.
-
-    Parameters
-    ----------
-    log_posterior : LogPosterior
-    result : FitResult
-
-    Returns
-    -------
-    list of dict
-        One per experiment: ``name``; ``rms`` and ``floor``, ndarray of shape
-        (n_links,), rad: the residual rms of each channel at the optimum and
-        the noise floor of the record's channel, measured from the record
-        alone (:func:`bayespend.data.noise_floor.noise_floor`); ``excess``, their
-        ratio (``inf`` where the floor is zero, NaN where the simulation
-        failed).
-    """
-    from ..data.noise_floor import noise_floor
-
-    out = []
-    for e, r in zip(log_posterior.experiments, log_posterior.residuals(result.theta)):
-        floor = noise_floor(e.record.angles, e.record.times)
-        rms = np.sqrt(np.mean(r ** 2, axis=0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            excess = rms / floor
-        out.append({"name": e.name, "rms": rms, "floor": floor, "excess": excess})
-    return out
-
-
-@dataclass(frozen=True)
-class FitVerdict:
-    """What a fit is to be called (docs/design.md §3.6), and why.
-
-    Attributes
-    ----------
-    verdict : {"good", "failed", "poor", "on_bound"}
-        The worst of the problems: ``"failed"`` (the optimiser failed, or the
-        simulation at the optimum does not run through the records), then
-        ``"poor"`` (converged, to a residual rms more than
-        :data:`POOR_FIT_EXCESS` noise floors), then ``"on_bound"`` (a
-        parameter on a bound of its prior); ``"good"`` without a problem.
-    lines : list of str
-        One line per problem, with what to try.
-    """
-
-    verdict: str
-    lines: list
-
-    @property
-    def good(self) -> bool:
-        """bool : No problem: the fit may be called converged."""
-        return self.verdict == "good"
-
-
-def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict:
-    """What a fit is to be called beyond its optimiser's word, and the lines that say why.
-
-    Parameters
-    ----------
-    log_posterior : LogPosterior
-    result : FitResult
-    summary : list of dict, optional
-        :func:`residual_summary` of the fit, if already computed (it costs
-        one simulation).
-
-    Returns
-    -------
-    FitVerdict
-        The problems: a failed optimiser, a residual rms far above the noise
-        floor of the records (measured from the records alone,
-        :func:`bayespend.data.noise_floor.noise_floor`), and each parameter on a
-        bound of its prior (with the flag that widens it).
-    """
-    lp = log_posterior
-    lines = []
-    # A driven record read as a free swing (its "# forcing: none" wrong, or no
-    # drive given) fits poorly too, and nothing but the forcing mends it.
-    forcing_hint = ("--forcing if the rig was driven (this fit has no drive)"
-                    if all(isinstance(e.forcing, NoForcing) for e in lp.experiments) else None)
-    # fit's own word that it failed (and why), as against stopping at its cap.
-    failed = result.message.startswith(FAILED)
-    if not result.converged:
-        lines.append(result.message if failed else f"{FAILED}: {result.message}")
-    verdict = "good" if result.converged else "failed"
-    if summary is None:
-        summary = residual_summary(lp, result)
-    excess = np.concatenate([part["excess"] for part in summary])
-    if np.any(np.isnan(excess)):
-        if not failed:
-            lines.append(f"{FAILED}: the simulation at its optimum does not run through the "
-                         "records (try --window for a long or chaotic record, or a --start "
-                         f"nearer the rig{'; or ' + forcing_hint if forcing_hint else ''})")
-        verdict = "failed"
-    elif np.max(excess) > POOR_FIT_EXCESS:
-        lines.append(f"{'a' if failed else 'converged to a'} poor fit: residual "
-                     f"{np.max(excess):.0f}x the noise floor (try --window for a long or "
-                     f"chaotic record, a --start nearer the rig"
-                     f"{', ' + forcing_hint if forcing_hint else ''}, or bayespend diagnose for "
-                     "a missing effect)")
-        verdict = "poor" if verdict == "good" else verdict
-    if failed:
-        # Where a failed fit left its parameters (its noise put back inside
-        # the prior by fit) says nothing a wider prior would fix.
-        return FitVerdict(verdict, lines)
-    for i, name in enumerate(lp.names):
-        low, high = lp.priors[name].sampled_bounds()
-        if not (np.isfinite(low) and np.isfinite(high)):
-            continue
-        share = (result.theta[i] - low) / (high - low)
-        if share < ON_BOUND_SHARE or share > 1 - ON_BOUND_SHARE:
-            side = "lower" if share < 0.5 else "upper"
-            lines.append(f"{name} = {result.values[name]:.4g} is on the {side} bound of its prior "
-                         f"{lp.priors[name].to_dict()}: widen it with --prior {name}=LOW:HIGH")
-            verdict = "on_bound" if verdict == "good" else verdict
-    return FitVerdict(verdict, lines)
-
-
-def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]:
-    """The lines of :func:`fit_verdict`: what a user must be told about a fit, none for a sane one."""
-    return fit_verdict(log_posterior, result, summary=summary).lines

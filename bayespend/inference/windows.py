@@ -33,12 +33,13 @@ ALLOWED_GROWTH = 10.0
 #: swings of a laboratory pendulum, short enough to stay predictable at the
 #: exponents of the chaotic rigs seen (up to about 2 1/s: a growth of 50).
 FIRST_FIT_SECONDS = 2.0
-#: Windows of the first fit (s): short enough for a chaotic record.
+#: Windows of the first fit (s): short enough for a chaotic record (longer
+#: where a coarse record needs it to span the fit's ``MIN_WINDOW_SAMPLES``).
 FIRST_WINDOW = 0.5
 #: Renormalisation interval of the exponent along a free swing (s).
 RENORMALISATION = 0.25
-#: Shortest window: this many samples, so each window still constrains mu.
-MIN_WINDOW_SAMPLES = 20
+#: Shortest window chosen: this many samples, so each window still constrains mu.
+MIN_CHOSEN_SAMPLES = 20
 
 
 @dataclass
@@ -67,7 +68,8 @@ def choose_window(log_posterior) -> WindowChoice:
     """Choose between one trajectory and windows for the records of ``log_posterior``.
 
     1. Fit the first :data:`FIRST_FIT_SECONDS` of the records in windows of
-       :data:`FIRST_WINDOW` s (predictable even on a chaotic record).
+       :data:`FIRST_WINDOW` s (predictable even on a chaotic record), or of
+       the fewest samples :func:`bayespend.inference.fit.check_fittable` allows.
     2. Predict the whole first record with that fit as one trajectory from
        its start; the *horizon* is the first time the prediction error (rms
        over channels) exceeds :data:`ALLOWED_GROWTH` times the first fit's
@@ -87,15 +89,16 @@ def choose_window(log_posterior) -> WindowChoice:
     WindowChoice
     """
     from ..simulation.chaos import lyapunov_exponent
-    from .fit import fit
+    from .fit import MIN_WINDOW_SAMPLES, fit
 
     lp = log_posterior
     experiment = lp.experiments[0]
     record = experiment.record
     duration = float(record.times[-1] - record.times[0])
     first = lp.restricted(min(FIRST_FIT_SECONDS, duration))
-    first = first.derive(experiments=[dataclasses.replace(e, window=FIRST_WINDOW)
-                                      for e in first.experiments])
+    first = first.derive(experiments=[
+        dataclasses.replace(e, window=max(FIRST_WINDOW, MIN_WINDOW_SAMPLES * e.record.sample_interval))
+        for e in first.experiments])
     result = fit(first, final_nelder_mead=False)
     base = float(np.sqrt(np.mean(np.concatenate([r.ravel() for r in first.residuals(result.theta)])
                                  ** 2)))
@@ -122,7 +125,7 @@ def choose_window(log_posterior) -> WindowChoice:
                             f"{ALLOWED_GROWTH:g}x its residual ({said}): one trajectory")
     dt = float(np.median(np.diff(record.times)))
     horizon = float(record.times[beyond[0]] - record.times[0])
-    window = min(duration, max(MIN_WINDOW_SAMPLES * dt, horizon))
+    window = min(duration, max(MIN_CHOSEN_SAMPLES * dt, horizon))
     return WindowChoice(window, exponent,
                         f"the first fit's prediction leaves the record by {ALLOWED_GROWTH:g}x its "
                         f"residual after {horizon:.3g} s ({said}): windows of {window:.3g} s")

@@ -19,7 +19,8 @@ import re
 import numpy as np
 
 from ..model.extensions import get_effect, parse_extension_parameter
-from ..inference.fit import FitResult, fit_warnings
+from ..inference.fit import FitResult
+from ..inference.verdict import fit_warnings
 from ..inference.likelihood import LogPosterior
 from .html import Bullets, Image, Section, Table
 
