@@ -37,6 +37,7 @@ from .inference.noise import NoiseModel
 from .inference.start import StartEstimate, start_from_data
 from .inference.likelihood import Experiment, LogPosterior
 from .inference.fit import FitResult, fit
+from .inference.start_search import StartSearch, search_start
 from .sampling.sample import SampleResult, sample
 from .sampling.workflow import inference_data, sample_from_fit
 from .app.posterior_settings import PosteriorSettings, posterior_from_settings
@@ -79,6 +80,7 @@ __all__ = [
     "SineWave",
     "SquareWave",
     "StartEstimate",
+    "StartSearch",
     "TabulatedTorque",
     "TimeUnitWarning",
     "analyse",
@@ -103,6 +105,7 @@ __all__ = [
     "posterior_from_settings",
     "read_record",
     "start_from_data",
+    "search_start",
     "real_record",
     "recoverable_combinations",
     "reference_record",

@@ -291,17 +291,21 @@ SAMPLE = ["--walkers", 28, "--steps", 4, "--seed", 1, "--quiet"]
 
 @pytest.fixture
 def capped_fit(monkeypatch):
-    """Every fit stops at 60 simulations, short of its optimum: "the fit failed"."""
+    """Every fit stops at 20 simulations (one Jacobian), short of its optimum: "the fit failed".
+
+    The start search's fits too: uncapped, they would hand the final fit its optimum.
+    """
     import importlib
 
     module = importlib.import_module("bayespend.inference.fit")
     real = module.fit
 
-    def capped(lp, start, **options):
+    def capped(lp, start=None, **options):
         return real(lp, start, **{**options, "continuation": False, "final_nelder_mead": False,
-                                  "max_evaluations": 60})
+                                  "max_evaluations": 20})
 
     monkeypatch.setattr(module, "fit", capped)
+    monkeypatch.setattr(importlib.import_module("bayespend.inference.start_search"), "fit", capped)
 
 
 @pytest.mark.parametrize("command, flags", [

@@ -22,6 +22,7 @@ import numpy as np
 from .._io import file_sha256
 from ..data.record import MAX_RECORD_BYTES, escape_control
 from ..data.record_reader import read_record
+from ..inference.start_search import search_start
 from ..inference.likelihood import Experiment, FixedOutsidePriorError, LogPosterior
 from ..model.forcing import (
     NoForcing,
@@ -309,6 +310,20 @@ def _check_forcing_matches(record, forcing, path):
 AUTO_WINDOW_SECONDS = 5.0
 
 
+def _checked_start(lp, settings, options):
+    """``lp`` rebuilt on the start of :func:`bayespend.inference.start_search.search_start`, and the search.
+
+    The equation-error estimate ``lp`` was built on is simulated on windows
+    of the records and refined where it does not follow them, so that the
+    default priors, a factor of 10 about the start, hold the rig.
+    """
+    search = search_start(lp.experiments, estimate=lp.start_estimate, fixed=settings.fix,
+                          priors=options.get("priors"), extensions=options.get("extensions"),
+                          free_extensions=options.get("free_extensions", ()),
+                          max_step=options.get("max_step"))
+    return lp.derive(start=search.estimate), search
+
+
 def posterior_from_settings(settings: PosteriorSettings, *, note=None,
                             max_record_bytes=MAX_RECORD_BYTES) -> LogPosterior:
     """Read the records of ``settings`` and build their posterior.
@@ -391,7 +406,22 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
     except FixedOutsidePriorError as exc:
         raise ValueError(f"--fix {exc}") from None
     check_posterior(lp, settings)
-    if (settings.window == "auto" and min(r.duration for r in records) > AUTO_WINDOW_SECONDS
+    windowed = False
+    if settings.start is None:
+        lp, search = _checked_start(lp, settings, options)
+        # Free swings have their own rule below (choose_window).
+        windowed = (settings.window == "auto" and search.needs_windows
+                    and not all(isinstance(e.forcing, NoForcing) for e in experiments))
+        if windowed:
+            # A driven record as chaotic as a free swing: windows of the search's length.
+            if note is not None:
+                note(f"window auto: the records do not follow from one start (the start "
+                     f"follows {search.window:g}-s windows of them, not the whole records: "
+                     f"{search.estimate.search_summary()}): windows of {search.window:g} s")
+            lp = lp.derive(experiments=[dataclasses.replace(e, window=search.window)
+                                        for e in lp.experiments])
+    if (not windowed and settings.window == "auto"
+            and min(r.duration for r in records) > AUTO_WINDOW_SECONDS
             and all(isinstance(e.forcing, NoForcing) for e in experiments)):
         from ..inference.windows import choose_window
 

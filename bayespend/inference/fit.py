@@ -437,6 +437,10 @@ class _Progress:
               f"{now - self.clock:.1f} s", file=sys.stderr, flush=True)
         self.clock = now
 
+    def note(self, line):
+        if self.on and line:
+            print(f"fit: {line}", file=sys.stderr, flush=True)
+
     def done(self, n_simulations):
         if self.on:
             print(f"fit: Laplace covariance ({n_simulations} simulations); "
@@ -580,6 +584,8 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     summaries = []
     say = _Progress(progress, len(horizons) + bool(final_nelder_mead and method != "nelder-mead"),
                     len(starts))
+    if lp.start_estimate is not None:
+        say.note(lp.start_estimate.search_summary())
     for k, values in enumerate(starts):
         stages = []
         for horizon in horizons:

@@ -56,6 +56,7 @@ from ..model.parameters import (
 from .noise import NoiseModel
 from ..model.priors import LogUniform, Normal, Prior
 from ..simulation.simulate import MAX_SAMPLES, simulate_batch
+from .start import StartEstimate, positive_start
 
 __all__ = ["Experiment", "FixedOutsidePriorError", "LogPosterior", "StartWarning", "default_priors", "record_states",
            "state_from_record"]
@@ -213,14 +214,6 @@ class Experiment:
         return starts[starts < t.size - 1]
 
 
-#: An entry of a start from the data that comes out zero (the least-squares
-#: bound: a damping the data cannot see) is put at this share of the largest
-#: entry of its block (B, N, M or c), so that a log-scale prior can be
-#: centred on it; the prior's factor of 10 either side still reaches zero's
-#: neighbourhood.
-ZERO_ENTRY_SHARE = 1e-3
-
-
 def _within(prior, value, share=1e-3):
     """``value`` moved inside ``prior``'s support by ``share`` of its width (sampled space)."""
     low, high = prior.sampled_bounds()
@@ -228,19 +221,6 @@ def _within(prior, value, share=1e-3):
     if np.isfinite(low) and np.isfinite(high):
         z = float(np.clip(z, low + share * (high - low), high - share * (high - low)))
     return float(prior.to_natural(z))
-
-
-def _positive_start(mu, n_links):
-    """``mu`` with its zero entries raised to :data:`ZERO_ENTRY_SHARE` of their block."""
-    mu = np.array(mu, dtype=float)
-    n_pairs = n_links * (n_links - 1) // 2
-    edges = np.cumsum([0, n_links, n_pairs, n_links, n_links])
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        block = mu[lo:hi]
-        if block.size:
-            top = block.max() if block.max() > 0 else mu[:n_links].max()
-            mu[lo:hi] = np.maximum(block, ZERO_ENTRY_SHARE * top)
-    return mu
 
 
 def default_priors(n_links: int, scale=None) -> dict[str, Prior]:
@@ -305,13 +285,17 @@ class LogPosterior:
         Angle noise sd (rad) when ``noise="known"``.
     ar1 : bool
         Correlated (Ornstein-Uhlenbeck) noise with a sampled lag-one correlation.
-    start : array_like, shape (n_params,), or "data", optional
+    start : array_like, shape (n_params,), "data" or StartEstimate, optional
         Rough ``mu``: the centre of the default priors and the default
         values.  ``"data"``: the equation-error estimate from the records
-        (:func:`bayespend.inference.start.start_from_data`, kept as
-        :attr:`start_estimate`), which for a free swing also fixes the scale
-        of mu by its convention (``B1 = 1``) unless ``fixed`` holds some
-        entry of mu.  By default the reference values for three links and
+        (:func:`bayespend.inference.start.start_from_data`), unchecked; a
+        :class:`~bayespend.inference.start.StartEstimate`: one made
+        beforehand, such as the checked one of
+        :func:`bayespend.inference.start_search.search_start` (its
+        ``estimate``), which the command line uses.  Either is kept as
+        :attr:`start_estimate` and for a free swing also fixes the scale of
+        mu by its convention (``B1 = 1``) unless ``fixed`` holds some entry
+        of mu.  By default the reference values for three links and
         ``"data"`` for any other chain.  A record that does not move raises
         :class:`bayespend.inference.smoothing.StillRecordError` here: there is nothing to
         identify from it.
@@ -377,7 +361,7 @@ class LogPosterior:
             if not set(fixed or {}) & set(self.mu_names):
                 fixed = {**self.start_estimate.fixed, **(fixed or {})}
             # A derived posterior keeps this start and scale, not a new estimate.
-            self._options.update(start=_positive_start(self.start_estimate.mu, n), fixed=fixed)
+            self._options.update(start=positive_start(self.start_estimate.mu, n), fixed=fixed)
         self.fixed = self._fixed_values(fixed)
         for name, value in given_fixed.items():
             prior = self.priors[name]
@@ -398,9 +382,17 @@ class LogPosterior:
         n = self.n_links
         if start is None:
             start = PAPER_PARAMS if n == 3 else "data"
-        if isinstance(start, str):
+        if isinstance(start, StartEstimate):
+            # A start from the data made beforehand (search_start's, checked by simulation).
+            if start.mu.size != n_params(n):
+                raise ValueError(f"the start estimate has {start.mu.size} entries; {n} links "
+                                 f"need {n_params(n)}")
+            self.start_estimate = start
+            start = positive_start(start.mu, n)
+        elif isinstance(start, str):
             if start != "data":
-                raise ValueError(f"start must be a rough mu or 'data', got {start!r}")
+                raise ValueError(f"start must be a rough mu, 'data' or a StartEstimate, got "
+                                 f"{start!r}")
             from .smoothing import StillRecordError
             from .start import start_from_data
 
@@ -421,7 +413,7 @@ class LogPosterior:
                 start = PAPER_PARAMS
             else:
                 self.start_estimate = estimate
-                start = _positive_start(estimate.mu, n)
+                start = positive_start(estimate.mu, n)
         start = np.asarray(start, dtype=float)
         if n_links_from_params(start) != n:
             raise ValueError(f"start has {start.size} entries; {n} links need {n_params(n)}")

@@ -42,7 +42,7 @@ from ..model.forcing import Forcing, forcing_from_record, joint_torques_at
 from ..model.parameters import Realisability, check_realisable, joint_to_generalized, param_names
 from .smoothing import POLYORDER, WINDOW_GROWTH, StillRecordError, smooth_on_grid
 
-__all__ = ["StartEstimate", "bump_kernels", "start_from_data"]
+__all__ = ["StartEstimate", "bump_kernels", "positive_start", "start_from_data"]
 
 #: Averaged equations per averaging window: neighbouring windows overlap
 #: and share their errors, so denser rows add time, not information.
@@ -63,6 +63,28 @@ REWEIGHT_PASSES = 2
 #: real free swings); a square drive claimed for a record driven otherwise,
 #: 6-12.
 MAX_EQUATION_RESIDUAL = 0.5
+
+
+#: An entry of a start from the data that comes out zero (the least-squares
+#: bound: a damping the data cannot see) is put at this share of the largest
+#: entry of its block (B, N, M or c), so that a log-scale prior can be
+#: centred on it; the prior's factor of 10 either side still reaches zero's
+#: neighbourhood.
+ZERO_ENTRY_SHARE = 1e-3
+
+
+
+def positive_start(mu, n_links):
+    """``mu`` with its zero entries raised to :data:`ZERO_ENTRY_SHARE` of their block."""
+    mu = np.array(mu, dtype=float)
+    n_pairs = n_links * (n_links - 1) // 2
+    edges = np.cumsum([0, n_links, n_pairs, n_links, n_links])
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        block = mu[lo:hi]
+        if block.size:
+            top = block.max() if block.max() > 0 else mu[:n_links].max()
+            mu[lo:hi] = np.maximum(block, ZERO_ENTRY_SHARE * top)
+    return mu
 
 
 # -- the regression -------------------------------------------------------------------------------
@@ -98,6 +120,11 @@ class StartEstimate:
         Smoothing window of each record (s).
     n_rows : int
         Equations used (samples times links).
+    search : dict or None
+        Where a search checked and refined the start
+        (:func:`bayespend.inference.start_search.search_start`): its
+        :meth:`~bayespend.inference.start_search.StartSearch.to_dict`, the
+        candidates and the one chosen; None for the regression alone.
     """
 
     mu: np.ndarray
@@ -110,10 +137,25 @@ class StartEstimate:
     rates_error: np.ndarray
     window: list = field(default_factory=list)
     n_rows: int = 0
+    search: dict | None = None
+
+    def search_summary(self) -> str | None:
+        """One line on :attr:`search`: the candidates, their misfit over the floor, the one chosen."""
+        search = self.search
+        if search is None:
+            return None
+        if search["window_s"] is None:
+            return f"start: {search['chosen']} (the records are too short to check it on windows)"
+        tried = "; ".join(f"{c['name']} {c['window_excess']:.3g}x, {c['record_excess']:.3g}x"
+                          for c in search["candidates"])
+        return (f"start: {search['chosen']} (residual rms over the noise floor on "
+                f"{search['window_s']:g}-s windows of the records, then on the whole records: "
+                f"{tried}; the candidates differ by up to {search['spread']:.3g}x in an entry of "
+                f"mu; {search['seconds']:.1f} s)")
 
     def to_dict(self) -> dict:
         """JSON-serialisable summary."""
-        return {
+        return {"search": self.search,
             "mu": dict(zip(self.names, map(float, self.mu))),
             "extension_values": {k: float(v) for k, v in self.extension_values.items()},
             "scale_convention": self.scale_convention,

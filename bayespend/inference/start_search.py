@@ -1,0 +1,325 @@
+"""A start that is checked: the equation-error estimate, simulated, and refined where it fails.
+
+The equation-error start (:mod:`bayespend.inference.start`) solves the
+equations of motion averaged along the records.  It can explain those
+equations well and still be far from the rig: where the links swing nearly
+together, a coupling term looks like an inertia of link 1, and the scale of
+every entry of the links beyond it is then weakly pinned.  (On 100 s of the
+reference rig at 0.6 Hz and 0.2 deg the regression put every entry of links 2
+and 3 at 0.02 of the truth, with an equation residual of 0.008; a fit from
+there ended 72 noise floors above the record with B3, N12 and M2 on the
+bounds of priors built around it.)
+
+So the start is checked by simulating it, on short windows of the records
+(multiple shooting), each window from the state read off the record at its
+start: there a wrong mu shows as a misfit, without the phase drift or the
+chaos that make a whole-record misfit rugged.  A Levenberg-Marquardt fit of
+those windows, within bounds :data:`SEARCH_FACTOR` either side of the
+estimate, refines it; the candidate with the lower windowed misfit is the
+start.  :class:`StartSearch` says what was tried, how each candidate fared
+against the records' noise floor and how far apart the candidates were.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..data.noise_floor import noise_floor
+from ..model.parameters import PAPER_PARAMS, mass_matrix_definite, param_names
+from ..model.priors import LogUniform
+from .fit import fit
+from .verdict import POOR_FIT_EXCESS
+from .likelihood import Experiment, LogPosterior, StartWarning
+from .smoothing import StillRecordError
+from .start import StartEstimate, positive_start, start_from_data
+
+__all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "search_start"]
+
+#: Window of the search (s): a few swings of a laboratory pendulum at most,
+#: short enough that a start-state error grows by under a decade at the
+#: Lyapunov exponents of the chaotic rigs seen (up to about 2 1/s).
+SEARCH_WINDOW = 1.0
+#: Fewest samples a search window spans: fewer constrain mu too little.
+MIN_SEARCH_SAMPLES = 20
+#: Fewest windows per record for a search: with fewer the record is its own window.
+MIN_SEARCH_WINDOWS = 4
+#: Residual rms over the noise floor on the search windows below which a
+#: windowed fit is taken to follow the record; above it the windows are
+#: halved (down to MIN_SEARCH_SAMPLES samples).  States read off the record
+#: start each window with their own errors: the rig's own mu measured 1.4 on
+#: 1-s windows of the reference record, 1.6 on 0.1-s windows of a turning
+#: double pendulum (20 on its 1-s windows).
+WINDOW_FOLLOWS = 2.0
+#: Largest ratio of the whole-record fit's excess over the noise floor on the
+#: search windows to the best candidate's there, for the whole-record fit to
+#: be chosen: windows from states read off the record carry those states'
+#: errors, so good fits differ there by a few per cent.
+AGREEMENT = 1.5
+#: The search's bounds on each free entry of mu: this factor either side of
+#: the equation-error estimate (the 40-fold errors seen fit well inside).
+SEARCH_FACTOR = 1000.0
+
+
+@dataclass(frozen=True)
+class StartSearch:
+    """What :func:`search_start` tried and what it chose.
+
+    Attributes
+    ----------
+    estimate : StartEstimate
+        The chosen start, in the form of the equation-error estimate (its
+        ``mu`` the chosen one; ``scale_convention`` and ``fixed`` those of
+        the regression), to give to :class:`~bayespend.LogPosterior` as
+        ``start``.
+    candidates : list of dict
+        One per candidate, in the order tried: ``name``, ``mu`` (name ->
+        value), ``window_F`` (rad^2 over the search windows) and
+        ``window_excess`` (residual rms over the records' noise floor; 1 at
+        the floor).
+    chosen : str
+        The ``name`` of the chosen candidate.
+    window : float or None
+        Search window (s); None where the records were too short for one.
+    spread : float
+        Largest ratio between the candidates' values of any entry of mu (1
+        when they agree).
+    n_simulations : int
+    seconds : float
+    """
+
+    estimate: StartEstimate
+    candidates: list = field(default_factory=list)
+    chosen: str = "equation error"
+    window: float | None = None
+    spread: float = 1.0
+    n_simulations: int = 0
+    seconds: float = 0.0
+
+    @property
+    def needs_windows(self) -> bool:
+        """bool : The records do not follow from one start: fit them in windows of :attr:`window`.
+
+        The chosen start follows the search windows (within
+        :data:`WINDOW_FOLLOWS` of their noise floor) but leaves the whole
+        records more than :data:`bayespend.inference.verdict.POOR_FIT_EXCESS`
+        times further above theirs: what a chaotic record does, where a
+        start-state error grows along the record.  (A missing effect leaves
+        the windows above their floor too.)
+        """
+        if self.window is None:
+            return False
+        chosen, = [c for c in self.candidates if c["name"] == self.chosen]
+        return (chosen["window_excess"] <= WINDOW_FOLLOWS
+                and chosen["record_excess"] > POOR_FIT_EXCESS * chosen["window_excess"])
+
+    @property
+    def mu(self) -> np.ndarray:
+        """The chosen start, shape (n_params,)."""
+        return self.estimate.mu
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable summary (without the estimate, which holds it)."""
+        return {"chosen": self.chosen, "window_s": self.window, "spread": float(self.spread),
+                "n_simulations": int(self.n_simulations), "seconds": float(self.seconds),
+                "candidates": [dict(c) for c in self.candidates]}
+
+
+def _long_enough(experiments, window):
+    """Whether windows of ``window`` s span :data:`MIN_SEARCH_SAMPLES` samples of every record."""
+    return all(window >= MIN_SEARCH_SAMPLES * e.record.sample_interval for e in experiments)
+
+
+def _search_window(experiments):
+    """The search window (s), or None where a record is too short to hold enough of them."""
+    window = SEARCH_WINDOW
+    for e in experiments:
+        if e.window is not None:
+            window = min(window, e.window)
+    shortest = min(e.record.duration for e in experiments)
+    window = min(window, shortest / MIN_SEARCH_WINDOWS)
+    return window if _long_enough(experiments, window) else None
+
+
+def _windowed(experiments, window):
+    """The experiments cut into search windows, each started from the record's state."""
+    return [dataclasses.replace(
+        e, window=window, window_states="record",
+        initial_state="record" if isinstance(e.initial_state, str)
+        and e.initial_state == "estimate" else e.initial_state) for e in experiments]
+
+
+def _excess(lp, F):
+    """Residual rms over the pooled noise floor of ``lp``'s records."""
+    floors = np.concatenate([noise_floor(e.record.angles, e.record.times) for e in lp.experiments])
+    rms = np.sqrt(F / lp.n_observations) if np.isfinite(F) else np.inf
+    return float(rms / np.sqrt(np.mean(floors**2)))
+
+
+def _equation_error_estimate(experiments):
+    """The regression's start, or the reference values for a triple it cannot give."""
+    n = experiments[0].record.n_links
+    try:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return start_from_data(experiments), "equation error"
+    except StillRecordError:
+        raise
+    except ValueError as exc:
+        if n != 3:
+            raise ValueError(f"no start from the data: {exc}; check the forcing flags, or give "
+                             "a start (--start)") from None
+        warnings.warn(StartWarning(f"no start from the data ({exc}); starting from the "
+                                   "reference values instead", reason=str(exc)), stacklevel=3)
+        return None, "reference values"
+
+
+def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensions=None,
+                 free_extensions=(), max_step=None) -> StartSearch:
+    """A start for mu from the records, checked by simulation and refined where it fails.
+
+    Parameters
+    ----------
+    experiments : Experiment or list of Experiment
+        Records of one rig with their forcings.
+    estimate : StartEstimate, optional
+        The equation-error estimate, where it was made already
+        (:attr:`bayespend.LogPosterior.start_estimate`); made here otherwise.
+    fixed : dict, optional
+        Name -> value held fixed, as the posterior will hold them (a fixed
+        entry of mu replaces the free-swing scale convention).
+    priors : dict, optional
+        Name -> prior the user gave: the search stays within those of mu.
+    extensions, free_extensions, max_step
+        As for :class:`~bayespend.LogPosterior`: the search simulates the
+        model that will be fitted.
+
+    Returns
+    -------
+    StartSearch
+        Its ``estimate`` goes to :class:`~bayespend.LogPosterior` as ``start``.
+
+    Raises
+    ------
+    bayespend.inference.smoothing.StillRecordError
+        A record that does not move.
+    ValueError
+        No start from the data for a chain other than the reference triple.
+    """
+    began = time.perf_counter()
+    experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
+    n = experiments[0].record.n_links
+    if estimate is None:
+        raw, name = _equation_error_estimate(experiments)
+        raw = _reference_estimate(n) if raw is None else raw
+    elif isinstance(estimate, StartEstimate):
+        raw, name = estimate, "equation error"
+    else:
+        raise TypeError(f"estimate must be a StartEstimate, got {type(estimate).__name__}")
+    window = _search_window(experiments)
+    if window is None:
+        search = StartSearch(estimate=raw, chosen=name, seconds=time.perf_counter() - began)
+        return dataclasses.replace(search, estimate=dataclasses.replace(
+            raw, search=search.to_dict()))
+    mu0 = _definite(positive_start(raw.mu, n), n)
+    if not np.array_equal(mu0, positive_start(raw.mu, n)):
+        raw, name = dataclasses.replace(raw, mu=mu0), f"{name} (couplings halved to a definite mass matrix)"
+    fixed = dict(fixed or {})
+    if not set(fixed) & set(param_names(n)):
+        fixed = {**raw.fixed, **fixed}
+    wide = {p: LogUniform(v / SEARCH_FACTOR, v * SEARCH_FACTOR)
+            for p, v in zip(param_names(n), mu0) if p not in fixed}
+    wide.update({p: prior for p, prior in (priors or {}).items() if p in wide})
+    options = dict(start=raw, priors=wide, fixed=fixed, extensions=extensions,
+                   free_extensions=free_extensions, max_step=max_step)
+    windowed = LogPosterior(_windowed(experiments, window), **options)
+    whole = LogPosterior(experiments, **options)
+    # The estimate as the posterior takes it: moved inside a prior the user narrowed.
+    values = {p: windowed.defaults[p] for p in windowed.mu_names}
+    first, n_simulations = dict(values), 0
+    while True:
+        refined = fit(windowed, start={k: v for k, v in values.items() if k in windowed.names},
+                      continuation=False, final_nelder_mead=False)
+        values, n_simulations = refined.values, n_simulations + refined.n_evaluations
+        # Windows too long for the record's divergence leave even the rig's own
+        # mu far above the floor: shorter ones, from where this fit ended.
+        shorter = window / 2
+        if (_excess(windowed, refined.F) <= WINDOW_FOLLOWS
+                or not _long_enough(experiments, shorter)):
+            break
+        window, windowed = shorter, LogPosterior(_windowed(experiments, shorter), **options)
+    candidates = [_candidate(name, first, windowed, whole),
+                  _candidate("windowed fit", values, windowed, whole)]
+    # The whole records from the better of the two: within the search's wide
+    # bounds, so that default priors about the start hold its optimum.
+    better = min(candidates, key=lambda c: c["window_F"])
+    final = fit(whole, start={k: v for k, v in better["values"].items() if k in whole.names},
+                final_nelder_mead=False)
+    candidates.append(_candidate("whole-record fit", final.values, windowed, whole))
+    n_simulations += 2 + final.n_evaluations
+    best = _chosen(candidates)
+    mus = np.array([[c["mu"][p] for p in param_names(n)] for c in candidates])
+    spread = float(np.max(mus.max(axis=0) / mus.min(axis=0)))
+    chosen_mu = np.array([best["mu"][p] for p in param_names(n)])
+    for c in candidates:
+        del c["values"]
+    search = StartSearch(estimate=raw, candidates=candidates, chosen=best["name"],
+                         window=float(window), spread=spread, n_simulations=n_simulations,
+                         seconds=time.perf_counter() - began)
+    return dataclasses.replace(search, estimate=dataclasses.replace(raw, mu=chosen_mu,
+                                                                    search=search.to_dict()))
+
+
+def _definite(mu, n):
+    """``mu`` with its couplings halved until the mass matrix is definite everywhere.
+
+    A start no pendulum has cannot be simulated, so a local search from it
+    cannot move; couplings larger than the inertias allow are what makes one.
+    """
+    mu = np.array(mu, dtype=float)
+    couplings = slice(n, n + n * (n - 1) // 2)
+    for _ in range(60):
+        if mass_matrix_definite(mu[None, :])[0]:
+            break
+        mu[couplings] *= 0.5
+    return mu
+
+
+def _candidate(name, values, windowed, whole):
+    """A candidate's mu and its misfit on the search windows and on the whole records."""
+    row = {"name": name, "values": dict(values)}
+    for key, lp in (("window", windowed), ("record", whole)):
+        theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
+        F = float(lp.sum_of_squares(theta[None, :])[0])
+        row[f"{key}_F"], row[f"{key}_excess"] = F, _excess(lp, F)
+    row["mu"] = {p: float(values[p]) if p in values else float(whole.fixed.get(p, whole.defaults[p]))
+                 for p in whole.mu_names}
+    return row
+
+
+def _chosen(candidates):
+    """The whole-record fit where it still follows the windows, else the best on the windows.
+
+    A whole-record optimum of a predictable record explains the windows as
+    well as their own optimum (within :data:`AGREEMENT` of its excess over
+    the floor) and pins mu better; one of a chaotic record, fitted through
+    its divergence, does not.
+    """
+    on_windows = min(candidates, key=lambda c: c["window_F"])
+    last = candidates[-1]
+    if np.isfinite(last["record_F"]) and last["window_excess"] <= AGREEMENT * on_windows["window_excess"]:
+        return last
+    return on_windows
+
+
+def _reference_estimate(n):
+    """The reference values in the form of a start estimate (a triple only)."""
+    from ..model.parameters import check_realisable
+
+    return StartEstimate(mu=np.array(PAPER_PARAMS, dtype=float), names=param_names(n),
+                         extension_values={}, scale_convention=None, fixed={},
+                         equation_residual={}, realisable=check_realisable(PAPER_PARAMS),
+                         rates_error=np.full(n, np.nan))
