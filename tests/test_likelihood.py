@@ -161,8 +161,12 @@ def test_free_swing_initial_state_from_record_or_estimated():
     with_rates = bp.Record(times=record.times, angles=record.angles,
                            rates=np.tile(y0[3:], (record.n_samples, 1)))
     np.testing.assert_array_equal(state_from_record(with_rates, 0)[3:], y0[3:])
+    # By default a free swing's start state is estimated (about the value read off).
     auto = LogPosterior(Experiment(record, bp.NoForcing(), name="swing"))
-    assert auto.experiments[0].initial_state == "record" and auto.state_names == []
+    assert auto.experiments[0].initial_state == "estimate" and len(auto.state_names) == 6
+    read_only = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="record",
+                                        name="swing"))
+    assert read_only.state_names == []
     estimated = LogPosterior(Experiment(record, bp.NoForcing(), initial_state="estimate",
                                         name="swing"))
     assert estimated.state_names == ["swing:psi1@0", "swing:psi2@0", "swing:psi3@0",

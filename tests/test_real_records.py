@@ -152,8 +152,9 @@ def test_a_spinning_rig_gets_one_note_not_a_warning_per_channel(tmp_path):
     fitted, started = run_all([["fit", path, "--forcing", "none", "--out", tmp_path / "f"],
                                ["start", path, "--forcing", "none", "--out", tmp_path / "s.json"]],
                               cwd=tmp_path)
-    # Two seconds of a spin fit poorly (22x the floor), and the exit code says so.
-    assert fitted.returncode == 4, fitted.stderr
+    # Two seconds of a spin, its start state estimated, reach the floor (they
+    # ended 22x above it from the state read off the record's edge).
+    assert fitted.returncode == 0, fitted.stderr
     notes = [line for line in fitted.stderr.splitlines() if "turn over" in line]
     assert notes == ["spin.csv: link(s) 1, 2 turn over (angles unwrapped over more than a "
                      "turn): accepted"], fitted.stderr
@@ -277,9 +278,10 @@ def test_the_report_of_a_free_swing_states_its_scale_convention(tmp_path, capsys
     path = tmp_path / "swing.csv"
     bp.write_record(path, record)
     run = tmp_path / "s"
-    # The wording is checked, not the fit: this one is poor (8x its floor), exit 4.
+    # The wording is checked; the fit, its start state estimated, is good (it
+    # ended 8x above the floor from the state read off the record's edge).
     assert main(["sample", str(path), "--forcing", "none", "--steps", "20", "--seed", "1",
-                 "--quiet", "--out", str(run)]) == 4
+                 "--quiet", "--out", str(run)]) == 0
     assert SCALE_SAID.search((run / "report.html").read_text())  # the page of sample
     assert main(["report", str(run)]) == 0
     capsys.readouterr()

@@ -143,3 +143,24 @@ def test_a_user_prior_bounds_the_search(truth_optimum):
     search = search_start(bp.Experiment(record, reference_drive(0.6)), priors={"B1": narrow})
     for c in search.candidates[1:]:
         assert 0.2 <= c["mu"]["B1"] <= 0.25, c
+
+
+@pytest.mark.slow
+def test_the_readmes_sample_with_no_start_reaches_its_ess_and_holds_the_truth(readme_record,
+                                                                              tmp_path):
+    # The README's `bayespend sample run.csv ... --seed 1`, defaults, no start.
+    # Before the checked start its walkers climbed from a wrong basin for
+    # 7 700 steps (tau 420-590).  The bar: ESS 1000, the truth inside
+    # the 94 % HDI for at least 11 of the 12 entries of mu (on this seed, as
+    # the README runs it; one interval in twelve may miss by chance).
+    from cli_runner import run_bayespend
+
+    done = run_bayespend("sample", readme_record, "--forcing", "square", "--q", 2, "--freq",
+                         0.6, "--phase", 0.163, "--seed", 1, "--quiet", "--out", "post",
+                         cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((tmp_path / "post" / "summary.json").read_text())
+    assert all(summary[name]["ess_bulk"] >= 1000 for name in bp.PARAM_NAMES)
+    inside = [summary[name]["hdi_3%"] <= truth <= summary[name]["hdi_97%"]
+              for name, truth in zip(bp.PARAM_NAMES, bp.PAPER_PARAMS)]
+    assert sum(inside) >= 11, dict(zip(bp.PARAM_NAMES, inside))

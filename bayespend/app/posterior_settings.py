@@ -406,12 +406,14 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
     except FixedOutsidePriorError as exc:
         raise ValueError(f"--fix {exc}") from None
     check_posterior(lp, settings)
-    windowed = False
+    windowed = follows = False
     if settings.start is None:
         lp, search = _checked_start(lp, settings, options)
-        # Free swings have their own rule below (choose_window).
-        windowed = (settings.window == "auto" and search.needs_windows
-                    and not all(isinstance(e.forcing, NoForcing) for e in experiments))
+        # Free swings have their own rule below (choose_window), unless the
+        # search's whole-record fit already follows them.
+        free = all(isinstance(e.forcing, NoForcing) for e in experiments)
+        windowed = settings.window == "auto" and search.needs_windows and not free
+        follows = search.follows_whole_records
         if windowed:
             # A driven record as chaotic as a free swing: windows of the search's length.
             if note is not None:
@@ -420,7 +422,7 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
                      f"{search.estimate.search_summary()}): windows of {search.window:g} s")
             lp = lp.derive(experiments=[dataclasses.replace(e, window=search.window)
                                         for e in lp.experiments])
-    if (not windowed and settings.window == "auto"
+    if (not windowed and not follows and settings.window == "auto"
             and min(r.duration for r in records) > AUTO_WINDOW_SECONDS
             and all(isinstance(e.forcing, NoForcing) for e in experiments)):
         from ..inference.windows import choose_window

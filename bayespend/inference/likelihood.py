@@ -161,8 +161,9 @@ class Experiment:
     forcing : Forcing
         Use :class:`~bayespend.NoForcing` for a free swing.
     initial_state : {"auto", "rest", "record", "estimate"} or array_like, shape (2 n,)
-        ``"auto"``: rest for a driven record, read off the record for a free
-        swing (which starts moving).
+        ``"auto"``: rest for a driven record, estimated for a free swing
+        (which starts moving), with a normal prior about the state read off
+        the record.
     name : str, optional
         Used in parameter names (``"<name>:psi1@0"``) and outputs.
     window : float, optional
@@ -187,7 +188,11 @@ class Experiment:
             raise TypeError(f"forcing must be a bayespend Forcing, got {type(self.forcing).__name__}")
         if isinstance(self.initial_state, str):
             if self.initial_state == "auto":
-                self.initial_state = "record" if isinstance(self.forcing, NoForcing) else "rest"
+                # A free swing's start state, read off the smoothed record at its
+                # edge, carries an error that one trajectory keeps to its end
+                # (a synthetic swing: 4.6 noise floors at the rig's own mu):
+                # estimated, about the value read off.
+                self.initial_state = "estimate" if isinstance(self.forcing, NoForcing) else "rest"
             if self.initial_state not in ("rest", "record", "estimate"):
                 raise ValueError(f"initial_state must be 'auto', 'rest', 'record', 'estimate' or "
                                  f"{2 * self.record.n_links} numbers, got {self.initial_state!r}")

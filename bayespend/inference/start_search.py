@@ -23,6 +23,7 @@ against the records' noise floor and how far apart the candidates were.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -34,8 +35,8 @@ from ..model.parameters import PAPER_PARAMS, mass_matrix_definite, param_names
 from ..model.priors import LogUniform
 from .fit import fit
 from .verdict import POOR_FIT_EXCESS
-from .likelihood import Experiment, LogPosterior, StartWarning
-from .smoothing import StillRecordError
+from .likelihood import Experiment, LogPosterior, StartWarning, record_states
+from .smoothing import StillRecordError, still_reason
 from .start import StartEstimate, positive_start, start_from_data
 
 __all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "search_start"]
@@ -46,6 +47,8 @@ __all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "search_start"]
 SEARCH_WINDOW = 1.0
 #: Fewest samples a search window spans: fewer constrain mu too little.
 MIN_SEARCH_SAMPLES = 20
+#: Most windows a search fits (spread evenly over the records).
+MAX_SEARCH_WINDOWS = 48
 #: Fewest windows per record for a search: with fewer the record is its own window.
 MIN_SEARCH_WINDOWS = 4
 #: Residual rms over the noise floor on the search windows below which a
@@ -118,6 +121,20 @@ class StartSearch:
                 and chosen["record_excess"] > POOR_FIT_EXCESS * chosen["window_excess"])
 
     @property
+    def follows_whole_records(self) -> bool:
+        """bool : The chosen start is the whole-record fit, and it follows the records.
+
+        Its excess over the noise floor on the whole records is within
+        :data:`AGREEMENT` of its excess on the search windows (where the
+        states read off the record add their own errors): one trajectory
+        per record will do.
+        """
+        if self.window is None or self.chosen != "whole-record fit":
+            return False
+        chosen = self.candidates[-1]
+        return chosen["record_excess"] <= AGREEMENT * chosen["window_excess"]
+
+    @property
     def mu(self) -> np.ndarray:
         """The chosen start, shape (n_params,)."""
         return self.estimate.mu
@@ -146,7 +163,38 @@ def _search_window(experiments):
 
 
 def _windowed(experiments, window):
-    """The experiments cut into search windows, each started from the record's state."""
+    """The experiments cut into search windows, each started from the record's state.
+
+    Where the records hold more than :data:`MAX_SEARCH_WINDOWS` windows, that
+    many spread evenly over them (in proportion to each record's length):
+    every window is its own simulation at each evaluation, and a few dozen
+    pin mu as well as thousands would at a fraction of the time.
+    """
+    count = sum(math.ceil(e.record.duration / window) for e in experiments)
+    if count <= MAX_SEARCH_WINDOWS:
+        return _windowed_whole(experiments, window)
+    total = sum(e.record.duration for e in experiments)
+    out = []
+    for e in experiments:
+        share = max(1, round(MAX_SEARCH_WINDOWS * e.record.duration / total))
+        offsets = np.linspace(0.0, e.record.duration - window, share)
+        t = e.record.times - e.record.times[0]
+        indices = np.minimum(np.searchsorted(t, offsets - 1e-9 * window), t.size - 1)
+        states, _ = record_states(e.record, indices)
+        for index, state in zip(indices, states):
+            piece = e.record.select(t[index], t[index] + window)
+            if still_reason(piece.angles, piece.times) is not None:
+                continue  # a swing come to rest: nothing to fit there (and fit refuses it)
+            first = index == 0 and not (isinstance(e.initial_state, str)
+                                        and e.initial_state in ("record", "estimate"))
+            out.append(dataclasses.replace(
+                e, record=piece, window=None, initial_state=e.initial_state if first else state,
+                name=f"{e.name}@{e.record.times[index]:g}"))
+    return out or _windowed_whole(experiments, window)
+
+
+def _windowed_whole(experiments, window):
+    """Each record cut into windows of ``window`` s from its start, every one simulated."""
     return [dataclasses.replace(
         e, window=window, window_states="record",
         initial_state="record" if isinstance(e.initial_state, str)

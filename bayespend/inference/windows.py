@@ -96,8 +96,12 @@ def choose_window(log_posterior) -> WindowChoice:
     record = experiment.record
     duration = float(record.times[-1] - record.times[0])
     first = lp.restricted(min(FIRST_FIT_SECONDS, duration))
+    # A first look: start states read off the record, not estimated (2 s of a
+    # coarse record hold too few samples for them as well).
     first = first.derive(experiments=[
-        dataclasses.replace(e, window=max(FIRST_WINDOW, MIN_WINDOW_SAMPLES * e.record.sample_interval))
+        dataclasses.replace(e, window=max(FIRST_WINDOW, MIN_WINDOW_SAMPLES * e.record.sample_interval),
+                            initial_state="record" if isinstance(e.initial_state, str)
+                            and e.initial_state == "estimate" else e.initial_state)
         for e in first.experiments])
     result = fit(first, final_nelder_mead=False)
     base = float(np.sqrt(np.mean(np.concatenate([r.ravel() for r in first.residuals(result.theta)])
