@@ -61,6 +61,13 @@ def test_the_readmes_record_with_no_start_reaches_its_noise(readme_record):
     for name in lp.mu_names:
         low, high = lp.priors[name].bounds()
         assert low * 1.5 < result.values[name] < high / 1.5, name
+    # The page of the fit says how its start was found, the chosen one marked.
+    from bayespend.report.html import Table
+    from bayespend.report.run_sections import fit_section
+
+    table, = [b for b in fit_section(lp, result).blocks
+              if isinstance(b, Table) and b.caption.startswith("How the start")]
+    assert [row[0] for row in table.rows if row[-1] == "yes"] == [search["chosen"]]
 
 
 def _off_by(entry, factor, record):

@@ -174,6 +174,18 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
              for k, s in enumerate(fit_result.stages, 1)],
             caption="The continuation in time: each stage fits a longer stretch of the records, "
                     "started from the stage before (docs/design.md §3.2)."))
+    search = lp.start_estimate.search if lp.start_estimate is not None else None
+    if search and search["candidates"]:
+        blocks.append(Table(
+            ["start tried", f"rms / floor, {search['window_s']:g}-s windows",
+             "rms / floor, whole records", "chosen"],
+            [[c["name"], f"{c['window_excess']:.3g}", f"{c['record_excess']:.3g}",
+              "yes" if c["name"] == search["chosen"] else ""] for c in search["candidates"]],
+            caption="How the start of the fit was found (docs/design.md §3.3): the "
+                    "equation-error estimate, simulated on short windows of the records from "
+                    "their own states, refined there and then on the whole records; residual rms "
+                    "over the records' noise floor (1 at the floor).  The candidates differ by up "
+                    f"to {search['spread']:.3g}x in an entry of mu."))
     return Section(title, blocks, anchor=anchor)
 
 
