@@ -118,3 +118,29 @@ def test_real_process_pool_gives_the_vectorised_chain():
     # last bit of the simulation.
     np.testing.assert_allclose(pooled.chain, serial.chain, rtol=0, atol=1e-12)
     assert np.all(np.isfinite(pooled.log_prob))
+
+
+def test_a_chain_from_a_point_that_is_not_the_mode_says_it_is_no_posterior(seeded_run):
+    # Issue 22: walkers started away from the mode climbed for thousands of
+    # steps and nothing said so.  A fit result moved 30 Laplace sds along M1
+    # (its Laplace covariance kept) stands for a fit stranded off the mode:
+    # the walkers rise by hundreds of units above it.
+    import dataclasses
+
+    from bayespend.sampling.workflow import CLIMB_MARGIN, climb_above_fit
+
+    lp, result, samples = seeded_run
+    # The right fit: its own chain never rises past it.
+    assert climb_above_fit(lp, result, samples) is None
+    assert "climbed" not in samples.stop_reason
+    k = lp.names.index("M1")
+    theta = result.theta.copy()
+    theta[k] += 30 * np.sqrt(result.covariance[k, k])
+    stranded = dataclasses.replace(result, theta=theta)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        climbed = sample_from_fit(lp, stranded, seed=3, n_steps=60, progress=False)
+    assert not climbed.converged
+    assert climbed.stop_reason.startswith("not a posterior: the walkers climbed")
+    rise = np.max(climbed.log_prob) - lp(theta[None, :])[0]
+    assert rise > 20 * CLIMB_MARGIN

@@ -6,6 +6,8 @@ Thin glue over :mod:`bayespend.inference.fit`, :mod:`bayespend.sampling.sample` 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .. import __version__
@@ -14,8 +16,8 @@ from ..inference.likelihood import LogPosterior
 from .moves import LaplaceMove
 from .sample import SampleResult, initial_walkers, sample
 
-__all__ = ["check_sample_options", "default_walkers", "laplace_moves", "sample_from_fit",
-           "inference_data"]
+__all__ = ["CLIMB_MARGIN", "check_sample_options", "climb_above_fit", "default_walkers",
+           "laplace_moves", "sample_from_fit", "inference_data"]
 
 
 def default_walkers(n_dim: int) -> int:
@@ -98,7 +100,44 @@ def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
     initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
                               log_posterior, seed=rng.integers(2**32))
     moves = laplace_moves(fit_result) if moves is None else moves
-    return sample(log_posterior, initial, seed=seed, moves=moves, **options)
+    samples = sample(log_posterior, initial, seed=seed, moves=moves, **options)
+    climbed = climb_above_fit(log_posterior, fit_result, samples)
+    if climbed is None:
+        return samples
+    return dataclasses.replace(samples, converged=False, stop_reason=f"{climbed}; {samples.stop_reason}")
+
+
+#: Log-posterior units a draw may rise above the fit's optimum before the
+#: optimum is called wrong: at the mode the draws lie below it (by a
+#: chi-square over two in the free parameters), and the fit's last stage
+#: stops within hundredths of a unit of its optimum.
+CLIMB_MARGIN = 5.0
+
+
+def climb_above_fit(log_posterior: LogPosterior, fit_result: FitResult,
+                    samples: SampleResult) -> str | None:
+    """Why the chain says the fit was not at the mode, or None.
+
+    The walkers start about the fit's optimum; a draw more than
+    :data:`CLIMB_MARGIN` above it shows a better point the fit missed (a
+    wrong basin, a fit stopped short), and a posterior from that chain
+    would be the walkers' climb, not the posterior.
+
+    Returns
+    -------
+    str or None
+        One clause for ``stop_reason``, with how far the best draw rose and
+        what to do.
+    """
+    if samples.n_steps == 0:
+        return None
+    at_fit = float(log_posterior(fit_result.theta[None, :])[0])
+    best = float(np.nanmax(samples.log_prob))
+    if not np.isfinite(at_fit) or best <= at_fit + CLIMB_MARGIN:
+        return None
+    return (f"not a posterior: the walkers climbed {best - at_fit:.3g} above the fit's optimum "
+            f"(log posterior {at_fit:.6g}), so the fit was not at the mode; refit from the best "
+            "draw (bayespend fit --start) and sample again")
 
 
 def inference_data(log_posterior: LogPosterior, samples: SampleResult, *, burn=None, thin=None,
