@@ -272,7 +272,7 @@ def _with_the_stored_drive(args, settings):
 
 def cmd_sample(args):
     """``bayespend sample``: fit, then sample the posterior with emcee, into the run folder."""
-    from ..sampling.workflow import check_sample_options
+    from ..sampling.workflow import NOT_A_POSTERIOR, check_sample_options
 
     settings = settings_from_args(args)
     if args.resume:
@@ -321,8 +321,10 @@ def cmd_sample(args):
     page = write_sample_page(folder.path, lp, fit_result, samples, table, identity=identity,
                              timings=timings)
     print(f"wrote {folder.chain_file}, {folder.posterior_file}, {folder.summary_file}, {page}")
-    # With --steps the length is the user's: only a chain that stopped on its own counts.
-    capped = args.steps is None and not samples.converged
+    # With --steps the length is the user's: only a chain that stopped on its own
+    # counts, and one that climbed above its fit, whatever its length.
+    capped = ((args.steps is None and not samples.converged)
+              or samples.stop_reason.startswith(NOT_A_POSTERIOR))
     return FIT_EXIT[verdict.verdict] or (CAPPED_EXIT if capped else 0)
 
 

@@ -27,7 +27,8 @@ EXIT_CODES = {
     3: "the fit failed (fit, sample; diagnose: its baseline fit)",
     4: "converged to a poor fit (fit, sample; diagnose: a misfit it leaves unexplained)",
     5: "converged, with a parameter on a bound of its prior (fit, sample)",
-    6: "sample without --steps: the chain stopped at --max-steps before reaching --ess",
+    6: "sample: the chain stopped at --max-steps before reaching --ess (without --steps), or "
+       "its walkers climbed above the fit's optimum (not a posterior)",
     130: "interrupted (Ctrl-C); sample keeps its chain for --resume",
 }
 #: The code of each verdict of :func:`bayespend.inference.verdict.fit_verdict`, and of a

@@ -16,7 +16,7 @@ from ..inference.likelihood import LogPosterior
 from .moves import LaplaceMove
 from .sample import SampleResult, initial_walkers, sample
 
-__all__ = ["CLIMB_MARGIN", "check_sample_options", "climb_above_fit", "default_walkers",
+__all__ = ["CLIMB_MARGIN", "NOT_A_POSTERIOR", "check_sample_options", "climb_above_fit", "default_walkers",
            "laplace_moves", "sample_from_fit", "inference_data"]
 
 
@@ -107,6 +107,8 @@ def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
     return dataclasses.replace(samples, converged=False, stop_reason=f"{climbed}; {samples.stop_reason}")
 
 
+#: How the stop reason of a chain that climbed above its fit begins.
+NOT_A_POSTERIOR = "not a posterior"
 #: Log-posterior units a draw may rise above the fit's optimum before the
 #: optimum is called wrong: at the mode the draws lie below it (by a
 #: chi-square over two in the free parameters), and the fit's last stage
@@ -135,7 +137,7 @@ def climb_above_fit(log_posterior: LogPosterior, fit_result: FitResult,
     best = float(np.nanmax(samples.log_prob))
     if not np.isfinite(at_fit) or best <= at_fit + CLIMB_MARGIN:
         return None
-    return (f"not a posterior: the walkers climbed {best - at_fit:.3g} above the fit's optimum "
+    return (f"{NOT_A_POSTERIOR}: the walkers climbed {best - at_fit:.3g} above the fit's optimum "
             f"(log posterior {at_fit:.6g}), so the fit was not at the mode; refit from the best "
             "draw (bayespend fit --start) and sample again")
 
