@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..data.noise_floor import noise_floor
-from ..model.parameters import PAPER_PARAMS, mass_matrix_definite, param_names
+from ..model.parameters import PAPER_PARAMS, check_realisable, mass_matrix_definite, param_names
 from ..model.priors import LogUniform
 from .fit import fit
 from .verdict import POOR_FIT_EXCESS
@@ -274,7 +274,8 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
             raw, search=search.to_dict()))
     mu0 = _definite(positive_start(raw.mu, n), n)
     if not np.array_equal(mu0, positive_start(raw.mu, n)):
-        raw, name = dataclasses.replace(raw, mu=mu0), f"{name} (couplings halved to a definite mass matrix)"
+        raw = dataclasses.replace(raw, mu=mu0)
+        name = f"{name} (couplings halved to a definite mass matrix)"
     fixed = dict(fixed or {})
     if not set(fixed) & set(param_names(n)):
         fixed = {**raw.fixed, **fixed}
@@ -358,15 +359,14 @@ def _chosen(candidates):
     """
     on_windows = min(candidates, key=lambda c: c["window_F"])
     last = candidates[-1]
-    if np.isfinite(last["record_F"]) and last["window_excess"] <= AGREEMENT * on_windows["window_excess"]:
+    if (np.isfinite(last["record_F"])
+            and last["window_excess"] <= AGREEMENT * on_windows["window_excess"]):
         return last
     return on_windows
 
 
 def _reference_estimate(n):
     """The reference values in the form of a start estimate (a triple only)."""
-    from ..model.parameters import check_realisable
-
     return StartEstimate(mu=np.array(PAPER_PARAMS, dtype=float), names=param_names(n),
                          extension_values={}, scale_convention=None, fixed={},
                          equation_residual={}, realisable=check_realisable(PAPER_PARAMS),
