@@ -183,7 +183,7 @@ def measure(row, folder):
         # The fit started at the truth: what the default path should reach.
         truth = folder / f"truth{row['index']:02d}.json"
         truth.write_text(json.dumps(bp.params_to_dict(mu)))
-        fix = ["--fix", f"B1={mu[0]!r}"] if free else []
+        fix = ["--fix", f"B1={float(mu[0])!r}"] if free else []
         at_truth, *_ = run_fit(path, folder / f"fit{row['index']:02d}_truth", *args,
                                "--start", str(truth), *fix)
         if at_truth is not None:

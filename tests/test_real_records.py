@@ -304,7 +304,9 @@ def test_sample_and_report_run_on_5_s_of_each_real_record(n_links, tmp_path):
     assert done.returncode in (0, 4), done.stderr
     assert "Traceback" not in done.stderr and "outside its prior" not in done.stderr
     summary = json.loads((run / "summary.json").read_text())
-    assert set(summary) == set(bp.param_names(n_links)[1:]) | {"sigma"}  # B1 = 1 fixed
+    # B1 = 1 fixed; the start state estimated, by default for a free swing.
+    states = {f"record:{kind}{i + 1}@0" for kind in ("psi", "omega") for i in range(n_links)}
+    assert set(summary) == set(bp.param_names(n_links)[1:]) | {"sigma"} | states
     done = cli("report", run, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr
