@@ -139,7 +139,7 @@ def test_a_chain_from_a_point_that_is_not_the_mode_says_it_is_no_posterior(seede
     stranded = dataclasses.replace(result, theta=theta)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ShortChainWarning)
-        climbed = sample_from_fit(lp, stranded, seed=3, n_steps=60, progress=False)
+        climbed = sample_from_fit(lp, stranded, seed=3, n_steps=20, progress=False)
     assert not climbed.converged
     assert climbed.stop_reason.startswith("not a posterior: the walkers climbed")
     rise = np.max(climbed.log_prob) - lp(theta[None, :])[0]

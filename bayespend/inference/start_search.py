@@ -305,8 +305,10 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
     # The whole records from the better of the two: within the search's wide
     # bounds, so that default priors about the start hold its optimum.
     better = min(candidates, key=lambda c: c["window_F"])
+    # From a start that follows the windows, one stage on the whole records
+    # does; from one that does not, the continuation in time.
     final = fit(whole, start={k: v for k, v in better["values"].items() if k in whole.names},
-                final_nelder_mead=False)
+                final_nelder_mead=False, continuation=better["window_excess"] > WINDOW_FOLLOWS)
     candidates.append(_candidate("whole-record fit", final.values, windowed, whole))
     n_simulations += 2 + final.n_evaluations
     best = _chosen(candidates)
