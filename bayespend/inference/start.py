@@ -73,7 +73,6 @@ MAX_EQUATION_RESIDUAL = 0.5
 ZERO_ENTRY_SHARE = 1e-3
 
 
-
 def positive_start(mu, n_links):
     """``mu`` with its zero entries raised to :data:`ZERO_ENTRY_SHARE` of their block."""
     mu = np.array(mu, dtype=float)
@@ -155,7 +154,8 @@ class StartEstimate:
 
     def to_dict(self) -> dict:
         """JSON-serialisable summary."""
-        return {"search": self.search,
+        return {
+            "search": self.search,
             "mu": dict(zip(self.names, map(float, self.mu))),
             "extension_values": {k: float(v) for k, v in self.extension_values.items()},
             "scale_convention": self.scale_convention,

@@ -16,8 +16,8 @@ from ..inference.likelihood import LogPosterior
 from .moves import LaplaceMove
 from .sample import SampleResult, initial_walkers, sample
 
-__all__ = ["CLIMB_MARGIN", "NOT_A_POSTERIOR", "check_sample_options", "climb_above_fit", "default_walkers",
-           "laplace_moves", "sample_from_fit", "inference_data"]
+__all__ = ["CLIMB_MARGIN", "NOT_A_POSTERIOR", "check_sample_options", "climb_above_fit",
+           "default_walkers", "laplace_moves", "sample_from_fit", "inference_data"]
 
 
 def default_walkers(n_dim: int) -> int:
