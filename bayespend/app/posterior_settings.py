@@ -407,11 +407,11 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
         raise ValueError(f"--fix {exc}") from None
     check_posterior(lp, settings)
     windowed = follows = False
+    free = all(isinstance(e.forcing, NoForcing) for e in experiments)
     if settings.start is None:
         lp, search = _checked_start(lp, settings, options)
         # Free swings have their own rule below (choose_window), unless the
         # search's whole-record fit already follows them.
-        free = all(isinstance(e.forcing, NoForcing) for e in experiments)
         windowed = settings.window == "auto" and search.needs_windows and not free
         follows = search.follows_whole_records
         if windowed:
@@ -423,8 +423,7 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
             lp = lp.derive(experiments=[dataclasses.replace(e, window=search.window)
                                         for e in lp.experiments])
     if (not windowed and not follows and settings.window == "auto"
-            and min(r.duration for r in records) > AUTO_WINDOW_SECONDS
-            and all(isinstance(e.forcing, NoForcing) for e in experiments)):
+            and min(r.duration for r in records) > AUTO_WINDOW_SECONDS and free):
         from ..inference.windows import choose_window
 
         choice = choose_window(lp)

@@ -201,11 +201,16 @@ def _windowed_whole(experiments, window):
         and e.initial_state == "estimate" else e.initial_state) for e in experiments]
 
 
-def _excess(lp, F):
-    """Residual rms over the pooled noise floor of ``lp``'s records."""
-    floors = np.concatenate([noise_floor(e.record.angles, e.record.times) for e in lp.experiments])
+def _pooled_floor(experiments):
+    """The rms noise floor of the records' channels (rad), measured once on the whole records."""
+    floors = np.concatenate([noise_floor(e.record.angles, e.record.times) for e in experiments])
+    return float(np.sqrt(np.mean(floors**2)))
+
+
+def _excess(lp, F, floor):
+    """Residual rms of ``F`` over ``lp``'s observations, over the pooled noise ``floor``."""
     rms = np.sqrt(F / lp.n_observations) if np.isfinite(F) else np.inf
-    return float(rms / np.sqrt(np.mean(floors**2)))
+    return float(rms / floor)
 
 
 def _equation_error_estimate(experiments):
@@ -286,6 +291,7 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
                    free_extensions=free_extensions, max_step=max_step)
     windowed = LogPosterior(_windowed(experiments, window), **options)
     whole = LogPosterior(experiments, **options)
+    floor = _pooled_floor(experiments)  # the windows' floor too: they are pieces of these records
     # The estimate as the posterior takes it: moved inside a prior the user narrowed.
     values = {p: windowed.defaults[p] for p in windowed.mu_names}
     first, n_simulations = dict(values), 0
@@ -296,12 +302,12 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
         # Windows too long for the record's divergence leave even the rig's own
         # mu far above the floor: shorter ones, from where this fit ended.
         shorter = window / 2
-        if (_excess(windowed, refined.F) <= WINDOW_FOLLOWS
+        if (_excess(windowed, refined.F, floor) <= WINDOW_FOLLOWS
                 or not _long_enough(experiments, shorter)):
             break
         window, windowed = shorter, LogPosterior(_windowed(experiments, shorter), **options)
-    candidates = [_candidate(name, first, windowed, whole),
-                  _candidate("windowed fit", values, windowed, whole)]
+    candidates = [_candidate(name, first, windowed, whole, floor),
+                  _candidate("windowed fit", values, windowed, whole, floor)]
     # The whole records from the better of the two: within the search's wide
     # bounds, so that default priors about the start hold its optimum.
     better = min(candidates, key=lambda c: c["window_F"])
@@ -309,7 +315,7 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
     # does; from one that does not, the continuation in time.
     final = fit(whole, start={k: v for k, v in better["values"].items() if k in whole.names},
                 final_nelder_mead=False, continuation=better["window_excess"] > WINDOW_FOLLOWS)
-    candidates.append(_candidate("whole-record fit", final.values, windowed, whole))
+    candidates.append(_candidate("whole-record fit", final.values, windowed, whole, floor))
     n_simulations += 2 + final.n_evaluations
     best = _chosen(candidates)
     mus = np.array([[c["mu"][p] for p in param_names(n)] for c in candidates])
@@ -339,13 +345,13 @@ def _definite(mu, n):
     return mu
 
 
-def _candidate(name, values, windowed, whole):
+def _candidate(name, values, windowed, whole, floor):
     """A candidate's mu and its misfit on the search windows and on the whole records."""
     row = {"name": name, "values": dict(values)}
     for key, lp in (("window", windowed), ("record", whole)):
         theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
         F = float(lp.sum_of_squares(theta[None, :])[0])
-        row[f"{key}_F"], row[f"{key}_excess"] = F, _excess(lp, F)
+        row[f"{key}_F"], row[f"{key}_excess"] = F, _excess(lp, F, floor)
     row["mu"] = {p: float(values[p]) if p in values else float(whole.fixed.get(p, whole.defaults[p]))
                  for p in whole.mu_names}
     return row
