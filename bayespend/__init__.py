@@ -35,9 +35,10 @@ from .simulation.simulate import BatchSimulationResult, SimulationResult, simula
 from .simulation.synthetic import synthetic_record
 from .inference.noise import NoiseModel
 from .inference.start import StartEstimate, start_from_data
-from .inference.likelihood import Experiment, LogPosterior
+from .inference.experiment import Experiment
+from .inference.likelihood import LogPosterior
 from .inference.fit import FitResult, fit
-from .inference.start_search import StartSearch, search_start
+from .inference.start_search import StartSearch, equation_error_start, search_start
 from .sampling.sample import SampleResult, sample
 from .sampling.workflow import inference_data, sample_from_fit
 from .app.posterior_settings import PosteriorSettings, posterior_from_settings
@@ -105,6 +106,7 @@ __all__ = [
     "posterior_from_settings",
     "read_record",
     "start_from_data",
+    "equation_error_start",
     "search_start",
     "real_record",
     "recoverable_combinations",

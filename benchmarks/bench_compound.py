@@ -17,7 +17,8 @@ import numpy as np
 import bayespend as bp
 from bayespend.analysis.discrepancy import diagnose
 from bayespend.inference.fit import fit
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 
 PLANTED = {"coulomb_friction": [0.0, 0.015, 0.0], "sensor_offset": [0.0, 0.0, 0.004],
            "forcing_lag": 0.02}

@@ -24,7 +24,7 @@ import numpy as np
 
 import bayespend as bp
 from bayespend.inference.fit import fit
-from bayespend.inference.likelihood import record_states
+from bayespend.inference.experiment import record_states
 from bayespend.inference.windows import choose_window
 
 TRAIN_FRACTION = 0.75
@@ -32,9 +32,10 @@ STRETCH = 1.0
 
 
 def fit_default(record):
-    """The CLI's defaults: start from the data, windows chosen from the data."""
+    """The CLI's defaults: start from the data (the equation-error start, unchecked), windows chosen from the data."""
     t0 = time.perf_counter()
-    lp = bp.LogPosterior(bp.Experiment(record, bp.NoForcing()), start="data")
+    experiment = bp.Experiment(record, bp.NoForcing())
+    lp = bp.LogPosterior(experiment, start=bp.equation_error_start(experiment))
     choice = choose_window(lp)
     if choice.window is not None:
         lp = lp.derive(experiments=[dataclasses.replace(e, window=choice.window)

@@ -29,7 +29,8 @@ import numpy as np
 
 import bayespend as bp
 from bayespend.inference.fit import fit
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 from bayespend.sampling.posterior import summary, to_inference_data
 from bayespend.sampling.sample import ShortChainWarning, sample
 from bayespend.sampling.workflow import sample_from_fit

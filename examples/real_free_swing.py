@@ -80,7 +80,7 @@ def main(argv=None):
 
     # -- the scale degeneracy, shown by simulation --------------------------------------------
     experiment = bp.Experiment(record, bp.NoForcing(), initial_state="record")
-    y0 = bp.inference.likelihood.state_from_record(record)
+    y0 = bp.inference.experiment.state_from_record(record)
     base = bp.simulate(bp.PAPER_PARAMS, None, record.times, y0=y0)
     scaled = bp.simulate(3.0 * bp.PAPER_PARAMS, None, record.times, y0=y0)
     gap = np.rad2deg(np.max(np.abs(base.angles - scaled.angles)))

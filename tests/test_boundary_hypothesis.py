@@ -25,7 +25,8 @@ from hypothesis import strategies as st
 
 import bayespend as bp
 from reference import reference_drive
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 
 #: Values a parameter can take here: near the reference, every sign and
 #: size, and the values no parameter has.

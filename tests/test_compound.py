@@ -20,7 +20,8 @@ from reference import reference_drive
 from bayespend.analysis.discrepancy import diagnose
 from bayespend.model.extensions import extension_parameters
 from bayespend.model.torque_terms import BasisFactor, register_torque_term
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 
 from rounding import lane_bounds
 from test_discrepancy import GENERATOR_STEP, TIMES

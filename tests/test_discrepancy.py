@@ -29,7 +29,8 @@ from bayespend.analysis.candidates import candidate_parameters, diagnosis_candid
 from bayespend.analysis.discrepancy import diagnose
 from bayespend.model.extensions import EXTENSION_NAMES, extension_parameters
 from bayespend.model.torque_terms import is_torque_term
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 
 from cli_runner import run_bayespend
 

@@ -8,7 +8,8 @@ import pytest
 import bayespend as bp
 from reference import reference_drive
 from bayespend.inference.fit import fit
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 from bayespend.sampling.posterior import loo, summary
 from bayespend.sampling.sample import ShortChainWarning
 from bayespend.sampling.workflow import inference_data, sample_from_fit

@@ -9,7 +9,8 @@ import bayespend as bp
 from reference import reference_drive
 from bayespend.inference.fit import fit
 from bayespend.inference.laplace import laplace_covariance, sensitivities
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 
 DRIVE = reference_drive(0.4)
 NOISE = np.deg2rad(0.2)

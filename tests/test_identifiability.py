@@ -28,7 +28,8 @@ from reference import reference_drive
 from bayespend.analysis import identifiability as bi
 from bayespend.inference.fit import fit
 from bayespend.inference.laplace import fisher_information
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 from bayespend.sampling.posterior import hdi
 from bayespend.model.priors import LogNormal, LogUniform, Normal
 

@@ -1,12 +1,15 @@
 """F(mu), the Gaussian and AR(1) likelihoods, priors and the log posterior."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
 import bayespend as bp
 from reference import reference_drive
-from bayespend.inference.likelihood import Experiment, LogPosterior, state_from_record
+from bayespend.inference.experiment import Experiment, state_from_record
+from bayespend.inference.likelihood import LogPosterior
 from bayespend.model.priors import LogUniform, Normal, Uniform
 
 from rounding import lane_bounds, log_likelihood_bound
@@ -391,3 +394,73 @@ def test_a_value_fixed_outside_its_prior_is_refused_by_the_posterior_itself(reco
     assert LogPosterior([experiment], fixed={"B1": bp.PAPER_PARAMS[0]}).fixed["B1"] == bp.PAPER_PARAMS[0]
     wide = LogPosterior([experiment], fixed={"B1": 1e6}, priors={"B1": LogUniform(1.0, 1e7)})
     assert wide.fixed["B1"] == 1e6
+
+
+def test_a_posterior_estimates_nothing_itself(record, monkeypatch):
+    """The start and the smoothed states are made beforehand (issue 21 item 7).
+
+    The Experiment smooths its record once, when it is made; a LogPosterior,
+    its derived posteriors and copies of the experiment with other windows
+    read off that smoothing. Made to raise, neither the smoother nor the
+    regression is called again.
+    """
+    from bayespend.inference import experiment as experiment_module
+    from bayespend.inference import smoothing as smoothing_module
+    from bayespend.inference import start as start_module
+
+    free = Experiment(record, bp.NoForcing(), initial_state="estimate", window_states="estimate")
+    start = bp.start_from_data(free)
+    smoothing = free.smoothed
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("estimated again")
+
+    monkeypatch.setattr(experiment_module, "smoothed_states", refuse)
+    monkeypatch.setattr(smoothing_module, "smoothed_states", refuse)
+    monkeypatch.setattr(start_module, "start_from_data", refuse)
+    lp = LogPosterior(free, start=start)
+    windowed = lp.derive(experiments=[dataclasses.replace(free, window=2.0)])
+    assert windowed.experiments[0].smoothed is smoothing
+    assert len(windowed.state_names) == 5 * 6  # 5 windows of 2 s, 6 states each
+    # The estimated states are centred on the smoothing's values at each window's start.
+    first = windowed.experiments[0].window_starts[1]
+    assert windowed.defaults["record:psi2@2"] == smoothing.angles[first, 1]
+    assert lp.start_estimate is start
+    # The fit's continuation in time: shorter pieces read the whole record's states.
+    early = windowed.restricted(5.0)
+    assert early.defaults["record:omega3@4"] == windowed.defaults["record:omega3@4"]
+
+
+def test_a_copy_with_another_record_is_smoothed_again(record):
+    e = Experiment(record, DRIVE, initial_state="record")
+    shorter = dataclasses.replace(e, record=record.select(end=5.0))
+    assert shorter.smoothed is not e.smoothed
+    assert shorter.smoothed.times is shorter.record.times
+    # Where no state is read off the record, there is nothing to smooth.
+    assert Experiment(record, DRIVE).smoothed is None
+
+
+def test_a_smoothing_of_ones_own_is_what_the_states_are_read_off(record):
+    from bayespend.inference.smoothing import smoothed_states
+
+    mine = smoothed_states(record, smoothing=0.25)
+    default = Experiment(record, DRIVE, initial_state="record")
+    given = Experiment(record, DRIVE, initial_state="record", smoothed=mine)
+    assert given.smoothed is mine
+    np.testing.assert_array_equal(given.read_states()[0][0, :3], mine.angles[0])
+    assert not np.allclose(given.read_states()[0], default.read_states()[0])
+    with pytest.raises(TypeError, match="SmoothedStates"):
+        Experiment(record, DRIVE, smoothed=np.zeros(3))
+
+
+def test_a_start_from_the_data_is_made_before_the_posterior(record):
+    with pytest.raises(ValueError, match="search_start"):
+        LogPosterior(Experiment(record, DRIVE), start="data")
+    double_mu = bp.physical_to_params([1.0, 0.6], [0.12, 0.1], [0.25, 0.2], [0.01, 0.004],
+                                      [0.002, 0.001])
+    double = bp.synthetic_record(double_mu, reference_drive(0.4), TIMES[:300], noise_sd=NOISE, seed=4)
+    with pytest.raises(ValueError, match="2 links has no reference values"):
+        LogPosterior(Experiment(double, reference_drive(0.4)))
+    estimate = bp.equation_error_start(Experiment(double, reference_drive(0.4)))
+    lp = LogPosterior(Experiment(double, reference_drive(0.4)), start=estimate)
+    assert lp.start_estimate is estimate

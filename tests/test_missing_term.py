@@ -44,7 +44,8 @@ from bayespend.model.extensions import (EXTENSION_NAMES, Effect, parse_extension
 from bayespend.model.torque_terms import (BasisFactor, is_torque_term, register_torque_term,
                                           torque_term_factors)
 from bayespend.inference.fit import fit
-from bayespend.inference.likelihood import Experiment, LogPosterior
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.likelihood import LogPosterior
 from bayespend.analysis.missing_term import basis_library, candidate_torque_terms, search_torque_terms
 from bayespend.model.priors import Uniform
 from test_discrepancy import GENERATOR_STEP, TIMES, disturbed_record

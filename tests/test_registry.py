@@ -145,7 +145,8 @@ def test_a_start_error_is_the_start_it_adds_to(backend):
 
 def test_a_likelihood_applies_a_start_error_to_the_record_start_alone():
     # Windows after the first start from the record; the error is the given start's.
-    from bayespend.inference.likelihood import Experiment, LogPosterior
+    from bayespend.inference.experiment import Experiment
+    from bayespend.inference.likelihood import LogPosterior
 
     times = np.arange(0, 2.0001, 0.01)
     record = bp.synthetic_record(bp.PAPER_PARAMS, None, times, y0=[0.3, 0.1, 0, 0, 0, 0], seed=2)

@@ -140,7 +140,8 @@ def diagnosis_task(payload: dict) -> dict:
     from .discrepancy import diagnose
     from .refit import DECISIVE_BIC
     from ..model.extensions import get_effect, parse_extension_parameter
-    from ..inference.likelihood import Experiment, LogPosterior
+    from ..inference.experiment import Experiment
+    from ..inference.likelihood import LogPosterior
     from ..simulation.synthetic import synthetic_record
 
     rng = np.random.default_rng(payload["seed"])

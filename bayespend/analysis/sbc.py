@@ -109,7 +109,8 @@ def sbc_task(payload: dict) -> dict:
         ``error`` when the dataset could not be fitted or sampled.
     """
     from ..inference.fit import fit
-    from ..inference.likelihood import Experiment, LogPosterior
+    from ..inference.experiment import Experiment
+    from ..inference.likelihood import LogPosterior
     from ..model.parameters import mass_matrix_definite
     from ..model.priors import prior_from_dict
     from ..simulation.synthetic import synthetic_record

@@ -152,7 +152,7 @@ def _posterior(settings, args, *, note=None):
 
 def cmd_start(args):
     """``bayespend start``: a start for mu from the records alone, written for ``--start``."""
-    from ..inference.likelihood import StartWarning
+    from ..inference.start import StartWarning
 
     settings = PosteriorSettings(data=args.data, **drive_options(args), window=None)
     with warnings.catch_warnings():

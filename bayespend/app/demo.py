@@ -33,7 +33,8 @@ from ..data.datasets import REFERENCE_FREQUENCIES, reference_record
 from ..analysis.discrepancy import diagnose
 from ..inference.fit import fit
 from ..model.forcing import SquareWave
-from ..inference.likelihood import Experiment, LogPosterior
+from ..inference.experiment import Experiment
+from ..inference.likelihood import LogPosterior
 from ..model.parameters import PAPER_PARAMS, PARAM_NAMES, params_to_dict
 from ..report.chaos_plots import plot_reference_response
 from ..report.discrepancy_sections import diagnosis_sections

@@ -22,8 +22,9 @@ import numpy as np
 from .._io import file_sha256
 from ..data.record import MAX_RECORD_BYTES, escape_control
 from ..data.record_reader import read_record
-from ..inference.start_search import search_start
-from ..inference.likelihood import Experiment, FixedOutsidePriorError, LogPosterior
+from ..inference.experiment import Experiment
+from ..inference.likelihood import FixedOutsidePriorError, LogPosterior
+from ..inference.start_search import equation_error_start, search_start
 from ..model.forcing import (
     NoForcing,
     SineWave,
@@ -387,7 +388,8 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
                                       name=name, window=window))
     # Without --start, the start (and the centre of the default priors) comes
     # from the records, for every chain: a new rig has no mu yet.
-    start = "data" if settings.start is None else _start_mu(settings.start, n_links)
+    start = (equation_error_start(experiments) if settings.start is None
+             else _start_mu(settings.start, n_links))
     noise_sd = None if settings.noise_deg is None else np.deg2rad(settings.noise_deg)
     options = dict(noise=settings.noise, noise_sd=noise_sd if settings.noise == "known" else None,
                    ar1=settings.ar1, start=start, fixed=settings.fix,

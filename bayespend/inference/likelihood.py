@@ -36,14 +36,11 @@ estimated, so that an error in the state does not grow over the whole record.
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.record import Record
 from ..model.extensions import Extensions, get_effect, parse_extension_parameter
-from ..model.forcing import Forcing, NoForcing
 from ..model.parameters import (
     PAPER_PARAMS,
     check_fixed_realisable,
@@ -56,28 +53,15 @@ from ..model.parameters import (
 from .noise import NoiseModel
 from ..model.priors import LogUniform, Normal, Prior
 from ..simulation.simulate import MAX_SAMPLES, simulate_batch
+from .experiment import experiment_list
+from .smoothing import SmoothedStates
 from .start import StartEstimate, positive_start
 
-__all__ = ["Experiment", "FixedOutsidePriorError", "LogPosterior", "StartWarning", "default_priors", "record_states",
-           "state_from_record"]
+__all__ = ["FixedOutsidePriorError", "LogPosterior", "default_priors"]
 
 
 class FixedOutsidePriorError(ValueError):
     """A value held fixed where the posterior's prior of it gives no probability."""
-
-
-class StartWarning(UserWarning):
-    """The start from the data could not be used; the fit starts elsewhere.
-
-    Attributes
-    ----------
-    reason : str or None
-        Why the records gave no start.
-    """
-
-    def __init__(self, message, reason=None):
-        super().__init__(message)
-        self.reason = reason
 
 
 #: The default log-uniform prior on each entry of mu reaches this factor
@@ -87,138 +71,6 @@ PRIOR_FACTOR = 10.0
 #: smoothed record state, so that the fit can correct what the smoother got
 #: wrong while the state stays anchored to the data.
 STATE_PRIOR_ERRORS = 10.0
-#: Prior sds of estimated states when the record is too short or too still to
-#: be smoothed (:func:`bayespend.inference.smoothing.smoothed_states` refuses it).
-STATE_PRIOR_SD = {"psi": 0.1, "omega": 1.0}
-def record_states(record: Record, indices) -> tuple[np.ndarray, np.ndarray]:
-    """States (angles then rates) at samples ``indices`` read off a record, with their errors.
-
-    From the smoothed record (:func:`bayespend.inference.smoothing.smoothed_states`: a
-    Savitzky-Golay filter whose window follows from the sampling rate and
-    the noise floor, so the rates do not depend on the sampling rate), the
-    rates from the ``omega`` columns where present.  A record too short or
-    too still to smooth falls back to a quadratic through 11 samples around
-    each index, with the wide errors of :data:`STATE_PRIOR_SD`.
-
-    Parameters
-    ----------
-    record : Record
-    indices : array_like of int, shape (k,)
-
-    Returns
-    -------
-    states, errors : ndarray, shape (k, 2 n)
-        Values (rad, rad/s) and the estimated sd of their errors.
-    """
-    from .smoothing import smoothed_states
-
-    indices = np.atleast_1d(np.asarray(indices, dtype=int))
-    n = record.n_links
-    try:
-        smoothed = smoothed_states(record)
-    except ValueError:
-        states = np.array([_quadratic_state(record, i) for i in indices])
-        errors = np.tile([STATE_PRIOR_SD["psi"]] * n + [STATE_PRIOR_SD["omega"]] * n, (indices.size, 1))
-        return states, errors
-    if record.rates is not None:
-        rates, rate_errors = record.rates[indices], np.broadcast_to(smoothed.noise_sd, (indices.size, n))
-    else:
-        rates, rate_errors = smoothed.rates[indices], smoothed.rates_error[indices]
-    return (np.concatenate([smoothed.angles[indices], rates], axis=1),
-            np.concatenate([smoothed.angles_error[indices], rate_errors], axis=1))
-
-
-def state_from_record(record: Record, index: int = 0) -> np.ndarray:
-    """State (angles then rates) at sample ``index`` read off a record (:func:`record_states`).
-
-    Returns
-    -------
-    ndarray, shape (2 n,)
-    """
-    return record_states(record, [index])[0][0]
-
-
-def _quadratic_state(record, index, half_width=5):
-    """A quadratic through ``2 half_width + 1`` samples about ``index`` (shifted inwards at the ends)."""
-    width = 2 * half_width + 1
-    if record.n_samples < 3:
-        raise ValueError("need at least 3 samples to read a state")
-    lo = max(0, min(index - half_width, record.n_samples - width))
-    hi = min(record.n_samples, lo + width)
-    t = record.times[lo:hi] - record.times[index]
-    coeff = np.polynomial.polynomial.polyfit(t, record.angles[lo:hi], 2)
-    rates = record.rates[index] if record.rates is not None else coeff[1]
-    return np.concatenate([coeff[0], rates])
-
-
-@dataclass
-class Experiment:
-    """One record with the forcing that drove it and how its start is known.
-
-    Parameters
-    ----------
-    record : Record
-    forcing : Forcing
-        Use :class:`~bayespend.NoForcing` for a free swing.
-    initial_state : {"auto", "rest", "record", "estimate"} or array_like, shape (2 n,)
-        ``"auto"``: rest for a driven record, estimated for a free swing
-        (which starts moving), with a normal prior about the state read off
-        the record.
-    name : str, optional
-        Used in parameter names (``"<name>:psi1@0"``) and outputs.
-    window : float, optional
-        Window length (s) of the multiple-shooting likelihood; the whole
-        record in one piece by default.
-    window_states : {"record", "estimate"}
-        Start states of the windows after the first.
-    """
-
-    record: Record
-    forcing: Forcing = None
-    initial_state: object = "auto"
-    name: str = None
-    window: float = None
-    window_states: str = "record"
-
-    def __post_init__(self):
-        if not isinstance(self.record, Record):
-            raise TypeError(f"record must be a bayespend Record, got {type(self.record).__name__}")
-        self.forcing = NoForcing() if self.forcing is None else self.forcing
-        if not isinstance(self.forcing, Forcing):
-            raise TypeError(f"forcing must be a bayespend Forcing, got {type(self.forcing).__name__}")
-        if isinstance(self.initial_state, str):
-            if self.initial_state == "auto":
-                # A free swing's start state, read off the smoothed record at its
-                # edge, carries an error that one trajectory keeps to its end
-                # (a synthetic swing: 4.6 noise floors at the rig's own mu):
-                # estimated, about the value read off.
-                self.initial_state = "estimate" if isinstance(self.forcing, NoForcing) else "rest"
-            if self.initial_state not in ("rest", "record", "estimate"):
-                raise ValueError(f"initial_state must be 'auto', 'rest', 'record', 'estimate' or "
-                                 f"{2 * self.record.n_links} numbers, got {self.initial_state!r}")
-        else:
-            state = np.asarray(self.initial_state, dtype=float)
-            if state.shape != (2 * self.record.n_links,) or not np.all(np.isfinite(state)):
-                raise ValueError(f"initial_state must hold {2 * self.record.n_links} finite numbers "
-                                 f"(angles then rates), got {self.initial_state!r}")
-            self.initial_state = state
-        if self.window_states not in ("record", "estimate"):
-            raise ValueError(f"window_states must be 'record' or 'estimate', got {self.window_states!r}")
-        if self.window is not None and not (self.window > 0 and np.isfinite(self.window)):
-            raise ValueError(f"window must be a positive number of seconds, got {self.window!r}")
-        self.name = self.name or "record"
-
-    @property
-    def window_starts(self) -> np.ndarray:
-        """Sample index at which each window starts, shape (n_windows,)."""
-        t = self.record.times
-        if self.window is None:
-            return np.array([0])
-        edges = np.arange(t[0], t[-1], self.window)
-        starts = np.unique(np.searchsorted(t, edges))
-        return starts[starts < t.size - 1]
-
-
 def _within(prior, value, share=1e-3):
     """``value`` moved inside ``prior``'s support by ``share`` of its width (sampled space)."""
     low, high = prior.sampled_bounds()
@@ -254,21 +106,6 @@ def default_priors(n_links: int, scale=None) -> dict[str, Prior]:
             for name, s in zip(param_names(n_links), scale)}
 
 
-def _experiment_list(experiments) -> list[Experiment]:
-    """One experiment or several, checked to be of one chain under distinct names."""
-    experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
-    if not experiments:
-        raise ValueError("need at least one experiment")
-    names = [e.name for e in experiments]
-    if len(set(names)) != len(names):
-        raise ValueError(f"experiment names must differ, got {names}")
-    n = experiments[0].record.n_links
-    for e in experiments:
-        if e.record.n_links != n:
-            raise ValueError(f"record {e.name} has {e.record.n_links} links, {names[0]} has {n}")
-    return experiments
-
-
 class LogPosterior:
     """Log posterior of the pendulum parameters given one or more records.
 
@@ -290,20 +127,17 @@ class LogPosterior:
         Angle noise sd (rad) when ``noise="known"``.
     ar1 : bool
         Correlated (Ornstein-Uhlenbeck) noise with a sampled lag-one correlation.
-    start : array_like, shape (n_params,), "data" or StartEstimate, optional
+    start : array_like, shape (n_params,) or StartEstimate, optional
         Rough ``mu``: the centre of the default priors and the default
-        values.  ``"data"``: the equation-error estimate from the records
-        (:func:`bayespend.inference.start.start_from_data`), unchecked; a
-        :class:`~bayespend.inference.start.StartEstimate`: one made
-        beforehand, such as the checked one of
-        :func:`bayespend.inference.start_search.search_start` (its
-        ``estimate``), which the command line uses.  Either is kept as
-        :attr:`start_estimate` and for a free swing also fixes the scale of
-        mu by its convention (``B1 = 1``) unless ``fixed`` holds some entry
-        of mu.  By default the reference values for three links and
-        ``"data"`` for any other chain.  A record that does not move raises
-        :class:`bayespend.inference.smoothing.StillRecordError` here: there is nothing to
-        identify from it.
+        values.  A start from the data is made beforehand and given as a
+        :class:`~bayespend.inference.start.StartEstimate`: the one checked by
+        simulation (:func:`bayespend.inference.start_search.search_start`'s
+        ``estimate``, which the command line uses) or the equation-error
+        estimate alone (:func:`bayespend.inference.start.start_from_data`).
+        It is kept as :attr:`start_estimate` and for a free swing also fixes
+        the scale of mu by its convention (``B1 = 1``) unless ``fixed``
+        holds some entry of mu.  By default the reference values, which only
+        a triple has: another chain needs a start.
     priors : dict, optional
         Name -> :class:`~bayespend.model.priors.Prior`, overriding the defaults.
     fixed : dict, optional
@@ -342,7 +176,7 @@ class LogPosterior:
         self._options = dict(noise=noise, noise_sd=noise_sd, ar1=ar1, start=start,
                              priors=priors, fixed=fixed, max_step=max_step,
                              extensions=extensions, free_extensions=free_extensions)
-        self.experiments = _experiment_list(experiments)
+        self.experiments = experiment_list(experiments)
         n = self.n_links = self.experiments[0].record.n_links
         self.max_step = max_step
         self.mu_names = param_names(n)
@@ -386,7 +220,11 @@ class LogPosterior:
         """Default priors and values of ``mu``, on the scale of ``start``."""
         n = self.n_links
         if start is None:
-            start = PAPER_PARAMS if n == 3 else "data"
+            if n != 3:
+                raise ValueError(f"a chain of {n} links has no reference values: give start, "
+                                 "e.g. bayespend.search_start(experiments).estimate (checked by "
+                                 "simulation) or bayespend.start_from_data(experiments)")
+            start = PAPER_PARAMS
         if isinstance(start, StartEstimate):
             # A start from the data made beforehand (search_start's, checked by simulation).
             if start.mu.size != n_params(n):
@@ -395,30 +233,9 @@ class LogPosterior:
             self.start_estimate = start
             start = positive_start(start.mu, n)
         elif isinstance(start, str):
-            if start != "data":
-                raise ValueError(f"start must be a rough mu, 'data' or a StartEstimate, got "
-                                 f"{start!r}")
-            from .smoothing import StillRecordError
-            from .start import start_from_data
-
-            try:
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    estimate = start_from_data(self.experiments)
-            except StillRecordError:
-                raise  # nothing to identify: the reference values would not change that
-            except ValueError as exc:
-                if n != 3:
-                    raise ValueError(f"no start from the data: {exc}; check the forcing "
-                                     "flags, or give a start (--start)") from None
-                # A rough record (short, a wrong drive) still has the
-                # reference rig to start from.
-                warnings.warn(StartWarning(f"no start from the data ({exc}); starting from "
-                                           "the reference values instead", reason=str(exc)),
-                              stacklevel=4)
-                start = PAPER_PARAMS
-            else:
-                self.start_estimate = estimate
-                start = positive_start(estimate.mu, n)
+            raise ValueError(f"start must be a rough mu or a StartEstimate, got {start!r}; a start "
+                             "from the data is made beforehand: bayespend.search_start(experiments)"
+                             ".estimate or bayespend.start_from_data(experiments)")
         start = np.asarray(start, dtype=float)
         if n_links_from_params(start) != n:
             raise ValueError(f"start has {start.size} entries; {n} links need {n_params(n)}")
@@ -446,27 +263,21 @@ class LogPosterior:
         Sets ``state_names`` and ``_states`` (per experiment, per window:
         ``(value, names)``, ``names`` None for a fixed state); returns the
         priors and defaults of the estimated states, normal about the
-        record's values.
+        values the experiment read off its record (:meth:`Experiment.read_states`).
         """
         n = self.n_links
         self.state_names, self._states = [], []
         priors, defaults = {}, {}
         for e in self.experiments:
             windows = []
-            modes = [e.initial_state if w == 0 else e.window_states
-                     for w in range(len(e.window_starts))]
-            read = [w for w, mode in enumerate(modes) if isinstance(mode, str) and mode != "rest"]
-            if read:
-                # One smoothing of the record serves every window.
-                read_values, read_errors = record_states(e.record, e.window_starts[read])
-                from_record = {w: (v, err) for w, v, err in zip(read, read_values, read_errors)}
-            for w, (start_index, mode) in enumerate(zip(e.window_starts, modes)):
+            read = dict(zip(e.read_windows, zip(*e.read_states())))
+            for w, (start_index, mode) in enumerate(zip(e.window_starts, e.window_modes)):
                 if isinstance(mode, np.ndarray):
                     value = mode
                 elif mode == "rest":
                     value = np.zeros(2 * n)
                 else:
-                    value, error = from_record[w]
+                    value, error = read[w]
                 if isinstance(mode, str) and mode == "estimate":
                     t = e.record.times[start_index]
                     kinds = ["psi"] * n + ["omega"] * n
@@ -556,14 +367,16 @@ class LogPosterior:
         """The same posterior on the first ``duration`` seconds of every record.
 
         State parameters of windows that start later disappear; the others keep
-        their names, so values carry over by name.
+        their names, so values carry over by name, and their states are read
+        off the whole record's smoothing (the same values).
         """
         experiments = []
         for e in self.experiments:
             cut = e.record.select(end=duration)
             if cut.n_samples < 3:
                 raise ValueError(f"{duration} s of record {e.name} holds fewer than 3 samples")
-            experiments.append(dataclasses.replace(e, record=cut))
+            smoothed = e.smoothed.prefix(cut) if isinstance(e.smoothed, SmoothedStates) else None
+            experiments.append(dataclasses.replace(e, record=cut, smoothed=smoothed))
         # Priors and fixed values of parameters the shorter records lack are dropped.
         names = set(self.derive(experiments=experiments, priors=None, fixed=None).names_all)
         priors, fixed = (self._options[key] or {} for key in ("priors", "fixed"))

@@ -15,6 +15,7 @@ the regression that uses it: it knows nothing of the equations of motion.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -256,6 +257,21 @@ class SmoothedStates:
     angles_window: float
     valid: np.ndarray
     rates_measured: bool
+
+    def prefix(self, record) -> "SmoothedStates":
+        """This smoothing on ``record``, a record cut from the start of the one smoothed.
+
+        The first ``record.n_samples`` samples, smoothed with the whole
+        record about them: a shorter piece reads the states the whole
+        record reads at the same times.
+        """
+        k = record.n_samples
+        if k > self.times.size or not np.array_equal(record.times, self.times[:k]):
+            raise ValueError("the record is not a piece from the start of the one smoothed")
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        cut = {name: value[:k] for name, value in fields.items()
+               if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == self.times.size}
+        return dataclasses.replace(self, **{**cut, "times": record.times})
 
 
 def _uniform_grid(times):

@@ -42,7 +42,7 @@ from ..model.forcing import Forcing, forcing_from_record, joint_torques_at
 from ..model.parameters import Realisability, check_realisable, joint_to_generalized, param_names
 from .smoothing import POLYORDER, WINDOW_GROWTH, StillRecordError, smooth_on_grid
 
-__all__ = ["StartEstimate", "bump_kernels", "positive_start", "start_from_data"]
+__all__ = ["StartEstimate", "StartWarning", "bump_kernels", "positive_start", "start_from_data"]
 
 #: Averaged equations per averaging window: neighbouring windows overlap
 #: and share their errors, so denser rows add time, not information.
@@ -87,6 +87,20 @@ def positive_start(mu, n_links):
 
 
 # -- the regression -------------------------------------------------------------------------------
+
+class StartWarning(UserWarning):
+    """The start from the data could not be used; the fit starts elsewhere.
+
+    Attributes
+    ----------
+    reason : str or None
+        Why the records gave no start.
+    """
+
+    def __init__(self, message, reason=None):
+        super().__init__(message)
+        self.reason = reason
+
 
 @dataclass(frozen=True)
 class StartEstimate:

@@ -35,11 +35,12 @@ from ..model.parameters import PAPER_PARAMS, check_realisable, mass_matrix_defin
 from ..model.priors import LogUniform
 from .fit import fit
 from .verdict import POOR_FIT_EXCESS
-from .likelihood import Experiment, LogPosterior, StartWarning, record_states
+from .experiment import Experiment, record_states
+from .likelihood import LogPosterior
 from .smoothing import StillRecordError, still_reason
-from .start import StartEstimate, positive_start, start_from_data
+from .start import StartEstimate, StartWarning, positive_start, start_from_data
 
-__all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "search_start"]
+__all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "equation_error_start", "search_start"]
 
 #: Window of the search (s): a few swings of a laboratory pendulum at most,
 #: short enough that a start-state error grows by under a decade at the
@@ -180,7 +181,7 @@ def _windowed(experiments, window):
         offsets = np.linspace(0.0, e.record.duration - window, share)
         t = e.record.times - e.record.times[0]
         indices = np.minimum(np.searchsorted(t, offsets - 1e-9 * window), t.size - 1)
-        states, _ = record_states(e.record, indices)
+        states, _ = record_states(e.record, indices, smoothed=e.smoothed)
         for index, state in zip(indices, states):
             piece = e.record.select(t[index], t[index] + window)
             if still_reason(piece.angles, piece.times) is not None:
@@ -213,21 +214,49 @@ def _excess(lp, F, floor):
     return float(rms / floor)
 
 
-def _equation_error_estimate(experiments):
-    """The regression's start, or the reference values for a triple it cannot give."""
+def equation_error_start(experiments) -> StartEstimate:
+    """The equation-error start of the records, or the reference values for a triple it cannot give.
+
+    :func:`bayespend.inference.start.start_from_data` on the records, unchecked;
+    where it fails (a record too short, a wrong drive) a triple starts from
+    the reference values with a :class:`~bayespend.inference.start.StartWarning`.
+
+    Parameters
+    ----------
+    experiments : Experiment or list of Experiment
+
+    Returns
+    -------
+    StartEstimate
+        The reference values have no ``equation_residual``.
+
+    Raises
+    ------
+    bayespend.inference.smoothing.StillRecordError
+        A record that does not move.
+    ValueError
+        No start from the data for a chain other than the reference triple.
+    """
+    experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
     n = experiments[0].record.n_links
     try:
         with np.errstate(divide="ignore", invalid="ignore"):
-            return start_from_data(experiments), "equation error"
+            return start_from_data(experiments)
     except StillRecordError:
-        raise
+        raise  # nothing to identify: the reference values would not change that
     except ValueError as exc:
         if n != 3:
             raise ValueError(f"no start from the data: {exc}; check the forcing flags, or give "
                              "a start (--start)") from None
+        # A rough record (short, a wrong drive) still has the reference rig to start from.
         warnings.warn(StartWarning(f"no start from the data ({exc}); starting from the "
-                                   "reference values instead", reason=str(exc)), stacklevel=3)
-        return None, "reference values"
+                                   "reference values instead", reason=str(exc)), stacklevel=2)
+        return _reference_estimate(n)
+
+
+def _start_name(estimate):
+    """What a start estimate is, for the search's report."""
+    return "equation error" if estimate.equation_residual else "reference values"
 
 
 def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensions=None,
@@ -266,12 +295,10 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
     experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
     n = experiments[0].record.n_links
     if estimate is None:
-        raw, name = _equation_error_estimate(experiments)
-        raw = _reference_estimate(n) if raw is None else raw
-    elif isinstance(estimate, StartEstimate):
-        raw, name = estimate, "equation error"
-    else:
+        estimate = equation_error_start(experiments)
+    elif not isinstance(estimate, StartEstimate):
         raise TypeError(f"estimate must be a StartEstimate, got {type(estimate).__name__}")
+    raw, name = estimate, _start_name(estimate)
     window = _search_window(experiments)
     if window is None:
         search = StartSearch(estimate=raw, chosen=name, seconds=time.perf_counter() - began)
