@@ -121,27 +121,69 @@ def test_real_process_pool_gives_the_vectorised_chain():
     assert np.all(np.isfinite(pooled.log_prob))
 
 
+def _stranded(result, lp, sds=30):
+    """``result`` moved ``sds`` Laplace sds along M1, its covariance kept: a fit off the mode."""
+    import dataclasses
+
+    k = lp.names.index("M1")
+    theta = result.theta.copy()
+    theta[k] += sds * np.sqrt(result.covariance[k, k])
+    return dataclasses.replace(result, theta=theta)
+
+
 def test_a_chain_from_a_point_that_is_not_the_mode_says_it_is_no_posterior(seeded_run):
     # Issue 22: walkers started away from the mode climbed for thousands of
     # steps and nothing said so.  A fit result moved 30 Laplace sds along M1
-    # (its Laplace covariance kept) stands for a fit stranded off the mode:
-    # the walkers rise by hundreds of units above it.
-    import dataclasses
-
+    # stands for a fit stranded off the mode: without a restart allowed, the
+    # chain stops at the first step a walker rises CLIMB_MARGIN above it.
     from bayespend.sampling.workflow import CLIMB_MARGIN, climb_above_fit
 
     lp, result, samples = seeded_run
     # The right fit: its own chain never rises past it.
     assert climb_above_fit(lp, result, samples) is None
-    assert "climbed" not in samples.stop_reason
-    k = lp.names.index("M1")
-    theta = result.theta.copy()
-    theta[k] += 30 * np.sqrt(result.covariance[k, k])
-    stranded = dataclasses.replace(result, theta=theta)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ShortChainWarning)
-        climbed = sample_from_fit(lp, stranded, seed=3, n_steps=20, progress=False)
+    assert samples.rose_above is None and not samples.restarts
+    stranded = _stranded(result, lp)
+    climbed = sample_from_fit(lp, stranded, seed=3, n_steps=200, restarts=0, progress=False)
     assert not climbed.converged
     assert climbed.stop_reason.startswith("not a posterior: the walkers climbed")
-    rise = np.max(climbed.log_prob) - lp(theta[None, :])[0]
-    assert rise > 20 * CLIMB_MARGIN
+    assert climbed.n_steps < 200  # stopped as soon as it rose, not after the steps asked for
+    at_fit = lp(stranded.theta[None, :])[0]
+    assert climbed.rose_above == pytest.approx(at_fit + CLIMB_MARGIN)
+    assert np.max(climbed.log_prob[-1]) > at_fit + CLIMB_MARGIN
+    assert np.max(climbed.log_prob[:-1], initial=-np.inf) <= at_fit + CLIMB_MARGIN
+
+
+def test_a_chain_started_in_a_wrong_basin_restarts_from_a_refit_and_samples_the_posterior(
+        seeded_run, tmp_path):
+    # Issue 22 item 5: the walkers' climb stops the chain; the refit from the
+    # best draw is the fit at the mode, and the new chain (written over the
+    # abandoned one, with the refit as the run's fit.json) is the posterior.
+    import json
+
+    from bayespend.app.rundir import RunFolder
+
+    lp, result, samples = seeded_run
+    folder = RunFolder(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        restarted, table = folder.sample(lp, _stranded(result, lp), seed=3, n_steps=300,
+                                         progress=False)
+    assert len(restarted.restarts) == 1
+    refit = folder.load_fit()
+    sd = np.sqrt(np.diag(result.covariance))
+    # The refit is the right fit's optimum (both end with LM, to a small
+    # fraction of a posterior sd), and F no higher than its.
+    np.testing.assert_array_less(np.abs(refit.theta - result.theta), 0.05 * sd)
+    assert refit.F <= result.F * (1 + 1e-6)
+    assert restarted.rose_above is None
+    assert restarted.stop_reason.startswith("a new chain from a refit (1 chain(s) abandoned")
+    assert restarted.chain.shape[0] == 300  # the abandoned steps are no part of it
+    # The kept chain samples the posterior the right fit's chain samples: 300
+    # steps of 52 walkers hold an ESS of a few hundred per parameter, so
+    # their means agree within a few tenths of a sd (the wrong basin was 30 sd away).
+    mean, right = restarted.flat_samples().mean(axis=0), samples.flat_samples().mean(axis=0)
+    np.testing.assert_array_less(np.abs(mean - right), 0.5 * sd)
+    stored = json.loads(folder.sample_file.read_text())
+    assert len(stored["restarts"]) == 1 and stored["restarts"][0]["rise"] > 5
+    folder.run_file.write_text("{}")  # the CLI writes it; load_sample asks only that it exists
+    assert folder.load_sample().restarts == stored["restarts"]

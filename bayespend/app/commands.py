@@ -312,6 +312,12 @@ def cmd_sample(args):
         print(f"interrupted after {samples.n_steps} steps, all kept in {folder.chain_file}; "
               "run the same command with --resume to continue", file=sys.stderr)
         return 130
+    if samples.restarts:
+        from ..inference.verdict import fit_verdict
+
+        fit_result = folder.load_fit()  # the refit the kept chain started from
+        verdict = fit_verdict(lp, fit_result)
+        print(f"refitted from the best draw: F = {fit_result.F:.6g}, written to {folder.fit_file}")
     print(f"{samples.n_steps} steps of {samples.n_walkers} walkers: {samples.stop_reason}")
     for name, row in table.items():
         print(f"  {name:>22s}  mean {row['mean']:.6g}  sd {row['sd']:.2g}  "

@@ -519,6 +519,9 @@ class RunFolder:
                                   pool=pool,
                                   backend_path=str(self.chain_file), resume=resume,
                                   progress=progress)
+        if samples.restarts:
+            # The chain started from the refit: it is the run's fit now (and a --resume's).
+            self.save_fit(FitResult.from_dict(samples.restarts[-1]["fit"]))
         if samples.interrupted:
             return samples, None
         idata = inference_data(log_posterior, samples, attrs=attrs)
@@ -532,7 +535,9 @@ class RunFolder:
             "n_walkers": samples.n_walkers,
             "tau": [float(t) if np.isfinite(t) else None for t in samples.tau],
             "converged": samples.converged, "stop_reason": samples.stop_reason,
-            "moves": samples.moves})
+            "moves": samples.moves,
+            # fit.json holds the last refit: here, what each abandoned chain did.
+            "restarts": [{k: v for k, v in r.items() if k != "fit"} for r in samples.restarts]})
         return samples, table
 
     def load_sample(self) -> SampleResult:
@@ -559,7 +564,8 @@ class RunFolder:
                             tau=np.array([np.nan if t is None else t for t in info["tau"]]),
                             names=info["names"], n_steps=info["n_steps"],
                             converged=info["converged"], stop_reason=info["stop_reason"],
-                            backend_path=str(self.chain_file), moves=info["moves"])
+                            backend_path=str(self.chain_file), moves=info["moves"],
+                            restarts=info.get("restarts", []))
 
     def load_summary(self) -> dict:
         """Read ``summary.json``."""

@@ -125,7 +125,11 @@ class FitResult:
     def load(cls, path) -> "FitResult":
         """Read a result written by :meth:`save`."""
         with open(path) as handle:
-            data = json.load(handle)
+            return cls.from_dict(json.load(handle))
+
+    @classmethod
+    def from_dict(cls, data) -> "FitResult":
+        """The result of :meth:`to_dict`."""
         sigma = np.atleast_1d(np.asarray(data["sigma"], dtype=float))
         n_links = n_links_from_params(np.zeros(len(data["mu"])))
         return cls(mu=np.array(list(data["mu"].values())), values=data["values"],

@@ -55,7 +55,7 @@ import math
 import os
 import warnings
 from contextlib import ExitStack
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -136,6 +136,14 @@ class SampleResult:
         The run was stopped by ``KeyboardInterrupt``; every finished step is
         kept (on disk when ``backend_path`` is set: resume with
         ``resume=True``).
+    rose_above : float or None
+        The ``stop_above`` level a walker rose past, stopping the run; None
+        when none did.
+    restarts : list of dict
+        Chains abandoned before this one because their walkers climbed
+        above the fit they started from, and the refits that followed
+        (:func:`bayespend.sampling.workflow.sample_from_fit`); empty when the
+        first chain was kept.
     """
 
     chain: np.ndarray
@@ -149,6 +157,8 @@ class SampleResult:
     backend_path: str | None
     moves: str
     interrupted: bool = False
+    rose_above: float | None = None
+    restarts: list = field(default_factory=list)
 
     @property
     def n_walkers(self) -> int:
@@ -376,7 +386,8 @@ def _sampler_random_state(seed):
 
 def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=DEFAULT_TARGET_ESS,
            min_tau_multiple=DEFAULT_TAU_MULTIPLE, tau_rtol=DEFAULT_TAU_RTOL, check_interval=25,
-           moves=None, backend_path=None, resume=False, seed=None, pool=None, progress=True):
+           moves=None, backend_path=None, resume=False, seed=None, pool=None, progress=True,
+           stop_above=None):
     """Sample a log posterior with emcee's ensemble sampler.
 
     Parameters
@@ -437,6 +448,11 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
     progress : bool, keyword-only
         Show a progress bar on stderr: the ESS reached against the target
         (steps against ``n_steps`` or ``max_steps`` without a target).
+    stop_above : float, optional, keyword-only
+        Stop after the first step at which a walker's log posterior exceeds
+        this (``rose_above`` is then set and the chain is not converged):
+        walkers that climb above the optimum they started from are
+        leaving a wrong basin, not sampling a posterior.
 
     Returns
     -------
@@ -513,7 +529,8 @@ def sample(log_posterior, initial, *, n_steps=None, max_steps=20000, target_ess=
         return _run(log_posterior, initial, backend, resuming, pairs, interrupts, n_walkers=n_walkers,
                     n_dim=n_dim, names=names, n_steps=n_steps, max_steps=max_steps, target_ess=target_ess,
                     min_tau_multiple=min_tau_multiple, tau_rtol=tau_rtol, check_interval=check_interval,
-                    backend_path=backend_path, seed=seed, pool=pool, progress=progress)
+                    backend_path=backend_path, seed=seed, pool=pool, progress=progress,
+                    stop_above=None if stop_above is None else float(stop_above))
 
 
 def _storable_moves(moves):
@@ -528,7 +545,7 @@ def _storable_moves(moves):
 
 def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walkers, n_dim, names,
          n_steps, max_steps, target_ess, min_tau_multiple, tau_rtol, check_interval, backend_path,
-         seed, pool, progress):
+         seed, pool, progress, stop_above):
     """The sampling loop of :func:`sample`, on a backend opened (and locked) there."""
     moves_text = describe_moves(pairs)
     sampler, fn = _make_sampler(log_posterior, pairs, backend, n_walkers, n_dim, pool)
@@ -540,7 +557,7 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
     if resuming and n_steps is None and start_iteration >= 2:
         tau_prev = chain_tau(sampler.get_chain())
 
-    interrupted = False
+    interrupted = rose = False
     generator = None
     bar = ProgressBar(progress, target_ess if n_steps is None else None,
                       to_run, start_iteration)
@@ -550,8 +567,9 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
         if to_run > 0 and not interrupts.pending:
             generator = sampler.sample(start, iterations=to_run, progress=False,
                                        skip_initial_state_check=resuming)
-            _advance(generator, sampler, bar, interrupts, check if n_steps is None else None,
-                     check_interval=check_interval, start_iteration=start_iteration)
+            rose = _advance(generator, sampler, bar, interrupts, check if n_steps is None else None,
+                            check_interval=check_interval, start_iteration=start_iteration,
+                            stop_above=stop_above)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -564,7 +582,8 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
     # A Ctrl-C after the last step (while the chain was read back) counts too.
     interrupted = interrupted or interrupts.pending
     # With n_steps None only the in-loop checks count: at the cap it is False.
-    converged = bool(holds) and not interrupted and (n_steps is not None or check.converged)
+    converged = (bool(holds) and not interrupted and not rose
+                 and (n_steps is not None or check.converged))
 
     rule_text = _rule_text(n_total, tau, rel, n_walkers=n_walkers, n_steps=n_steps, target_ess=target_ess,
                            confirmed_ess=check.confirmed_ess, min_tau_multiple=min_tau_multiple,
@@ -573,14 +592,18 @@ def _run(log_posterior, initial, backend, resuming, pairs, interrupts, *, n_walk
                                converged_in_loop=check.converged, n_total=n_total,
                                start_iteration=start_iteration, n_steps=n_steps, max_steps=max_steps,
                                target_ess=target_ess, backend_path=backend_path)
+    if rose:
+        stop_reason = (f"stopped after {n_total} steps: a walker rose to log posterior "
+                       f"{np.nanmax(log_prob):.6g}, above stop_above = {stop_above:.6g}; {stop_reason}")
 
-    if n_total > 0 and not (np.all(np.isfinite(tau)) and n_total >= min_tau_multiple * np.max(tau)):
+    if n_total > 0 and not rose and not (np.all(np.isfinite(tau)) and n_total >= min_tau_multiple * np.max(tau)):
         warnings.warn(f"the chain has {n_total} steps, fewer than {format_tau_multiple(tau, min_tau_multiple)}: "
                       "estimates from it are unreliable; run longer", ShortChainWarning, stacklevel=3)
 
     return SampleResult(chain=chain, log_prob=log_prob, acceptance_fraction=acceptance, tau=tau,
                         names=names, n_steps=int(n_total), converged=converged, stop_reason=stop_reason,
-                        backend_path=backend_path, moves=moves_text, interrupted=interrupted)
+                        backend_path=backend_path, moves=moves_text, interrupted=interrupted,
+                        rose_above=stop_above if rose else None)
 
 
 def _make_sampler(log_posterior, pairs, backend, n_walkers, n_dim, pool):
@@ -637,21 +660,30 @@ def _start_state(sampler, fn, initial, resuming, *, seed, pool, backend_path):
     return State(initial, log_prob=lp0, random_state=state)
 
 
-def _advance(generator, sampler, bar, interrupts, check, *, check_interval, start_iteration):
+def _advance(generator, sampler, bar, interrupts, check, *, check_interval, start_iteration,
+             stop_above):
     """Take the steps of ``generator`` until they run out, Ctrl-C is pending or the rule holds.
 
     ``check`` (a :class:`~bayespend.sampling.stopping.StoppingCheck`, None
     when a fixed ``n_steps`` is run) is asked every ``check_interval`` steps.
+
+    Returns
+    -------
+    bool
+        A walker rose above ``stop_above`` (None: no such limit).
     """
     done = 0
-    for _ in generator:
+    for state in generator:
         done += 1
         bar.step()
         if interrupts.pending:
             break
+        if stop_above is not None and np.nanmax(state.log_prob) > stop_above:
+            return True
         if check is not None and done % check_interval == 0:
             if check.holds(start_iteration + done, sampler.get_chain()):
                 break
+    return False
 
 
 def _stored_steps(sampler, backend, n_walkers, n_dim):

@@ -7,11 +7,12 @@ Thin glue over :mod:`bayespend.inference.fit`, :mod:`bayespend.sampling.sample` 
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 
 from .. import __version__
-from ..inference.fit import FitResult
+from ..inference.fit import FitResult, fit
 from ..inference.likelihood import LogPosterior
 from .moves import LaplaceMove
 from .sample import SampleResult, initial_walkers, sample
@@ -68,8 +69,17 @@ def laplace_moves(fit_result: FitResult):
 
 
 def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
-                    n_walkers=None, seed=None, moves=None, **options) -> SampleResult:
+                    n_walkers=None, seed=None, moves=None, restarts=1, **options) -> SampleResult:
     """Start emcee at the optimum, walkers drawn from the Laplace covariance.
+
+    Walkers that climb more than :data:`CLIMB_MARGIN` above the fit's
+    optimum show that it was not the mode (a wrong basin, a fit stopped
+    short): the chain stops there, the posterior is refitted from the best
+    draw (:func:`bayespend.inference.fit.fit` without its continuation) and a
+    new chain starts from the refit, up to ``restarts`` times.  A chain that
+    climbs after the last restart is returned unconverged, its stop reason
+    beginning with :data:`NOT_A_POSTERIOR`; no chain that is still climbing
+    is called a posterior.
 
     Parameters
     ----------
@@ -79,32 +89,76 @@ def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
     n_walkers : int, optional
         :func:`default_walkers` by default.
     seed : int, optional
-        Seeds both the walker draw and the sampler.
+        Seeds the walker draws, the sampler and those of every restart.
     moves : emcee moves, optional
-        :func:`laplace_moves` by default.
+        :func:`laplace_moves` of the fit (of each refit) by default.
+    restarts : int
+        Refits and new chains at most, when the walkers climb.
     **options
         Passed to :func:`bayespend.sampling.sample.sample` (``n_steps``, ``max_steps``,
-        ``backend_path``, ``resume``, ``pool``, ``progress`` ...).
+        ``backend_path``, ``resume``, ``pool``, ``progress`` ...); a restart
+        writes its chain over the abandoned one in ``backend_path``.
 
     Returns
     -------
     SampleResult
+        Its ``restarts`` say, for each abandoned chain, where it stopped,
+        how far it rose and the refit (``"fit"``: :meth:`FitResult.to_dict`,
+        the optimum the returned chain started from is the last of them).
     """
     check_sample_options(log_posterior, n_walkers=n_walkers, n_steps=options.get("n_steps"),
                          max_steps=options.get("max_steps", 20000))
+    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 0:
+        raise ValueError(f"restarts must be a non-negative integer, got {restarts!r}")
     n_walkers = default_walkers(log_posterior.n_dim) if n_walkers is None else int(n_walkers)
     if list(fit_result.names) != list(log_posterior.names):
         raise ValueError("the fit result belongs to another parameter set: "
                          f"{fit_result.names} != {log_posterior.names}")
     rng = np.random.default_rng(seed)
-    initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
-                              log_posterior, seed=rng.integers(2**32))
-    moves = laplace_moves(fit_result) if moves is None else moves
-    samples = sample(log_posterior, initial, seed=seed, moves=moves, **options)
+    progress = options.get("progress", True)
+    abandoned = []
+    while True:
+        at_fit = float(log_posterior(fit_result.theta[None, :])[0])
+        initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
+                                  log_posterior, seed=rng.integers(2**32))
+        chain_seed = seed if not abandoned else int(rng.integers(2**32))
+        samples = sample(log_posterior, initial, seed=chain_seed,
+                         moves=laplace_moves(fit_result) if moves is None else moves,
+                         stop_above=at_fit + CLIMB_MARGIN if np.isfinite(at_fit) else None,
+                         **options)
+        if samples.rose_above is None or len(abandoned) == restarts:
+            break
+        fit_result, restart = _refit_from_best_draw(log_posterior, samples, at_fit,
+                                                    progress=progress)
+        abandoned.append(restart)
+        options = {**options, "resume": False}  # the abandoned chain is no part of the new one
+    if abandoned:
+        first = abandoned[0]
+        samples = dataclasses.replace(samples, restarts=abandoned, stop_reason=(
+            f"a new chain from a refit ({len(abandoned)} chain(s) abandoned: the first rose "
+            f"{first['rise']:.3g} above its fit's optimum after {first['steps']} steps); "
+            f"{samples.stop_reason}"))
     climbed = climb_above_fit(log_posterior, fit_result, samples)
     if climbed is None:
         return samples
     return dataclasses.replace(samples, converged=False, stop_reason=f"{climbed}; {samples.stop_reason}")
+
+
+def _refit_from_best_draw(log_posterior, samples, at_fit, *, progress):
+    """The fit from the chain's best draw, and the record of the chain it replaces."""
+    step, walker = np.unravel_index(np.nanargmax(samples.log_prob), samples.log_prob.shape)
+    best = samples.chain[step, walker]
+    rise = float(samples.log_prob[step, walker]) - at_fit
+    if progress:
+        print(f"sample: after {samples.n_steps} steps a walker rose {rise:.3g} above the fit's "
+              "optimum: it was not the mode; refitting from the best draw and starting a new chain",
+              file=sys.stderr, flush=True)
+    values = log_posterior.to_natural(best)
+    refit = fit(log_posterior, {name: values[name] for name in log_posterior.names},
+                continuation=False, progress=progress)
+    return refit, {"steps": int(samples.n_steps), "rise": rise,
+                   "best_log_posterior": float(samples.log_prob[step, walker]),
+                   "fit_log_posterior": at_fit, "fit": refit.to_dict()}
 
 
 #: How the stop reason of a chain that climbed above its fit begins.
@@ -137,9 +191,11 @@ def climb_above_fit(log_posterior: LogPosterior, fit_result: FitResult,
     best = float(np.nanmax(samples.log_prob))
     if not np.isfinite(at_fit) or best <= at_fit + CLIMB_MARGIN:
         return None
+    refits = (f" after {len(samples.restarts)} refit{'s' if len(samples.restarts) > 1 else ''}"
+              if samples.restarts else "")
     return (f"{NOT_A_POSTERIOR}: the walkers climbed {best - at_fit:.3g} above the fit's optimum "
-            f"(log posterior {at_fit:.6g}), so the fit was not at the mode; refit from the best "
-            "draw (bayespend fit --start) and sample again")
+            f"(log posterior {at_fit:.6g}){refits}, so the fit was not at the mode; refit from "
+            "the best draw (bayespend fit --start) and sample again")
 
 
 def inference_data(log_posterior: LogPosterior, samples: SampleResult, *, burn=None, thin=None,
