@@ -413,3 +413,46 @@ def test_an_interrupt_before_any_result_says_what_is_kept(short_record, tmp_path
                            "--out", tmp_path / "run")
     assert code == 130
     assert err.strip().splitlines()[-1] == f"bayespend {command}: {hint}"
+
+
+def test_a_fit_on_a_default_bound_widens_it_refits_and_a_resume_keeps_it(short_record, tmp_path,
+                                                                          capsys):
+    # Issue 22 item 2: a --start 30x too low in c1 puts the truth outside the
+    # default prior (a factor of 10 about the start); the fit ends on its
+    # upper bound, which is widened, and the refit reaches the truth.
+    start = tmp_path / "start.json"
+    mu = bp.PAPER_PARAMS.copy()
+    mu[bp.PARAM_NAMES.index("c1")] /= 30
+    start.write_text(json.dumps({"mu": bp.params_to_dict(mu)}))
+    out = tmp_path / "run"
+    code, stdout, err = run_cli(capsys, "sample", short_record, "--start", start, "--out", out,
+                                "--walkers", 28, "--steps", 30, "--seed", 2, "--quiet")
+    assert code == 0, stdout + err
+    assert "c1 = " in err and "was on the upper bound of its default prior" in err, err
+    fitted = json.loads((out / "fit.json").read_text())
+    assert fitted["mu"]["c1"] == pytest.approx(bp.PAPER_PARAMS[bp.PARAM_NAMES.index("c1")],
+                                               rel=0.1)
+    settings = json.loads((out / "run.json").read_text())["settings"]
+    assert settings["widened_priors"] == ["c1"]
+    low, high = settings["priors"]["c1"]
+    assert low == pytest.approx(mu[bp.PARAM_NAMES.index("c1")] / 10)
+    assert high == pytest.approx(mu[bp.PARAM_NAMES.index("c1")] * 100)
+    # The same command resumed: the stored run's widened prior, not a refusal.
+    code, stdout, err = run_cli(capsys, "sample", short_record, "--start", start, "--out", out,
+                                "--walkers", 28, "--steps", 40, "--seed", 2, "--quiet",
+                                "--resume")
+    assert code == 0, stdout + err
+    assert json.loads((out / "sample.json").read_text())["n_steps"] == 40
+
+
+def test_a_resume_takes_the_stored_widening_unless_a_flag_gives_that_prior(short_record):
+    from bayespend.app.posterior_settings import PosteriorSettings
+
+    stored = PosteriorSettings(data=[short_record]).with_widened({"c1": (0.1, 10.0)})
+    assert stored.priors == {"c1": [0.1, 10.0]} and stored.widened_priors == ("c1",)
+    assert PosteriorSettings(data=[short_record]).stored_widening(stored) == stored
+    given = PosteriorSettings(data=[short_record], priors={"c1": [0.2, 5.0]})
+    assert given.stored_widening(stored) == given
+    assert PosteriorSettings.from_dict(stored.to_dict()) == stored
+    with pytest.raises(ValueError, match="no bounds in priors"):
+        PosteriorSettings(data=[short_record], widened_priors=("c2",))

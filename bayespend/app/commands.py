@@ -201,41 +201,58 @@ def _print_fit(lp, result, path):
     return verdict
 
 
-def _fit_into(folder, lp, start, identity, *, progress=True, timings=None):
-    """Fit, write fit.json then run.json, print the result; its seconds go into ``timings``.
+def _fit_into(folder, lp, start, identity, *, settings, progress=True, timings=None):
+    """Fit, widen a default prior the fit ends on and refit, write fit.json then run.json.
+
+    The fit and the lines that say what was widened are printed; its
+    seconds go into ``timings``.
 
     Returns
     -------
     result : FitResult
     verdict : FitVerdict
+    lp : LogPosterior
+        ``lp``, or the posterior with the widened priors.
+    identity : dict
+        ``identity``, or that of the widened posterior (its settings list the
+        widened priors, for a resume).
     """
     from ..inference.fit import fit
+    from ..inference.prior_bounds import widen_default_bounds
 
     clock = time.perf_counter()
     result = fit(lp, start, progress=progress)
+    widening = widen_default_bounds(lp, result, kept=set(settings.priors) - set(settings.widened_priors),
+                                    progress=progress)
+    if widening.widened:
+        for line in widening.lines():
+            _note(f"fit: {line}")
+        lp, result = widening.log_posterior, widening.result
+        identity = run_identity(identity["kind"], lp, settings=settings.with_widened(widening.priors),
+                                command=identity["command"])
     if timings is not None:
         timings["fit"] = time.perf_counter() - clock
     folder.save_fit(result)
     folder.write_identity(identity)
-    return result, _print_fit(lp, result, folder.fit_file)
+    return result, _print_fit(lp, result, folder.fit_file), lp, identity
 
 
 def _prepared_run(args, kind):
-    """The posterior of the flags, its fit's start, and the run folder checked for ``kind``."""
+    """The posterior of the flags, its fit's start, the run folder checked for ``kind``, the settings."""
     settings = settings_from_args(args)
     lp = _posterior(settings, args, note=_note)
     folder = RunFolder(args.out)
     identity = run_identity(kind, lp, settings=settings, command=args.command_line)
     folder.prepare(identity, force=args.force)
-    return lp, settings.fit_start(lp), folder, identity
+    return lp, settings.fit_start(lp), folder, identity, settings
 
 
 def cmd_fit(args):
     """``bayespend fit``: the optimum of F and its Laplace approximation, into the run folder."""
-    lp, start, folder, identity = _prepared_run(args, "fit")
+    lp, start, folder, identity, settings = _prepared_run(args, "fit")
     timings = {}
-    result, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
-                                timings=timings)
+    result, verdict, lp, identity = _fit_into(folder, lp, start, identity, settings=settings,
+                                              progress=not args.quiet, timings=timings)
     print(f"wrote {write_fit_page(folder.path, lp, result, identity=identity, timings=timings)}")
     return FIT_EXIT[verdict.verdict]
 
@@ -270,13 +287,24 @@ def _with_the_stored_drive(args, settings):
     return dataclasses.replace(settings, **{**drive, "freq": tuple(drive["freq"])})
 
 
+def _with_the_stored_widening(args, settings):
+    """``settings`` with the priors the stored run's fit widened (the posterior it sampled)."""
+    stored = RunFolder(args.out).identity()
+    if not stored or not isinstance(stored.get("settings"), dict):
+        return settings
+    try:
+        return settings.stored_widening(PosteriorSettings.from_dict(stored["settings"]))
+    except (TypeError, ValueError):  # not made from PosteriorSettings: check_resume_settings says
+        return settings
+
+
 def cmd_sample(args):
     """``bayespend sample``: fit, then sample the posterior with emcee, into the run folder."""
     from ..sampling.workflow import NOT_A_POSTERIOR, check_sample_options
 
     settings = settings_from_args(args)
     if args.resume:
-        settings = _with_the_stored_drive(args, settings)
+        settings = _with_the_stored_widening(args, _with_the_stored_drive(args, settings))
         RunFolder(args.out).check_resume_settings(settings)
     lp = _posterior(settings, args, note=_note)
     start = settings.fit_start(lp)
@@ -293,8 +321,9 @@ def cmd_sample(args):
         fit_result = folder.load_fit()
         verdict = fit_verdict(lp, fit_result)
     else:
-        fit_result, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
-                                        timings=timings)
+        fit_result, verdict, lp, identity = _fit_into(folder, lp, start, identity,
+                                                      settings=settings, progress=not args.quiet,
+                                                      timings=timings)
     clock = time.perf_counter()
     try:
         with _walker_pool(args.scheduler) as pool:
@@ -338,11 +367,11 @@ def cmd_diagnose(args):
     """``bayespend diagnose``: fit, then what the model gets wrong, its cause and the gain."""
     from ..analysis.discrepancy import diagnose
 
-    lp, start, folder, identity = _prepared_run(args, "diagnose")
+    lp, start, folder, identity, settings = _prepared_run(args, "diagnose")
     timings = {}
     # The baseline is fitted here, so that its continuation stages show progress.
-    baseline, verdict = _fit_into(folder, lp, start, identity, progress=not args.quiet,
-                                  timings=timings)
+    baseline, verdict, lp, identity = _fit_into(folder, lp, start, identity, settings=settings,
+                                                progress=not args.quiet, timings=timings)
     diagnosis = diagnose(lp, baseline, candidates=args.candidates, n_confirm=args.confirm,
                          seed=args.seed, progress=not args.quiet)
     timings.update((k, v) for k, v in diagnosis.timings.items() if k != "baseline_fit")

@@ -94,6 +94,9 @@ class PosteriorSettings:
     extensions : dict
         Extension coefficients held at given values (``--extensions``), name
         (``"coulomb_friction[2]"``, or the effect for every placement) -> value.
+    widened_priors : tuple of str
+        Entries of ``priors`` that no flag gave: default priors a fit ended on
+        the bound of and widened (:func:`bayespend.inference.prior_bounds.widen_default_bounds`).
     """
 
     data: tuple
@@ -111,6 +114,7 @@ class PosteriorSettings:
     priors: dict = field(default_factory=dict)
     free: tuple = ()
     extensions: dict = field(default_factory=dict)
+    widened_priors: tuple = ()
 
     def __post_init__(self):
         self.data = tuple(str(Path(path).resolve()) for path in self.data)
@@ -162,6 +166,10 @@ class PosteriorSettings:
             if not (np.isfinite(low) and np.isfinite(high) and low < high):
                 raise ValueError(f"--prior {name}: needs finite LOW < HIGH, got {low}:{high}")
         self.free = tuple(dict.fromkeys(str(name).strip() for name in self.free))
+        self.widened_priors = tuple(self.widened_priors)
+        missing = [name for name in self.widened_priors if name not in self.priors]
+        if missing:
+            raise ValueError(f"widened_priors {', '.join(missing)} have no bounds in priors")
         self.extensions = {str(k).strip(): float(v) for k, v in self.extensions.items()}
         for flag, names in (("--free", self.free), ("--extensions", self.extensions)):
             for name in names:
@@ -178,13 +186,29 @@ class PosteriorSettings:
         """JSON form, the ``settings`` of ``run.json``."""
         out = asdict(self)
         out["data"], out["freq"] = list(self.data), list(self.freq)
-        out["free"] = list(self.free)
+        out["free"], out["widened_priors"] = list(self.free), list(self.widened_priors)
         return out
 
     @classmethod
     def from_dict(cls, values: dict) -> "PosteriorSettings":
         """Inverse of :meth:`to_dict`."""
         return cls(**values)
+
+    def with_widened(self, widened: dict) -> "PosteriorSettings":
+        """These settings with the bounds of ``widened`` (name -> (low, high)) among the priors."""
+        priors = {**self.priors, **{name: [float(low), float(high)]
+                                    for name, (low, high) in widened.items()}}
+        return dataclasses.replace(self, priors=priors, widened_priors=tuple(
+            dict.fromkeys((*self.widened_priors, *widened))))
+
+    def stored_widening(self, stored: "PosteriorSettings") -> "PosteriorSettings":
+        """These settings with the priors a ``stored`` run widened, where no flag gives one now.
+
+        A resume continues the run it finds, on the posterior that run sampled.
+        """
+        taken = {name: stored.priors[name] for name in stored.widened_priors
+                 if name not in self.priors or name in self.widened_priors}
+        return self.with_widened(taken) if taken else self
 
     def fit_start(self, log_posterior: LogPosterior) -> dict | None:
         """The start of the fit: :attr:`start` restricted to the free parameters."""

@@ -17,7 +17,7 @@ from ..model.forcing import NoForcing
 from .fit import FAILED, FitResult
 
 __all__ = ["ON_BOUND_SHARE", "POOR_FIT_EXCESS", "FitVerdict", "fit_verdict", "fit_warnings",
-           "residual_summary"]
+           "on_bounds", "residual_summary"]
 
 
 #: A fit whose residual rms exceeds this many noise floors is called poor: a
@@ -133,17 +133,33 @@ def fit_verdict(log_posterior, result: FitResult, *, summary=None) -> FitVerdict
         # Where a failed fit left its parameters (its noise put back inside
         # the prior by fit) says nothing a wider prior would fix.
         return FitVerdict(verdict, lines)
-    for i, name in enumerate(lp.names):
-        low, high = lp.priors[name].sampled_bounds()
+    for name, side in on_bounds(lp, result):
+        lines.append(f"{name} = {result.values[name]:.4g} is on the {side} bound of its prior "
+                     f"{lp.priors[name].to_dict()}: widen it with --prior {name}=LOW:HIGH")
+        verdict = "on_bound" if verdict == "good" else verdict
+    return FitVerdict(verdict, lines)
+
+
+def on_bounds(log_posterior, result: FitResult) -> list[tuple[str, str]]:
+    """The free parameters a fit left on a bound of their prior, with the side.
+
+    Within :data:`ON_BOUND_SHARE` of the prior's width in the sampled space;
+    priors without a finite bound (normal ones) have none.
+
+    Returns
+    -------
+    list of (str, str)
+        ``(name, "lower" or "upper")``, in the order of ``log_posterior.names``.
+    """
+    out = []
+    for i, name in enumerate(log_posterior.names):
+        low, high = log_posterior.priors[name].sampled_bounds()
         if not (np.isfinite(low) and np.isfinite(high)):
             continue
         share = (result.theta[i] - low) / (high - low)
         if share < ON_BOUND_SHARE or share > 1 - ON_BOUND_SHARE:
-            side = "lower" if share < 0.5 else "upper"
-            lines.append(f"{name} = {result.values[name]:.4g} is on the {side} bound of its prior "
-                         f"{lp.priors[name].to_dict()}: widen it with --prior {name}=LOW:HIGH")
-            verdict = "on_bound" if verdict == "good" else verdict
-    return FitVerdict(verdict, lines)
+            out.append((name, "lower" if share < 0.5 else "upper"))
+    return out
 
 
 def fit_warnings(log_posterior, result: FitResult, *, summary=None) -> list[str]:
