@@ -148,12 +148,15 @@ def _add_record_args(p):
                    help="replace a default prior (log-uniform for positive parameters, "
                         "uniform otherwise); repeatable")
     p.add_argument("--initial-state", choices=["auto", "rest", "record", "estimate"],
-                   default="auto", help="rest for driven records, read off the record for free "
-                                        "swings (auto); or estimated")
+                   default="auto", help="auto (default): rest for driven records, estimated "
+                                        "about the state read off the record for free swings; "
+                                        "or rest, record (read off it), estimate for all")
     p.add_argument("--window", default="auto", metavar="SECONDS|auto|none",
                    help="multiple-shooting windows for long or chaotic records; auto "
                         "(default): for a free swing over 5 s, from how long a first fit "
-                        "predicts it; one trajectory for a driven record")
+                        "predicts it; for a driven record, windows of the start search's "
+                        "length where it follows them but not the whole record, else "
+                        "one trajectory")
     _add_extension_args(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="the run folder: created, or an earlier run of the same command "
