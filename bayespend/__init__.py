@@ -34,10 +34,11 @@ from .model.parameters import (
 from .simulation.simulate import BatchSimulationResult, SimulationResult, simulate, simulate_batch
 from .simulation.synthetic import synthetic_record
 from .inference.noise import NoiseModel
-from .inference.start import StartEstimate, start_from_data
+from .inference.smoothing import StillRecordError
+from .inference.start import StartEstimate, StartWarning, start_from_data
 from .inference.experiment import Experiment
-from .inference.likelihood import LogPosterior
-from .inference.fit import FitResult, fit
+from .inference.likelihood import FixedOutsidePriorError, LogPosterior
+from .inference.fit import FitResult, UnfittableError, fit
 from .inference.start_search import StartSearch, equation_error_start, search_start
 from .sampling.sample import SampleResult, sample
 from .sampling.workflow import inference_data, sample_from_fit
@@ -60,16 +61,17 @@ __all__ = [
     "Experiment",
     "Extensions",
     "FitResult",
+    "FixedOutsidePriorError",
     "Forcing",
     "GRAVITY",
     "Identifiability",
     "LogPosterior",
     "NoForcing",
     "NoiseModel",
-    "PeriodicDrive",
     "PAPER_PARAMS",
-    "PosteriorSettings",
     "PARAM_NAMES",
+    "PeriodicDrive",
+    "PosteriorSettings",
     "Realisability",
     "Record",
     "RecordError",
@@ -82,8 +84,11 @@ __all__ = [
     "SquareWave",
     "StartEstimate",
     "StartSearch",
+    "StartWarning",
+    "StillRecordError",
     "TabulatedTorque",
     "TimeUnitWarning",
+    "UnfittableError",
     "analyse",
     "analyse_residuals",
     "bifurcation_sweep",
@@ -91,6 +96,7 @@ __all__ = [
     "constraint_residuals",
     "diagnose",
     "energy",
+    "equation_error_start",
     "fit",
     "forcing_from_dict",
     "forcing_from_record",
@@ -105,16 +111,15 @@ __all__ = [
     "poincare_section",
     "posterior_from_settings",
     "read_record",
-    "start_from_data",
-    "equation_error_start",
-    "search_start",
     "real_record",
     "recoverable_combinations",
     "reference_record",
     "sample",
     "sample_from_fit",
+    "search_start",
     "simulate",
     "simulate_batch",
+    "start_from_data",
     "synthetic_record",
     "write_record",
 ]
