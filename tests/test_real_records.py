@@ -69,7 +69,9 @@ def test_start_writes_an_estimate_within_a_fifth_of_the_truth(torque_record, tmp
     # The bound for the start alone (measured: within about 2 %).
     assert np.all(np.abs(mu / MU2 - 1) < 0.2), mu / MU2
     assert written["scale_convention"] is None  # the torque fixes the scale
-    assert "equation-error residual" in done.stdout
+    assert "equation-error residual of the regression" in done.stdout
+    # The mu written is the checked start's, and the output says how it was chosen.
+    assert "start: " in done.stdout and written["search"]["chosen"] in done.stdout
 
 
 def test_a_new_rig_fits_with_default_flags_and_no_start(torque_record, tmp_path):

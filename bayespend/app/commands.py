@@ -165,8 +165,11 @@ def cmd_start(args):
                            "flags") from None
     write_json(args.out, estimate.to_dict())
     residual = estimate.equation_residual
-    print(f"equation-error residual {residual['total']:.3g} (relative rms; per link "
-          + ", ".join(f"{v:.3g}" for k, v in residual.items() if k != "total") + ")")
+    # The residual is the regression's; the mu written is the one the search chose.
+    print(f"equation-error residual of the regression {residual['total']:.3g} (relative rms; "
+          "per link " + ", ".join(f"{v:.3g}" for k, v in residual.items() if k != "total") + ")")
+    if estimate.search_summary() is not None:
+        print(estimate.search_summary())
     if estimate.scale_convention:
         print(f"scale: {estimate.scale_convention}")
     for name, value in zip(estimate.names, estimate.mu):
