@@ -10,7 +10,8 @@ noise, seed 7), a start 25 % off every entry of mu, then
 with nothing else: the fit from the start included, the sampler stopping at
 its default target (ESS 1000).  Reported: the wall time (target <= 60 s on the
 2-core machine), the ess_bulk range of the summary (target 1000-3000), the
-steps run and the stop reason.  Baseline, in the same process: the same fit
+steps run and the stop reason.  Then the same command without ``--start``
+(issue 22: the start from the data, checked by simulation; target <= 30 s).  Baseline, in the same process: the same fit
 and walkers with the previous default rule (emcee's 50 tau with tau stable to
 1 %, no ESS target), its time and ESS: the ratio is what the new default saves.
 
@@ -34,6 +35,7 @@ from bayespend.sampling.sample import ShortChainWarning
 from bayespend.sampling.workflow import sample_from_fit
 
 TARGET_SECONDS = 60.0
+NO_START_TARGET_SECONDS = 30.0
 ESS_RANGE = (1000.0, 3000.0)
 
 
@@ -49,9 +51,10 @@ def make_inputs(folder):
 
 
 def run_cli(folder, path, start_path):
-    out = folder / "run"
+    out = folder / ("run" if start_path is not None else "run_no_start")
     command = [sys.executable, "-m", "bayespend", "sample", str(path), "--forcing", "square",
-               "--q", "2", "--freq", "0.4", "--phase", "0.163", "--start", str(start_path),
+               "--q", "2", "--freq", "0.4", "--phase", "0.163",
+               *(["--start", str(start_path)] if start_path is not None else []),
                "--out", str(out), "--seed", "1", "--quiet"]
     t0 = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)
@@ -88,17 +91,26 @@ def main(argv=None):
         path, start_path, start = make_inputs(folder)
         print("bayespend sample, default flags ...", file=sys.stderr, flush=True)
         seconds, ess, output = run_cli(folder, path, start_path)
+        print("bayespend sample, default flags, no --start ...", file=sys.stderr, flush=True)
+        free_seconds, free_ess, _ = run_cli(folder, path, None)
         print("the previous default rule (50 tau, stable to 1 %) ...", file=sys.stderr, flush=True)
         old_seconds, old_ess, old_steps = run_old_rule(path, start)
     results = {"cli_seconds": seconds, "cli_ess_bulk": ess,
                "old_rule_seconds": old_seconds, "old_rule_ess_bulk": old_ess,
-               "old_rule_steps": old_steps, "speedup": old_seconds / seconds}
+               "old_rule_steps": old_steps, "speedup": old_seconds / seconds,
+               "no_start_seconds": free_seconds, "no_start_ess_bulk": free_ess}
     print(f"bayespend sample (defaults): {seconds:.1f} s, ess_bulk {ess[0]:.0f}-{ess[1]:.0f}")
     print(f"previous default rule:       {old_seconds:.1f} s, ess_bulk "
           f"{old_ess[0]:.0f}-{old_ess[1]:.0f} ({old_steps} steps); ratio {old_seconds / seconds:.1f}x")
+    print(f"bayespend sample (no --start): {free_seconds:.1f} s, ess_bulk "
+          f"{free_ess[0]:.0f}-{free_ess[1]:.0f}")
     ok = seconds <= TARGET_SECONDS and ESS_RANGE[0] <= ess[0] and ess[1] <= ESS_RANGE[1]
     print(f"{'PASS' if ok else 'FAIL'}  <= {TARGET_SECONDS:g} s and ess_bulk in "
           f"[{ESS_RANGE[0]:g}, {ESS_RANGE[1]:g}]")
+    free_ok = free_seconds <= NO_START_TARGET_SECONDS and ESS_RANGE[0] <= free_ess[0]
+    print(f"{'PASS' if free_ok else 'FAIL'}  no --start: <= {NO_START_TARGET_SECONDS:g} s and "
+          f"ess_bulk >= {ESS_RANGE[0]:g}")
+    ok = ok and free_ok
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0 if ok else 1
