@@ -36,7 +36,6 @@ estimated, so that an error in the state does not grow over the whole record.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 
