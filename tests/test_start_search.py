@@ -97,12 +97,13 @@ def test_a_start_far_off_in_one_entry_reaches_the_optimum_of_the_truth(entry, fa
     assert _reaches(search, optimum), (bp.PARAM_NAMES[entry], factor, search.to_dict())
 
 
-#: Cases of the 48 that the search misses today (2026-12-24): B3 off by 0.01,
-#: 0.1 and 10, M3 off by 10 and 100.  Its windowed Levenberg-Marquardt fit
-#: stays 15-23 floors above the windows there, a local minimum even of
-#: windows of 0.25 s; the issue's target is none (a population search over
-#: short windows is the next step, issue 22).  The floor keeps what works.
-KNOWN_MISSES = 5
+#: Cases of the 48 that the search misses today (2026-12-24): B3 off by 10.
+#: There its windowed fit stays 23 floors above windows of 0.25 s with
+#: several entries off together (c3 22x, N23 3x), a local minimum that no
+#: one-entry move of the scan (SCAN_FACTORS) leaves.  Before the scan, 5
+#: missed (B3 off by 0.01, 0.1 and 10, M3 off by 10 and 100); the issue's
+#: target is none.  The floor keeps what works.
+KNOWN_MISSES = 1
 
 
 @pytest.mark.slow
@@ -179,3 +180,28 @@ def test_the_readmes_sample_with_no_start_reaches_its_ess_and_holds_the_truth(re
     inside = [summary[name]["hdi_3%"] <= truth <= summary[name]["hdi_97%"]
               for name, truth in zip(bp.PARAM_NAMES, bp.PAPER_PARAMS)]
     assert sum(inside) >= 11, dict(zip(bp.PARAM_NAMES, inside))
+
+
+def test_a_given_start_that_follows_the_records_is_kept_and_one_that_is_no_pendulum_is_searched_from(
+        truth_optimum, tmp_path):
+    # Issue 22: a --start 10x too small in B1 is no pendulum (B1 B2 < N12^2):
+    # the fit from it failed at once, with advice about --window.  Now it is
+    # searched from, as a start from the data is; a start that follows the
+    # records is the fit's start as given.
+    record, optimum = truth_optimum
+    path = tmp_path / "record.csv"
+    bp.write_record(path, record)
+    good = PosteriorSettings(data=(str(path),), start=bp.params_to_dict(bp.PAPER_PARAMS * 1.01))
+    lp = posterior_from_settings(good)
+    assert lp.start_estimate is None
+    assert good.fit_start(lp) == pytest.approx(bp.params_to_dict(bp.PAPER_PARAMS * 1.01))
+    mu = np.array(bp.PAPER_PARAMS, dtype=float)
+    mu[0] *= 0.1
+    assert not bp.mass_matrix_definite(mu[None, :])[0]
+    bad = PosteriorSettings(data=(str(path),), start=bp.params_to_dict(mu))
+    notes = []
+    lp = posterior_from_settings(bad, note=notes.append)
+    assert lp.start_estimate.search["candidates"][0]["name"].startswith("given start")
+    assert bad.fit_start(lp) is None  # the fit starts from the search's choice
+    assert notes and notes[0].startswith("--start does not follow the records")
+    assert fit(lp).F <= optimum.F * (1 + 1e-3)

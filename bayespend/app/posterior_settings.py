@@ -24,7 +24,7 @@ from ..data.record import MAX_RECORD_BYTES, escape_control
 from ..data.record_reader import read_record
 from ..inference.experiment import Experiment
 from ..inference.likelihood import FixedOutsidePriorError, LogPosterior
-from ..inference.start_search import equation_error_start, search_start
+from ..inference.start_search import check_given_start, equation_error_start, search_start
 from ..model.forcing import (
     NoForcing,
     SineWave,
@@ -211,8 +211,13 @@ class PosteriorSettings:
         return self.with_widened(taken) if taken else self
 
     def fit_start(self, log_posterior: LogPosterior) -> dict | None:
-        """The start of the fit: :attr:`start` restricted to the free parameters."""
-        if self.start is None:
+        """The start of the fit: :attr:`start` restricted to the free parameters.
+
+        None (the posterior's defaults: its start) without a ``--start``, and
+        where the posterior's start came from a search from it.
+        """
+        estimate = log_posterior.start_estimate
+        if self.start is None or (estimate is not None and estimate.search is not None):
             return None
         mu = _start_mu(self.start, log_posterior.n_links)
         return {name: float(v) for name, v in zip(log_posterior.mu_names, mu)
@@ -349,6 +354,30 @@ def _checked_start(lp, settings, options):
     return lp.derive(start=search.estimate), search
 
 
+def _checked_given_start(lp, settings, options, note):
+    """``lp``, or ``lp`` rebuilt on a search from a ``--start`` that does not follow the records.
+
+    (:func:`bayespend.inference.start_search.check_given_start`.)  A start
+    outside a prior the user gave is refused first: the two flags contradict
+    each other.
+    """
+    mu = _start_mu(settings.start, lp.n_links)
+    for name, value in zip(lp.mu_names, mu):
+        if name in lp.names and not lp.priors[name].contains(float(value)):
+            raise ValueError(f"--start: {name} = {float(value)!r} is outside its prior "
+                             f"{lp.priors[name].to_dict()}")
+    search = check_given_start(lp.experiments, mu, fixed=settings.fix, priors=options.get("priors"),
+                               extensions=options.get("extensions"),
+                               free_extensions=options.get("free_extensions", ()),
+                               max_step=options.get("max_step"))
+    if search is None:
+        return lp
+    if note is not None:
+        note(f"--start does not follow the records (or is no pendulum): searched from it; "
+             f"{search.estimate.search_summary()}")
+    return lp.derive(start=search.estimate)
+
+
 def posterior_from_settings(settings: PosteriorSettings, *, note=None,
                             max_record_bytes=MAX_RECORD_BYTES) -> LogPosterior:
     """Read the records of ``settings`` and build their posterior.
@@ -448,6 +477,8 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
                      f"{search.estimate.search_summary()}): windows of {search.window:g} s")
             lp = lp.derive(experiments=[dataclasses.replace(e, window=search.window)
                                         for e in lp.experiments])
+    else:
+        lp = _checked_given_start(lp, settings, options, note)
     if (not windowed and not follows and settings.window == "auto"
             and min(r.duration for r in records) > AUTO_WINDOW_SECONDS and free):
         from ..inference.windows import choose_window

@@ -40,7 +40,8 @@ from .likelihood import LogPosterior
 from .smoothing import StillRecordError, still_reason
 from .start import StartEstimate, StartWarning, positive_start, start_from_data
 
-__all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "equation_error_start", "search_start"]
+__all__ = ["SEARCH_FACTOR", "SEARCH_WINDOW", "StartSearch", "check_given_start", "equation_error_start",
+           "search_start"]
 
 #: Window of the search (s): a few swings of a laboratory pendulum at most,
 #: short enough that a start-state error grows by under a decade at the
@@ -67,6 +68,11 @@ AGREEMENT = 1.5
 #: The search's bounds on each free entry of mu: this factor either side of
 #: the equation-error estimate (the 40-fold errors seen fit well inside).
 SEARCH_FACTOR = 1000.0
+#: Moves of one entry of mu tried where the windowed fit stays above the
+#: floor (a local minimum): a decade or two either way, half decades apart.
+SCAN_FACTORS = 10.0 ** np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
+#: Scans (each followed by Levenberg-Marquardt) at most.
+SCAN_ROUNDS = 3
 
 
 @dataclass(frozen=True)
@@ -260,7 +266,7 @@ def _start_name(estimate):
 
 
 def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensions=None,
-                 free_extensions=(), max_step=None) -> StartSearch:
+                 free_extensions=(), max_step=None, name=None) -> StartSearch:
     """A start for mu from the records, checked by simulation and refined where it fails.
 
     Parameters
@@ -278,6 +284,9 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
     extensions, free_extensions, max_step
         As for :class:`~bayespend.LogPosterior`: the search simulates the
         model that will be fitted.
+    name : str, optional
+        What ``estimate`` is, for the report (``"equation error"`` or
+        ``"reference values"`` by default).
 
     Returns
     -------
@@ -298,7 +307,7 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
         estimate = equation_error_start(experiments)
     elif not isinstance(estimate, StartEstimate):
         raise TypeError(f"estimate must be a StartEstimate, got {type(estimate).__name__}")
-    raw, name = estimate, _start_name(estimate)
+    raw, name = estimate, name or _start_name(estimate)
     window = _search_window(experiments)
     if window is None:
         search = StartSearch(estimate=raw, chosen=name, seconds=time.perf_counter() - began)
@@ -333,6 +342,20 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
                 or not _long_enough(experiments, shorter)):
             break
         window, windowed = shorter, LogPosterior(_windowed(experiments, shorter), **options)
+    for _ in range(SCAN_ROUNDS):
+        # A local minimum even of short windows: the best one-entry move of a
+        # coarse grid (one batch of simulations), then Levenberg-Marquardt.
+        if _excess(windowed, refined.F, floor) <= WINDOW_FOLLOWS:
+            break
+        moved, n_scanned = _best_one_entry_move(windowed, values, refined.F)
+        n_simulations += n_scanned
+        if moved is None:
+            break
+        rescanned = fit(windowed, start=moved, continuation=False, final_nelder_mead=False)
+        n_simulations += rescanned.n_evaluations
+        if not rescanned.F < refined.F:
+            break
+        refined, values = rescanned, rescanned.values
     candidates = [_candidate(name, first, windowed, whole, floor),
                   _candidate("windowed fit", values, windowed, whole, floor)]
     # The whole records from the better of the two: within the search's wide
@@ -355,6 +378,86 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
                          seconds=time.perf_counter() - began)
     return dataclasses.replace(search, estimate=dataclasses.replace(raw, mu=chosen_mu,
                                                                     search=search.to_dict()))
+
+
+def check_given_start(experiments, mu, *, fixed=None, priors=None, extensions=None,
+                      free_extensions=(), max_step=None) -> StartSearch | None:
+    """A start the user gave, simulated on the search's windows; searched from where it fails.
+
+    A rough start is what a user has: 10 times off in an inertia is no
+    pendulum at all, and one off by less can still start a fit in the wrong
+    basin.  Where ``mu`` is a pendulum and follows the search windows of the
+    records (within :data:`WINDOW_FOLLOWS` noise floors) it is kept as it is
+    and None is returned; otherwise :func:`search_start` runs from it.
+
+    Parameters
+    ----------
+    experiments : Experiment or list of Experiment
+    mu : array_like, shape (n_params,)
+    fixed, priors, extensions, free_extensions, max_step
+        As for :func:`search_start`.
+
+    Returns
+    -------
+    StartSearch or None
+        The search from ``mu`` (its candidates name it "given start"), or
+        None where ``mu`` follows the records.
+    """
+    experiments = [experiments] if isinstance(experiments, Experiment) else list(experiments)
+    n = experiments[0].record.n_links
+    mu = np.asarray(mu, dtype=float)
+    given = _given_estimate(mu, n)
+    window = _search_window(experiments)
+    if window is None:
+        return None  # too short to check on windows: the fit from it is all there is
+    if mass_matrix_definite(mu[None, :])[0]:
+        windowed = LogPosterior(_windowed(experiments, window), start=mu, fixed=fixed,
+                                extensions=extensions, free_extensions=free_extensions,
+                                max_step=max_step)
+        values = {p: windowed.defaults[p] for p in windowed.mu_names if p in windowed.names}
+        F = float(windowed.sum_of_squares(windowed.to_theta(values)[None, :])[0])
+        if _excess(windowed, F, _pooled_floor(experiments)) <= WINDOW_FOLLOWS:
+            return None
+    return search_start(experiments, estimate=given, fixed=fixed, priors=priors,
+                        extensions=extensions, free_extensions=free_extensions,
+                        max_step=max_step, name="given start")
+
+
+def _best_one_entry_move(windowed, values, F):
+    """The best of the grid of :data:`SCAN_FACTORS` moves of one free entry of mu, if it lowers ``F``.
+
+    Every move is simulated in one batch (those no pendulum has are
+    skipped): where one entry is off by a decade or more, the others
+    adjusted to it make a local minimum that no local step leaves.
+
+    Returns
+    -------
+    values : dict or None
+        The free values after the best move; None where no move lowers F.
+    n_simulations : int
+    """
+    lp = windowed
+    base = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
+    points = []
+    for p in lp.mu_names:
+        if p not in lp.names:
+            continue
+        i = lp.names.index(p)
+        low, high = lp.priors[p].sampled_bounds()
+        for factor in SCAN_FACTORS:
+            theta = base.copy()
+            theta[i] = np.clip(theta[i] + np.log(factor), low, high)
+            points.append(theta)
+    points = np.array(points)
+    points = points[mass_matrix_definite(lp.mu(points))]
+    if not len(points):
+        return None, 0
+    scanned = lp.sum_of_squares(points)
+    best = int(np.argmin(scanned))
+    if not scanned[best] < F:
+        return None, len(points)
+    natural = lp.to_natural(points[best])
+    return {name: float(natural[name]) for name in lp.names}, len(points)
 
 
 def _definite(mu, n):
@@ -402,7 +505,12 @@ def _chosen(candidates):
 
 def _reference_estimate(n):
     """The reference values in the form of a start estimate (a triple only)."""
-    return StartEstimate(mu=np.array(PAPER_PARAMS, dtype=float), names=param_names(n),
-                         extension_values={}, scale_convention=None, fixed={},
-                         equation_residual={}, realisable=check_realisable(PAPER_PARAMS),
+    return _given_estimate(PAPER_PARAMS, n)
+
+
+def _given_estimate(mu, n):
+    """A mu given by hand, in the form of a start estimate (no regression, no scale convention)."""
+    mu = np.array(mu, dtype=float)
+    return StartEstimate(mu=mu, names=param_names(n), extension_values={}, scale_convention=None,
+                         fixed={}, equation_residual={}, realisable=check_realisable(mu),
                          rates_error=np.full(n, np.nan))
