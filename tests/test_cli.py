@@ -417,26 +417,30 @@ def test_an_interrupt_before_any_result_says_what_is_kept(short_record, tmp_path
 
 def test_a_fit_on_a_default_bound_widens_it_refits_and_a_resume_keeps_it(short_record, tmp_path,
                                                                           capsys):
-    # Issue 22 item 2: a --start 30x too low in c1 puts the truth outside the
-    # default prior (a factor of 10 about the start); the fit ends on its
-    # upper bound, which is widened, and the refit reaches the truth.
+    # Issue 22 item 2: a --start 15x too high in c2 still follows the record
+    # (the damping of joint 2 acts slowly; 20x does not, and is searched
+    # from), so it is kept, and the truth is outside its default prior (a
+    # factor of 10 about the start): the fit ends on the lower bound, which is
+    # widened, and the refit goes past it.
     start = tmp_path / "start.json"
     mu = bp.PAPER_PARAMS.copy()
-    mu[bp.PARAM_NAMES.index("c1")] /= 30
+    k = bp.PARAM_NAMES.index("c2")
+    mu[k] *= 15
     start.write_text(json.dumps({"mu": bp.params_to_dict(mu)}))
     out = tmp_path / "run"
     code, stdout, err = run_cli(capsys, "sample", short_record, "--start", start, "--out", out,
                                 "--walkers", 28, "--steps", 30, "--seed", 2, "--quiet")
     assert code == 0, stdout + err
-    assert "c1 = " in err and "was on the upper bound of its default prior" in err, err
+    assert "searched from it" not in err
+    assert "c2 = " in err and "was on the lower bound of its default prior" in err, err
     fitted = json.loads((out / "fit.json").read_text())
-    assert fitted["mu"]["c1"] == pytest.approx(bp.PAPER_PARAMS[bp.PARAM_NAMES.index("c1")],
-                                               rel=0.1)
+    # Off the old bound (the truth is 1.5 times below it), and where the record puts c2.
+    assert fitted["mu"]["c2"] < 0.8 * mu[k] / 10
+    assert abs(fitted["mu"]["c2"] - bp.PAPER_PARAMS[k]) < 4 * fitted["sd"]["c2"]
     settings = json.loads((out / "run.json").read_text())["settings"]
-    assert settings["widened_priors"] == ["c1"]
-    low, high = settings["priors"]["c1"]
-    assert low == pytest.approx(mu[bp.PARAM_NAMES.index("c1")] / 10)
-    assert high == pytest.approx(mu[bp.PARAM_NAMES.index("c1")] * 100)
+    assert settings["widened_priors"] == ["c2"]
+    low, high = settings["priors"]["c2"]
+    assert low == pytest.approx(mu[k] / 100) and high == pytest.approx(mu[k] * 10)
     # The same command resumed: the stored run's widened prior, not a refusal.
     code, stdout, err = run_cli(capsys, "sample", short_record, "--start", start, "--out", out,
                                 "--walkers", 28, "--steps", 40, "--seed", 2, "--quiet",

@@ -4,9 +4,8 @@ The flags are enumerated from ``bayespend fit``'s own parser, so a flag
 added later without a case here fails the test until it has one.  Each case
 gives the flag a value other than its default and builds the posterior as
 the command does (``settings_from_args``, then ``posterior_from_settings``),
-with ``--start`` at the reference values so that no start search runs; the
-description of the posterior (what ``run.json`` records) must change where
-the flag says it does.
+with ``--start`` at the reference values; the description of the posterior
+(what ``run.json`` records) must change where the flag says it does.
 """
 
 import json
@@ -85,4 +84,7 @@ def test_a_flag_given_changes_the_posterior_where_it_says(files, flag):
     default = description(files, [])
     extra, keys = CASES[flag]
     changed = description(files, extra)
-    assert {key for key in default if changed[key] != default[key]} == keys
+    differ = {key for key in default if changed[key] != default[key]}
+    # The priors may change too: a --start that no longer follows the record
+    # under the model the flag makes is searched from (check_given_start).
+    assert keys <= differ <= keys | {"priors"}

@@ -175,7 +175,11 @@ def test_sample_on_4_s_of_the_real_triple_at_100_hz_runs(tmp_path):
                "--out", tmp_path / "s", cwd=tmp_path)
     assert done.returncode == 4, done.stderr  # the viscous model's fit is poor (463x), said
     assert "Traceback" not in done.stderr and "outside its prior" not in done.stderr
-    assert "10 steps of" in done.stdout and "scale: B1 = 1" in done.stdout
+    assert "scale: B1 = 1" in done.stdout
+    # Ten steps, or fewer where the walkers climbed above the fit's optimum
+    # (the viscous model's fit stops at its cap short of the mode): said so.
+    steps = int(re.search(r"(\d+) steps of \d+ walkers", done.stdout).group(1))
+    assert steps == 10 or (steps < 10 and "not a posterior" in done.stdout), done.stdout
     assert (tmp_path / "s" / "chain.h5").is_file() and (tmp_path / "s" / "summary.json").is_file()
 
 

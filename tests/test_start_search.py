@@ -205,3 +205,28 @@ def test_a_given_start_that_follows_the_records_is_kept_and_one_that_is_no_pendu
     assert bad.fit_start(lp) is None  # the fit starts from the search's choice
     assert notes and notes[0].startswith("--start does not follow the records")
     assert fit(lp).F <= optimum.F * (1 + 1e-3)
+
+
+@pytest.mark.slow
+def test_every_given_start_off_by_10_or_100_in_one_entry_ends_at_the_truths_optimum(
+        truth_optimum, tmp_path):
+    # The "a start 10x or 100x off in any parameter", given as --start:
+    # checked, searched from where it fails, fitted, default bounds widened,
+    # as the command does (benchmarks/bench_wrong_start.py prints the rows:
+    # 48 of 48 on 2026-12-24).  Every one of the 48 cases, counted.
+    from bayespend.inference.prior_bounds import widen_default_bounds
+
+    record, optimum = truth_optimum
+    path = tmp_path / "record.csv"
+    bp.write_record(path, record)
+    missed = []
+    for entry in range(12):
+        for factor in (0.01, 0.1, 10.0, 100.0):
+            mu = np.array(bp.PAPER_PARAMS, dtype=float)
+            mu[entry] *= factor
+            settings = PosteriorSettings(data=(str(path),), start=bp.params_to_dict(mu))
+            lp = posterior_from_settings(settings)
+            widening = widen_default_bounds(lp, fit(lp, settings.fit_start(lp)))
+            if not widening.result.F <= optimum.F * (1 + 1e-3):
+                missed.append((bp.PARAM_NAMES[entry], factor))
+    assert missed == []

@@ -28,7 +28,7 @@ EXIT_CODES = {
     4: "converged to a poor fit (fit, sample; diagnose: a misfit it leaves unexplained)",
     5: "converged, with a parameter on a bound of its prior (fit, sample)",
     6: "sample: the chain stopped at --max-steps before reaching --ess (without --steps), or "
-       "its walkers climbed above the fit's optimum (not a posterior)",
+       "its walkers climbed above the fit's optimum again after a refit (not a posterior)",
     130: "interrupted (Ctrl-C); sample keeps its chain for --resume",
 }
 #: The code of each verdict of :func:`bayespend.inference.verdict.fit_verdict`, and of a

@@ -22,10 +22,13 @@ from .fit import FAILED, FitResult, fit
 from .likelihood import PRIOR_FACTOR, LogPosterior
 from .verdict import on_bounds
 
-__all__ = ["MAX_WIDENINGS", "Widening", "widen_default_bounds"]
+__all__ = ["MAX_WIDENINGS", "WIDENING_GAIN", "Widening", "widen_default_bounds"]
 
 #: Times a default bound is widened by PRIOR_FACTOR at most (10 -> 1000 from the start).
 MAX_WIDENINGS = 2
+#: Relative fall of F a widening must bring to be kept: 1e-3 of F is about
+#: N / 2000 log-likelihood units at the optimum (1.5 on 3 000 residuals).
+WIDENING_GAIN = 1e-3
 
 
 @dataclass
@@ -80,7 +83,9 @@ def widen_default_bounds(log_posterior: LogPosterior, result: FitResult, *, kept
     Returns
     -------
     Widening
-        Nothing widened after a failed fit (:data:`bayespend.inference.fit.FAILED`).
+        Nothing widened after a failed fit (:data:`bayespend.inference.fit.FAILED`);
+        a widening whose refit does not lower F by :data:`WIDENING_GAIN` is
+        undone, and the widening ends there.
     """
     kept = set(kept)
     lp, widened, times = log_posterior, [], {}
@@ -104,8 +109,14 @@ def widen_default_bounds(log_posterior: LogPosterior, result: FitResult, *, kept
         for move in moves:
             priors[move["name"]] = LogUniform(*move["after"])
             times[move["name"], move["side"]] = times.get((move["name"], move["side"]), 0) + 1
-        widened += moves
-        lp = lp.derive(priors=priors)
+        wider = lp.derive(priors=priors)
         # From the optimum reached: it lies inside the wider prior, near its optimum.
-        result = fit(lp, {name: result.values[name] for name in lp.names}, continuation=False,
-                     progress=progress)
+        refit = fit(wider, {name: result.values[name] for name in wider.names},
+                    continuation=False, progress=progress)
+        if not refit.F < result.F * (1 - WIDENING_GAIN):
+            # The bound did not hold the fit back: a parameter run towards
+            # zero to mimic what the model lacks (a damping, in a poor fit),
+            # not a prior that excluded the rig.  Kept as it was, said by the verdict.
+            return Widening(lp, result, widened)
+        lp, result, widened = wider, refit, widened + moves
+

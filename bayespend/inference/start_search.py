@@ -68,6 +68,12 @@ AGREEMENT = 1.5
 #: The search's bounds on each free entry of mu: this factor either side of
 #: the equation-error estimate (the 40-fold errors seen fit well inside).
 SEARCH_FACTOR = 1000.0
+#: Residual rms over the noise floor on the search windows within which a
+#: start the user gave is kept as given: that of a poor fit, since a record
+#: with an effect the model lacks leaves even the rig's own mu a few floors
+#: above its windows (4 on the discrepancy tests' records), while starts a
+#: decade off in one entry leave 10-80.
+GIVEN_START_FOLLOWS = POOR_FIT_EXCESS
 #: Moves of one entry of mu tried where the windowed fit stays above the
 #: floor (a local minimum): a decade or two either way, half decades apart.
 SCAN_FACTORS = 10.0 ** np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
@@ -387,8 +393,8 @@ def check_given_start(experiments, mu, *, fixed=None, priors=None, extensions=No
     A rough start is what a user has: 10 times off in an inertia is no
     pendulum at all, and one off by less can still start a fit in the wrong
     basin.  Where ``mu`` is a pendulum and follows the search windows of the
-    records (within :data:`WINDOW_FOLLOWS` noise floors) it is kept as it is
-    and None is returned; otherwise :func:`search_start` runs from it.
+    records (within :data:`GIVEN_START_FOLLOWS` noise floors) it is kept as
+    it is and None is returned; otherwise :func:`search_start` runs from it.
 
     Parameters
     ----------
@@ -416,7 +422,7 @@ def check_given_start(experiments, mu, *, fixed=None, priors=None, extensions=No
                                 max_step=max_step)
         values = {p: windowed.defaults[p] for p in windowed.mu_names if p in windowed.names}
         F = float(windowed.sum_of_squares(windowed.to_theta(values)[None, :])[0])
-        if _excess(windowed, F, _pooled_floor(experiments)) <= WINDOW_FOLLOWS:
+        if _excess(windowed, F, _pooled_floor(experiments)) <= GIVEN_START_FOLLOWS:
             return None
     return search_start(experiments, estimate=given, fixed=fixed, priors=priors,
                         extensions=extensions, free_extensions=free_extensions,
