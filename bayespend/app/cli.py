@@ -137,7 +137,8 @@ def _add_record_args(p):
     _add_forcing_args(p, records=True)
     p.add_argument("--start", metavar="FILE.json",
                    help="rough start and centre of the default priors: the JSON of simulate "
-                        "--params or of bayespend start (default: estimated from the records)")
+                        "--params or of bayespend start; searched from where it does not follow "
+                        "the records (default: estimated from the records)")
     p.add_argument("--noise", choices=["shared", "per_channel", "known"], default="shared",
                    help="angle noise sd: one sampled sd, one per channel, or --noise-deg")
     _number_option(p, "--noise-deg", type=float,
