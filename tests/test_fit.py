@@ -326,3 +326,28 @@ def test_a_poor_fit_without_a_drive_points_to_the_forcing():
     driven = LogPosterior(Experiment(record, DRIVE))
     lines = fit_verdict(driven, fit(driven, bp.PAPER_PARAMS)).lines
     assert not any("--forcing" in line for line in lines), lines
+
+
+def test_a_default_bound_the_fit_ends_on_is_widened_and_a_given_one_is_kept():
+    # Issue 22 item 2, in the library: c2 started 15x too high puts the truth
+    # (1.5x below the default prior's lower bound) outside the prior.
+    from bayespend.inference.prior_bounds import widen_default_bounds
+    from bayespend.inference.verdict import on_bounds
+
+    drive = reference_drive(0.4)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, drive, np.arange(0, 10, 0.01),
+                                 noise_sd=np.deg2rad(0.2), seed=8)
+    start = bp.PAPER_PARAMS.copy()
+    k = bp.PARAM_NAMES.index("c2")
+    start[k] *= 15
+    lp = LogPosterior(Experiment(record, drive), start=start)
+    result = fit(lp, start)
+    assert on_bounds(lp, result) == [("c2", "lower")]
+    widening = widen_default_bounds(lp, result)
+    assert [(w["name"], w["side"]) for w in widening.widened] == [("c2", "lower")]
+    assert widening.priors == {"c2": pytest.approx((start[k] / 100, start[k] * 10))}
+    assert on_bounds(widening.log_posterior, widening.result) == []
+    assert widening.result.F < result.F
+    # A prior the user gave is the user's: kept, and the fit stays on it.
+    kept = widen_default_bounds(lp, result, kept={"c2"})
+    assert kept.widened == [] and kept.result is result and kept.log_posterior is lp
