@@ -135,7 +135,7 @@ def test_a_chain_from_a_point_that_is_not_the_mode_says_it_is_no_posterior(seede
     # Issue 22: walkers started away from the mode climbed for thousands of
     # steps and nothing said so.  A fit result moved 30 Laplace sds along M1
     # stands for a fit stranded off the mode: without a restart allowed, the
-    # chain stops at the first step a walker rises CLIMB_MARGIN above it.
+    # chain runs its steps and says that it is no posterior.
     from bayespend.sampling.workflow import CLIMB_MARGIN, climb_above_fit
 
     lp, result, samples = seeded_run
@@ -143,14 +143,13 @@ def test_a_chain_from_a_point_that_is_not_the_mode_says_it_is_no_posterior(seede
     assert climb_above_fit(lp, result, samples) is None
     assert samples.rose_above is None and not samples.restarts
     stranded = _stranded(result, lp)
-    climbed = sample_from_fit(lp, stranded, seed=3, n_steps=200, restarts=0, progress=False)
-    assert not climbed.converged
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShortChainWarning)
+        climbed = sample_from_fit(lp, stranded, seed=3, n_steps=20, restarts=0, progress=False)
+    assert not climbed.converged and climbed.n_steps == 20
     assert climbed.stop_reason.startswith("not a posterior: the walkers climbed")
-    assert climbed.n_steps < 200  # stopped as soon as it rose, not after the steps asked for
-    at_fit = lp(stranded.theta[None, :])[0]
-    assert climbed.rose_above == pytest.approx(at_fit + CLIMB_MARGIN)
-    assert np.max(climbed.log_prob[-1]) > at_fit + CLIMB_MARGIN
-    assert np.max(climbed.log_prob[:-1], initial=-np.inf) <= at_fit + CLIMB_MARGIN
+    rise = np.max(climbed.log_prob) - lp(stranded.theta[None, :])[0]
+    assert rise > 20 * CLIMB_MARGIN
 
 
 def test_a_chain_started_in_a_wrong_basin_restarts_from_a_refit_and_samples_the_posterior(

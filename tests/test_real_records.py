@@ -219,10 +219,18 @@ def test_a_failed_fit_says_it_failed_and_not_outside_its_prior(torque_record, tm
     done = cli("fit", torque_record, "--forcing", "square", "--q", "5", "--freq", "3.3",
                "--start", start, "--out", tmp_path / "f", cwd=tmp_path)
     # A result, written, that says what it is, and an exit code that says it too.
-    assert done.returncode == 3, done.stderr
+    # Since a --start is checked (issue 22), the search from this one finds an
+    # optimum the wrong drive fits poorly (exit 4) where the fit from the
+    # start itself failed (exit 3); either is said, never as a prior problem.
+    assert done.returncode in (3, 4), done.stderr
     assert "Traceback" not in done.stderr
     assert not re.search(r"outside its prior|sigma = nan", done.stdout + done.stderr)
     assert "see the warnings below" in done.stdout
+    if done.returncode == 4:
+        poor = [line for line in done.stderr.splitlines() if "converged to a poor fit" in line]
+        assert len(poor) == 1, done.stderr
+        assert "widened to" not in done.stderr  # a poor fit's bounds are not the prior's fault
+        return
     # Once a traceback as well ("a simulation failed within a finite-difference
     # step of the optimum").  Where the fit gives up depends on its path (the
     # batched Jacobian of 2026-12-22 ends it where the simulation runs but

@@ -529,3 +529,24 @@ def test_default_moves_are_fresh_differential_evolution():
     assert res.moves == describe_moves(None)
     res = quiet_sample(EASY, start(EASY, 8), n_steps=3, seed=0, moves=[StretchMove()])
     assert res.moves == "StretchMove(a=2.0) x1"
+
+
+def test_a_walker_above_stop_above_stops_the_chain_at_that_step():
+    # The mechanism of sample_from_fit's restart (issue 22 item 5): a level
+    # the walkers rise past ends the run after that step, not converged.
+    from bayespend.sampling.sample import sample
+
+    class Slope:
+        """log p = x0 (to a bound): walkers climb without end."""
+        n_dim, names = 2, ["a", "b"]
+
+        def __call__(self, thetas):
+            thetas = np.atleast_2d(thetas)
+            return np.where(np.abs(thetas).max(axis=1) < 100, thetas[:, 0], -np.inf)
+
+    rng = np.random.default_rng(0)
+    initial = 0.1 * rng.standard_normal((8, 2))
+    result = sample(Slope(), initial, n_steps=500, seed=1, progress=False, stop_above=5.0)
+    assert result.rose_above == 5.0 and not result.converged
+    assert np.max(result.log_prob[-1]) > 5.0 and np.max(result.log_prob[:-1]) <= 5.0
+    assert result.n_steps < 500 and result.stop_reason.startswith("stopped after")

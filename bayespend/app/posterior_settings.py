@@ -348,10 +348,21 @@ def _checked_start(lp, settings, options):
     default priors, a factor of 10 about the start, hold the rig.
     """
     search = search_start(lp.experiments, estimate=lp.start_estimate, fixed=settings.fix,
-                          priors=options.get("priors"), extensions=options.get("extensions"),
+                          priors=_given_priors(settings, options),
+                          extensions=options.get("extensions"),
                           free_extensions=options.get("free_extensions", ()),
                           max_step=options.get("max_step"))
     return lp.derive(start=search.estimate), search
+
+
+def _given_priors(settings, options):
+    """The priors the user gave, for the start search: not those a fit widened.
+
+    The run's search had no widened priors; its rebuild (a resume, a report)
+    must search as it did, or the default priors about its start move.
+    """
+    return {name: prior for name, prior in (options.get("priors") or {}).items()
+            if name not in settings.widened_priors} or None
 
 
 def _checked_given_start(lp, settings, options, note):
@@ -366,7 +377,8 @@ def _checked_given_start(lp, settings, options, note):
         if name in lp.names and not lp.priors[name].contains(float(value)):
             raise ValueError(f"--start: {name} = {float(value)!r} is outside its prior "
                              f"{lp.priors[name].to_dict()}")
-    search = check_given_start(lp.experiments, mu, fixed=settings.fix, priors=options.get("priors"),
+    search = check_given_start(lp.experiments, mu, fixed=settings.fix,
+                               priors=_given_priors(settings, options),
                                extensions=options.get("extensions"),
                                free_extensions=options.get("free_extensions", ()),
                                max_step=options.get("max_step"))

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from ..model.priors import LogUniform
 from .fit import FAILED, FitResult, fit
 from .likelihood import PRIOR_FACTOR, LogPosterior
-from .verdict import on_bounds
+from .verdict import POOR_FIT_EXCESS, on_bounds, residual_summary
 
 __all__ = ["MAX_WIDENINGS", "WIDENING_GAIN", "Widening", "widen_default_bounds"]
 
@@ -84,8 +84,9 @@ def widen_default_bounds(log_posterior: LogPosterior, result: FitResult, *, kept
     -------
     Widening
         Nothing widened after a failed fit (:data:`bayespend.inference.fit.FAILED`);
-        a widening whose refit does not lower F by :data:`WIDENING_GAIN` is
-        undone, and the widening ends there.
+        a widening whose refit does not lower F by :data:`WIDENING_GAIN`, or
+        leaves a poor fit (over :data:`bayespend.inference.verdict.POOR_FIT_EXCESS`
+        noise floors) poor, is undone, and the widening ends there.
     """
     kept = set(kept)
     lp, widened, times = log_posterior, [], {}
@@ -113,10 +114,18 @@ def widen_default_bounds(log_posterior: LogPosterior, result: FitResult, *, kept
         # From the optimum reached: it lies inside the wider prior, near its optimum.
         refit = fit(wider, {name: result.values[name] for name in wider.names},
                     continuation=False, progress=progress)
-        if not refit.F < result.F * (1 - WIDENING_GAIN):
-            # The bound did not hold the fit back: a parameter run towards
-            # zero to mimic what the model lacks (a damping, in a poor fit),
-            # not a prior that excluded the rig.  Kept as it was, said by the verdict.
+        if not refit.F < result.F * (1 - WIDENING_GAIN) or (_poor(lp, result)
+                                                            and _poor(wider, refit)):
+            # The bound did not hold the fit back: parameters run to bounds to
+            # mimic what the model lacks (a damping run towards zero, a wrong
+            # drive), not a prior that excluded the rig.  A poor fit's
+            # widening is kept only where the refit is poor no longer.  Kept
+            # as it was, said by the verdict.
             return Widening(lp, result, widened)
         lp, result, widened = wider, refit, widened + moves
 
+
+def _poor(lp, result):
+    """Whether the fit's residual rms exceeds POOR_FIT_EXCESS noise floors on some channel."""
+    return any(float(max(part["excess"])) > POOR_FIT_EXCESS
+               for part in residual_summary(lp, result))

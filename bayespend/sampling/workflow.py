@@ -76,10 +76,10 @@ def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
     optimum show that it was not the mode (a wrong basin, a fit stopped
     short): the chain stops there, the posterior is refitted from the best
     draw (:func:`bayespend.inference.fit.fit` without its continuation) and a
-    new chain starts from the refit, up to ``restarts`` times.  A chain that
-    climbs after the last restart is returned unconverged, its stop reason
-    beginning with :data:`NOT_A_POSTERIOR`; no chain that is still climbing
-    is called a posterior.
+    new chain starts from the refit, up to ``restarts`` times.  The last
+    chain runs to its end; where it climbs too it is returned unconverged,
+    its stop reason beginning with :data:`NOT_A_POSTERIOR`: no chain that is
+    still climbing is called a posterior.
 
     Parameters
     ----------
@@ -122,9 +122,13 @@ def sample_from_fit(log_posterior: LogPosterior, fit_result: FitResult, *,
         initial = initial_walkers(fit_result.theta, fit_result.covariance, n_walkers,
                                   log_posterior, seed=rng.integers(2**32))
         chain_seed = seed if not abandoned else int(rng.integers(2**32))
+        # The last chain runs to its end: a climb is then said, not cut short
+        # (a poor fit stopped at its cap leaves chains that climb for ever).
+        last = len(abandoned) == restarts
         samples = sample(log_posterior, initial, seed=chain_seed,
                          moves=laplace_moves(fit_result) if moves is None else moves,
-                         stop_above=at_fit + CLIMB_MARGIN if np.isfinite(at_fit) else None,
+                         stop_above=(at_fit + CLIMB_MARGIN if np.isfinite(at_fit) and not last
+                                     else None),
                          **options)
         if samples.rose_above is None or len(abandoned) == restarts:
             break
