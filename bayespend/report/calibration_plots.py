@@ -15,6 +15,7 @@ import numpy as np
 
 from .figure import (
     BAND_COLOR,
+    PAGE_WIDTH,
     new_figure,
 )
 
@@ -76,7 +77,7 @@ def plot_rank_histograms(sbc, *, n_bins=None, prob=0.99, fig=None):
                 lw=0.8)
         ax.set_title(name, fontsize=9)
         ax.set_xlim(-0.5, sbc.n_draws + 0.5)
-        ax.tick_params(labelsize=7)
+        ax.tick_params(labelsize=8)
     fig.suptitle(f"SBC ranks: {sbc.n_datasets} datasets, ranks among {sbc.n_draws} draws, "
                  f"{100 * prob:g} % band of uniform ranks", fontsize=9)
     return fig
@@ -130,7 +131,7 @@ def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, lev
                  "flagged (dotted)")
     effects = list(dict.fromkeys(c["effect"] for c in curves)) if effects is None else list(effects)
     conditions = sorted({(c["duration"], c["noise_deg"]) for c in curves})
-    fig, axes = _grid_axes(fig, len(effects), n_cols=min(3, len(effects)), panel=(3.0, 2.3))
+    fig, axes = _grid_axes(fig, len(effects), n_cols=min(3, len(effects)), panel=(PAGE_WIDTH / 3, 2.3))
     for ax, effect in zip(axes, effects):
         mine = [c for c in curves if c["effect"] == effect]
         if across_conditions:
@@ -152,7 +153,7 @@ def plot_power_curves(power, *, duration=None, noise_deg=None, effects=None, lev
         ax.set_title(effect + (mine[0]["parameter"][len(effect):] if across_conditions and mine
                                else ""), fontsize=9)
         ax.set_ylabel("power")
-        ax.tick_params(labelsize=7)
-        ax.legend(fontsize=6, loc="lower right", frameon=False)
+        ax.tick_params(labelsize=8)
+        ax.legend(fontsize=8, loc="lower right", frameon=False)
     fig.suptitle(title, fontsize=9)
     return fig

@@ -14,6 +14,7 @@ import numpy as np
 
 from .figure import (
     BAND_COLOR,
+    PAGE_WIDTH,
     MEASUREMENT_COLOR,
     SIMULATION_COLOR,
     channel_label,
@@ -214,7 +215,7 @@ def plot_path(steps, *, noise_floor=None, fig=None):
         raise ValueError("steps is empty: nothing to plot")
     labels = ["baseline" if s.get("parameter") is None else f"+ {s['parameter']}" for s in steps]
     if fig is None:
-        fig = new_figure((max(8.0, 1.6 * len(steps) + 5.0), 3.4))
+        fig = new_figure((PAGE_WIDTH, 3.4 + 0.12 * max(len(s) for s in labels)))
     if not fig.axes:
         ax_misfit, ax_heldout = fig.subplots(1, 2)
     elif len(fig.axes) == 2:
@@ -238,7 +239,8 @@ def plot_path(steps, *, noise_floor=None, fig=None):
                 ax_heldout.axhline(f, color=f"C{i}", ls="--", lw=0.8)
     ax_heldout.set_ylabel("held-out residual rms (deg)")
     for ax in (ax_misfit, ax_heldout):
-        ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+        ax.set_xticks(x, labels, rotation=35 if len(steps) > 3 else 20, ha="right",
+                      rotation_mode="anchor", fontsize=8)
         ax.set_xlabel("step of the path")
         ax.grid(True, axis="y", color="0.9", lw=0.8)
         ax.set_axisbelow(True)

@@ -28,6 +28,7 @@ import numpy as np
 
 __all__ = [
     "BAND_COLOR",
+    "PAGE_WIDTH",
     "MEASUREMENT_COLOR",
     "SIMULATION_COLOR",
     "align_ylabels",
@@ -48,6 +49,10 @@ __all__ = [
 MEASUREMENT_COLOR = "0.6"
 SIMULATION_COLOR = "k"
 BAND_COLOR = "tab:blue"
+#: The widest figure (inches) a page shows at its own size, its text at the
+#: size given: :data:`bayespend.report.html.COLUMN_PX` at its ``DPI``.  A
+#: wider figure is shrunk to the column, and 8-pt text under 9 pt with it.
+PAGE_WIDTH = 8.8
 
 
 # --------------------------------------------------------------------------- figures and axes

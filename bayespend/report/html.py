@@ -37,14 +37,21 @@ from pathlib import Path
 
 from .._io import atomic_write
 
-__all__ = ["PAGE_NAME", "Bullets", "Code", "Image", "Section", "Table", "render_page",
-           "run_section", "timings_section", "write_page"]
+__all__ = ["COLUMN_PX", "MIN_TEXT_PX", "PAGE_NAME", "Bullets", "Code", "Image", "Section",
+           "Table", "render_page", "run_section", "smallest_text", "timings_section",
+           "write_page"]
 
 #: File name of the page in its run folder.
 PAGE_NAME = "report.html"
 #: Resolution of the embedded figures: sharp on a laptop screen and in print,
 #: a few hundred kB per figure.
 DPI = 110
+#: Width of the page's column in CSS px: the body's 64rem of 16 px less its
+#: 1.5rem of padding on either side (``_STYLE``, ``box-sizing: border-box``).
+#: A wider figure is shown shrunk to it, and its text with it.
+COLUMN_PX = 976
+#: The smallest text a figure may show at the column's width, in CSS px: 9 pt.
+MIN_TEXT_PX = 12.0
 
 
 # --------------------------------------------------------------------------
@@ -99,6 +106,40 @@ def compact_png(data: bytes) -> bytes:
     buffer = io.BytesIO()
     palette.save(buffer, format="PNG")
     return buffer.getvalue() if buffer.tell() < len(data) else data
+
+
+def smallest_text(figure):
+    """The smallest text `figure` shows on a page, as the reader sees it.
+
+    A figure is embedded at :data:`DPI` and shown at its own size, or shrunk
+    to :data:`COLUMN_PX` if it is wider: a text of ``s`` points is then
+    ``s * DPI / 72 * min(1, COLUMN_PX / (width * DPI))`` CSS px tall.
+
+    Parameters
+    ----------
+    figure : matplotlib.figure.Figure
+
+    Returns
+    -------
+    size : float
+        In CSS px (compare with :data:`MIN_TEXT_PX`); ``inf`` if the figure
+        shows no text.
+    text : str
+        That text.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
+    canvas.draw()  # tick labels get their text, and layouts their places, at a draw
+    renderer = canvas.get_renderer()
+    shrink = min(1.0, COLUMN_PX / (figure.get_figwidth() * DPI))
+    shown = figure.bbox
+    sizes = [(text.get_fontsize() * DPI / 72.0 * shrink, text.get_text())
+             for text in figure.findobj(Text)
+             if text.get_visible() and text.get_text().strip()
+             and text.get_window_extent(renderer).overlaps(shown)]
+    return min(sizes, default=(float("inf"), ""), key=lambda size_text: size_text[0])
 
 
 @dataclass

@@ -57,7 +57,7 @@ def plot_correlation(corr, names, *, fig=None):
     ax.set_yticks(np.arange(n), names)
     ax.tick_params(length=0)
     if n <= 14:
-        fontsize = 8 if n <= 10 else 7
+        fontsize = 8
         for i in range(n):
             for j in range(n):
                 value = corr[i, j]

@@ -210,8 +210,10 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
                               burn=burn),
         "autocorrelation": plot_autocorrelation(chain, names),
         "correlation": plot_correlation(np.corrcoef(draws, rowvar=False), names),
+        # Numbered as in the page's table of directions, which writes each
+        # combination out: as tick labels they were formulas 400 px long.
         "eigenspectrum": plot_eigenspectrum([d["rel_sd"] for d in directions],
-                                            [d["label"] for d in directions]),
+                                            [f"#{k}" for k in range(1, len(directions) + 1)]),
         "classes": plot_identifiability(
             names, ident.classes, ident.rel_sd, ident.conditional_rel_sd,
             threshold=ident.thresholds["rel_sd"]),

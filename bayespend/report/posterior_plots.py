@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .figure import (
+    PAGE_WIDTH,
     align_ylabels,
     checked_names,
     new_figure,
@@ -65,18 +66,22 @@ def plot_corner(draws, names, *, truths=None, fig=None):
     from matplotlib.ticker import ScalarFormatter
 
     new = fig is None
+    crowded = n_dim > 4
     if new:
-        # corner's own size is 2 in per panel; large posteriors get smaller panels.
-        panel = 2.0 if n_dim <= 6 else max(1.2, 12.0 / n_dim)
-        side = panel * n_dim + 1.4
+        # corner's own 2 in per panel, up to the page's width: a wider figure
+        # is shrunk on the page, its text under 9 pt.
+        side = min(2.0 * n_dim + 1.4, PAGE_WIDTH)
         fig = new_figure((side, side), layout=None)
-    crowded = n_dim > 6
     fig = corner.corner(draws, labels=names, truths=truths, fig=fig,
-                        max_n_ticks=3 if crowded else 5, labelpad=0.15 if crowded else 0.0,
-                        label_kwargs={"fontsize": 11})
+                        max_n_ticks=2 if n_dim > 8 else 3 if crowded else 5,
+                        labelpad=0.3 if crowded else 0.0,
+                        label_kwargs={"fontsize": 9 if crowded else 11})
     if crowded:
         for ax in fig.axes:
             ax.tick_params(labelsize=8)
+            # Labels longer than a panel: turned, so that they do not run into the next.
+            ax.xaxis.label.set(rotation=30, ha="right", rotation_mode="anchor")
+            ax.yaxis.label.set(rotation=60, ha="right", rotation_mode="anchor")
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             formatter = axis.get_major_formatter()
@@ -87,7 +92,8 @@ def plot_corner(draws, names, *, truths=None, fig=None):
     if new:
         # corner sets its margins for its own figure size: fix them in inches here.
         side = fig.get_figwidth()
-        fig.subplots_adjust(left=1.2 / side, bottom=1.2 / side, right=1 - 0.3 / side,
+        margin = 1.5 if crowded else 1.2  # room for the turned labels
+        fig.subplots_adjust(left=margin / side, bottom=margin / side, right=1 - 0.3 / side,
                             top=1 - 0.3 / side)
     return fig
 

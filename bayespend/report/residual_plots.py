@@ -25,6 +25,7 @@ from ..analysis.whiteness import (
 )
 from .figure import (
     BAND_COLOR,
+    PAGE_WIDTH,
     MEASUREMENT_COLOR,
     SIMULATION_COLOR,
     align_ylabels,
@@ -219,7 +220,7 @@ def plot_residual_autocorrelation(residuals, *, max_lag=None, fig=None):
         handles = [line for label in ("autocorrelation", "+1.96/sqrt(n)")
                    for line in axes[0].lines if line.get_label() == label]
         fig.legend(handles, ["autocorrelation", r"white noise, 95%: $\pm1.96/\sqrt{n}$"],
-                   loc="outside upper center", frameon=False, ncols=2)
+                   loc="outside upper center", frameon=False, ncols=1)
     return fig
 
 
@@ -317,7 +318,7 @@ def plot_residual_spectrum(times, residuals, *, drive_freq=None, noise_floor=Non
     axes[-1].set_xlim(0.0, freqs[-1])
     axes[-1].set_xlabel("f (Hz)")
     align_ylabels(fig, axes)
-    unique_legend(fig, axes)
+    unique_legend(fig, axes, ncols=2)
     return fig
 
 
@@ -405,18 +406,23 @@ def plot_cross_correlations(cross, *, top=6, dt=None, fig=None):
     return fig
 
 
+#: Behind a number written over a curve: readable where the curve runs under it.
+_TEXT_BOX = {"facecolor": "white", "alpha": 0.85, "linewidth": 0, "pad": 1.5}
+
+
 def plot_residual_analysis(times, residuals, analysis, *, max_lag=None, top=6, fig=None):
     """One-figure summary of a :class:`~bayespend.analysis.residuals.ResidualAnalysis`.
 
-    Side by side, one panel per channel in each column: the autocorrelation
+    One panel per channel in each of three blocks: the autocorrelation
     with its white-noise band (:func:`plot_residual_autocorrelation`, the
     Ljung-Box p-value written in the panel); the spectrum with the level of
     white noise at the analysis's noise floor and the drive harmonics
     (:func:`plot_residual_spectrum`, the ratio rms / floor written in the
     panel; harmonics the analysis flagged drawn solid and labelled
     ``"flagged harmonic"``); and, when the analysis has them, the
-    cross-correlations (:func:`plot_cross_correlations`).  The title is the
-    verdict.
+    cross-correlations (:func:`plot_cross_correlations`).  The first two
+    side by side, the cross-correlations under them across the figure's
+    width.  The title is the verdict.
 
     Parameters
     ----------
@@ -449,10 +455,19 @@ def plot_residual_analysis(times, residuals, analysis, *, max_lag=None, top=6, f
         raise ValueError(f"residuals must have the analysis's shape "
                          f"({analysis.n_samples}, {n_links}), got {residuals.shape}")
     n_columns = 3 if analysis.cross is not None else 2
+    # The autocorrelation and the spectrum side by side, the cross-correlations
+    # under them at the page's width: three columns in one page's width left
+    # no room for the regressors' names at a readable size.
+    top_height = 0.6 + 1.4 * n_links
+    cross_height = n_links * (0.3 + 0.22 * top) if n_columns == 3 else 0.0
     if fig is None:
-        fig = new_figure((5.0 * n_columns, 1.2 + 1.7 * n_links))
+        fig = new_figure((PAGE_WIDTH, 0.4 + top_height + cross_height))
     if not fig.axes and not fig.subfigs:
-        subfigs = list(fig.subfigures(1, n_columns, wspace=0.02))
+        rows = fig.add_gridspec(2 if n_columns == 3 else 1, 2,
+                                height_ratios=[top_height, cross_height] if n_columns == 3 else None)
+        subfigs = [fig.add_subfigure(rows[0, 0]), fig.add_subfigure(rows[0, 1])]
+        if n_columns == 3:
+            subfigs.append(fig.add_subfigure(rows[1, :]))
     elif (len(fig.subfigs) == n_columns and len(fig.axes) == n_columns * n_links
           and all(len(s.axes) == n_links for s in fig.subfigs)):
         subfigs = list(fig.subfigs)
@@ -467,7 +482,7 @@ def plot_residual_analysis(times, residuals, analysis, *, max_lag=None, top=6, f
         p = analysis.ljung_box[i][1]
         text = "< 1e-300" if p == 0.0 else f"= {p:.2g}"
         ax.text(0.99, 0.92, f"Ljung-Box p {text}", transform=ax.transAxes, ha="right",
-                va="top", fontsize=8)
+                va="top", fontsize=8, bbox=_TEXT_BOX)
 
     harmonics = analysis.harmonics
     plot_residual_spectrum(times, residuals, drive_freq=drive_freq,
@@ -477,7 +492,7 @@ def plot_residual_analysis(times, residuals, analysis, *, max_lag=None, top=6, f
                            fig=subfigs[1])
     for i, ax in enumerate(subfigs[1].axes):
         ax.text(0.99, 0.92, f"rms / floor = {analysis.excess[i]:.3g}", transform=ax.transAxes,
-                ha="right", va="top", fontsize=8)
+                ha="right", va="top", fontsize=8, bbox=_TEXT_BOX)
 
     if analysis.cross is not None:
         plot_cross_correlations(analysis.cross, top=top, dt=analysis.dt, fig=subfigs[2])

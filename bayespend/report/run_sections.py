@@ -260,7 +260,8 @@ CAPTIONS = {
                   "the posterior predictive over the last 20 s of the first record, angles in "
                   "degrees.  Look for: the measurement inside the bands.",
     "eigenspectrum": "Posterior sd along each eigen-direction of the covariance of log mu, "
-                     "stiffest to sloppiest (a relative sd).  Look for: a jump of orders of "
+                     "stiffest to sloppiest (a relative sd), numbered as in the table of "
+                     "directions above.  Look for: a jump of orders of "
                      "magnitude, which separates the combinations the data fix from those "
                      "they leave open.",
     "correlation": "Posterior correlation matrix.  Look for: entries near +1 or -1, pairs the "
