@@ -304,8 +304,9 @@ def capped_fit(monkeypatch):
         return real(lp, start, **{**options, "continuation": False, "final_nelder_mead": False,
                                   "max_evaluations": 20})
 
+    for name in ("start_search", "fit_store"):  # the modules that call it
+        monkeypatch.setattr(importlib.import_module(f"bayespend.inference.{name}"), "fit", capped)
     monkeypatch.setattr(module, "fit", capped)
-    monkeypatch.setattr(importlib.import_module("bayespend.inference.start_search"), "fit", capped)
 
 
 @pytest.mark.parametrize("command, flags", [
@@ -409,6 +410,9 @@ def test_an_interrupt_before_any_result_says_what_is_kept(short_record, tmp_path
         raise KeyboardInterrupt
 
     monkeypatch.setattr(module, "fit", interrupted)
+    # The CLI's fit is made through the store of fits (a diagnosis's resume).
+    monkeypatch.setattr(importlib.import_module("bayespend.inference.fit_store"), "fit",
+                        interrupted)
     code, _, err = run_cli(capsys, command, short_record, *DRIVE, "--quiet",
                            "--out", tmp_path / "run")
     assert code == 130

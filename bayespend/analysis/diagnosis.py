@@ -31,7 +31,8 @@ from .candidates import WINDOW_STARTS
 from .missing_term import TorqueSearch
 from .refit import DECISIVE_BIC
 
-__all__ = ["Cause", "Diagnosis", "PathStep", "term_formula", "window_starts_cause"]
+__all__ = ["Cause", "Diagnosis", "PartialDiagnosis", "PathStep", "term_formula",
+           "window_starts_cause"]
 
 
 def _window_starts_formula(lp) -> str:
@@ -480,6 +481,68 @@ class Diagnosis:
                       "deg): before " + ", ".join(f"{deg(x):.3g}" for x in g["heldout_rms_before"])
                       + "; after " + ", ".join(f"{deg(x):.3g}" for x in g["heldout_rms_after"])]
         lines += ["", "Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items())]
+        return lines
+
+
+@dataclass
+class PartialDiagnosis:
+    """What a diagnosis that stopped before its end had found.
+
+    Written as ``diagnosis.json`` (``"partial": true``) by an interrupted
+    ``bayespend diagnose`` or one stopped by ``--max-time``; the same command
+    with ``--resume`` goes on from its kept fits
+    (:mod:`bayespend.analysis.fit_store`).
+
+    Attributes
+    ----------
+    reason : str
+        ``"interrupted"`` or ``"time limit"``.
+    stage : str
+        The stage it stopped in (``"baseline fit"``, ``"score test"``,
+        ``"refits"``, ``"path"``, ``"outside the library"``, ``"gain"``).
+    baseline : FitResult or None
+        None when it stopped in the baseline fit.
+    ranked : list of Cause
+        The candidates scored at the baseline, refitted ones first; empty
+        before the score test ended.
+    path : list of PathStep
+        The path's finished steps, the baseline first.
+    interval_prob : float
+    timings : dict
+        Stage -> seconds, of the stages that ended.
+    """
+
+    reason: str
+    stage: str
+    baseline: FitResult | None
+    ranked: list
+    path: list
+    interval_prob: float
+    timings: dict
+
+    def to_dict(self) -> dict:
+        """The contents of a partial ``diagnosis.json``."""
+        return {"partial": True, "reason": self.reason, "stage": self.stage,
+                "ranked_causes": [c.to_dict() for c in self.ranked],
+                "path": [step.to_dict(self.interval_prob) for step in self.path],
+                "timings": self.timings}
+
+    def save(self, path):
+        """Write :meth:`to_dict` as JSON."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    def summary_lines(self) -> list[str]:
+        """A readable account of what was found before it stopped (Markdown)."""
+        lines = ["# Diagnosis (partial)", "",
+                 f"Stopped ({self.reason}) in the stage: {self.stage}.  Run the same command "
+                 "with --resume to go on: the fits that finished are kept.", ""]
+        if self.ranked:
+            lines += ["Candidates by score: " + ", ".join(
+                f"{c.parameter} {c.score:.3g}" for c in self.ranked[:8]), ""]
+        for step in self.path:
+            d = step.to_dict(self.interval_prob)
+            term = "baseline" if d["parameter"] is None else d["parameter"]
+            lines.append(f"- step {d['step']}: {term}, misfit {d['misfit']:.3g} x floor")
         return lines
 
 

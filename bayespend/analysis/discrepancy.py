@@ -68,15 +68,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.extensions import parse_extension_parameter, placement
-from ..inference.fit import FitResult, fit
+from ..inference.fit import FitResult
 from ..inference.likelihood import LogPosterior
+from ..inference.fit_store import FitStore, TimeLimitReached, stored_fit
 from .candidates import WINDOW_STARTS, diagnosis_candidates, score_test
-from .diagnosis import Cause, Diagnosis, window_starts_cause
+from .diagnosis import Cause, Diagnosis, PartialDiagnosis, window_starts_cause
 from .missing_term import MAX_TERMS as MAX_OUTSIDE_TERMS
 from .missing_term import search_torque_terms
 from .path_search import PathSearch
 from .refit import (
     DECISIVE_BIC,
+    Heartbeat,
     analyse_records,
     base_log_likelihood,
     bic,
@@ -88,13 +90,27 @@ from .refit import (
     weighted_squares,
 )
 
-__all__ = ["diagnose"]
+__all__ = ["DiagnosisInterrupted", "diagnose"]
+
+
+class DiagnosisInterrupted(Exception):
+    """A diagnosis stopped before its end: by Ctrl-C or its time limit.
+
+    Attributes
+    ----------
+    partial : PartialDiagnosis
+        What it had found.
+    """
+
+    def __init__(self, partial: PartialDiagnosis):
+        super().__init__(f"the diagnosis stopped ({partial.reason}) in the stage: {partial.stage}")
+        self.partial = partial
 
 
 def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, candidates=None,
              n_confirm=3, interval_prob=0.95, heldout_fraction=0.25, n_draws=200, seed=None,
              start=None, progress=False, max_terms=6, outside_library=True,
-             max_outside_terms=MAX_OUTSIDE_TERMS) -> Diagnosis:
+             max_outside_terms=MAX_OUTSIDE_TERMS, store=None, max_time=None) -> Diagnosis:
     """Find what the model gets wrong and which extension, if any, explains it.
 
     Parameters
@@ -134,18 +150,58 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         record (docs/design.md §4.3).
     max_outside_terms : int
         Most terms the search outside the library adds.
+    store : FitStore, optional
+        Where the fits are kept (:mod:`bayespend.analysis.fit_store`).  A
+        diagnosis run again over the store of one that stopped takes the
+        fits that finished from it and walks the same path; a store in
+        memory by default.
+    max_time : float, optional
+        Seconds after which no further fit is begun: the diagnosis stops
+        between two fits with :class:`DiagnosisInterrupted`.
 
     Returns
     -------
     Diagnosis
+
+    Raises
+    ------
+    DiagnosisInterrupted
+        On Ctrl-C (KeyboardInterrupt) or at ``max_time``, with what was found
+        so far; every finished fit is in ``store``.
     """
     lp = log_posterior
     _check_arguments(interval_prob, heldout_fraction, n_confirm, max_outside_terms)
+    if max_time is not None and not max_time > 0:
+        raise ValueError(f"max_time must be a positive number of seconds, got {max_time!r}")
     names = diagnosis_candidates(lp, candidates)
+    store = FitStore() if store is None else store
+    if max_time is not None:
+        store.deadline = time.monotonic() + float(max_time)
+    found = {"stage": "baseline fit", "baseline": None, "ranked": [], "path": [], "timings": {}}
+    try:
+        with store.active(), Heartbeat(progress, lambda: found["stage"]):
+            return _diagnose(lp, baseline, found, names=names, n_confirm=n_confirm,
+                             interval_prob=interval_prob, heldout_fraction=heldout_fraction,
+                             n_draws=n_draws, seed=seed, start=start, progress=progress,
+                             max_terms=max_terms, outside_library=outside_library,
+                             max_outside_terms=max_outside_terms)
+    except (TimeLimitReached, KeyboardInterrupt) as exc:
+        reason = "time limit" if isinstance(exc, TimeLimitReached) else "interrupted"
+        say(progress, f"diagnosis stopped ({reason}) in the stage: {found['stage']}")
+        raise DiagnosisInterrupted(PartialDiagnosis(
+            reason=reason, stage=found["stage"], baseline=found["baseline"],
+            ranked=list(found["ranked"]), path=list(found["path"]),
+            interval_prob=float(interval_prob), timings=dict(found["timings"]))) from exc
+
+
+def _diagnose(lp, baseline, found, *, names, n_confirm, interval_prob, heldout_fraction, n_draws,
+              seed, start, progress, max_terms, outside_library, max_outside_terms):
+    """The stages of :func:`diagnose`; ``found`` keeps the stage and what it found so far."""
     rng = np.random.default_rng(seed)
-    timings = {}
+    timings = found["timings"]
     clock = time.perf_counter()
     baseline = _baseline_fit(lp, baseline, start, progress)
+    found.update(baseline=baseline, stage="score test")
     timings["baseline_fit"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -160,6 +216,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
                               heldout_fraction=heldout_fraction, max_terms=int(max_terms),
                               progress=progress)
     causes, failed = _scored_causes(lp, baseline, names, search)
+    found.update(ranked=causes, stage="refits")
     timings["score_test"] = time.perf_counter() - clock
     say(progress, "score test: " + ", ".join(f"{c.parameter} {c.score:.3g}" for c in causes[:5]))
 
@@ -170,8 +227,10 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     timings["refits"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
+    found.update(ranked=ranked, stage="path")
     first_state = search.state(lp, baseline, [], analyses, step=0, cause=None)
     path = [first_state]
+    found["path"] = path  # the forward step appends to it
     final, removed, outside = first_state, [], None
     if detected:
         final = search.forward(first_state, names, path, first_refits=(refitted, extended_lps))
@@ -179,6 +238,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     timings["path"] = time.perf_counter() - clock
     if detected and outside_library and not final.reaches_noise_floor:
         clock = time.perf_counter()
+        found["stage"] = "outside the library"
         final, outside = _search_outside_library(search, final, path, removed, max_outside_terms,
                                                  progress)
         timings["outside_library"] = time.perf_counter() - clock
@@ -190,6 +250,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     unexplained = detected and not final.reaches_noise_floor
 
     clock = time.perf_counter()
+    found["stage"] = "gain"
     extension = _gain_model(final, chosen, refitted, extended_lps)
     gain = _gain(lp, baseline, ll_base, first_state, final, chosen, extension, n_draws=n_draws,
                  rng=rng, heldout_fraction=heldout_fraction, progress=progress)
@@ -226,7 +287,7 @@ def _baseline_fit(lp, baseline, start, progress) -> FitResult:
     """``baseline``, checked against ``lp``; fitted from ``start`` when None."""
     if baseline is None:
         say(progress, "fitting the baseline model ...")
-        return fit(lp, start)
+        return stored_fit(lp, start)
     if list(baseline.names) != list(lp.names):
         raise ValueError("baseline was fitted with other parameters than log_posterior has")
     return baseline

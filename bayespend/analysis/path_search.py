@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.extensions import parse_extension_parameter, placement
-from ..inference.fit import fit
+from ..inference.fit_store import stored_fit
 from .candidates import WINDOW_STARTS, in_model, score_test, values_for, with_window_starts
 from .diagnosis import Cause, PathStep, window_starts_cause
 from .refit import (
@@ -227,7 +227,7 @@ class PathSearch:
             model = (with_window_starts(state.model, False) if name == WINDOW_STARTS else
                      state.model.derive(free_extensions=[x for x in state.model.extension_names
                                                          if x != name]))
-            result = fit(model, values_for(model, state.fit.values), continuation=False,
+            result = stored_fit(model, values_for(model, state.fit.values), continuation=False,
                          final_nelder_mead=False)
             ll = total_log_likelihood(model, result.theta)
             loss = float(bic(model, ll) - state.bic)

@@ -17,12 +17,15 @@ same way, and neither needs the other to.
 from __future__ import annotations
 
 import sys
+import threading
+import time
 
 import numpy as np
 
 from ..model.extensions import get_effect, parse_extension_parameter
-from ..inference.fit import fit, inside_bounds
+from ..inference.fit import inside_bounds
 from ..model.forcing import PeriodicDrive
+from ..inference.fit_store import stored_fit
 from .candidates import WINDOW_STARTS, values_for, with_free
 from .residuals import analyse_residuals
 from ..simulation.simulate import DEFAULT_MAX_STEP
@@ -89,7 +92,7 @@ def _resolved(model, result, floor, budget, progress):
         say(progress, f"  simulation error {np.rad2deg(error.max()):.2g} deg at the step: "
                       f"refitting at max_step {finer.max_step:g} s")
         model = finer
-        result = fit(model, values_for(model, result.values), continuation=False,
+        result = stored_fit(model, values_for(model, result.values), continuation=False,
                      final_nelder_mead=False, max_evaluations=budget)
     return model, result
 
@@ -104,7 +107,7 @@ def refit_candidate(lp, baseline, cause, progress, floor):
     budget = _refit_budget(extended)
     if cause.parameter == WINDOW_STARTS:
         # The starts begin where the record puts them: the model before it.
-        result = fit(extended, values_for(extended, baseline.values), continuation=False,
+        result = stored_fit(extended, values_for(extended, baseline.values), continuation=False,
                      final_nelder_mead=False, max_evaluations=budget)
         say(progress, f"  refit {WINDOW_STARTS}: F = {result.F:.4g}")
         return extended, result
@@ -113,7 +116,7 @@ def refit_candidate(lp, baseline, cause, progress, floor):
     start = float(inside_bounds(cause.estimate, low, high, margin=1e-6))
     values = {**values_for(extended, baseline.values), cause.parameter: start}
     nested = {**values, cause.parameter: float(np.clip(0.0, low, high))}  # the baseline itself
-    result = fit(extended, values, continuation=False, final_nelder_mead=False,
+    result = stored_fit(extended, values, continuation=False, final_nelder_mead=False,
                  max_evaluations=budget)
     if get_effect(parse_extension_parameter(cause.parameter, lp.n_links)[0]).wide_secant_steps:
         # A friction that makes a joint stick bends the misfit into basins a
@@ -121,7 +124,7 @@ def refit_candidate(lp, baseline, cause, progress, floor):
         # 0.16 N m, refitted from four starts 0.05 to 0.2 N m, ended at 1.7-6.4
         # times the noise floor's F, and at 1.04-1.14 times by the baseline's
         # continuation in time.
-        grown = fit(extended, values, continuation=True, final_nelder_mead=False,
+        grown = stored_fit(extended, values, continuation=True, final_nelder_mead=False,
                     max_evaluations=budget)
         if grown.F < result.F:
             result = grown
@@ -132,12 +135,12 @@ def refit_candidate(lp, baseline, cause, progress, floor):
         # put back there.  From the baseline itself, the term at zero, with
         # steps kept inside the bounds.  (Nelder-Mead here took 10 000
         # simulations of a 14-parameter model: three quarters of a diagnosis.)
-        result = fit(extended, nested, method="bounded-least-squares", continuation=False,
+        result = stored_fit(extended, nested, method="bounded-least-squares", continuation=False,
                      final_nelder_mead=False, max_evaluations=budget)
     if result.F > baseline.F:
         # Still worse (a rugged misfit): the best extended fit known is the
         # baseline itself, with the coefficient at zero (or its prior's edge).
-        result = fit(extended, nested, continuation=False, final_nelder_mead=False,
+        result = stored_fit(extended, nested, continuation=False, final_nelder_mead=False,
                      max_evaluations=1)
         say(progress, f"  refit {cause.parameter}: no better than the baseline")
     else:
@@ -154,7 +157,7 @@ def heldout_rms(lp, values, fraction):
     # From the fit of the whole record, a refit's budget: without one, LM on
     # a sticking friction's rugged misfit took 28 000 simulations here (110 s
     # of a 140-s diagnosis) for a held-out rms.
-    result = fit(train, values_for(train, values), continuation=False, final_nelder_mead=False,
+    result = stored_fit(train, values_for(train, values), continuation=False, final_nelder_mead=False,
                  max_evaluations=_refit_budget(train))
     merged = {**values, **result.values}
     # The estimated starts of the windows in the held-out end are local to
@@ -166,7 +169,7 @@ def heldout_rms(lp, values, fraction):
     if local:
         frozen = lp.derive(fixed={**(lp.fixed or {}), **{
             name: merged[name] for name in lp.names if name not in local}})
-        starts = fit(frozen, {name: lp.defaults[name] for name in local}, continuation=False,
+        starts = stored_fit(frozen, {name: lp.defaults[name] for name in local}, continuation=False,
                      final_nelder_mead=False,
                      max_evaluations=_refit_budget(frozen))
         merged.update({name: starts.values[name] for name in local})
@@ -237,7 +240,50 @@ def base_log_likelihood(lp, log_likelihood, refit, name):
     return max(log_likelihood, at_zero) if np.isfinite(at_zero) else log_likelihood
 
 
+#: The longest a diagnosis with progress stays silent, in seconds (issue 27: a
+#: diagnosis of a real record was once silent for 10-25 minutes at a time).
+HEARTBEAT_SECONDS = 30.0
+#: When :func:`say` last printed (time.monotonic).
+_last_said = [time.monotonic()]
+
+
 def say(progress, text):
     """Print ``text`` on stderr when ``progress`` (the stage reports of a diagnosis)."""
     if progress:
         print(text, file=sys.stderr, flush=True)
+        _last_said[0] = time.monotonic()
+
+
+class Heartbeat:
+    """While a ``with`` block runs: a line on stderr after every ``every`` seconds of silence.
+
+    ``stage()`` (a callable) says what is running, e.g. ``"refits"``.  The
+    line is printed from a daemon thread, between the simulations (which
+    hold the interpreter for well under a second each).
+    """
+
+    def __init__(self, progress, stage, *, every=HEARTBEAT_SECONDS):
+        self.progress, self.stage, self.every = progress, stage, float(every)
+        self._stop = threading.Event()
+        self._thread = None
+
+    def _beat(self):
+        started = time.monotonic()
+        while not self._stop.wait(min(self.every, 1.0)):
+            now = time.monotonic()
+            if now - _last_said[0] >= self.every:
+                say(True, f"  ... still in the {self.stage()} ({now - started:.0f} s in all)")
+
+    def __enter__(self):
+        if self.progress:
+            _last_said[0] = time.monotonic()
+            self._thread = threading.Thread(target=self._beat, daemon=True,
+                                            name="bayespend-heartbeat")
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        return False

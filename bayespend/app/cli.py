@@ -21,6 +21,7 @@ import re
 import sys
 import warnings
 from contextlib import contextmanager, nullcontext
+from pathlib import Path
 
 from .. import __version__
 from ..data.record import MAX_RECORD_BYTES, RecordError, escape_control
@@ -296,6 +297,16 @@ def _add_diagnose_command(sub):
                         "(coulomb_friction[2]) to try (default: every one)")
     p.add_argument("--confirm", type=positive_int, default=3, metavar="N",
                    help="best-scoring candidates to refit (default: 3)")
+    p.add_argument("--outside-library", action="store_true",
+                   help="search for the missing torque outside the library of effects where "
+                        "the path ends above the noise floor, also with --candidates (without "
+                        "--candidates it does so by default)")
+    p.add_argument("--max-time", type=float, metavar="SECONDS",
+                   help="begin no fit after this many seconds: the diagnosis found so far is "
+                        "written (partial) and --resume goes on from it (exit code 7)")
+    p.add_argument("--resume", action="store_true",
+                   help="go on with the stopped or interrupted diagnosis in --out, taking every "
+                        "fit that finished from DIR/fits (the same flags as that run)")
     p.add_argument("--seed", type=seed_value, help="seed of the Laplace draws for the ELPD")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(run=cmd_diagnose)
@@ -486,6 +497,9 @@ def _interrupt_hint(args):
         if RunFolder(args.out).chain_file.exists():
             return "the chain keeps every finished step: run the same command with --resume"
         return "no step of the chain was run: run the command again"
+    if args.command == "diagnose" and (Path(args.out) / "fits").is_dir():
+        return ("its finished fits are kept: run the same command with --resume to go on "
+                "from them")
     if args.command == "calibrate":
         return "its finished tasks are kept in --out: the same command continues from them"
     return "nothing of it is kept to resume: run the command again"

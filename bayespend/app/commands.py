@@ -43,10 +43,10 @@ from .cli_flags import (
     settings_from_args,
     writable_parent,
 )
-from .exit_codes import CAPPED_EXIT, FIT_EXIT, CLIError, error_words
+from .exit_codes import CAPPED_EXIT, FIT_EXIT, STOPPED_EXIT, CLIError, error_words
 from .identity import run_identity
 from .posterior_settings import PosteriorSettings, posterior_from_settings
-from .rundir import RunFolder, check_output_folder
+from .rundir import RunFolder, check_output_folder, check_settings
 
 __all__ = ["cmd_simulate", "cmd_convert", "cmd_start", "cmd_fit", "cmd_sample", "cmd_diagnose",
            "cmd_demo", "cmd_report", "cmd_inspect", "cmd_sweep", "cmd_calibrate_posterior",
@@ -220,11 +220,12 @@ def _fit_into(folder, lp, start, identity, *, settings, progress=True, timings=N
         ``identity``, or that of the widened posterior (its settings list the
         widened priors, for a resume).
     """
-    from ..inference.fit import fit
+    from ..inference.fit_store import stored_fit
     from ..inference.prior_bounds import widen_default_bounds
 
     clock = time.perf_counter()
-    result = fit(lp, start, progress=progress)
+    # From the active store where there is one (a diagnosis's resume): the same fit.
+    result = stored_fit(lp, start, progress=progress)
     widening = widen_default_bounds(lp, result, kept=set(settings.priors) - set(settings.widened_priors),
                                     progress=progress)
     if widening.widened:
@@ -368,15 +369,58 @@ def cmd_sample(args):
 
 def cmd_diagnose(args):
     """``bayespend diagnose``: fit, then what the model gets wrong, its cause and the gain."""
-    from ..analysis.discrepancy import diagnose
+    from ..analysis.discrepancy import DiagnosisInterrupted, diagnose
+    from ..analysis.diagnosis import PartialDiagnosis
+    from ..inference.fit_store import TimeLimitReached
 
-    lp, start, folder, identity, settings = _prepared_run(args, "diagnose")
+    if args.max_time is not None and not (np.isfinite(args.max_time) and args.max_time > 0):
+        raise CLIError(f"--max-time must be a positive number of seconds, got {args.max_time}")
+    settings = settings_from_args(args)
+    folder = RunFolder(args.out)
+    if args.resume:
+        # The same flags as the run it goes on from (its widened priors aside:
+        # the baseline fit, taken from fits/, widens them again).
+        stored = folder.identity()
+        if stored is None or folder.kind != "diagnose":
+            raise CLIError(f"--resume: {folder.path} holds no diagnose run to go on from")
+        stored_settings = stored.get("settings") or {}
+        check_settings(stored, settings.stored_widening(
+            PosteriorSettings.from_dict(stored_settings)).to_dict(), context="--resume")
+    lp = _posterior(settings, args, note=_note)
+    identity = run_identity("diagnose", lp, settings=settings, command=args.command_line)
+    folder.prepare(identity, force=args.force)
+    store = folder.fit_store(resume=args.resume)
+    if args.max_time is not None:
+        store.deadline = time.monotonic() + args.max_time
     timings = {}
-    # The baseline is fitted here, so that its continuation stages show progress.
-    baseline, verdict, lp, identity = _fit_into(folder, lp, start, identity, settings=settings,
-                                                progress=not args.quiet, timings=timings)
-    diagnosis = diagnose(lp, baseline, candidates=args.candidates, n_confirm=args.confirm,
-                         seed=args.seed, progress=not args.quiet)
+    try:
+        # The baseline is fitted here, so that its continuation stages show progress.
+        with store.active():
+            baseline, verdict, lp, identity = _fit_into(
+                folder, lp, settings.fit_start(lp), identity, settings=settings,
+                progress=not args.quiet, timings=timings)
+        # The library's search outside it by default only when no --candidates narrows the search.
+        outside = args.outside_library or args.candidates is None
+        diagnosis = diagnose(lp, baseline, candidates=args.candidates, n_confirm=args.confirm,
+                             seed=args.seed, progress=not args.quiet, outside_library=outside,
+                             store=store)
+    except (DiagnosisInterrupted, TimeLimitReached) as exc:
+        partial = (exc.partial if isinstance(exc, DiagnosisInterrupted) else PartialDiagnosis(
+            reason="time limit", stage="baseline fit", baseline=None, ranked=[], path=[],
+            interval_prob=0.95, timings={}))
+        written = folder.save_partial_diagnosis(lp, partial, identity=identity,
+                                                timings={**timings, **partial.timings})
+        folder.write_identity(identity)
+        print(f"diagnose: stopped ({partial.reason}) in the stage: {partial.stage}; "
+              f"{store.made + store.hits} finished fits are kept in {folder.path / 'fits'}; "
+              f"wrote {written['diagnosis']} (partial) and {written['page']}. Run the same "
+              "command with --resume to go on.", file=sys.stderr)
+        if partial.reason == "interrupted":
+            raise KeyboardInterrupt from None
+        return STOPPED_EXIT
+    if args.resume:
+        print(f"--resume: took {store.hits} finished fits from {folder.path / 'fits'}, "
+              f"made {store.made}")
     timings.update((k, v) for k, v in diagnosis.timings.items() if k != "baseline_fit")
     written = folder.save_diagnosis(lp, diagnosis, identity=identity, timings=timings)
     folder.write_identity(identity)

@@ -10,7 +10,7 @@ module: the commands (:mod:`bayespend.app.commands`), the flag parsers
 
 from __future__ import annotations
 
-__all__ = ["CAPPED_EXIT", "EXIT_CODES", "FIT_EXIT", "CLIError", "error_words"]
+__all__ = ["CAPPED_EXIT", "EXIT_CODES", "FIT_EXIT", "STOPPED_EXIT", "CLIError", "error_words"]
 
 
 class CLIError(Exception):
@@ -19,7 +19,7 @@ class CLIError(Exception):
 
 #: Exit codes, with what each means: the epilog of ``bayespend --help`` and
 #: the README's "Exit codes".  0 only for a result the command itself calls
-#: good; 3-6 for results written but not good, the worst one counting.
+#: good; 3-7 for results written but not good, the worst one counting.
 EXIT_CODES = {
     0: "done: a result the command calls good",
     1: "a bug: an unexpected error, with its traceback",
@@ -29,12 +29,16 @@ EXIT_CODES = {
     5: "converged, with a parameter on a bound of its prior (fit, sample)",
     6: "sample: the chain stopped at --max-steps before reaching --ess (without --steps), or "
        "its walkers climbed above the fit's optimum again after a refit (not a posterior)",
-    130: "interrupted (Ctrl-C); sample keeps its chain for --resume",
+    7: "diagnose: stopped at --max-time; its partial diagnosis is written and its finished fits "
+       "kept for --resume",
+    130: "interrupted (Ctrl-C); sample keeps its chain, diagnose its finished fits, for --resume",
 }
 #: The code of each verdict of :func:`bayespend.inference.verdict.fit_verdict`, and of a
 #: chain that stopped at its cap.
 FIT_EXIT = {"good": 0, "failed": 3, "poor": 4, "on_bound": 5}
 CAPPED_EXIT = 6
+#: The code of a diagnosis stopped at its time limit.
+STOPPED_EXIT = 7
 
 
 def error_words(exc):

@@ -2,7 +2,8 @@
 
 :func:`run_identity` gathers the command line, the
 :class:`~bayespend.app.posterior_settings.PosteriorSettings`, a plain
-description of the posterior (:func:`posterior_description`: forcings,
+description of the posterior
+(:func:`bayespend.inference.description.posterior_description`: forcings,
 priors, noise model, initial states, windows, extensions, free and fixed
 parameters), the package version and the sha256 of every record file.  Its
 own module: what a run was, apart from the folder that keeps it and refuses
@@ -11,15 +12,12 @@ a run whose identity differs (:func:`bayespend.app.rundir.check_identity`).
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
-
-import numpy as np
 
 from .. import __version__
 from .._io import file_sha256
+from ..inference.description import array_sha256, posterior_description
 from ..inference.likelihood import LogPosterior
-from ..model.forcing import TabulatedTorque
 from .posterior_settings import PosteriorSettings
 
 __all__ = ["KINDS", "posterior_description", "run_identity"]
@@ -28,59 +26,13 @@ __all__ = ["KINDS", "posterior_description", "run_identity"]
 KINDS = ("fit", "sample", "diagnose", "demo")
 
 
-def _array_sha256(*arrays) -> str:
-    digest = hashlib.sha256()
-    for array in arrays:
-        digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
-    return digest.hexdigest()
-
-
-def _forcing_description(forcing):
-    if isinstance(forcing, TabulatedTorque):
-        # The table can be as long as the record: its hash stands for it.
-        return {"type": "table", "sha256": _array_sha256(forcing.times, forcing.torques)}
-    return forcing.to_dict()
-
-
-def posterior_description(log_posterior: LogPosterior) -> dict:
-    """Everything that defines ``log_posterior``, as plain JSON values.
-
-    Returns
-    -------
-    dict
-        ``names`` (free), ``fixed``, ``noise``, ``known_sd``, ``ar1``,
-        ``extensions`` (held values), ``free_extensions``, ``max_step``,
-        ``priors`` (of every parameter) and ``experiments`` (name, record
-        length, forcing, initial state, window of each).
-    """
-    lp = log_posterior
-    experiments = []
-    for e in lp.experiments:
-        state = e.initial_state
-        experiments.append({
-            "name": e.name, "n_samples": int(e.record.n_samples),
-            "t_start": float(e.record.times[0]), "t_end": float(e.record.times[-1]),
-            "forcing": _forcing_description(e.forcing),
-            "initial_state": state if isinstance(state, str) else [float(v) for v in state],
-            "window": None if e.window is None else float(e.window),
-            "window_states": e.window_states})
-    return {"names": list(lp.names), "fixed": dict(lp.fixed), "noise": lp.noise,
-            "known_sd": (None if lp.noise_model.known_sd is None
-                         else lp.noise_model.known_sd.tolist()),
-            "ar1": bool(lp.ar1), "extensions": lp.extensions.to_dict(),
-            "free_extensions": list(lp.extension_names),
-            "max_step": None if lp.max_step is None else float(lp.max_step),
-            "priors": {name: lp.priors[name].to_dict() for name in lp.names_all},
-            "experiments": experiments}
-
-
 def _record_files(log_posterior):
     """Record files of the experiments (each once), with their sha256."""
     files = []
     for e in log_posterior.experiments:
         source = e.record.source
         if source is None:
-            files.append({"path": None, "sha256": _array_sha256(e.record.times, e.record.angles)})
+            files.append({"path": None, "sha256": array_sha256(e.record.times, e.record.angles)})
         elif str(Path(source).resolve()) not in (f["path"] for f in files):
             files.append({"path": str(Path(source).resolve()), "sha256": file_sha256(source)})
     return files

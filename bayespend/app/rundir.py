@@ -87,7 +87,7 @@ OUTPUTS = {
     "sample": ("run.json", "fit.json", "chain.h5", "sample.json", "posterior.nc", "summary.json",
                "report.html"),
     "diagnose": ("run.json", "fit.json", "diagnosis.json", "fit_baseline.json",
-                 "fit_extended.json", "diagnosis.md", "report.html"),
+                 "fit_extended.json", "diagnosis.md", "report.html", "fits"),
     "demo": ("run.json", "fit.json", "chain.h5", "sample.json", "posterior.nc", "summary.json",
              "posterior", "diagnosis", "extended", "response_0.6Hz.png", "summary.md",
              "report.html"),
@@ -630,6 +630,35 @@ class RunFolder:
                             summary_table=self.load_summary(), tau=samples.tau, seed=seed)
 
     # -- diagnose ----------------------------------------------------------------------
+
+    def fit_store(self, *, resume=False):
+        """The :class:`~bayespend.inference.fit_store.FitStore` of a diagnosis, in ``fits/``.
+
+        A resume takes the fits there; a new run starts with none, so that it
+        makes every fit again.
+        """
+        from ..inference.fit_store import FitStore
+
+        folder = self.path / "fits"
+        if not resume and folder.is_dir():
+            for kept in folder.glob("*.json"):
+                kept.unlink()
+        return FitStore(folder)
+
+    def save_partial_diagnosis(self, log_posterior: LogPosterior, partial, **options) -> dict:
+        """Write the diagnosis.json and page of a diagnosis that stopped before its end.
+
+        Returns
+        -------
+        dict
+            What was written: name -> path.
+        """
+        from ..report.pages import write_partial_diagnosis
+
+        for stale in ("fit_baseline.json", "fit_extended.json", "diagnosis.md"):
+            # Of an earlier, finished run: not of this one.
+            (self.path / stale).unlink(missing_ok=True)
+        return write_partial_diagnosis(self.path, log_posterior, partial, **options)
 
     def save_diagnosis(self, log_posterior: LogPosterior, diagnosis, **options) -> dict:
         """Write the diagnosis files (:func:`bayespend.report.pages.write_diagnosis`, with ``options``)."""

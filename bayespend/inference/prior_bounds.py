@@ -18,7 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..model.priors import LogUniform
-from .fit import FAILED, FitResult, fit
+from .fit import FAILED, FitResult
+from .fit_store import stored_fit
 from .likelihood import PRIOR_FACTOR, LogPosterior
 from .verdict import POOR_FIT_EXCESS, on_bounds, residual_summary
 
@@ -112,7 +113,7 @@ def widen_default_bounds(log_posterior: LogPosterior, result: FitResult, *, kept
             times[move["name"], move["side"]] = times.get((move["name"], move["side"]), 0) + 1
         wider = lp.derive(priors=priors)
         # From the optimum reached: it lies inside the wider prior, near its optimum.
-        refit = fit(wider, {name: result.values[name] for name in wider.names},
+        refit = stored_fit(wider, {name: result.values[name] for name in wider.names},
                     continuation=False, progress=progress)
         if not refit.F < result.F * (1 - WIDENING_GAIN) or (_poor(lp, result)
                                                             and _poor(wider, refit)):

@@ -28,8 +28,8 @@ from .html import Image, Section, Table, write_page
 from .run_sections import display_unit, fit_section, posterior_sections, scale_note, shown_value
 from .._io import atomic_write, make_folder, write_json
 
-__all__ = ["write_diagnosis", "write_fit_page", "write_report", "write_sample_page",
-           "write_sweep_page"]
+__all__ = ["write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_report",
+           "write_sample_page", "write_sweep_page"]
 
 #: Posterior draws simulated for the predictive bands.
 N_PREDICTIVE = 40
@@ -329,4 +329,52 @@ def write_diagnosis(out_dir, lp: LogPosterior, diagnosis, *, page=True, identity
         sections += diagnosis_sections(lp, diagnosis, _png_bytes(written, figures))
         written["page"] = write_page(out, sections, identity=identity,
                                      timings=timings if timings is not None else diagnosis.timings)
+    return written
+
+
+def write_partial_diagnosis(out_dir, lp: LogPosterior, partial, *, identity=None,
+                            timings=None) -> dict:
+    """Write diagnosis.json (``"partial": true``), diagnosis.md and report.html of a stopped diagnosis.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    lp : LogPosterior
+        The baseline posterior.
+    partial : PartialDiagnosis
+        What :class:`bayespend.analysis.discrepancy.DiagnosisInterrupted` carries.
+    identity, timings : dict, optional
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    out = Path(out_dir)
+    written = {"diagnosis": out / "diagnosis.json", "summary": out / "diagnosis.md"}
+    write_json(written["diagnosis"], partial.to_dict())
+    lines = partial.summary_lines()
+    _write_text(written["summary"], "\n".join(lines) + "\n")
+    blocks = [f"**The diagnosis stopped before its end ({partial.reason}), in the stage: "
+              f"{partial.stage}.**  Nothing is named yet.  Run the same command with "
+              "`--resume`: it takes every fit that finished from `fits/` and goes on from there."]
+    if partial.ranked:
+        blocks.append(Table(["candidate", "score"],
+                            [[f"`{c.parameter}`", c.score] for c in partial.ranked[:12]],
+                            caption="Candidates by the score test at the baseline (the drop in "
+                                    "the noise-weighted sum of squares one step along each buys)."))
+    if partial.path:
+        rows = []
+        for step in partial.path:
+            d = step.to_dict(partial.interval_prob)
+            rows.append(["baseline" if d["parameter"] is None else f"`{d['parameter']}`",
+                         d["delta_bic"], d["misfit"]])
+        blocks.append(Table(["step", "delta BIC", "misfit (x noise floor)"], rows,
+                            caption="The steps of the path that finished."))
+    sections = [Section("A partial diagnosis", blocks, anchor="partial")]
+    if partial.baseline is not None:
+        sections.insert(0, fit_section(lp, partial.baseline,
+                                       title="Does the baseline fit match the data?"))
+    written["page"] = write_page(out, sections, identity=identity,
+                                 timings=timings if timings is not None else partial.timings)
     return written

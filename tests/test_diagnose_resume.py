@@ -1,0 +1,188 @@
+"""A diagnosis that stops (Ctrl-C, its time limit) resumes to the path of one that did not (issue 27).
+
+The case: 10 s of the reference triple at 0.6 Hz with two hidden effects
+(Coulomb friction in joint 3, a torque bias in joint 1), so that the path
+has two steps and a stop can fall between them.  The stop is made at the
+k-th fit the diagnosis begins (the first, the middle and the last one here,
+every other in the slow tier) by a store whose deadline check counts: a time limit that falls there, without
+depending on the machine's speed.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.analysis.discrepancy import DiagnosisInterrupted, diagnose
+from bayespend.analysis.refit import Heartbeat
+from bayespend.inference.experiment import Experiment
+from bayespend.inference.fit_store import FitStore, TimeLimitReached, stored_fit
+from bayespend.inference.likelihood import LogPosterior
+from cli_runner import run_bayespend
+
+# Resume runs and their files: the same path whatever the last bits, left out of the
+# rounding probe's pass (.ci/run).
+pytestmark = pytest.mark.files
+
+HIDDEN = {"coulomb_friction": [0.0, 0.0, 0.015], "torque_bias": [0.01, 0.0, 0.0]}
+CANDIDATES = ["coulomb_friction", "torque_bias"]
+
+
+class StopAt(FitStore):
+    """A store whose time runs out when the diagnosis begins its ``stop_at``-th new fit."""
+
+    def __init__(self, folder, stop_at, *, interrupt=False):
+        super().__init__(folder)
+        self.stop_at, self.interrupt, self.begun = stop_at, interrupt, 0
+
+    def check_deadline(self):
+        self.begun += 1
+        if self.begun == self.stop_at:
+            raise KeyboardInterrupt if self.interrupt else TimeLimitReached("test")
+
+
+@pytest.fixture(scope="module")
+def case(reference_mu, drive_06hz, noise_sd):
+    record = bp.synthetic_record(reference_mu, drive_06hz, np.arange(0.0, 10.0, 0.01),
+                                 noise_sd=noise_sd, seed=5, extensions=HIDDEN)
+    lp = LogPosterior(Experiment(record, drive_06hz))
+    baseline = bp.fit(lp, reference_mu)
+    return lp, baseline
+
+
+def _path(diagnosis):
+    return [(s.parameter, dict(s.fit.values), s.delta_bic) for s in diagnosis.path]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(case, tmp_path_factory):
+    lp, baseline = case
+    store = FitStore(tmp_path_factory.mktemp("whole"))
+    return diagnose(lp, baseline, candidates=CANDIDATES, seed=0, store=store), store
+
+
+def test_the_case_has_a_path_of_two_steps(uninterrupted):
+    diagnosis, store = uninterrupted
+    # Two planted terms, both found: the stops below fall before, between and after them.
+    assert [s.parameter for s in diagnosis.path[1:]] == ["coulomb_friction[3]", "torque_bias[1]"]
+    assert store.made >= 6 and store.hits == 0
+
+
+def check_stops(case, uninterrupted, tmp_path, stops):
+    """Stop at each fit of ``stops`` (1-based), resume, and compare with the uninterrupted run."""
+    lp, baseline = case
+    whole, whole_store = uninterrupted
+    expected = _path(whole)
+    for k in stops:
+        folder = tmp_path / f"stop{k}"
+        stopping = StopAt(folder, k, interrupt=k % 2 == 0)
+        with pytest.raises(DiagnosisInterrupted) as stopped:
+            diagnose(lp, baseline, candidates=CANDIDATES, seed=0, store=stopping)
+        partial = stopped.value.partial
+        assert partial.reason == ("interrupted" if k % 2 == 0 else "time limit")
+        assert stopping.made == k - 1  # every fit that finished is kept
+        # What the partial diagnosis holds is the start of the whole path.
+        assert [s.parameter for s in partial.path] == [s.parameter for s in
+                                                       whole.path[:len(partial.path)]]
+        assert json.loads(json.dumps(partial.to_dict()))["partial"] is True
+        resumed_store = FitStore(folder)  # a new process: the fits are read from the folder
+        resumed = diagnose(lp, baseline, candidates=CANDIDATES, seed=0, store=resumed_store)
+        assert _path(resumed) == expected, k
+        assert resumed_store.hits == k - 1 and resumed_store.made == whole_store.made - (k - 1)
+        assert resumed.named_causes == whole.named_causes and resumed.gain == whole.gain
+
+
+def _fast_stops(n_fits):
+    # The first fit (in the first refits), one in the middle of the path, the last (in the gain).
+    return sorted({1, (n_fits + 1) // 2, n_fits})
+
+
+def test_a_resume_after_a_stop_ends_with_the_same_path(case, uninterrupted, tmp_path):
+    check_stops(case, uninterrupted, tmp_path, _fast_stops(uninterrupted[1].made))
+
+
+@pytest.mark.slow
+def test_a_resume_after_a_stop_at_any_fit_ends_with_the_same_path(case, uninterrupted, tmp_path):
+    n_fits = uninterrupted[1].made
+    check_stops(case, uninterrupted, tmp_path,
+                [k for k in range(1, n_fits + 1) if k not in _fast_stops(n_fits)])
+
+
+def test_a_fit_from_the_store_is_the_fit_made(case, tmp_path):
+    lp, baseline = case
+    store = FitStore(tmp_path)
+    with store.active():
+        made = stored_fit(lp, baseline.values, continuation=False, final_nelder_mead=False)
+    with FitStore(tmp_path).active() as again:
+        taken = stored_fit(lp, baseline.values, continuation=False, final_nelder_mead=False,
+                           progress=True)  # progress only prints: the same fit
+        assert again.hits == 1 and again.made == 0
+        # Another start is another fit.
+        other = dict(baseline.values, B1=baseline.values["B1"] * 1.01)
+        stored_fit(lp, other, continuation=False, final_nelder_mead=False, max_evaluations=5)
+        assert again.made == 1
+    assert taken.to_dict() == made.to_dict()
+    # A file cut short (a crash while it was written) is made again, not trusted.
+    (next(tmp_path.glob("*.json"))).write_text("{\"mu\": ")
+    with FitStore(tmp_path).active() as cut:
+        stored_fit(lp, baseline.values, continuation=False, final_nelder_mead=False)
+    assert cut.made + cut.hits == 1
+
+
+def test_the_time_limit_stops_between_fits(case):
+    lp, baseline = case
+    with pytest.raises(DiagnosisInterrupted) as stopped:
+        diagnose(lp, baseline, candidates=CANDIDATES, seed=0, max_time=1e-6)
+    assert stopped.value.partial.reason == "time limit"
+    assert stopped.value.partial.stage == "refits"  # the first fit after the score test
+    with pytest.raises(ValueError, match="max_time"):
+        diagnose(lp, baseline, candidates=CANDIDATES, max_time=0)
+
+
+def test_a_silent_stage_gets_a_line_every_so_often(capsys):
+    import time
+
+    with Heartbeat(True, lambda: "refits", every=0.2):
+        time.sleep(1.5)
+    lines = [line for line in capsys.readouterr().err.splitlines() if "still in the refits" in line]
+    # One line per 0.2 s of silence, checked once a second at most... at least one, at most 8.
+    assert 1 <= len(lines) <= 8
+    with Heartbeat(False, lambda: "refits", every=0.2):
+        time.sleep(0.5)
+    assert capsys.readouterr().err == ""
+
+
+def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes(
+        case, tmp_path, drive_06hz, reference_mu):
+    lp, _ = case
+    record = lp.experiments[0].record
+    data = tmp_path / "record.csv"
+    bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
+                                    metadata={"forcing": json.dumps(drive_06hz.to_dict())}))
+    params = tmp_path / "start.json"
+    params.write_text(json.dumps(bp.params_to_dict(reference_mu)))
+    out = tmp_path / "diag"
+    flags = ["diagnose", data, "--freq", "0.6", "--start", params, "--out", out,
+             "--candidates", ",".join(CANDIDATES), "--quiet"]
+    stopped = run_bayespend(*flags, "--max-time", "0.001", cwd=tmp_path)
+    assert stopped.returncode == 7, stopped.stderr
+    partial = json.loads((out / "diagnosis.json").read_text())
+    assert partial["partial"] is True and partial["reason"] == "time limit"
+    assert "--resume" in stopped.stderr
+    page = (out / "report.html").read_text()
+    assert "The diagnosis stopped before its end" in page
+    resumed = run_bayespend(*flags, "--resume", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    result = json.loads((out / "diagnosis.json").read_text())
+    assert "partial" not in result
+    assert [s["parameter"] for s in result["path"][1:]] == ["coulomb_friction[3]",
+                                                            "torque_bias[1]"]
+    # A finished run resumed again makes no fit: the CLI's resume takes its
+    # posterior's fits (the baseline, a widening, the path's) from the folder.
+    again = run_bayespend(*flags, "--resume", cwd=tmp_path)
+    assert again.returncode == 0 and "made 0" in again.stdout, again.stdout
+    assert json.loads((out / "diagnosis.json").read_text())["path"] == result["path"]
+    # A resume with another drive is refused before any work.
+    other = run_bayespend(*[("0.5" if f == "0.6" else f) for f in flags], "--resume", cwd=tmp_path)
+    assert other.returncode == 2 and "--resume" in other.stderr and "differs" in other.stderr
