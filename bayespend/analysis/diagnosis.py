@@ -491,7 +491,7 @@ class PartialDiagnosis:
     Written as ``diagnosis.json`` (``"partial": true``) by an interrupted
     ``bayespend diagnose`` or one stopped by ``--max-time``; the same command
     with ``--resume`` goes on from its kept fits
-    (:mod:`bayespend.analysis.fit_store`).
+    (:mod:`bayespend.inference.fit_store`).
 
     Attributes
     ----------

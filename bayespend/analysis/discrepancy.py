@@ -151,7 +151,7 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
     max_outside_terms : int
         Most terms the search outside the library adds.
     store : FitStore, optional
-        Where the fits are kept (:mod:`bayespend.analysis.fit_store`).  A
+        Where the fits are kept (:mod:`bayespend.inference.fit_store`).  A
         diagnosis run again over the store of one that stopped takes the
         fits that finished from it and walks the same path; a store in
         memory by default.

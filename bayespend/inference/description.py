@@ -6,7 +6,7 @@ initial states, windows, extensions, free and fixed parameters.
 :func:`posterior_digest` adds the records' own numbers, so that two
 posteriors with one digest are the same function of the same data: the key
 under which a diagnosis keeps its fits for a resume
-(:mod:`bayespend.analysis.fit_store`).
+(:mod:`bayespend.inference.fit_store`).
 """
 
 from __future__ import annotations
