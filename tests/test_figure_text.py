@@ -87,7 +87,7 @@ FIGURES = {
     "fit": lambda d: plot_fit(d["record"], d["angles"], d["residuals"], noise_sd=0.003),
     "predictive": lambda d: plot_predictive(d["record"], best=d["angles"],
                                             bands=d["angles"][None] + 0.001 * np.arange(8)[:, None, None],
-                                            t_window=(280.0, 300.0)),
+                                            t_window=(280.0, 300.0), about_best=True),
     "residuals": lambda d: plot_residuals(d["record"], d["residuals"], noise_floor=0.003),
     "residual_analysis": lambda d: plot_residual_analysis(d["record"].times, d["residuals"],
                                                           d["analysis"]),

@@ -154,3 +154,18 @@ def test_the_log_posterior_refuses_a_nan_noise_sd_and_exposes_its_noise_model():
     assert lp.noise_names == lp.noise_model.names == ["sigma1", "sigma2", "sigma3", "ar1"]
     assert (lp.noise, lp.ar1) == ("per_channel", True)
     assert all(lp.priors[name] == lp.noise_model.priors[name] for name in lp.noise_names)
+
+
+@pytest.mark.parametrize("ar1", [None, np.array([0.0, 0.6, 0.95])])
+def test_noise_drawn_from_the_model_is_what_whiten_takes_back_to_innovations(ar1):
+    # draw colours innovations of sd sigma; whiten is its inverse, exactly.
+    times = np.cumsum(np.r_[0.0, np.random.default_rng(1).uniform(0.005, 0.015, 499)])
+    sigma = np.array([[0.01, 0.02], [0.03, 0.01], [0.002, 0.004]])
+    noise = NoiseModel.draw(np.random.default_rng(7), times, sigma, ar1)
+    innovations = np.random.default_rng(7).standard_normal((3, 500, 2)) * sigma[:, None, :]
+    z, _ = NoiseModel.whiten(noise, times, ar1)
+    np.testing.assert_allclose(z, innovations, rtol=1e-10, atol=1e-15)
+    # The marginal sd is sigma whatever the correlation: 500 samples give it
+    # within 4 standard errors (of 1/sqrt(2 n_eff)) for the white draw.
+    if ar1 is None:
+        assert np.all(np.abs(noise.std(axis=1) / sigma - 1) < 4 / np.sqrt(2 * 500))

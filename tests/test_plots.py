@@ -248,6 +248,42 @@ def test_plot_predictive_draws_measurement_best_and_quantile_bands(record, best,
         assert fitted.get_zorder() > shaded["50% band"].get_zorder()
 
 
+def test_plot_predictive_about_the_best_fit_shows_bands_of_the_noise_under_the_data(record,
+                                                                                   best, rng):
+    # Issue 27: on a swing of tens of degrees, bands as wide as the noise
+    # (0.1 deg) were invisible under the lines.  About the best fit they
+    # fill the panel: the 90 % band of predictive draws with noise spans a
+    # good part of the axis, under the measurement.
+    noise = np.deg2rad(0.1)
+    swing = best + np.deg2rad(60.0) * np.sin(record.times)[:, None]
+    measured = bp.Record(times=record.times, angles=swing + rng.normal(0.0, noise, swing.shape))
+    draws = swing[None] + rng.normal(0.0, noise, (40,) + swing.shape)
+    fig = plot_predictive(measured, best=swing, bands=draws, about_best=True)
+    for i, ax in enumerate(fig.axes):
+        (points,) = lines_labelled(ax, "measurement")
+        np.testing.assert_allclose(points.get_ydata(), np.rad2deg(measured.angles[:, i]
+                                                                  - swing[:, i]))
+        assert points.get_linestyle() == "None" and points.get_marker() == "."
+        shaded = {c.get_label(): c for c in ax.collections}
+        low, high = band_edges(shaded["90% band"], record.times)
+        expected = np.quantile(np.rad2deg(draws[:, :, i] - swing[None, :, i]), [0.05, 0.95],
+                               axis=0)
+        np.testing.assert_allclose(low, expected[0])
+        np.testing.assert_allclose(high, expected[1])
+        assert all(c.get_zorder() < points.get_zorder() for c in ax.collections)
+        y_low, y_high = ax.get_ylim()
+        assert np.mean(high - low) > 0.3 * (y_high - y_low)
+        (zero,) = lines_labelled(ax, "best fit")
+        assert np.all(np.asarray(zero.get_ydata()) == 0)
+    # Drawn as angles, the same band is under 1 % of the axis: what the page showed before.
+    plain = plot_predictive(measured, best=swing, bands=draws).axes[0]
+    low, high = band_edges({c.get_label(): c for c in plain.collections}["90% band"],
+                           record.times)
+    assert np.mean(high - low) < 0.01 * np.ptp(plain.get_ylim())
+    with pytest.raises(ValueError, match="about_best"):
+        plot_predictive(measured, bands=draws, about_best=True)
+
+
 def test_plot_predictive_t_window_and_shapes(record, best, bands, fine_simulation):
     fig = plot_predictive(record, best=best, bands=bands, t_window=(0.5, 1.5))
     shown = (record.times >= 0.5) & (record.times <= 1.5)

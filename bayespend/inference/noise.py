@@ -176,6 +176,39 @@ class NoiseModel:
         log_scale = np.concatenate([np.zeros((rho.shape[0], 1)), np.log(scale)], axis=1)
         return z, log_scale
 
+    @staticmethod
+    def draw(rng, times, sigma, ar1):
+        """Noise drawn from the model: what a measurement adds to a simulation.
+
+        The inverse of :meth:`whiten`: independent normal innovations of sd
+        ``sigma``, coloured by ``x_0 = z_0``, ``x_j = rho_j x_(j-1) +
+        sqrt(1 - rho_j^2) z_j``.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        times : ndarray, shape (n_samples,)
+        sigma : ndarray, shape (k, n_links)
+            As :meth:`sigma_and_ar1` returns it.
+        ar1 : ndarray, shape (k,), or None
+
+        Returns
+        -------
+        ndarray, shape (k, n_samples, n_links)
+        """
+        sigma = np.asarray(sigma, dtype=float)
+        z = rng.standard_normal((sigma.shape[0], len(times), sigma.shape[1])) * sigma[:, None, :]
+        if ar1 is None:
+            return z
+        dt = np.diff(times)
+        rho = np.asarray(ar1, dtype=float)[:, None] ** (dt / np.median(dt))[None, :]
+        scale = np.sqrt(1.0 - rho**2)
+        x = np.empty_like(z)
+        x[:, 0] = z[:, 0]
+        for j in range(1, len(times)):  # a recursion in time: k x n_links at a step
+            x[:, j] = rho[:, j - 1, None] * x[:, j - 1] + scale[:, j - 1, None] * z[:, j]
+        return x
+
     def log_likelihood_pointwise(self, residual, times, sigma, ar1):
         """Log density of each sample, channels summed.
 

@@ -36,11 +36,19 @@ N_PREDICTIVE = 40
 
 
 def _predictive(lp, draws, fit_result, rng):
-    """Best-fit and posterior-predictive angles of the first experiment."""
+    """Best-fit and posterior-predictive angles of the first experiment.
+
+    A predictive draw is a new measurement: the simulation of a posterior
+    draw plus noise drawn from its noise model.  (The simulations alone make
+    bands narrower than the noise, which a good fit's measurement leaves.)
+    """
     pick = draws[rng.choice(draws.shape[0], size=min(N_PREDICTIVE, draws.shape[0]), replace=False)]
     predictions, ok = lp.predict(pick)
     best, _ = lp.predict(fit_result.theta[None, :])
-    return best[0][0], predictions[0][ok]
+    sigma, ar1 = lp.noise_model.sigma_and_ar1(lp.to_natural(pick), len(pick))
+    measured = predictions[0] + lp.noise_model.draw(rng, lp.experiments[0].record.times, sigma,
+                                                    ar1)
+    return best[0][0], measured[ok]
 
 
 def _save_figures(out, figures) -> dict:
@@ -222,7 +230,8 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     record = lp.experiments[0].record
     t_end = record.times[-1]
     window = (max(record.times[0], t_end - 20.0), t_end)
-    figures["predictive"] = plot_predictive(record, best=best, bands=bands, t_window=window)
+    figures["predictive"] = plot_predictive(record, best=best, bands=bands, t_window=window,
+                                            about_best=True)
     written.update(_save_figures(out, figures))
 
     lines = ["# bayespend report", ""]

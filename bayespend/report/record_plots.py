@@ -73,12 +73,15 @@ def plot_record(record, *, simulation=None, t_window=None, fig=None):
 
 
 def plot_predictive(record, *, best=None, bands=None, t_window=None, levels=(0.5, 0.9),
-                    fig=None):
+                    about_best=False, fig=None):
     """Posterior predictive check: measurement, best fit and quantile bands.
 
-    One panel per link.  The measurement is drawn in grey, the posterior
-    predictive bands shaded over it (widest level lightest), the best-fit
-    simulation in black on top.
+    One panel per link.  The posterior predictive bands are shaded (widest
+    level lightest), the measurement drawn in grey over them, the best-fit
+    simulation in black on top.  With ``about_best`` everything is drawn
+    less the best fit: the measurement as points, the best fit the zero
+    line, and bands of the width of the noise visible beside swings of tens
+    of degrees.
 
     Parameters
     ----------
@@ -95,6 +98,9 @@ def plot_predictive(record, *, best=None, bands=None, t_window=None, levels=(0.5
     levels : sequence of float in (0, 1)
         Central probability of each band: level ``p`` shades between the
         ``(1 - p) / 2`` and ``(1 + p) / 2`` quantiles over the draws.
+    about_best : bool
+        Draw the measurement and the bands less ``best`` (an array on the
+        record's grid, required).
     fig : matplotlib.figure.Figure, optional
         Empty, or holding the n_links axes of an earlier call.
 
@@ -118,18 +124,29 @@ def plot_predictive(record, *, best=None, bands=None, t_window=None, levels=(0.5
             raise ValueError("bands needs at least 2 draws")
     if best is not None and not hasattr(best, "angles"):
         best = on_record_grid("best", best, record)
+    if about_best and (best is None or hasattr(best, "angles")):
+        raise ValueError("about_best needs best as an array on the record's grid")
+    centre = best[shown] if about_best else np.zeros((times.size, n))
     fig, axes = stacked_axes(fig, n)
     for i, ax in enumerate(axes):
-        ax.plot(times, np.rad2deg(record.angles[shown, i]), color=MEASUREMENT_COLOR, lw=1.2,
-                label="measurement", zorder=1)
+        measured = np.rad2deg(record.angles[shown, i] - centre[:, i])
+        if about_best:
+            ax.plot(times, measured, ls="none", marker=".", ms=2.5, color=MEASUREMENT_COLOR,
+                    label="measurement", zorder=2)
+        else:
+            ax.plot(times, measured, color=MEASUREMENT_COLOR, lw=1.2, label="measurement",
+                    zorder=2)
         if bands is not None:
-            degrees = np.rad2deg(bands[:, :, i])
+            degrees = np.rad2deg(bands[:, :, i] - centre[None, :, i])
             for k, p in enumerate(levels):
                 low, high = np.nanquantile(degrees, [(1 - p) / 2, (1 + p) / 2], axis=0)
                 alpha = 0.25 + 0.35 * (k + 1) / len(levels)
+                # Under the measurement: the reader looks for the data inside them.
                 ax.fill_between(times, low, high, color=to_rgba(BAND_COLOR, alpha), lw=0,
-                                label=f"{100 * p:g}% band", zorder=2)
-        if best is not None:
+                                label=f"{100 * p:g}% band", zorder=1)
+        if about_best:
+            ax.axhline(0.0, color=SIMULATION_COLOR, lw=0.8, label="best fit", zorder=3)
+        elif best is not None:
             if hasattr(best, "angles"):
                 lo, hi = times[0], times[-1]
                 in_window = (best.times >= lo) & (best.times <= hi)
@@ -138,7 +155,8 @@ def plot_predictive(record, *, best=None, bands=None, t_window=None, levels=(0.5
             else:
                 ax.plot(times, np.rad2deg(best[shown, i]), color=SIMULATION_COLOR, lw=0.8,
                         label="best fit", zorder=3)
-        ax.set_ylabel(link_label(i))
+        ax.set_ylabel(f"{link_label(i).split(' (')[0]} - best fit (deg)" if about_best
+                      else link_label(i))
     axes[-1].set_xlabel("t (s)")
     if best is not None or bands is not None:
         figure_legend(fig, axes, ncols=2 + len(levels))

@@ -256,9 +256,12 @@ CAPTIONS = {
                        "their own; orange ones have a tick left of the line but a bar right "
                        "of it, known only in combination with others; red ones the data "
                        "leave open.",
-    "predictive": "The measurement (grey), the best fit (black) and the 50 % and 90 % bands of "
-                  "the posterior predictive over the last 20 s of the first record, angles in "
-                  "degrees.  Look for: the measurement inside the bands.",
+    "predictive": "The measurement less the best fit (grey points) over the last 20 s of the "
+                  "first record, with the 50 % and 90 % bands of the posterior predictive less "
+                  "the best fit (new measurements: the simulations of posterior draws plus "
+                  "noise drawn from their noise model), in degrees; the best fit is the black "
+                  "zero line.  Look for: about half the points inside the dark band and nine "
+                  "in ten inside the light one, with no stretch of points outside.",
     "eigenspectrum": "Posterior sd along each eigen-direction of the covariance of log mu, "
                      "stiffest to sloppiest (a relative sd), numbered as in the table of "
                      "directions above.  Look for: a jump of orders of "
