@@ -12,6 +12,11 @@ import bayespend as bp
 from reference import reference_drive
 from bayespend.app.cli import main
 
+# The command line: its flags, messages, exit codes and the files it writes.
+# The numbers are the library's, held by its own tests: left out of the
+# rounding probe's pass (.ci/run).
+pytestmark = pytest.mark.files
+
 
 def run_cli(capsys, *argv):
     code = main([str(a) for a in argv])

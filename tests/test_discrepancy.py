@@ -268,6 +268,7 @@ def test_bad_options_are_refused(record_with, drive_06hz):
             diagnose(lp, **options)
 
 
+@pytest.mark.files  # what the command writes; the numbers of a diagnosis are the tests' above
 def test_cli_diagnose_writes_the_diagnosis(tmp_path, record_with, drive_06hz, reference_mu):
     name, value, extensions, seed = "coulomb_friction[3]", 0.015, {"coulomb_friction": [0, 0, 0.015]}, 11
     # 10 s: the friction's score is still thousands (1.1e4 on 20 s), at half the cost.

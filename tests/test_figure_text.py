@@ -47,7 +47,7 @@ def inputs():
     angles = np.sin(np.outer(times, [0.6, 0.9, 1.3]))
     record = bp.Record(times=times, angles=angles + rng.normal(0.0, 0.003, angles.shape))
     chain = 1.0 + np.cumsum(rng.standard_normal((300, 2 * n, n)), axis=0) * 1e-3
-    draws = chain[100:].reshape(-1, n)
+    draws = chain[-40:].reshape(-1, n)  # 1040 draws: corner's contours of 5000 took 6 s
     residuals = record.angles - angles
     analysis = rd.analyse_residuals(times, residuals, record_angles=record.angles,
                                     angles_sim=angles, drive=np.sin(0.6 * times),
