@@ -95,7 +95,10 @@ def _add_forcing_args(parser, *, records=False):
                  "(free swing), or the record's tau columns (default: record; square when "
                  "--q, --freq or --phase is given)")
         drive_default = dict.fromkeys(DRIVE_DEFAULTS)
-        given = " (of a square or sine drive; default: {})"
+        # Given alone, a drive flag makes the drive square: the others then
+        # take these values, not the record's.
+        given = (" (of a square or sine drive; without it, the record's own drive, or {} "
+                 "when another drive flag is given)")
     else:
         parser.add_argument("--forcing", choices=["square", "sine", "none"], default="square",
                             help="drive torque in joint 1: q*sign(sin(2 pi freq t + phase)), "
