@@ -131,6 +131,42 @@ def _stranded(result, lp, sds=30):
     return dataclasses.replace(result, theta=theta)
 
 
+#: Cases of the family of stranded starts: seeds of which parameter is moved, which way and how far.
+STRANDED_SEEDS = range(8)
+
+
+@pytest.mark.slow
+def test_chains_stranded_anywhere_restart_and_sample_the_posterior(seeded_run):
+    # Issue 22, "test families, not cases": the one stranded start above moved
+    # M1 30 sds up.  Here each seed moves one parameter (any of the 13), up
+    # or down, 15 to 60 Laplace sds: a wrong basin anywhere.  Every chain
+    # must notice its climb, restart once from a refit and then sample the
+    # posterior the right fit's chain samples (means within half a sd: 300
+    # steps of 52 walkers hold an ESS of a few hundred, a few tenths of a sd
+    # of error; the start was 15 or more sds away).  Measured: 8 of 8.
+    import dataclasses
+
+    lp, result, samples = seeded_run
+    sd = np.sqrt(np.diag(result.covariance))
+    right = samples.flat_samples().mean(axis=0)
+    failures = []
+    for seed in STRANDED_SEEDS:
+        rng = np.random.default_rng([22, seed])
+        k = int(rng.integers(len(lp.names)))
+        theta = result.theta.copy()
+        theta[k] += rng.choice([-1, 1]) * rng.uniform(15, 60) * sd[k]
+        if not np.isfinite(lp.log_prior(theta[None, :])[0]):
+            theta[k] = result.theta[k] - (theta[k] - result.theta[k])  # the other way: in the prior
+        stranded = dataclasses.replace(result, theta=theta)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ShortChainWarning)
+            restarted = sample_from_fit(lp, stranded, seed=seed, n_steps=300, progress=False)
+        error = np.abs(restarted.flat_samples().mean(axis=0) - right) / sd
+        if len(restarted.restarts) != 1 or restarted.rose_above is not None or error.max() > 0.5:
+            failures.append((seed, lp.names[k], len(restarted.restarts), float(error.max())))
+    assert failures == []
+
+
 def test_a_chain_from_a_point_that_is_not_the_mode_says_it_is_no_posterior(seeded_run):
     # Issue 22: walkers started away from the mode climbed for thousands of
     # steps and nothing said so.  A fit result moved 30 Laplace sds along M1
