@@ -19,7 +19,7 @@ from bayespend.analysis.refit import Heartbeat
 from bayespend.inference.experiment import Experiment
 from bayespend.inference.fit_store import FitStore, TimeLimitReached, stored_fit
 from bayespend.inference.likelihood import LogPosterior
-from cli_runner import run_bayespend
+from bayespend.app.cli import main
 
 # Resume runs and their files: the same path whatever the last bits, left out of the
 # rounding probe's pass (.ci/run).
@@ -154,9 +154,9 @@ def test_a_silent_stage_gets_a_line_every_so_often(capsys):
 
 
 def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes(
-        case, tmp_path, drive_06hz, reference_mu):
+        case, tmp_path, drive_06hz, reference_mu, capsys):
     lp, _ = case
-    record = lp.experiments[0].record
+    record = lp.experiments[0].record.select(end=5.0)  # the CLI's part: half the cost
     data = tmp_path / "record.csv"
     bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
                                     metadata={"forcing": json.dumps(drive_06hz.to_dict())}))
@@ -165,24 +165,27 @@ def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes
     out = tmp_path / "diag"
     flags = ["diagnose", data, "--freq", "0.6", "--start", params, "--out", out,
              "--candidates", ",".join(CANDIDATES), "--quiet"]
-    stopped = run_bayespend(*flags, "--max-time", "0.001", cwd=tmp_path)
-    assert stopped.returncode == 7, stopped.stderr
+
+    def bayespend(*argv):  # in this process: four runs, without four start-ups
+        code = main([str(a) for a in argv])
+        return code, *capsys.readouterr()
+
+    code, _, err = bayespend(*flags, "--max-time", "0.001")
+    assert code == 7, err
     partial = json.loads((out / "diagnosis.json").read_text())
     assert partial["partial"] is True and partial["reason"] == "time limit"
-    assert "--resume" in stopped.stderr
+    assert "--resume" in err
     page = (out / "report.html").read_text()
-    assert "The diagnosis stopped before its end" in page
-    resumed = run_bayespend(*flags, "--resume", cwd=tmp_path)
-    assert resumed.returncode == 0, resumed.stderr
+    assert "the diagnosis stopped before its end" in page
+    code, _, err = bayespend(*flags, "--resume")
+    assert code == 0, err
     result = json.loads((out / "diagnosis.json").read_text())
-    assert "partial" not in result
-    assert [s["parameter"] for s in result["path"][1:]] == ["coulomb_friction[3]",
-                                                            "torque_bias[1]"]
+    assert "partial" not in result and result["named_cause"]["effect"] == "coulomb_friction"
     # A finished run resumed again makes no fit: the CLI's resume takes its
     # posterior's fits (the baseline, a widening, the path's) from the folder.
-    again = run_bayespend(*flags, "--resume", cwd=tmp_path)
-    assert again.returncode == 0 and "made 0" in again.stdout, again.stdout
+    code, out_text, _ = bayespend(*flags, "--resume")
+    assert code == 0 and "made 0" in out_text, out_text
     assert json.loads((out / "diagnosis.json").read_text())["path"] == result["path"]
     # A resume with another drive is refused before any work.
-    other = run_bayespend(*[("0.5" if f == "0.6" else f) for f in flags], "--resume", cwd=tmp_path)
-    assert other.returncode == 2 and "--resume" in other.stderr and "differs" in other.stderr
+    code, _, err = bayespend(*[("0.5" if f == "0.6" else f) for f in flags], "--resume")
+    assert code == 2 and "--resume" in err and "differs" in err

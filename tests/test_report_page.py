@@ -13,7 +13,16 @@ from bayespend.report.identifiability_plots import plot_identifiability
 from bayespend.report.record_plots import plot_fit
 from bayespend.app.cli import main
 from bayespend.report.run_sections import display_unit
-from bayespend.report.html import Bullets, Code, Image, Section, Table, render_page, write_page
+from bayespend.report.html import (
+    Bullets,
+    Caveat,
+    Code,
+    Image,
+    Section,
+    Table,
+    render_page,
+    write_page,
+)
 
 from cli_runner import run_bayespend
 
@@ -49,6 +58,10 @@ def parse_page(path_or_text):
         "headers": ["".join(e.itertext()) for e in elements if e.tag == "th"],
         "text": "".join(tree.itertext()),
         "tags": {e.tag for e in elements},
+        # The box of warnings at the top, and where it stands among the body's elements.
+        "caveats": ["".join(li.itertext()) for e in elements
+                    if e.tag == "div" and e.get("class") == "caveats" for li in e.iter("li")],
+        "body_order": [(e.tag, e.get("class")) for e in tree.find("body")],
     }
 
 
@@ -126,6 +139,40 @@ def record_10s(tmp_path_factory):
     assert main(["simulate", "--t-end", "10", "--noise-deg", "0.2", "--seed", "8",
                  "--out", str(path)]) == 0
     return path
+
+
+def test_every_warning_of_a_page_is_in_one_box_at_its_top():
+    page = parse_page(render_page([
+        Section("First", ["text", Caveat("a poor fit"), "more"]),
+        Section("Second", [Caveat("a chain too short")]), Section("Third", ["fine"])],
+        title="t", subtitle="s"))
+    assert page["caveats"] == ["a poor fit (there)", "a chain too short (there)"]
+    # Under the title and its line, above the contents and every section.
+    assert page["body_order"][:4] == [("h1", None), ("p", "meta"), ("div", "caveats"),
+                                      ("nav", None)]
+    assert page["text"].count("a poor fit") == 2  # in its section too
+    assert parse_page(render_page([Section("A", ["fine"])], title="t"))["caveats"] == []
+
+
+def test_a_poor_fit_page_says_what_the_command_warned_of(record_10s, tmp_path, capsys):
+    # Issue 27: the page of a fit 52x above its noise floor said "converged"
+    # and none of the CLI's warnings.  Held at 2.5 times its value, the
+    # joint-1 damping makes a poor fit.
+    out = tmp_path / "poor"
+    code = main(["fit", str(record_10s), "--fix", "c1=0.3", "--quiet", "--out", str(out)])
+    warned = [line.removeprefix("warning: ") for line in capsys.readouterr().err.splitlines()
+              if line.startswith("warning: ")]
+    assert code == 4 and any("poor fit" in line for line in warned)
+    page = parse_page(out / "report.html")
+    # Each warning the command printed, in the box (markup aside: compare the words).
+    boxed = " ".join(page["caveats"]).replace("`", "")
+    for line in warned:
+        assert " ".join(line.replace("`", "").split()[:8]) in boxed, line
+    assert "converged." not in page["text"]
+    # And fit.json says the same.
+    stored = json.loads((out / "fit.json").read_text())
+    assert stored["verdict"] == "poor" and stored["warnings"] == warned
+    assert bp.FitResult.load(out / "fit.json").F == stored["F"]  # still a fit.json
 
 
 def test_fit_writes_its_page(record_10s, tmp_path, capsys):

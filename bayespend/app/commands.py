@@ -178,13 +178,17 @@ def cmd_start(args):
     return 0
 
 
-def _print_fit(lp, result, path):
-    """Print the fit and its problems; its :class:`bayespend.inference.verdict.FitVerdict`."""
+def _print_fit(lp, result, path, *, summary=None, verdict=None):
+    """Print the fit and its problems; its :class:`bayespend.inference.verdict.FitVerdict`.
+
+    ``summary`` and ``verdict``, of :func:`~bayespend.inference.verdict.residual_summary`
+    and :func:`~bayespend.inference.verdict.fit_verdict`, are computed here if not given.
+    """
     from ..inference.verdict import fit_verdict, residual_summary
 
     sd = result.sd
-    summary = residual_summary(lp, result)
-    verdict = fit_verdict(lp, result, summary=summary)
+    summary = residual_summary(lp, result) if summary is None else summary
+    verdict = fit_verdict(lp, result, summary=summary) if verdict is None else verdict
     problems = verdict.lines
     if lp.start_estimate is not None and lp.start_estimate.scale_convention:
         print(f"scale: {lp.start_estimate.scale_convention}")
@@ -222,6 +226,7 @@ def _fit_into(folder, lp, start, identity, *, settings, progress=True, timings=N
     """
     from ..inference.fit_store import stored_fit
     from ..inference.prior_bounds import widen_default_bounds
+    from ..inference.verdict import fit_verdict, residual_summary
 
     clock = time.perf_counter()
     # From the active store where there is one (a diagnosis's resume): the same fit.
@@ -236,9 +241,12 @@ def _fit_into(folder, lp, start, identity, *, settings, progress=True, timings=N
                                 command=identity["command"])
     if timings is not None:
         timings["fit"] = time.perf_counter() - clock
-    folder.save_fit(result)
+    summary = residual_summary(lp, result)
+    verdict = fit_verdict(lp, result, summary=summary)
+    folder.save_fit(result, verdict=verdict)  # fit.json says what the command says of it
     folder.write_identity(identity)
-    return result, _print_fit(lp, result, folder.fit_file), lp, identity
+    return (result, _print_fit(lp, result, folder.fit_file, summary=summary, verdict=verdict),
+            lp, identity)
 
 
 def _prepared_run(args, kind):

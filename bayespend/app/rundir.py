@@ -470,10 +470,13 @@ class RunFolder:
 
     # -- fit ---------------------------------------------------------------------------
 
-    def save_fit(self, result: FitResult):
-        """Write ``fit.json``."""
-        with atomic_write(self.fit_file) as temporary:
-            result.save(temporary)
+    def save_fit(self, result: FitResult, *, verdict=None):
+        """Write ``fit.json``: the fit and, given a :class:`~bayespend.inference.verdict.FitVerdict`,
+        ``verdict`` (good, failed, poor, on_bound) and ``warnings``, as the command says them."""
+        data = result.to_dict()
+        if verdict is not None:
+            data.update(verdict=verdict.verdict, warnings=list(verdict.lines))
+        write_json(self.fit_file, data)
 
     def load_fit(self) -> FitResult:
         """Read ``fit.json``."""

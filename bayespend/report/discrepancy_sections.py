@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..inference.likelihood import LogPosterior
-from .html import Bullets, Image, Section, Table
+from .html import Bullets, Caveat, Image, Section, Table
 
 __all__ = ["diagnosis_sections"]
 
@@ -111,6 +111,10 @@ def diagnosis_sections(lp: LogPosterior, diagnosis, images: dict) -> list:
     blocks = []
     if not isinstance(diagnosis, dict):
         blocks += _verdict_blocks(diagnosis.verdict_lines())
+    if contents.get("unexplained"):
+        # What the command's exit code 4 says, at the top of the page too.
+        blocks.insert(0, Caveat("the misfit remains unexplained: no set of candidate terms "
+                                "brings the residuals to the noise floor with decisive gains"))
     elif contents.get("named_cause"):
         blocks.append(f"**Named cause: {contents['named_cause']['effect']} at "
                       f"{contents['named_cause']['where']}**.")

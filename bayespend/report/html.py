@@ -9,7 +9,9 @@ the network, so the page can be mailed, archived or printed as it is.
 
 A page is a title and a list of :class:`Section`; a section holds blocks:
 plain text (a ``str``, with ``**bold**`` and ```code``` marked as in
-Markdown), :class:`Bullets`, :class:`Table`, :class:`Image` (a matplotlib
+Markdown), :class:`Caveat` (a warning, repeated in one box at the top of the
+page, so that no warning of a run is missed below), :class:`Bullets`,
+:class:`Table`, :class:`Image` (a matplotlib
 figure and the caption that says what to look for) and :class:`Code`.  The
 first section, what was run, is built from the folder's ``run.json``
 (:func:`run_section`); the last holds the timings (:func:`timings_section`).
@@ -37,7 +39,8 @@ from pathlib import Path
 
 from .._io import atomic_write
 
-__all__ = ["COLUMN_PX", "MIN_TEXT_PX", "PAGE_NAME", "Bullets", "Code", "Image", "Section",
+__all__ = ["COLUMN_PX", "MIN_TEXT_PX", "PAGE_NAME", "Bullets", "Caveat", "Code", "Image",
+           "Section",
            "Table", "render_page", "run_section", "smallest_text", "timings_section",
            "write_page"]
 
@@ -162,6 +165,18 @@ class Table:
 
 
 @dataclass
+class Caveat:
+    """A warning about the run: said where it belongs, and again in the box at the page's top.
+
+    What the command printed as a warning (a poor fit, a bound, a chain that
+    has not converged, a misfit left unexplained) is a Caveat on its page:
+    the page says what the terminal said.
+    """
+
+    text: str
+
+
+@dataclass
 class Bullets:
     """A list of short items (str, inline markup allowed)."""
 
@@ -183,7 +198,7 @@ class Section:
     ----------
     title : str
     blocks : list
-        ``str`` (a paragraph), :class:`Bullets`, :class:`Table`,
+        ``str`` (a paragraph), :class:`Caveat`, :class:`Bullets`, :class:`Table`,
         :class:`Image` or :class:`Code`, in page order.
     anchor : str, optional
         The section's id (for the contents at the top); made from the title
@@ -226,6 +241,10 @@ td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: now
 td.short { white-space: nowrap; }
 td.hash { font-family: ui-monospace, "DejaVu Sans Mono", monospace; font-size: 0.78rem;
           word-break: break-all; }
+.caveats { border: 2px solid #b3261e; background: #fdf0ef; border-radius: 4px;
+           padding: 0.5rem 0.9rem; margin: 0.8rem 0; }
+.caveats ul { margin: 0.3rem 0 0; padding-left: 1.2rem; }
+p.caveat { border-left: 4px solid #b3261e; padding-left: 0.6rem; }
 figure { margin: 1.1rem 0 1.5rem; }
 figure img { display: block; max-width: 100%; height: auto; margin: 0 auto; }
 figcaption { color: var(--muted); font-size: 0.9rem; margin-top: 0.35rem; max-width: 52rem; }
@@ -276,6 +295,8 @@ def _anchor(section, used):
 def _block(block) -> str:
     if isinstance(block, str):
         return f"<p>{_inline(block)}</p>"
+    if isinstance(block, Caveat):
+        return f'<p class="caveat"><strong>Warning:</strong> {_inline(block.text)}</p>'
     if isinstance(block, Bullets):
         return "<ul>" + "".join(f"<li>{_inline(item)}</li>" for item in block.items) + "</ul>"
     if isinstance(block, Code):
@@ -299,7 +320,7 @@ def _block(block) -> str:
         alt = block.alt or block.caption.split(". ")[0]
         return (f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">'
                 f"<figcaption>{_inline(block.caption)}</figcaption></figure>")
-    raise TypeError(f"a page block must be str, Bullets, Code, Table or Image, "
+    raise TypeError(f"a page block must be str, Caveat, Bullets, Code, Table or Image, "
                     f"got {type(block).__name__}")
 
 
@@ -323,6 +344,12 @@ def render_page(sections, *, title, subtitle=None) -> str:
     body = [f"<h1>{_inline(title)}</h1>"]
     if subtitle:
         body.append(f'<p class="meta">{_inline(subtitle)}</p>')
+    caveats = [(anchor, block) for anchor, section in zip(anchors, sections)
+               for block in section.blocks if isinstance(block, Caveat)]
+    if caveats:
+        body.append('<div class="caveats" role="alert"><strong>Warnings of this run</strong><ul>'
+                    + "".join(f'<li>{_inline(c.text)} (<a href="#{a}">there</a>)</li>'
+                              for a, c in caveats) + "</ul></div>")
     if len(sections) > 1:
         body.append("<nav>" + "".join(f'<a href="#{a}">{html.escape(s.title)}</a>'
                                       for a, s in zip(anchors, sections)) + "</nav>")

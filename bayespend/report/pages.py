@@ -24,7 +24,7 @@ from ..analysis.identifiability import analyse, run_length_warning
 from ..inference.laplace import fisher_information
 from ..inference.likelihood import LogPosterior
 from .discrepancy_sections import diagnosis_sections
-from .html import Image, Section, Table, write_page
+from .html import Caveat, Image, Section, Table, write_page
 from .run_sections import display_unit, fit_section, posterior_sections, scale_note, shown_value
 from .._io import atomic_write, make_folder, write_json
 
@@ -115,8 +115,10 @@ def write_sample_page(out_dir, lp: LogPosterior, fit_result: FitResult, samples,
     images = {"traces": plot_traces(samples.chain, names, burn=samples.burn_in)}
     note = (f"emcee: {samples.n_steps} steps of {samples.n_walkers} walkers, "
             f"{samples.stop_reason}; burn-in {samples.burn_in} steps.")
-    sections = [fit_section(lp, fit_result)] + posterior_sections(lp, table, None, images,
-                                                                  chain_note=note)
+    # What the command warns of (exit code 6): a chain short of its target, or no posterior.
+    warned = [] if samples.converged else [f"the chain is not converged: {samples.stop_reason}"]
+    sections = [fit_section(lp, fit_result)] + posterior_sections(
+        lp, table, None, images, chain_note=note, chain_warnings=warned)
     return write_page(out_dir, sections, identity=identity, timings=timings)
 
 
@@ -245,7 +247,6 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
         lines += [scale, ""]
     if warning:
         lines += [f"**Warning:** {warning}", ""]
-        chain_note += f"  **Warning:** {warning}"
     if summary_table:
         lines += ["| parameter | unit | mean | sd | hdi 3% | hdi 97% | ess bulk | r_hat | tau |",
                   "|---|---|---|---|---|---|---|---|---|"]
@@ -264,7 +265,8 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     if page:
         images = _png_bytes(written, figures)
         sections = [fit_section(lp, fit_result)] + posterior_sections(
-            lp, summary_table, ident_dict, images, chain_note=chain_note)
+            lp, summary_table, ident_dict, images, chain_note=chain_note,
+            chain_warnings=[warning] if warning else [])
         timings = {**(timings or {}), "report": time.perf_counter() - clock}
         written["page"] = write_page(out, sections, identity=identity, timings=timings)
     return written
@@ -364,9 +366,10 @@ def write_partial_diagnosis(out_dir, lp: LogPosterior, partial, *, identity=None
     write_json(written["diagnosis"], partial.to_dict())
     lines = partial.summary_lines()
     _write_text(written["summary"], "\n".join(lines) + "\n")
-    blocks = [f"**The diagnosis stopped before its end ({partial.reason}), in the stage: "
-              f"{partial.stage}.**  Nothing is named yet.  Run the same command with "
-              "`--resume`: it takes every fit that finished from `fits/` and goes on from there."]
+    blocks = [Caveat(f"the diagnosis stopped before its end ({partial.reason}), in the stage: "
+                     f"{partial.stage}; nothing is named yet.  Run the same command with "
+                     "`--resume`: it takes every fit that finished from `fits/` and goes on "
+                     "from there.")]
     if partial.ranked:
         blocks.append(Table(["candidate", "score"],
                             [[f"`{c.parameter}`", c.score] for c in partial.ranked[:12]],

@@ -22,7 +22,7 @@ from ..model.extensions import get_effect, parse_extension_parameter
 from ..inference.fit import FitResult
 from ..inference.verdict import fit_warnings
 from ..inference.likelihood import LogPosterior
-from .html import Bullets, Image, Section, Table
+from .html import Bullets, Caveat, Image, Section, Table
 
 __all__ = ["convergence_caveat", "display_unit", "fit_section", "posterior_sections", "scale_note",
            "shown_value"]
@@ -141,8 +141,7 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
               f"residuals (rms {np.rad2deg(rms):.4g} deg), noise sd sigma = "
               f"{np.rad2deg(sigma.mean()):.4g} deg, {fit_result.n_evaluations} simulations, "
               + verdict]
-    if problems:
-        blocks.append(Bullets([f"**Warning**: {line}" for line in problems]))
+    blocks += [Caveat(line) for line in problems]
     scale = scale_note(lp)
     if scale:
         blocks.append(scale)
@@ -281,7 +280,8 @@ CAPTIONS = {
 
 
 def posterior_sections(lp: LogPosterior, table: dict | None, ident: dict | None, images: dict, *,
-                       chain_note: str | None = None, truth: dict | None = None) -> list:
+                       chain_note: str | None = None, chain_warnings=(),
+                       truth: dict | None = None) -> list:
     """The posterior table, identifiability classes, the physical reading and the chain's figures.
 
     Parameters
@@ -296,7 +296,10 @@ def posterior_sections(lp: LogPosterior, table: dict | None, ident: dict | None,
         Figure name (the keys of :data:`CAPTIONS`) -> matplotlib figure or
         PNG bytes; names missing are left out.
     chain_note : str, optional
-        A line on the chain (its length, a warning).
+        A line on the chain (its length, how it stopped).
+    chain_warnings : sequence of str
+        What the command warned of the chain (too short for its tau, not a
+        posterior): :class:`~bayespend.report.html.Caveat` blocks.
     truth : dict, optional
         True values by name (a synthetic record), shown beside the posterior.
 
@@ -306,9 +309,10 @@ def posterior_sections(lp: LogPosterior, table: dict | None, ident: dict | None,
     """
     sections = []
     blocks = [chain_note] if chain_note else []
+    blocks += [Caveat(line) for line in chain_warnings]
     caveat = convergence_caveat(table) if table else None
     if caveat:
-        blocks.append(caveat)
+        blocks.append(Caveat(caveat))
     if table:
         blocks.append(_posterior_table(lp, table, truth))
     if "predictive" in images:
