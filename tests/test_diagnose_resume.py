@@ -1,6 +1,6 @@
 """A diagnosis that stops (Ctrl-C, its time limit) resumes to the path of one that did not (issue 27).
 
-The case: 10 s of the reference triple at 0.6 Hz with two hidden effects
+The case: 6 s of the reference triple at 0.6 Hz with two hidden effects
 (Coulomb friction in joint 3, a torque bias in joint 1), so that the path
 has two steps and a stop can fall between them.  The stop is made at the
 k-th fit the diagnosis begins (the first, the middle and the last one here,
@@ -44,7 +44,7 @@ class StopAt(FitStore):
 
 @pytest.fixture(scope="module")
 def case(reference_mu, drive_06hz, noise_sd):
-    record = bp.synthetic_record(reference_mu, drive_06hz, np.arange(0.0, 10.0, 0.01),
+    record = bp.synthetic_record(reference_mu, drive_06hz, np.arange(0.0, 6.0, 0.01),
                                  noise_sd=noise_sd, seed=5, extensions=HIDDEN)
     lp = LogPosterior(Experiment(record, drive_06hz))
     baseline = bp.fit(lp, reference_mu)
@@ -156,7 +156,7 @@ def test_a_silent_stage_gets_a_line_every_so_often(capsys):
 def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes(
         case, tmp_path, drive_06hz, reference_mu, capsys):
     lp, _ = case
-    record = lp.experiments[0].record.select(end=5.0)  # the CLI's part: half the cost
+    record = lp.experiments[0].record
     data = tmp_path / "record.csv"
     bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
                                     metadata={"forcing": json.dumps(drive_06hz.to_dict())}))

@@ -218,6 +218,7 @@ def test_a_clean_record_names_nothing(record_with, run):
     assert d.ranked[0].delta_bic is not None and d.ranked[0].delta_bic < 10
 
 
+@pytest.mark.slow  # 12 s (its search outside the library); the real triple's is the fast tier's
 def test_an_effect_outside_the_library_is_unexplained(record_with, run):
     # A slow drift of the second sensor (0.4 deg over the record): an offset
     # explains part of it but leaves structured residuals.
