@@ -183,7 +183,9 @@ def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes
     assert "partial" not in result and result["named_cause"]["effect"] == "coulomb_friction"
     # A finished run resumed again makes no fit: the CLI's resume takes its
     # posterior's fits (the baseline, a widening, the path's) from the folder.
-    code, out_text, _ = bayespend(*flags, "--resume")
+    # Given no drive flag, it takes the run's drive (as sample's resume does).
+    no_drive = [f for f in flags if f not in ("--freq", "0.6")]
+    code, out_text, _ = bayespend(*no_drive, "--resume")
     assert code == 0 and "made 0" in out_text, out_text
     assert json.loads((out / "diagnosis.json").read_text())["path"] == result["path"]
     # A resume with another drive is refused before any work.

@@ -391,6 +391,7 @@ def cmd_diagnose(args):
         stored = folder.identity()
         if stored is None or folder.kind != "diagnose":
             raise CLIError(f"--resume: {folder.path} holds no diagnose run to go on from")
+        settings = _with_the_stored_drive(args, settings)  # as sample's resume: the run's drive
         stored_settings = stored.get("settings") or {}
         check_settings(stored, settings.stored_widening(
             PosteriorSettings.from_dict(stored_settings)).to_dict(), context="--resume")

@@ -16,8 +16,10 @@ store is not begun after its deadline (:class:`TimeLimitReached`), so a
 diagnosis stops between two fits and loses none that finished.
 
 :func:`stored_fit` is what the modules of a diagnosis, the widening of a
-prior bound and the CLI's fit call instead of :func:`bayespend.inference.fit.fit`; :meth:`FitStore.active` makes a store
-the one it consults, for the span of a ``with`` block.
+prior bound and the CLI's fit call instead of
+:func:`bayespend.inference.fit.fit`; :meth:`FitStore.active` makes a store
+the one it consults, for the span of a ``with`` block.  Without an active
+store, :func:`stored_fit` is :func:`~bayespend.inference.fit.fit`.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from .._io import atomic_write, make_folder
 from .description import posterior_digest
 from .fit import FitResult, fit
 
-__all__ = ["TimeLimitReached", "FitStore", "stored_fit"]
+__all__ = ["FitStore", "TimeLimitReached", "stored_fit"]
 
 _ACTIVE = contextvars.ContextVar("bayespend_fit_store", default=None)
 
