@@ -27,7 +27,7 @@ import pytest
 import bayespend as bp
 from bayespend.analysis.candidates import candidate_parameters, diagnosis_candidates
 from bayespend.analysis.discrepancy import diagnose
-from bayespend.model.extensions import EXTENSION_NAMES, extension_parameters
+from bayespend.model.extensions import EXTENSION_NAMES, extension_parameters, get_effect
 from bayespend.model.torque_terms import is_torque_term
 from bayespend.inference.experiment import Experiment
 from bayespend.inference.likelihood import LogPosterior
@@ -129,6 +129,10 @@ def check_hidden_effect(effect, seed, record_with, run):
     assert named is not None, (name, value, [c.to_dict() for c in d.ranked[:3]])
     assert list(named["parameters"]) == [name]
     assert named["effect"] == name.split("[")[0]
+    # Every coefficient with its unit (radians in the JSON, degrees where people read it).
+    assert named["units"] == {name: get_effect(named["effect"]).unit}
+    shown = {"rad": "deg", "rad/s": "deg/s"}.get(named["units"][name], named["units"][name])
+    assert f" {shown} (" in d.verdict_lines()[0] or not shown, d.verdict_lines()[0]
     # 99.9 % (3.3 sd) intervals: at 95 % seven cases would miss one in three
     # draws of the noise by chance alone, at 99 % one in fifteen.  A bias of a
     # few sd still fails.

@@ -266,6 +266,7 @@ class Diagnosis:
         value = float(self.final.fit.values[parameter])
         return {"effect": effect, "where": placement(effect, index),
                 "parameters": {parameter: value},
+                "units": {parameter: get_effect(effect).unit},
                 "interval": {parameter: _interval_at(self.final.model, self.final.fit, parameter,
                                                      self.interval_prob)},
                 "interval_prob": self.interval_prob,
@@ -380,9 +381,11 @@ class Diagnosis:
                              f"({percent} interval [{low:.4g}, {high:.4g}]): a fitted basis "
                              "function, not a named physical effect.")
             else:
+                scale, unit = _for_people(named["units"][name])
+                unit = f" {unit}" if unit else ""
                 lines.append(f"**Named cause: {named['effect']} at {named['where']}**, "
-                             f"{name} = {value:.4g} ({percent} interval [{low:.4g}, "
-                             f"{high:.4g}]).")
+                             f"{name} = {scale * value:.4g}{unit} ({percent} interval "
+                             f"[{scale * low:.4g}, {scale * high:.4g}]{unit}).")
             for other, behind in named["alternatives"].items():
                 verdict = ("not decisively worse" if behind < DECISIVE_BIC
                            else "decisively worse")
@@ -559,7 +562,18 @@ def term_formula(parameter: str, value: float, n_links: int) -> str:
     if is_torque_term(effect):
         function = ", constant" if e.description == "1" else f" * {e.description}"
         return f"{placement(effect, index)} torque: {value:.4g}{function}"
-    return f"{placement(effect, index)}: {effect} = {value:.4g} in {e.description}"
+    scale, unit = _for_people(e.unit)
+    shown = f"{scale * value:.4g} {unit}".rstrip()
+    return f"{placement(effect, index)}: {effect} = {shown} in {e.description}"
+
+
+def _for_people(unit):
+    """The factor and unit a value of ``unit`` is shown in: degrees for an angle, else as it is."""
+    if unit == "rad":
+        return float(np.rad2deg(1.0)), "deg"
+    if unit == "rad/s":
+        return float(np.rad2deg(1.0)), "deg/s"
+    return 1.0, unit
 
 
 def _interval_at(model, result, name, prob):
