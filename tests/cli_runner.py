@@ -47,3 +47,23 @@ def run_bayespend(*argv, cwd):
             code = 1
     return subprocess.CompletedProcess(["bayespend", *argv], code, stdout.getvalue(),
                                        stderr.getvalue())
+
+
+def write_cli_inputs(folder, record, drive, mu):
+    """A diagnose run's files in `folder`: the record with its drive line, and `mu` as --start.
+
+    Returns
+    -------
+    data, start : pathlib.Path
+        ``folder/record.csv`` and ``folder/start.json``.
+    """
+    import json
+    from pathlib import Path
+
+    import bayespend as bp
+
+    data, start = Path(folder) / "record.csv", Path(folder) / "start.json"
+    bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
+                                    metadata={"forcing": json.dumps(drive.to_dict())}))
+    start.write_text(json.dumps(bp.params_to_dict(mu)))
+    return data, start

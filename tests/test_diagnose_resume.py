@@ -20,6 +20,7 @@ from bayespend.inference.experiment import Experiment
 from bayespend.inference.fit_store import FitStore, TimeLimitReached, stored_fit
 from bayespend.inference.likelihood import LogPosterior
 from bayespend.app.cli import main
+from cli_runner import write_cli_inputs
 
 # Resume runs and their files: the same path whatever the last bits, left out of the
 # rounding probe's pass (.ci/run).
@@ -156,12 +157,7 @@ def test_a_silent_stage_gets_a_line_every_so_often(capsys):
 def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes(
         case, tmp_path, drive_06hz, reference_mu, capsys):
     lp, _ = case
-    record = lp.experiments[0].record
-    data = tmp_path / "record.csv"
-    bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
-                                    metadata={"forcing": json.dumps(drive_06hz.to_dict())}))
-    params = tmp_path / "start.json"
-    params.write_text(json.dumps(bp.params_to_dict(reference_mu)))
+    data, params = write_cli_inputs(tmp_path, lp.experiments[0].record, drive_06hz, reference_mu)
     out = tmp_path / "diag"
     flags = ["diagnose", data, "--freq", "0.6", "--start", params, "--out", out,
              "--candidates", ",".join(CANDIDATES), "--quiet"]

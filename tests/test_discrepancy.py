@@ -32,7 +32,7 @@ from bayespend.model.torque_terms import is_torque_term
 from bayespend.inference.experiment import Experiment
 from bayespend.inference.likelihood import LogPosterior
 
-from cli_runner import run_bayespend
+from cli_runner import run_bayespend, write_cli_inputs
 
 TIMES = np.arange(2001) * 0.01
 GENERATOR_STEP = 0.0025
@@ -278,11 +278,7 @@ def test_cli_diagnose_writes_the_diagnosis(tmp_path, record_with, drive_06hz, re
     name, value, extensions, seed = "coulomb_friction[3]", 0.015, {"coulomb_friction": [0, 0, 0.015]}, 11
     # 10 s: the friction's score is still thousands (1.1e4 on 20 s), at half the cost.
     record = record_with(extensions, seed).select(end=10.0)
-    data = tmp_path / "record.csv"
-    bp.write_record(data, bp.Record(times=record.times, angles=record.angles,
-                                    metadata={"forcing": json.dumps(drive_06hz.to_dict())}))
-    params = tmp_path / "start.json"
-    params.write_text(json.dumps(bp.params_to_dict(reference_mu)))
+    data, params = write_cli_inputs(tmp_path, record, drive_06hz, reference_mu)
     out = tmp_path / "diag"
     done = run_bayespend("diagnose", data, "--freq", "0.6", "--start", params, "--out", out,
                          "--candidates", "coulomb_friction,sensor_offset", "--quiet",

@@ -157,7 +157,8 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         memory by default.
     max_time : float, optional
         Seconds after which no further fit is begun: the diagnosis stops
-        between two fits with :class:`DiagnosisInterrupted`.
+        between two fits with :class:`DiagnosisInterrupted`.  It sets the
+        deadline of ``store``; without it, the store's own deadline holds.
 
     Returns
     -------
