@@ -49,7 +49,7 @@ from .analysis.residuals import ResidualAnalysis, analyse_residuals
 from .analysis.diagnosis import Cause, Diagnosis
 from .analysis.discrepancy import diagnose
 from .simulation.chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
-from .data.datasets import real_record, reference_record
+from .data.datasets import data_path, real_record, reference_record
 
 __all__ = [
     "BatchSimulationResult",
@@ -111,6 +111,7 @@ __all__ = [
     "poincare_section",
     "posterior_from_settings",
     "read_record",
+    "data_path",
     "real_record",
     "recoverable_combinations",
     "reference_record",

@@ -469,3 +469,19 @@ def test_a_resume_takes_the_stored_widening_unless_a_flag_gives_that_prior(short
     assert PosteriorSettings.from_dict(stored.to_dict()) == stored
     with pytest.raises(ValueError, match="no bounds in priors"):
         PosteriorSettings(data=[short_record], widened_priors=("c2",))
+
+
+def test_data_path_gives_the_shipped_records_from_any_folder(tmp_path, capsys, monkeypatch):
+    # Issue 27: `data/...` in the README worked only from the repository's root.
+    monkeypatch.chdir(tmp_path)
+    code, out, _ = run_cli(capsys, "data", "path")
+    names = out.split()
+    assert code == 0 and "reference/reference_0.6Hz.csv" in names
+    assert "real/multiarm/triple_free_swing.csv" in names
+    code, out, _ = run_cli(capsys, "data", "path", "reference/reference_0.6Hz.csv")
+    path = out.strip()
+    assert code == 0 and path.endswith("reference_0.6Hz.csv")
+    assert bp.read_record(path).n_samples == bp.reference_record(0.6).n_samples
+    assert str(bp.data_path("reference/reference_0.6Hz.csv")) == path
+    code, _, err = run_cli(capsys, "data", "path", "nope.csv")
+    assert_one_line_error(code, err, "no shipped data file 'nope.csv'", "bayespend data path")

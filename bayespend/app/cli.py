@@ -34,6 +34,7 @@ from .commands import (
     cmd_demo,
     cmd_diagnose,
     cmd_fit,
+    cmd_data,
     cmd_inspect,
     cmd_report,
     cmd_sample,
@@ -333,6 +334,20 @@ def _add_demo_command(sub):
     p.set_defaults(run=cmd_demo)
 
 
+def _add_data_command(sub):
+    """``bayespend data path``: the paths of the shipped records."""
+    p = sub.add_parser("data", help="where the shipped records are",
+                       description="bayespend data path [FILE ...]: the full path of each shipped "
+                                   "record named (e.g. reference/reference_0.6Hz.csv), or the "
+                                   "names of them all; for commands run outside the repository, "
+                                   "e.g. bayespend fit \"$(bayespend data path "
+                                   "reference/reference_0.6Hz.csv)\".")
+    p.add_argument("action", choices=["path"], help="path: print where the files are")
+    p.add_argument("files", nargs="*", metavar="FILE",
+                   help="shipped records, relative to the data folder (none: list them all)")
+    p.set_defaults(run=cmd_data)
+
+
 def _add_inspect_command(sub):
     """``bayespend inspect``: validate a record and describe it."""
     p = sub.add_parser("inspect", help="validate a record and describe it")
@@ -457,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_diagnose_command(sub)
     _add_demo_command(sub)
     _add_inspect_command(sub)
+    _add_data_command(sub)
     _add_sweep_command(sub)
     _add_calibrate_command(sub)
     return parser

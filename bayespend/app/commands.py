@@ -49,6 +49,7 @@ from .posterior_settings import PosteriorSettings, posterior_from_settings
 from .rundir import RunFolder, check_output_folder, check_settings
 
 __all__ = ["cmd_simulate", "cmd_convert", "cmd_start", "cmd_fit", "cmd_sample", "cmd_diagnose",
+           "cmd_data",
            "cmd_demo", "cmd_report", "cmd_inspect", "cmd_sweep", "cmd_calibrate_posterior",
            "cmd_calibrate_diagnosis"]
 
@@ -115,6 +116,21 @@ def cmd_convert(args):
         if record.turning_links else ""
     print(f"{record.n_samples} samples of {record.n_links} link(s) over {record.duration:g} s"
           f"{turning}; wrote {args.out}")
+    return 0
+
+
+def cmd_data(args):
+    """``bayespend data path``: where the shipped records are, so that commands work from anywhere."""
+    from ..data.datasets import data_path, shipped_files
+
+    if not args.files:
+        print("\n".join(shipped_files()))
+        return 0
+    try:
+        paths = [data_path(name) for name in args.files]
+    except FileNotFoundError as exc:
+        raise CLIError(f"{exc}; `bayespend data path` lists them") from None
+    print("\n".join(str(p) for p in paths))
     return 0
 
 

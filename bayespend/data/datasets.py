@@ -13,7 +13,8 @@ from pathlib import Path
 from .record import Record
 from .record_reader import read_record
 
-__all__ = ["REAL_RECORDS", "REFERENCE_FREQUENCIES", "data_path", "real_record", "reference_record"]
+__all__ = ["REAL_RECORDS", "REFERENCE_FREQUENCIES", "data_path", "real_record", "reference_record",
+           "shipped_files"]
 
 #: Drive frequencies (Hz) of the synthetic stand-in for the reference experiment.
 REFERENCE_FREQUENCIES = (0.4, 0.6, 0.8)
@@ -21,14 +22,24 @@ REFERENCE_FREQUENCIES = (0.4, 0.6, 0.8)
 REAL_RECORDS = {1: "single_free_swing.csv", 2: "double_free_swing.csv", 3: "triple_free_swing.csv"}
 
 
-def data_path(relative: str) -> Path:
-    """Path of a shipped file, e.g. ``"reference/reference_0.6Hz.csv"``."""
+def _data_folder() -> Path:
     try:
-        folder = Path(str(resources.files("bayespend._data")))
+        return Path(str(resources.files("bayespend._data")))
     except ModuleNotFoundError:
         # Imported from a checkout (python -m pytest in the repository puts
         # the source tree first), where data/ sits next to the package.
-        folder = Path(__file__).resolve().parents[2] / "data"
+        return Path(__file__).resolve().parents[2] / "data"
+
+
+def shipped_files() -> list[str]:
+    """The shipped records, by the names :func:`data_path` takes (``"reference/reference_0.4Hz.csv"``, ...)."""
+    folder = _data_folder()
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*.csv"))
+
+
+def data_path(relative: str) -> Path:
+    """Path of a shipped file, e.g. ``"reference/reference_0.6Hz.csv"``, wherever bayespend is installed."""
+    folder = _data_folder()
     path = folder / relative
     if not path.is_file():
         raise FileNotFoundError(f"no shipped data file {relative!r} (looked in {path.parent})")
