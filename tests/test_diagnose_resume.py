@@ -154,25 +154,42 @@ def test_a_silent_stage_gets_a_line_every_so_often(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes(
-        case, tmp_path, drive_06hz, reference_mu, capsys):
+def _cli(case, tmp_path, drive, mu, capsys):
+    """The diagnose flags of the case's record in ``tmp_path``, and a runner of the CLI in this process."""
     lp, _ = case
-    data, params = write_cli_inputs(tmp_path, lp.experiments[0].record, drive_06hz, reference_mu)
-    out = tmp_path / "diag"
-    flags = ["diagnose", data, "--freq", "0.6", "--start", params, "--out", out,
+    data, params = write_cli_inputs(tmp_path, lp.experiments[0].record, drive, mu)
+    flags = ["diagnose", data, "--freq", "0.6", "--start", params, "--out", tmp_path / "diag",
              "--candidates", ",".join(CANDIDATES), "--quiet"]
 
-    def bayespend(*argv):  # in this process: four runs, without four start-ups
+    def bayespend(*argv):
         code = main([str(a) for a in argv])
         return code, *capsys.readouterr()
+    return flags, bayespend
 
+
+def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis(case, tmp_path, drive_06hz,
+                                                                     reference_mu, capsys):
+    flags, bayespend = _cli(case, tmp_path, drive_06hz, reference_mu, capsys)
+    out = tmp_path / "diag"
     code, _, err = bayespend(*flags, "--max-time", "0.001")
     assert code == 7, err
     partial = json.loads((out / "diagnosis.json").read_text())
     assert partial["partial"] is True and partial["reason"] == "time limit"
     assert "--resume" in err
-    page = (out / "report.html").read_text()
-    assert "the diagnosis stopped before its end" in page
+    assert "the diagnosis stopped before its end" in (out / "report.html").read_text()
+    # A resume with another drive is refused before any work.
+    code, _, err = bayespend(*[("0.5" if f == "0.6" else f) for f in flags], "--resume")
+    assert code == 2 and "--resume" in err and "differs" in err
+    with pytest.raises(SystemExit):
+        bayespend(*flags, "--max-time", "soon")
+
+
+@pytest.mark.slow  # 12 s of CI's ten minutes; the library's resume above is the fast tier's
+def test_cli_diagnose_resumes_to_a_whole_diagnosis(case, tmp_path, drive_06hz, reference_mu,
+                                                   capsys):
+    flags, bayespend = _cli(case, tmp_path, drive_06hz, reference_mu, capsys)
+    out = tmp_path / "diag"
+    assert bayespend(*flags, "--max-time", "0.001")[0] == 7
     code, _, err = bayespend(*flags, "--resume")
     assert code == 0, err
     result = json.loads((out / "diagnosis.json").read_text())
@@ -184,6 +201,3 @@ def test_cli_diagnose_stopped_at_max_time_writes_a_partial_diagnosis_and_resumes
     code, out_text, _ = bayespend(*no_drive, "--resume")
     assert code == 0 and "made 0" in out_text, out_text
     assert json.loads((out / "diagnosis.json").read_text())["path"] == result["path"]
-    # A resume with another drive is refused before any work.
-    code, _, err = bayespend(*[("0.5" if f == "0.6" else f) for f in flags], "--resume")
-    assert code == 2 and "--resume" in err and "differs" in err

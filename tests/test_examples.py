@@ -186,7 +186,11 @@ def execute_notebook(path, monkeypatch, *, fast, timeout):
     return notebook
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+# The first tutorial in the fast tier; the others there too would be 26 s of CI's
+# ten minutes, and the slow tier runs all four, at their default settings as well.
+@pytest.mark.parametrize("path", [NOTEBOOKS[0]] + [pytest.param(p, marks=pytest.mark.slow)
+                                                   for p in NOTEBOOKS[1:]],
+                         ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_fast(path, monkeypatch):
     before = sorted(p.name for p in path.parent.iterdir())
     execute_notebook(path, monkeypatch, fast=True, timeout=300)
