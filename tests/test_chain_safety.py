@@ -275,6 +275,7 @@ def test_a_chain_longer_than_the_first_room_grows_without_loss(tmp_path):
     np.testing.assert_array_equal(more.chain, whole.chain)
 
 
+@pytest.mark.slow  # two CLI runs at once, 8 s; test_a_second_writer_is_refused is the fast tier's
 def test_two_sample_runs_into_one_folder_one_refuses_the_other_finishes(tmp_path):
     import dataclasses
 
