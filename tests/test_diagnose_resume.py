@@ -125,10 +125,11 @@ def test_a_fit_from_the_store_is_the_fit_made(case, tmp_path):
         assert again.made == 1
     assert taken.to_dict() == made.to_dict()
     # A file cut short (a crash while it was written) is made again, not trusted.
-    (next(tmp_path.glob("*.json"))).write_text("{\"mu\": ")
+    options = {"continuation": False, "final_nelder_mead": False}
+    (tmp_path / f"{FitStore.key(lp, baseline.values, options)}.json").write_text("{\"mu\": ")
     with FitStore(tmp_path).active() as cut:
-        stored_fit(lp, baseline.values, continuation=False, final_nelder_mead=False)
-    assert cut.made + cut.hits == 1
+        again = stored_fit(lp, baseline.values, **options)
+    assert (cut.made, cut.hits) == (1, 0) and again.to_dict() == made.to_dict()
 
 
 def test_the_time_limit_stops_between_fits(case):
@@ -147,7 +148,8 @@ def test_a_silent_stage_gets_a_line_every_so_often(capsys):
     with Heartbeat(True, lambda: "refits", every=0.2):
         time.sleep(1.5)
     lines = [line for line in capsys.readouterr().err.splitlines() if "still in the refits" in line]
-    # One line per 0.2 s of silence, checked once a second at most... at least one, at most 8.
+    # Silence is checked every 0.2 s (every, at most 1 s), and each check after
+    # 0.2 s of it prints: about 7 lines in 1.5 s; none, or more than one per check, fails.
     assert 1 <= len(lines) <= 8
     with Heartbeat(False, lambda: "refits", every=0.2):
         time.sleep(0.5)
