@@ -1,6 +1,7 @@
 """report.html: one self-contained page per run folder, with what each command must show."""
 
 import json
+import re
 
 import html5lib
 import numpy as np
@@ -14,6 +15,7 @@ from bayespend.report.record_plots import plot_fit
 from bayespend.app.cli import main
 from bayespend.report.run_sections import display_unit
 from bayespend.report.html import (
+    COLUMN_PX,
     Bullets,
     Caveat,
     Code,
@@ -62,7 +64,44 @@ def parse_page(path_or_text):
         "caveats": ["".join(li.itertext()) for e in elements
                     if e.tag == "div" and e.get("class") == "caveats" for li in e.iter("li")],
         "body_order": [(e.tag, e.get("class")) for e in tree.find("body")],
+        "alts": [e.get("alt") for e in elements if e.tag == "img"],
+        "style": "".join("".join(e.itertext()) for e in elements if e.tag == "style"),
+        # Every table: its rows, each a list of (text, class) of its cells.
+        "tables": [[[("".join(c.itertext()), c.get("class") or "") for c in row
+                     if c.tag in ("td", "th")] for row in table.iter("tr")]
+                   for table in tree.iter("table")],
     }
+
+
+#: CSS px a character of a table's text takes: 0.9 rem of 16 px at about
+#: 0.6 em a glyph, a monospace glyph's width (sans-serif glyphs are narrower),
+#: and the padding of a cell, 0.6 rem either side.
+TABLE_CHAR_PX, CELL_PADDING_PX = 0.9 * 16 * 0.6, 2 * 0.6 * 16
+
+
+def table_min_width_px(rows):
+    """The narrowest a table can be laid out, in CSS px.
+
+    A column is as wide as its widest cell's longest run that cannot break:
+    the whole text of a cell of class ``num`` or ``short`` (``white-space:
+    nowrap``), one character of any other (``overflow-wrap: anywhere``, as
+    :func:`assert_readable` checks the page's style says).
+    """
+    widths = {}
+    for row in rows:
+        for j, (text, css) in enumerate(row):
+            run = len(text) if css in ("num", "short") else 1
+            widths[j] = max(widths.get(j, 0.0), CELL_PADDING_PX + TABLE_CHAR_PX * run)
+    return sum(widths.values())
+
+
+def assert_readable(page):
+    """What a browser test would check, with html5lib: alt text, tables within the column."""
+    assert page["alts"] and all(alt and alt.strip() for alt in page["alts"]), page["alts"]
+    assert re.search(r"th, td \{[^}]*overflow-wrap: anywhere", page["style"])
+    for rows in page["tables"]:
+        width = table_min_width_px(rows)
+        assert width <= COLUMN_PX, (width, rows[0])
 
 
 def assert_self_contained(page):
@@ -169,10 +208,46 @@ def test_a_poor_fit_page_says_what_the_command_warned_of(record_10s, tmp_path, c
     for line in warned:
         assert " ".join(line.replace("`", "").split()[:8]) in boxed, line
     assert "converged." not in page["text"]
+    assert_readable(page)
     # And fit.json says the same.
     stored = json.loads((out / "fit.json").read_text())
     assert stored["verdict"] == "poor" and stored["warnings"] == warned
     assert bp.FitResult.load(out / "fit.json").F == stored["F"]  # still a fit.json
+
+
+def test_a_free_swing_page_gives_units_relative_to_the_entry_that_fixes_the_scale(tmp_path,
+                                                                                    capsys):
+    # Issue 27: with B1 = 1 fixed for a free swing, M1 and c1 were labelled
+    # kg m²/s² and kg m²/s while the page said they were relative to B1.
+    times = np.arange(501) * 0.01
+    mu = bp.PAPER_PARAMS[[0, 1, 3, 6, 7, 9, 10]]  # B1 B2 N12 M1 M2 c1 c2: the double's
+    record = bp.synthetic_record(mu, bp.NoForcing(), times, y0=[0.5, 0.2, 0, 0],
+                                 noise_sd=np.deg2rad(0.05), seed=2)
+    path = tmp_path / "swing.csv"
+    bp.write_record(path, record)
+    out = tmp_path / "fit"
+    main(["fit", str(path), "--forcing", "none", "--quiet", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert "scale: B1 = 1" in printed
+    expected = {"M1": "B1/s²", "M2": "B1/s²", "c1": "B1/s", "c2": "B1/s", "B2": "B1",
+                "N12": "B1", "sigma": "rad",
+                # The start state, estimated (its unit does not scale with mu).
+                "record:psi1@0": "rad", "record:psi2@0": "rad",
+                "record:omega1@0": "rad/s", "record:omega2@0": "rad/s"}
+    stored = json.loads((out / "fit.json").read_text())["units"]
+    assert stored == expected
+    # The command line and the page: each value with its unit, angles in degrees.
+    people = {name: unit.replace("rad", "deg") for name, unit in expected.items()}
+    for name, unit in people.items():
+        line = next(line for line in printed.splitlines() if line.split()[:1] == [name])
+        assert line.endswith(f" {unit}"), line
+    page = parse_page(out / "report.html")
+    assert_self_contained(page)
+    assert_readable(page)
+    table = next(rows for rows in page["tables"] if rows[0][0][0] == "parameter")
+    shown = {row[0][0]: row[3][0] for row in table[1:]}
+    assert shown == people
+    assert "relative to B1" in page["text"]
 
 
 def test_fit_writes_its_page(record_10s, tmp_path, capsys):
@@ -202,6 +277,9 @@ def test_sample_then_report_fill_the_page(record_10s, tmp_path, capsys):
     capsys.readouterr()
     page = parse_page(out / "report.html")
     assert_self_contained(page)
+    assert_readable(page)
+    # 30 steps of 10 walkers cannot pass the usual checks of a chain: the box says so.
+    assert any("has not converged by the usual checks" in line for line in page["caveats"])
     for title in ("What was run", "Does the fit match the data?", "The posterior",
                   "Which parameters are pinned down?", "The physical reading", "Timings"):
         assert title in page["sections"], title
@@ -225,6 +303,7 @@ def test_diagnose_page_shows_cause_path_and_gain(tmp_path, capsys):
     capsys.readouterr()
     page = parse_page(out / "report.html")
     assert_self_contained(page)
+    assert_readable(page)
     for title in ("Does the baseline fit match the data?", "What was missing?", "Did it help?",
                   "Timings"):
         assert title in page["sections"], title

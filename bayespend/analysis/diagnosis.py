@@ -27,6 +27,7 @@ from ..model.extensions import (
 from ..model.torque_terms import is_torque_term
 from ..inference.fit import FitResult
 from ..inference.likelihood import LogPosterior
+from ..inference.units import parameter_unit, shown_in
 from .candidates import WINDOW_STARTS
 from .missing_term import TorqueSearch
 from .refit import DECISIVE_BIC
@@ -177,11 +178,14 @@ class PathStep:
                        formula=_window_starts_formula(self.model))
         elif self.parameter is not None:
             effect, index = parse_extension_parameter(self.parameter, self.model.n_links)
+            reference = self.model.scale_reference
             out.update(effect=effect, where=placement(effect, index),
                        value=float(self.fit.values[self.parameter]),
+                       unit=parameter_unit(self.parameter, self.model.n_links,
+                                           scale_reference=reference),
                        interval=_interval_at(self.model, self.fit, self.parameter, interval_prob),
                        formula=term_formula(self.parameter, self.fit.values[self.parameter],
-                                            self.model.n_links))
+                                            self.model.n_links, scale_reference=reference))
         return out
 
 
@@ -264,14 +268,17 @@ class Diagnosis:
                     "formula": _window_starts_formula(self.final.model)}
         effect, index = parse_extension_parameter(parameter, self.final.model.n_links)
         value = float(self.final.fit.values[parameter])
+        reference = self.final.model.scale_reference
         return {"effect": effect, "where": placement(effect, index),
                 "parameters": {parameter: value},
-                "units": {parameter: get_effect(effect).unit},
+                "units": {parameter: parameter_unit(parameter, self.final.model.n_links,
+                                                    scale_reference=reference)},
                 "interval": {parameter: _interval_at(self.final.model, self.final.fit, parameter,
                                                      self.interval_prob)},
                 "interval_prob": self.interval_prob,
                 "outside_library": is_torque_term(effect),
-                "formula": term_formula(parameter, value, self.final.model.n_links)}
+                "formula": term_formula(parameter, value, self.final.model.n_links,
+                                        scale_reference=reference)}
 
     @property
     def outside_library_terms(self) -> list:
@@ -381,7 +388,7 @@ class Diagnosis:
                              f"({percent} interval [{low:.4g}, {high:.4g}]): a fitted basis "
                              "function, not a named physical effect.")
             else:
-                scale, unit = _for_people(named["units"][name])
+                scale, unit = shown_in(named["units"][name])
                 unit = f" {unit}" if unit else ""
                 lines.append(f"**Named cause: {named['effect']} at {named['where']}**, "
                              f"{name} = {scale * value:.4g}{unit} ({percent} interval "
@@ -549,7 +556,8 @@ class PartialDiagnosis:
         return lines
 
 
-def term_formula(parameter: str, value: float, n_links: int) -> str:
+def term_formula(parameter: str, value: float, n_links: int, *,
+                 scale_reference: str | None = None) -> str:
     """The term as it acts.
 
     ``"joint 3 torque: -0.0213 * sin(6 (psi3 - psi2))"`` (``"joint 2
@@ -562,18 +570,9 @@ def term_formula(parameter: str, value: float, n_links: int) -> str:
     if is_torque_term(effect):
         function = ", constant" if e.description == "1" else f" * {e.description}"
         return f"{placement(effect, index)} torque: {value:.4g}{function}"
-    scale, unit = _for_people(e.unit)
+    scale, unit = shown_in(parameter_unit(parameter, n_links, scale_reference=scale_reference))
     shown = f"{scale * value:.4g} {unit}".rstrip()
     return f"{placement(effect, index)}: {effect} = {shown} in {e.description}"
-
-
-def _for_people(unit):
-    """The factor and unit a value of ``unit`` is shown in: degrees for an angle, else as it is."""
-    if unit == "rad":
-        return float(np.rad2deg(1.0)), "deg"
-    if unit == "rad/s":
-        return float(np.rad2deg(1.0)), "deg/s"
-    return 1.0, unit
 
 
 def _interval_at(model, result, name, prob):

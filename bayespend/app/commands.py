@@ -27,6 +27,7 @@ from ..data.record import write_record
 from ..data.record_reader import read_record
 from ..model.parameters import PAPER_PARAMS, check_realisable
 from ..report.pages import write_fit_page, write_sample_page, write_sweep_page
+from ..report.run_sections import display_unit
 from ..sampling.chain_file import ChainWriteError
 from ..simulation.simulate import COMPILING_NOTICE, check_budget, prepare_kernels
 from .cli_flags import (
@@ -217,7 +218,9 @@ def _print_fit(lp, result, path, *, summary=None, verdict=None):
             f"psi{i + 1} {np.rad2deg(r):.3g} / {np.rad2deg(f):.3g}"
             for i, (r, f) in enumerate(zip(part["rms"], part["floor"]))))
     for name in lp.names:
-        print(f"  {name:>22s} = {result.values[name]:.6g} +- {sd[name]:.2g}")
+        scale, unit = display_unit(name, lp.n_links, scale_reference=lp.scale_reference)
+        print(f"  {name:>22s} = {scale * result.values[name]:.6g} +- {scale * sd[name]:.2g} "
+              f"{unit}".rstrip())
     for line in problems:
         print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {path}")
@@ -259,7 +262,7 @@ def _fit_into(folder, lp, start, identity, *, settings, progress=True, timings=N
         timings["fit"] = time.perf_counter() - clock
     summary = residual_summary(lp, result)
     verdict = fit_verdict(lp, result, summary=summary)
-    folder.save_fit(result, verdict=verdict)  # fit.json says what the command says of it
+    folder.save_fit(result, lp, verdict=verdict)  # fit.json says what the command says of it
     folder.write_identity(identity)
     return (result, _print_fit(lp, result, folder.fit_file, summary=summary, verdict=verdict),
             lp, identity)
@@ -377,7 +380,8 @@ def cmd_sample(args):
         print(f"refitted from the best draw: F = {fit_result.F:.6g}, written to {folder.fit_file}")
     print(f"{samples.n_steps} steps of {samples.n_walkers} walkers: {samples.stop_reason}")
     for name, row in table.items():
-        print(f"  {name:>22s}  mean {row['mean']:.6g}  sd {row['sd']:.2g}  "
+        scale, unit = display_unit(name, lp.n_links, scale_reference=lp.scale_reference)
+        print(f"  {name:>22s}  mean {scale * row['mean']:.6g}  sd {scale * row['sd']:.2g} {unit}  "
               f"ess_bulk {row['ess_bulk'] or float('nan'):.0f}  "
               f"r_hat {row['r_hat'] or float('nan'):.3f}")
     timings["sample"] = time.perf_counter() - clock

@@ -139,7 +139,7 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
     _say(progress, f"[1/5] fitting 12 parameters to {len(records)} records of {duration:g} s "
                    "from a rough start ...")
     fit_result = fit(lp, params_to_dict(start), progress=progress)
-    folder.save_fit(fit_result)
+    folder.save_fit(fit_result, lp)
     timings["fit"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -174,7 +174,7 @@ def run_demo(out_dir="bayespend-demo", *, duration=60.0, n_steps=300, extended_s
                                          settings={"demo": str(out.resolve())})
         # The demo's own subfolder: an earlier demo's chain there is replaced.
         extended.prepare(extended_identity, force=True)
-        extended.save_fit(cause.refit)
+        extended.save_fit(cause.refit, diagnosis.extended)
         extended.write_identity(extended_identity)
         _, extended_table = _sample(extended, diagnosis.extended, cause.refit,
                                     int(extended_steps), seed, progress, notes)
@@ -284,7 +284,7 @@ def _summary_page(lp, fit_result, samples, table, diagnosis, extended_table, dur
         true = truth.get(name)
         z = "" if true is None else f"{(row['mean'] - true) / row['sd']:+.1f}"
         # Shown in the unit of the row: the noise sd in degrees, as in the fit line above.
-        scale, unit = display_unit(name, lp.n_links)
+        scale, unit = display_unit(name, lp.n_links, scale_reference=lp.scale_reference)
         lines.append(f"| {name} | {unit or '-'} | {'' if true is None else f'{true:.5g}'} | "
                      f"{scale * row['mean']:.5g} | {scale * row['sd']:.2g} | {z} |")
     lines += ["", "The baseline lacks the friction, so some entries (c2 above all) are pulled "

@@ -70,6 +70,7 @@ from .._io import (
 from ..data.record import MAX_RECORD_BYTES
 from ..inference.fit import FitResult
 from ..inference.likelihood import LogPosterior
+from ..inference.units import parameter_units
 from ..sampling.chain_file import read_chain, writer_lock
 from ..sampling.sample import DEFAULT_TARGET_ESS, SampleResult
 from ..sampling.workflow import inference_data, sample_from_fit
@@ -470,10 +471,13 @@ class RunFolder:
 
     # -- fit ---------------------------------------------------------------------------
 
-    def save_fit(self, result: FitResult, *, verdict=None):
-        """Write ``fit.json``: the fit and, given a :class:`~bayespend.inference.verdict.FitVerdict`,
-        ``verdict`` (good, failed, poor, on_bound) and ``warnings``, as the command says them."""
+    def save_fit(self, result: FitResult, log_posterior: LogPosterior, *, verdict=None):
+        """Write ``fit.json``: the fit, the ``units`` of its values (SI, radians; relative to the
+        entry of mu that fixes the scale, if one does) and, given a
+        :class:`~bayespend.inference.verdict.FitVerdict`, ``verdict`` (good, failed, poor,
+        on_bound) and ``warnings``, as the command says them."""
         data = result.to_dict()
+        data["units"] = parameter_units(log_posterior)
         if verdict is not None:
             data.update(verdict=verdict.verdict, warnings=list(verdict.lines))
         write_json(self.fit_file, data)
@@ -524,13 +528,15 @@ class RunFolder:
                                   progress=progress)
         if samples.restarts:
             # The chain started from the refit: it is the run's fit now (and a --resume's).
-            self.save_fit(FitResult.from_dict(samples.restarts[-1]["fit"]))
+            self.save_fit(FitResult.from_dict(samples.restarts[-1]["fit"]), log_posterior)
         if samples.interrupted:
             return samples, None
         idata = inference_data(log_posterior, samples, attrs=attrs)
         with atomic_write(self.posterior_file) as temporary:
             save(idata, temporary)
         table = summary(idata, tau=samples.tau)
+        units = parameter_units(log_posterior)
+        table = {name: {**row, "unit": units[name]} for name, row in table.items()}
         write_json(self.summary_file, table)
         # Written last: its presence marks a finished run.
         write_json(self.sample_file, {

@@ -331,6 +331,22 @@ class LogPosterior:
         return list(self.noise_model.names)
 
     @property
+    def scale_reference(self) -> str | None:
+        """The entry of mu that fixes the scale by convention, e.g. ``"B1"``; None if none does.
+
+        A free swing cannot tell the scale of mu (docs/design.md §1.4): its
+        start from the data fixes one entry (``scale_convention``, ``B1 = 1``),
+        and every other entry is relative to it, unless the user fixed an
+        entry of their own.
+        """
+        estimate = self.start_estimate
+        if estimate is None or not estimate.scale_convention or not estimate.fixed:
+            return None
+        if any(self.fixed.get(name) != value for name, value in estimate.fixed.items()):
+            return None  # the user fixed the scale another way
+        return next(iter(estimate.fixed))
+
+    @property
     def options(self) -> dict:
         """The constructor's keyword options (a copy): what :meth:`derive` changes."""
         return dict(self._options)

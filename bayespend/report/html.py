@@ -235,7 +235,7 @@ pre { background: var(--band); padding: 0.5rem 0.7rem; border-radius: 4px;
 table { border-collapse: collapse; font-size: 0.9rem; }
 caption { caption-side: top; text-align: left; color: var(--muted); padding-bottom: 0.3rem; }
 th, td { border-bottom: 1px solid var(--rule); padding: 0.22rem 0.6rem; text-align: left;
-         vertical-align: top; }
+         vertical-align: top; overflow-wrap: anywhere; }
 th { background: var(--band); font-weight: 600; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 td.short { white-space: nowrap; }
@@ -278,7 +278,10 @@ def _cell(value) -> tuple[str, str]:
     if isinstance(value, float):
         return (f"{value:.4g}" if value == value else "n/a"), "num"
     text = str(value)
-    # A short cell (a unit, a name) is not broken across lines.
+    if re.fullmatch(r"[0-9a-f]{40,}", text):
+        return text, "hash"  # a digest: small, and broken anywhere
+    # A short cell (a unit, a name) is not broken across lines; a long one
+    # (a path) breaks anywhere, so that no table is wider than the column.
     return _inline(value), ("short" if len(text) <= 18 and "`" not in text else "")
 
 

@@ -71,10 +71,10 @@ def _write_text(path, text):
         temporary.write_text(text)
 
 
-def _markdown_row(name, row, n_links):
+def _markdown_row(name, row, n_links, scale_reference=None):
     cells = [shown_value(name, row.get(k), n_links) for k in ("mean", "sd", "hdi_3%", "hdi_97%")]
     cells += [row.get(k) for k in ("ess_bulk", "r_hat", "tau")]
-    unit = display_unit(name, n_links)[1]
+    unit = display_unit(name, n_links, scale_reference=scale_reference)[1]
     return (f"| {name} | {unit or '-'} | "
             + " | ".join("-" if v is None else f"{v:.4g}" for v in cells) + " |")
 
@@ -207,10 +207,9 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     names = list(lp.names)
     n = lp.n_links
     # Shown in the unit of its label: the noise sd in degrees, as everywhere else.
-    scales = np.array([display_unit(name, n)[0] for name in names])
-    natural = np.where(lp.log_scale, np.exp(draws), draws) * scales
-    labels = [f"{name} ({display_unit(name, n)[1]})" if display_unit(name, n)[1] else name
-              for name in names]
+    shown = [display_unit(name, n, scale_reference=lp.scale_reference) for name in names]
+    natural = np.where(lp.log_scale, np.exp(draws), draws) * np.array([s for s, _ in shown])
+    labels = [f"{name} ({unit})" if unit else name for name, (_, unit) in zip(names, shown)]
     directions = ident_dict["directions"]
     figures = {
         "corner": plot_corner(natural, labels),
@@ -250,7 +249,8 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
     if summary_table:
         lines += ["| parameter | unit | mean | sd | hdi 3% | hdi 97% | ess bulk | r_hat | tau |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        lines += [_markdown_row(name, row, n) for name, row in summary_table.items()]
+        lines += [_markdown_row(name, row, n, lp.scale_reference)
+                  for name, row in summary_table.items()]
         lines += ["", "The noise sd is in degrees.  "
                   "`r_hat` is ArviZ's rank-normalised split R-hat with every walker taken as a "
                   "chain.  Walkers of one ensemble are not independent chains, so it mainly "

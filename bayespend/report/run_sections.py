@@ -14,24 +14,19 @@ the noise sd in degrees (:func:`display_unit`).
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
-from ..model.extensions import get_effect, parse_extension_parameter
 from ..inference.fit import FitResult
 from ..inference.verdict import fit_warnings
 from ..inference.likelihood import LogPosterior
+from ..inference.units import parameter_unit, relative_unit, shown_in
 from .html import Bullets, Caveat, Image, Section, Table
 
 __all__ = ["convergence_caveat", "display_unit", "fit_section", "posterior_sections", "scale_note",
            "shown_value"]
 
-_DEG = float(np.rad2deg(1.0))
-_MU_UNITS = {"B": "kg m²", "N": "kg m²", "M": "kg m²/s²", "c": "kg m²/s"}
-
-
-def display_unit(name: str, n_links: int = 3) -> tuple[float, str]:
+def display_unit(name: str, n_links: int = 3, *, scale_reference: str | None = None
+                 ) -> tuple[float, str]:
     """How a parameter is shown: the factor from its internal value, and the unit.
 
     Parameters
@@ -39,6 +34,9 @@ def display_unit(name: str, n_links: int = 3) -> tuple[float, str]:
     name : str
         A parameter name of a :class:`~bayespend.inference.likelihood.LogPosterior`.
     n_links : int
+    scale_reference : str, optional
+        The entry of mu that fixes the scale (``lp.scale_reference``): units
+        that scale with mu are shown relative to it (``B1/s²``).
 
     Returns
     -------
@@ -47,22 +45,7 @@ def display_unit(name: str, n_links: int = 3) -> tuple[float, str]:
     unit : str
         ``""`` for a dimensionless parameter.
     """
-    if re.fullmatch(r"[BMc]\d+|N\d\d", name):
-        return 1.0, _MU_UNITS[name[0]]
-    if re.fullmatch(r"sigma\d*", name):
-        return _DEG, "deg"
-    if name == "ar1":
-        return 1.0, ""
-    state = re.fullmatch(r".+:(psi|omega)\d+@.+", name)
-    if state:
-        return _DEG, "deg" if state.group(1) == "psi" else "deg/s"
-    try:
-        effect = get_effect(parse_extension_parameter(name, n_links)[0])
-    except (KeyError, ValueError):
-        return 1.0, ""
-    if effect.unit == "rad":
-        return _DEG, "deg"
-    return 1.0, effect.unit
+    return shown_in(parameter_unit(name, n_links, scale_reference=scale_reference))
 
 
 def shown_value(name, value, n_links):
@@ -77,8 +60,8 @@ def shown_value(name, value, n_links):
     return float(value) * scale
 
 
-def _unit_label(name, n_links):
-    unit = display_unit(name, n_links)[1]
+def _unit_label(name, n_links, scale_reference=None):
+    unit = display_unit(name, n_links, scale_reference=scale_reference)[1]
     return unit if unit else "-"
 
 
@@ -99,15 +82,15 @@ def scale_note(lp: LogPosterior) -> str | None:
     -------
     str or None
     """
-    estimate = lp.start_estimate
-    if estimate is None or not estimate.scale_convention or not estimate.fixed:
+    reference = lp.scale_reference
+    if reference is None:
         return None
-    if any(lp.fixed.get(name) != value for name, value in estimate.fixed.items()):
-        return None  # the user fixed the scale another way
-    names = ", ".join(estimate.fixed)
-    return (f"Scale fixed by convention: {estimate.scale_convention}.  A free swing cannot "
-            f"tell the scale, so every entry of mu is relative to {names}; to get physical "
-            "units, fix one entry you know with `--fix` (e.g. `--fix M1=...`).")
+    return (f"Scale fixed by convention: {lp.start_estimate.scale_convention}.  A free swing "
+            f"cannot tell the scale, so every entry of mu, and every torque, is relative to "
+            f"{reference}, and the units say so (a torque in "
+            f"{relative_unit('N m', reference)}); to get "
+            "physical units, fix one entry you know "
+            "with `--fix` (e.g. `--fix M1=...`).")
 
 
 def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit match the data?",
@@ -162,7 +145,7 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
     for name in lp.names:
         value = fit_result.values[name]
         rows.append([f"`{name}`", shown_value(name, value, n), shown_value(name, sd[name], n),
-                     _unit_label(name, n)])
+                     _unit_label(name, n, lp.scale_reference)])
     blocks.append(Table(["parameter", "estimate", "Laplace sd", "unit"], rows,
                         caption="Estimates at the optimum with the sd of the Laplace "
                                 "approximation there."))
@@ -229,7 +212,7 @@ def _posterior_table(lp, table, truth=None):
         columns.append("(mean - truth) / sd")
     rows = []
     for name, row in table.items():
-        cells = [f"`{name}`", _unit_label(name, n)]
+        cells = [f"`{name}`", _unit_label(name, n, lp.scale_reference)]
         if truth:
             cells.append(shown_value(name, truth.get(name), n))
         cells += [shown_value(name, row.get(k), n) for k in ("mean", "sd", "hdi_3%", "hdi_97%")]
@@ -368,7 +351,8 @@ def posterior_sections(lp: LogPosterior, table: dict | None, ident: dict | None,
     if physical:
         blocks.append(Table(["quantity", "mean", "hdi 3%", "hdi 97%", "unit"],
                             [[f"`{name}`", row.get("mean"), row.get("hdi_3%"), row.get("hdi_97%"),
-                              _physical_unit(name)] for name, row in physical.items()],
+                              _physical_unit(name, lp.scale_reference)]
+                             for name, row in physical.items()],
                             caption="What mu determines physically (94 % HDI): joint spacings "
                                     "l from g N_ij / M_j, static moments S = M / g, inertias "
                                     "about the joints B and the damping c."))
@@ -380,5 +364,10 @@ def posterior_sections(lp: LogPosterior, table: dict | None, ident: dict | None,
     return sections + ([chain] if extra else [])
 
 
-def _physical_unit(name):
-    return {"l": "m", "S": "kg m", "B": "kg m²", "c": "kg m²/s"}.get(name[:1], "")
+def _physical_unit(name, scale_reference=None):
+    """The unit of a physical combination (l, S, B, c), relative to the scale's entry if one fixes it."""
+    if scale_reference is None:
+        return {"l": "m", "S": "kg m", "B": "kg m²", "c": "kg m²/s"}.get(name[:1], "")
+    inertia = relative_unit("kg m²", scale_reference)
+    return {"l": "m", "S": f"{inertia}/m", "B": inertia,
+            "c": relative_unit("kg m²/s", scale_reference)}.get(name[:1], "")
