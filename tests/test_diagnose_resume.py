@@ -9,6 +9,7 @@ depending on the machine's speed.
 """
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -50,6 +51,26 @@ def case(reference_mu, drive_06hz, noise_sd):
     lp = LogPosterior(Experiment(record, drive_06hz))
     baseline = bp.fit(lp, reference_mu)
     return lp, baseline
+
+
+def test_a_fit_under_way_stops_at_the_deadline_and_keeps_nothing(case, tmp_path):
+    # A refit of the real double swing ran for minutes past --max-time: the
+    # limit was checked only before each fit.
+    lp, baseline = case
+    start = baseline.mu * 1.3
+    with pytest.raises(TimeLimitReached):
+        bp.fit(lp, start, deadline=time.monotonic() - 1.0)
+    clock = time.monotonic()
+    bp.fit(lp, start)
+    whole = time.monotonic() - clock
+    store = FitStore(tmp_path / "fits", deadline=time.monotonic() + 0.1 * whole)
+    clock = time.monotonic()
+    with store.active(), pytest.raises(TimeLimitReached):
+        stored_fit(lp, start)
+    # Stopped at the next batch of simulations after a tenth of the fit's time
+    # (a batch is milliseconds here), not at its end.
+    assert time.monotonic() - clock < 0.5 * whole, (time.monotonic() - clock, whole)
+    assert store.made == 0 and not list((tmp_path / "fits").glob("[0-9a-f]*.json"))
 
 
 def _path(diagnosis):

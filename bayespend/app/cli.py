@@ -306,8 +306,9 @@ def _add_diagnose_command(sub):
                         "the path ends above the noise floor, also with --candidates (without "
                         "--candidates it does so by default)")
     p.add_argument("--max-time", type=float, metavar="SECONDS",
-                   help="begin no fit after this many seconds: the diagnosis found so far is "
-                        "written (partial) and --resume goes on from it (exit code 7)")
+                   help="stop after this many seconds from the command's start (a fit under "
+                        "way stops at its next batch of simulations): the diagnosis found so far "
+                        "is written (partial) and --resume goes on from it (exit code 7)")
     p.add_argument("--resume", action="store_true",
                    help="go on with the stopped or interrupted diagnosis in --out, taking every "
                         "fit that finished from DIR/fits (the same flags as that run)")

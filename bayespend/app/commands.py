@@ -403,6 +403,7 @@ def cmd_diagnose(args):
 
     if args.max_time is not None and not (np.isfinite(args.max_time) and args.max_time > 0):
         raise CLIError(f"--max-time must be a positive number of seconds, got {args.max_time}")
+    began = time.monotonic()  # --max-time counts the start's search too
     settings = settings_from_args(args)
     folder = RunFolder(args.out)
     if args.resume:
@@ -420,7 +421,7 @@ def cmd_diagnose(args):
     folder.prepare(identity, force=args.force)
     store = folder.fit_store(resume=args.resume)
     if args.max_time is not None:
-        store.deadline = time.monotonic() + args.max_time
+        store.deadline = began + args.max_time
     timings = {}
     try:
         # The baseline is fitted here, so that its continuation stages show progress.

@@ -299,12 +299,17 @@ def least_squares_whitening(res):
 JACOBIAN_STEP = 1e-5
 
 
-def _stage(lp, values, method, max_evaluations, *, whitening=None):
+class TimeLimitReached(Exception):
+    """A deadline passed: a fit stopped between two batches of simulations, or was not begun."""
+
+
+def _stage(lp, values, method, max_evaluations, *, whitening=None, deadline=None):
     """One local optimisation of F on ``lp``.
 
     ``whitening`` (shape (p, p) over the sampled coordinates, or None): the
     factor L of a least-squares covariance, for a Nelder-Mead stage to work in
-    ``u = L^-1 (z - z0)`` (NM_STEP_SDS).
+    ``u = L^-1 (z - z0)`` (NM_STEP_SDS).  Past ``deadline`` (a
+    :func:`time.monotonic` time) it raises :class:`TimeLimitReached`.
 
     Returns
     -------
@@ -331,6 +336,8 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None):
         overflows or the simulation fails is the misfit made large, so the
         solver backs off.
         """
+        if deadline is not None and time.monotonic() > deadline:
+            raise TimeLimitReached("the time limit was reached during a fit")
         thetas = np.repeat(theta[None, :], len(zs), axis=0)
         thetas[:, index] = zs
         out = np.tile(failure, (len(zs), 1))
@@ -522,7 +529,7 @@ def check_fittable(log_posterior: LogPosterior) -> None:
 
 def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_starts=1,
         spread=0.25, seed=None, max_evaluations=20000, final_nelder_mead=True,
-        continuation=True, progress=False) -> FitResult:
+        continuation=True, progress=False, deadline=None) -> FitResult:
     """Minimise F from a rough start; estimate the noise; Laplace covariance at the optimum.
 
     Parameters
@@ -553,6 +560,10 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     progress : bool
         One line on stderr per stage (its stretch of the records, F, the
         simulations and seconds it took), so that a long fit shows it is moving.
+    deadline : float, optional
+        A :func:`time.monotonic` time: past it the fit stops at its next
+        batch of simulations and raises :class:`TimeLimitReached` (a long
+        refit of a diagnosis ran for minutes past ``--max-time``).
 
     Returns
     -------
@@ -595,7 +606,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         for horizon in horizons:
             stage_lp = lp if horizon == np.inf else lp.restricted(horizon)
             values, F, n_eval, converged, whitening = _stage(stage_lp, values, method,
-                                                             max_evaluations)
+                                                             max_evaluations, deadline=deadline)
             total += n_eval
             stages.append({"horizon": float(min(horizon, duration)), "F": F,
                            "n_evaluations": n_eval, "method": method})
@@ -606,7 +617,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     values, F, stages, converged, whitening = best
     if final_nelder_mead and method != "nelder-mead":
         values, F, n_eval, converged, _ = _stage(lp, values, "nelder-mead", max_evaluations,
-                                                 whitening=whitening)
+                                                 whitening=whitening, deadline=deadline)
         total += n_eval
         stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
                        "method": "nelder-mead"})

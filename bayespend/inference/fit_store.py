@@ -12,8 +12,10 @@ result, at the cost only of what lies between the fits (score tests and
 residual analyses, seconds): that is ``bayespend diagnose --resume``.
 
 The store also carries the diagnosis's time limit: a fit that is not in the
-store is not begun after its deadline (:class:`TimeLimitReached`), so a
-diagnosis stops between two fits and loses none that finished.
+store is not begun after its deadline, and one that runs past it stops at
+its next batch of simulations (:class:`~bayespend.inference.fit.TimeLimitReached`,
+re-exported here), so a diagnosis stops within seconds of its limit and
+loses only the fit it was in.
 
 :func:`stored_fit` is what the modules of a diagnosis, the widening of a
 prior bound and the CLI's fit call instead of
@@ -36,15 +38,11 @@ import numpy as np
 from .. import __version__
 from .._io import atomic_write, make_folder
 from .description import posterior_digest
-from .fit import FitResult, fit
+from .fit import FitResult, TimeLimitReached, fit
 
 __all__ = ["FitStore", "TimeLimitReached", "stored_fit"]
 
 _ACTIVE = contextvars.ContextVar("bayespend_fit_store", default=None)
-
-
-class TimeLimitReached(Exception):
-    """The store's deadline passed before a fit it does not hold: every finished fit is kept."""
 
 
 class FitStore:
@@ -57,8 +55,8 @@ class FitStore:
         :func:`bayespend._io.make_folder`); in memory only without one.
     deadline : float, optional
         A :func:`time.monotonic` time after which no fit is begun that the
-        store does not hold: :func:`stored_fit` raises
-        :class:`TimeLimitReached` instead.
+        store does not hold, and a fit under way stops: :func:`stored_fit`
+        raises :class:`TimeLimitReached` instead.
 
     Attributes
     ----------
@@ -141,7 +139,7 @@ def stored_fit(log_posterior, start=None, **options) -> FitResult:
         store.hits += 1
         return result
     store.check_deadline()
-    store.put(key, fit(log_posterior, start, **options))
+    store.put(key, fit(log_posterior, start, deadline=store.deadline, **options))
     store.made += 1
     # As a resume will read it, so that a run and its resume go on from the same numbers.
     return store.get(key)
