@@ -21,6 +21,7 @@ from bayespend.analysis.discrepancy import diagnose
 from bayespend.model.extensions import extension_parameters
 from bayespend.model.torque_terms import BasisFactor, register_torque_term
 from bayespend.inference.experiment import Experiment
+from bayespend.inference.laplace import sensitivities
 from bayespend.inference.likelihood import LogPosterior
 
 from rounding import lane_bounds
@@ -228,3 +229,104 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
     assert end.parameter == "b[1]" and end.model is models["b[1]"] and len(path) == 2
     assert [r["parameter"] for r in search.rejected] == ["a[1]"]
     assert search.rejected[0]["after_step"] == 0 and search.stopped == "nothing decisive"
+
+
+# --------------------------------------------------------------------------- weak beside strong
+
+#: What a weak effect adds to the chi-squared of a 20-s record at 0.1 deg
+#: (6003 residuals) once the rig's parameters and the strong effect have
+#: taken up what they can of it (the linearised profile, below), drawn
+#: log-uniformly.  Decisive once alone in the residuals: delta BIC > 10 asks
+#: for 18.7, which a noncentral chi-squared of 45 exceeds in 99 % of records;
+#: and yet under the detection rule's 1.02 x floor in every channel, which
+#: asks for about 80 in one channel of 2001 samples.
+WEAK_CHI2 = (45.0, 70.0)
+WEAK_SEEDS = list(range(10))
+
+
+def _placed(effect, value, rng):
+    """(name, extensions entry) of ``effect`` at a random placement with coefficient ``value``."""
+    names = [n for n in extension_parameters(3, [effect]) if n != "joint_stiffness[1]"]
+    name = names[rng.integers(len(names))]
+    if "[" not in name:
+        return name, value
+    index = int(name[name.index("[") + 1:-1]) - 1
+    return name, [value if i == index else 0.0 for i in range(3)]
+
+
+def _profile_chi2(reference_mu, drive, strong_name, strong_entry, extensions, noise_sd):
+    """The chi-squared ``extensions`` add beside the strong effect, less what the model absorbs.
+
+    The difference the weak effect makes to the angles, projected off the
+    sensitivities of the model the path has after its first step (mu and
+    the strong effect's coefficient) at the truth.
+    """
+    strong = strong_name.split("[")[0]
+    base = bp.synthetic_record(reference_mu, drive, TIMES, extensions={strong: strong_entry},
+                               max_step=GENERATOR_STEP)
+    both = bp.synthetic_record(reference_mu, drive, TIMES,
+                               extensions={strong: strong_entry, **extensions},
+                               max_step=GENERATOR_STEP)
+    lp = LogPosterior(Experiment(base, drive), free_extensions=[strong_name])
+    value = strong_entry if not isinstance(strong_entry, list) else max(strong_entry, key=abs)
+    theta = lp.to_theta({**dict(zip(lp.mu_names, reference_mu)), strong_name: value})
+    _, (jacobian,) = sensitivities(lp, theta)
+    jacobian = jacobian.reshape(-1, jacobian.shape[-1])
+    signal = (both.angles - base.angles).ravel()
+    fitted = jacobian @ np.linalg.lstsq(jacobian, signal, rcond=None)[0]
+    return float(np.sum((signal - fitted) ** 2)) / noise_sd ** 2
+
+
+def weak_beside_strong_case(seed, reference_mu, drive, noise_sd):
+    """(truth, extensions, noise seed, the weak one's name) of a strong effect and a weak one.
+
+    The strong one is drawn as :func:`compound_case` draws; the weak one, of
+    another kind and at its own random placement, is scaled so that its
+    linearised profile chi-squared (:func:`_profile_chi2`) is drawn from
+    :data:`WEAK_CHI2`: a small effect moves the angles in proportion to its
+    coefficient.
+    """
+    rng = np.random.default_rng([20261225, seed])
+    strong, weak = (str(k) for k in rng.choice(sorted(MAGNITUDES), size=2, replace=False))
+    low, high = MAGNITUDES[strong]
+    value = float(np.exp(rng.uniform(np.log(low), np.log(high))))
+    strong_name, strong_entry = _placed(strong, value, rng)
+    unit = MAGNITUDES[weak][0]
+    weak_name, unit_entry = _placed(weak, unit, rng)
+    chi2 = _profile_chi2(reference_mu, drive, strong_name, strong_entry, {weak: unit_entry},
+                         noise_sd)
+    sign = float(rng.choice([-1, 1])) if weak.startswith("sensor_") else 1.0
+    scale = sign * float(np.sqrt(np.exp(rng.uniform(*np.log(WEAK_CHI2))) / chi2))
+    weak_entry = (np.multiply(unit_entry, scale).tolist() if isinstance(unit_entry, list)
+                  else unit * scale)
+    truth = {strong_name: value, weak_name: unit * scale}
+    return truth, {strong: strong_entry, weak: weak_entry}, int(rng.integers(2 ** 31)), weak_name
+
+
+@pytest.mark.slow
+def test_a_weak_effect_beside_a_strong_one_is_named_past_the_floor_estimate(
+        reference_mu, drive_06hz, noise_sd):
+    # Issue 23: with effects hidden in one record the path named the strong
+    # ones and stopped at 1.0025 x the floor estimate, while a refit of the
+    # weak one was still decisive.  The floor estimate has its own error
+    # (about 1.1 / sqrt(2001) = 2.5 % here), so the path looks once more at
+    # the floor and keeps what is decisive and predicts the held-out end better.
+    found, missed, extra = [], [], []
+    for seed in WEAK_SEEDS:
+        truth, extensions, noise_seed, weak = weak_beside_strong_case(seed, reference_mu,
+                                                                      drive_06hz, noise_sd)
+        record = bp.synthetic_record(reference_mu, drive_06hz, TIMES, noise_sd=noise_sd,
+                                     seed=noise_seed, extensions=extensions,
+                                     max_step=GENERATOR_STEP)
+        d = diagnose(LogPosterior(Experiment(record, drive_06hz)), start=reference_mu, seed=0,
+                     interval_prob=0.999)
+        chosen = set(d.final.chosen)
+        (found if weak in chosen else missed).append((seed, truth, sorted(chosen)))
+        if chosen - set(truth):
+            extra.append((seed, truth, sorted(chosen)))
+    # Measured: 10 of 10 found, none with a term that was not planted; the rule
+    # that stopped at the floor estimate found 0 of 10.  Each case is decisive
+    # with probability 0.99 or more (WEAK_CHI2), and the held-out end is a
+    # second, noisier test: at 0.95 a case, 8 or more of 10 in 98.8 % of draws.
+    assert len(found) >= 8, missed
+    assert len(extra) <= 1, extra

@@ -146,7 +146,9 @@ def test_a_detent_is_found_in_form_through_its_output_sensitivity(drive_06hz):
     registered = set(EXTENSION_NAMES)
     path = [state]
     end, found = search_torque_terms(search, state, path)
-    assert found.n_candidates == 626 and found.failed == [] and found.rounds == 1
+    # Two rounds: the one that finds the detent, and one more at the floor's
+    # estimate, where nothing else is decisive (docs/design.md §4.3).
+    assert found.n_candidates == 626 and found.failed == [] and found.rounds == 2
     # One term, the planted function in joint 3, and the residuals at the noise floor.
     assert found.added == [f"{detent.name}[3]"] and found.stopped == "noise floor"
     assert end.reaches_noise_floor and end.delta_bic > 10 and path[-1] is end

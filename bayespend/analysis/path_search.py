@@ -3,8 +3,9 @@
 :class:`PathSearch` holds what the steps share (the noise-floor weights and
 the baseline's misfit) and takes them: :meth:`PathSearch.forward` scores the
 remaining candidates at the current optimum, refits the best and keeps the
-most decisive refit that also predicts the held-out end better, until the
-residuals reach the noise floor; :meth:`PathSearch.backward` drops every
+most decisive refit that also predicts the held-out end better, until none
+is (at the noise floor's estimate, once more: docs/design.md §4.3);
+:meth:`PathSearch.backward` drops every
 kept term whose removal is not decisively worse.  Its own module, public,
 since the search outside the library
 (:func:`bayespend.analysis.missing_term.search_torque_terms`) takes the same
@@ -156,7 +157,11 @@ class PathSearch:
         return [c for c in causes + group if c.refit is not None], models
 
     def forward(self, state, candidates, path, *, first_refits=None, max_terms=None):
-        """Add the most decisive candidate while the residuals are above the noise floor.
+        """Add the most decisive candidate while one is decisive and predicts better.
+
+        Above the noise floor, and once more at it: the floor is an estimate
+        with its own error (docs/design.md §4.3), so the search stops at the
+        floor only when no refit there is decisive and predicts better.
 
         Of the refits decisive by delta BIC, the best that also predicts the
         held-out end better (:meth:`predicts_better`) is kept, so that
@@ -166,9 +171,15 @@ class PathSearch:
         max_terms = self.max_terms if max_terms is None else max_terms
         while True:
             remaining = [name for name in candidates if not in_model(state.model, name)]
-            self.stopped = ("noise floor" if state.reaches_noise_floor
-                            else "max terms" if len(state.chosen) >= max_terms
-                            else "no candidates" if not remaining else "")
+            # At the floor estimate the path looks once more: the estimate
+            # has its own error (about 1.1/sqrt(n) of it, for fourth
+            # differences), and a weak effect beside strong ones can sit
+            # within it while its refit is still decisive.
+            at_floor = state.reaches_noise_floor and state.step > 0
+            self.stopped = ("max terms" if len(state.chosen) >= max_terms
+                            else "no candidates" if not remaining
+                            else "noise floor" if state.reaches_noise_floor and not at_floor
+                            else "")
             if self.stopped:
                 break
             if first_refits is not None:
@@ -179,7 +190,7 @@ class PathSearch:
             ordered = sorted(refits, key=lambda c: -c.delta_bic)
             decisive = [c for c in ordered if c.delta_bic > DECISIVE_BIC]
             if not decisive:
-                self.stopped = "nothing decisive"
+                self.stopped = "noise floor" if at_floor else "nothing decisive"
                 say(self.progress, "forward: nothing more is decisive"
                     + ("" if not ordered else f" (best {ordered[0].parameter}, delta BIC "
                                               f"{ordered[0].delta_bic:.1f})"))
@@ -199,7 +210,7 @@ class PathSearch:
                                    f"{cause.delta_bic:.1f}) but predicts the held-out end worse: "
                                    "not kept")
             if step is None:
-                self.stopped = "held-out worse"
+                self.stopped = "noise floor" if at_floor else "held-out worse"
                 break
             state = step
             path.append(state)
