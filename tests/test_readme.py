@@ -22,6 +22,7 @@ def test_ci_runs_exactly_the_readme_commands():
     # is three of CI's ten minutes, and the slow tier runs it.
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     run, test = readme_commands()
+    run = run.split("   # ")[0]  # the time it states is the full demo's
     assert run.replace("bayespend demo ", "bayespend demo --quick ") in ci, run
     assert test in ci, test
 
