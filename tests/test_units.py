@@ -7,7 +7,7 @@ from bayespend.inference.units import parameter_unit, relative_unit, shown_in
 
 @pytest.mark.parametrize("unit, reference, expected", [
     ("kg m²", "B1", "B1"), ("kg m²/s²", "B1", "B1/s²"), ("kg m²/s", "B1", "B1/s"),
-    ("N m", "B1", "B1/s²"), ("N m / rad", "B1", "B1/s² per rad"), ("kg m^2", "B1", "B1"),
+    ("N m", "B1", "B1/s²"), ("N m / rad", "B1", "B1/s² per rad"),
     # Another entry as the scale: M1 is kg m²/s², so an inertia is M1 s².
     ("kg m²", "M1", "M1 s²"), ("N m", "M1", "M1"), ("kg m²/s", "M1", "M1 s"),
     # Units that do not scale with mu stay.
@@ -32,4 +32,5 @@ def test_every_kind_of_parameter_has_its_unit():
 def test_angles_are_shown_in_degrees():
     assert shown_in("rad")[1] == "deg" and shown_in("rad/s")[1] == "deg/s"
     assert shown_in("rad")[0] == pytest.approx(57.29577951308232)
-    assert shown_in("kg m^2") == (1.0, "kg m²") and shown_in("N m") == (1.0, "N m")
+    assert shown_in("kg m²") == (1.0, "kg m²") and shown_in("N m") == (1.0, "N m")
+    assert parameter_unit("quadratic_drag[2]", scale_reference="B1") == "B1"

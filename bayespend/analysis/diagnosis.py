@@ -377,7 +377,7 @@ class Diagnosis:
         """The verdict alone: the named cause (and its rivals), or why nothing is named."""
         lines = []
         named = self.named_cause
-        percent = f"{100 * self.interval_prob:.0f} %"
+        percent = f"{100 * self.interval_prob:.3g} %"  # 99.9 %, not 100 %
         if named is not None and named["effect"] == WINDOW_STARTS:
             lines.append(f"**Named cause: the starts of the windows**: {named['formula']}.")
         elif named is not None:

@@ -156,9 +156,10 @@ def diagnose(log_posterior: LogPosterior, baseline: FitResult | None = None, *, 
         fits that finished from it and walks the same path; a store in
         memory by default.
     max_time : float, optional
-        Seconds after which no further fit is begun: the diagnosis stops
-        between two fits with :class:`DiagnosisInterrupted`.  It sets the
-        deadline of ``store``; without it, the store's own deadline holds.
+        Seconds after which no further fit is begun and the fit under way
+        stops at its next batch of simulations: the diagnosis stops with
+        :class:`DiagnosisInterrupted`.  It sets the deadline of ``store``;
+        without it, the store's own deadline holds.
 
     Returns
     -------

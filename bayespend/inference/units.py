@@ -26,7 +26,7 @@ MU_UNITS = {"B": "kg m²", "N": "kg m²", "M": "kg m²/s²", "c": "kg m²/s"}
 
 # Each unit that scales with mu, as (power of s, what follows) after kg m²:
 # N m is kg m²/s².
-_SCALED_UNITS = {"kg m²": (0, ""), "kg m^2": (0, ""), "kg m²/s": (-1, ""), "kg m²/s²": (-2, ""),
+_SCALED_UNITS = {"kg m²": (0, ""), "kg m²/s": (-1, ""), "kg m²/s²": (-2, ""),
                  "N m": (-2, ""), "N m / rad": (-2, " per rad")}
 _SECONDS = {-2: "/s²", -1: "/s", 0: "", 1: " s", 2: " s²"}
 
@@ -117,4 +117,4 @@ def shown_in(unit: str) -> tuple[float, str]:
     """
     if unit in ("rad", "rad/s"):
         return _DEG, unit.replace("rad", "deg")
-    return 1.0, unit.replace("^2", "²")
+    return 1.0, unit

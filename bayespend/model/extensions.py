@@ -268,7 +268,7 @@ register(Effect(
     settings=(FRICTION_EPS,), signature=_joint_rate_regressor))
 
 register(Effect(
-    "quadratic_drag", "link", "kg m^2", "-d_i psi_i' |psi_i'|",
+    "quadratic_drag", "link", "kg m²", "-d_i psi_i' |psi_i'|",
     prior=Uniform(0.0, 0.05), secant_step=1e-4, non_negative=True,
     kernel_term=_compiled.quadratic_drag_term,
     numpy_term=lambda t, psi, omega, coef, s, drive: -coef * omega * np.abs(omega),
