@@ -211,7 +211,7 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
                                    reaches_noise_floor=False, misfit=1.0,
                                    heldout_rms=np.array(heldout[cause.parameter]))
 
-        def _refits(self, state, remaining):
+        def _refits(self, state, remaining, min_score=0.0):
             return [], {}
 
     search = Search(None, weights=np.array([1.0, 2.0]), total=1.0, misfit=1.0, n_confirm=2,

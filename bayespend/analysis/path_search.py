@@ -119,10 +119,12 @@ class PathSearch:
                         heldout_rms=heldout_rms(model, result.values, self.heldout_fraction),
                         misfit=float(np.sqrt(np.mean((rms / floor) ** 2))), cause=cause)
 
-    def _refits(self, state, remaining):
+    def _refits(self, state, remaining, min_score=0.0):
         """Score the remaining candidates at ``state``'s optimum and refit the best.
 
         :data:`WINDOW_STARTS`, unscored, is refitted beside them while it remains.
+        A candidate whose score (the drop of the weighted sum of squares it
+        promises, about chi-squared units) is ``min_score`` or less is not refitted.
         """
         group = [window_starts_cause()] if WINDOW_STARTS in remaining else []
         remaining = [name for name in remaining if name != WINDOW_STARTS]
@@ -139,7 +141,7 @@ class PathSearch:
                          for name, effect, drop, estimate in scores), key=lambda c: -c.score)
         models = {}
         for cause in causes[:self.n_confirm] + group:
-            if cause.score <= 0:
+            if cause.score <= min_score:
                 continue
             model, result = refit_candidate(state.model, state.fit, cause, self.progress,
                                             1.0 / self.weights)
@@ -186,7 +188,12 @@ class PathSearch:
                 refits, models = first_refits
                 first_refits = None
             else:
-                refits, models = self._refits(state, remaining)
+                # At the floor, only what the score test says could be decisive:
+                # half the delta BIC a refit needs, for the linear score's error.
+                refits, models = self._refits(
+                    state, remaining,
+                    min_score=0.5 * (DECISIVE_BIC + np.log(self.lp.n_observations))
+                    if at_floor else 0.0)
             ordered = sorted(refits, key=lambda c: -c.delta_bic)
             decisive = [c for c in ordered if c.delta_bic > DECISIVE_BIC]
             if not decisive:
