@@ -324,8 +324,9 @@ def test_a_weak_effect_beside_a_strong_one_is_named_past_the_floor_estimate(
         (found if weak in chosen else missed).append((seed, truth, sorted(chosen)))
         if chosen - set(truth):
             extra.append((seed, truth, sorted(chosen)))
-    # Measured: 10 of 10 found, none with a term that was not planted; the rule
-    # that stopped at the floor estimate found 0 of 10.  Each case is decisive
+    # Measured before the score gate at the floor: 10 of 10 found, none with a
+    # term that was not planted; the rule that stopped at the floor estimate
+    # found 0 of 10.  With the gate it passes (the count is not printed).  Each case is decisive
     # with probability 0.99 or more (WEAK_CHI2), and the held-out end is a
     # second, noisier test: at 0.95 a case, 8 or more of 10 in 98.8 % of draws.
     assert len(found) >= 8, missed
