@@ -39,6 +39,8 @@ from .inference.start import StartEstimate, StartWarning, start_from_data
 from .inference.experiment import Experiment
 from .inference.likelihood import FixedOutsidePriorError, LogPosterior
 from .inference.fit import FitResult, UnfittableError, fit
+from .inference.saved_model import ModelFileError, SavedModel, load_model
+from .inference.prediction import Prediction, predict
 from .inference.start_search import StartSearch, equation_error_start, search_start
 from .sampling.sample import SampleResult, sample
 from .sampling.workflow import inference_data, sample_from_fit
@@ -66,12 +68,14 @@ __all__ = [
     "GRAVITY",
     "Identifiability",
     "LogPosterior",
+    "ModelFileError",
     "NoForcing",
     "NoiseModel",
     "PAPER_PARAMS",
     "PARAM_NAMES",
     "PeriodicDrive",
     "PosteriorSettings",
+    "Prediction",
     "Realisability",
     "Record",
     "RecordError",
@@ -79,6 +83,7 @@ __all__ = [
     "RunFolder",
     "RunFolderError",
     "SampleResult",
+    "SavedModel",
     "SimulationResult",
     "SineWave",
     "SquareWave",
@@ -101,6 +106,7 @@ __all__ = [
     "forcing_from_dict",
     "forcing_from_record",
     "inference_data",
+    "load_model",
     "lyapunov_exponent",
     "mass_matrix_definite",
     "n_links_from_params",
@@ -109,6 +115,7 @@ __all__ = [
     "params_to_dict",
     "physical_to_params",
     "poincare_section",
+    "predict",
     "posterior_from_settings",
     "read_record",
     "data_path",

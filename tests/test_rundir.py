@@ -307,8 +307,8 @@ def test_a_full_disk_while_the_posterior_is_written_keeps_the_chain_for_a_resume
     assert all(w.startswith("warning: the chain has 4 steps") for w in warned), done.stderr
     assert line.startswith("bayespend sample: error: run/posterior.nc: No space left on device; "
                            "run/chain.h5 keeps every finished step: make room"), line
-    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [MANIFEST, "chain.h5",
-                                                                     "fit.json", "run.json"]
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [
+        MANIFEST, "chain.h5", "fit.json", "model.json", "run.json"]
 
 
 def test_steps_count_the_whole_chain_so_a_resume_of_a_full_chain_runs_none(run, tmp_path):
@@ -365,8 +365,8 @@ def test_a_folder_that_is_not_a_run_is_written_into_only_with_force_and_never_ov
     done = cli("fit", "rec.csv", *DRIVE, "--out", "o", "--force", "--quiet", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "o" / "summary.json").read_text() == '{"mine":1}\n'
-    assert json.loads((tmp_path / "o" / MANIFEST).read_text()) == ["fit.json", "report.html",
-                                                                   "run.json"]
+    assert json.loads((tmp_path / "o" / MANIFEST).read_text()) == [
+        "fit.json", "model.json", "report.html", "run.json"]
 
 
 def test_a_file_bayespend_did_not_write_in_a_run_folder_is_never_replaced(run, tmp_path):

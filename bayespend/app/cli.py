@@ -36,6 +36,7 @@ from .commands import (
     cmd_fit,
     cmd_data,
     cmd_inspect,
+    cmd_predict,
     cmd_report,
     cmd_sample,
     cmd_simulate,
@@ -288,6 +289,32 @@ def _add_report_command(sub):
     p.set_defaults(run=cmd_report)
 
 
+def _add_predict_command(sub):
+    """``bayespend predict``: the model of a run folder on records it was not fitted on."""
+    p = sub.add_parser("predict", help="predict new records with the model of a run folder",
+                       description="Simulate each RECORD with the model of RUN_DIR (its "
+                                   "model.json: a fit's optimum, a sample run's posterior, a "
+                                   "diagnosis's final model) from the record's own start, and "
+                                   "write DIR/prediction.json, a figure per record and "
+                                   "DIR/report.html.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the --out folder of fit, sample or diagnose")
+    p.add_argument("records", nargs="+", metavar="RECORD.csv",
+                   help="records of the same rig, driven as their tau columns or '# forcing:' "
+                        "line say")
+    p.add_argument("--initial-state", choices=["record", "estimate"], default="record",
+                   help="record (default): read the start off the record (its omega columns "
+                        "where present, else the smoothed record); estimate: fit the start "
+                        "with every model parameter held")
+    p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the band")
+    _add_max_record_arg(p)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="the folder of the prediction: created, or an earlier prediction replaced")
+    p.add_argument("--force", action="store_true",
+                   help="write over a folder of another kind of run, or beside files "
+                        "bayespend did not write (never replaced)")
+    p.set_defaults(run=cmd_predict)
+
+
 def _add_diagnose_command(sub):
     """``bayespend diagnose``: what the model gets wrong, its cause, and the gain."""
     p = sub.add_parser("diagnose", help="what the model gets wrong, its cause, and the gain",
@@ -471,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sample_command(sub)
     _add_report_command(sub)
     _add_diagnose_command(sub)
+    _add_predict_command(sub)
     _add_demo_command(sub)
     _add_inspect_command(sub)
     _add_data_command(sub)
@@ -500,7 +528,7 @@ def _one_line_warnings():
 
 
 #: Commands that write a run folder (``--out DIR``): one process at a time.
-_FOLDER_COMMANDS = ("fit", "sample", "diagnose")
+_FOLDER_COMMANDS = ("fit", "sample", "diagnose", "predict")
 
 
 def _held_folder(args):

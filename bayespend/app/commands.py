@@ -50,7 +50,7 @@ from .posterior_settings import PosteriorSettings, posterior_from_settings
 from .rundir import RunFolder, check_output_folder, check_settings
 
 __all__ = ["cmd_simulate", "cmd_convert", "cmd_start", "cmd_fit", "cmd_sample", "cmd_diagnose",
-           "cmd_data",
+           "cmd_predict", "cmd_data",
            "cmd_demo", "cmd_report", "cmd_inspect", "cmd_sweep", "cmd_calibrate_posterior",
            "cmd_calibrate_diagnosis"]
 
@@ -262,7 +262,10 @@ def _fit_into(folder, lp, start, identity, *, settings, progress=True, timings=N
         timings["fit"] = time.perf_counter() - clock
     summary = residual_summary(lp, result)
     verdict = fit_verdict(lp, result, summary=summary)
-    folder.save_fit(result, lp, verdict=verdict)  # fit.json says what the command says of it
+    # fit.json says what the command says of it; a diagnosis's model.json is its baseline's
+    # until the diagnosis ends.
+    folder.save_fit(result, lp, verdict=verdict, source={"diagnose": "diagnose baseline"}.get(
+        identity["kind"], identity["kind"]))
     folder.write_identity(identity)
     return (result, _print_fit(lp, result, folder.fit_file, summary=summary, verdict=verdict),
             lp, identity)
@@ -461,6 +464,49 @@ def cmd_diagnose(args):
     if verdict.verdict == "failed":
         return FIT_EXIT["failed"]
     return FIT_EXIT["poor"] if diagnosis.unexplained else 0
+
+
+def cmd_predict(args):
+    """``bayespend predict``: the model of a run folder on new records; rms, band and page."""
+    from ..inference.prediction import predict, record_forcing
+    from ..inference.saved_model import load_model
+    from ..report.pages import write_prediction
+    from .identity import prediction_identity
+
+    model = load_model(args.run_dir)
+    records, names = [], []
+    for path in dict.fromkeys(str(Path(p).resolve()) for p in args.records):
+        record = read_record(path, max_bytes=max_record_bytes(args))
+        name = Path(path).stem
+        if name in names:
+            name = f"{name}_{len(names) + 1}"
+        what = Path(path).name
+        if record.n_links != model.n_links:
+            raise CLIError(f"{what} is a record of {record.n_links} links; the model of "
+                           f"{args.run_dir} is of {model.n_links}")
+        record_forcing(model, record, what=what)  # refused here, before anything is written
+        records.append(record)
+        names.append(name)
+    folder = RunFolder(args.out)
+    identity = prediction_identity(args.run_dir, records, settings={
+        "initial_state": args.initial_state, "seed": args.seed}, command=args.command_line)
+    folder.prepare(identity, force=args.force)
+    clock = time.perf_counter()
+    predictions = [predict(model, record, initial_state=args.initial_state, name=name,
+                           seed=args.seed) for record, name in zip(records, names)]
+    timings = {"predict": time.perf_counter() - clock}
+    written = write_prediction(folder.path, model, predictions, model_dir=args.run_dir,
+                               identity=identity, timings=timings)
+    folder.write_identity(identity)
+    for p in predictions:
+        coverage = p.coverage
+        band = ("" if coverage is None else
+                f"; in the {100 * p.band_level:g}% band: "
+                + ", ".join(f"{100 * c:.0f}%" for c in coverage))
+        print(f"  {p.name}: rms " + ", ".join(f"{np.rad2deg(r):.4g}" for r in p.rms)
+              + f" deg ({p.n_samples} samples){band}")
+    print(f"wrote {written['prediction']}, {written['page']} and {len(predictions)} figure(s)")
+    return 0
 
 
 def cmd_report(args):

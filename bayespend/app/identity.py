@@ -20,10 +20,10 @@ from ..inference.description import array_sha256, posterior_description
 from ..inference.likelihood import LogPosterior
 from .posterior_settings import PosteriorSettings
 
-__all__ = ["KINDS", "posterior_description", "run_identity"]
+__all__ = ["KINDS", "posterior_description", "prediction_identity", "run_identity"]
 
 #: The kinds of run a folder can hold.
-KINDS = ("fit", "sample", "diagnose", "demo")
+KINDS = ("fit", "sample", "diagnose", "demo", "predict")
 
 
 def _record_files(log_posterior):
@@ -36,6 +36,37 @@ def _record_files(log_posterior):
         elif str(Path(source).resolve()) not in (f["path"] for f in files):
             files.append({"path": str(Path(source).resolve()), "sha256": file_sha256(source)})
     return files
+
+
+def prediction_identity(model_dir, records, *, settings, command=None) -> dict:
+    """The identity of a ``predict`` run: the model's folder, the records, the settings.
+
+    Parameters
+    ----------
+    model_dir : path-like
+        The run folder whose ``model.json`` predicted.
+    records : sequence of Record
+        Read from files.
+    settings : dict
+        The command's options (``initial_state``, ``seed``).
+    command : sequence of str, optional
+
+    Returns
+    -------
+    dict
+        As :func:`run_identity`'s, ``posterior`` None (the model is ``model``:
+        its folder and the sha256 of its ``model.json``).
+    """
+    from ..inference.saved_model import MODEL_FILE
+
+    model_file = Path(model_dir).resolve() / MODEL_FILE
+    return {"kind": "predict", "command": None if command is None else list(command),
+            "bayespend_version": __version__,
+            "settings": {"model": str(model_file.parent), "model_sha256": file_sha256(model_file),
+                         **settings},
+            "records": [{"path": str(Path(r.source).resolve()), "sha256": file_sha256(r.source)}
+                        for r in records],
+            "posterior": None}
 
 
 def run_identity(kind, log_posterior: LogPosterior, *, settings=None, command=None) -> dict:

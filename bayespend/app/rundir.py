@@ -3,17 +3,25 @@
 A run folder holds one kind of run:
 
 ``fit``
-    ``run.json``, ``fit.json``.
+    ``run.json``, ``fit.json``, ``model.json``.
 ``sample``
-    ``run.json``, ``fit.json``, ``chain.h5`` (every finished step, so an
+    ``run.json``, ``fit.json``, ``model.json``, ``chain.h5`` (every finished step, so an
     interrupted run can be resumed), and once the chain is finished
     ``sample.json``, ``posterior.nc`` and ``summary.json``; ``bayespend
     report`` adds the identifiability report.
 ``diagnose``
     ``run.json``, ``diagnosis.json``, ``fit_baseline.json`` and the files of
     :func:`bayespend.report.pages.write_diagnosis`.
+
+``model.json`` is the run's model apart from its records
+(:class:`~bayespend.inference.saved_model.SavedModel`): the fit's, with a
+sample run's posterior draws once its chain is finished, a diagnosis's
+final model once it is finished (its baseline's before).
 ``demo``
     :func:`bayespend.app.demo.run_demo`'s folder.
+``predict``
+    ``run.json``, ``prediction.json``, a figure per record and ``report.html``
+    (:func:`bayespend.report.pages.write_prediction`).
 
 ``run.json`` holds the run's identity
 (:func:`bayespend.app.identity.run_identity`): the command line, the
@@ -70,6 +78,7 @@ from .._io import (
 from ..data.record import MAX_RECORD_BYTES
 from ..inference.fit import FitResult
 from ..inference.likelihood import LogPosterior
+from ..inference.saved_model import MODEL_FILE, SavedModel
 from ..inference.units import parameter_units
 from ..sampling.chain_file import read_chain, writer_lock
 from ..sampling.sample import DEFAULT_TARGET_ESS, SampleResult
@@ -84,14 +93,15 @@ __all__ = ["DiagnosisRecord", "RunFolder", "RunFolderError", "check_identity",
 #: The names each kind of run writes whatever its results (figures come on top):
 #: a file of one of these names that is not bayespend's refuses the run at once.
 OUTPUTS = {
-    "fit": ("run.json", "fit.json", "report.html"),
-    "sample": ("run.json", "fit.json", "chain.h5", "sample.json", "posterior.nc", "summary.json",
-               "report.html"),
-    "diagnose": ("run.json", "fit.json", "diagnosis.json", "fit_baseline.json",
+    "fit": ("run.json", "fit.json", "model.json", "report.html"),
+    "sample": ("run.json", "fit.json", "model.json", "chain.h5", "sample.json", "posterior.nc",
+               "summary.json", "report.html"),
+    "diagnose": ("run.json", "fit.json", "model.json", "diagnosis.json", "fit_baseline.json",
                  "fit_extended.json", "diagnosis.md", "report.html", "fits"),
-    "demo": ("run.json", "fit.json", "chain.h5", "sample.json", "posterior.nc", "summary.json",
-             "posterior", "diagnosis", "extended", "response_0.6Hz.png", "summary.md",
-             "report.html"),
+    "demo": ("run.json", "fit.json", "model.json", "chain.h5", "sample.json", "posterior.nc",
+             "summary.json", "posterior", "diagnosis", "extended", "response_0.6Hz.png",
+             "summary.md", "report.html"),
+    "predict": ("run.json", "prediction.json", "report.html"),
 }
 
 
@@ -280,6 +290,7 @@ class RunFolder:
         self.posterior_file = self.path / "posterior.nc"
         self.summary_file = self.path / "summary.json"
         self.diagnosis_file = self.path / "diagnosis.json"
+        self.model_file = self.path / MODEL_FILE
 
     def __repr__(self):
         return f"RunFolder({str(self.path)!r})"
@@ -471,16 +482,21 @@ class RunFolder:
 
     # -- fit ---------------------------------------------------------------------------
 
-    def save_fit(self, result: FitResult, log_posterior: LogPosterior, *, verdict=None):
-        """Write ``fit.json``: the fit, the ``units`` of its values (SI, radians; relative to the
-        entry of mu that fixes the scale, if one does) and, given a
-        :class:`~bayespend.inference.verdict.FitVerdict`, ``verdict`` (good, failed, poor,
-        on_bound) and ``warnings``, as the command says them."""
+    def save_fit(self, result: FitResult, log_posterior: LogPosterior, *, verdict=None,
+                 source="fit"):
+        """Write ``fit.json`` and the fit's ``model.json`` (``source`` says what made it).
+
+        ``fit.json`` holds the fit, the ``units`` of its values (SI, radians;
+        relative to the entry of mu that fixes the scale, if one does) and,
+        given a :class:`~bayespend.inference.verdict.FitVerdict`, ``verdict``
+        (good, failed, poor, on_bound) and ``warnings``, as the command says them.
+        """
         data = result.to_dict()
         data["units"] = parameter_units(log_posterior)
         if verdict is not None:
             data.update(verdict=verdict.verdict, warnings=list(verdict.lines))
         write_json(self.fit_file, data)
+        SavedModel.from_posterior(log_posterior, result, source=source).save(self.model_file)
 
     def load_fit(self) -> FitResult:
         """Read ``fit.json``."""
@@ -528,7 +544,8 @@ class RunFolder:
                                   progress=progress)
         if samples.restarts:
             # The chain started from the refit: it is the run's fit now (and a --resume's).
-            self.save_fit(FitResult.from_dict(samples.restarts[-1]["fit"]), log_posterior)
+            fit_result = FitResult.from_dict(samples.restarts[-1]["fit"])
+            self.save_fit(fit_result, log_posterior, source="sample")
         if samples.interrupted:
             return samples, None
         idata = inference_data(log_posterior, samples, attrs=attrs)
@@ -538,6 +555,8 @@ class RunFolder:
         units = parameter_units(log_posterior)
         table = {name: {**row, "unit": units[name]} for name, row in table.items()}
         write_json(self.summary_file, table)
+        SavedModel.from_posterior(log_posterior, fit_result, draws=samples.flat_samples(),
+                                  source="sample").save(self.model_file)
         # Written last: its presence marks a finished run.
         write_json(self.sample_file, {
             "names": list(samples.names), "n_steps": samples.n_steps,

@@ -5,8 +5,9 @@
 loads the run from ``DIR`` and calls it.  :func:`write_diagnosis` writes what
 ``bayespend diagnose`` shows.  Each also writes the folder's page,
 ``report.html`` (:mod:`bayespend.report.html`), as do :func:`write_fit_page`
-(``bayespend fit``), :func:`write_sample_page` (``bayespend sample``) and
-:func:`write_sweep_page` (``bayespend sweep``).  The pages are made of the
+(``bayespend fit``), :func:`write_sample_page` (``bayespend sample``),
+:func:`write_sweep_page` (``bayespend sweep``) and :func:`write_prediction`
+(``bayespend predict``).  The pages are made of the
 sections of :mod:`bayespend.report.run_sections` (:func:`fit_section`,
 :func:`posterior_sections`) and :mod:`bayespend.report.discrepancy_sections`
 (:func:`diagnosis_sections`); this module draws the figures, saves them and
@@ -27,9 +28,10 @@ from .discrepancy_sections import diagnosis_sections
 from .html import Caveat, Image, Section, Table, write_page
 from .run_sections import display_unit, fit_section, posterior_sections, scale_note, shown_value
 from .._io import atomic_write, make_folder, write_json
+from ..inference.saved_model import MODEL_FILE, SavedModel
 
-__all__ = ["write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_report",
-           "write_sample_page", "write_sweep_page"]
+__all__ = ["write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_prediction",
+           "write_report", "write_sample_page", "write_sweep_page"]
 
 #: Posterior draws simulated for the predictive bands.
 N_PREDICTIVE = 40
@@ -274,7 +276,7 @@ def write_report(out_dir, lp: LogPosterior, chain, *, burn, thin, fit_result: Fi
 
 def write_diagnosis(out_dir, lp: LogPosterior, diagnosis, *, page=True, identity=None,
                     timings=None) -> dict:
-    """Write diagnosis.json, diagnosis.md, the fits, the residual plots and report.html into ``out_dir``.
+    """Write diagnosis.json, diagnosis.md, the fits, the final model, the residual plots and report.html into ``out_dir``.
 
     Parameters
     ----------
@@ -315,6 +317,9 @@ def write_diagnosis(out_dir, lp: LogPosterior, diagnosis, *, page=True, identity
     if path and all(isinstance(s, dict) and "misfit" in s for s in path):
         figures["path"] = plot_path(path, noise_floor=diagnosis.noise_floor)
     models = [("baseline", lp, diagnosis.baseline.theta, diagnosis.analyses)]
+    final = ((diagnosis.extended, diagnosis.extended_fit) if diagnosis.extended_fit is not None
+             else (lp, diagnosis.baseline))
+    written["model"] = SavedModel.from_posterior(*final, source="diagnose").save(out / MODEL_FILE)
     if diagnosis.extended_fit is not None:
         # The final model of the path (every kept term), or the best single refit.
         written["fit_extended"] = out / "fit_extended.json"
@@ -389,4 +394,65 @@ def write_partial_diagnosis(out_dir, lp: LogPosterior, partial, *, identity=None
                                        title="Does the baseline fit match the data?"))
     written["page"] = write_page(out, sections, identity=identity,
                                  timings=timings if timings is not None else partial.timings)
+    return written
+
+
+def write_prediction(out_dir, model, predictions, *, model_dir, identity=None,
+                     timings=None) -> dict:
+    """Write prediction.json, a figure per record and report.html: what ``bayespend predict`` shows.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        The folder; it must exist.
+    model : SavedModel
+    predictions : sequence of Prediction
+        One per record (:func:`bayespend.predict`).
+    model_dir : path-like
+        The run folder the model came from (its provenance).
+    identity, timings : dict, optional
+        Of the run, for the page.
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    from .record_plots import plot_prediction
+
+    out = Path(out_dir)
+    names = [f"prediction_{p.name}" for p in predictions]
+    written = _save_figures(out, {name: plot_prediction(p) for name, p in zip(names, predictions)})
+    records = [{**p.to_dict(), "fitted_on": model.was_fitted_on(p.path)} for p in predictions]
+    written["prediction"] = out / "prediction.json"
+    write_json(written["prediction"], {
+        "model": {"run_folder": str(Path(model_dir).resolve()), "source": model.source,
+                  "n_links": model.n_links, "names": list(model.names),
+                  "free_extensions": list(model.free_extensions),
+                  "fitted_on": [r.get("path") for r in model.fitted_on]},
+        "records": records})
+    n = model.n_links
+    channels = [f"psi{i + 1}" for i in range(n)]
+    rows = [[p.name + (" (fitted on)" if r["fitted_on"] else ""), p.n_samples, p.initial_state,
+             *r["rms_deg"], *([100 * c for c in r["coverage"]] if r["coverage"] else [None] * n)]
+            for p, r in zip(predictions, records)]
+    caveats = [Caveat(f"{p.name} is a record the model was fitted on: its rms is no prediction.")
+               for p, r in zip(predictions, records) if r["fitted_on"]]
+    band = (f"the share of the samples inside the {100 * predictions[0].band_level:g} % band of "
+            "a new measurement (posterior draws simulated, plus their noise)"
+            if model.draws is not None else "no band: the model holds no posterior draws")
+    section = Section("Does the model predict the records?", anchor="prediction", blocks=[
+        f"The model of `{Path(model_dir).resolve()}` ({model.source}; free extensions: "
+        + (", ".join(f"`{name}`" for name in model.free_extensions) or "none")
+        + ") simulated from each record's start, which is read off the record or estimated "
+          "with every model parameter held.",
+        *caveats,
+        Table(["record", "samples", "start", *[f"rms {c} (deg)" for c in channels],
+               *[f"in band {c} (%)" for c in channels]], rows,
+              caption=f"Residual rms per channel of the model at its optimum; {band}."),
+        *[Image(png, f"Record {p.name}: the measurement (grey) with the model's prediction "
+                     "(black) and the residual beside it; the band, where there is one, shaded.")
+          for p, png in zip(predictions, _png_bytes(written, names).values())]])
+    written["page"] = write_page(out, [section], identity=identity, timings=timings,
+                                 title="bayespend predict")
     return written

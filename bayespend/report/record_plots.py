@@ -27,6 +27,7 @@ from .residual_plots import draw_residual_series
 
 __all__ = [
     "plot_fit",
+    "plot_prediction",
     "plot_predictive",
     "plot_record",
 ]
@@ -229,3 +230,45 @@ def plot_fit(record, fitted, residuals, *, noise_sd=None, title=None, fig=None):
         fig.legend(handles + more[1:], labels + more_labels[1:], loc="outside upper center",
                    frameon=False, ncols=4)
     return fig
+
+
+def plot_prediction(prediction, *, fig=None):
+    """Does the model predict a record it was not fitted on?  The record, the prediction, its band.
+
+    Parameters
+    ----------
+    prediction : Prediction
+        Of :func:`bayespend.predict`: ``times`` shape (n_samples,),
+        ``measured`` and ``predicted`` shape (n_samples, n_links), rad; its
+        ``band`` (shape (2, n_samples, n_links)) shaded where there is one.
+    fig : matplotlib.figure.Figure, optional
+        Empty, or holding the 2 n_links axes of an earlier call.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        As :func:`plot_fit`'s, the prediction labelled ``"fit"`` there; the
+        band, ``"94% band"``, under the record on the left and about zero on
+        the right (the band less the prediction).
+    """
+    from matplotlib.colors import to_rgba
+
+    from ..data.record import Record
+
+    record = Record(prediction.times, prediction.measured)
+    n = record.n_links
+    if fig is None:
+        fig = new_figure((10.0, 0.9 + 1.9 * n))
+    if prediction.band is not None and not fig.axes:
+        # Drawn first, under the record, and so first in plot_fit's legend.
+        axes = fig.subplots(n, 2, sharex=True, squeeze=False, width_ratios=(3, 2))
+        label = f"{100 * prediction.band_level:g}% band"
+        for i, (left, right) in enumerate(axes):
+            low, high = np.rad2deg(prediction.band[:, :, i])
+            left.fill_between(prediction.times, low, high, color=to_rgba(BAND_COLOR, 0.45),
+                              lw=0, label=label, zorder=0)
+            centre = np.rad2deg(prediction.predicted[:, i])
+            right.fill_between(prediction.times, low - centre, high - centre,
+                               color=to_rgba(BAND_COLOR, 0.45), lw=0, zorder=0)
+    return plot_fit(record, prediction.predicted, prediction.residuals, title=prediction.name,
+                    fig=fig)

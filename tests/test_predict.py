@@ -1,0 +1,122 @@
+"""``bayespend predict``: a run's model on records it was not fitted on.
+
+A fit of one synthetic record of the rig predicts fresh records of it
+(another noise seed, another drive frequency) down to their noise; a
+sampled run's band holds about as much of them as it says; bad input is
+refused in one line before anything is written.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import bayespend as bp
+from bayespend.inference.prediction import predict
+from bayespend.inference.saved_model import load_model
+from cli_runner import run_bayespend as cli
+from reference import reference_drive
+
+NOISE_DEG = 0.2
+TIMES = np.arange(401) * 0.01
+
+
+def rig_record(path, freq, seed, *, forcing=None, mu=bp.PAPER_PARAMS):
+    """4 s at 100 Hz of the rig, its forcing line written (as synthetic_record writes it)."""
+    forcing = reference_drive(freq) if forcing is None else forcing
+    record = bp.synthetic_record(mu, forcing, TIMES, noise_sd=np.deg2rad(NOISE_DEG), seed=seed)
+    bp.write_record(path, record)
+    return path
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """A fit run on one record at 0.6 Hz, and a sample run (short chain) of the same record."""
+    folder = tmp_path_factory.mktemp("predict")
+    rig_record(folder / "train.csv", 0.6, seed=0)
+    done = cli("fit", "train.csv", "--out", "fit", "--quiet", cwd=folder)
+    assert done.returncode == 0, done.stderr
+    done = cli("sample", "train.csv", "--out", "sample", "--walkers", "28", "--steps", "300",
+               "--seed", "1", "--quiet", cwd=folder)
+    assert done.returncode in (0, 6), done.stderr  # 6: short of its ESS target, a band all the same
+    return folder
+
+
+def test_a_fit_predicts_fresh_records_of_the_rig_down_to_their_noise(fitted):
+    # Another seed, and another drive frequency: what the model must carry over is mu.
+    for k, freq in enumerate((0.6, 0.8, 0.45)):
+        rig_record(fitted / f"new{k}.csv", freq, seed=10 + k)
+    done = cli("predict", "fit", "new0.csv", "new1.csv", "new2.csv", "--out", "pred",
+               "--initial-state", "estimate", cwd=fitted)
+    assert done.returncode == 0, done.stderr
+    out = json.loads((fitted / "pred" / "prediction.json").read_text())
+    assert [r["name"] for r in out["records"]] == ["new0", "new1", "new2"]
+    for r in out["records"]:
+        # The fit's error on 4 s adds to the noise; 1.5x the noise sd would be a model
+        # that does not carry over (a wrong mu of the same F on the training record).
+        assert all(0.8 * NOISE_DEG < x < 1.5 * NOISE_DEG for x in r["rms_deg"]), r
+        assert r["fitted_on"] is False and r["coverage"] is None  # a fit: no posterior band
+    assert out["model"]["source"] == "fit"
+    names = {p.name for p in (fitted / "pred").iterdir()}
+    assert {"prediction.json", "report.html", "run.json", "prediction_new1.png"} <= names
+
+
+def test_the_run_a_model_came_from_is_told_from_a_wrong_model_by_prediction(fitted):
+    # A rig of another mu (c1 doubled, B2 up 20 %) is predicted worse than the noise:
+    # prediction tells models apart, it does not always pass.
+    other = np.array(bp.PAPER_PARAMS, dtype=float)
+    other[1] *= 1.2
+    other[9] *= 2.0
+    path = rig_record(fitted / "other_rig.csv", 0.6, seed=20, mu=other)
+    p = predict(load_model(fitted / "fit"), bp.read_record(path), initial_state="estimate")
+    assert np.rad2deg(p.rms).max() > 3 * NOISE_DEG
+
+
+def test_a_sampled_runs_band_holds_new_measurements_as_it_says(fitted):
+    path = rig_record(fitted / "fresh.csv", 0.8, seed=30)
+    p = predict(load_model(fitted / "sample"), bp.read_record(path), initial_state="estimate",
+                seed=0)
+    assert p.n_draws >= 300 and p.band.shape == (2, TIMES.size, 3)
+    # 94 % nominal, from 300+ draws of a short chain: a band without the noise would
+    # hold well under half, one of a wrong model near none.
+    assert np.all((p.coverage > 0.85) & (p.coverage <= 1.0)), p.coverage
+    assert np.allclose(np.rad2deg(p.rms), NOISE_DEG, rtol=0.5)
+
+
+def test_the_record_a_model_was_fitted_on_is_marked(fitted):
+    done = cli("predict", "fit", "train.csv", "--out", "again", cwd=fitted)
+    assert done.returncode == 0, done.stderr
+    out = json.loads((fitted / "again" / "prediction.json").read_text())
+    assert out["records"][0]["fitted_on"] is True
+    assert "fitted on" in (fitted / "again" / "report.html").read_text()
+
+
+@pytest.mark.parametrize("case, words", [
+    ("not_a_run", "holds no model"),
+    ("two_links", "a record of 2 links; the model"),
+    ("sine", "driven by a sine on joint 1; the model was fitted on square on joint 1"),
+    ("silent", "says no forcing"),
+])
+def test_bad_input_is_refused_in_one_line_and_nothing_is_written(fitted, case, words):
+    run, record = "fit", "rec.csv"
+    if case == "not_a_run":
+        (fitted / "empty").mkdir(exist_ok=True)
+        run = "empty"
+        rig_record(fitted / record, 0.6, seed=40)
+    elif case == "two_links":
+        # B1 B2 N12 M1 M2 c1 c2 of a double pendulum
+        two = bp.synthetic_record([0.5, 0.3, 0.2, 10.0, 5.0, 0.1, 0.01],
+                                  bp.SquareWave(0.5, 0.6, 0.0), TIMES, seed=1)
+        bp.write_record(fitted / record, two)
+    elif case == "sine":
+        rig_record(fitted / record, 0.6, seed=41, forcing=bp.SineWave(2.0, 0.6, 0.163))
+    else:
+        rig_record(fitted / record, 0.6, seed=42)
+        text = (fitted / record).read_text().splitlines()
+        (fitted / record).write_text("\n".join(l for l in text if "forcing" not in l) + "\n")
+    done = cli("predict", run, record, "--out", f"refused_{case}", cwd=fitted)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert words in lines[0], lines[0]
+    assert not (fitted / f"refused_{case}").exists()
