@@ -120,3 +120,36 @@ def test_bad_input_is_refused_in_one_line_and_nothing_is_written(fitted, case, w
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert words in lines[0], lines[0]
     assert not (fitted / f"refused_{case}").exists()
+
+
+def test_compare_ranks_the_rigs_own_model_above_a_wrong_one_and_says_why(fitted):
+    # The wrong model: the same record fitted with c1 held at twice the rig's value.
+    wrong_c1 = 2 * bp.PAPER_PARAMS[9]
+    done = cli("fit", "train.csv", "--out", "wrong", "--fix", f"c1={wrong_c1}", "--quiet",
+               cwd=fitted)
+    assert done.returncode == 4, done.stderr  # a poor fit (and bounds), as it should be
+    for k, freq in enumerate((0.5, 0.7)):
+        rig_record(fitted / f"cmp{k}.csv", freq, seed=50 + k)
+    done = cli("compare", "wrong", "fit", "sample", "--records", "cmp0.csv", "cmp1.csv",
+               "train.csv", "--out", "cmp", cwd=fitted)
+    assert done.returncode == 0, done.stderr
+    out = json.loads((fitted / "cmp" / "comparison.json").read_text())
+    by_label = {m["label"]: m for m in out["models"]}
+    # Not every model has draws: ranked by held-out rms (the records none was fitted on).
+    assert out["ranking"][-1] == "wrong"
+    assert by_label["wrong"]["heldout_rms_deg"] > 2 * by_label["fit"]["heldout_rms_deg"]
+    assert by_label["wrong"]["bic"] > by_label["fit"]["bic"]
+    assert by_label["sample"]["loo"]["elpd_loo"] is not None and by_label["fit"]["loo"] is None
+    assert [r["fitted_on"] for r in by_label["fit"]["records"]] == [False, False, True]
+    assert "c1" not in out["shared"] and "B1" in out["shared"]  # c1 is held in one model
+    assert (fitted / "cmp" / "comparison.png").is_file()
+
+
+def test_compare_refuses_one_folder_and_a_folder_without_a_model(fitted):
+    for args, words in ((["fit"], "at least two run folders"),
+                        (["fit", "empty_run"], "holds no model")):
+        (fitted / "empty_run").mkdir(exist_ok=True)
+        done = cli("compare", *args, "--out", "cmp_refused", cwd=fitted)
+        assert done.returncode == 2 and words in done.stderr, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1
+        assert not (fitted / "cmp_refused").exists()

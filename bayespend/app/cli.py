@@ -30,6 +30,7 @@ from .cli_flags import DRIVE_DEFAULTS, positive_float, positive_int, seed_value
 from .commands import (
     cmd_calibrate_diagnosis,
     cmd_calibrate_posterior,
+    cmd_compare,
     cmd_convert,
     cmd_demo,
     cmd_diagnose,
@@ -315,6 +316,31 @@ def _add_predict_command(sub):
     p.set_defaults(run=cmd_predict)
 
 
+def _add_compare_command(sub):
+    """``bayespend compare``: the models of several run folders side by side."""
+    p = sub.add_parser("compare", help="compare the models of run folders on the same records",
+                       description="Predict the same records with the model of each RUN_DIR and "
+                                   "write, side by side, the held-out rms per record and "
+                                   "channel, the BIC, PSIS-LOO (models with posterior draws) "
+                                   "and the shared parameters: DIR/comparison.json, "
+                                   "DIR/comparison.png, DIR/report.html.")
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                   help="two or more --out folders of fit, sample or diagnose")
+    p.add_argument("--records", nargs="+", metavar="RECORD.csv",
+                   help="the records (default: those the models were fitted on)")
+    p.add_argument("--initial-state", choices=["record", "estimate"], default="estimate",
+                   help="each record's start: estimate (default: fitted with the model held, "
+                        "so that the models are compared on their dynamics) or record")
+    p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the bands")
+    _add_max_record_arg(p)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="the folder of the comparison: created, or an earlier one replaced")
+    p.add_argument("--force", action="store_true",
+                   help="write over a folder of another kind of run, or beside files "
+                        "bayespend did not write (never replaced)")
+    p.set_defaults(run=cmd_compare)
+
+
 def _add_diagnose_command(sub):
     """``bayespend diagnose``: what the model gets wrong, its cause, and the gain."""
     p = sub.add_parser("diagnose", help="what the model gets wrong, its cause, and the gain",
@@ -499,6 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_report_command(sub)
     _add_diagnose_command(sub)
     _add_predict_command(sub)
+    _add_compare_command(sub)
     _add_demo_command(sub)
     _add_inspect_command(sub)
     _add_data_command(sub)
@@ -528,7 +555,7 @@ def _one_line_warnings():
 
 
 #: Commands that write a run folder (``--out DIR``): one process at a time.
-_FOLDER_COMMANDS = ("fit", "sample", "diagnose", "predict")
+_FOLDER_COMMANDS = ("fit", "sample", "diagnose", "predict", "compare")
 
 
 def _held_folder(args):

@@ -23,7 +23,7 @@ from .posterior_settings import PosteriorSettings
 __all__ = ["KINDS", "posterior_description", "prediction_identity", "run_identity"]
 
 #: The kinds of run a folder can hold.
-KINDS = ("fit", "sample", "diagnose", "demo", "predict")
+KINDS = ("fit", "sample", "diagnose", "demo", "predict", "compare")
 
 
 def _record_files(log_posterior):
@@ -38,32 +38,36 @@ def _record_files(log_posterior):
     return files
 
 
-def prediction_identity(model_dir, records, *, settings, command=None) -> dict:
-    """The identity of a ``predict`` run: the model's folder, the records, the settings.
+def prediction_identity(model_dirs, records, *, settings, command=None,
+                        kind="predict") -> dict:
+    """The identity of a ``predict`` or ``compare`` run: the models' folders, the records, the settings.
 
     Parameters
     ----------
-    model_dir : path-like
-        The run folder whose ``model.json`` predicted.
+    model_dirs : path-like or sequence of path-like
+        The run folder(s) whose ``model.json`` predicted.
     records : sequence of Record
         Read from files.
     settings : dict
         The command's options (``initial_state``, ``seed``).
     command : sequence of str, optional
+    kind : {"predict", "compare"}
 
     Returns
     -------
     dict
-        As :func:`run_identity`'s, ``posterior`` None (the model is ``model``:
-        its folder and the sha256 of its ``model.json``).
+        As :func:`run_identity`'s, ``posterior`` None (the models are
+        ``models`` in the settings: each folder and the sha256 of its ``model.json``).
     """
     from ..inference.saved_model import MODEL_FILE
 
-    model_file = Path(model_dir).resolve() / MODEL_FILE
-    return {"kind": "predict", "command": None if command is None else list(command),
+    if isinstance(model_dirs, (str, Path)):
+        model_dirs = [model_dirs]
+    files = [Path(folder).resolve() / MODEL_FILE for folder in model_dirs]
+    return {"kind": kind, "command": None if command is None else list(command),
             "bayespend_version": __version__,
-            "settings": {"model": str(model_file.parent), "model_sha256": file_sha256(model_file),
-                         **settings},
+            "settings": {"models": [{"folder": str(f.parent), "sha256": file_sha256(f)}
+                                    for f in files], **settings},
             "records": [{"path": str(Path(r.source).resolve()), "sha256": file_sha256(r.source)}
                         for r in records],
             "posterior": None}

@@ -22,6 +22,9 @@ final model once it is finished (its baseline's before).
 ``predict``
     ``run.json``, ``prediction.json``, a figure per record and ``report.html``
     (:func:`bayespend.report.pages.write_prediction`).
+``compare``
+    ``run.json``, ``comparison.json``, ``comparison.png`` and ``report.html``
+    (:func:`bayespend.report.pages.write_comparison`).
 
 ``run.json`` holds the run's identity
 (:func:`bayespend.app.identity.run_identity`): the command line, the
@@ -102,6 +105,7 @@ OUTPUTS = {
              "summary.json", "posterior", "diagnosis", "extended", "response_0.6Hz.png",
              "summary.md", "report.html"),
     "predict": ("run.json", "prediction.json", "report.html"),
+    "compare": ("run.json", "comparison.json", "comparison.png", "report.html"),
 }
 
 

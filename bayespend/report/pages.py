@@ -6,8 +6,8 @@ loads the run from ``DIR`` and calls it.  :func:`write_diagnosis` writes what
 ``bayespend diagnose`` shows.  Each also writes the folder's page,
 ``report.html`` (:mod:`bayespend.report.html`), as do :func:`write_fit_page`
 (``bayespend fit``), :func:`write_sample_page` (``bayespend sample``),
-:func:`write_sweep_page` (``bayespend sweep``) and :func:`write_prediction`
-(``bayespend predict``).  The pages are made of the
+:func:`write_sweep_page` (``bayespend sweep``), :func:`write_prediction`
+(``bayespend predict``) and :func:`write_comparison` (``bayespend compare``).  The pages are made of the
 sections of :mod:`bayespend.report.run_sections` (:func:`fit_section`,
 :func:`posterior_sections`) and :mod:`bayespend.report.discrepancy_sections`
 (:func:`diagnosis_sections`); this module draws the figures, saves them and
@@ -30,7 +30,7 @@ from .run_sections import display_unit, fit_section, posterior_sections, scale_n
 from .._io import atomic_write, make_folder, write_json
 from ..inference.saved_model import MODEL_FILE, SavedModel
 
-__all__ = ["write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_prediction",
+__all__ = ["write_comparison", "write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_prediction",
            "write_report", "write_sample_page", "write_sweep_page"]
 
 #: Posterior draws simulated for the predictive bands.
@@ -455,4 +455,83 @@ def write_prediction(out_dir, model, predictions, *, model_dir, identity=None,
           for p, png in zip(predictions, _png_bytes(written, names).values())]])
     written["page"] = write_page(out, [section], identity=identity, timings=timings,
                                  title="bayespend predict")
+    return written
+
+
+def write_comparison(out_dir, comparison, *, run_dirs, identity=None, timings=None) -> dict:
+    """Write comparison.json, comparison.png and report.html: what ``bayespend compare`` shows.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        The folder; it must exist.
+    comparison : Comparison
+        Of :func:`bayespend.analysis.model_comparison.compare_models`.
+    run_dirs : sequence of path-like
+        The run folder of each model, in ``comparison.labels`` order.
+    identity, timings : dict, optional
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    from .comparison_plots import plot_comparison
+
+    out = Path(out_dir)
+    figure = _png_bytes(_save_figures(out, {"comparison": plot_comparison(comparison)}),
+                        ["comparison"])["comparison"]
+    written = {"figure": out / "comparison.png"}
+    data = comparison.to_dict()
+    for model, folder in zip(data["models"], run_dirs):
+        model["run_folder"] = str(Path(folder).resolve())
+    written["comparison"] = out / "comparison.json"
+    write_json(written["comparison"], data)
+    order = comparison.ranking()
+    held = comparison.heldout_rms
+
+    def elpd(m):
+        loo = comparison.loo[m]
+        return (None, None) if loo is None else (loo["elpd_loo"], loo["se"])
+
+    def pareto(m):
+        loo = comparison.loo[m]
+        return None if loo is None else f"{loo['n_high_pareto_k']} of {loo['n_data_points']}"
+
+    rows = [[rank + 1, comparison.labels[m], int(comparison.n_parameters[m]),
+             None if not np.isfinite(held[m]) else float(np.rad2deg(held[m])),
+             float(comparison.bic[m]), *elpd(m), pareto(m)] for rank, m in enumerate(order)]
+    blocks = [
+        "Each model predicts each record from the record's own start; the BIC is of the "
+        "model at its optimum on all the records; the ELPD is PSIS-LOO over the time samples "
+        "(ArviZ), for models with posterior draws. The time samples of one trajectory are not "
+        "exchangeable: the ELPD ranks how well a model explains the samples, the held-out rms "
+        "how well it predicts records it was not fitted on.",
+        Table(["rank", "model", "parameters", "held-out rms (deg)", "BIC", "ELPD (LOO)",
+               "ELPD se", "Pareto k > 0.7"], rows,
+              caption="Best first: by ELPD where every model has one, else by held-out rms, "
+                      "else by BIC. Held-out rms: over the records a model was not fitted on. "
+                      "Samples with a Pareto k above 0.7 make that model's ELPD unreliable."),
+    ]
+    record_rows = [[comparison.labels[m], name + (" (fitted on)" if fitted else ""),
+                    *np.rad2deg(rms).tolist()]
+                   for m in order for name, fitted, rms in zip(
+                       comparison.records, comparison.fitted_on[m], comparison.rms[m])]
+    n = comparison.rms.shape[-1]
+    blocks.append(Table(["model", "record", *[f"rms psi{i + 1} (deg)" for i in range(n)]],
+                        record_rows, caption="Residual rms per record and channel."))
+    blocks.append(Image(figure, "Residual rms of each model on each record; hatched bars are records "
+                        "the model was fitted on."))
+    if comparison.shared:
+        shared_rows = [[f"`{name}`", comparison.labels[m], *values]
+                       for name, per_model in comparison.shared.items()
+                       for m, values in enumerate(per_model)]
+        blocks.append(Table(["parameter", "model", "optimum", "3 %", "97 %"], shared_rows,
+                            caption="The parameters every model shares: optimum and 94 % "
+                                    "interval (posterior draws, else the Laplace "
+                                    "approximation). Free swings' mu are relative to their "
+                                    "scale entry."))
+    section = Section("Which model is best on these records?", anchor="comparison", blocks=blocks)
+    written["page"] = write_page(out, [section], identity=identity, timings=timings,
+                                 title="bayespend compare")
     return written
