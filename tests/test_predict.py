@@ -153,3 +153,39 @@ def test_compare_refuses_one_folder_and_a_folder_without_a_model(fitted):
         assert done.returncode == 2 and words in done.stderr, done.stderr
         assert len(done.stderr.strip().splitlines()) == 1
         assert not (fitted / "cmp_refused").exists()
+
+
+def test_free_takes_the_named_terms_of_a_diagnosis_folder(fitted, tmp_path):
+    from bayespend.app.cli_flags import parse_free
+    from bayespend.app.exit_codes import CLIError
+    from bayespend.inference.saved_model import SavedModel
+
+    record = bp.read_record(fitted / "train.csv")
+    lp = bp.LogPosterior([bp.Experiment(record, bp.forcing_from_record(record), name="r")],
+                         free_extensions=["coulomb_friction[2]", "forcing_lag"])
+    theta = lp.to_theta()
+    result = bp.FitResult(mu=lp.mu(theta), values=lp.to_natural(theta), theta=theta, F=1.0,
+                          sigma=np.ones(3), covariance=np.eye(lp.n_dim), names=list(lp.names),
+                          log_scale=lp.log_scale, n_evaluations=1, converged=True, message="")
+    SavedModel.from_posterior(lp, result, source="diagnose").save(tmp_path)
+    assert parse_free(str(tmp_path)) == ("coulomb_friction[2]", "forcing_lag")
+    assert parse_free("coulomb_friction[2],forcing_lag") == ("coulomb_friction[2]", "forcing_lag")
+    with pytest.raises(CLIError, match="frees no extension"):
+        parse_free(str(fitted / "fit"))
+
+
+def test_sample_model_samples_a_saved_model_on_new_records_from_its_optimum(fitted):
+    rig_record(fitted / "later.csv", 0.8, seed=60)
+    done = cli("sample", "later.csv", "--model", "fit", "--walkers", "28", "--steps", "20",
+               "--seed", "2", "--quiet", "--out", "resampled", cwd=fitted)
+    assert done.returncode in (0, 6), done.stderr
+    settings = json.loads((fitted / "resampled" / "run.json").read_text())["settings"]
+    model = load_model(fitted / "fit")
+    assert settings["start"] == {n: model.values[n] for n in bp.param_names(3)}
+    assert settings["noise"] == model.noise and settings["free"] == []
+    again = load_model(fitted / "resampled")
+    assert again.source == "sample" and again.names == model.names
+    done = cli("sample", "later.csv", "--model", "fit", "--free", "forcing_lag", "--out", "no",
+               cwd=fitted)
+    assert done.returncode == 2 and "gives the model: drop --free" in done.stderr, done.stderr
+    assert not (fitted / "no").exists()

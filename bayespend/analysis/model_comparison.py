@@ -120,7 +120,8 @@ def _interval(model, name):
     return float(value), float(value - z * sd), float(value + z * sd)
 
 
-def compare_models(models, records, *, labels=None, initial_state="estimate", seed=0) -> Comparison:
+def compare_models(models, records, *, labels=None, initial_state="estimate", window=None,
+                   seed=0) -> Comparison:
     """Compare ``models`` on ``records``.
 
     Parameters
@@ -133,6 +134,10 @@ def compare_models(models, records, *, labels=None, initial_state="estimate", se
         Names of the models; ``model 1``, ... by default.
     initial_state : {"record", "estimate"}
         Of each record's start, as :func:`bayespend.predict` takes it.
+    window : float, optional
+        Predict stretches of this many seconds, each from its own start
+        (:func:`bayespend.predict`'s ``window``); the BIC and ELPD are of
+        the same stretches.
     seed : int
 
     Returns
@@ -161,14 +166,16 @@ def compare_models(models, records, *, labels=None, initial_state="estimate", se
     for m, model in enumerate(models):
         states, experiments = {}, []
         for k, (name, record) in enumerate(zip(names, records)):
-            p = predict(model, record, initial_state=initial_state, name=name, seed=seed)
+            p = predict(model, record, initial_state=initial_state, window=window, name=name,
+                        seed=seed)
             rms[m, k] = p.rms
             fitted_on[m, k] = model.was_fitted_on(record.source)
             experiments.append(Experiment(record, record_forcing(model, record, what=name),
                                           initial_state="rest", name=f"r{k}"))
             states[k] = p.start_state
         # The records again, each from the start its prediction used, in one posterior.
-        experiments = [Experiment(e.record, e.forcing, initial_state=states[k], name=e.name)
+        experiments = [Experiment(e.record, e.forcing, initial_state=states[k], name=e.name,
+                                  window=window, smoothed=e.smoothed)
                        for k, e in enumerate(experiments)]
         lp = model.log_posterior(experiments)
         theta = model.theta(lp)

@@ -121,9 +121,10 @@ def _add_forcing_args(parser, *, records=False):
 def _add_extension_args(p, *, confirm=False):
     """``--free`` and ``--extensions``; with ``confirm``, as a report checks them."""
     check = " (checked against the run's: a report never changes the model)" if confirm else ""
-    p.add_argument("--free", metavar="NAME,...",
+    p.add_argument("--free", metavar="NAME,...|DIR",
                    help="model extensions to estimate, e.g. coulomb_friction[2],forcing_lag "
-                        "(an effect without brackets: every joint, link or channel)" + check)
+                        "(an effect without brackets: every joint, link or channel), or the "
+                        "folder of a run whose model.json names them (a diagnosis's)" + check)
     p.add_argument("--extensions", metavar="NAME=VALUE,...",
                    help="model extensions held at given values, e.g. coulomb_friction[2]=0.01"
                         + check)
@@ -276,6 +277,11 @@ def _add_sample_command(sub):
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="map the walkers over this Dask scheduler's cluster (long records, "
                         "where one evaluation is expensive)")
+    p.add_argument("--model", metavar="RUN_DIR",
+                   help="sample the model of this run folder (its model.json: extensions held "
+                        "and free, noise model, fixed values; started at its optimum) on "
+                        "DATA.csv; not with --free, --extensions, --fix, --start, --noise-deg "
+                        "or --ar1")
     p.set_defaults(run=cmd_sample)
 
 
@@ -288,6 +294,14 @@ def _add_report_command(sub):
     _add_max_record_arg(p)
     _add_extension_args(p, confirm=True)
     p.set_defaults(run=cmd_report)
+
+
+def _add_prediction_window_arg(p):
+    """``--window``, of ``predict`` and ``compare``."""
+    _number_option(p, "--window", type=positive_float, metavar="SECONDS",
+                   help="predict stretches of SECONDS, each from the state read off the record "
+                        "at its start, as the fit's windows are (a chaotic record); default: one "
+                        "trajectory")
 
 
 def _add_predict_command(sub):
@@ -307,6 +321,7 @@ def _add_predict_command(sub):
                         "where present, else the smoothed record); estimate: fit the start "
                         "with every model parameter held")
     p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the band")
+    _add_prediction_window_arg(p)
     _add_max_record_arg(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="the folder of the prediction: created, or an earlier prediction replaced")
@@ -332,6 +347,7 @@ def _add_compare_command(sub):
                    help="each record's start: estimate (default: fitted with the model held, "
                         "so that the models are compared on their dynamics) or record")
     p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the bands")
+    _add_prediction_window_arg(p)
     _add_max_record_arg(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="the folder of the comparison: created, or an earlier one replaced")

@@ -167,7 +167,19 @@ def parse_fix(text):
 
 
 def parse_free(text):
-    """``--free NAME,...`` as a tuple of names."""
+    """``--free NAME,...`` as a tuple of names; ``--free DIR``: the free extensions of DIR's model.
+
+    ``DIR`` is a run folder with a ``model.json`` (a diagnosis's: its named
+    terms, those outside the library registered as its file describes them).
+    """
+    from ..inference.saved_model import MODEL_FILE, load_model
+
+    if text and (Path(text) / MODEL_FILE).is_file():
+        names = load_model(text).free_extensions
+        if not names:
+            raise CLIError(f"--free {text}: its model frees no extension (the diagnosis named "
+                           "nothing): nothing to free")
+        return tuple(names)
     return tuple(item.strip() for item in (text or "").split(",") if item.strip())
 
 
@@ -248,8 +260,38 @@ def check_fix_realisable(fix):
         raise CLIError(f"--fix {exc}") from None
 
 
+def _model_options(folder, args) -> dict:
+    """The settings ``--model RUN_DIR`` gives: the saved model's, as the flags would give them."""
+    from ..inference.saved_model import load_model
+    from ..model.parameters import param_names
+
+    given = [flag for flag, value in (("--free", args.free), ("--extensions", args.extensions),
+                                      ("--fix", args.fix), ("--start", args.start),
+                                      ("--noise-deg", args.noise_deg), ("--ar1", args.ar1))
+             if value]
+    if given or args.noise != "shared":
+        raise CLIError(f"--model {folder} gives the model: drop {', '.join(given) or '--noise'}")
+    model = load_model(folder)
+    held = {}
+    for effect, value in model.extensions.items():
+        if np.ndim(value):
+            held.update({f"{effect}[{i + 1}]": float(v) for i, v in enumerate(value) if v != 0})
+        else:
+            held[effect] = float(value)
+    return dict(free=tuple(model.free_extensions), extensions=held, fix=dict(model.fixed),
+                start={name: model.values[name] for name in param_names(model.n_links)},
+                noise=model.noise, ar1=model.ar1,
+                noise_deg=None if model.noise_sd is None else float(np.rad2deg(
+                    np.mean(model.noise_sd))))
+
+
 def settings_from_args(args) -> PosteriorSettings:
     """The flags that define the posterior, checked; the records are not read yet."""
+    if getattr(args, "model", None):
+        options = _model_options(args.model, args)
+        return PosteriorSettings(data=args.data, **drive_options(args),
+                                 initial_state=args.initial_state, window=args.window,
+                                 priors=parse_priors(getattr(args, "prior", None)), **options)
     check_fix_realisable(parse_fix(args.fix))
     return PosteriorSettings(
         data=args.data, **drive_options(args),

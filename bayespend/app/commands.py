@@ -477,11 +477,12 @@ def cmd_predict(args):
     records, names = _read_checked_records(args.records, [(args.run_dir, model)], args)
     folder = RunFolder(args.out)
     identity = prediction_identity(args.run_dir, records, settings={
-        "initial_state": args.initial_state, "seed": args.seed}, command=args.command_line)
+        "initial_state": args.initial_state, "window": args.window, "seed": args.seed},
+        command=args.command_line)
     folder.prepare(identity, force=args.force)
     clock = time.perf_counter()
-    predictions = [predict(model, record, initial_state=args.initial_state, name=name,
-                           seed=args.seed) for record, name in zip(records, names)]
+    predictions = [predict(model, record, initial_state=args.initial_state, window=args.window,
+                           name=name, seed=args.seed) for record, name in zip(records, names)]
     timings = {"predict": time.perf_counter() - clock}
     written = write_prediction(folder.path, model, predictions, model_dir=args.run_dir,
                                identity=identity, timings=timings)
@@ -538,14 +539,16 @@ def cmd_compare(args):
     records, _ = _read_checked_records(paths, models, args)
     folder = RunFolder(args.out)
     identity = prediction_identity([f for f, _ in models], records, kind="compare", settings={
-        "initial_state": args.initial_state, "seed": args.seed}, command=args.command_line)
+        "initial_state": args.initial_state, "window": args.window, "seed": args.seed},
+        command=args.command_line)
     folder.prepare(identity, force=args.force)
     clock = time.perf_counter()
     labels = [Path(f).name for f, _ in models]
     labels = [label if labels.count(label) == 1 else f"{label} ({k + 1})"
               for k, label in enumerate(labels)]
     comparison = compare_models([m for _, m in models], records, labels=labels,
-                                initial_state=args.initial_state, seed=args.seed)
+                                initial_state=args.initial_state, window=args.window,
+                                seed=args.seed)
     timings = {"compare": time.perf_counter() - clock}
     written = write_comparison(folder.path, comparison, run_dirs=[f for f, _ in models],
                                identity=identity, timings=timings)

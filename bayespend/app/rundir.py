@@ -81,7 +81,7 @@ from .._io import (
 from ..data.record import MAX_RECORD_BYTES
 from ..inference.fit import FitResult
 from ..inference.likelihood import LogPosterior
-from ..inference.saved_model import MODEL_FILE, SavedModel
+from ..inference.saved_model import MODEL_FILE, SavedModel, load_model
 from ..inference.units import parameter_units
 from ..sampling.chain_file import read_chain, writer_lock
 from ..sampling.sample import DEFAULT_TARGET_ESS, SampleResult
@@ -634,6 +634,10 @@ class RunFolder:
             if file_sha256(path) != record["sha256"]:
                 raise RunFolderError(f"{context}: the record {Path(path).name} has changed since "
                                      "the run (sha256 differs)")
+        if self.model_file.is_file():
+            # Registers the terms outside the library the run used (load_model does), so that
+            # a report in a new process rebuilds a posterior that frees one.
+            load_model(self.path)
         settings = PosteriorSettings.from_dict(stored["settings"])
         lp = posterior_from_settings(settings, max_record_bytes=max_record_bytes)
         current = run_identity("sample", lp, settings=settings)

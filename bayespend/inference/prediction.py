@@ -51,6 +51,8 @@ class Prediction:
     initial_state : {"record", "estimate"}
     start_state : ndarray, shape (2 n_links,)
         The state the simulation started from (angles then rates).
+    window : float or None
+        Length of the stretches predicted each from its own start (s); None: one trajectory.
     mean : ndarray, shape (n_samples, n_links), or None
         Posterior predictive mean (a sampled model only).
     band : ndarray, shape (2, n_samples, n_links), or None
@@ -74,6 +76,7 @@ class Prediction:
     band: np.ndarray | None = None
     n_draws: int = 0
     source: str = "fit"
+    window: float | None = None
 
     @property
     def band_level(self) -> float:
@@ -104,6 +107,7 @@ class Prediction:
                 "t_start": float(self.times[0]), "t_end": float(self.times[-1]),
                 "rms": self.rms.tolist(), "rms_deg": np.rad2deg(self.rms).tolist(),
                 "initial_state": self.initial_state, "start_state": self.start_state.tolist(),
+                "window": self.window,
                 "band": BAND if self.band is not None else None, "n_draws": self.n_draws,
                 "coverage": None if coverage is None else coverage.tolist(),
                 "source": self.source}
@@ -127,8 +131,8 @@ def record_forcing(model: SavedModel, record, *, what="the record"):
     return forcing
 
 
-def predict(model: SavedModel, record, *, initial_state="record", forcing=None, name=None,
-            seed=0, max_evaluations=2000) -> Prediction:
+def predict(model: SavedModel, record, *, initial_state="record", window=None, forcing=None,
+            name=None, seed=0, max_evaluations=2000) -> Prediction:
     """Predict ``record`` with ``model``, from the record's own start.
 
     Parameters
@@ -142,6 +146,11 @@ def predict(model: SavedModel, record, *, initial_state="record", forcing=None, 
     initial_state : {"record", "estimate"}
         Read the start off the record, or fit it (every model parameter held
         at the optimum) to the record, at most ``max_evaluations`` simulations.
+    window : float, optional
+        Predict stretches of ``window`` seconds, each from the state read
+        off the record at its start (the first as ``initial_state`` says):
+        for a chaotic record, whose one trajectory no model follows for
+        long.  One trajectory by default.
     forcing : Forcing, optional
         Instead of the record's own.
     name : str, optional
@@ -170,7 +179,8 @@ def predict(model: SavedModel, record, *, initial_state="record", forcing=None, 
         forcing = record_forcing(model, record, what=label)
     else:
         model.check_forcing(forcing, label)
-    experiment = Experiment(record, forcing, initial_state=initial_state, name="record")
+    experiment = Experiment(record, forcing, initial_state=initial_state, name="record",
+                            window=window)
     lp = model.log_posterior([experiment])
     states = {}
     if initial_state == "estimate":
@@ -199,7 +209,7 @@ def predict(model: SavedModel, record, *, initial_state="record", forcing=None, 
     return Prediction(name=label, path=record.source, times=record.times, measured=record.angles,
                       predicted=predicted, residuals=record.angles - predicted,
                       initial_state=initial_state, start_state=start_state, mean=mean,
-                      band=band, n_draws=n_draws, source=model.source)
+                      band=band, n_draws=n_draws, source=model.source, window=window)
 
 
 def _simulated_start(lp, theta):

@@ -150,7 +150,7 @@ class SavedModel:
 
     @classmethod
     def from_posterior(cls, log_posterior: LogPosterior, fit_result, *, draws=None,
-                       source="fit", seed=0) -> "SavedModel":
+                       source="fit") -> "SavedModel":
         """The model of ``log_posterior`` at the optimum ``fit_result``.
 
         Parameters
@@ -162,8 +162,6 @@ class SavedModel:
             Posterior draws in the sampling space; at most :data:`MAX_DRAWS`
             of them are kept, evenly spread.
         source : str
-        seed : int
-            Unused unless thinning: kept for a reproducible choice of draws.
 
         Returns
         -------
