@@ -214,6 +214,9 @@ def test_a_decisive_step_that_predicts_the_held_out_end_worse_is_not_kept():
         def _refits(self, state, remaining, min_score=0.0):
             return [], {}
 
+        def widened(self, step):  # no fit to widen the bounds of
+            return step
+
     search = Search(None, weights=np.array([1.0, 2.0]), total=1.0, misfit=1.0, n_confirm=2,
                     heldout_fraction=0.25, max_terms=3, progress=False)
     before = SimpleNamespace(model=SimpleNamespace(extension_names=[]), chosen=[], step=0,

@@ -440,3 +440,22 @@ def test_window_starts_read_off_a_noisy_record_are_named_as_the_cause():
     with pytest.raises(ValueError, match="cannot be a candidate here"):
         diagnosis_candidates(LogPosterior(Experiment(record, None, initial_state=y0)),
                              WINDOW_STARTS)
+
+
+def test_a_named_term_whose_fit_ends_on_a_default_bound_is_refitted_with_the_bound_widened(tmp_path):
+    # A Coulomb friction of 0.015 N m in joint 3 (10 s at 0.6 Hz, 0.1 deg noise) makes the
+    # start from the data put c2 at 1.2e-4, 20 times below the rig's 0.0025: the default prior
+    # [1.2e-5, 1.2e-3] excludes it.  The model with the friction named then held c2 on the upper
+    # bound, 1.07 noise floors and "unexplained", and reached for a term outside the library.
+    record = bp.synthetic_record(bp.PAPER_PARAMS, bp.SquareWave(2.0, 0.6, 0.163),
+                                 np.arange(1001) * 0.01, noise_sd=np.deg2rad(0.1), seed=0,
+                                 extensions={"coulomb_friction": [0.0, 0.0, 0.015]})
+    bp.write_record(tmp_path / "rec.csv", record)
+    done = run_bayespend("diagnose", "rec.csv", "--out", "diag", "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr  # explained
+    model = bp.load_model(tmp_path / "diag")
+    assert model.free_extensions == ("coulomb_friction[3]",)
+    low, high = model.priors["c2"].bounds()
+    assert low < bp.PAPER_PARAMS[10] < high
+    np.testing.assert_allclose(model.values["c2"], bp.PAPER_PARAMS[10], rtol=0.2)
+    np.testing.assert_allclose(model.values["coulomb_friction[3]"], 0.015, rtol=0.05)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..model.extensions import parse_extension_parameter, placement
 from ..inference.fit_store import stored_fit
+from ..inference.prior_bounds import widen_default_bounds
 from .candidates import WINDOW_STARTS, in_model, score_test, values_for, with_window_starts
 from .diagnosis import Cause, PathStep, window_starts_cause
 from .refit import (
@@ -219,13 +220,36 @@ class PathSearch:
             if step is None:
                 self.stopped = "noise floor" if at_floor else "held-out worse"
                 break
-            state = step
+            state = self.widened(step)
             path.append(state)
             value = ("" if state.parameter == WINDOW_STARTS
                      else f" = {state.fit.values[state.parameter]:.4g}")
             say(self.progress, f"forward step {state.step}: {state.parameter}{value}, delta BIC "
                                f"{state.delta_bic:.1f}, misfit {state.misfit:.3g} x floor")
         return state
+
+    def widened(self, step):
+        """``step``, refitted where its fit ended on a default bound of mu, that bound widened.
+
+        The default priors reach a factor of 10 about the start, and a start
+        made from records with an effect the model lacks can be far off:
+        a Coulomb friction of 0.015 N m in joint 3 made the start's c2 20
+        times too small, and the model with the friction named held c2 on
+        the upper bound, 1.07 noise floors, "unexplained".  Priors the
+        diagnosed posterior was given (the user's, the baseline's widened)
+        are kept (:func:`bayespend.inference.prior_bounds.widen_default_bounds`).
+        """
+        widening = widen_default_bounds(step.model, step.fit,
+                                        kept=set(self.lp.options["priors"] or {}))
+        if not widening.widened:
+            return step
+        for line in widening.lines():
+            say(self.progress, f"  {line}")
+        if step.cause is not None:
+            step.cause.refit = widening.result
+        analyses, _ = analyse_records(widening.log_posterior, widening.result.theta)
+        return self.state(widening.log_posterior, widening.result, step.chosen, analyses,
+                          step=step.step, cause=step.cause, delta_bic=step.delta_bic)
 
     def predicts_better(self, step, before) -> bool:
         """Whether ``step`` predicts the held-out end of the records better than ``before``.

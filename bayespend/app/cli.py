@@ -296,12 +296,23 @@ def _add_report_command(sub):
     p.set_defaults(run=cmd_report)
 
 
-def _add_prediction_window_arg(p):
-    """``--window``, of ``predict`` and ``compare``."""
+def _add_prediction_args(p, *, initial_state, what):
+    """The flags ``predict`` and ``compare`` share: each record's start, the band, the folder."""
+    p.add_argument("--initial-state", choices=["record", "estimate"], default=initial_state,
+                   help=f"each record's start (default: {initial_state}): record, read off the "
+                        "record (its omega columns where present, else the smoothed record); "
+                        "estimate, fitted with every model parameter held")
     _number_option(p, "--window", type=positive_float, metavar="SECONDS",
                    help="predict stretches of SECONDS, each from the state read off the record "
                         "at its start, as the fit's windows are (a chaotic record); default: one "
                         "trajectory")
+    p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the band")
+    _add_max_record_arg(p)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help=f"the folder of the {what}: created, or an earlier one replaced")
+    p.add_argument("--force", action="store_true",
+                   help="write over a folder of another kind of run, or beside files "
+                        "bayespend did not write (never replaced)")
 
 
 def _add_predict_command(sub):
@@ -316,18 +327,7 @@ def _add_predict_command(sub):
     p.add_argument("records", nargs="+", metavar="RECORD.csv",
                    help="records of the same rig, driven as their tau columns or '# forcing:' "
                         "line say")
-    p.add_argument("--initial-state", choices=["record", "estimate"], default="record",
-                   help="record (default): read the start off the record (its omega columns "
-                        "where present, else the smoothed record); estimate: fit the start "
-                        "with every model parameter held")
-    p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the band")
-    _add_prediction_window_arg(p)
-    _add_max_record_arg(p)
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="the folder of the prediction: created, or an earlier prediction replaced")
-    p.add_argument("--force", action="store_true",
-                   help="write over a folder of another kind of run, or beside files "
-                        "bayespend did not write (never replaced)")
+    _add_prediction_args(p, initial_state="record", what="prediction")
     p.set_defaults(run=cmd_predict)
 
 
@@ -343,17 +343,7 @@ def _add_compare_command(sub):
                    help="two or more --out folders of fit, sample or diagnose")
     p.add_argument("--records", nargs="+", metavar="RECORD.csv",
                    help="the records (default: those the models were fitted on)")
-    p.add_argument("--initial-state", choices=["record", "estimate"], default="estimate",
-                   help="each record's start: estimate (default: fitted with the model held, "
-                        "so that the models are compared on their dynamics) or record")
-    p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the bands")
-    _add_prediction_window_arg(p)
-    _add_max_record_arg(p)
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="the folder of the comparison: created, or an earlier one replaced")
-    p.add_argument("--force", action="store_true",
-                   help="write over a folder of another kind of run, or beside files "
-                        "bayespend did not write (never replaced)")
+    _add_prediction_args(p, initial_state="estimate", what="comparison")
     p.set_defaults(run=cmd_compare)
 
 
