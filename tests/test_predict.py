@@ -189,3 +189,16 @@ def test_sample_model_samples_a_saved_model_on_new_records_from_its_optimum(fitt
                cwd=fitted)
     assert done.returncode == 2 and "gives the model: drop --free" in done.stderr, done.stderr
     assert not (fitted / "no").exists()
+
+
+def test_the_prediction_and_comparison_pages_are_readable_and_self_contained(fitted):
+    from test_report_page import assert_readable, assert_self_contained, parse_page
+
+    rig_record(fitted / "page.csv", 0.7, seed=70)
+    for argv in (["predict", "sample", "page.csv", "--out", "page_pred"],
+                 ["compare", "fit", "sample", "--out", "page_cmp"]):  # the fitted-on records
+        done = cli(*argv, cwd=fitted)
+        assert done.returncode == 0, done.stderr
+        page = parse_page(fitted / argv[argv.index("--out") + 1] / "report.html")
+        assert_readable(page)
+        assert_self_contained(page)

@@ -451,7 +451,9 @@ def write_prediction(out_dir, model, predictions, *, model_dir, identity=None,
                *[f"in band {c} (%)" for c in channels]], rows,
               caption=f"Residual rms per channel of the model at its optimum; {band}."),
         *[Image(png, f"Record {p.name}: the measurement (grey) with the model's prediction "
-                     "(black) and the residual beside it; the band, where there is one, shaded.")
+                     "(black) and the residual beside it; the band, where there is one, shaded. "
+                     "Look for: a residual inside the noise, without a pattern in time; the "
+                     "record inside the band.")
           for p, png in zip(predictions, _png_bytes(written, names).values())]])
     written["page"] = write_page(out, [section], identity=identity, timings=timings,
                                  title="bayespend predict")
@@ -521,7 +523,8 @@ def write_comparison(out_dir, comparison, *, run_dirs, identity=None, timings=No
     blocks.append(Table(["model", "record", *[f"rms psi{i + 1} (deg)" for i in range(n)]],
                         record_rows, caption="Residual rms per record and channel."))
     blocks.append(Image(figure, "Residual rms of each model on each record; hatched bars are records "
-                        "the model was fitted on."))
+                        "the model was fitted on. Look for: the model whose plain bars are "
+                        "lowest, near the noise."))
     if comparison.shared:
         shared_rows = [[f"`{name}`", comparison.labels[m], *values]
                        for name, per_model in comparison.shared.items()
