@@ -48,7 +48,7 @@ def prediction_rms(lp, result, record, t_from):
     """rms (deg) per channel of 1-s predictions of ``record`` after ``t_from`` s; the stretches."""
     model = bp.SavedModel.from_posterior(lp, result)
     held_out = record.select(start=t_from)
-    prediction = bp.predict(model, held_out, window=STRETCH)
+    prediction = bp.predict(model, held_out, window=STRETCH, initial_state="record")
     n_stretches = int(np.ceil((held_out.duration - 1e-9) / STRETCH))
     return np.rad2deg(prediction.rms), n_stretches
 

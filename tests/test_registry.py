@@ -225,3 +225,26 @@ def test_periodic_drives_share_a_public_base():
     with pytest.raises(ValueError, match="act on a periodic drive"):
         bp.simulate(bp.PAPER_PARAMS, Chirp(1.0, 0.3, 0.9, 10.0), [0.0, 0.1],
                     extensions={"forcing_lag": 0.01})
+
+
+def test_the_plain_model_follows_every_change_of_the_registry():
+    # The plain model is cached per registry.  Keyed by the ids of the effects, it was
+    # handed out stale once a new effect took the id of one unregistered before (in
+    # tests/test_saved_model.py's sequence; ids are reused only when the memory is, so
+    # this loop does not force it): it lacked the new effect's name.  The key is now the
+    # registry's count of changes; this holds the contract, whatever the key.
+    from bayespend.model.extensions import Extensions, is_registered, unregister
+    from bayespend.model.torque_terms import BasisFactor, register_torque_term
+
+    def register_check_unregister(harmonic):
+        # The effect is freed on return, so the next one may take its id.
+        name = register_torque_term(BasisFactor("cos", 3, 1, harmonic)).name
+        try:
+            assert name in Extensions.from_dict(None, 3).coefficients
+        finally:
+            unregister(name)
+        assert name not in Extensions.from_dict(None, 3).coefficients
+        assert not is_registered(name)
+
+    for harmonic in range(2, 42):
+        register_check_unregister(harmonic)

@@ -117,6 +117,34 @@ def test_every_basis_function_outside_the_library_round_trips_into_a_new_registr
             unregister(effect.name)
 
 
+def test_a_users_registered_forcing_round_trips_and_predicts_a_record_it_drives(tmp_path):
+    from bayespend.inference.prediction import predict
+
+    before = dict(FORCING_TYPES)
+    try:
+        class Ramp(bp.PeriodicDrive):
+            type_name = "test_saved_ramp"
+
+            def _drive(self, t, phase_shift):
+                return self.q * ((self.freq * t + self.phase + phase_shift) % 1.0 - 0.5)
+
+        drive = Ramp(2.0, 0.6, 0.1)
+        rec = bp.synthetic_record(bp.PAPER_PARAMS, drive, TIMES, noise_sd=np.deg2rad(0.2), seed=3)
+        lp = bp.LogPosterior([bp.Experiment(rec, drive, name="r")])
+        model, again, _ = round_trip(lp, tmp_path)
+        assert model.fitted_on[0]["forcing"] == drive.to_dict()
+        assert_same_posterior(lp, again)
+        # The model refuses a square drive of its rig and predicts the ramp at the noise
+        # (0.2 deg; the start estimated: read off the smoothed record's edge it is 0.5 deg off).
+        with pytest.raises(ValueError, match="fitted on test_saved_ramp on joint 1"):
+            predict(model, rec, forcing=forcing_of("square"))
+        shown = predict(model, rec, forcing=drive, initial_state="estimate")
+        assert np.all(np.rad2deg(shown.rms) < 0.25), np.rad2deg(shown.rms)
+    finally:
+        FORCING_TYPES.clear()
+        FORCING_TYPES.update(before)
+
+
 def test_a_free_swing_keeps_its_scale_convention(tmp_path):
     free = bp.synthetic_record(bp.PAPER_PARAMS, None, np.arange(601) * 0.01,
                                y0=[0.3, -0.2, 0.1, 0, 0, 0],

@@ -296,12 +296,13 @@ def _add_report_command(sub):
     p.set_defaults(run=cmd_report)
 
 
-def _add_prediction_args(p, *, initial_state, what):
+def _add_prediction_args(p, *, what):
     """The flags ``predict`` and ``compare`` share: each record's start, the band, the folder."""
-    p.add_argument("--initial-state", choices=["record", "estimate"], default=initial_state,
-                   help=f"each record's start (default: {initial_state}): record, read off the "
-                        "record (its omega columns where present, else the smoothed record); "
-                        "estimate, fitted with every model parameter held")
+    p.add_argument("--initial-state", choices=["estimate", "record"], default="estimate",
+                   help="each record's start: estimate (default), fitted "
+                        "with every model parameter held; record, read off the record (its "
+                        "omega columns where present, else the smoothed record: its error at "
+                        "the record's edge stays in one trajectory)")
     _number_option(p, "--window", type=positive_float, metavar="SECONDS",
                    help="predict stretches of SECONDS, each from the state read off the record "
                         "at its start, as the fit's windows are (a chaotic record); default: one "
@@ -327,7 +328,7 @@ def _add_predict_command(sub):
     p.add_argument("records", nargs="+", metavar="RECORD.csv",
                    help="records of the same rig, driven as their tau columns or '# forcing:' "
                         "line say")
-    _add_prediction_args(p, initial_state="record", what="prediction")
+    _add_prediction_args(p, what="prediction")
     p.set_defaults(run=cmd_predict)
 
 
@@ -343,7 +344,7 @@ def _add_compare_command(sub):
                    help="two or more --out folders of fit, sample or diagnose")
     p.add_argument("--records", nargs="+", metavar="RECORD.csv",
                    help="the records (default: those the models were fitted on)")
-    _add_prediction_args(p, initial_state="estimate", what="comparison")
+    _add_prediction_args(p, what="comparison")
     p.set_defaults(run=cmd_compare)
 
 

@@ -21,14 +21,14 @@ from .experiment import Experiment
 from .fit import fit
 from .saved_model import SavedModel
 
-__all__ = ["BAND", "INITIAL_STATES", "Prediction", "predict"]
+__all__ = ["BAND", "INITIAL_STATES", "Prediction", "predict", "record_forcing"]
 
 #: Central probability of the predictive band (ArviZ's default interval).
 BAND = 0.94
-#: How the start state of a predicted record is known: read off the record
-#: (its ``omega`` columns where present, the smoothed record otherwise), or
-#: estimated by a fit of the start alone with every model parameter held.
-INITIAL_STATES = ("record", "estimate")
+#: How the start state of a predicted record is known: estimated by a fit of
+#: the start alone with every model parameter held, or read off the record
+#: (its ``omega`` columns where present, the smoothed record otherwise).
+INITIAL_STATES = ("estimate", "record")
 
 
 @dataclass
@@ -131,7 +131,7 @@ def record_forcing(model: SavedModel, record, *, what="the record"):
     return forcing
 
 
-def predict(model: SavedModel, record, *, initial_state="record", window=None, forcing=None,
+def predict(model: SavedModel, record, *, initial_state="estimate", window=None, forcing=None,
             name=None, seed=0, max_evaluations=2000) -> Prediction:
     """Predict ``record`` with ``model``, from the record's own start.
 
@@ -143,9 +143,13 @@ def predict(model: SavedModel, record, *, initial_state="record", window=None, f
         Of a chain of ``model.n_links`` links, driven as its ``tau`` columns
         or ``# forcing:`` line say (checked against the model:
         :meth:`SavedModel.check_forcing`).
-    initial_state : {"record", "estimate"}
-        Read the start off the record, or fit it (every model parameter held
-        at the optimum) to the record, at most ``max_evaluations`` simulations.
+    initial_state : {"estimate", "record"}
+        Fit the start (every model parameter held at the optimum) to the
+        record, at most ``max_evaluations`` simulations (the default); or
+        read it off the record.  Read off, it carries the smoothing's error
+        at the record's edge, which one trajectory keeps: a plain model of
+        the 0.8 Hz stand-in cut at 100 s predicted 1.0-1.6 deg rms from the
+        start read off, 0.11-0.19 deg from the start estimated.
     window : float, optional
         Predict stretches of ``window`` seconds, each from the state read
         off the record at its start (the first as ``initial_state`` says):

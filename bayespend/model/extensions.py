@@ -176,6 +176,8 @@ class Effect:
 _REGISTRY: dict[str, Effect] = {}
 #: The start effects of the registry (:func:`_start_effects`), emptied by every registration.
 _START_CACHE: dict = {}
+#: Counts the changes of the registry: the key of what is built under one registry.
+_REGISTRY_CHANGES = [0]
 
 
 def register(effect: Effect) -> Effect:
@@ -188,6 +190,7 @@ def register(effect: Effect) -> Effect:
         raise ValueError(f"extension names are identifiers, got {effect.name!r}")
     _REGISTRY[effect.name] = effect
     _START_CACHE.clear()
+    _REGISTRY_CHANGES[0] += 1
     return effect
 
 
@@ -196,6 +199,7 @@ def unregister(name: str) -> None:
     get_effect(name)
     del _REGISTRY[name]
     _START_CACHE.clear()
+    _REGISTRY_CHANGES[0] += 1
 
 
 def get_effect(name: str) -> Effect:
@@ -346,14 +350,17 @@ register(Effect(
 # -- coefficients of one simulation -------------------------------------------------------------
 
 #: The plain model's Extensions per chain length, for the registry they were
-#: built under (the ids of its effects): most simulations have no extension,
-#: and building the record costs half of a short simulation's overhead.
+#: built under (its count of changes: the ids of its effects were the key
+#: once, and an effect unregistered and another registered can share an id,
+#: which gave a plain model without the new effect's name): most simulations
+#: have no extension, and building the record costs half of a short
+#: simulation's overhead.
 _PLAIN = {}
 
 
 def _plain_model(n_links):
     """All coefficients zero, shared: its arrays are read-only."""
-    key = (int(n_links), tuple(map(id, _REGISTRY.values())))
+    key = (int(n_links), _REGISTRY_CHANGES[0])
     plain = _PLAIN.get(key)
     if plain is None:
         plain = Extensions.build({}, n_links)
