@@ -96,6 +96,7 @@ def check_stops(case, uninterrupted, tmp_path, stops):
     lp, baseline = case
     whole, whole_store = uninterrupted
     expected = _path(whole)
+    models_so_far = 0
     for k in stops:
         folder = tmp_path / f"stop{k}"
         stopping = StopAt(folder, k, interrupt=k % 2 == 0)
@@ -108,11 +109,22 @@ def check_stops(case, uninterrupted, tmp_path, stops):
         assert [s.parameter for s in partial.path] == [s.parameter for s in
                                                        whole.path[:len(partial.path)]]
         assert json.loads(json.dumps(partial.to_dict()))["partial"] is True
+        if len(partial.path) > 1:  # the model so far, to predict with
+            from bayespend.report.pages import write_partial_diagnosis
+
+            (tmp_path / f"page{k}").mkdir()
+            write_partial_diagnosis(tmp_path / f"page{k}", lp, partial)
+            model = bp.load_model(tmp_path / f"page{k}")
+            assert model.source == "diagnose (stopped)"
+            assert model.free_extensions == tuple(partial.path[-1].model.extension_names)
+            models_so_far += 1
         resumed_store = FitStore(folder)  # a new process: the fits are read from the folder
         resumed = diagnose(lp, baseline, candidates=CANDIDATES, seed=0, store=resumed_store)
         assert _path(resumed) == expected, k
         assert resumed_store.hits == k - 1 and resumed_store.made == whole_store.made - (k - 1)
         assert resumed.named_causes == whole.named_causes and resumed.gain == whole.gain
+    # The last stop (in the gain) comes after the path's first step.
+    assert models_so_far >= 1
 
 
 def _fast_stops(n_fits):

@@ -16,7 +16,8 @@ A run folder holds one kind of run:
 ``model.json`` is the run's model apart from its records
 (:class:`~bayespend.inference.saved_model.SavedModel`): the fit's, with a
 sample run's posterior draws once its chain is finished, a diagnosis's
-final model once it is finished (its baseline's before).
+final model once it is finished (its baseline's before, and the model of
+its last finished step when it stops early).
 ``demo``
     :func:`bayespend.app.demo.run_demo`'s folder.
 ``predict``

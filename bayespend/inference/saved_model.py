@@ -124,7 +124,8 @@ class SavedModel:
         Posterior draws of ``names``, natural values, from a sampled run.
     source : str
         What made it: ``"fit"``, ``"sample"``, ``"diagnose"`` (the final
-        model of a diagnosis) or ``"diagnose baseline"``.
+        model of a diagnosis), ``"diagnose (stopped)"`` (the last finished
+        step of a diagnosis stopped before its end) or ``"diagnose baseline"``.
     """
 
     n_links: int

@@ -350,7 +350,7 @@ def write_diagnosis(out_dir, lp: LogPosterior, diagnosis, *, page=True, identity
 
 def write_partial_diagnosis(out_dir, lp: LogPosterior, partial, *, identity=None,
                             timings=None) -> dict:
-    """Write diagnosis.json (``"partial": true``), diagnosis.md and report.html of a stopped diagnosis.
+    """Write diagnosis.json (``"partial": true``), diagnosis.md, report.html and the model so far of a stopped diagnosis.
 
     Parameters
     ----------
@@ -369,6 +369,12 @@ def write_partial_diagnosis(out_dir, lp: LogPosterior, partial, *, identity=None
     out = Path(out_dir)
     written = {"diagnosis": out / "diagnosis.json", "summary": out / "diagnosis.md"}
     write_json(written["diagnosis"], partial.to_dict())
+    if len(partial.path) > 1:
+        # The model of the last finished step, to predict with: the baseline's otherwise
+        # (written with the baseline fit).  Its source says it is not a finished diagnosis.
+        last = partial.path[-1]
+        written["model"] = SavedModel.from_posterior(
+            last.model, last.fit, source="diagnose (stopped)").save(out / MODEL_FILE)
     lines = partial.summary_lines()
     _write_text(written["summary"], "\n".join(lines) + "\n")
     blocks = [Caveat(f"the diagnosis stopped before its end ({partial.reason}), in the stage: "
