@@ -72,7 +72,8 @@ def test_the_diagnosed_model_predicts_fresh_records_better_and_compare_ranks_it_
     named = f"coulomb_friction[{joint}]"
     assert named in model.free_extensions, model.free_extensions
     chain = ["--walkers", "32", "--steps", "300", "--seed", "1"]
-    run(tmp_path, "sample", train, "--out", "plain", *chain, codes=(0, 4, 6))
+    # The plain model may be poor (4) or hold a damping on a bound to mimic the friction (5).
+    run(tmp_path, "sample", train, "--out", "plain", *chain, codes=(0, 4, 5, 6))
     run(tmp_path, "sample", train, "--out", "ext", "--free", "diag", *chain, codes=(0, 6))
     ext_run = json.loads((tmp_path / "ext" / "run.json").read_text())
     assert ext_run["settings"]["free"] == list(model.free_extensions)
