@@ -151,32 +151,31 @@ def compare_models(models, records, *, labels=None, initial_state="estimate", wi
     names = [Path(r.source).stem if r.source else f"record {k + 1}" for k, r in enumerate(records)]
     names = [n if names.count(n) == 1 else f"{n}_{k + 1}" for k, n in enumerate(names)]
     n_links = models[0].n_links
-    for label, model in zip(labels, models):
+    forcings = {}  # (model, record) -> the record's forcing, checked against the model once
+    for m, (label, model) in enumerate(zip(labels, models)):
         if model.n_links != n_links:
             raise ValueError(f"{label} is a model of {model.n_links} links, {labels[0]} of {n_links}")
         for name, record in zip(names, records):
             if record.n_links != n_links:
                 raise ValueError(f"{name} is a record of {record.n_links} links; the models are "
                                  f"of {n_links}")
-            record_forcing(model, record, what=name)
+            forcings[m, name] = record_forcing(model, record, what=name)
     rms = np.empty((len(models), len(records), n_links))
     fitted_on = np.zeros((len(models), len(records)), dtype=bool)
     bic = np.empty(len(models))
     loo = []
     for m, model in enumerate(models):
-        states, experiments = {}, []
+        starts = []
         for k, (name, record) in enumerate(zip(names, records)):
-            p = predict(model, record, initial_state=initial_state, window=window, name=name,
-                        seed=seed)
+            p = predict(model, record, initial_state=initial_state, window=window,
+                        forcing=forcings[m, name], name=name, seed=seed)
             rms[m, k] = p.rms
             fitted_on[m, k] = model.was_fitted_on(record.source)
-            experiments.append(Experiment(record, record_forcing(model, record, what=name),
-                                          initial_state="rest", name=f"r{k}"))
-            states[k] = p.start_state
+            starts.append(p.start_state)
         # The records again, each from the start its prediction used, in one posterior.
-        experiments = [Experiment(e.record, e.forcing, initial_state=states[k], name=e.name,
-                                  window=window, smoothed=e.smoothed)
-                       for k, e in enumerate(experiments)]
+        experiments = [Experiment(record, forcings[m, name], initial_state=start, name=f"r{k}",
+                                  window=window)
+                       for k, (name, record, start) in enumerate(zip(names, records, starts))]
         lp = model.log_posterior(experiments)
         theta = model.theta(lp)
         pointwise = lp.log_likelihood_pointwise(theta[None, :])
