@@ -311,6 +311,12 @@ class SavedModel:
         return any(r.get("sha256") == digest for r in self.fitted_on)
 
     @property
+    def structural_names(self) -> tuple:
+        """:attr:`names` that change the simulation: mu and free extension coefficients, not noise."""
+        mu = set(param_names(self.n_links))
+        return tuple(n for n in self.names if n in mu or n in self.free_extensions)
+
+    @property
     def drive_types(self) -> set:
         """The forcing types of the records it was fitted on, e.g. ``{"square"}``."""
         return {r["forcing"].get("type") for r in self.fitted_on}
@@ -338,13 +344,16 @@ class SavedModel:
             raise ValueError(f"{what} has no periodic drive, but the model's "
                              f"{', '.join(dict.fromkeys(needs_drive))} act(s) on one")
 
-    def log_posterior(self, experiments) -> LogPosterior:
+    def log_posterior(self, experiments, *, noise_sd=None) -> LogPosterior:
         """The run's posterior on ``experiments``: the run's options, priors and fixed values.
 
         Parameters
         ----------
         experiments : Experiment or sequence of Experiment
             Of a chain of :attr:`n_links` links.
+        noise_sd : array_like, shape (n_links,), optional
+            Known white noise of this sd per channel (rad) in place of the
+            run's noise model: a planned experiment's (:mod:`bayespend.analysis.design`).
 
         Returns
         -------
@@ -359,12 +368,19 @@ class SavedModel:
         start = np.array([self.values[name] for name in param_names(self.n_links)], dtype=float)
         extensions = Extensions.from_dict(self.extensions, self.n_links,
                                           settings=self.extension_settings or None)
-        lp = LogPosterior(experiments, noise=self.noise, ar1=self.ar1, start=start,
-                          noise_sd=None if self.noise_sd is None else np.array(self.noise_sd),
-                          priors=dict(self.priors), fixed=dict(self.fixed),
+        noise = dict(noise=self.noise, ar1=self.ar1,
+                     noise_sd=None if self.noise_sd is None else np.array(self.noise_sd))
+        priors = dict(self.priors)
+        if noise_sd is not None:
+            noise = dict(noise="known", ar1=False, noise_sd=np.broadcast_to(
+                np.asarray(noise_sd, dtype=float), (self.n_links,)).copy())
+            priors = {k: v for k, v in priors.items() if k in self.structural_names}
+        lp = LogPosterior(experiments, start=start, **noise,
+                          priors=priors, fixed=dict(self.fixed),
                           max_step=self.max_step, extensions=extensions,
                           free_extensions=list(self.free_extensions))
-        missing = [name for name in self.names if name not in lp.names]
+        missing = [name for name in self.names if name not in lp.names
+                   and (noise_sd is None or name in priors)]
         if missing:
             raise ValueError(f"the model's {', '.join(missing)} are not parameters of its "
                              "posterior on these records")
