@@ -50,13 +50,16 @@ from .analysis.identifiability import Identifiability, analyse
 from .analysis.residuals import ResidualAnalysis, analyse_residuals
 from .analysis.diagnosis import Cause, Diagnosis
 from .analysis.discrepancy import diagnose
+from .analysis.design import Candidate, Design, Score, design
 from .simulation.chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
 from .data.datasets import data_path, real_record, reference_record
 
 __all__ = [
     "BatchSimulationResult",
+    "Candidate",
     "Cause",
     "DegreesWarning",
+    "Design",
     "Diagnosis",
     "EXTENSION_NAMES",
     "Effect",
@@ -84,6 +87,7 @@ __all__ = [
     "RunFolderError",
     "SampleResult",
     "SavedModel",
+    "Score",
     "SimulationResult",
     "SineWave",
     "SquareWave",
@@ -99,6 +103,7 @@ __all__ = [
     "bifurcation_sweep",
     "check_realisable",
     "constraint_residuals",
+    "design",
     "diagnose",
     "energy",
     "equation_error_start",

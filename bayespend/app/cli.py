@@ -30,14 +30,12 @@ from .cli_flags import DRIVE_DEFAULTS, positive_float, positive_int, seed_value
 from .commands import (
     cmd_calibrate_diagnosis,
     cmd_calibrate_posterior,
-    cmd_compare,
     cmd_convert,
     cmd_demo,
     cmd_diagnose,
     cmd_fit,
     cmd_data,
     cmd_inspect,
-    cmd_predict,
     cmd_report,
     cmd_sample,
     cmd_simulate,
@@ -45,6 +43,7 @@ from .commands import (
     cmd_sweep,
 )
 from .exit_codes import EXIT_CODES, CLIError, error_words
+from .model_commands import cmd_compare, cmd_design, cmd_predict
 from .rundir import RunFolder
 
 __all__ = ["build_parser", "main"]
@@ -348,6 +347,53 @@ def _add_compare_command(sub):
     p.set_defaults(run=cmd_compare)
 
 
+def _add_design_command(sub):
+    """``bayespend design``: which run to make next, ranked by the expected posterior sd."""
+    p = sub.add_parser("design", help="rank candidate next experiments by the sd they leave",
+                       description="For each candidate next experiment (a drive over --space, "
+                                   "or free swings from --start), the expected posterior sd "
+                                   "of each target after a joint fit of RUN_DIR's records with "
+                                   "the new one: the current precision plus the candidate's "
+                                   "Fisher information along its simulated trajectory. Writes "
+                                   "DIR/design.json, DIR/design.png and DIR/report.html.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the --out folder of fit, sample or diagnose")
+    p.add_argument("--target", metavar="P,...",
+                   help="the parameters to pin down (default: those whose relative sd is "
+                        "above 0.1, else the three least determined)")
+    p.add_argument("--forcing", metavar="TYPE",
+                   help="the drive of the candidates: square, sine, a registered forcing, or "
+                        "none (free swings) (default: the run's own)")
+    p.add_argument("--space", metavar="NAME=LOW:HIGH[:K],...",
+                   help="the candidate grid over the drive's entries, e.g. "
+                        "freq=0.2:1.2,q=0.5:3,phase=0 (K points per range; default: 10 per "
+                        "range up to two ranges; default space: the run's frequency and "
+                        "amplitude from 0.5x to 2x)")
+    _number_option(p, "--start", metavar="a1,...,aN[,w1,...,wN][;...]",
+                   help="start states of the candidates (rad, rad/s; rates zero when left "
+                        "out), ';' between several (default: rest for a drive; for free "
+                        "swings, the run's own release scaled 0.25x-2x and each link alone)")
+    _number_option(p, "--duration", type=positive_float, metavar="S",
+                   help="length of the new record, s (default: the run's first record's)")
+    _number_option(p, "--rate", type=positive_float, metavar="HZ",
+                   help="sampling rate of the new record (default: the run's first record's)")
+    _number_option(p, "--noise-deg", type=positive_float,
+                   help="planned noise sd, degrees (default: the run's own estimate)")
+    p.add_argument("--seed", type=seed_value, default=0,
+                   help="of the planned records' noise (the ranking does not depend on the "
+                        "number of workers)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="score the candidates on this Dask cluster (default: in this process, "
+                        "or a local cluster with --workers)")
+    p.add_argument("--workers", type=positive_int,
+                   help="score the candidates on a local Dask cluster of this many processes")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="the folder of the design: created, or an earlier one replaced")
+    p.add_argument("--force", action="store_true",
+                   help="write over a folder of another kind of run, or beside files "
+                        "bayespend did not write (never replaced)")
+    p.set_defaults(run=cmd_design)
+
+
 def _add_diagnose_command(sub):
     """``bayespend diagnose``: what the model gets wrong, its cause, and the gain."""
     p = sub.add_parser("diagnose", help="what the model gets wrong, its cause, and the gain",
@@ -533,6 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_diagnose_command(sub)
     _add_predict_command(sub)
     _add_compare_command(sub)
+    _add_design_command(sub)
     _add_demo_command(sub)
     _add_inspect_command(sub)
     _add_data_command(sub)
@@ -562,7 +609,7 @@ def _one_line_warnings():
 
 
 #: Commands that write a run folder (``--out DIR``): one process at a time.
-_FOLDER_COMMANDS = ("fit", "sample", "diagnose", "predict", "compare")
+_FOLDER_COMMANDS = ("fit", "sample", "diagnose", "predict", "compare", "design")
 
 
 def _held_folder(args):

@@ -50,7 +50,7 @@ from .posterior_settings import PosteriorSettings, posterior_from_settings
 from .rundir import RunFolder, check_output_folder, check_settings
 
 __all__ = ["cmd_simulate", "cmd_convert", "cmd_start", "cmd_fit", "cmd_sample", "cmd_diagnose",
-           "cmd_predict", "cmd_compare", "cmd_data",
+           "cmd_data",
            "cmd_demo", "cmd_report", "cmd_inspect", "cmd_sweep", "cmd_calibrate_posterior",
            "cmd_calibrate_diagnosis"]
 
@@ -464,104 +464,6 @@ def cmd_diagnose(args):
     if verdict.verdict == "failed":
         return FIT_EXIT["failed"]
     return FIT_EXIT["poor"] if diagnosis.unexplained else 0
-
-
-def cmd_predict(args):
-    """``bayespend predict``: the model of a run folder on new records; rms, band and page."""
-    from ..inference.prediction import predict
-    from ..inference.saved_model import load_model
-    from ..report.pages import write_prediction
-    from .identity import prediction_identity
-
-    model = load_model(args.run_dir)
-    records, names = _read_checked_records(args.records, [(args.run_dir, model)], args)
-    folder = RunFolder(args.out)
-    identity = prediction_identity(args.run_dir, records, settings={
-        "initial_state": args.initial_state, "window": args.window, "seed": args.seed},
-        command=args.command_line)
-    folder.prepare(identity, force=args.force)
-    clock = time.perf_counter()
-    predictions = [predict(model, record, initial_state=args.initial_state, window=args.window,
-                           name=name, seed=args.seed) for record, name in zip(records, names)]
-    timings = {"predict": time.perf_counter() - clock}
-    written = write_prediction(folder.path, model, predictions, model_dir=args.run_dir,
-                               identity=identity, timings=timings)
-    folder.write_identity(identity)
-    for p in predictions:
-        coverage = p.coverage
-        band = ("" if coverage is None else
-                f"; in the {100 * p.band_level:g}% band: "
-                + ", ".join(f"{100 * c:.0f}%" for c in coverage))
-        print(f"  {p.name}: rms " + ", ".join(f"{np.rad2deg(r):.4g}" for r in p.rms)
-              + f" deg ({p.n_samples} samples){band}")
-    print(f"wrote {written['prediction']}, {written['page']} and {len(predictions)} figure(s)")
-    return 0
-
-
-def _read_checked_records(paths, models, args):
-    """The records of ``paths`` (each file once), each checked against every model; their names."""
-    from ..inference.prediction import record_forcing
-
-    records, names = [], []
-    for path in dict.fromkeys(str(Path(p).resolve()) for p in paths):
-        record = read_record(path, max_bytes=max_record_bytes(args))
-        name = Path(path).stem
-        if name in names:
-            name = f"{name}_{len(names) + 1}"
-        what = Path(path).name
-        for folder, model in models:
-            if record.n_links != model.n_links:
-                raise CLIError(f"{what} is a record of {record.n_links} links; the model of "
-                               f"{folder} is of {model.n_links}")
-            record_forcing(model, record, what=what)  # refused here, before anything is written
-        records.append(record)
-        names.append(name)
-    return records, names
-
-
-def cmd_compare(args):
-    """``bayespend compare``: several run folders' models side by side on the same records."""
-    from ..analysis.model_comparison import compare_models
-    from ..inference.saved_model import load_model
-    from ..report.pages import write_comparison
-    from .identity import prediction_identity
-
-    folders = list(dict.fromkeys(str(Path(p).resolve()) for p in args.run_dirs))
-    if len(folders) < 2:
-        raise CLIError("compare needs at least two run folders")
-    models = [(folder, load_model(folder)) for folder in folders]
-    paths = args.records
-    if not paths:  # the records the models were fitted on, where they are files still
-        paths = list(dict.fromkeys(r["path"] for _, m in models for r in m.fitted_on
-                                   if r.get("path") and Path(r["path"]).is_file()))
-        if not paths:
-            raise CLIError("the models' records are gone: give --records")
-    records, _ = _read_checked_records(paths, models, args)
-    folder = RunFolder(args.out)
-    identity = prediction_identity([f for f, _ in models], records, kind="compare", settings={
-        "initial_state": args.initial_state, "window": args.window, "seed": args.seed},
-        command=args.command_line)
-    folder.prepare(identity, force=args.force)
-    clock = time.perf_counter()
-    labels = [Path(f).name for f, _ in models]
-    labels = [label if labels.count(label) == 1 else f"{label} ({k + 1})"
-              for k, label in enumerate(labels)]
-    comparison = compare_models([m for _, m in models], records, labels=labels,
-                                initial_state=args.initial_state, window=args.window,
-                                seed=args.seed)
-    timings = {"compare": time.perf_counter() - clock}
-    written = write_comparison(folder.path, comparison, run_dirs=[f for f, _ in models],
-                               identity=identity, timings=timings)
-    folder.write_identity(identity)
-    held = comparison.heldout_rms
-    for rank, m in enumerate(comparison.ranking()):
-        loo = comparison.loo[m]
-        print(f"  {rank + 1}. {comparison.labels[m]}: held-out rms "
-              + ("-" if not np.isfinite(held[m]) else f"{np.rad2deg(held[m]):.4g} deg")
-              + f", BIC {comparison.bic[m]:.1f}"
-              + ("" if loo is None else f", ELPD {loo['elpd_loo']:.1f} (se {loo['se']:.1f})"))
-    print(f"wrote {written['comparison']}, {written['page']}")
-    return 0
 
 
 def cmd_report(args):

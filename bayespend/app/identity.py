@@ -23,7 +23,7 @@ from .posterior_settings import PosteriorSettings
 __all__ = ["KINDS", "posterior_description", "prediction_identity", "run_identity"]
 
 #: The kinds of run a folder can hold.
-KINDS = ("fit", "sample", "diagnose", "demo", "predict", "compare")
+KINDS = ("fit", "sample", "diagnose", "demo", "predict", "compare", "design")
 
 
 def _record_files(log_posterior):
@@ -40,7 +40,7 @@ def _record_files(log_posterior):
 
 def prediction_identity(model_dirs, records, *, settings, command=None,
                         kind="predict") -> dict:
-    """The identity of a ``predict`` or ``compare`` run: the models' folders, the records, the settings.
+    """The identity of a ``predict``, ``compare`` or ``design`` run: models' folders, records, settings.
 
     Parameters
     ----------
@@ -51,7 +51,7 @@ def prediction_identity(model_dirs, records, *, settings, command=None,
     settings : dict
         The command's options (``initial_state``, ``seed``).
     command : sequence of str, optional
-    kind : {"predict", "compare"}
+    kind : {"predict", "compare", "design"}
 
     Returns
     -------

@@ -7,7 +7,8 @@ loads the run from ``DIR`` and calls it.  :func:`write_diagnosis` writes what
 ``report.html`` (:mod:`bayespend.report.html`), as do :func:`write_fit_page`
 (``bayespend fit``), :func:`write_sample_page` (``bayespend sample``),
 :func:`write_sweep_page` (``bayespend sweep``), :func:`write_prediction`
-(``bayespend predict``) and :func:`write_comparison` (``bayespend compare``).  The pages are made of the
+(``bayespend predict``), :func:`write_comparison` (``bayespend compare``) and
+:func:`write_design` (``bayespend design``).  The pages are made of the
 sections of :mod:`bayespend.report.run_sections` (:func:`fit_section`,
 :func:`posterior_sections`) and :mod:`bayespend.report.discrepancy_sections`
 (:func:`diagnosis_sections`); this module draws the figures, saves them and
@@ -30,7 +31,7 @@ from .run_sections import display_unit, fit_section, posterior_sections, scale_n
 from .._io import atomic_write, make_folder, write_json
 from ..inference.saved_model import MODEL_FILE, SavedModel
 
-__all__ = ["write_comparison", "write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_prediction",
+__all__ = ["write_comparison", "write_design", "write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_prediction",
            "write_report", "write_sample_page", "write_sweep_page"]
 
 #: Posterior draws simulated for the predictive bands.
@@ -543,4 +544,85 @@ def write_comparison(out_dir, comparison, *, run_dirs, identity=None, timings=No
     section = Section("Which model is best on these records?", anchor="comparison", blocks=blocks)
     written["page"] = write_page(out, [section], identity=identity, timings=timings,
                                  title="bayespend compare")
+    return written
+
+
+def write_design(out_dir, design, *, model_dir, identity=None, timings=None, top=15) -> dict:
+    """Write design.json, design.png and report.html: what ``bayespend design`` shows.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        The folder; it must exist.
+    design : Design
+        Of :func:`bayespend.analysis.design.design`.
+    model_dir : path-like
+        The run folder the model came from (its provenance).
+    identity, timings : dict, optional
+        Of the run, for the page.
+    top : int
+        Candidates listed on the page (design.json holds every one).
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    from ..analysis.design import CHAOTIC_GROWTH
+    from .design_plots import plot_design
+
+    out = Path(out_dir)
+    figure = _png_bytes(_save_figures(out, {"design": plot_design(design)}), ["design"])["design"]
+    written = {"figure": out / "design.png", "design": design.save(out / "design.json")}
+    targets = list(design.targets)
+    best = design.recommended
+    n_chaotic = sum(s.chaotic for s in design.scores)
+    blocks = [
+        f"The model of `{Path(model_dir).resolve()}` (its current sd from its "
+        f"{design.current_from}); targets {', '.join(f'`{t}`' for t in targets)}: "
+        f"{design.targets_reason}. Each candidate was simulated at the optimum with the "
+        "planned noise ("
+        + ", ".join(f"{np.rad2deg(s):.3g}" for s in design.noise_sd)
+        + " deg per channel); its Fisher information added to the current precision gives "
+          "the expected sd after a joint fit of the run's records with the new one "
+          "(docs/design.md §4.5). The prediction is linear: a real record whose fit ends "
+          "elsewhere, or a model that is wrong, gives other numbers.",
+        Table(["", *[f"sd {t}" for t in targets], *[f"rel sd {t}" for t in targets]],
+              [["now", *[design.current_sd[t] for t in targets],
+                *[design.current_rel_sd[t] for t in targets]],
+               [f"recommended: {best.candidate.label}, {best.candidate.duration:g} s at "
+                f"{best.candidate.rate:g} Hz", *[best.expected_sd[t] for t in targets],
+                *[best.expected_rel_sd[t] for t in targets]],
+               *([] if design.repeat is None else [[
+                   "the run's own experiment again", *[design.repeat.expected_sd[t] for t in targets],
+                   *[design.repeat.expected_rel_sd[t] for t in targets]]])],
+              caption="Posterior sd of each target now and expected after the next run "
+                      "(natural units; relative: sd / |value|)."),
+    ]
+    if best.chaotic:
+        blocks.append(Caveat("Every candidate is chaotic: the expected sd assumes a fit in "
+                             f"windows of {best.window:.3g} s, each from an estimated state."))
+    elif n_chaotic:
+        blocks.append(f"{n_chaotic} of {len(design.scores)} candidates are chaotic (their "
+                      "start-state sensitivity grows more than "
+                      f"{np.exp(CHAOTIC_GROWTH):.0f}-fold, beyond the linear prediction): "
+                      "ranked last, scored as a fit in windows would see them.")
+    rows = [[rank + 1, s.candidate.label, s.candidate.duration, s.candidate.rate,
+             *[s.expected_sd[t] for t in targets], float(np.exp(s.criterion)), s.lyapunov,
+             "yes" if s.chaotic else ""]
+            for rank, s in enumerate(design.scores[:top])]
+    blocks.append(Table(["rank", "candidate", "duration (s)", "rate (Hz)",
+                         *[f"expected sd {t}" for t in targets], "sd ratio", "Lyapunov (1/s)",
+                         "chaotic"], rows,
+                        caption=f"The best {min(top, len(design.scores))} of "
+                                f"{len(design.scores)} candidates (all in design.json). sd "
+                                "ratio: the geometric mean over the targets of expected over "
+                                "current sd."))
+    blocks.append(Image(figure, "Expected sd of each target after the next run, relative to "
+                                "now, over the candidate space. Look for: where the colour is "
+                                "lightest (yellow: the lowest sd), away from the crosses "
+                                "(chaotic: beyond the linear prediction)."))
+    section = Section("Which run pins the targets down?", anchor="design", blocks=blocks)
+    written["page"] = write_page(out, [section], identity=identity, timings=timings,
+                                 title="bayespend design")
     return written
