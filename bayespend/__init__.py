@@ -50,7 +50,8 @@ from .analysis.identifiability import Identifiability, analyse
 from .analysis.residuals import ResidualAnalysis, analyse_residuals
 from .analysis.diagnosis import Cause, Diagnosis
 from .analysis.discrepancy import diagnose
-from .analysis.design import Candidate, Design, Score, design
+from .analysis.candidate_runs import Candidate
+from .analysis.design import Design, Score, design
 from .simulation.chaos import bifurcation_sweep, lyapunov_exponent, poincare_section
 from .data.datasets import data_path, real_record, reference_record
 

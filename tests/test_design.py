@@ -15,15 +15,8 @@ import numpy as np
 import pytest
 
 import bayespend as bp
-from bayespend.analysis.design import (
-    CHAOTIC_GROWTH,
-    Candidate,
-    Design,
-    design,
-    parse_space,
-    planned_record,
-    score_candidate,
-)
+from bayespend.analysis.candidate_runs import Candidate, parse_space
+from bayespend.analysis.design import CHAOTIC_GROWTH, Design, design, planned_record, score_candidate
 from bayespend.inference.laplace import laplace_covariance
 from cli_runner import run_bayespend as cli
 
@@ -280,3 +273,86 @@ def test_on_the_reference_record_the_design_shrinks_c3_more_than_a_second_record
     again = realised_sd(model, result.repeat, [experiment], values=truth, seed=22)["c3"]
     assert best < again
     assert best == pytest.approx(result.recommended.expected_sd["c3"], rel=0.5)
+
+
+# -- discrimination -------------------------------------------------------------------------
+
+def test_a_hypothesis_is_none_or_coefficients_joined_by_plus():
+    from bayespend.analysis.discrimination import parse_hypothesis
+
+    assert parse_hypothesis("none", 2) == ()
+    assert parse_hypothesis("coulomb_friction[2]+forcing_lag", 2) == ("coulomb_friction[2]",
+                                                                      "forcing_lag")
+    with pytest.raises(ValueError, match="not an extension parameter"):
+        parse_hypothesis("coulomb_friction[3]", 2)
+    with pytest.raises(ValueError, match="empty"):
+        parse_hypothesis("+", 2)
+
+
+def test_a_delay_and_a_phase_shift_are_told_apart_only_at_another_frequency():
+    # A drive's delay dt and its phase shift -2 pi f dt are the same drive at
+    # the frequency f of the run: a new run at f cannot tell them apart (the
+    # other hypothesis reaches the true one's prediction), one at f/2 can,
+    # where one phase can no longer stand for the delay at both frequencies.
+    from bayespend.analysis.discrimination import discriminate
+
+    drive = bp.SquareWave(1.0, 0.5)
+    times = np.arange(1501) / 50.0
+    record = bp.synthetic_record(DOUBLE, drive, times, noise_sd=NOISE, seed=1,
+                                 extensions={"forcing_delay": 0.05})
+    base = bp.Experiment(record, drive, name="base")
+    lp = bp.LogPosterior([base], start=DOUBLE)
+    model = bp.SavedModel.from_posterior(lp, bp.fit(lp, start=DOUBLE))
+    same = Candidate(bp.SquareWave(1.5, 0.5), 30.0, 50.0)
+    other = Candidate(bp.SquareWave(1.5, 0.25), 30.0, 50.0)
+    result = discriminate(model, [base], "forcing_delay", "forcing_phase",
+                          candidates=[same, other])
+    by_freq = {s.candidate.forcing.freq: s for s in result.scores}
+    assert abs(result.current_delta_bic) < 1.0
+    assert result.values[0]["forcing_delay"] == pytest.approx(0.05, rel=0.05)
+    # To first order exactly zero; second-order terms of the planned
+    # coefficients may leave a little, far below the decisive 10.
+    assert max(np.abs(by_freq[0.5].delta_bic)) < 3.0, by_freq[0.5].delta_bic
+    assert by_freq[0.25].criterion > 10.0, by_freq[0.25].delta_bic
+    assert result.recommended.candidate.forcing.freq == 0.25
+    with pytest.raises(ValueError, match="the same"):
+        discriminate(model, [base], "forcing_delay", "forcing_delay", candidates=[same])
+
+
+@pytest.mark.files
+def test_the_command_discriminates_on_the_run_s_own_records(tmp_path):
+    record = bp.synthetic_record(DOUBLE, bp.SquareWave(1.0, 0.5), np.arange(501) / 50.0,
+                                 noise_sd=NOISE, seed=8)
+    bp.write_record(tmp_path / "base.csv", record)
+    experiment = bp.Experiment(bp.read_record(tmp_path / "base.csv"), bp.SquareWave(1.0, 0.5))
+    lp = bp.LogPosterior([experiment], start=DOUBLE)
+    (tmp_path / "fit").mkdir()
+    bp.SavedModel.from_posterior(lp, bp.fit(lp, start=DOUBLE)).save(tmp_path / "fit" / "model.json")
+    done = cli("design", "fit", "--out", "disc", "--discriminate", "forcing_delay,forcing_phase",
+               "--space", "freq=0.25:0.5:2,q=1.5", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    data = json.loads((tmp_path / "disc" / "discrimination.json").read_text())
+    assert data["labels"] == ["forcing_delay", "forcing_phase"]
+    assert data["recommended"]["forcing"]["freq"] == 0.25
+    assert (tmp_path / "disc" / "design.png").is_file()
+    for argv, words in ((["--discriminate", "none"], "two hypotheses"),
+                        (["--discriminate", "none,friction"], "not an extension parameter"),
+                        (["--discriminate", "none,forcing_lag", "--target", "c1"], "give one")):
+        done = cli("design", "fit", "--out", "bad", *argv, cwd=tmp_path)
+        assert done.returncode == 2 and words in done.stderr, done.stderr
+    (tmp_path / "base.csv").unlink()
+    done = cli("design", "fit", "--out", "bad", "--discriminate", "none,forcing_lag", cwd=tmp_path)
+    assert done.returncode == 2 and "gone or changed" in done.stderr, done.stderr
+
+
+@pytest.mark.slow  # ten cases of a hidden effect, each a few fits of 10-30 s records: about 2 min
+def test_the_discrimination_recommends_runs_that_separate_hidden_effects():
+    from bayespend.analysis.design_validation import CONFUSABLE, validate_discrimination
+
+    # Two seeds per confusable pair; each base record is made too short and its
+    # effect too small for the pair to be told apart (|delta BIC| < 10).  The
+    # issue's rate: the recommended run separates them in 80 % of seeds.
+    results = [validate_discrimination(seed) for seed in range(2 * len(CONFUSABLE))]
+    assert all(r["confusable"] for r in results), [r["base_delta_bic"] for r in results]
+    separated = [r["delta_bic"] > 10.0 for r in results]
+    assert np.mean(separated) >= 0.8, [(r["effect"], r["rival"], r["delta_bic"]) for r in results]

@@ -44,13 +44,14 @@ import numpy as np
 
 from .._io import write_json
 from ..data.record import Record
-from ..inference.experiment import Experiment, state_from_record
+from ..inference.experiment import Experiment
 from ..inference.laplace import sensitivities
 from ..inference.saved_model import SavedModel
-from ..model.forcing import Forcing, forcing_from_dict
+from ..model.forcing import forcing_from_dict
+from .candidate_runs import Candidate, base_experiment, planned_candidates, planned_noise
 
-__all__ = ["CHAOTIC_GROWTH", "Candidate", "Design", "Score", "candidate_grid", "design",
-           "parse_space", "planned_record", "realised_sd", "score_candidate"]
+__all__ = ["CHAOTIC_GROWTH", "Design", "Score", "current_covariance", "design",
+           "lyapunov_from_growth", "planned_record", "realised_sd", "score_candidate"]
 
 #: A candidate whose start-state sensitivity grows by more than this factor
 #: (as ``log``) over the record is too nonlinear for the linear prediction: a
@@ -69,68 +70,6 @@ WINDOW_GROWTH = 2.0
 #: Relative sd above which a parameter is not well determined (the
 #: identifiability report's ``rel_sd`` threshold, bayespend.analysis.identifiability).
 REL_SD_DETERMINED = 0.1
-
-#: Default grid points per range of ``--space`` (a 2-range space: 100 candidates).
-DEFAULT_POINTS = 10
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """One experiment that could be run next.
-
-    Attributes
-    ----------
-    forcing : Forcing
-        Registered (its ``to_dict`` is stored); :class:`NoForcing` for a free swing.
-    duration : float
-        Record length (s).
-    rate : float
-        Sampling rate (Hz).
-    start : tuple of float or None
-        Angles then rates (rad, rad/s) at t = 0; None: rest.
-    """
-
-    forcing: Forcing
-    duration: float
-    rate: float
-    start: tuple | None = None
-
-    def __post_init__(self):
-        if not isinstance(self.forcing, Forcing):
-            raise TypeError(f"forcing must be a bayespend Forcing, got {type(self.forcing).__name__}")
-        for what, value in (("duration", self.duration), ("rate", self.rate)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{what} must be a positive number, got {value!r}")
-        if self.duration * self.rate < 10:
-            raise ValueError(f"a {self.duration:g}-s record at {self.rate:g} Hz has fewer than "
-                             "10 samples")
-
-    @property
-    def n_samples(self) -> int:
-        return int(round(self.duration * self.rate)) + 1
-
-    @property
-    def label(self) -> str:
-        """Short description for tables, e.g. ``square q=2 freq=0.4 phase=0``."""
-        spec = self.forcing.to_dict()
-        parts = [spec.get("type", "?")] + [f"{k}={v:.4g}" for k, v in spec.items()
-                                           if k not in ("type", "joint") and isinstance(v, float)]
-        if self.start is not None:
-            parts.append("from " + "/".join(f"{np.rad2deg(a):.0f}"
-                                            for a in self.start[:len(self.start) // 2]) + " deg")
-        return " ".join(parts)
-
-    def to_dict(self) -> dict:
-        return {"forcing": self.forcing.to_dict(), "duration": float(self.duration),
-                "rate": float(self.rate),
-                "start": None if self.start is None else [float(x) for x in self.start]}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "Candidate":
-        start = data.get("start")
-        return cls(forcing=forcing_from_dict(data["forcing"]), duration=float(data["duration"]),
-                   rate=float(data["rate"]), start=None if start is None else tuple(start))
-
 
 @dataclass(frozen=True)
 class Score:
@@ -254,97 +193,6 @@ class Design:
         return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
-# -- the candidate space ----------------------------------------------------------------
-
-def parse_space(text: str, *, points: int = None) -> dict:
-    """Axes of a candidate grid from ``"freq=0.2:1.2,q=0.5:3:6,phase=0"``.
-
-    Each entry is ``name=value``, ``name=low:high`` (``points`` values,
-    evenly spaced) or ``name=low:high:k`` (``k`` values).  Without
-    ``points``, each range gets as many as keep the grid near 100
-    candidates (10 for one or two ranges).
-
-    Returns
-    -------
-    dict
-        Name -> ndarray of values, in the order given.
-
-    Raises
-    ------
-    ValueError
-        On an entry that is not of these forms, a name given twice, a
-        range whose end is below its start, or a count below 1.
-    """
-    entries = [e.strip() for e in str(text).split(",") if e.strip()]
-    if not entries:
-        raise ValueError("the space is empty: give name=low:high entries, e.g. freq=0.2:1.2")
-    parsed = {}
-    n_ranges = sum(":" in e for e in entries)
-    default = points or max(2, min(DEFAULT_POINTS, int(round(100 ** (1 / max(n_ranges, 1))))))
-    for entry in entries:
-        name, sep, value = entry.partition("=")
-        name = name.strip()
-        if not sep or not name.isidentifier():
-            raise ValueError(f"space entry {entry!r} is not name=value or name=low:high")
-        if name in parsed:
-            raise ValueError(f"space entry {name!r} is given twice")
-        fields = value.split(":")
-        try:
-            numbers = [float(f) for f in fields]
-        except ValueError:
-            raise ValueError(f"space entry {entry!r}: not numbers") from None
-        if not all(np.isfinite(numbers)) or len(numbers) > 3:
-            raise ValueError(f"space entry {entry!r} is not value, low:high or low:high:k")
-        if len(numbers) == 1:
-            parsed[name] = np.array(numbers)
-            continue
-        low, high = numbers[:2]
-        k = default if len(numbers) == 2 else numbers[2]
-        if high < low:
-            raise ValueError(f"space entry {entry!r}: the range ends below its start")
-        if k != int(k) or k < 1:
-            raise ValueError(f"space entry {entry!r}: the count must be a whole number >= 1")
-        parsed[name] = np.linspace(low, high, int(k))
-    return parsed
-
-
-def candidate_grid(base: dict, axes: dict, *, duration: float, rate: float,
-                   starts=(None,)) -> list:
-    """Every combination of ``axes`` on the forcing ``base``, from each of ``starts``.
-
-    Parameters
-    ----------
-    base : dict
-        A forcing's ``to_dict`` (``{"type": "none"}`` for free swings); the
-        axes replace its entries.
-    axes : dict
-        Name -> values (:func:`parse_space`); names the forcing takes.
-    duration, rate : float
-    starts : sequence of (array_like of shape (2 n,) or None)
-
-    Returns
-    -------
-    list of Candidate
-    """
-    names = list(axes)
-    takes = [k for k in base if k not in ("type", "joint")]
-    unknown = [n for n in names if n not in takes]
-    if unknown:
-        raise ValueError(f"the space names {', '.join(unknown)}, which the {base.get('type')} "
-                         "forcing does not take (it takes " + (", ".join(takes) or "nothing")
-                         + ")")
-    grids = np.meshgrid(*[axes[n] for n in names], indexing="ij") if names else []
-    combos = np.stack([g.ravel() for g in grids], axis=-1) if names else np.empty((1, 0))
-    candidates = []
-    for start in starts:
-        for row in combos:
-            spec = {**base, **{n: float(v) for n, v in zip(names, row)}}
-            forcing = forcing_from_dict(spec)
-            candidates.append(Candidate(forcing, duration, rate,
-                                        None if start is None else tuple(map(float, start))))
-    return candidates
-
-
 # -- the criterion ---------------------------------------------------------------------
 
 def _natural_slope(prior, value):
@@ -422,7 +270,7 @@ def planned_record(model: SavedModel, candidate: Candidate, *, values=None, nois
     Record
         Shape (candidate.n_samples, n_links), from t = 0; no file.
     """
-    noise_sd = _planned_noise(model) if noise_sd is None else np.broadcast_to(
+    noise_sd = planned_noise(model) if noise_sd is None else np.broadcast_to(
         np.asarray(noise_sd, dtype=float), (model.n_links,)).copy()
     values = None if values is None else {**model.values, **values}
     return _planned_record(model, candidate, noise_sd, np.random.default_rng(seed), values)[0]
@@ -511,7 +359,7 @@ def _information(model, record, candidate, trajectory, noise_sd, *, window=None)
     return 0.5 * (reduced + reduced.T), growth
 
 
-def _lyapunov(times, growth):
+def lyapunov_from_growth(times, growth):
     """Largest Lyapunov exponent (1/s) and the log of the sensitivity's largest growth.
 
     The growth starts at 1 (the angles' sensitivity to the start angles is
@@ -553,7 +401,7 @@ def score_candidate(model: SavedModel, candidate: Candidate, *, targets, noise_s
     rng = np.random.default_rng(seed)
     record, trajectory = _planned_record(model, candidate, noise_sd, rng)
     info, growth = _information(model, record, candidate, trajectory, noise_sd)
-    lam, log_growth = _lyapunov(record.times, growth)
+    lam, log_growth = lyapunov_from_growth(record.times, growth)
     chaotic = log_growth > CHAOTIC_GROWTH
     window = None
     if chaotic:
@@ -596,76 +444,6 @@ def _default_targets(model, names, covariance):
     return least, "the three least determined (every parameter is well determined)"
 
 
-def _planned_noise(model):
-    """The run's noise sd per channel (rad): what the same rig would measure next."""
-    if model.noise_sd is not None:
-        return np.asarray(model.noise_sd, dtype=float)
-    if model.noise == "shared":
-        return np.full(model.n_links, model.values["sigma"])
-    return np.array([model.values[f"sigma{i + 1}"] for i in range(model.n_links)])
-
-
-def base_experiment(model: SavedModel):
-    """The run's own experiment (its first record): forcing spec, duration, rate, start.
-
-    The start is read off the record file where it is still there and the
-    record is a free swing; rest for a driven record.
-
-    Returns
-    -------
-    dict with ``forcing`` (its ``to_dict``), ``duration``, ``rate``, ``start`` (or None).
-    """
-    from ..data.record_reader import read_record
-
-    first = model.fitted_on[0]
-    duration = float(first["t_end"] - first["t_start"])
-    rate = (int(first["n_samples"]) - 1) / duration
-    forcing = dict(first["forcing"])
-    start = None
-    if forcing.get("type") == "none":
-        path = first.get("path")
-        if path and Path(path).is_file():
-            start = tuple(state_from_record(read_record(path)))
-    return {"forcing": forcing, "duration": duration, "rate": rate, "start": start}
-
-
-def default_space(base: dict) -> dict:
-    """The candidate axes around the run's own drive: frequency and amplitude, 0.5x to 2x.
-
-    Empty for a free swing (its candidates are starts) or a forcing that
-    is not a periodic drive.
-    """
-    forcing = base["forcing"]
-    if forcing.get("type") in ("none", "table") or "freq" not in forcing:
-        return {}
-    return {"freq": np.linspace(0.5, 2.0, DEFAULT_POINTS) * float(forcing["freq"]),
-            "q": np.linspace(0.5, 2.0, DEFAULT_POINTS) * float(forcing["q"])}
-
-
-def default_starts(base: dict, n_links: int) -> list:
-    """Release states around a free swing's own: its angles scaled 0.25x to 2x, each link alone.
-
-    Angles are kept below 170 deg; the rates are zero.
-    """
-    start = base["start"]
-    if base["forcing"].get("type") != "none":
-        return [None]
-    if start is None:
-        raise ValueError("the run is of a free swing whose record is not a file bayespend can "
-                         "read its release off: give the candidates' starts")
-    angles = np.asarray(start[:n_links], dtype=float)
-    limit = np.deg2rad(170.0)
-    starts = []
-    for factor in np.linspace(0.25, 2.0, 8):
-        starts.append(np.clip(factor * angles, -limit, limit))
-    largest = float(np.max(np.abs(angles))) or np.deg2rad(30.0)
-    for link in range(n_links):
-        one = np.zeros(n_links)
-        one[link] = largest
-        starts.append(one)
-    return [tuple(np.concatenate([a, np.zeros(n_links)])) for a in starts]
-
-
 def design(model: SavedModel, *, targets=None, candidates=None, space=None, forcing=None,
            starts=None, duration=None, rate=None, noise_sd=None, scheduler=None,
            n_workers=None, progress=False, seed=0) -> Design:
@@ -682,8 +460,9 @@ def design(model: SavedModel, *, targets=None, candidates=None, space=None, forc
         The candidates; otherwise a grid of ``space`` on ``forcing`` from
         each of ``starts``.
     space : dict or str, optional
-        Axes of the grid (:func:`parse_space`); by default the run's drive
-        frequency and amplitude from 0.5x to 2x (10 x 10), none for a free swing.
+        Axes of the grid (:func:`~bayespend.analysis.candidate_runs.parse_space`);
+        by default the run's drive frequency and amplitude from 0.5x to 2x
+        (10 x 10), none for a free swing.
     forcing : str or dict, optional
         The forcing type (``"square"``, ``"sine"``, a registered one,
         ``"none"``) or a full ``to_dict``; the run's own by default.
@@ -726,7 +505,7 @@ def design(model: SavedModel, *, targets=None, candidates=None, space=None, forc
             raise ValueError(f"unknown target(s) {', '.join(unknown)}; the model's parameters "
                              f"are {', '.join(names)}")
         reason = "given"
-    noise_sd = _planned_noise(model) if noise_sd is None else np.broadcast_to(
+    noise_sd = planned_noise(model) if noise_sd is None else np.broadcast_to(
         np.asarray(noise_sd, dtype=float), (model.n_links,)).copy()
     if not (np.all(np.isfinite(noise_sd)) and np.all(noise_sd > 0)):
         raise ValueError(f"noise_sd must be positive, got {noise_sd!r}")
@@ -736,28 +515,8 @@ def design(model: SavedModel, *, targets=None, candidates=None, space=None, forc
     if len(model.fitted_on) == 1 and not (free_swing and base["start"] is None):
         repeat_candidate = Candidate(forcing_from_dict(base["forcing"]), base["duration"],
                                      base["rate"], base["start"])
-    if candidates is None:
-        spec = base["forcing"] if forcing is None else forcing
-        if isinstance(spec, str):
-            spec = ({"type": "none"} if spec == "none" else
-                    {**{k: v for k, v in base["forcing"].items() if k != "type"}, "type": spec}
-                    if base["forcing"].get("type") not in ("none", "table") else
-                    {"type": spec, "q": 1.0, "freq": 0.5})
-        spec = dict(spec)
-        axes = default_space(base) if space is None and spec == base["forcing"] else (
-            parse_space(space) if isinstance(space, str) else dict(space or {}))
-        if starts is None:
-            starts = (default_starts(base, model.n_links) if spec.get("type") == "none"
-                      else [None])
-        elif spec.get("type") == "none" and any(s is None for s in starts):
-            raise ValueError("a free swing from rest does not move: give each start")
-        candidates = candidate_grid(spec, axes, duration=duration or base["duration"],
-                                    rate=rate or base["rate"], starts=starts)
-    candidates = list(candidates)
-    if not candidates:
-        raise ValueError("no candidates to rank")
-    for c in candidates:
-        model.check_forcing(c.forcing, c.label)
+    candidates = planned_candidates(model, base, candidates=candidates, space=space,
+                                    forcing=forcing, starts=starts, duration=duration, rate=rate)
     current = (names, covariance, current_from)
     every = candidates + ([repeat_candidate] if repeat_candidate is not None else [])
     seeds = [[int(seed), k] for k in range(len(every))]

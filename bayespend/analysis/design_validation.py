@@ -33,8 +33,8 @@ from ..model.parameters import PAPER_PARAMS, param_names
 from ..simulation.synthetic import synthetic_record
 from .design import design, realised_sd
 
-__all__ = ["BaseRun", "REALISED_FACTOR", "base_run_family", "summarise", "validate_base_run",
-           "validate_family"]
+__all__ = ["BaseRun", "CONFUSABLE", "REALISED_FACTOR", "base_run_family", "summarise",
+           "validate_base_run", "validate_discrimination", "validate_family"]
 
 #: The realised sd must be within this factor of the expected one.
 REALISED_FACTOR = 1.5
@@ -260,3 +260,84 @@ def validate_family(n, *, seed, folder, n_random=5, durations=(30.0, 60.0, 100.0
     done = map_tasks(_validate_task, tasks, scheduler=scheduler, n_workers=n_workers,
                      store=folder / "tasks", progress=progress, desc="design validation")
     return [done.results[key] for key in tasks]
+
+
+#: Pairs of causes a short record cannot tell apart at small magnitudes, for
+#: :func:`validate_discrimination`: (hidden effect, its placement index, the
+#: rival hypothesis, the starting magnitude).  A drive's delay and its phase
+#: shift are the same at one frequency and differ at others.
+CONFUSABLE = (
+    ("coulomb_friction", 1, "quadratic_drag[2]", 0.004),
+    ("coulomb_friction", 1, "none", 0.004),
+    ("quadratic_drag", 1, "none", 0.004),
+    ("forcing_delay", None, "forcing_phase", 0.05),
+    ("torque_bias", 1, "none", 0.004),
+)
+
+
+def validate_discrimination(seed, *, n_halvings=10) -> dict:
+    """One seeded case of the discrimination: a hidden effect, a rival, a designed run.
+
+    A 10-s record at 50 Hz of the double pendulum under a square drive hides
+    one effect of :data:`CONFUSABLE` (chosen by ``seed``), halved from its
+    starting magnitude until the record's own delta BIC between it and its
+    rival is below 10.  :func:`bayespend.analysis.discrimination.discriminate`
+    ranks 20-s candidates over the drive's frequency and amplitude; the
+    recommended one is simulated with the hidden effect and fresh noise, and
+    both hypotheses are fitted jointly on both records.
+
+    Returns
+    -------
+    dict
+        ``effect``, ``rival``, ``magnitude``, ``base_delta_bic`` (``confusable``:
+        below 10 in size, as the case needs),
+        ``recommended`` (label), ``expected_delta_bic`` (A true), and
+        ``delta_bic``: the realised BIC of the rival minus that of the truth.
+    """
+    from ..model.extensions import get_effect
+    from .discrimination import discriminate, fit_hypothesis
+
+    rng = np.random.default_rng([int(seed), 7])
+    effect, index, rival, magnitude = CONFUSABLE[int(seed) % len(CONFUSABLE)]
+    forcing = forcing_from_dict({"type": "square", "q": float(rng.uniform(0.4, 1.0)),
+                                 "freq": float(rng.uniform(0.35, 0.7)), "phase": 0.0})
+    times = np.arange(501) / 50.0
+    noise = np.deg2rad(0.1)
+    names = param_names(2)
+    truth_name = effect if index is None else f"{effect}[{index + 1}]"
+    per = get_effect(effect).per_placement
+
+    def hidden(m):
+        return {effect: [m if i == index else 0.0 for i in range(2)] if per else m}
+
+    for _ in range(n_halvings):
+        record = synthetic_record(DOUBLE_PARAMS, forcing, times, noise_sd=noise,
+                                  seed=[int(seed), 0], extensions=hidden(magnitude),
+                                  max_step=0.005)
+        experiment = Experiment(record, forcing, name="base")
+        lp = LogPosterior([experiment], start=DOUBLE_PARAMS)
+        result = fit(lp, start=dict(zip(names, map(float, DOUBLE_PARAMS))),
+                     continuation=False)
+        model = SavedModel.from_posterior(lp, result)
+        rival_names = () if rival == "none" else (rival,)
+        bic_truth = fit_hypothesis(model, [experiment], (truth_name,))[1]
+        bic_rival = fit_hypothesis(model, [experiment], rival_names)[1]
+        if abs(bic_rival - bic_truth) < 10.0:
+            break
+        magnitude /= 2.0
+    plan = discriminate(model, [experiment], truth_name, rival, duration=20.0,
+                        space={"freq": np.linspace(0.2, 1.0, 9),
+                               "q": np.linspace(0.3, 1.5, 5)})
+    best = plan.recommended
+    new_times = np.arange(best.candidate.n_samples) / best.candidate.rate
+    record = synthetic_record(DOUBLE_PARAMS, best.candidate.forcing, new_times, noise_sd=noise,
+                              seed=[int(seed), 1], extensions=hidden(magnitude), max_step=0.005)
+    both = [experiment, Experiment(record, best.candidate.forcing, name="designed")]
+    joint_truth = fit_hypothesis(model, both, (truth_name,))[1]
+    joint_rival = fit_hypothesis(model, both, rival_names)[1]
+    return {"seed": int(seed), "effect": truth_name, "rival": rival, "magnitude": magnitude,
+            "base_delta_bic": bic_rival - bic_truth,
+            "confusable": bool(abs(bic_rival - bic_truth) < 10.0),
+            "recommended": best.candidate.label,
+            "expected_delta_bic": best.delta_bic[0], "criterion": best.criterion,
+            "delta_bic": joint_rival - joint_truth}

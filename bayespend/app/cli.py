@@ -360,6 +360,11 @@ def _add_design_command(sub):
     p.add_argument("--target", metavar="P,...",
                    help="the parameters to pin down (default: those whose relative sd is "
                         "above 0.1, else the three least determined)")
+    p.add_argument("--discriminate", metavar="A,B",
+                   help="rank by the expected delta BIC between two hypotheses the run could "
+                        "not tell apart, each 'none' or extension coefficients joined by '+', "
+                        "e.g. 'coulomb_friction[2],quadratic_drag[2]' (refits the run's "
+                        "records; writes DIR/discrimination.json)")
     p.add_argument("--forcing", metavar="TYPE",
                    help="the drive of the candidates: square, sine, a registered forcing, or "
                         "none (free swings) (default: the run's own)")
@@ -386,6 +391,7 @@ def _add_design_command(sub):
                         "or a local cluster with --workers)")
     p.add_argument("--workers", type=positive_int,
                    help="score the candidates on a local Dask cluster of this many processes")
+    _add_max_record_arg(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="the folder of the design: created, or an earlier one replaced")
     p.add_argument("--force", action="store_true",

@@ -64,11 +64,56 @@ def _design_starts(text, n_links):
     return starts
 
 
+def _run_experiments(model, run_dir, args):
+    """The records ``model`` was fitted on, as experiments: read back from their files."""
+    from ..inference.experiment import Experiment
+    from ..model.forcing import forcing_from_dict, forcing_from_record
+
+    experiments = []
+    for entry in model.fitted_on:
+        path = entry.get("path")
+        if not path or not model.was_fitted_on(path):
+            raise CLIError(f"--discriminate refits the run's records, and {path or 'a record'} "
+                           f"of {run_dir} is gone or changed")
+        record = read_record(path, max_bytes=max_record_bytes(args))
+        forcing = (forcing_from_record(record) if entry["forcing"].get("type") == "table"
+                   else forcing_from_dict(entry["forcing"]))
+        experiments.append(Experiment(record, forcing, name=entry["name"]))
+    return experiments
+
+
+def _print_design(result, seconds):
+    best = result.recommended
+    print(f"targets {', '.join(result.targets)} ({result.targets_reason}); "
+          f"{len(result.scores)} candidates in {seconds:.0f} s")
+    print("  now:         " + ", ".join(f"{t} sd {result.current_sd[t]:.3g}" for t in result.targets))
+    print(f"  recommended: {best.candidate.label}, {best.candidate.duration:g} s at "
+          f"{best.candidate.rate:g} Hz: "
+          + ", ".join(f"{t} sd {best.expected_sd[t]:.3g}" for t in result.targets)
+          + (" (chaotic: windows)" if best.chaotic else ""))
+    if result.repeat is not None:
+        print("  the run's own experiment again: "
+              + ", ".join(f"{t} sd {result.repeat.expected_sd[t]:.3g}" for t in result.targets))
+
+
+def _print_discrimination(result, seconds):
+    best = result.recommended
+    a, b = result.labels
+    print(f"{a} against {b}: delta BIC on the run's records {result.current_delta_bic:.3g}; "
+          f"{len(result.scores)} candidates in {seconds:.0f} s")
+    print(f"  recommended: {best.candidate.label}, {best.candidate.duration:g} s at "
+          f"{best.candidate.rate:g} Hz: expected delta BIC {best.delta_bic[0]:.3g} were {a} "
+          f"true, {best.delta_bic[1]:.3g} were {b} true"
+          + (" (chaotic)" if best.chaotic else ""))
+
+
 def cmd_design(args):
-    """``bayespend design``: candidate next experiments ranked by the sd they are expected to leave."""
-    from ..analysis.design import design, parse_space
+    """``bayespend design``: candidate next experiments ranked by what they are expected to tell."""
+    from ..analysis.candidate_runs import parse_space
+    from ..analysis.design import design
+    from ..analysis.discrimination import discriminate, parse_hypothesis
     from ..inference.saved_model import load_model
-    from ..report.pages import write_design
+    from ..report.pages import write_design, write_discrimination
     from .identity import prediction_identity
 
     model = load_model(args.run_dir)
@@ -78,10 +123,23 @@ def cmd_design(args):
     if unknown:
         raise CLIError(f"--target: unknown target(s) {', '.join(unknown)}; the model's "
                        f"parameters are {', '.join(model.structural_names)}")
+    hypotheses = None
+    if args.discriminate is not None:
+        if targets is not None:
+            raise CLIError("--discriminate ranks by delta BIC, --target by sd: give one")
+        if args.scheduler is not None or args.workers is not None:
+            raise CLIError("--discriminate runs in this process: drop --scheduler and --workers")
+        hypotheses = [h.strip() for h in args.discriminate.split(",")]
+        if len(hypotheses) != 2:
+            raise CLIError(f"--discriminate: two hypotheses A,B (each 'none' or coefficients "
+                           f"joined by '+'), got {args.discriminate!r}")
+        hypotheses = [parse_hypothesis(h, model.n_links) for h in hypotheses]
+        experiments = _run_experiments(model, args.run_dir, args)
     space = None if args.space is None else parse_space(args.space)
     starts = None if args.start is None else _design_starts(args.start, model.n_links)
     noise_sd = None if args.noise_deg is None else np.deg2rad(args.noise_deg)
-    settings = {"target": targets, "forcing": args.forcing, "space": args.space,
+    settings = {"target": targets, "discriminate": args.discriminate, "forcing": args.forcing,
+                "space": args.space,
                 "start": None if starts is None else [s.tolist() for s in starts],
                 "duration": args.duration, "rate": args.rate, "noise_deg": args.noise_deg,
                 "seed": args.seed}
@@ -90,26 +148,20 @@ def cmd_design(args):
                                    command=args.command_line, kind="design")
     folder.prepare(identity, force=args.force)
     clock = time.perf_counter()
-    result = design(model, targets=targets, space=space, forcing=args.forcing,
-                    starts=starts, duration=args.duration, rate=args.rate, noise_sd=noise_sd,
-                    scheduler=args.scheduler, n_workers=args.workers, progress=True,
-                    seed=args.seed)
+    options = dict(space=space, forcing=args.forcing, starts=starts, duration=args.duration,
+                   rate=args.rate, noise_sd=noise_sd, progress=True)
+    if hypotheses is None:
+        result = design(model, targets=targets, scheduler=args.scheduler,
+                        n_workers=args.workers, seed=args.seed, **options)
+    else:
+        result = discriminate(model, experiments, *hypotheses, **options)
     timings = {"design": time.perf_counter() - clock}
-    written = write_design(folder.path, result, model_dir=args.run_dir, identity=identity,
-                           timings=timings)
+    write = write_design if hypotheses is None else write_discrimination
+    written = write(folder.path, result, model_dir=args.run_dir, identity=identity,
+                    timings=timings)
     folder.write_identity(identity)
-    best = result.recommended
-    print(f"targets {', '.join(result.targets)} ({result.targets_reason}); "
-          f"{len(result.scores)} candidates in {timings['design']:.0f} s")
-    print("  now:         " + ", ".join(f"{t} sd {result.current_sd[t]:.3g}" for t in result.targets))
-    print(f"  recommended: {best.candidate.label}, {best.candidate.duration:g} s at "
-          f"{best.candidate.rate:g} Hz: "
-          + ", ".join(f"{t} sd {best.expected_sd[t]:.3g}" for t in result.targets)
-          + (" (chaotic: windows)" if best.chaotic else ""))
-    if result.repeat is not None:
-        print("  the run's own experiment again: "
-              + ", ".join(f"{t} sd {result.repeat.expected_sd[t]:.3g}" for t in result.targets))
-    print(f"wrote {written['design']}, {written['figure']} and {written['page']}")
+    (_print_design if hypotheses is None else _print_discrimination)(result, timings["design"])
+    print(f"wrote {written['result']}, {written['figure']} and {written['page']}")
     return 0
 
 

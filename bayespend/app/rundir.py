@@ -107,7 +107,7 @@ OUTPUTS = {
              "summary.md", "report.html"),
     "predict": ("run.json", "prediction.json", "report.html"),
     "compare": ("run.json", "comparison.json", "comparison.png", "report.html"),
-    "design": ("run.json", "design.json", "design.png", "report.html"),
+    "design": ("run.json", "design.json", "discrimination.json", "design.png", "report.html"),
 }
 
 

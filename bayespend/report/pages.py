@@ -31,7 +31,7 @@ from .run_sections import display_unit, fit_section, posterior_sections, scale_n
 from .._io import atomic_write, make_folder, write_json
 from ..inference.saved_model import MODEL_FILE, SavedModel
 
-__all__ = ["write_comparison", "write_design", "write_diagnosis", "write_fit_page", "write_partial_diagnosis", "write_prediction",
+__all__ = ["write_comparison", "write_design", "write_diagnosis", "write_discrimination", "write_fit_page", "write_partial_diagnosis", "write_prediction",
            "write_report", "write_sample_page", "write_sweep_page"]
 
 #: Posterior draws simulated for the predictive bands.
@@ -573,7 +573,7 @@ def write_design(out_dir, design, *, model_dir, identity=None, timings=None, top
 
     out = Path(out_dir)
     figure = _png_bytes(_save_figures(out, {"design": plot_design(design)}), ["design"])["design"]
-    written = {"figure": out / "design.png", "design": design.save(out / "design.json")}
+    written = {"figure": out / "design.png", "result": design.save(out / "design.json")}
     targets = list(design.targets)
     best = design.recommended
     n_chaotic = sum(s.chaotic for s in design.scores)
@@ -625,4 +625,71 @@ def write_design(out_dir, design, *, model_dir, identity=None, timings=None, top
     section = Section("Which run pins the targets down?", anchor="design", blocks=blocks)
     written["page"] = write_page(out, [section], identity=identity, timings=timings,
                                  title="bayespend design")
+    return written
+
+
+def write_discrimination(out_dir, discrimination, *, model_dir, identity=None, timings=None,
+                         top=15) -> dict:
+    """Write discrimination.json, design.png and report.html: ``bayespend design --discriminate``.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        The folder; it must exist.
+    discrimination : Discrimination
+        Of :func:`bayespend.analysis.discrimination.discriminate`.
+    model_dir : path-like
+    identity, timings : dict, optional
+    top : int
+        Candidates listed on the page (the JSON holds every one).
+
+    Returns
+    -------
+    dict
+        What was written: name -> path.
+    """
+    from .design_plots import plot_discrimination
+
+    out = Path(out_dir)
+    figure = _png_bytes(_save_figures(out, {"design": plot_discrimination(discrimination)}),
+                        ["design"])["design"]
+    written = {"figure": out / "design.png",
+               "result": discrimination.save(out / "discrimination.json")}
+    a, b = discrimination.labels
+    best = discrimination.recommended
+    blocks = [
+        f"Two hypotheses about the model of `{Path(model_dir).resolve()}`: `{a}` and `{b}`, "
+        "each fitted on the run's records (a coefficient the records cannot see taken at two "
+        "sd from zero, the size they cannot exclude). For each candidate, the delta BIC a "
+        "joint fit of the run's records with the candidate's would show, were either true: "
+        "to first order, what the other hypothesis cannot reach of the true one's "
+        "prediction (docs/design.md §4.5). A delta BIC above 10 is decisive.",
+        Table(["", f"delta BIC were {a} true", f"delta BIC were {b} true"],
+              [["the run's records now", discrimination.current_delta_bic,
+                -discrimination.current_delta_bic],
+               [f"recommended: {best.candidate.label}, {best.candidate.duration:g} s at "
+                f"{best.candidate.rate:g} Hz", *best.delta_bic]],
+              caption="Now: BIC of the other hypothesis minus that of the one said true, on "
+                      "the run's records; recommended: expected after the joint fit."),
+    ]
+    if best.criterion < 10:
+        blocks.append(Caveat("No candidate is expected to separate the hypotheses decisively "
+                             "(delta BIC above 10 whichever is true): a longer run, another "
+                             "drive, or both."))
+    rows = [[rank + 1, s.candidate.label, s.candidate.duration, s.candidate.rate, *s.delta_bic,
+             s.lyapunov, "yes" if s.chaotic else ""]
+            for rank, s in enumerate(discrimination.scores[:top])]
+    blocks.append(Table(["rank", "candidate", "duration (s)", "rate (Hz)",
+                         f"delta BIC, {a} true", f"delta BIC, {b} true", "Lyapunov (1/s)",
+                         "chaotic"], rows,
+                        caption=f"The best {min(top, len(discrimination.scores))} of "
+                                f"{len(discrimination.scores)} candidates, by the smaller "
+                                "delta BIC (all in discrimination.json)."))
+    blocks.append(Image(figure, "Expected delta BIC (the smaller direction) over the candidate "
+                                "space. Look for: the lightest colour (the most decisive), "
+                                "away from the crosses (chaotic)."))
+    section = Section("Which run tells the hypotheses apart?", anchor="discrimination",
+                      blocks=blocks)
+    written["page"] = write_page(out, [section], identity=identity, timings=timings,
+                                 title="bayespend design --discriminate")
     return written
