@@ -227,6 +227,8 @@ def test_the_command_writes_the_ranking_the_figure_and_a_readable_page(run_folde
     (["--space", "freq=1:0"], "ends below"),
     (["--start", "0.1,0.2,0.3"], "each start is 2 angles"),
     (["--noise-deg", "-1"], "--noise-deg"),
+    (["--space", "freq=0.5,omega=2"], "does not take"),
+    (["--forcing", "none"], "free swing from rest"),
 ])
 def test_the_command_refuses_bad_input_in_one_line_before_writing(run_folder, argv, words):
     done = cli("design", "fit", "--out", "bad", *argv, cwd=run_folder)

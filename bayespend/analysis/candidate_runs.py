@@ -275,7 +275,7 @@ def planned_candidates(model, base, *, candidates=None, space=None, forcing=None
         if starts is None:
             starts = (default_starts(base, model.n_links) if spec.get("type") == "none"
                       else [None])
-        elif spec.get("type") == "none" and any(s is None for s in starts):
+        if spec.get("type") == "none" and any(s is None for s in starts):
             raise ValueError("a free swing from rest does not move: give each start")
         candidates = candidate_grid(spec, axes, duration=duration or base["duration"],
                                     rate=rate or base["rate"], starts=starts)

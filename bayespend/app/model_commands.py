@@ -109,7 +109,7 @@ def _print_discrimination(result, seconds):
 
 def cmd_design(args):
     """``bayespend design``: candidate next experiments ranked by what they are expected to tell."""
-    from ..analysis.candidate_runs import parse_space
+    from ..analysis.candidate_runs import base_experiment, parse_space, planned_candidates
     from ..analysis.design import design
     from ..analysis.discrimination import discriminate, parse_hypothesis
     from ..inference.saved_model import load_model
@@ -138,6 +138,10 @@ def cmd_design(args):
     space = None if args.space is None else parse_space(args.space)
     starts = None if args.start is None else _design_starts(args.start, model.n_links)
     noise_sd = None if args.noise_deg is None else np.deg2rad(args.noise_deg)
+    # Built here, so that a space the forcing does not take is refused before anything is written.
+    candidates = planned_candidates(model, base_experiment(model), space=space,
+                                    forcing=args.forcing, starts=starts,
+                                    duration=args.duration, rate=args.rate)
     settings = {"target": targets, "discriminate": args.discriminate, "forcing": args.forcing,
                 "space": args.space,
                 "start": None if starts is None else [s.tolist() for s in starts],
@@ -148,8 +152,7 @@ def cmd_design(args):
                                    command=args.command_line, kind="design")
     folder.prepare(identity, force=args.force)
     clock = time.perf_counter()
-    options = dict(space=space, forcing=args.forcing, starts=starts, duration=args.duration,
-                   rate=args.rate, noise_sd=noise_sd, progress=True)
+    options = dict(candidates=candidates, noise_sd=noise_sd, progress=True)
     if hypotheses is None:
         result = design(model, targets=targets, scheduler=args.scheduler,
                         n_workers=args.workers, seed=args.seed, **options)
