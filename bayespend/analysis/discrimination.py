@@ -289,7 +289,8 @@ def discriminate(model: SavedModel, experiments, a, b, *, candidates=None, space
     Raises
     ------
     ValueError
-        On a hypothesis that is not one, two equal hypotheses, or no candidates.
+        On a hypothesis that is not one, two equal hypotheses, a noise sd
+        that is not positive, or no candidates.
     """
     from tqdm import tqdm
 
@@ -303,6 +304,8 @@ def discriminate(model: SavedModel, experiments, a, b, *, candidates=None, space
     experiments = list(experiments)
     noise_sd = planned_noise(model) if noise_sd is None else np.broadcast_to(
         np.asarray(noise_sd, dtype=float), (model.n_links,)).copy()
+    if not (np.all(np.isfinite(noise_sd)) and np.all(noise_sd > 0)):
+        raise ValueError(f"noise_sd must be positive, got {noise_sd!r}")
     candidates = planned_candidates(model, base_experiment(model), candidates=candidates,
                                     space=space, forcing=forcing, starts=starts,
                                     duration=duration, rate=rate)

@@ -295,6 +295,15 @@ def _add_report_command(sub):
     p.set_defaults(run=cmd_report)
 
 
+def _add_folder_args(p, *, what):
+    """``--out DIR`` and ``--force`` of a command over a run folder's model."""
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help=f"the folder of the {what}: created, or an earlier one replaced")
+    p.add_argument("--force", action="store_true",
+                   help="write over a folder of another kind of run, or beside files "
+                        "bayespend did not write (never replaced)")
+
+
 def _add_prediction_args(p, *, what):
     """The flags ``predict`` and ``compare`` share: each record's start, the band, the folder."""
     p.add_argument("--initial-state", choices=["estimate", "record"], default="estimate",
@@ -308,11 +317,7 @@ def _add_prediction_args(p, *, what):
                         "trajectory")
     p.add_argument("--seed", type=seed_value, default=0, help="of the noise of the band")
     _add_max_record_arg(p)
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help=f"the folder of the {what}: created, or an earlier one replaced")
-    p.add_argument("--force", action="store_true",
-                   help="write over a folder of another kind of run, or beside files "
-                        "bayespend did not write (never replaced)")
+    _add_folder_args(p, what=what)
 
 
 def _add_predict_command(sub):
@@ -392,11 +397,7 @@ def _add_design_command(sub):
     p.add_argument("--workers", type=positive_int,
                    help="score the candidates on a local Dask cluster of this many processes")
     _add_max_record_arg(p)
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="the folder of the design: created, or an earlier one replaced")
-    p.add_argument("--force", action="store_true",
-                   help="write over a folder of another kind of run, or beside files "
-                        "bayespend did not write (never replaced)")
+    _add_folder_args(p, what="design")
     p.set_defaults(run=cmd_design)
 
 
