@@ -149,6 +149,28 @@ def test_planned_records_are_seeded_and_carry_the_planned_noise(driven):
 
 # -- the study ---------------------------------------------------------------------------
 
+def test_a_free_swing_s_own_release_is_read_at_the_start_of_the_stretch_it_was_fitted_on(tmp_path):
+    from bayespend.analysis.candidate_runs import base_experiment, default_starts
+
+    times = np.arange(1501) / 100.0
+    record = bp.synthetic_record(DOUBLE, bp.NoForcing(), times, noise_sd=NOISE, seed=2,
+                                 y0=np.deg2rad([30.0, 20.0, 0.0, 0.0]))
+    bp.write_record(tmp_path / "swing.csv", record)
+    stretch = bp.read_record(tmp_path / "swing.csv").select(5.0, 15.0)
+    lp = bp.LogPosterior([bp.Experiment(stretch, bp.NoForcing())], start=DOUBLE,
+                         fixed={"B1": DOUBLE[0]})
+    model = bp.SavedModel.from_posterior(lp, bp.fit(lp, start=dict(zip(bp.param_names(2)[1:],
+                                                                        DOUBLE[1:]))))
+    base = base_experiment(model)
+    assert base["duration"] == pytest.approx(10.0) and base["rate"] == pytest.approx(100.0)
+    # The state at 5 s (not the file's first, 30 and 20 deg), read off the
+    # smoothed record: within a few noise sd of the measured angles there.
+    assert np.allclose(base["start"][:2], record.angles[500], atol=5 * NOISE)
+    starts = default_starts(base, 2)
+    assert len(starts) == 8 + 2 and np.allclose(starts[3][:2], base["start"][:2])  # factor 1
+
+
+
 def test_the_default_targets_are_the_least_determined_and_unknown_ones_are_refused(driven):
     model, _ = driven
     result = design(model, space="freq=0.4:0.6:2,q=1")

@@ -190,7 +190,8 @@ def base_experiment(model: SavedModel):
     """The run's own experiment (its first record): forcing spec, duration, rate, start.
 
     The start is read off the record file where it is still there and the
-    record is a free swing; rest for a driven record.
+    record is a free swing (at the start of the stretch fitted); rest for a
+    driven record.
 
     Returns
     -------
@@ -206,7 +207,10 @@ def base_experiment(model: SavedModel):
     if forcing.get("type") == "none":
         path = first.get("path")
         if path and Path(path).is_file():
-            start = tuple(state_from_record(read_record(path)))
+            record = read_record(path)
+            # The fitted stretch may begin later than the file (a fit of its first part).
+            index = int(np.searchsorted(record.times, float(first["t_start"]) - 1e-9))
+            start = tuple(state_from_record(record, min(index, record.n_samples - 1)))
     return {"forcing": forcing, "duration": duration, "rate": rate, "start": start}
 
 
