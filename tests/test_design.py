@@ -348,7 +348,9 @@ def test_the_command_discriminates_on_the_run_s_own_records(tmp_path):
     record = bp.synthetic_record(DOUBLE, bp.SquareWave(1.0, 0.5), np.arange(501) / 50.0,
                                  noise_sd=NOISE, seed=8)
     bp.write_record(tmp_path / "base.csv", record)
-    experiment = bp.Experiment(bp.read_record(tmp_path / "base.csv"), bp.SquareWave(1.0, 0.5))
+    # Fitted on the first 8 s of the file: the command refits that stretch.
+    experiment = bp.Experiment(bp.read_record(tmp_path / "base.csv").select(end=8.0),
+                               bp.SquareWave(1.0, 0.5))
     lp = bp.LogPosterior([experiment], start=DOUBLE)
     (tmp_path / "fit").mkdir()
     bp.SavedModel.from_posterior(lp, bp.fit(lp, start=DOUBLE)).save(tmp_path / "fit" / "model.json")
@@ -357,6 +359,9 @@ def test_the_command_discriminates_on_the_run_s_own_records(tmp_path):
     assert done.returncode == 0, done.stderr
     data = json.loads((tmp_path / "disc" / "discrimination.json").read_text())
     assert data["labels"] == ["forcing_delay", "forcing_phase"]
+    # The hypotheses are refitted on that stretch, not on the whole file.
+    (again,) = bp.load_model(tmp_path / "fit").fitted_experiments()
+    assert again.record.n_samples == 401 and again.record.times[-1] == pytest.approx(8.0)
     assert data["recommended"]["forcing"]["freq"] == 0.25
     assert (tmp_path / "disc" / "design.png").is_file()
     for argv, words in ((["--discriminate", "none"], "two hypotheses"),
@@ -367,6 +372,8 @@ def test_the_command_discriminates_on_the_run_s_own_records(tmp_path):
     (tmp_path / "base.csv").unlink()
     done = cli("design", "fit", "--out", "bad", "--discriminate", "none,forcing_lag", cwd=tmp_path)
     assert done.returncode == 2 and "gone or changed" in done.stderr, done.stderr
+    with pytest.raises(ValueError, match="gone or changed"):
+        bp.load_model(tmp_path / "fit").fitted_experiments()
 
 
 @pytest.mark.slow  # ten cases of a hidden effect, each a few fits of 10-30 s records: about 2 min

@@ -64,24 +64,6 @@ def _design_starts(text, n_links):
     return starts
 
 
-def _run_experiments(model, run_dir, args):
-    """The records ``model`` was fitted on, as experiments: read back from their files."""
-    from ..inference.experiment import Experiment
-    from ..model.forcing import forcing_from_dict, forcing_from_record
-
-    experiments = []
-    for entry in model.fitted_on:
-        path = entry.get("path")
-        if not path or not model.was_fitted_on(path):
-            raise CLIError(f"--discriminate refits the run's records, and {path or 'a record'} "
-                           f"of {run_dir} is gone or changed")
-        record = read_record(path, max_bytes=max_record_bytes(args))
-        forcing = (forcing_from_record(record) if entry["forcing"].get("type") == "table"
-                   else forcing_from_dict(entry["forcing"]))
-        experiments.append(Experiment(record, forcing, name=entry["name"]))
-    return experiments
-
-
 def _print_design(result, seconds):
     best = result.recommended
     print(f"targets {', '.join(result.targets)} ({result.targets_reason}); "
@@ -134,7 +116,10 @@ def cmd_design(args):
             raise CLIError(f"--discriminate: two hypotheses A,B (each 'none' or coefficients "
                            f"joined by '+'), got {args.discriminate!r}")
         hypotheses = [parse_hypothesis(h, model.n_links) for h in hypotheses]
-        experiments = _run_experiments(model, args.run_dir, args)
+        try:
+            experiments = model.fitted_experiments(max_bytes=max_record_bytes(args))
+        except ValueError as exc:
+            raise CLIError(f"--discriminate refits the run's records: {exc}") from None
     space = None if args.space is None else parse_space(args.space)
     starts = None if args.start is None else _design_starts(args.start, model.n_links)
     noise_sd = None if args.noise_deg is None else np.deg2rad(args.noise_deg)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .._io import file_sha256, write_json
 from ..model.extensions import Extensions, get_effect, is_registered, parse_extension_parameter
-from ..model.forcing import PeriodicDrive
+from ..model.forcing import PeriodicDrive, forcing_from_dict, forcing_from_record
 from ..model.parameters import param_names
 from ..model.priors import prior_from_dict
 from ..model.torque_terms import (
@@ -309,6 +309,42 @@ class SavedModel:
             return False
         digest = file_sha256(path)
         return any(r.get("sha256") == digest for r in self.fitted_on)
+
+    def fitted_experiments(self, *, max_bytes=None) -> list:
+        """The records the model was fitted on, read back from their files, as experiments.
+
+        Each is the stretch (and every k-th sample) that was fitted, with the
+        forcing that drove it and the default start (``initial_state="auto"``).
+
+        Parameters
+        ----------
+        max_bytes : int, optional
+            Of :func:`bayespend.read_record`.
+
+        Raises
+        ------
+        ValueError
+            A record whose file is gone or no longer the one fitted (by its sha256).
+        """
+        from ..data.record_reader import read_record
+
+        experiments = []
+        for entry in self.fitted_on:
+            path = entry.get("path")
+            if not path or not self.was_fitted_on(path):
+                raise ValueError(f"the model's record {path or entry.get('name')} is gone or "
+                                 "changed since the fit")
+            record = read_record(path) if max_bytes is None else read_record(path,
+                                                                             max_bytes=max_bytes)
+            if record.n_samples != int(entry["n_samples"]):
+                t0 = record.times[0]
+                record = record.select(float(entry["t_start"]) - t0, float(entry["t_end"]) - t0)
+                every = max(1, round((record.n_samples - 1) / max(int(entry["n_samples"]) - 1, 1)))
+                record = record.select(every=every)
+            forcing = (forcing_from_record(record) if entry["forcing"].get("type") == "table"
+                       else forcing_from_dict(entry["forcing"]))
+            experiments.append(Experiment(record, forcing, name=entry["name"]))
+        return experiments
 
     @property
     def structural_names(self) -> tuple:
