@@ -315,9 +315,7 @@ def realised_sd(model: SavedModel, score: Score, experiments, *, values=None,
     # Nelder-Mead polish moves the sd by far less than the design's own error.
     result = fit(lp, start={n: model.values[n] for n in lp.names if n in model.values},
                  continuation=False, final_nelder_mead=False)
-    sd = np.sqrt(np.clip(np.diag(result.covariance), 0.0, None))
-    return {t: float(sd[lp.names.index(t)] * abs(_natural_slope(lp.priors[t], result.values[t])))
-            for t in score.expected_sd}
+    return {t: result.sd[t] for t in score.expected_sd}
 
 
 def _information(model, record, candidate, trajectory, noise_sd, *, window=None):
@@ -553,4 +551,4 @@ def design(model: SavedModel, *, targets=None, candidates=None, space=None, forc
                   current_rel_sd=current_rel, current_from=current_from,
                   noise_sd=noise_sd.tolist(), scores=[scores[k] for k in order], repeat=repeat,
                   model_source=model.source,
-                  settings={"seed": int(seed), "n_candidates": len(scores)})
+                  settings={"seed": int(seed)})

@@ -26,7 +26,7 @@ hypothesis, whichever it is (docs/design.md §4.5):
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +134,6 @@ class Discrimination:
     current_delta_bic: float
     noise_sd: list
     scores: list
-    settings: dict = field(default_factory=dict)
 
     @property
     def labels(self) -> list:
@@ -155,7 +154,7 @@ class Discrimination:
                                 "start": best.to_dict()["start"], "label": best.candidate.label,
                                 "delta_bic": list(best.to_dict()["delta_bic"]),
                                 "criterion": best.criterion, "chaotic": best.chaotic},
-                "candidates": [s.to_dict() for s in self.scores], "settings": dict(self.settings)}
+                "candidates": [s.to_dict() for s in self.scores]}
 
     @classmethod
     def from_dict(cls, data: dict) -> "Discrimination":
@@ -163,8 +162,7 @@ class Discrimination:
                    values=[dict(v) for v in data["values"]],
                    current_delta_bic=float(data["current_delta_bic"]),
                    noise_sd=list(data["noise_sd"]),
-                   scores=[Separation.from_dict(s) for s in data["candidates"]],
-                   settings=data.get("settings", {}))
+                   scores=[Separation.from_dict(s) for s in data["candidates"]])
 
     def save(self, path) -> Path:
         path = Path(path)
@@ -198,10 +196,8 @@ def fit_hypothesis(model: SavedModel, experiments, names) -> tuple:
     start = {n: model.values[n] for n in lp.names if n in model.values}
     result = fit(lp, start=start, continuation=False, final_nelder_mead=False)
     theta = lp.to_theta(result.values)
-    sd = np.sqrt(np.clip(np.diag(result.covariance), 0.0, None))
-    slopes = {n: result.values[n] if lp.priors[n].log_scale else 1.0 for n in names}
     return (dict(result.values), bic(lp, total_log_likelihood(lp, theta)),
-            {n: float(sd[lp.names.index(n)] * abs(slopes[n])) for n in names})
+            {n: result.sd[n] for n in names})
 
 
 def planning_values(values, sd, names) -> dict:
@@ -294,11 +290,8 @@ def discriminate(model: SavedModel, experiments, a, b, *, candidates=None, space
     """
     from tqdm import tqdm
 
-    hypotheses = [parse_hypothesis(h, model.n_links) if isinstance(h, str) else tuple(h)
-                  for h in (a, b)]
-    for h in hypotheses:
-        for name in h:
-            parse_extension_parameter(name, model.n_links)
+    hypotheses = [parse_hypothesis(h if isinstance(h, str) else "+".join(h) or NONE,
+                                   model.n_links) for h in (a, b)]
     if set(hypotheses[0]) == set(hypotheses[1]):
         raise ValueError(f"the hypotheses are the same ({_label(hypotheses[0])})")
     experiments = list(experiments)
@@ -317,5 +310,4 @@ def discriminate(model: SavedModel, experiments, a, b, *, candidates=None, space
     order = sorted(range(len(scores)), key=lambda k: (scores[k].chaotic, -scores[k].criterion, k))
     return Discrimination(hypotheses=[list(h) for h in hypotheses], values=values,
                           current_delta_bic=fits[1][1] - fits[0][1], noise_sd=noise_sd.tolist(),
-                          scores=[scores[k] for k in order],
-                          settings={"n_candidates": len(scores)})
+                          scores=[scores[k] for k in order])
