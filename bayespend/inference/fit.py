@@ -30,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares, minimize, minimize_scalar
+from scipy.sparse import coo_matrix, issparse
 
-from .laplace import laplace_covariance, structural_index
+from .laplace import difference_groups, laplace_covariance, structural_index
 from .likelihood import LogPosterior
 from ..model.parameters import n_links_from_params, params_to_dict
 from ..simulation.simulate import check_budget
@@ -261,6 +262,11 @@ NM_XATOL_SD = 0.01
 #: log-scale parameter), and the largest step along any axis with it.
 #: SciPy's default 5 % of log(x) is no step at all where log(x) is near 0.
 NM_MAX_STEP = 0.05
+#: Most parameters the final Nelder-Mead stage polishes.  A simplex needs
+#: about d simulations a shrink and stalls in dozens of dimensions, where the
+#: least-squares optimum stands as the fit (windows' estimated start states:
+#: 2 n a window).
+NM_MAX_DIMENSIONS = 40
 
 
 def least_squares_whitening(res):
@@ -279,13 +285,19 @@ def least_squares_whitening(res):
     -------
     ndarray, shape (p, p), lower triangular, or None
     """
-    jac = np.asarray(res.jac, dtype=float)
-    n_res, n_free = jac.shape
-    if n_res <= n_free or not np.all(np.isfinite(jac)):
+    n_res, n_free = res.jac.shape
+    if issparse(res.jac):
+        jac = res.jac.tocsr()
+        finite, normal = np.all(np.isfinite(jac.data)), (jac.T @ jac).toarray()
+    else:
+        jac = np.asarray(res.jac, dtype=float)
+        finite = np.all(np.isfinite(jac))
+        normal = jac.T @ jac if finite else None
+    if n_res <= n_free or not finite:
         return None
     try:
         with np.errstate(all="ignore"):
-            cov = np.linalg.inv(jac.T @ jac) * (2.0 * res.cost / (n_res - n_free))
+            cov = np.linalg.inv(normal) * (2.0 * res.cost / (n_res - n_free))
         factor = np.linalg.cholesky(0.5 * (cov + cov.T))
     except np.linalg.LinAlgError:
         return None
@@ -297,10 +309,40 @@ def least_squares_whitening(res):
 #: slope, and the simulations' rounding (1e-10 rad over 10 s) far below the
 #: change of the angles it makes.
 JACOBIAN_STEP = 1e-5
+#: Largest Levenberg-Marquardt problem, in ``N p^2`` (residuals times
+#: parameters squared: the flops of MINPACK's dense QR a step, about 10 s
+#: here).  Windows' estimated start states make p large and their Jacobian
+#: sparse; beyond this the trust-region solver works on the sparse matrix
+#: (LSMR inner solves), whose cost grows with its non-zeros, N (12 + 2 n).
+DENSE_LM_LIMIT = 1e10
 
 
 class TimeLimitReached(Exception):
     """A deadline passed: a fit stopped between two batches of simulations, or was not begun."""
+
+
+def _jacobian_structure(lp, index):
+    """Which columns of the residuals' Jacobian share a simulation, and the rows of each.
+
+    Parameters that move disjoint samples (windows' start states) share one
+    (:func:`~bayespend.inference.laplace.difference_groups`); each column is
+    read from its own rows of the residual vector only.
+
+    Returns
+    -------
+    groups : list of ndarray of int
+    rows_of : list of slice
+        Rows of each column in the residual vector (the records' angles, flattened in turn).
+    local : bool
+        Whether any column has rows of its own (the Jacobian is sparse).
+    """
+    groups, spans = difference_groups(lp, index)
+    offsets = np.cumsum([0] + [e.record.angles.size for e in lp.experiments])
+    n = lp.n_links
+    rows_of = [slice(None) if span is None else
+               slice(offsets[span[0]] + span[1] * n, offsets[span[0]] + span[2] * n)
+               for span in spans]
+    return groups, rows_of, any(span is not None for span in spans)
 
 
 def _stage(lp, values, method, max_evaluations, *, whitening=None, deadline=None):
@@ -322,6 +364,7 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None, deadline=None
     z0 = inside_bounds(theta[index], lo, hi)
     count = [0]
     failure = np.concatenate([np.full(e.record.angles.size, 10.0) for e in lp.experiments])
+    groups, rows_of, local = _jacobian_structure(lp, index)
 
     def point(z):
         p = theta.copy()
@@ -356,7 +399,8 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None, deadline=None
     def residual_vector(z):
         return residual_vectors(np.asarray(z, dtype=float)[None, :])[0]
 
-    def jacobian(z, bounded=False):
+    def jacobian_columns(z, bounded=False):
+        """Each column's rows and values, shape (k,) each: ``(column, rows, values)``."""
         # Forward differences with SciPy's steps for diff_step (relative to
         # |z|; backward where a bounded step would leave the box).  The point
         # and its shifted copies run as one batch, side by side in the
@@ -370,20 +414,42 @@ def _stage(lp, values, method, max_evaluations, *, whitening=None, deadline=None
                      * np.maximum(1.0, np.abs(z)), h)
         if bounded:
             h = np.where((z + h > hi) & (z - h >= lo), -h, h)
-        shifted = z + np.diag(h)
+        shifted = np.repeat(z[None, :], len(groups), axis=0)
+        for g, members in enumerate(groups):
+            shifted[g, members] += h[members]
         r = residual_vectors(np.vstack([z, shifted]))
-        return ((r[1:] - r[0]) / (np.diag(shifted) - z)[:, None]).T
+        for g, members in enumerate(groups):
+            for k in members:
+                rows = rows_of[k]
+                yield k, rows, (r[g + 1, rows] - r[0, rows]) / ((z[k] + h[k]) - z[k])
+
+    def jacobian(z, bounded=False):
+        J = np.zeros((failure.size, z.size))
+        for k, rows, values in jacobian_columns(z, bounded):
+            J[rows, k] = values
+        return J
+
+    def sparse_jacobian(z):
+        parts = [(np.arange(failure.size)[rows], np.full(values.size, k), values)
+                 for k, rows, values in jacobian_columns(z)]
+        rows, columns, values = (np.concatenate(part) for part in zip(*parts))
+        return coo_matrix((values, (rows, columns)), shape=(failure.size, z.size)).tocsr()
 
     # SciPy's max_nfev leaves out the simulations of the finite-difference
-    # Jacobian, (n + 1) per iteration: the cap is on simulations.
-    solver_evaluations = max(1, int(max_evaluations) // (z0.size + 1))
+    # Jacobian, one per group and the point, per iteration: the cap is on simulations.
+    solver_evaluations = max(1, int(max_evaluations) // (len(groups) + 1))
     if method == "least-squares":
         # Levenberg-Marquardt: on the reference record it needed about 60
         # simulations for the whole continuation where the bounded
         # trust-region solver needed 3 000-14 000.  The result is put back
         # inside the prior bounds.
-        res = least_squares(residual_vector, z0, jac=jacobian, method="lm",
-                            max_nfev=solver_evaluations)
+        if local and failure.size * z0.size ** 2 > DENSE_LM_LIMIT:
+            # Many windows' states: the trust-region solver on the sparse Jacobian.
+            res = least_squares(residual_vector, z0, jac=sparse_jacobian, method="trf",
+                                tr_solver="lsmr", x_scale="jac", max_nfev=solver_evaluations)
+        else:
+            res = least_squares(residual_vector, z0, jac=jacobian, method="lm",
+                                max_nfev=solver_evaluations)
         z = np.clip(res.x, lo, hi)
         r = residual_vector(z)
         F, converged = float(np.sum(r * r)), res.status > 0
@@ -553,7 +619,8 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         Cap on simulations per stage, those of finite-difference Jacobians
         included.
     final_nelder_mead : bool
-        End with the reference procedure on the full records.
+        End with the reference procedure on the full records (where at most
+        :data:`NM_MAX_DIMENSIONS` parameters change the simulation).
     continuation : bool
         Fit growing stretches of the records first; off, only the full
         records (for a start already near the optimum, such as a refit).
@@ -597,8 +664,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     best = None
     total = 0
     summaries = []
-    say = _Progress(progress, len(horizons) + bool(final_nelder_mead and method != "nelder-mead"),
-                    len(starts))
+    polish = (final_nelder_mead and method != "nelder-mead"
+              and structural_index(lp).size <= NM_MAX_DIMENSIONS)
+    say = _Progress(progress, len(horizons) + polish, len(starts))
     if lp.start_estimate is not None:
         say.note(lp.start_estimate.search_summary())
     for k, values in enumerate(starts):
@@ -615,7 +683,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         if best is None or F < best[1]:
             best = (values, F, stages, converged, whitening)
     values, F, stages, converged, whitening = best
-    if final_nelder_mead and method != "nelder-mead":
+    if polish:
         values, F, n_eval, converged, _ = _stage(lp, values, "nelder-mead", max_evaluations,
                                                  whitening=whitening, deadline=deadline)
         total += n_eval

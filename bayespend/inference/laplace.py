@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fisher_information", "laplace_covariance", "sensitivities", "structural_index"]
+__all__ = ["difference_groups", "fisher_information", "laplace_covariance", "sensitivities",
+           "structural_index"]
 
 
 def structural_index(log_posterior):
@@ -37,10 +38,57 @@ def structural_index(log_posterior):
                      if name not in log_posterior.noise_names], dtype=int)
 
 
+def difference_groups(log_posterior, index):
+    """Columns of a finite-difference Jacobian that one simulation can perturb together.
+
+    Parameters whose samples (:meth:`LogPosterior.sample_spans`) do not
+    overlap move disjoint parts of the prediction, so one simulation with
+    all of them stepped gives each its own column exactly (the kernel's
+    lanes are independent).  Windows' estimated start states are the case:
+    a record in ``W`` windows of ``2 n`` states needs ``2 n`` simulations
+    for them, not ``2 n W``.  Greedy interval colouring, in the order of
+    the spans.
+
+    Parameters
+    ----------
+    log_posterior : LogPosterior
+    index : ndarray of int, shape (d,)
+        Entries of ``theta`` that are differenced.
+
+    Returns
+    -------
+    groups : list of ndarray of int
+        Positions within ``index``, each group simulated once.
+    spans : list
+        The span of each position: ``(experiment, first, stop)``, or None
+        for every sample.
+    """
+    every = log_posterior.sample_spans()
+    spans = [every[i] for i in index]
+    groups = [[k] for k, span in enumerate(spans) if span is None]
+    local = sorted((k for k, span in enumerate(spans) if span is not None),
+                   key=lambda k: (spans[k][0], spans[k][1], k))
+    reach = []  # per local group: experiment -> end of its last span there
+    local_groups = []
+    for k in local:
+        experiment, first, stop = spans[k]
+        for members, ends in zip(local_groups, reach):
+            if ends.get(experiment, 0) <= first:
+                members.append(k)
+                ends[experiment] = stop
+                break
+        else:
+            local_groups.append([k])
+            reach.append({experiment: stop})
+    return [np.array(g, dtype=int) for g in groups + local_groups], spans
+
+
 def sensitivities(log_posterior, theta, *, step=1e-5):
     """Derivatives of the simulated angles with respect to the structural parameters.
 
-    Central differences in the sampling space, all ``2 d`` simulations in one batch.
+    Central differences in the sampling space, all in one batch: two
+    simulations per group of :func:`difference_groups` (parameters that
+    move disjoint samples, such as windows' start states, share them).
 
     Parameters
     ----------
@@ -56,34 +104,46 @@ def sensitivities(log_posterior, theta, *, step=1e-5):
     jacobians : list of ndarray, shape (n_samples, n_links, d)
         One per experiment.
     """
+    lp = log_posterior
     theta = np.asarray(theta, dtype=float)
-    index = structural_index(log_posterior)
-    plus = np.full(index.size, float(step))
-    minus = np.full(index.size, float(step))
-    points = np.repeat(theta[None, :], 2 * index.size, axis=0)
-    for k, i in enumerate(index):
-        points[2 * k, i] += step
-        points[2 * k + 1, i] -= step
-    predictions, ok = log_posterior.predict(points)
+    index = structural_index(lp)
+    groups, spans = difference_groups(lp, index)
+    plus = np.full(len(groups), float(step))
+    minus = np.full(len(groups), float(step))
+    points = np.repeat(theta[None, :], 2 * len(groups), axis=0)
+    for g, members in enumerate(groups):
+        points[2 * g, index[members]] += step
+        points[2 * g + 1, index[members]] -= step
+    predictions, ok = lp.predict(points)
     failed = ~ok.reshape(-1, 2)
     if failed.any():
         # A coefficient at the edge of what the model allows (a friction
         # fitted to zero): a one-sided difference there.  Only there -- a
         # central difference keeps the exact symmetries of the equations
         # (a free swing's invariance to the scale of mu) to second order.
-        for k in np.flatnonzero(failed.any(axis=1)):
-            side = 0 if failed[k, 0] else 1
-            points[2 * k + side] = theta
-            (plus if side == 0 else minus)[k] = 0.0
         redo = np.flatnonzero(failed.any(axis=1))
+        for g in redo:
+            side = 0 if failed[g, 0] else 1
+            points[2 * g + side] = theta
+            (plus if side == 0 else minus)[g] = 0.0
         rows = np.concatenate([2 * redo, 2 * redo + 1])
-        again, ok_again = log_posterior.predict(points[rows])
+        again, ok_again = lp.predict(points[rows])
         if not ok_again.all():
             raise RuntimeError("a simulation failed within a finite-difference step of the optimum")
         for p, q in zip(predictions, again):
             p[rows] = q
-    width = (plus + minus)[:, None, None]
-    jacobians = [np.moveaxis((p[0::2] - p[1::2]) / width, 0, -1) for p in predictions]
+    width = plus + minus
+    jacobians = [np.zeros(p.shape[1:] + (index.size,)) for p in predictions]
+    for g, members in enumerate(groups):
+        for k in members:
+            if spans[k] is None:
+                for J, p in zip(jacobians, predictions):
+                    J[..., k] = (p[2 * g] - p[2 * g + 1]) / width[g]
+            else:
+                experiment, first, stop = spans[k]
+                p = predictions[experiment]
+                jacobians[experiment][first:stop, :, k] = (
+                    (p[2 * g, first:stop] - p[2 * g + 1, first:stop]) / width[g])
     return index, jacobians
 
 

@@ -477,6 +477,29 @@ class LogPosterior:
         predictions, _, ok = self._simulate(thetas)
         return predictions, ok
 
+    def sample_spans(self) -> list[tuple[int, int, int] | None]:
+        """Which samples each free parameter moves: the sparsity of :meth:`predict`'s Jacobian.
+
+        An estimated start state of a window moves that window's samples of
+        its record only (each window is simulated from its own state); every
+        other parameter moves every sample of every record.  Finite
+        differences perturb parameters whose spans are disjoint in one
+        simulation (:func:`bayespend.inference.laplace.difference_groups`).
+
+        Returns
+        -------
+        list, one entry per name of :attr:`names`
+            ``(experiment, first, stop)``: the samples ``first:stop`` of
+            experiment ``experiment``; None for every sample.
+        """
+        spans = {}
+        for k, (e, windows) in enumerate(zip(self.experiments, self._states)):
+            starts = list(e.window_starts) + [e.record.n_samples]
+            for w, (_, names) in enumerate(windows):
+                for name in names or ():
+                    spans[name] = (k, int(starts[w]), int(starts[w + 1]))
+        return [spans.get(name) for name in self.names]
+
     def trajectories(self, theta):
         """Simulated angles and rates (the states, before any sensor extension) at one point.
 
