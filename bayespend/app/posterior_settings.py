@@ -24,7 +24,9 @@ from ..data.record import MAX_RECORD_BYTES, escape_control
 from ..data.record_reader import read_record
 from ..inference.experiment import Experiment
 from ..inference.likelihood import FixedOutsidePriorError, LogPosterior
-from ..inference.start_search import check_given_start, equation_error_start, search_start
+from ..inference.start_search import (
+    SEARCH_WINDOW, check_given_start, equation_error_start, search_start)
+from ..inference.windows import MAX_ESTIMATED_STATES, choose_window, in_windows
 from ..model.forcing import (
     NoForcing,
     SineWave,
@@ -340,6 +342,13 @@ def _check_forcing_matches(record, forcing, path):
 AUTO_WINDOW_SECONDS = 5.0
 
 
+def _states_said(estimated):
+    """How the windows start, for the note of ``--window auto``."""
+    return ("each window's start state estimated" if estimated else
+            f"each window from the state read off the record (more than {MAX_ESTIMATED_STATES} "
+            "start states to estimate)")
+
+
 def _checked_start(lp, settings, options):
     """``lp`` rebuilt on the start of :func:`bayespend.inference.start_search.search_start`, and the search.
 
@@ -483,22 +492,25 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
         follows = search.follows_whole_records
         if windowed:
             # A driven record as chaotic as a free swing: windows of the search's length.
+            cut, estimated = in_windows(lp.experiments, search.window,
+                                        longest=SEARCH_WINDOW)
             if note is not None:
                 note(f"window auto: the records do not follow from one start (the start "
                      f"follows {search.window:g}-s windows of them, not the whole records: "
-                     f"{search.estimate.search_summary()}): windows of {search.window:g} s")
-            lp = lp.derive(experiments=[dataclasses.replace(e, window=search.window)
-                                        for e in lp.experiments])
+                     f"{search.estimate.search_summary()}): windows of "
+                     f"{cut[0].window:g} s, {_states_said(estimated)}")
+            lp = lp.derive(experiments=cut)
     else:
         lp = _checked_given_start(lp, settings, options, note)
     if (not windowed and not follows and settings.window == "auto"
             and min(r.duration for r in records) > AUTO_WINDOW_SECONDS and free):
-        from ..inference.windows import choose_window
-
         choice = choose_window(lp)
-        if note is not None:
-            note(f"window auto: {choice.reason}")
-        if choice.window is not None:
-            lp = lp.derive(experiments=[dataclasses.replace(e, window=choice.window)
-                                        for e in experiments])
+        if choice.window is None:
+            if note is not None:
+                note(f"window auto: {choice.reason}")
+        else:
+            cut, estimated = in_windows(lp.experiments, choice.window)
+            if note is not None:
+                note(f"window auto: {choice.reason}, {_states_said(estimated)}")
+            lp = lp.derive(experiments=cut)
     return lp

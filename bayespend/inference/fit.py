@@ -733,8 +733,9 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         failure = failure or (f"{FAILED}: {exc}, so it has no Laplace covariance (a wrong "
                               "forcing, a chaotic record: try --window, or a --start nearer "
                               "the rig)")
-    say.done(2 * structural_index(lp).size + 1)
-    total += 2 * structural_index(lp).size + 1
+    laplace_simulations = 2 * len(difference_groups(lp, structural_index(lp))[0]) + 1
+    say.done(laplace_simulations)
+    total += laplace_simulations
     natural = lp.to_natural(theta)
     sigma, _ = lp.noise_model.sigma_and_ar1({k: np.atleast_1d(v) for k, v in natural.items()}, 1)
     message = "converged" if converged else "the final stage stopped at its evaluation cap"

@@ -74,6 +74,20 @@ SEARCH_FACTOR = 1000.0
 #: above its windows (4 on the discrepancy tests' records), while starts a
 #: decade off in one entry leave 10-80.
 GIVEN_START_FOLLOWS = POOR_FIT_EXCESS
+#: Whole-record residual rms, over the rms of the records' angles about their
+#: means, from which a simulation has lost the record (its phase gone: about
+#: 1.4 for an unrelated motion of the same spread).
+LOST_SHARE = 0.5
+#: The spread (rad) of a link that turns over: that of an angle uniform on the
+#: circle, pi / sqrt(3).  Its unwrapped angle spreads without bound, and so
+#: would the share's denominator.
+TURNING_SPREAD = np.pi / np.sqrt(3.0)
+#: Simulations a stage of a fit of the search takes at most.  Where the
+#: windows follow the record, or the whole record from a start that follows
+#: them, a few hundred do; windows too long for a chaotic record, or its
+#: whole length, are no basin at all, and took the fit's own cap (20 000:
+#: 120 of the 146 s a 30-s chaotic record at 400 Hz took) to say so.
+SEARCH_EVALUATIONS = 3000
 #: Moves of one entry of mu tried where the windowed fit stays above the
 #: floor (a local minimum): a decade or two either way, half decades apart.
 SCAN_FACTORS = 10.0 ** np.array([-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0])
@@ -125,12 +139,20 @@ class StartSearch:
         records more than :data:`bayespend.inference.verdict.POOR_FIT_EXCESS`
         times further above theirs: what a chaotic record does, where a
         start-state error grows along the record.  (A missing effect leaves
-        the windows above their floor too.)
+        the windows above their floor too.)  Or the whole-record fit's residual
+        is :data:`LOST_SHARE` of the records' own spread or more, while the
+        windows are far closer: one trajectory has lost the record, which
+        a missing effect does not (a damping held at 2.5 times its value
+        left 0.18; chaotic records 1.1-4.8), and the windows' excess is that of the
+        states read off a coarse record (0.5-s windows of a 50-Hz chaotic
+        record: 8 floors), which estimating them removes.
         """
         if self.window is None:
             return False
         chosen, = [c for c in self.candidates if c["name"] == self.chosen]
-        return (chosen["window_excess"] <= WINDOW_FOLLOWS
+        # The whole-record fit: the best that one trajectory from the records' start does.
+        lost = self.candidates[-1].get("record_share", 0.0) >= LOST_SHARE
+        return ((chosen["window_excess"] <= WINDOW_FOLLOWS or lost)
                 and chosen["record_excess"] > POOR_FIT_EXCESS * chosen["window_excess"])
 
     @property
@@ -339,7 +361,8 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
     first, n_simulations = dict(values), 0
     while True:
         refined = fit(windowed, start={k: v for k, v in values.items() if k in windowed.names},
-                      continuation=False, final_nelder_mead=False)
+                      continuation=False, final_nelder_mead=False,
+                      max_evaluations=SEARCH_EVALUATIONS)
         values, n_simulations = refined.values, n_simulations + refined.n_evaluations
         # Windows too long for the record's divergence leave even the rig's own
         # mu far above the floor: shorter ones, from where this fit ended.
@@ -357,7 +380,8 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
         n_simulations += n_scanned
         if moved is None:
             break
-        rescanned = fit(windowed, start=moved, continuation=False, final_nelder_mead=False)
+        rescanned = fit(windowed, start=moved, continuation=False, final_nelder_mead=False,
+                        max_evaluations=SEARCH_EVALUATIONS)
         n_simulations += rescanned.n_evaluations
         if not rescanned.F < refined.F:
             break
@@ -370,7 +394,8 @@ def search_start(experiments, *, estimate=None, fixed=None, priors=None, extensi
     # From a start that follows the windows, one stage on the whole records
     # does; from one that does not, the continuation in time.
     final = fit(whole, start={k: v for k, v in better["values"].items() if k in whole.names},
-                final_nelder_mead=False, continuation=better["window_excess"] > WINDOW_FOLLOWS)
+                final_nelder_mead=False, continuation=better["window_excess"] > WINDOW_FOLLOWS,
+                max_evaluations=SEARCH_EVALUATIONS)
     candidates.append(_candidate("whole-record fit", final.values, windowed, whole, floor))
     n_simulations += 2 + final.n_evaluations
     best = _chosen(candidates)
@@ -488,6 +513,11 @@ def _candidate(name, values, windowed, whole, floor):
         theta = lp.to_theta({k: v for k, v in values.items() if k in lp.names})
         F = float(lp.sum_of_squares(theta[None, :])[0])
         row[f"{key}_F"], row[f"{key}_excess"] = F, _excess(lp, F, floor)
+    spread = min(np.sqrt(np.mean(np.concatenate([
+        (e.record.angles - e.record.angles.mean(axis=0)).ravel() for e in whole.experiments]) ** 2)),
+        TURNING_SPREAD)
+    row["record_share"] = float(np.sqrt(row["record_F"] / whole.n_observations) / spread
+                                if np.isfinite(row["record_F"]) and spread > 0 else np.inf)
     row["mu"] = {p: float(values[p]) if p in values else float(whole.fixed.get(p, whole.defaults[p]))
                  for p in whole.mu_names}
     return row

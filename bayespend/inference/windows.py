@@ -23,7 +23,7 @@ import numpy as np
 
 from ..model.forcing import PeriodicDrive
 
-__all__ = ["ALLOWED_GROWTH", "WindowChoice", "choose_window"]
+__all__ = ["ALLOWED_GROWTH", "MAX_ESTIMATED_STATES", "WindowChoice", "choose_window", "in_windows"]
 
 #: Largest growth of a start-state error allowed within one window: the
 #: error stays within a decade, so a window's misfit is not dominated by the
@@ -40,6 +40,14 @@ FIRST_WINDOW = 0.5
 RENORMALISATION = 0.25
 #: Shortest window chosen: this many samples, so each window still constrains mu.
 MIN_CHOSEN_SAMPLES = 20
+#: Most windows' start states :func:`in_windows` estimates.  A state read
+#: off the record carries the smoothing's error, which the window's
+#: divergence amplifies: sigma-hat 1.7-2x the noise on the chaotic driven
+#: records of bench_nostart.  Estimated, each window costs ``2 n`` more
+#: parameters; their Jacobian columns share simulations
+#: (:func:`bayespend.inference.laplace.difference_groups`), but a
+#: Levenberg-Marquardt step works on a dense (samples x parameters) matrix.
+MAX_ESTIMATED_STATES = 600
 
 
 @dataclass
@@ -62,6 +70,49 @@ class WindowChoice:
 
     def to_dict(self) -> dict:
         return {"window": self.window, "lyapunov": float(self.lyapunov), "reason": self.reason}
+
+
+def in_windows(experiments, window, *, longest=None):
+    """The experiments cut into windows, their start states estimated where affordable.
+
+    Each window after the first starts from a state estimated with the rest
+    (normal priors about the state read off the record), in windows of
+    ``window`` s or, where those would hold more than
+    :data:`MAX_ESTIMATED_STATES` states, the shortest longer ones that do
+    not, up to ``longest``.  Beyond that, windows of ``window`` s from the
+    states read off the record.  (Short windows keep Levenberg-Marquardt
+    near the states read off the record, where it starts: in 1-s windows of
+    a 30-s chaotic record at 400 Hz those states left windows 1e5 rad^2 off
+    at a good mu, and the fit was lost.)
+
+    Parameters
+    ----------
+    experiments : list of Experiment
+    window : float
+        Window length (s).
+    longest : float, optional
+        Longest window (s) with estimated states, ``window`` by default.
+        A window shortened because the error of a state read off the record
+        grew too much within it has no such error once that state is estimated.
+
+    Returns
+    -------
+    experiments : list of Experiment
+    estimated : bool
+        Whether the windows' states are estimated.
+    """
+    def states(cut):
+        return sum(2 * e.record.n_links * (len(e.window_starts) - 1) for e in cut)
+
+    longest = window if longest is None else max(window, longest)
+    total = sum(2 * e.record.n_links * e.record.duration for e in experiments)
+    length = max(window, total / MAX_ESTIMATED_STATES)
+    while length <= longest:
+        cut = [dataclasses.replace(e, window=length, window_states="estimate") for e in experiments]
+        if states(cut) <= MAX_ESTIMATED_STATES:
+            return cut, True
+        length *= 1.05  # a window more than the count of whole ones
+    return [dataclasses.replace(e, window=window) for e in experiments], False
 
 
 def choose_window(log_posterior) -> WindowChoice:
