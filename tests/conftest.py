@@ -25,10 +25,10 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 
 # The SciPy reference path, remembered across test runs when
-# BAYESPEND_REFERENCE_CACHE names a folder (.ci/run: the plain pass stores, the
-# rounding-probe pass reads; docs/design.md, "Rounding").  The probe moves
-# only the fast path, so the probe pass would compute the same references
-# again: a sixth of its time.  A result is keyed by the exact bytes of its
+# BAYESPEND_REFERENCE_CACHE names a folder (a plain pass stores, a
+# rounding-probe pass after it reads; docs/design.md, "Rounding").  The probe
+# moves only the fast path, so the probe pass would compute the same
+# references again: a sixth of its time.  A result is keyed by the exact bytes of its
 # inputs and of the package's and the tests' source, so it is never stale; a
 # call that raises, or whose inputs cannot be pickled, is not remembered.
 REFERENCE_CACHE_VARIABLE = "BAYESPEND_REFERENCE_CACHE"

@@ -24,7 +24,7 @@ from emcee.moves import DEMove, StretchMove
 from bayespend.sampling.chain_file import ChainLockedError, read_chain, writer_lock
 from bayespend.sampling.sample import sample
 
-# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+# What is written and where, not numbers.
 pytestmark = pytest.mark.files
 
 # The posterior and the run, shared by the child and the test (same code, so

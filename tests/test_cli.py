@@ -13,8 +13,7 @@ from reference import reference_drive
 from bayespend.app.cli import main
 
 # The command line: its flags, messages, exit codes and the files it writes.
-# The numbers are the library's, held by its own tests: left out of the
-# rounding probe's pass (.ci/run).
+# The numbers are the library's, held by its own tests.
 pytestmark = pytest.mark.files
 
 

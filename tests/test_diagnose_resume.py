@@ -23,8 +23,7 @@ from bayespend.inference.likelihood import LogPosterior
 from bayespend.app.cli import main
 from cli_runner import write_cli_inputs
 
-# Resume runs and their files: the same path whatever the last bits, left out of the
-# rounding probe's pass (.ci/run).
+# Resume runs and their files: the same path whatever the last bits.
 pytestmark = pytest.mark.files
 
 HIDDEN = {"coulomb_friction": [0.0, 0.0, 0.015], "torque_bias": [0.01, 0.0, 0.0]}

@@ -7,8 +7,7 @@ settings, output into a temporary folder); each notebook in
 The default-settings runs take minutes each and are marked ``slow``.
 
 Every test here is marked ``example``: the numbers the examples print come
-from library calls the other tests hold, and the rounding probe's pass of
-``.ci/run`` leaves them out (docs/design.md, section 5.3).
+from library calls the other tests hold.
 """
 
 import contextlib

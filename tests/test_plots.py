@@ -25,7 +25,7 @@ from bayespend.analysis import regressors, whiteness
 from bayespend.analysis import residuals as rd
 from bayespend.simulation.chaos import SweepPoint
 
-# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+# What is written and where, not numbers.
 pytestmark = pytest.mark.files
 
 PNG_HEADER = b"\x89PNG\r\n\x1a\n"

@@ -18,8 +18,7 @@ from cli_runner import run_bayespend as cli
 from reference import reference_drive
 
 # What the commands write and refuse; their numbers are predict's and fit's, held to a
-# rounding-free standard elsewhere (tests/test_saved_model.py): left out of the rounding
-# probe's pass (.ci/run), which CI's ten minutes do not hold with them.
+# rounding-free standard elsewhere (tests/test_saved_model.py).
 pytestmark = pytest.mark.files
 
 NOISE_DEG = 0.2

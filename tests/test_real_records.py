@@ -164,7 +164,7 @@ def test_a_spinning_rig_gets_one_note_not_a_warning_per_channel(tmp_path):
     assert started.returncode == 0 and started.stderr == "", started.stderr
 
 
-@pytest.mark.files  # the command's exit, words and files (left out of the rounding probe's pass)
+@pytest.mark.files  # the command's exit, words and files
 def test_sample_on_4_s_of_the_real_triple_at_100_hz_runs(tmp_path):
     # Once a traceback: "RuntimeError: a simulation failed within a
     # finite-difference step of the optimum", at the fit's Laplace step,

@@ -28,7 +28,7 @@ from bayespend.report.html import (
 
 from cli_runner import run_bayespend
 
-# What is written and where, not numbers: left out of the rounding probe's pass (.ci/run).
+# What is written and where, not numbers.
 pytestmark = pytest.mark.files
 
 
