@@ -310,11 +310,12 @@ def least_squares_whitening(res):
 #: change of the angles it makes.
 JACOBIAN_STEP = 1e-5
 #: Largest Levenberg-Marquardt problem, in ``N p^2`` (residuals times
-#: parameters squared: the flops of MINPACK's dense QR a step, about 10 s
-#: here).  Windows' estimated start states make p large and their Jacobian
+#: parameters squared: the flops of MINPACK's dense QR a step, about a
+#: second here; at 5.6e9, 50 s of a chaotic record in 1-s windows, a fit ran
+#: 15 minutes without ending).  Windows' estimated start states make p large and their Jacobian
 #: sparse; beyond this the trust-region solver works on the sparse matrix
 #: (LSMR inner solves), whose cost grows with its non-zeros, N (12 + 2 n).
-DENSE_LM_LIMIT = 1e10
+DENSE_LM_LIMIT = 1e9
 
 
 class TimeLimitReached(Exception):
