@@ -26,7 +26,8 @@ from ..inference.experiment import Experiment
 from ..inference.likelihood import FixedOutsidePriorError, LogPosterior
 from ..inference.start_search import (
     SEARCH_WINDOW, check_given_start, equation_error_start, search_start)
-from ..inference.windows import MAX_ESTIMATED_STATES, choose_window, in_windows
+from ..inference.windows import (
+    LONGEST_ESTIMATED_WINDOWS, MAX_ESTIMATED_STATES, choose_window, in_windows)
 from ..model.forcing import (
     NoForcing,
     SineWave,
@@ -493,7 +494,8 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
         if windowed:
             # A driven record as chaotic as a free swing: windows of the search's length.
             cut, estimated = in_windows(lp.experiments, search.window,
-                                        longest=SEARCH_WINDOW)
+                                        longest=min(SEARCH_WINDOW,
+                                                    LONGEST_ESTIMATED_WINDOWS * search.window))
             if note is not None:
                 note(f"window auto: the records do not follow from one start (the start "
                      f"follows {search.window:g}-s windows of them, not the whole records: "

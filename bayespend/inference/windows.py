@@ -23,7 +23,8 @@ import numpy as np
 
 from ..model.forcing import PeriodicDrive
 
-__all__ = ["ALLOWED_GROWTH", "MAX_ESTIMATED_STATES", "WindowChoice", "choose_window", "in_windows"]
+__all__ = ["ALLOWED_GROWTH", "LONGEST_ESTIMATED_WINDOWS", "MAX_ESTIMATED_STATES", "WindowChoice",
+           "choose_window", "in_windows"]
 
 #: Largest growth of a start-state error allowed within one window: the
 #: error stays within a decade, so a window's misfit is not dominated by the
@@ -48,6 +49,13 @@ MIN_CHOSEN_SAMPLES = 20
 #: (:func:`bayespend.inference.laplace.difference_groups`), but a
 #: Levenberg-Marquardt step works on a dense (samples x parameters) matrix.
 MAX_ESTIMATED_STATES = 600
+#: Longest window of estimated states, in windows of the start search (where
+#: states read off the record follow within 2 floors).  Levenberg-Marquardt
+#: starts each window at the state read off, and a window much longer than
+#: that loses it: windows 2.4 times the search's reached the noise on two
+#: 30-s chaotic records, 8 times lost two (1e5 rad^2 in a window at a good
+#: mu); one record reached it at 16 times, so the bound is cautious, not sharp.
+LONGEST_ESTIMATED_WINDOWS = 4.0
 
 
 @dataclass
@@ -81,9 +89,8 @@ def in_windows(experiments, window, *, longest=None):
     :data:`MAX_ESTIMATED_STATES` states, the shortest longer ones that do
     not, up to ``longest``.  Beyond that, windows of ``window`` s from the
     states read off the record.  (Short windows keep Levenberg-Marquardt
-    near the states read off the record, where it starts: in 1-s windows of
-    a 30-s chaotic record at 400 Hz those states left windows 1e5 rad^2 off
-    at a good mu, and the fit was lost.)
+    near the states read off the record, where it starts:
+    :data:`LONGEST_ESTIMATED_WINDOWS`.)
 
     Parameters
     ----------
