@@ -506,13 +506,13 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
         lp = _checked_given_start(lp, settings, options, note)
     if (not windowed and not follows and settings.window == "auto"
             and min(r.duration for r in records) > AUTO_WINDOW_SECONDS and free):
+        # Free swings keep the states read off the record: estimated in the
+        # windows of this rule, four of bench_nostart's large swings ended
+        # further from the truth-start fit (one 37 times above its noise).
         choice = choose_window(lp)
-        if choice.window is None:
-            if note is not None:
-                note(f"window auto: {choice.reason}")
-        else:
-            cut, estimated = in_windows(lp.experiments, choice.window)
-            if note is not None:
-                note(f"window auto: {choice.reason}, {_states_said(estimated)}")
-            lp = lp.derive(experiments=cut)
+        if note is not None:
+            note(f"window auto: {choice.reason}")
+        if choice.window is not None:
+            lp = lp.derive(experiments=[dataclasses.replace(e, window=choice.window)
+                                        for e in experiments])
     return lp
