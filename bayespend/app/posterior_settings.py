@@ -343,11 +343,12 @@ def _check_forcing_matches(record, forcing, path):
 AUTO_WINDOW_SECONDS = 5.0
 
 
-def _states_said(estimated):
+def _states_said(estimated, longest):
     """How the windows start, for the note of ``--window auto``."""
     return ("each window's start state estimated" if estimated else
-            f"each window from the state read off the record (more than {MAX_ESTIMATED_STATES} "
-            "start states to estimate)")
+            f"each window from the state read off the record (to estimate them, windows within "
+            f"{MAX_ESTIMATED_STATES} states would be longer than the {longest:g} s a fit can "
+            "start from those states)")
 
 
 def _checked_start(lp, settings, options):
@@ -492,15 +493,15 @@ def posterior_from_settings(settings: PosteriorSettings, *, note=None,
         windowed = settings.window == "auto" and search.needs_windows and not free
         follows = search.follows_whole_records
         if windowed:
-            # A driven record as chaotic as a free swing: windows of the search's length.
-            cut, estimated = in_windows(lp.experiments, search.window,
-                                        longest=min(SEARCH_WINDOW,
-                                                    LONGEST_ESTIMATED_WINDOWS * search.window))
+            # A driven record as chaotic as a free swing: windows of the search's
+            # length or somewhat longer, their start states estimated where affordable.
+            longest = min(SEARCH_WINDOW, LONGEST_ESTIMATED_WINDOWS * search.window)
+            cut, estimated = in_windows(lp.experiments, search.window, longest=longest)
             if note is not None:
                 note(f"window auto: the records do not follow from one start (the start "
                      f"follows {search.window:g}-s windows of them, not the whole records: "
                      f"{search.estimate.search_summary()}): windows of "
-                     f"{cut[0].window:g} s, {_states_said(estimated)}")
+                     f"{cut[0].window:g} s, {_states_said(estimated, longest)}")
             lp = lp.derive(experiments=cut)
     else:
         lp = _checked_given_start(lp, settings, options, note)

@@ -46,8 +46,9 @@ MIN_CHOSEN_SAMPLES = 20
 #: divergence amplifies: sigma-hat 1.7-2x the noise on the chaotic driven
 #: records of bench_nostart.  Estimated, each window costs ``2 n`` more
 #: parameters; their Jacobian columns share simulations
-#: (:func:`bayespend.inference.laplace.difference_groups`), but a
-#: Levenberg-Marquardt step works on a dense (samples x parameters) matrix.
+#: (:func:`bayespend.inference.laplace.difference_groups`) and a large fit
+#: steps on the sparse Jacobian, but the Laplace covariance is dense (d^2
+#: numbers in fit.json) and so are its sensitivities (samples x d).
 MAX_ESTIMATED_STATES = 600
 #: Longest window of estimated states, in windows of the start search (where
 #: states read off the record follow within 2 floors).  Levenberg-Marquardt
@@ -118,7 +119,7 @@ def in_windows(experiments, window, *, longest=None):
         cut = [dataclasses.replace(e, window=length, window_states="estimate") for e in experiments]
         if states(cut) <= MAX_ESTIMATED_STATES:
             return cut, True
-        length *= 1.05  # a window more than the count of whole ones
+        length *= 1.05  # the last, partial window can put the count one over
     return [dataclasses.replace(e, window=window) for e in experiments], False
 
 
