@@ -151,7 +151,7 @@ class StartSearch:
             return False
         chosen, = [c for c in self.candidates if c["name"] == self.chosen]
         # The whole-record fit: the best that one trajectory from the records' start does.
-        lost = self.candidates[-1].get("record_share", 0.0) >= LOST_SHARE
+        lost = self.candidates[-1]["record_share"] >= LOST_SHARE
         return ((chosen["window_excess"] <= WINDOW_FOLLOWS or lost)
                 and chosen["record_excess"] > POOR_FIT_EXCESS * chosen["window_excess"])
 
