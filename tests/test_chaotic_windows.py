@@ -57,12 +57,14 @@ def test_a_coarse_chaotic_record_is_fitted_in_windows_of_estimated_states(tmp_pa
 @pytest.mark.slow
 def test_driven_chaotic_records_reach_their_noise_with_default_flags(tmp_path):
     # A seeded family over the band, the rates, lengths and noise of bench_nostart's
-    # chaotic rows: every one must reach the noise (the Done-when).
+    # chaotic rows: every one must reach the noise (the Done-when).  Up to
+    # 40 000 samples (100 s at 400 Hz): such records need windows many times the
+    # search's within MAX_ESTIMATED_STATES, which the fit grows (test_within_windows).
     rng = np.random.default_rng(20261225)
     misses = []
-    for k in range(8):
+    for k in range(10):
         rate = float(rng.choice([50.0, 100.0, 200.0, 400.0, 1000.0]))
-        duration = float(rng.choice([d for d in (5.0, 10.0, 30.0) if d * rate <= 12_000]))
+        duration = float(rng.choice([d for d in (5.0, 10.0, 30.0, 100.0) if d * rate <= 40_000]))
         noise = float(rng.uniform(0.05, 0.5))
         path = chaotic_record(tmp_path, freq=float(rng.uniform(0.65, 0.70)), rate=rate,
                               duration=duration, noise_deg=noise, seed=k)

@@ -292,6 +292,23 @@ class Record:
         if keep.size < 2:
             raise ValueError(f"select({start!r}, {end!r}, every={every!r}) keeps {keep.size} "
                              f"sample(s) of a {self.duration:g} s record; need at least 2")
+        return self.take(keep)
+
+    def take(self, indices) -> "Record":
+        """The samples at ``indices``, increasing: the same columns, metadata and source.
+
+        Parameters
+        ----------
+        indices : array_like of int, shape (k,)
+            At least 2, strictly increasing (gaps allowed: the pieces of
+            multiple-shooting windows, say).
+        """
+        keep = np.asarray(indices)
+        if keep.ndim != 1 or keep.size < 2 or not np.issubdtype(keep.dtype, np.integer):
+            raise ValueError(f"take needs at least 2 sample indices, got {indices!r}")
+        if np.any(np.diff(keep) <= 0) or keep[0] < 0 or keep[-1] >= self.n_samples:
+            raise ValueError(f"take needs increasing indices within the record's "
+                             f"{self.n_samples} samples")
         return dataclasses.replace(
             self, times=self.times[keep], angles=self.angles[keep],
             rates=None if self.rates is None else self.rates[keep],

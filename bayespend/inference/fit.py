@@ -44,6 +44,15 @@ __all__ = ["FAILED", "FitResult", "UnfittableError", "check_fittable", "fit"]
 FAILED = "the fit failed"
 #: Horizons (s) of the continuation; the last stage is always the whole record.
 HORIZONS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
+#: Windows whose start states are estimated grow instead, all at once, by
+#: halves up to their length (:meth:`LogPosterior.within_windows`): a window
+#: simulated whole from the state read off its start can lose the record on a
+#: chaotic one (1e5 rad^2 in one window at a good mu), its first part follows.
+#: At most this many halvings ...
+WITHIN_WINDOW_HALVINGS = 4
+#: ... and no stage of windows shorter than this many samples (their states
+#: must be fixed by the samples, not by the prior).
+WITHIN_WINDOW_SAMPLES = 20
 
 
 @dataclass
@@ -506,7 +515,8 @@ class _Progress:
             return
         self.count += 1
         now = time.perf_counter()
-        where = "the whole records" if final else f"the first {stage['horizon']:g} s"
+        where = ("the whole records" if final else
+                 f"the first {stage['horizon']:g} s{' of every window' * stage['within_windows']}")
         which = (f" (start {start_index + 1}/{self.n_starts})"
                  if self.n_starts > 1 and start_index is not None else "")
         step = (self.count - 1) % self.n_stages + 1
@@ -546,6 +556,27 @@ class UnfittableError(ValueError):
     def __init__(self, message, *, rule, experiment=None):
         super().__init__(message)
         self.rule, self.experiment = rule, experiment
+
+
+def _horizons(lp, continuation):
+    """The continuation's stages: horizons (s, the last ``inf``: the whole records), and
+    whether they cut every window (``True``) or the records (``False``).
+
+    Where some window's start state is estimated, every window grows at once
+    (:data:`WITHIN_WINDOW_HALVINGS`); otherwise the records do (:data:`HORIZONS`).
+    """
+    estimated = [e for e in lp.experiments if e.window is not None
+                 and e.window_states == "estimate" and len(e.window_starts) > 1]
+    if not continuation:
+        return [np.inf], bool(estimated)
+    if estimated:
+        window = min(e.window for e in estimated)
+        shortest = max(WITHIN_WINDOW_SAMPLES * max(e.record.sample_interval for e in estimated),
+                       window / 2 ** WITHIN_WINDOW_HALVINGS)
+        return [window / 2 ** j for j in range(WITHIN_WINDOW_HALVINGS, 0, -1)
+                if window / 2 ** j >= shortest * (1 - 1e-9)] + [np.inf], True
+    duration = min(e.record.duration for e in lp.experiments)
+    return [h for h in HORIZONS if h < 0.8 * duration] + [np.inf], False
 
 
 def check_fittable(log_posterior: LogPosterior) -> None:
@@ -661,7 +692,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         starts.append(other)
 
     duration = min(e.record.duration for e in lp.experiments)
-    horizons = [h for h in HORIZONS if continuation and h < 0.8 * duration] + [np.inf]
+    horizons, within = _horizons(lp, continuation)
     best = None
     total = 0
     summaries = []
@@ -673,12 +704,14 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     for k, values in enumerate(starts):
         stages = []
         for horizon in horizons:
-            stage_lp = lp if horizon == np.inf else lp.restricted(horizon)
+            stage_lp = (lp if horizon == np.inf else lp.within_windows(horizon) if within
+                        else lp.restricted(horizon))
             values, F, n_eval, converged, whitening = _stage(stage_lp, values, method,
                                                              max_evaluations, deadline=deadline)
             total += n_eval
             stages.append({"horizon": float(min(horizon, duration)), "F": F,
-                           "n_evaluations": n_eval, "method": method})
+                           "n_evaluations": n_eval, "method": method,
+                           "within_windows": within and horizon != np.inf})
             say.stage(k, stages[-1], final=horizon == np.inf)
         summaries.append({"F": F, "mu": {k: values[k] for k in lp.mu_names if k in values}})
         if best is None or F < best[1]:
@@ -689,7 +722,7 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
                                                  whitening=whitening, deadline=deadline)
         total += n_eval
         stages.append({"horizon": float(duration), "F": F, "n_evaluations": n_eval,
-                       "method": "nelder-mead"})
+                       "method": "nelder-mead", "within_windows": False})
         say.stage(None, stages[-1], final=True)
     # Put back inside the prior, a point LM left past a bound can fit worse
     # than the start (on 5 s of the real triple pendulum, c2 and c3 on their

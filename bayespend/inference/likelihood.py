@@ -399,6 +399,39 @@ class LogPosterior:
                            priors={k: v for k, v in priors.items() if k in names},
                            fixed={k: v for k, v in fixed.items() if k in names})
 
+    def within_windows(self, horizon: float) -> "LogPosterior":
+        """The same posterior on the first ``horizon`` seconds of every window of every record.
+
+        A record without windows is one window (:meth:`restricted`).  Every
+        window keeps its start and its start state's name and prior, so
+        values carry over by name: the continuation of a fit whose windows'
+        states are estimated grows every window at once, each from a state
+        near the record's start of it (docs/design.md §3.4).
+        """
+        experiments = []
+        for e in self.experiments:
+            t = e.record.times
+            starts = list(e.window_starts) + [t.size]
+            # A sample at the horizon, to rounding, is within it.
+            within = horizon + 1e-6 * e.record.sample_interval
+            keep = np.concatenate([np.arange(lo, hi)[t[lo:hi] - t[lo] <= within]
+                                   for lo, hi in zip(starts[:-1], starts[1:])])
+            if keep.size < 3:
+                raise ValueError(f"{horizon} s of the windows of record {e.name} hold fewer "
+                                 "than 3 samples")
+            cut = e.record.take(keep)
+            smoothed = (e.smoothed.taken(cut, keep) if isinstance(e.smoothed, SmoothedStates)
+                        else None)
+            experiments.append(dataclasses.replace(e, record=cut, smoothed=smoothed))
+        # The start states' priors are those of the whole records (a state read
+        # off a local quadratic, an unsmoothable record, would see the gaps).
+        priors = {**(self._options["priors"] or {}),
+                  **{name: self.priors[name] for name in self.state_names}}
+        within = self.derive(experiments=experiments, priors=priors)
+        if within.names_all != self.names_all:
+            raise RuntimeError("within_windows changed the parameters: a window lost its start")
+        return within
+
     # -- parameter vectors ---------------------------------------------------------------
 
     def to_theta(self, values: dict | None = None) -> np.ndarray:

@@ -265,11 +265,20 @@ class SmoothedStates:
         record about them: a shorter piece reads the states the whole
         record reads at the same times.
         """
-        k = record.n_samples
-        if k > self.times.size or not np.array_equal(record.times, self.times[:k]):
-            raise ValueError("the record is not a piece from the start of the one smoothed")
+        return self.taken(record, np.arange(record.n_samples))
+
+    def taken(self, record, indices) -> "SmoothedStates":
+        """This smoothing on ``record``, the samples ``indices`` of the one smoothed.
+
+        Smoothed with the whole record about them (:meth:`prefix`), whatever
+        the gaps between them.
+        """
+        keep = np.asarray(indices, dtype=int)
+        if (keep.size != record.n_samples or (keep.size and keep[-1] >= self.times.size)
+                or not np.array_equal(record.times, self.times[keep])):
+            raise ValueError("the record is not made of samples of the one smoothed")
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        cut = {name: value[:k] for name, value in fields.items()
+        cut = {name: value[keep] for name, value in fields.items()
                if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == self.times.size}
         return dataclasses.replace(self, **{**cut, "times": record.times})
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.forcing import PeriodicDrive
+from .fit import MIN_WINDOW_SAMPLES, WITHIN_WINDOW_HALVINGS, fit
 
 __all__ = ["ALLOWED_GROWTH", "LONGEST_ESTIMATED_WINDOWS", "MAX_ESTIMATED_STATES", "WindowChoice",
            "choose_window", "in_windows"]
@@ -51,12 +52,13 @@ MIN_CHOSEN_SAMPLES = 20
 #: numbers in fit.json) and so are its sensitivities (samples x d).
 MAX_ESTIMATED_STATES = 600
 #: Longest window of estimated states, in windows of the start search (where
-#: states read off the record follow within 2 floors).  Levenberg-Marquardt
-#: starts each window at the state read off, and a window much longer than
-#: that loses it: windows 2.4 times the search's reached the noise on two
-#: 30-s chaotic records, 8 times lost two (1e5 rad^2 in a window at a good
-#: mu); one record reached it at 16 times, so the bound is cautious, not sharp.
-LONGEST_ESTIMATED_WINDOWS = 4.0
+#: states read off the record follow within 2 floors).  The fit grows every
+#: such window by halves from its first sixteenth (:func:`bayespend.inference.fit.fit`'s
+#: continuation, :data:`~bayespend.inference.fit.WITHIN_WINDOW_HALVINGS`), so
+#: its first stage starts no longer than where the states read off follow.
+#: Simulated whole from those states at once, windows 8 times the search's
+#: lost two 30-s chaotic records (1e5 rad^2 in a window at a good mu).
+LONGEST_ESTIMATED_WINDOWS = 2.0 ** WITHIN_WINDOW_HALVINGS
 
 
 @dataclass
@@ -89,9 +91,9 @@ def in_windows(experiments, window, *, longest=None):
     ``window`` s or, where those would hold more than
     :data:`MAX_ESTIMATED_STATES` states, the shortest longer ones that do
     not, up to ``longest``.  Beyond that, windows of ``window`` s from the
-    states read off the record.  (Short windows keep Levenberg-Marquardt
-    near the states read off the record, where it starts:
-    :data:`LONGEST_ESTIMATED_WINDOWS`.)
+    states read off the record.  (The fit grows windows of estimated
+    states from a sixteenth of their length, where the states read off the
+    record follow: :data:`LONGEST_ESTIMATED_WINDOWS`.)
 
     Parameters
     ----------
@@ -148,7 +150,6 @@ def choose_window(log_posterior) -> WindowChoice:
     WindowChoice
     """
     from ..simulation.chaos import lyapunov_exponent
-    from .fit import MIN_WINDOW_SAMPLES, fit
 
     lp = log_posterior
     experiment = lp.experiments[0]

@@ -152,9 +152,11 @@ def fit_section(lp: LogPosterior, fit_result: FitResult, *, title="Does the fit 
     if fit_result.stages:
         blocks.append(Table(
             ["stage", "records up to (s)", "method", "F (rad²)", "simulations"],
-            [[k, s["horizon"], s["method"], s["F"], s["n_evaluations"]]
+            [[k, f"{s['horizon']:g} of every window" if s.get("within_windows") else s["horizon"],
+              s["method"], s["F"], s["n_evaluations"]]
              for k, s in enumerate(fit_result.stages, 1)],
-            caption="The continuation in time: each stage fits a longer stretch of the records, "
+            caption="The continuation in time: each stage fits a longer stretch of the records "
+                    "(or of every window, where the windows' start states are estimated), "
                     "started from the stage before (docs/design.md §3.2)."))
     search = lp.start_estimate.search if lp.start_estimate is not None else None
     if search and search["candidates"]:
