@@ -14,6 +14,9 @@ steps run and the stop reason.  Then the same command without ``--start``
 (issue 22: the start from the data, checked by simulation; target <= 30 s).  Baseline, in the same process: the same fit
 and walkers with the previous default rule (emcee's 50 tau with tau stable to
 1 %, no ESS target), its time and ESS: the ratio is what the new default saves.
+Last, ``bayespend fit`` with default flags and no ``--start`` on that record
+and on the same 100 s sampled at 1 kHz (issue 22: at most 30 s and 2 minutes),
+with the fit's sigma-hat against the true noise.
 
     python benchmarks/bench_sample_cli.py [--json FILE]
 """
@@ -36,13 +39,25 @@ from bayespend.sampling.workflow import sample_from_fit
 
 TARGET_SECONDS = 60.0
 NO_START_TARGET_SECONDS = 30.0
+#: Default fits without a start, by sampling rate (Hz): at most these seconds.
+FIT_TARGET_SECONDS = {100.0: 30.0, 1000.0: 120.0}
+NOISE_DEG = 0.2
 ESS_RANGE = (1000.0, 3000.0)
+
+
+def make_record(folder, rate=100.0):
+    drive = bp.SquareWave(2.0, 0.4, 0.163)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, drive, np.arange(round(100 * rate) + 1) / rate,
+                                 noise_sd=np.deg2rad(NOISE_DEG), seed=7)
+    path = folder / f"rec_{rate:g}.csv"
+    bp.write_record(path, record)
+    return path
 
 
 def make_inputs(folder):
     drive = bp.SquareWave(2.0, 0.4, 0.163)
     record = bp.synthetic_record(bp.PAPER_PARAMS, drive, np.arange(10001) * 0.01,
-                                 noise_sd=np.deg2rad(0.2), seed=7)
+                                 noise_sd=np.deg2rad(NOISE_DEG), seed=7)
     path = folder / "rec.csv"
     bp.write_record(path, record)
     start = dict(zip(bp.param_names(3), map(float, bp.PAPER_PARAMS * 1.25)))
@@ -66,6 +81,20 @@ def run_cli(folder, path, start_path):
     rows = summary.get("parameters", summary)
     ess = [row["ess_bulk"] for row in rows.values() if isinstance(row, dict) and "ess_bulk" in row]
     return seconds, (min(ess), max(ess)), done.stdout + done.stderr
+
+
+def run_fit(folder, path):
+    """``bayespend fit PATH`` with the drive and nothing else: seconds and sigma-hat / true."""
+    out = folder / f"fit_{path.stem}"
+    command = [sys.executable, "-m", "bayespend", "fit", str(path), "--forcing", "square",
+               "--q", "2", "--freq", "0.4", "--phase", "0.163", "--out", str(out), "--quiet"]
+    t0 = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr)
+    sigma = json.loads((out / "fit.json").read_text())["sigma"]
+    return seconds, float(np.degrees(np.mean(sigma)) / NOISE_DEG)
 
 
 def run_old_rule(path, start):
@@ -95,7 +124,14 @@ def main(argv=None):
         free_seconds, free_ess, _ = run_cli(folder, path, None)
         print("the previous default rule (50 tau, stable to 1 %) ...", file=sys.stderr, flush=True)
         old_seconds, old_ess, old_steps = run_old_rule(path, start)
-    results = {"cli_seconds": seconds, "cli_ess_bulk": ess,
+        fits = {}
+        for rate in FIT_TARGET_SECONDS:
+            print(f"bayespend fit, default flags, no --start, 100 s at {rate:g} Hz ...",
+                  file=sys.stderr, flush=True)
+            fits[rate] = run_fit(folder, make_record(folder, rate))
+    results = {"fit_seconds": {f"{rate:g}": fits[rate][0] for rate in fits},
+               "fit_sigma_ratio": {f"{rate:g}": fits[rate][1] for rate in fits},
+               "cli_seconds": seconds, "cli_ess_bulk": ess,
                "old_rule_seconds": old_seconds, "old_rule_ess_bulk": old_ess,
                "old_rule_steps": old_steps, "speedup": old_seconds / seconds,
                "no_start_seconds": free_seconds, "no_start_ess_bulk": free_ess}
@@ -111,6 +147,12 @@ def main(argv=None):
     print(f"{'PASS' if free_ok else 'FAIL'}  no --start: <= {NO_START_TARGET_SECONDS:g} s and "
           f"ess_bulk >= {ESS_RANGE[0]:g}")
     ok = ok and free_ok
+    for rate, (fit_seconds, ratio) in fits.items():
+        fit_ok = fit_seconds <= FIT_TARGET_SECONDS[rate] and abs(ratio - 1) < 0.05
+        print(f"{'PASS' if fit_ok else 'FAIL'}  bayespend fit (no --start), 100 s at {rate:g} Hz: "
+              f"{fit_seconds:.1f} s (<= {FIT_TARGET_SECONDS[rate]:g} s), sigma-hat / true "
+              f"{ratio:.3f} (within 5 %)")
+        ok = ok and fit_ok
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0 if ok else 1
