@@ -224,7 +224,9 @@ class Diagnosis:
     final : PathStep
         The model after the backward step.
     removed : list of dict
-        Terms the backward step dropped, ``{parameter, delta_bic_loss}``.
+        Terms the backward step dropped, ``{parameter, delta_bic_loss, n_starts,
+        n_ended, start_spread}``: the refit's starts, how many ended (a failed
+        simulation ends none), and how far apart in log-likelihood (None: none ended).
     outside : TorqueSearch or None
         What the search outside the library did (None when it did not run).
     failed : list of str

@@ -236,7 +236,7 @@ def _diagnose(lp, baseline, found, *, names, n_confirm, interval_prob, heldout_f
     final, removed, outside = first_state, [], None
     if detected:
         final = search.forward(first_state, names, path, first_refits=(refitted, extended_lps))
-        final = search.backward(final, removed)
+        final = search.backward(final, removed, path)
     timings["path"] = time.perf_counter() - clock
     if detected and outside_library and not final.reaches_noise_floor:
         clock = time.perf_counter()
@@ -358,7 +358,7 @@ def _search_outside_library(search, final, path, removed, max_outside_terms, pro
                   f"{len(outside.failed)} failed, added {outside.added or 'nothing'} "
                   f"({outside.stopped})")
     if outside.added:
-        final = search.backward(final, removed)
+        final = search.backward(final, removed, path)
     return final, outside
 
 

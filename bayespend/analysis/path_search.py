@@ -261,22 +261,45 @@ class PathSearch:
         """
         return bool(np.sum(step.heldout_rms ** 2) < np.sum(before.heldout_rms ** 2))
 
-    def backward(self, state, removed):
-        """Drop, once each, every chosen term whose removal is not decisively worse."""
+    def backward(self, state, removed, path=()):
+        """Drop, once each, every chosen term whose removal is not decisively worse.
+
+        Each drop is refitted from several starts, the best kept (one start
+        can land in a worse optimum: quadratic_drag[3] of the real triple,
+        the detent's stiffness): the extended optimum with the term zeroed,
+        and the fit of the latest model of ``path`` (the path's own earlier
+        models) whose terms are all in the dropped model.
+        """
         for name in list(state.chosen):
             if len(state.chosen) < 2:
                 break  # a single term was decisive against the model without it
+            kept = [x for x in state.chosen if x != name]
             model = (with_window_starts(state.model, False) if name == WINDOW_STARTS else
                      state.model.derive(free_extensions=[x for x in state.model.extension_names
                                                          if x != name]))
-            result = stored_fit(model, values_for(model, state.fit.values), continuation=False,
-                         final_nelder_mead=False)
-            ll = total_log_likelihood(model, result.theta)
+            starts = [values_for(model, state.fit.values)]
+            earlier = [step for step in path if set(step.chosen) <= set(kept)]
+            if earlier:
+                latest = max(earlier, key=lambda step: (len(step.chosen), step.step))
+                # Its values, and the extended optimum's for what it lacks (the
+                # window states, a term it has not): a start near both.
+                starts.append({**starts[0], **values_for(model, latest.fit.values)})
+            refits = [stored_fit(model, start, continuation=False, final_nelder_mead=False)
+                      for start in starts]
+            lls = np.array([total_log_likelihood(model, r.theta) for r in refits])
+            best = int(np.argmax(lls))
+            result, ll = refits[best], float(lls[best])
             loss = float(bic(model, ll) - state.bic)
-            say(self.progress, f"backward: dropping {name} costs delta BIC {loss:.1f}")
+            ended = lls[np.isfinite(lls)]  # a start whose refit failed has none
+            spread = float(np.ptp(ended)) if ended.size else None
+            say(self.progress, f"backward: dropping {name} costs delta BIC {loss:.1f} (best of "
+                               f"{len(refits)} starts, {ended.size} ended"
+                               + ("" if spread is None else f", {spread:.3g} apart in "
+                                                            "log-likelihood") + ")")
             if loss <= DECISIVE_BIC:
                 analyses, _ = analyse_records(model, result.theta)
-                removed.append({"parameter": name, "delta_bic_loss": loss})
-                state = self.state(model, result, [x for x in state.chosen if x != name],
-                                   analyses, step=state.step, cause=None)
+                removed.append({"parameter": name, "delta_bic_loss": loss,
+                                "n_starts": len(refits), "n_ended": int(ended.size),
+                                "start_spread": spread})
+                state = self.state(model, result, kept, analyses, step=state.step, cause=None)
         return state
