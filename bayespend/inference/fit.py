@@ -565,10 +565,10 @@ def _horizons(lp, continuation):
     Where some window's start state is estimated, every window grows at once
     (:data:`WITHIN_WINDOW_HALVINGS`); otherwise the records do (:data:`HORIZONS`).
     """
+    if not continuation:
+        return [np.inf], False
     estimated = [e for e in lp.experiments if e.window is not None
                  and e.window_states == "estimate" and len(e.window_starts) > 1]
-    if not continuation:
-        return [np.inf], bool(estimated)
     if estimated:
         window = min(e.window for e in estimated)
         shortest = max(WITHIN_WINDOW_SAMPLES * max(e.record.sample_interval for e in estimated),
@@ -577,6 +577,13 @@ def _horizons(lp, continuation):
                 if window / 2 ** j >= shortest * (1 - 1e-9)] + [np.inf], True
     duration = min(e.record.duration for e in lp.experiments)
     return [h for h in HORIZONS if h < 0.8 * duration] + [np.inf], False
+
+
+def _stage_posterior(lp, horizon, within):
+    """The posterior of one stage of :func:`_horizons`."""
+    if horizon == np.inf:
+        return lp
+    return lp.within_windows(horizon) if within else lp.restricted(horizon)
 
 
 def check_fittable(log_posterior: LogPosterior) -> None:
@@ -654,8 +661,10 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
         End with the reference procedure on the full records (where at most
         :data:`NM_MAX_DIMENSIONS` parameters change the simulation).
     continuation : bool
-        Fit growing stretches of the records first; off, only the full
-        records (for a start already near the optimum, such as a refit).
+        Fit growing stretches of the records first (of every window, where
+        windows' start states are estimated: :meth:`LogPosterior.within_windows`);
+        off, only the full records (for a start already near the optimum,
+        such as a refit).
     progress : bool
         One line on stderr per stage (its stretch of the records, F, the
         simulations and seconds it took), so that a long fit shows it is moving.
@@ -704,14 +713,12 @@ def fit(log_posterior: LogPosterior, start=None, *, method="least-squares", n_st
     for k, values in enumerate(starts):
         stages = []
         for horizon in horizons:
-            stage_lp = (lp if horizon == np.inf else lp.within_windows(horizon) if within
-                        else lp.restricted(horizon))
-            values, F, n_eval, converged, whitening = _stage(stage_lp, values, method,
-                                                             max_evaluations, deadline=deadline)
+            values, F, n_eval, converged, whitening = _stage(
+                _stage_posterior(lp, horizon, within), values, method, max_evaluations,
+                deadline=deadline)
             total += n_eval
-            stages.append({"horizon": float(min(horizon, duration)), "F": F,
-                           "n_evaluations": n_eval, "method": method,
-                           "within_windows": within and horizon != np.inf})
+            stages.append({"horizon": float(min(horizon, duration)), "F": F, "n_evaluations": n_eval,
+                           "method": method, "within_windows": within and horizon != np.inf})
             say.stage(k, stages[-1], final=horizon == np.inf)
         summaries.append({"F": F, "mu": {k: values[k] for k in lp.mu_names if k in values}})
         if best is None or F < best[1]:
