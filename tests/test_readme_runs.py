@@ -1,6 +1,6 @@
 """Every README command and snippet, run in order as written, each within its stated time.
 
-The run (marker ``readme``) takes about 20 minutes here and times what it runs, so
+The run (marker ``readme``) takes about 27 minutes here and times what it runs, so
 it runs alone: ``python -m pytest -m readme -n 0``.  It works in a temporary
 folder that stands for the repository's root (its ``data/``, ``examples/``,
 ``benchmarks/`` and ``scripts/`` linked in, as the README's paths assume),
