@@ -46,8 +46,10 @@ ESS_RANGE = (1000.0, 3000.0)
 
 
 def make_record(folder, rate=100.0):
+    """The issue's 100-s record sampled at ``rate`` (Hz), written as a CSV."""
     drive = bp.SquareWave(2.0, 0.4, 0.163)
-    record = bp.synthetic_record(bp.PAPER_PARAMS, drive, np.arange(round(100 * rate) + 1) / rate,
+    times = np.arange(round(100 * rate) + 1) * (1.0 / rate)
+    record = bp.synthetic_record(bp.PAPER_PARAMS, drive, times,
                                  noise_sd=np.deg2rad(NOISE_DEG), seed=7)
     path = folder / f"rec_{rate:g}.csv"
     bp.write_record(path, record)
@@ -55,11 +57,7 @@ def make_record(folder, rate=100.0):
 
 
 def make_inputs(folder):
-    drive = bp.SquareWave(2.0, 0.4, 0.163)
-    record = bp.synthetic_record(bp.PAPER_PARAMS, drive, np.arange(10001) * 0.01,
-                                 noise_sd=np.deg2rad(NOISE_DEG), seed=7)
-    path = folder / "rec.csv"
-    bp.write_record(path, record)
+    path = make_record(folder)
     start = dict(zip(bp.param_names(3), map(float, bp.PAPER_PARAMS * 1.25)))
     (folder / "s.json").write_text(json.dumps(start))
     return path, folder / "s.json", start
