@@ -515,8 +515,8 @@ class _Progress:
             return
         self.count += 1
         now = time.perf_counter()
-        where = ("the whole records" if final else
-                 f"the first {stage['horizon']:g} s{' of every window' * stage['within_windows']}")
+        where = ("the whole records" if final else f"the first {stage['horizon']:g} s"
+                 + (" of every window" if stage["within_windows"] else ""))
         which = (f" (start {start_index + 1}/{self.n_starts})"
                  if self.n_starts > 1 and start_index is not None else "")
         step = (self.count - 1) % self.n_stages + 1
